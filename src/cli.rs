@@ -1,0 +1,363 @@
+//! Command-line interface: argument parsing and dispatch. Each subcommand is
+//! a thin layer over a library module; errors carry the file and the cause.
+
+use anyhow::{bail, Context, Result};
+use clap::{Args, Parser, Subcommand};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::time::Instant;
+
+use crate::anatomy::{Defect, Diagnosis, LabelConvention};
+use crate::labelmap::{nifti, resample, LabelMap};
+use crate::phantom::{self, CohortOptions};
+use crate::{preview, topology};
+
+#[derive(Parser)]
+#[command(name = "chdmesh", version, about = "Simulation-ready whole-heart meshes with congenital heart defects (SDF4CHD)")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Generate the synthetic CHD phantom cohort (label maps, diagnosis.csv, subjects.json).
+    Phantom(PhantomArgs),
+    /// Topology checker: contacts between structures, components, and the diagnosis they imply.
+    Diagnose(DiagnoseArgs),
+    /// Draw three orthogonal slices of a label map, coloured by structure, with a legend.
+    Preview(PreviewArgs),
+    /// Print a label map's grid, affine and per-structure voxel counts.
+    Info(InfoArgs),
+    /// Rewrite a label map in another label convention.
+    Relabel(RelabelArgs),
+    /// Resample a label map to an isotropic grid (nearest neighbour).
+    Resample(ResampleArgs),
+}
+
+#[derive(Args)]
+struct LabelsArg {
+    /// Label convention of the input file: imagechd (1 LV 2 RV 3 LA 4 RA 5 Myo 6 Ao 7 PA),
+    /// mmwhs (1 Myo 2 LA 3 LV 4 RA 5 RV 6 Ao 7 PA) or mmwhs-raw (205/420/500/550/600/820/850).
+    #[arg(long, default_value = "imagechd")]
+    labels: String,
+}
+
+impl LabelsArg {
+    fn convention(&self) -> Result<LabelConvention> {
+        Ok(self.labels.parse()?)
+    }
+    fn read(&self, path: &Path) -> Result<LabelMap> {
+        Ok(nifti::read_label_map(path, self.convention()?)?)
+    }
+}
+
+#[derive(Args)]
+struct PhantomArgs {
+    /// Output folder (created).
+    #[arg(long, short)]
+    out: PathBuf,
+    /// Number of subjects; the ImageCHD mix of 14 types is kept (111 = the full composition).
+    #[arg(long, default_value_t = 111)]
+    n: usize,
+    /// Cohort seed: the same seed gives byte-identical files.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Grid size (voxels per axis).
+    #[arg(long, default_value_t = 128)]
+    size: usize,
+    /// Isotropic voxel spacing in mm.
+    #[arg(long, default_value_t = 1.25)]
+    spacing: f64,
+}
+
+#[derive(Args)]
+struct DiagnoseArgs {
+    /// Label map (.nii / .nii.gz); omit with --cohort.
+    file: Option<PathBuf>,
+    #[command(flatten)]
+    labels: LabelsArg,
+    /// Print the full report as JSON.
+    #[arg(long)]
+    json: bool,
+    /// Smallest contact area (mm^2) that counts as a connection.
+    #[arg(long, default_value_t = topology::DEFAULT_MIN_CONTACT_MM2)]
+    min_contact_mm2: f64,
+    /// Exit non-zero unless the diagnosis equals this type (e.g. VSD+PuA).
+    #[arg(long)]
+    expect: Option<String>,
+    /// Diagnose a whole phantom cohort folder against its diagnosis.csv;
+    /// writes diagnose_report.csv and diagnose_report.json into it.
+    #[arg(long, conflicts_with = "file")]
+    cohort: Option<PathBuf>,
+}
+
+#[derive(Args)]
+struct PreviewArgs {
+    file: PathBuf,
+    #[command(flatten)]
+    labels: LabelsArg,
+    /// Output PNG.
+    #[arg(long, short)]
+    output: PathBuf,
+    /// Title line (default: the file name and its diagnosis).
+    #[arg(long)]
+    title: Option<String>,
+}
+
+#[derive(Args)]
+struct InfoArgs {
+    file: PathBuf,
+    #[command(flatten)]
+    labels: LabelsArg,
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Args)]
+struct RelabelArgs {
+    input: PathBuf,
+    output: PathBuf,
+    #[arg(long)]
+    from: String,
+    #[arg(long)]
+    to: String,
+}
+
+#[derive(Args)]
+struct ResampleArgs {
+    input: PathBuf,
+    output: PathBuf,
+    #[command(flatten)]
+    labels: LabelsArg,
+    /// Isotropic output spacing (mm).
+    #[arg(long)]
+    spacing: f64,
+}
+
+pub fn run() -> Result<ExitCode> {
+    let cli = Cli::parse();
+    match cli.command {
+        Command::Phantom(a) => run_phantom(a),
+        Command::Diagnose(a) => run_diagnose(a),
+        Command::Preview(a) => run_preview(a),
+        Command::Info(a) => run_info(a),
+        Command::Relabel(a) => run_relabel(a),
+        Command::Resample(a) => run_resample(a),
+    }
+}
+
+/// A one-line progress report with an ETA, on stderr.
+pub fn progress_printer(what: &'static str) -> impl Fn(usize, usize) + Sync {
+    let start = Instant::now();
+    move |done: usize, total: usize| {
+        let el = start.elapsed().as_secs_f64();
+        let eta = if done > 0 { el / done as f64 * (total - done) as f64 } else { 0.0 };
+        let mut e = std::io::stderr().lock();
+        let _ = write!(e, "\r{what}: {done}/{total}  {el:.0} s elapsed, ETA {eta:.0} s   ");
+        if done == total {
+            let _ = writeln!(e);
+        }
+    }
+}
+
+fn run_phantom(a: PhantomArgs) -> Result<ExitCode> {
+    if a.size < 16 || !(a.spacing > 0.0) {
+        bail!("--size must be at least 16 and --spacing positive (got {} and {})", a.size, a.spacing);
+    }
+    let opts = CohortOptions { n: a.n, seed: a.seed, size: a.size, spacing_mm: a.spacing };
+    let t = Instant::now();
+    let plans = phantom::write_cohort(&a.out, &opts, &progress_printer("phantom"))?;
+    let secs = t.elapsed().as_secs_f64();
+    println!(
+        "wrote {} phantoms ({}^3 at {} mm) to {} in {:.1} s ({:.2} subjects/s): labels/*.nii.gz, diagnosis.csv, subjects.json",
+        plans.len(),
+        a.size,
+        a.spacing,
+        a.out.display(),
+        secs,
+        plans.len() as f64 / secs
+    );
+    Ok(ExitCode::SUCCESS)
+}
+
+fn run_diagnose(a: DiagnoseArgs) -> Result<ExitCode> {
+    if let Some(dir) = &a.cohort {
+        return diagnose_cohort(dir, a.min_contact_mm2);
+    }
+    let Some(file) = &a.file else { bail!("diagnose needs a label map (or --cohort DIR)") };
+    let expect: Option<Diagnosis> = a.expect.as_deref().map(str::parse).transpose()?;
+    let map = a.labels.read(file)?;
+    let report = topology::analyse(&map, a.min_contact_mm2);
+    if a.json {
+        #[derive(serde::Serialize)]
+        struct Out<'a> {
+            file: String,
+            labels: String,
+            #[serde(flatten)]
+            report: &'a topology::TopologyReport,
+        }
+        let out = Out { file: file.display().to_string(), labels: a.labels.convention()?.to_string(), report: &report };
+        println!("{}", serde_json::to_string_pretty(&out)?);
+    } else {
+        println!("{}", file.display());
+        print!("{}", topology::summary(&report));
+    }
+    if let Some(e) = expect {
+        if e.to_string() != report.diagnosis {
+            eprintln!("chdmesh: {}: diagnosis {} differs from the expected {}", file.display(), report.diagnosis, e);
+            return Ok(ExitCode::from(2));
+        }
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// Reads a cohort's diagnosis.csv: (subject, diagnosis, split) rows.
+fn read_diagnosis_table(path: &Path) -> Result<Vec<(String, Diagnosis, String)>> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("{}: cannot read", path.display()))?;
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap_or("").split(',').map(str::trim).collect();
+    let col = |name: &str| header.iter().position(|h| *h == name);
+    let subject = col("subject").with_context(|| format!("{}: no 'subject' column", path.display()))?;
+    let split = col("split");
+    let defect_cols: Vec<(Defect, usize)> = Defect::ALL
+        .iter()
+        .map(|d| col(d.name()).map(|c| (*d, c)).with_context(|| format!("{}: no '{}' column", path.display(), d)))
+        .collect::<Result<_>>()?;
+    let mut rows = Vec::new();
+    for (n, line) in lines.enumerate().filter(|(_, l)| !l.trim().is_empty()) {
+        let f: Vec<&str> = line.split(',').map(str::trim).collect();
+        let get = |c: usize| f.get(c).copied().with_context(|| format!("{}: line {} is short", path.display(), n + 2));
+        let mut v = [0.0f32; Defect::COUNT];
+        for (d, c) in &defect_cols {
+            v[d.index()] = get(*c)?.parse().with_context(|| format!("{}: line {}: {} is not 0/1", path.display(), n + 2, d))?;
+        }
+        let diag = Diagnosis::from_weights(v).with_context(|| format!("{}: line {}", path.display(), n + 2))?;
+        rows.push((get(subject)?.to_string(), diag, split.map_or(Ok(""), get)?.to_string()));
+    }
+    Ok(rows)
+}
+
+fn diagnose_cohort(dir: &Path, min_contact_mm2: f64) -> Result<ExitCode> {
+    use rayon::prelude::*;
+    let rows = read_diagnosis_table(&dir.join("diagnosis.csv"))?;
+    let show = progress_printer("diagnose");
+    let done = std::sync::atomic::AtomicUsize::new(0);
+    let results: Vec<(String, String, String, topology::TopologyReport)> = rows
+        .par_iter()
+        .map(|(s, d, split)| {
+            let file = dir.join("labels").join(format!("{s}.nii.gz"));
+            let map = nifti::read_label_map(&file, LabelConvention::ImageChd)?;
+            let r = topology::analyse(&map, min_contact_mm2);
+            show(done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1, rows.len());
+            Ok((s.clone(), d.to_string(), split.clone(), r))
+        })
+        .collect::<Result<_>>()?;
+    let mut csv = String::from("subject,split,truth,diagnosed,match,LV_RV_mm2,LA_RA_mm2,aorta_from,pulmonary_from\n");
+    let mut mismatches = 0;
+    for (s, truth, split, r) in &results {
+        let ok = *truth == r.diagnosis;
+        mismatches += usize::from(!ok);
+        let join = |v: &[crate::anatomy::Structure]| v.iter().map(|x| x.name()).collect::<Vec<_>>().join("+");
+        csv.push_str(&format!(
+            "{s},{split},{truth},{},{},{:.1},{:.1},{},{}\n",
+            r.diagnosis,
+            ok,
+            r.contact_mm2["LV"]["RV"],
+            r.contact_mm2["LA"]["RA"],
+            join(&r.aorta_from),
+            join(&r.pulmonary_from)
+        ));
+    }
+    phantom::write_atomic(&dir.join("diagnose_report.csv"), csv.as_bytes())?;
+    let json: Vec<serde_json::Value> = results
+        .iter()
+        .map(|(s, truth, split, r)| serde_json::json!({"subject": s, "split": split, "truth": truth, "report": r}))
+        .collect();
+    phantom::write_atomic(&dir.join("diagnose_report.json"), &serde_json::to_vec_pretty(&json)?)?;
+    println!("{:<14} {:>5} {:>8}", "type", "n", "correct");
+    let mut types: Vec<&String> = results.iter().map(|r| &r.1).collect();
+    types.sort();
+    types.dedup();
+    for t in types {
+        let of: Vec<_> = results.iter().filter(|r| &r.1 == t).collect();
+        let good = of.iter().filter(|r| r.1 == r.3.diagnosis).count();
+        println!("{:<14} {:>5} {:>8}", t, of.len(), good);
+    }
+    println!(
+        "{} of {} subjects diagnosed as their ground truth; report: {}",
+        results.len() - mismatches,
+        results.len(),
+        dir.join("diagnose_report.csv").display()
+    );
+    Ok(if mismatches == 0 { ExitCode::SUCCESS } else { ExitCode::from(2) })
+}
+
+fn run_preview(a: PreviewArgs) -> Result<ExitCode> {
+    let map = a.labels.read(&a.file)?;
+    let title = match a.title {
+        Some(t) => t,
+        None => {
+            let d = topology::analyse(&map, topology::DEFAULT_MIN_CONTACT_MM2).diagnosis;
+            let name = a.file.file_name().map_or(String::new(), |n| n.to_string_lossy().into_owned());
+            format!("{name}  diagnosis: {d}")
+        }
+    };
+    preview::write_preview(&a.output, &map, &title)?;
+    println!("wrote {}", a.output.display());
+    Ok(ExitCode::SUCCESS)
+}
+
+fn run_info(a: InfoArgs) -> Result<ExitCode> {
+    let map = a.labels.read(&a.file)?;
+    let counts = map.label_counts();
+    let mut count_map = serde_json::Map::new();
+    count_map.insert("background".into(), counts[0].into());
+    for s in crate::anatomy::Structure::ALL {
+        count_map.insert(s.name().into(), counts[s.label() as usize].into());
+    }
+    let affine: Vec<Vec<f64>> = (0..4).map(|r| (0..4).map(|c| map.affine[(r, c)]).collect()).collect();
+    let v = serde_json::json!({
+        "file": a.file.display().to_string(),
+        "labels": a.labels.convention()?.to_string(),
+        "dims": map.dims,
+        "spacing": map.spacing(),
+        "affine": affine,
+        "counts": count_map,
+    });
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&v)?);
+    } else {
+        println!("{}", a.file.display());
+        println!("  dims {:?}, spacing {:.4?} mm", map.dims, map.spacing());
+        for r in &affine {
+            println!("  [{:>10.4} {:>10.4} {:>10.4} {:>10.4}]", r[0], r[1], r[2], r[3]);
+        }
+        for (k, n) in count_map {
+            println!("  {k:<10} {n}");
+        }
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn run_relabel(a: RelabelArgs) -> Result<ExitCode> {
+    let from: LabelConvention = a.from.parse()?;
+    let to: LabelConvention = a.to.parse()?;
+    let map = nifti::read_label_map(&a.input, from)?;
+    nifti::write_label_map(&a.output, &map, to)?;
+    println!("wrote {} ({} -> {})", a.output.display(), from, to);
+    Ok(ExitCode::SUCCESS)
+}
+
+fn run_resample(a: ResampleArgs) -> Result<ExitCode> {
+    if !(a.spacing > 0.0) {
+        bail!("--spacing must be positive (got {})", a.spacing);
+    }
+    let conv = a.labels.convention()?;
+    let map = nifti::read_label_map(&a.input, conv)?;
+    let out = resample::resample_isotropic(&map, a.spacing);
+    nifti::write_label_map(&a.output, &out, conv)?;
+    println!("wrote {} ({:?} at {} mm)", a.output.display(), out.dims, a.spacing);
+    Ok(ExitCode::SUCCESS)
+}

@@ -1,0 +1,31 @@
+//! The crate's error type. Every error that concerns a file names the file
+//! and the cause, so that a user running a cohort from a script can act on it.
+
+use std::path::{Path, PathBuf};
+
+#[derive(Debug, thiserror::Error)]
+pub enum Error {
+    /// The operating system refused a read or write.
+    #[error("{}: {source}", path.display())]
+    Io { path: PathBuf, source: std::io::Error },
+    /// A file was read but its content is not acceptable.
+    #[error("{}: {reason}", path.display())]
+    Format { path: PathBuf, reason: String },
+    /// A string given by the user (type name, option) could not be parsed.
+    #[error("{0}")]
+    Parse(String),
+    /// Arguments or data that are well-formed but cannot be used.
+    #[error("{0}")]
+    Invalid(String),
+}
+
+pub type Result<T, E = Error> = std::result::Result<T, E>;
+
+impl Error {
+    pub fn io(path: &Path, source: std::io::Error) -> Error {
+        Error::Io { path: path.to_path_buf(), source }
+    }
+    pub fn format(path: &Path, reason: impl Into<String>) -> Error {
+        Error::Format { path: path.to_path_buf(), reason: reason.into() }
+    }
+}

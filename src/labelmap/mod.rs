@@ -1,0 +1,89 @@
+//! Label maps: a 3-D grid of internal labels (0 background, 1..=7 in
+//! [`crate::anatomy::Structure`] order) with the voxel-to-world affine (mm,
+//! NIfTI's RAS+ world frame). Data are stored x fastest (NIfTI order):
+//! `index = i + nx * (j + ny * k)`.
+
+pub mod nifti;
+pub mod resample;
+
+use nalgebra::{Matrix4, Vector4};
+
+use crate::anatomy::Structure;
+
+#[derive(Clone, Debug, PartialEq)]
+pub struct LabelMap {
+    pub dims: [usize; 3],
+    /// Internal labels, x fastest.
+    pub data: Vec<u8>,
+    /// Voxel index (i, j, k, 1) -> world (x, y, z, 1) in mm.
+    pub affine: Matrix4<f64>,
+}
+
+impl LabelMap {
+    /// An all-background map.
+    pub fn new(dims: [usize; 3], affine: Matrix4<f64>) -> LabelMap {
+        LabelMap { dims, data: vec![0; dims[0] * dims[1] * dims[2]], affine }
+    }
+
+    /// An axis-aligned isotropic grid: voxel (i,j,k) centre at origin + spacing*(i,j,k).
+    pub fn isotropic(dims: [usize; 3], spacing_mm: f64, origin_mm: [f64; 3]) -> LabelMap {
+        let mut a = Matrix4::identity();
+        for ax in 0..3 {
+            a[(ax, ax)] = spacing_mm;
+            a[(ax, 3)] = origin_mm[ax];
+        }
+        LabelMap::new(dims, a)
+    }
+
+    pub fn len(&self) -> usize {
+        self.data.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.data.is_empty()
+    }
+
+    #[inline]
+    pub fn index(&self, i: usize, j: usize, k: usize) -> usize {
+        i + self.dims[0] * (j + self.dims[1] * k)
+    }
+
+    #[inline]
+    pub fn get(&self, i: usize, j: usize, k: usize) -> u8 {
+        self.data[self.index(i, j, k)]
+    }
+
+    /// Voxel size along each index axis (mm): the norms of the affine's columns.
+    pub fn spacing(&self) -> [f64; 3] {
+        let mut s = [0.0; 3];
+        for (ax, v) in s.iter_mut().enumerate() {
+            *v = self.affine.fixed_view::<3, 1>(0, ax).norm();
+        }
+        s
+    }
+
+    /// Volume of one voxel (mm^3): |det| of the affine's linear part.
+    pub fn voxel_volume(&self) -> f64 {
+        self.affine.fixed_view::<3, 3>(0, 0).determinant().abs()
+    }
+
+    /// World position (mm) of a voxel centre, at fractional index coordinates.
+    pub fn world(&self, ijk: [f64; 3]) -> [f64; 3] {
+        let w = self.affine * Vector4::new(ijk[0], ijk[1], ijk[2], 1.0);
+        [w[0], w[1], w[2]]
+    }
+
+    /// Voxel count of every label value 0..=7.
+    pub fn label_counts(&self) -> [usize; 8] {
+        let mut c = [0usize; 8];
+        for &l in &self.data {
+            c[(l as usize).min(7)] += 1;
+        }
+        c
+    }
+
+    /// Voxel count of one structure.
+    pub fn count(&self, s: Structure) -> usize {
+        self.label_counts()[s.label() as usize]
+    }
+}

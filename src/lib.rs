@@ -1,0 +1,20 @@
+//! chdmesh: generative whole-heart meshes with congenital heart defects
+//! (SDF4CHD), from label maps to simulation-ready, vertex-corresponding
+//! cohorts.
+//!
+//! Pipeline (each a module):
+//! - [`anatomy`]: conventions (structures, label orders, CHD types, mm <-> cube).
+//! - [`labelmap`]: NIfTI label maps, resampling, relabelling.
+//! - [`phantom`]: the synthetic CHD phantom cohort (the embedded default data).
+//! - [`topology`]: the topology checker (`diagnose`): contacts, components, diagnosis.
+//! - [`preview`]: pictures for people.
+
+pub mod anatomy;
+pub mod cli;
+pub mod error;
+pub mod labelmap;
+pub mod phantom;
+pub mod preview;
+pub mod topology;
+
+pub use error::{Error, Result};

@@ -1,0 +1,12 @@
+//! The `chdmesh` binary: parse arguments, run, map errors to an exit code.
+use std::process::ExitCode;
+
+fn main() -> ExitCode {
+    match chdmesh::cli::run() {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("chdmesh: error: {e:#}");
+            ExitCode::from(1)
+        }
+    }
+}

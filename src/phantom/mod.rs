@@ -1,0 +1,342 @@
+//! The synthetic CHD phantom cohort: anatomically plausible whole-heart label
+//! maps with known ground truth (the embedded default data).
+//!
+//! A subject is sampled from (cohort seed, subject index) alone, so subjects
+//! are independent of each other and of thread scheduling; the same seed gives
+//! byte-identical files.
+
+pub mod heart;
+pub mod shapes;
+
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use serde::Serialize;
+use std::collections::BTreeSet;
+use std::path::Path;
+
+use crate::anatomy::{Defect, Diagnosis, LabelConvention, Structure};
+use crate::error::{Error, Result};
+use crate::labelmap::{nifti, LabelMap};
+use crate::topology;
+pub use heart::HeartParams;
+
+/// The ImageCHD composition (sdf4chd-reference.md section 6): 111 subjects.
+pub const IMAGECHD_COMPOSITION: [(&str, usize); 14] = [
+    ("ASD", 21),
+    ("Normal", 18),
+    ("VSD", 15),
+    ("VSD+PuA", 14),
+    ("ASD+VSD", 10),
+    ("VSD+ToF", 9),
+    ("ASD+VSD+PuA", 6),
+    ("VSD+DORV", 4),
+    ("ASD+VSD+ToF", 4),
+    ("ASD+VSD+TGA", 3),
+    ("VSD+TGA", 2),
+    ("VSD+DORV+TGA", 2),
+    ("ASD+TGA", 2),
+    ("ASD+VSD+DORV", 1),
+];
+/// ImageCHD split sizes (train, validation, test) among its 110 assigned subjects.
+pub const IMAGECHD_SPLITS: [(Split, usize); 3] = [(Split::Train, 68), (Split::Validation, 8), (Split::Test, 34)];
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Split {
+    Train,
+    Validation,
+    Test,
+}
+
+impl Split {
+    pub fn name(self) -> &'static str {
+        match self {
+            Split::Train => "train",
+            Split::Validation => "validation",
+            Split::Test => "test",
+        }
+    }
+}
+
+/// Grid and cohort options.
+#[derive(Clone, Debug)]
+pub struct CohortOptions {
+    pub n: usize,
+    pub seed: u64,
+    pub size: usize,
+    pub spacing_mm: f64,
+}
+
+impl Default for CohortOptions {
+    fn default() -> Self {
+        CohortOptions { n: 111, seed: 0, size: 128, spacing_mm: 1.25 }
+    }
+}
+
+/// One planned subject.
+#[derive(Clone, Debug, Serialize)]
+pub struct SubjectPlan {
+    pub name: String,
+    pub index: usize,
+    pub diagnosis: Diagnosis,
+    pub split: Split,
+}
+
+/// Largest-remainder apportionment of `n` over `weights`, with at least one
+/// per class when `n` allows it.
+fn apportion(n: usize, weights: &[usize]) -> Vec<usize> {
+    let total: usize = weights.iter().sum();
+    let floor_min = if n >= weights.len() { 1 } else { 0 };
+    let quota: Vec<f64> = weights.iter().map(|&w| n as f64 * w as f64 / total as f64).collect();
+    let mut out: Vec<usize> = quota.iter().map(|q| (q.floor() as usize).max(floor_min)).collect();
+    // Hand out what is left by largest remainder, or take back from the largest.
+    let mut order: Vec<usize> = (0..weights.len()).collect();
+    order.sort_by(|&a, &b| (quota[b] - quota[b].floor()).total_cmp(&(quota[a] - quota[a].floor())).then(a.cmp(&b)));
+    let mut k = 0;
+    while out.iter().sum::<usize>() < n {
+        out[order[k % order.len()]] += 1;
+        k += 1;
+    }
+    while out.iter().sum::<usize>() > n {
+        let (i, _) = out.iter().enumerate().max_by(|a, b| a.1.cmp(b.1).then(b.0.cmp(&a.0))).unwrap();
+        out[i] -= 1;
+    }
+    out
+}
+
+/// The cohort's subjects: the ImageCHD mix scaled to `n`, each type split
+/// into train/validation/test in ImageCHD's proportions (stratified, so every
+/// type with two or more subjects has test cases).
+pub fn plan_cohort(n: usize) -> Result<Vec<SubjectPlan>> {
+    if n == 0 {
+        return Err(Error::Invalid("a cohort needs at least one subject (--n)".into()));
+    }
+    let counts = apportion(n, &IMAGECHD_COMPOSITION.map(|c| c.1));
+    let split_weights = IMAGECHD_SPLITS.map(|s| s.1);
+    let split_total: usize = split_weights.iter().sum();
+    let mut plans = Vec::new();
+    for ((type_name, _), count) in IMAGECHD_COMPOSITION.iter().zip(counts) {
+        let diagnosis: Diagnosis = type_name.parse()?;
+        // Stratified: every type with two or more subjects gets test cases,
+        // and every type keeps at least one training subject.
+        let share = |w: usize| (count * w) as f64 / split_total as f64;
+        let test = if count >= 2 { (share(split_weights[2]).round() as usize).max(1) } else { 0 };
+        let val = (share(split_weights[1]).round() as usize).min(count.saturating_sub(test + 1));
+        for m in 0..count {
+            let split = if m < count - test - val {
+                Split::Train
+            } else if m < count - test {
+                Split::Validation
+            } else {
+                Split::Test
+            };
+            let index = plans.len();
+            plans.push(SubjectPlan { name: format!("phantom_{:04}", index + 1), index, diagnosis, split });
+        }
+    }
+    Ok(plans)
+}
+
+/// Per-subject random stream from the cohort seed and the subject index.
+pub fn subject_rng(seed: u64, index: usize) -> ChaCha8Rng {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    rng.set_stream(index as u64 + 1);
+    rng
+}
+
+/// Removes every contact the design did not intend: where two structures
+/// that must not touch are face neighbours, the voxel of the lower-priority
+/// one becomes background. Vessels and chambers drawn as overlapping
+/// primitives are thereby separated by at least one voxel, as in real
+/// segmentations.
+fn separate_unintended_contacts(map: &mut LabelMap, allowed: &BTreeSet<(u8, u8)>) {
+    // Higher wins: ventricles, then arteries, then atria, then myocardium.
+    fn priority(l: u8) -> u8 {
+        [0, 7, 6, 3, 2, 1, 5, 4][l as usize]
+    }
+    let ok = |a: u8, b: u8| a == b || a == 0 || b == 0 || allowed.contains(&(a.min(b), a.max(b)));
+    let [nx, ny, nz] = map.dims;
+    let src = map.data.clone();
+    for k in 0..nz {
+        for j in 0..ny {
+            for i in 0..nx {
+                let v = map.index(i, j, k);
+                let a = src[v];
+                if a == 0 {
+                    continue;
+                }
+                let mut neighbours = [None; 6];
+                if i > 0 { neighbours[0] = Some(v - 1); }
+                if i + 1 < nx { neighbours[1] = Some(v + 1); }
+                if j > 0 { neighbours[2] = Some(v - nx); }
+                if j + 1 < ny { neighbours[3] = Some(v + nx); }
+                if k > 0 { neighbours[4] = Some(v - nx * ny); }
+                if k + 1 < nz { neighbours[5] = Some(v + nx * ny); }
+                let loses = neighbours.iter().flatten().any(|&w| {
+                    let b = src[w];
+                    !ok(a, b) && priority(b) > priority(a)
+                });
+                if loses {
+                    map.data[v] = 0;
+                }
+            }
+        }
+    }
+}
+
+/// Builds one subject's label map from its parameters.
+pub fn build_label_map(params: &HeartParams, opts: &CohortOptions) -> Result<LabelMap> {
+    let dims = [opts.size; 3];
+    let mut map = params.rasterize(dims, opts.spacing_mm);
+    let allowed: BTreeSet<(u8, u8)> = params.contacts.iter().map(|(a, b)| (a.label(), b.label())).collect();
+    separate_unintended_contacts(&mut map, &allowed);
+    topology::keep_largest_components(&mut map);
+    for s in Structure::ALL {
+        if map.count(s) == 0 {
+            return Err(Error::Invalid(format!("phantom lost its {} (grid too coarse?)", s.name())));
+        }
+    }
+    Ok(map)
+}
+
+/// Samples and builds one subject.
+pub fn generate_subject(plan: &SubjectPlan, opts: &CohortOptions) -> Result<(HeartParams, LabelMap)> {
+    let mut rng = subject_rng(opts.seed, plan.index);
+    let params = HeartParams::sample(&plan.diagnosis, &mut rng)?;
+    let map = build_label_map(&params, opts)?;
+    Ok((params, map))
+}
+
+#[derive(Serialize)]
+struct SubjectRecord<'a> {
+    subject: &'a str,
+    diagnosis: String,
+    split: &'static str,
+    file: String,
+    seed: u64,
+    index: usize,
+    params: &'a HeartParams,
+}
+
+#[derive(Serialize)]
+struct CohortRecord<'a> {
+    generator: &'static str,
+    version: &'static str,
+    seed: u64,
+    n: usize,
+    size: usize,
+    spacing_mm: f64,
+    labels: &'static str,
+    subjects: Vec<SubjectRecord<'a>>,
+}
+
+/// Writes a file atomically (temporary name in the same folder, then rename).
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    let name = path.file_name().ok_or_else(|| Error::Invalid(format!("{}: not a file name", path.display())))?;
+    let tmp = dir.join(format!(".{}.tmp-{}", name.to_string_lossy(), std::process::id()));
+    std::fs::write(&tmp, bytes).map_err(|e| Error::io(&tmp, e))?;
+    std::fs::rename(&tmp, path).map_err(|e| {
+        let _ = std::fs::remove_file(&tmp);
+        Error::io(path, e)
+    })
+}
+
+/// The diagnosis table: one row per subject, 0/1 flags in vector order, split.
+pub fn diagnosis_csv(plans: &[SubjectPlan]) -> String {
+    let mut s = String::from("subject");
+    for d in Defect::ALL {
+        s.push(',');
+        s.push_str(d.name());
+    }
+    s.push_str(",split\n");
+    for p in plans {
+        s.push_str(&p.name);
+        for d in Defect::ALL {
+            s.push_str(if p.diagnosis.has(d) { ",1" } else { ",0" });
+        }
+        s.push(',');
+        s.push_str(p.split.name());
+        s.push('\n');
+    }
+    s
+}
+
+/// Generates the cohort into `out`: `labels/<subject>.nii.gz`,
+/// `diagnosis.csv` and `subjects.json`. Subjects run in parallel.
+pub fn write_cohort(out: &Path, opts: &CohortOptions, progress: &(dyn Fn(usize, usize) + Sync)) -> Result<Vec<SubjectPlan>> {
+    use rayon::prelude::*;
+    let plans = plan_cohort(opts.n)?;
+    let labels_dir = out.join("labels");
+    std::fs::create_dir_all(&labels_dir).map_err(|e| Error::io(&labels_dir, e))?;
+    let done = std::sync::atomic::AtomicUsize::new(0);
+    let params: Vec<HeartParams> = plans
+        .par_iter()
+        .map(|plan| {
+            let (params, map) = generate_subject(plan, opts)?;
+            let file = labels_dir.join(format!("{}.nii.gz", plan.name));
+            nifti::write_label_map(&file, &map, LabelConvention::ImageChd)?;
+            let n = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
+            progress(n, plans.len());
+            Ok(params)
+        })
+        .collect::<Result<_>>()?;
+    let record = CohortRecord {
+        generator: "chdmesh phantom",
+        version: env!("CARGO_PKG_VERSION"),
+        seed: opts.seed,
+        n: opts.n,
+        size: opts.size,
+        spacing_mm: opts.spacing_mm,
+        labels: LabelConvention::ImageChd.name(),
+        subjects: plans
+            .iter()
+            .zip(&params)
+            .map(|(p, hp)| SubjectRecord {
+                subject: &p.name,
+                diagnosis: p.diagnosis.to_string(),
+                split: p.split.name(),
+                file: format!("labels/{}.nii.gz", p.name),
+                seed: opts.seed,
+                index: p.index,
+                params: hp,
+            })
+            .collect(),
+    };
+    let json = serde_json::to_vec_pretty(&record).map_err(|e| Error::Invalid(format!("serialising subjects.json: {e}")))?;
+    write_atomic(&out.join("subjects.json"), &json)?;
+    write_atomic(&out.join("diagnosis.csv"), diagnosis_csv(&plans).as_bytes())?;
+    Ok(plans)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn default_cohort_follows_imagechd() {
+        let plans = plan_cohort(111).unwrap();
+        assert_eq!(plans.len(), 111);
+        for (t, n) in IMAGECHD_COMPOSITION {
+            let d: Diagnosis = t.parse().unwrap();
+            assert_eq!(plans.iter().filter(|p| p.diagnosis == d).count(), n, "{t}");
+        }
+        let count = |s| plans.iter().filter(|p| p.split == s).count();
+        let (tr, va, te) = (count(Split::Train), count(Split::Validation), count(Split::Test));
+        assert_eq!(tr + va + te, 111);
+        // ImageCHD: 68 / 8 / 34 of 110.
+        assert!((tr as i64 - 68).abs() <= 3 && (va as i64 - 8).abs() <= 2 && (te as i64 - 34).abs() <= 2, "{tr}/{va}/{te}");
+    }
+
+    #[test]
+    fn small_cohorts_keep_every_type() {
+        let plans = plan_cohort(20).unwrap();
+        assert_eq!(plans.len(), 20);
+        for (t, _) in IMAGECHD_COMPOSITION {
+            let d: Diagnosis = t.parse().unwrap();
+            assert!(plans.iter().any(|p| p.diagnosis == d), "{t} missing");
+        }
+        assert_eq!(plan_cohort(5).unwrap().len(), 5);
+        assert!(plan_cohort(0).is_err());
+    }
+}
