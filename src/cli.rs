@@ -61,6 +61,10 @@ struct PhantomArgs {
     /// Number of subjects; the ImageCHD mix of 14 types is kept (111 = the full composition).
     #[arg(long, default_value_t = 111)]
     n: usize,
+    /// Generate these CHD types instead of the ImageCHD mix, in equal shares
+    /// (repeatable: --type Normal --type VSD+ToF).
+    #[arg(long = "type", value_name = "TYPE")]
+    types: Vec<String>,
     /// Cohort seed: the same seed gives byte-identical files.
     #[arg(long, default_value_t = 0)]
     seed: u64,
@@ -166,7 +170,8 @@ fn run_phantom(a: PhantomArgs) -> Result<ExitCode> {
     if a.size < 16 || !(a.spacing > 0.0) {
         bail!("--size must be at least 16 and --spacing positive (got {} and {})", a.size, a.spacing);
     }
-    let opts = CohortOptions { n: a.n, seed: a.seed, size: a.size, spacing_mm: a.spacing };
+    let types = a.types.iter().map(|t| t.parse()).collect::<crate::Result<Vec<Diagnosis>>>()?;
+    let opts = CohortOptions { n: a.n, types, seed: a.seed, size: a.size, spacing_mm: a.spacing };
     let t = Instant::now();
     let plans = phantom::write_cohort(&a.out, &opts, &progress_printer("phantom"))?;
     let secs = t.elapsed().as_secs_f64();

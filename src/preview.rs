@@ -164,7 +164,12 @@ struct Stats {
 }
 
 impl Stats {
-    const EMPTY: Stats = Stats { count: 0, sum: [0; 3], lo: [f64::INFINITY; 3], hi: [f64::NEG_INFINITY; 3] };
+    const EMPTY: Stats = Stats {
+        count: 0,
+        sum: [0; 3],
+        lo: [f64::INFINITY; 3],
+        hi: [f64::NEG_INFINITY; 3],
+    };
 
     fn include(&mut self, w: [f64; 3]) {
         for (a, &x) in w.iter().enumerate() {
@@ -216,7 +221,10 @@ pub fn plan_view(map: &LabelMap) -> View {
     let [nx, ny, nz] = map.dims;
     let valid = nx * ny * nz > 0 && map.data.len() == nx * ny * nz;
     let stats = if valid {
-        (0..nz).into_par_iter().map(|k| slice_stats(map, k)).reduce(|| Stats::EMPTY, Stats::merge)
+        (0..nz)
+            .into_par_iter()
+            .map(|k| slice_stats(map, k))
+            .reduce(|| Stats::EMPTY, Stats::merge)
     } else {
         Stats::EMPTY
     };
@@ -353,7 +361,13 @@ fn sample_panel(map: &LabelMap, inv: &Matrix4<f64>, view: &View, plane: Plane) -
             *out = lookup(map, inv, p);
         }
     }
-    Panel { plane, width: w, height: h, slice_mm: view.centroid_mm[af], labels }
+    Panel {
+        plane,
+        width: w,
+        height: h,
+        slice_mm: view.centroid_mm[af],
+        labels,
+    }
 }
 
 /// Label of the voxel nearest to world point `p`, 0 outside the grid.
@@ -367,7 +381,10 @@ fn lookup(map: &LabelMap, inv: &Matrix4<f64>, p: [f64; 3]) -> u8 {
         }
         ijk[a] = r as usize;
     }
-    map.data.get(map.index(ijk[0], ijk[1], ijk[2])).copied().unwrap_or(0)
+    map.data
+        .get(map.index(ijk[0], ijk[1], ijk[2]))
+        .copied()
+        .unwrap_or(0)
 }
 
 /// Draws a panel at (x0, y0): structure colours, 1-px outlines, frame, letters.
@@ -399,7 +416,9 @@ fn is_edge(panel: &Panel, u: usize, v: usize, l: u8) -> bool {
             panel.label(uu as usize, vv as usize)
         }
     };
-    [n(-1, 0), n(1, 0), n(0, -1), n(0, 1)].iter().any(|&m| m < l)
+    [n(-1, 0), n(1, 0), n(0, -1), n(0, 1)]
+        .iter()
+        .any(|&m| m < l)
 }
 
 fn draw_edge_letters(img: &mut Image, panel: &Panel, x0: usize, y0: usize) {
@@ -525,7 +544,13 @@ fn draw_char(img: &mut Image, c: char, x: usize, y: usize, color: [u8; 3]) {
     for (r, bits) in glyph(c).iter().enumerate() {
         for col in 0..GLYPH_W {
             if bits >> (GLYPH_W - 1 - col) & 1 == 1 {
-                img.fill_rect(x + col * FONT_SCALE, y + r * FONT_SCALE, FONT_SCALE, FONT_SCALE, color);
+                img.fill_rect(
+                    x + col * FONT_SCALE,
+                    y + r * FONT_SCALE,
+                    FONT_SCALE,
+                    FONT_SCALE,
+                    color,
+                );
             }
         }
     }
@@ -574,7 +599,12 @@ fn scale_bar_width(mm_per_px: f64) -> usize {
 }
 
 fn legend_width(mm_per_px: f64) -> usize {
-    Structure::ALL.iter().map(|&s| legend_entry_width(s)).sum::<usize>() + LEGEND_ENTRY_GAP + scale_bar_width(mm_per_px)
+    Structure::ALL
+        .iter()
+        .map(|&s| legend_entry_width(s))
+        .sum::<usize>()
+        + LEGEND_ENTRY_GAP
+        + scale_bar_width(mm_per_px)
 }
 
 /// One swatch and name per structure (absent ones dimmed), then the scale bar.
@@ -599,7 +629,13 @@ fn draw_scale_bar(img: &mut Image, mm_per_px: f64, x0: usize, y0: usize) {
     img.fill_rect(x0, mid - 1, len, 3, TEXT);
     img.fill_rect(x0, y0 + 2, 2, SWATCH - 4, TEXT);
     img.fill_rect((x0 + len).saturating_sub(2), y0 + 2, 2, SWATCH - 4, TEXT);
-    draw_text(img, &scale_bar_text(mm), x0 + len + SCALE_TEXT_GAP, y0, TEXT);
+    draw_text(
+        img,
+        &scale_bar_text(mm),
+        x0 + len + SCALE_TEXT_GAP,
+        y0,
+        TEXT,
+    );
 }
 
 // ---------------------------------------------------------------------------
@@ -608,7 +644,12 @@ fn draw_scale_bar(img: &mut Image, mm_per_px: f64, x0: usize, y0: usize) {
 
 fn caption(panel: &Panel) -> String {
     let (_, _, af) = panel.plane.axes();
-    format!("{} {}={:.1} mm", panel.plane.name(), AXIS_NAME[af], panel.slice_mm)
+    format!(
+        "{} {}={:.1} mm",
+        panel.plane.name(),
+        AXIS_NAME[af],
+        panel.slice_mm
+    )
 }
 
 fn conventions_line(view: &View) -> String {
@@ -620,7 +661,10 @@ fn conventions_line(view: &View) -> String {
 
 /// Width of the cell that holds a panel and its two caption lines.
 fn cell_width(panel: &Panel) -> usize {
-    panel.width.max(text_width(&caption(panel))).max(text_width(panel.plane.viewpoint()))
+    panel
+        .width
+        .max(text_width(&caption(panel)))
+        .max(text_width(panel.plane.viewpoint()))
 }
 
 /// Renders the preview picture (see the module docs for what it shows).
@@ -633,7 +677,10 @@ pub fn render_preview(map: &LabelMap, title: &str) -> Image {
     let cells: Vec<usize> = panels.iter().map(cell_width).collect();
     let row_w = cells.iter().sum::<usize>() + PANEL_GAP * (cells.len() - 1);
     let row_h = panels.iter().map(|p| p.height).max().unwrap_or(1);
-    let content_w = row_w.max(text_width(title)).max(text_width(&conventions)).max(legend_width(view.mm_per_px));
+    let content_w = row_w
+        .max(text_width(title))
+        .max(text_width(&conventions))
+        .max(legend_width(view.mm_per_px));
 
     let title_y = PAGE_MARGIN;
     let conv_y = title_y + LINE_H + 8;
@@ -651,7 +698,13 @@ pub fn render_preview(map: &LabelMap, title: &str) -> Image {
         let px = x + (cell - panel.width) / 2;
         draw_panel(&mut img, panel, px, row_y + (row_h - panel.height) / 2);
         draw_text(&mut img, &caption(panel), px, caption_y, TEXT);
-        draw_text(&mut img, panel.plane.viewpoint(), px, caption_y + LINE_H + 4, TEXT_DIM);
+        draw_text(
+            &mut img,
+            panel.plane.viewpoint(),
+            px,
+            caption_y + LINE_H + 4,
+            TEXT_DIM,
+        );
         x += cell + PANEL_GAP;
     }
     draw_legend(&mut img, map, view.mm_per_px, PAGE_MARGIN, legend_y);
@@ -667,7 +720,10 @@ pub fn encode_png(img: &Image) -> Result<Vec<u8>> {
     let err = |e: png::EncodingError| Error::Invalid(format!("PNG encoding failed: {e}"));
     let (w, h) = (u32::try_from(img.width), u32::try_from(img.height));
     let (Ok(w), Ok(h)) = (w, h) else {
-        return Err(Error::Invalid(format!("image {}x{} is too large for PNG", img.width, img.height)));
+        return Err(Error::Invalid(format!(
+            "image {}x{} is too large for PNG",
+            img.width, img.height
+        )));
     };
     let mut out = Vec::new();
     {
@@ -690,7 +746,10 @@ pub fn write_preview(path: &Path, map: &LabelMap, title: &str) -> Result<()> {
 
 fn temp_path(path: &Path) -> Result<PathBuf> {
     let name = path.file_name().ok_or_else(|| {
-        Error::io(path, std::io::Error::new(std::io::ErrorKind::InvalidInput, "not a file name"))
+        Error::io(
+            path,
+            std::io::Error::new(std::io::ErrorKind::InvalidInput, "not a file name"),
+        )
     })?;
     static SERIAL: AtomicU64 = AtomicU64::new(0);
     let n = SERIAL.fetch_add(1, Ordering::Relaxed);

@@ -6,7 +6,8 @@ use std::path::Path;
 use chdmesh::anatomy::Structure;
 use chdmesh::labelmap::LabelMap;
 use chdmesh::preview::{
-    encode_png, outline_color, plan_view, render_preview, sample_panels, write_preview, Image, Plane,
+    encode_png, outline_color, plan_view, render_preview, sample_panels, write_preview, Image,
+    Panel, Plane,
 };
 use nalgebra::Matrix4;
 
@@ -155,18 +156,33 @@ fn preview_is_written_decodes_and_shows_every_structure() {
     let (info, buf) = decode(&path);
     assert_eq!(info.color_type, png::ColorType::Rgb);
     assert_eq!(info.bit_depth, png::BitDepth::Eight);
-    assert_eq!((info.width as usize, info.height as usize), (img.width, img.height));
+    assert_eq!(
+        (info.width as usize, info.height as usize),
+        (img.width, img.height)
+    );
     assert_eq!(buf, img.rgb, "the PNG holds the rendered pixels");
-    assert!(img.width > 900 && img.height > 300, "{}x{}", img.width, img.height);
+    assert!(
+        img.width > 900 && img.height > 300,
+        "{}x{}",
+        img.width,
+        img.height
+    );
 
     // No temporary file left behind.
-    let names: Vec<_> = std::fs::read_dir(dir.path()).unwrap().map(|e| e.unwrap().file_name()).collect();
+    let names: Vec<_> = std::fs::read_dir(dir.path())
+        .unwrap()
+        .map(|e| e.unwrap().file_name())
+        .collect();
     assert_eq!(names, vec![std::ffi::OsString::from("phantom.png")]);
 
     // Every structure shows in the slices, beyond its legend swatch (16x16).
     let counts = colour_counts(&img);
     for s in Structure::ALL {
-        assert!(counts[s.index()] > 256 + 200, "{s}: {} pixels", counts[s.index()]);
+        assert!(
+            counts[s.index()] > 256 + 200,
+            "{s}: {} pixels",
+            counts[s.index()]
+        );
     }
 }
 
@@ -187,50 +203,51 @@ fn panels_follow_the_display_conventions() {
     }
     let px = |mm: f64| (mm / view.mm_per_px).round() as usize;
     let ext = |a: usize| view.fov_hi_mm[a] - view.fov_lo_mm[a];
-    assert_eq!((panels[0].width, panels[0].height), (px(ext(0)), px(ext(1))));
-    assert_eq!((panels[1].width, panels[1].height), (px(ext(0)), px(ext(2))));
-    assert_eq!((panels[2].width, panels[2].height), (px(ext(1)), px(ext(2))));
+    assert_eq!(
+        (panels[0].width, panels[0].height),
+        (px(ext(0)), px(ext(1)))
+    );
+    assert_eq!(
+        (panels[1].width, panels[1].height),
+        (px(ext(0)), px(ext(2)))
+    );
+    assert_eq!(
+        (panels[2].width, panels[2].height),
+        (px(ext(1)), px(ext(2)))
+    );
     let largest = panels.iter().map(|p| p.width.max(p.height)).max().unwrap();
     assert!((300..=400).contains(&largest), "{largest} px");
 
     // Orientation: RV / RA (patient right, +x) on the image left of LV in the
     // axial / coronal panel, RV (anterior) above LV in the axial one; PA
     // (anterior) left of LA (posterior) in the sagittal one; Ao above LV.
-    let mean_u = |p: &chdmesh::preview::Panel, s: Structure| {
-        let (mut sum, mut n) = (0usize, 0usize);
-        for v in 0..p.height {
-            for u in 0..p.width {
-                if p.label(u, v) == s.label() {
-                    sum += u;
-                    n += 1;
-                }
-            }
-        }
-        assert!(n > 0, "{s} missing from {}", p.plane.name());
-        sum as f64 / n as f64
-    };
-    let mean_v = |p: &chdmesh::preview::Panel, s: Structure| {
-        let (mut sum, mut n) = (0usize, 0usize);
-        for v in 0..p.height {
-            for u in 0..p.width {
-                if p.label(u, v) == s.label() {
-                    sum += v;
-                    n += 1;
-                }
-            }
-        }
-        sum as f64 / n.max(1) as f64
-    };
+    let mean_u = |p: &Panel, s: Structure| mean_uv(p, s).0;
+    let mean_v = |p: &Panel, s: Structure| mean_uv(p, s).1;
     assert!(mean_u(&panels[0], Structure::RV) < mean_u(&panels[0], Structure::LV));
-    assert!(mean_v(&panels[0], Structure::RV) < mean_v(&panels[0], Structure::LV), "anterior up");
+    assert!(
+        mean_v(&panels[0], Structure::RV) < mean_v(&panels[0], Structure::LV),
+        "anterior up"
+    );
     assert!(mean_u(&panels[1], Structure::RA) < mean_u(&panels[1], Structure::LV));
-    assert!(mean_v(&panels[1], Structure::Ao) < mean_v(&panels[1], Structure::LV), "superior up");
-    assert!(mean_u(&panels[2], Structure::PA) < mean_u(&panels[2], Structure::LA), "anterior left");
-    assert!(mean_v(&panels[2], Structure::Ao) < mean_v(&panels[2], Structure::LV), "superior up");
+    assert!(
+        mean_v(&panels[1], Structure::Ao) < mean_v(&panels[1], Structure::LV),
+        "superior up"
+    );
+    assert!(
+        mean_u(&panels[2], Structure::PA) < mean_u(&panels[2], Structure::LA),
+        "anterior left"
+    );
+    assert!(
+        mean_v(&panels[2], Structure::Ao) < mean_v(&panels[2], Structure::LV),
+        "superior up"
+    );
 
     // The foreground fills a good part of the panels, not all of them.
     let (fg, all) = panels.iter().fold((0, 0), |(f, a), p| {
-        (f + p.labels.iter().filter(|&&l| l != 0).count(), a + p.labels.len())
+        (
+            f + p.labels.iter().filter(|&&l| l != 0).count(),
+            a + p.labels.len(),
+        )
     });
     let frac = fg as f64 / all as f64;
     assert!((0.2..0.9).contains(&frac), "foreground fraction {frac}");
@@ -255,13 +272,19 @@ fn grid_storage_does_not_change_the_picture() {
     let iso = iso_phantom();
     let base = panel_areas(&iso);
     let base_px = colour_counts(&render_preview(&iso, "x"));
-    for (name, map) in [("anisotropic", aniso_phantom()), ("permuted+flipped", permuted_flipped_phantom())] {
+    for (name, map) in [
+        ("anisotropic", aniso_phantom()),
+        ("permuted+flipped", permuted_flipped_phantom()),
+    ] {
         let areas = panel_areas(&map);
         let px = colour_counts(&render_preview(&map, "x"));
         for s in Structure::ALL {
             let (a, b) = (base[s.index()], areas[s.index()]);
             let rel = (a - b).abs() / a;
-            assert!(rel < 0.02, "{name} {s}: {b:.0} mm^2 vs {a:.0} mm^2 isotropic");
+            assert!(
+                rel < 0.02,
+                "{name} {s}: {b:.0} mm^2 vs {a:.0} mm^2 isotropic"
+            );
             let (a, b) = (base_px[s.index()] as f64, px[s.index()] as f64);
             let rel = (a - b).abs() / a;
             assert!(rel < 0.03, "{name} {s}: {b} px vs {a} px isotropic");
@@ -291,53 +314,91 @@ fn writing_into_a_missing_directory_names_the_file() {
 #[test]
 fn write_example_for_inspection() {
     let map = iso_phantom();
-    write_preview(Path::new("/tmp/preview_test.png"), &map, "phantom.nii.gz (synthetic)  Normal").unwrap();
+    write_preview(
+        Path::new("/tmp/preview_test.png"),
+        &map,
+        "phantom.nii.gz (synthetic)  Normal",
+    )
+    .unwrap();
 }
 
-// TEMPORARY visual check (mini reader), to be removed.
-#[test]
-#[ignore]
-fn tmp_real_visual() {
-    use std::io::Read;
-    let p = concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/data/real/wh.nii.gz");
-    let mut raw = Vec::new();
-    flate2::read::GzDecoder::new(std::fs::File::open(p).unwrap()).read_to_end(&mut raw).unwrap();
-    let i16at = |o: usize| i16::from_le_bytes([raw[o], raw[o + 1]]);
-    let f32at = |o: usize| f32::from_le_bytes(raw[o..o + 4].try_into().unwrap()) as f64;
-    let dims = [i16at(42) as usize, i16at(44) as usize, i16at(46) as usize];
-    let pix = [f32at(80), f32at(84), f32at(88)];
-    let qfac = if f32at(76) < 0.0 { -1.0 } else { 1.0 };
-    let (b, c, d) = (f32at(256), f32at(260), f32at(264));
-    let a = (1.0 - b * b - c * c - d * d).max(0.0).sqrt();
-    let r = nalgebra::Matrix3::new(
-        a * a + b * b - c * c - d * d, 2.0 * (b * c - a * d), 2.0 * (b * d + a * c),
-        2.0 * (b * c + a * d), a * a + c * c - b * b - d * d, 2.0 * (c * d - a * b),
-        2.0 * (b * d - a * c), 2.0 * (c * d + a * b), a * a + d * d - c * c - b * b,
-    );
-    let mut aff = Matrix4::identity();
-    for i in 0..3 {
-        for j in 0..3 {
-            aff[(i, j)] = r[(i, j)] * pix[j] * if j == 2 { qfac } else { 1.0 };
+/// Mean column and row of a structure in a panel.
+fn mean_uv(p: &Panel, s: Structure) -> (f64, f64) {
+    let (mut su, mut sv, mut n) = (0usize, 0usize, 0usize);
+    for v in 0..p.height {
+        for u in 0..p.width {
+            if p.label(u, v) == s.label() {
+                su += u;
+                sv += v;
+                n += 1;
+            }
         }
     }
-    aff[(0, 3)] = f32at(268);
-    aff[(1, 3)] = f32at(272);
-    aff[(2, 3)] = f32at(276);
-    println!("{aff}");
-    let off = f32at(108) as usize;
-    let n = dims[0] * dims[1] * dims[2];
-    let conv = chdmesh::anatomy::LabelConvention::Mmwhs;
-    let data: Vec<u8> = (0..n).map(|i| conv.to_internal(i16at(off + 2 * i) as i64).unwrap()).collect();
-    let map = LabelMap { dims, data, affine: aff };
-    let t = std::time::Instant::now();
-    write_preview(Path::new("/tmp/preview_real.png"), &map, "wh.nii.gz  Normal").unwrap();
-    println!("{:?}", t.elapsed());
-    println!("{:?}", plan_view(&map));
+    assert!(n > 0, "{s} missing from the {} panel", p.plane.name());
+    (su as f64 / n as f64, sv as f64 / n as f64)
 }
+
 #[test]
-#[ignore]
-fn tmp_glyphs() {
-    let map = LabelMap::isotropic([8, 8, 8], 2.0, [0.0; 3]);
-    write_preview(Path::new("/tmp/pv/g1.png"), &map, "ABCDEFGHIJKLMNOPQRSTUVWXYZ 0123456789 +-=.,:;()[]/_%'\"!#*<>~&@ é").unwrap();
-    write_preview(Path::new("/tmp/pv/g2.png"), &map, "abcdefghijklmnopqrstuvwxyz gjpqy_ Quick brown fox jumps, (VSD+PuA) 12.5% x=-3.0").unwrap();
+fn real_heart_renders_in_anatomical_orientation() {
+    let path = Path::new(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../shared/data/real/wh.nii.gz"
+    ));
+    let map =
+        chdmesh::labelmap::nifti::read_label_map(path, chdmesh::anatomy::LabelConvention::Mmwhs)
+            .unwrap();
+    let view = plan_view(&map);
+    assert_eq!(view.foreground_voxels, 3_558_373);
+    let panels = sample_panels(&map, &view);
+    let largest = panels.iter().map(|p| p.width.max(p.height)).max().unwrap();
+    assert!((300..=400).contains(&largest), "{largest} px");
+
+    // The file stores x from patient right to left (negative x spacing); the
+    // picture must still show patient right on the image left.
+    let [axial, coronal, sagittal] = &panels;
+    assert!(
+        mean_uv(axial, Structure::RA).0 < mean_uv(axial, Structure::LV).0,
+        "axial: RA left of LV"
+    );
+    assert!(
+        mean_uv(axial, Structure::RV).1 < mean_uv(axial, Structure::LA).1,
+        "axial: RV above LA"
+    );
+    assert!(
+        mean_uv(coronal, Structure::RA).0 < mean_uv(coronal, Structure::LV).0,
+        "coronal: RA left of LV"
+    );
+    assert!(
+        mean_uv(coronal, Structure::PA).1 < mean_uv(coronal, Structure::LV).1,
+        "coronal: PA above LV"
+    );
+    assert!(
+        mean_uv(sagittal, Structure::RV).0 < mean_uv(sagittal, Structure::LA).0,
+        "sagittal: RV left of LA"
+    );
+    assert!(
+        mean_uv(sagittal, Structure::PA).1 < mean_uv(sagittal, Structure::RV).1,
+        "sagittal: PA above RV"
+    );
+
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("wh.png");
+    write_preview(&out, &map, "wh.nii.gz  Normal").unwrap();
+    let (info, buf) = decode(&out);
+    let img = Image {
+        width: info.width as usize,
+        height: info.height as usize,
+        rgb: buf,
+    };
+    let counts = colour_counts(&img);
+    for s in Structure::ALL {
+        assert!(
+            counts[s.index()] > 256 + 200,
+            "{s}: {} pixels",
+            counts[s.index()]
+        );
+    }
+    let fg: usize = counts.iter().sum();
+    let frac = fg as f64 / (img.width * img.height) as f64;
+    assert!(frac > 0.1, "structures cover {frac} of the picture");
 }

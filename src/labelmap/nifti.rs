@@ -287,7 +287,8 @@ impl NiftiHeader {
         let mut a = Matrix4::identity();
         for r in 0..3 {
             for col in 0..3 {
-                a[(r, col)] = rot[(r, col)] * zoom[col];
+                // `+ 0.0` turns the -0.0 of products with zero into 0.0.
+            a[(r, col)] = rot[(r, col)] * zoom[col] + 0.0;
             }
             a[(r, 3)] = self.qoffset[r] as f64;
         }
@@ -832,7 +833,7 @@ fn check_in_convention(path: &Path, convention: LabelConvention, tally: &Tally, 
     refused.sort_by(|a, b| b.1.cmp(&a.1).then(a.0.cmp(&b.0)));
     let total: usize = refused.iter().map(|r| r.1).sum();
     let mut listed: Vec<String> =
-        refused.iter().take(MAX_LISTED_VALUES).map(|(v, n)| format!("{v} ({n} voxels)")).collect();
+        refused.iter().take(MAX_LISTED_VALUES).map(|&(v, n)| format!("{v} ({})", voxels(n))).collect();
     if refused.len() > MAX_LISTED_VALUES {
         listed.push(format!("and {} more distinct values", refused.len() - MAX_LISTED_VALUES));
     }
@@ -843,13 +844,22 @@ fn check_in_convention(path: &Path, convention: LabelConvention, tally: &Tally, 
     Err(Error::format(
         path,
         format!(
-            "{total} voxels hold values outside the {} label convention ({}): {}; {}",
+            "{} hold values outside the {} label convention ({}): {}; {}",
+            voxels(total),
             convention.name(),
             describe_convention(convention),
             listed.join(", "),
             convention_hint(convention, &present)
         ),
     ))
+}
+
+fn voxels(n: usize) -> String {
+    if n == 1 {
+        "1 voxel".into()
+    } else {
+        format!("{n} voxels")
+    }
 }
 
 fn label_counts(labels: &[u8]) -> [usize; 256] {

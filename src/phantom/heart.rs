@@ -42,10 +42,23 @@ pub enum Split {
     Plane { axis: usize, at: f64, below: Structure, above: Structure },
 }
 
+/// What a connector is, anatomically.
+#[derive(Clone, Copy, Debug, Serialize, Deserialize, PartialEq, Eq)]
+pub enum ConnectorKind {
+    MitralValve,
+    TricuspidValve,
+    /// The outflow below the aortic valve (it feeds the aorta).
+    AorticRoot,
+    /// The outflow below the pulmonary valve when it is not the RV infundibulum.
+    PulmonaryRoot,
+    VentricularSeptalDefect,
+    AtrialSeptalDefect,
+}
+
 /// A tube that joins two blood pools (or feeds a vessel) across walls and gaps.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct Connector {
-    pub name: String,
+    pub kind: ConnectorKind,
     pub tube: Tube,
     pub split: Split,
 }
@@ -178,20 +191,20 @@ impl HeartParams {
         let rv = Ellipsoid::new(V3::new(-2.0, 22.0, 2.0) + r.jit3(1.5), r.scale3(V3::new(36.0, 26.0, 30.0), 0.92, 1.08));
         let base_level = 0.47 * lv.semi_axes.x;
         let gap_mm = 3.0;
-        let la = Ellipsoid::new(V3::new(37.0, 2.0, -16.0) + r.jit3(1.5), r.scale3(V3::new(18.0, 26.0, 19.0), 0.9, 1.1));
-        let ra = Ellipsoid::new(V3::new(36.0, 46.0, -16.0) + r.jit3(1.5), r.scale3(V3::new(20.0, 18.0, 22.0), 0.9, 1.1));
+        let la = Ellipsoid::new(V3::new(39.0, 2.0, -18.0) + r.jit3(1.5), r.scale3(V3::new(22.0, 29.0, 23.0), 0.9, 1.1));
+        let ra = Ellipsoid::new(V3::new(38.0, 48.0, -17.0) + r.jit3(1.5), r.scale3(V3::new(24.0, 21.0, 27.0), 0.9, 1.1));
         let atrial_septum_s = 25.0;
 
         let valve_split = base_level + gap_mm / 2.0;
         let (vlo, vhi) = (base_level - 4.0, base_level + gap_mm + 3.0);
         let mut connectors = vec![
             Connector {
-                name: "mitral valve".into(),
+                kind: ConnectorKind::MitralValve,
                 tube: cylinder(V3::new(vlo, -4.0, -10.0), V3::new(vhi, -4.0, -10.0), 11.0 * r.u(0.9, 1.1)),
                 split: Split::Plane { axis: 0, at: valve_split, below: Structure::LV, above: Structure::LA },
             },
             Connector {
-                name: "tricuspid valve".into(),
+                kind: ConnectorKind::TricuspidValve,
                 tube: cylinder(V3::new(vlo, 40.0, -8.0), V3::new(vhi, 40.0, -8.0), 10.5 * r.u(0.9, 1.1)),
                 split: Split::Plane { axis: 0, at: valve_split, below: Structure::RV, above: Structure::RA },
             },
@@ -204,27 +217,27 @@ impl HeartParams {
         let rv_right = (30.0, 16.0);
         let stenosis = d.has(Defect::ToF).then(|| r.u(0.45, 0.65));
         let r_ao = 11.0 * r.u(0.88, 1.12) * if d.has(Defect::ToF) { 1.12 } else { 1.0 };
-        let r_pa = 11.0 * r.u(0.88, 1.12) * if d.has(Defect::PuA) { 0.75 } else { 1.0 };
-        let r_branch = 7.0 * r.u(0.85, 1.15);
+        let r_pa = 12.5 * r.u(0.88, 1.12) * if d.has(Defect::PuA) { 0.75 } else { 1.0 };
+        let r_branch = 8.5 * r.u(0.85, 1.15);
         let r_inf = 10.0 * stenosis.unwrap_or(1.0).max(0.6);
         let infundibulum = Tube::new(
             vec![V3::new(4.0, 30.0, 14.0), V3::new(14.0, 22.0, 26.0), V3::new(24.0, 10.0, 31.0)],
             vec![r_inf.max(9.0), r_inf, r_inf * stenosis.map_or(1.0, |_| 0.9)],
         );
-        let root = |name: &str, st: (f64, f64), rad: f64, split: Split| Connector {
-            name: name.into(),
+        let root = |kind: ConnectorKind, st: (f64, f64), rad: f64, split: Split| Connector {
+            kind,
             tube: cylinder(V3::new(base_level - 10.0, st.0, st.1), V3::new(valve_split, st.0, st.1), rad),
             split,
         };
         // (aortic root connector or None if the aorta leaves the infundibulum,
         //  pulmonary root connector or None likewise)
         let (ao_root, pa_root) = match arrangement {
-            Outlets::Normal => (Some(root("aortic root", posterior, r_ao, root_split(true, false))), None),
-            Outlets::OverridingAorta => (Some(root("overriding aortic root", crest, r_ao, root_split(true, true))), None),
-            Outlets::DoubleOutlet => (Some(root("aortic root on the RV", rv_right, r_ao, root_split(false, true))), None),
-            Outlets::Transposed => (None, Some(root("pulmonary root on the LV", posterior, r_pa, root_split(true, false)))),
+            Outlets::Normal => (Some(root(ConnectorKind::AorticRoot, posterior, r_ao, root_split(true, false))), None),
+            Outlets::OverridingAorta => (Some(root(ConnectorKind::AorticRoot, crest, r_ao, root_split(true, true))), None),
+            Outlets::DoubleOutlet => (Some(root(ConnectorKind::AorticRoot, rv_right, r_ao, root_split(false, true))), None),
+            Outlets::Transposed => (None, Some(root(ConnectorKind::PulmonaryRoot, posterior, r_pa, root_split(true, false)))),
             Outlets::DoubleOutletTransposed => {
-                (None, Some(root("overriding pulmonary root", crest, r_pa, root_split(true, true))))
+                (None, Some(root(ConnectorKind::PulmonaryRoot, crest, r_pa, root_split(true, true))))
             }
         };
         let inf_end = infundibulum.end();
@@ -251,9 +264,9 @@ impl HeartParams {
         let aorta = Tube::new(ao_pts, ao_radii);
 
         let (bif, lpa, rpa) = if pa_root.is_some() {
-            (jw(14.0, -6.0, 44.0, &mut r), [w(-8.0, -20.0, 50.0), w(-25.0, -34.0, 44.0)], [w(30.0, -20.0, 42.0), w(48.0, -26.0, 40.0)])
+            (jw(14.0, -6.0, 44.0, &mut r), [w(-8.0, -20.0, 50.0), w(-32.0, -36.0, 44.0)], [w(30.0, -20.0, 42.0), w(52.0, -26.0, 40.0)])
         } else {
-            (jw(0.6, 1.2, 56.7, &mut r), [w(-20.0, -12.0, 60.0), w(-35.0, -28.0, 52.0)], [w(22.0, -14.0, 52.0), w(46.0, -23.0, 46.0)])
+            (jw(0.6, 1.2, 56.7, &mut r), [w(-20.0, -12.0, 60.0), w(-42.0, -32.0, 50.0)], [w(22.0, -14.0, 52.0), w(50.0, -24.0, 46.0)])
         };
         let r_trunk0 = r_pa * stenosis.unwrap_or(1.0);
         let trunk = Tube::new(vec![pa_start, pa_start + pa_dir * 6.0, bif], vec![r_trunk0, r_trunk0, r_pa]);
@@ -287,7 +300,7 @@ impl HeartParams {
             let (l, t) = (r.u(-6.0, 10.0), r.u(-8.0, 6.0));
             vsd_radius_mm = Some(rad);
             connectors.push(Connector {
-                name: "ventricular septal defect".into(),
+                kind: ConnectorKind::VentricularSeptalDefect,
                 tube: cylinder(V3::new(l, 8.0, t), V3::new(l, 36.0, t), rad),
                 split: Split::MidSeptum,
             });
@@ -297,7 +310,7 @@ impl HeartParams {
             let (l, t) = (40.0 + r.jit(2.0), -16.0 + r.jit(2.0));
             asd_radius_mm = Some(rad);
             connectors.push(Connector {
-                name: "atrial septal defect".into(),
+                kind: ConnectorKind::AtrialSeptalDefect,
                 tube: cylinder(V3::new(l, 14.0, t), V3::new(l, 36.0, t), rad),
                 split: Split::Plane { axis: 1, at: atrial_septum_s, below: Structure::LA, above: Structure::RA },
             });
@@ -352,16 +365,16 @@ impl HeartParams {
             if f.len() == 2 {
                 pairs.push((f[0], f[1]));
             }
-            if c.name.contains("aortic root") {
+            if c.kind == ConnectorKind::AorticRoot {
                 f.iter().for_each(|&s| pairs.push((s, Ao)));
             }
-            if c.name.contains("pulmonary root") && self.pua_gap_mm.is_none() {
+            if c.kind == ConnectorKind::PulmonaryRoot && self.pua_gap_mm.is_none() {
                 f.iter().for_each(|&s| pairs.push((s, PA)));
             }
         }
         if aorta_from_infundibulum {
             pairs.push((RV, Ao));
-        } else if !self.connectors.iter().any(|c| c.name.contains("pulmonary root")) && self.pua_gap_mm.is_none() {
+        } else if !self.connectors.iter().any(|c| c.kind == ConnectorKind::PulmonaryRoot) && self.pua_gap_mm.is_none() {
             pairs.push((RV, PA));
         }
         let mut norm: Vec<(Structure, Structure)> =
@@ -369,6 +382,19 @@ impl HeartParams {
         norm.sort();
         norm.dedup();
         norm
+    }
+
+    /// Resizes a septal defect (for studies of defect size); returns false
+    /// when the heart has no such defect.
+    pub fn set_defect_radius(&mut self, kind: ConnectorKind, radius_mm: f64) -> bool {
+        let Some(c) = self.connectors.iter_mut().find(|c| c.kind == kind) else { return false };
+        c.tube = cylinder(c.tube.start(), c.tube.end(), radius_mm);
+        match kind {
+            ConnectorKind::VentricularSeptalDefect => self.vsd_radius_mm = Some(radius_mm),
+            ConnectorKind::AtrialSeptalDefect => self.asd_radius_mm = Some(radius_mm),
+            _ => {}
+        }
+        true
     }
 
     fn mid_septum(&self) -> Ellipsoid {

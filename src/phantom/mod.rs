@@ -62,6 +62,8 @@ impl Split {
 #[derive(Clone, Debug)]
 pub struct CohortOptions {
     pub n: usize,
+    /// Types to generate (equal shares); empty for the ImageCHD mix.
+    pub types: Vec<Diagnosis>,
     pub seed: u64,
     pub size: usize,
     pub spacing_mm: f64,
@@ -69,7 +71,7 @@ pub struct CohortOptions {
 
 impl Default for CohortOptions {
     fn default() -> Self {
-        CohortOptions { n: 111, seed: 0, size: 128, spacing_mm: 1.25 }
+        CohortOptions { n: 111, types: Vec::new(), seed: 0, size: 128, spacing_mm: 1.25 }
     }
 }
 
@@ -104,21 +106,32 @@ fn apportion(n: usize, weights: &[usize]) -> Vec<usize> {
     out
 }
 
-/// The cohort's subjects: the ImageCHD mix scaled to `n`, each type split
-/// into train/validation/test in ImageCHD's proportions (stratified, so every
-/// type with two or more subjects has test cases).
+/// The ImageCHD mix as (type, weight) pairs.
+pub fn imagechd_mix() -> Vec<(Diagnosis, usize)> {
+    IMAGECHD_COMPOSITION.iter().map(|(t, n)| (t.parse().expect("composition types parse"), *n)).collect()
+}
+
+/// The default cohort: the ImageCHD mix scaled to `n` subjects.
 pub fn plan_cohort(n: usize) -> Result<Vec<SubjectPlan>> {
+    plan_mix(&imagechd_mix(), n)
+}
+
+/// A cohort of `n` subjects over `mix` (type, weight), apportioned by
+/// weight; each type is split into train/validation/test in ImageCHD's
+/// proportions (stratified, so every type with two or more subjects has
+/// test cases and every type keeps a training subject).
+pub fn plan_mix(mix: &[(Diagnosis, usize)], n: usize) -> Result<Vec<SubjectPlan>> {
     if n == 0 {
         return Err(Error::Invalid("a cohort needs at least one subject (--n)".into()));
     }
-    let counts = apportion(n, &IMAGECHD_COMPOSITION.map(|c| c.1));
+    for (d, _) in mix {
+        heart::check_phantom_type(d)?;
+    }
+    let counts = apportion(n, &mix.iter().map(|m| m.1).collect::<Vec<_>>());
     let split_weights = IMAGECHD_SPLITS.map(|s| s.1);
     let split_total: usize = split_weights.iter().sum();
     let mut plans = Vec::new();
-    for ((type_name, _), count) in IMAGECHD_COMPOSITION.iter().zip(counts) {
-        let diagnosis: Diagnosis = type_name.parse()?;
-        // Stratified: every type with two or more subjects gets test cases,
-        // and every type keeps at least one training subject.
+    for ((diagnosis, _), count) in mix.iter().zip(counts) {
         let share = |w: usize| (count * w) as f64 / split_total as f64;
         let test = if count >= 2 { (share(split_weights[2]).round() as usize).max(1) } else { 0 };
         let val = (share(split_weights[1]).round() as usize).min(count.saturating_sub(test + 1));
@@ -131,7 +144,7 @@ pub fn plan_cohort(n: usize) -> Result<Vec<SubjectPlan>> {
                 Split::Test
             };
             let index = plans.len();
-            plans.push(SubjectPlan { name: format!("phantom_{:04}", index + 1), index, diagnosis, split });
+            plans.push(SubjectPlan { name: format!("phantom_{:04}", index + 1), index, diagnosis: *diagnosis, split });
         }
     }
     Ok(plans)
@@ -266,7 +279,11 @@ pub fn diagnosis_csv(plans: &[SubjectPlan]) -> String {
 /// `diagnosis.csv` and `subjects.json`. Subjects run in parallel.
 pub fn write_cohort(out: &Path, opts: &CohortOptions, progress: &(dyn Fn(usize, usize) + Sync)) -> Result<Vec<SubjectPlan>> {
     use rayon::prelude::*;
-    let plans = plan_cohort(opts.n)?;
+    let plans = if opts.types.is_empty() {
+        plan_cohort(opts.n)?
+    } else {
+        plan_mix(&opts.types.iter().map(|d| (*d, 1)).collect::<Vec<_>>(), opts.n)?
+    };
     let labels_dir = out.join("labels");
     std::fs::create_dir_all(&labels_dir).map_err(|e| Error::io(&labels_dir, e))?;
     let done = std::sync::atomic::AtomicUsize::new(0);
