@@ -64,9 +64,31 @@ impl RawNifti {
         let mut h = vec![0u8; 348];
         let big = self.big;
         let mut put = |at: usize, b: Vec<u8>| h[at..at + b.len()].copy_from_slice(&b);
-        let i16b = |v: i16| if big { v.to_be_bytes() } else { v.to_le_bytes() }.to_vec();
-        let f32b = |v: f32| if big { v.to_be_bytes() } else { v.to_le_bytes() }.to_vec();
-        put(0, if big { self.sizeof_hdr.to_be_bytes() } else { self.sizeof_hdr.to_le_bytes() }.to_vec());
+        let i16b = |v: i16| {
+            if big {
+                v.to_be_bytes()
+            } else {
+                v.to_le_bytes()
+            }
+            .to_vec()
+        };
+        let f32b = |v: f32| {
+            if big {
+                v.to_be_bytes()
+            } else {
+                v.to_le_bytes()
+            }
+            .to_vec()
+        };
+        put(
+            0,
+            if big {
+                self.sizeof_hdr.to_be_bytes()
+            } else {
+                self.sizeof_hdr.to_le_bytes()
+            }
+            .to_vec(),
+        );
         for (i, d) in self.dim.iter().enumerate() {
             put(40 + 2 * i, i16b(*d));
         }
@@ -118,7 +140,16 @@ fn bitpix(code: i16) -> i16 {
 fn encode(code: i16, values: &[f64], big: bool) -> Vec<u8> {
     macro_rules! enc {
         ($t:ty) => {
-            values.iter().flat_map(|&v| if big { (v as $t).to_be_bytes() } else { (v as $t).to_le_bytes() }).collect()
+            values
+                .iter()
+                .flat_map(|&v| {
+                    if big {
+                        (v as $t).to_be_bytes()
+                    } else {
+                        (v as $t).to_le_bytes()
+                    }
+                })
+                .collect()
         };
     }
     match code {
@@ -155,10 +186,17 @@ fn gzip(bytes: &[u8]) -> Vec<u8> {
 
 /// Asserts that `r` failed with a message naming the file and every needle.
 #[track_caller]
-fn assert_fails<T: std::fmt::Debug>(r: chdmesh::Result<T>, path: &Path, needles: &[&str]) -> String {
+fn assert_fails<T: std::fmt::Debug>(
+    r: chdmesh::Result<T>,
+    path: &Path,
+    needles: &[&str],
+) -> String {
     let msg = r.expect_err("expected an error").to_string();
     let name = path.file_name().unwrap().to_string_lossy();
-    assert!(msg.contains(name.as_ref()), "message does not name {name}: {msg}");
+    assert!(
+        msg.contains(name.as_ref()),
+        "message does not name {name}: {msg}"
+    );
     for n in needles {
         assert!(msg.contains(n), "message lacks {n:?}: {msg}");
     }
@@ -244,13 +282,21 @@ fn raw_values_keep_sign_and_magnitude() {
             let path = raw.write(dir.path(), &format!("raw{code}-{big}.nii"));
             let (hdr, got) = nifti::read_values(&path).unwrap();
             assert_eq!(hdr.dims, [2, 2, 1]);
-            assert_eq!(got, values.map(|v| v as i64), "datatype {code}, big-endian {big}");
+            assert_eq!(
+                got,
+                values.map(|v| v as i64),
+                "datatype {code}, big-endian {big}"
+            );
         }
     }
     // A uint64 beyond int64 cannot be a label value.
     let raw = RawNifti::new([1, 1, 1], 1280, u64::MAX.to_le_bytes().to_vec(), false);
     let path = raw.write(dir.path(), "huge.nii");
-    assert_fails(nifti::read_values(&path), &path, &["out-of-range", "uint64"]);
+    assert_fails(
+        nifti::read_values(&path),
+        &path,
+        &["out-of-range", "uint64"],
+    );
 }
 
 #[test]
@@ -280,12 +326,21 @@ fn floats_with_fractional_or_nan_values_are_rejected() {
             assert_fails(
                 nifti::read_label_map(&path, LabelConvention::ImageChd),
                 &path,
-                &["non-integral", "0.5", "(1, 1, 0)", if code == 16 { "float32" } else { "float64" }],
+                &[
+                    "non-integral",
+                    "0.5",
+                    "(1, 1, 0)",
+                    if code == 16 { "float32" } else { "float64" },
+                ],
             );
             values[4] = f64::NAN;
             let raw = RawNifti::new(DIMS, code, encode(code, &values, big), big);
             let path = raw.write(dir.path(), &format!("nan{code}-{big}.nii"));
-            assert_fails(nifti::read_label_map(&path, LabelConvention::ImageChd), &path, &["NaN"]);
+            assert_fails(
+                nifti::read_label_map(&path, LabelConvention::ImageChd),
+                &path,
+                &["NaN"],
+            );
         }
     }
 }
@@ -297,24 +352,43 @@ fn scl_slope_and_inter_are_applied() {
     let mut raw = RawNifti::new([4, 1, 1], 4, encode(4, &[0.0, 1.0, 2.0, 3.0], false), false);
     raw.scl = (2.0, 1.0);
     let path = raw.write(dir.path(), "scaled.nii");
-    assert_eq!(nifti::read_label_map(&path, LabelConvention::ImageChd).unwrap().data, [1, 3, 5, 7]);
+    assert_eq!(
+        nifti::read_label_map(&path, LabelConvention::ImageChd)
+            .unwrap()
+            .data,
+        [1, 3, 5, 7]
+    );
     // float32 2, 4, 6 with slope 0.5 -> 1, 2, 3.
     let mut raw = RawNifti::new([3, 1, 1], 16, encode(16, &[2.0, 4.0, 6.0], true), true);
     raw.scl = (0.5, 0.0);
     let path = raw.write(dir.path(), "scaled-float.nii");
-    assert_eq!(nifti::read_label_map(&path, LabelConvention::ImageChd).unwrap().data, [1, 2, 3]);
+    assert_eq!(
+        nifti::read_label_map(&path, LabelConvention::ImageChd)
+            .unwrap()
+            .data,
+        [1, 2, 3]
+    );
     // Slope 0 or NaN means unscaled (as nibabel).
     for slope in [0.0, f32::NAN] {
         let mut raw = RawNifti::new([2, 1, 1], 2, vec![5, 6], false);
         raw.scl = (slope, 3.0);
         let path = raw.write(dir.path(), "unscaled.nii");
-        assert_eq!(nifti::read_label_map(&path, LabelConvention::ImageChd).unwrap().data, [5, 6]);
+        assert_eq!(
+            nifti::read_label_map(&path, LabelConvention::ImageChd)
+                .unwrap()
+                .data,
+            [5, 6]
+        );
     }
     // A scaled value that is not integral.
     let mut raw = RawNifti::new([2, 1, 1], 2, vec![2, 3], false);
     raw.scl = (0.5, 0.0);
     let path = raw.write(dir.path(), "half-scaled.nii");
-    assert_fails(nifti::read_label_map(&path, LabelConvention::ImageChd), &path, &["scl_slope 0.5", "1.5"]);
+    assert_fails(
+        nifti::read_label_map(&path, LabelConvention::ImageChd),
+        &path,
+        &["scl_slope 0.5", "1.5"],
+    );
     // A valid slope with an infinite intercept is a broken header.
     let mut raw = RawNifti::new([2, 1, 1], 2, vec![2, 3], false);
     raw.scl = (1.0, f32::INFINITY);
@@ -338,7 +412,11 @@ fn complex_rgb_binary_and_unknown_datatypes_are_rejected_by_name() {
         for big in [false, true] {
             let raw = RawNifti::new([2, 2, 2], code, vec![0; 8 * 32], big);
             let path = raw.write(dir.path(), &format!("dt{code}.nii"));
-            assert_fails(nifti::read_label_map(&path, LabelConvention::ImageChd), &path, &[name]);
+            assert_fails(
+                nifti::read_label_map(&path, LabelConvention::ImageChd),
+                &path,
+                &[name],
+            );
             assert_fails(nifti::read_header(&path), &path, &[name]);
         }
     }
@@ -357,7 +435,11 @@ fn four_d_series_are_rejected_but_singleton_dims_accepted() {
         raw
     };
     let path = with_dim([4, 2, 2, 2, 2, 1, 1, 1]).write(dir.path(), "series.nii");
-    assert_fails(nifti::read_label_map(&path, LabelConvention::ImageChd), &path, &["4-D with 2 volumes"]);
+    assert_fails(
+        nifti::read_label_map(&path, LabelConvention::ImageChd),
+        &path,
+        &["4-D with 2 volumes"],
+    );
     for (name, dim) in [
         ("t1.nii", [4, 2, 2, 2, 1, 1, 1, 1]),
         ("t1c1.nii", [5, 2, 2, 2, 1, 1, 1, 1]),
@@ -386,21 +468,37 @@ fn empty_short_and_foreign_files_are_rejected() {
     let dir = tempdir();
     let empty = dir.path().join("empty.nii");
     fs::write(&empty, b"").unwrap();
-    assert_fails(nifti::read_label_map(&empty, LabelConvention::ImageChd), &empty, &["empty"]);
+    assert_fails(
+        nifti::read_label_map(&empty, LabelConvention::ImageChd),
+        &empty,
+        &["empty"],
+    );
     assert_fails(nifti::read_header(&empty), &empty, &["empty"]);
 
     let short = dir.path().join("short.nii");
     fs::write(&short, [0u8; 100]).unwrap();
-    assert_fails(nifti::read_label_map(&short, LabelConvention::ImageChd), &short, &["too short", "100 bytes"]);
+    assert_fails(
+        nifti::read_label_map(&short, LabelConvention::ImageChd),
+        &short,
+        &["too short", "100 bytes"],
+    );
 
     let good = RawNifti::new(DIMS, 2, LABELS.to_vec(), false);
     let mut raw = good.clone();
     raw.magic = *b"abc\0";
     let path = raw.write(dir.path(), "magic.nii");
-    assert_fails(nifti::read_label_map(&path, LabelConvention::ImageChd), &path, &["wrong magic", "abc"]);
+    assert_fails(
+        nifti::read_label_map(&path, LabelConvention::ImageChd),
+        &path,
+        &["wrong magic", "abc"],
+    );
     raw.magic = *b"ni1\0";
     let path = raw.write(dir.path(), "pair.hdr");
-    assert_fails(nifti::read_label_map(&path, LabelConvention::ImageChd), &path, &["two-file", "ni1"]);
+    assert_fails(
+        nifti::read_label_map(&path, LabelConvention::ImageChd),
+        &path,
+        &["two-file", "ni1"],
+    );
 
     let mut raw = good.clone();
     raw.sizeof_hdr = 540;
@@ -411,7 +509,11 @@ fn empty_short_and_foreign_files_are_rejected() {
     assert_fails(nifti::read_header(&path), &path, &["sizeof_hdr is 12345"]);
 
     let missing = dir.path().join("missing.nii");
-    assert_fails(nifti::read_label_map(&missing, LabelConvention::ImageChd), &missing, &["No such file"]);
+    assert_fails(
+        nifti::read_label_map(&missing, LabelConvention::ImageChd),
+        &missing,
+        &["No such file"],
+    );
 }
 
 #[test]
@@ -429,7 +531,11 @@ fn short_data_are_reported_with_expected_and_found_bytes() {
     assert_eq!(nifti::read_header(&path).unwrap().data_bytes(), 24);
     let gz = dir.path().join("short-data.nii.gz");
     fs::write(&gz, gzip(&raw.bytes())).unwrap();
-    assert_fails(nifti::read_values(&gz), &gz, &["need 24 bytes", "after decompression"]);
+    assert_fails(
+        nifti::read_values(&gz),
+        &gz,
+        &["need 24 bytes", "after decompression"],
+    );
 }
 
 #[test]
@@ -440,18 +546,30 @@ fn truncated_and_corrupt_gzip_are_reported() {
     let gz = gzip(&raw.bytes());
     let cut = dir.path().join("cut.nii.gz");
     fs::write(&cut, &gz[..gz.len() / 2]).unwrap();
-    assert_fails(nifti::read_label_map(&cut, LabelConvention::ImageChd), &cut, &["gzip", "truncated or corrupt"]);
+    assert_fails(
+        nifti::read_label_map(&cut, LabelConvention::ImageChd),
+        &cut,
+        &["gzip", "truncated or corrupt"],
+    );
     // Cut just before the CRC/size trailer.
     let cut = dir.path().join("no-trailer.nii.gz");
     fs::write(&cut, &gz[..gz.len() - 6]).unwrap();
-    assert_fails(nifti::read_label_map(&cut, LabelConvention::ImageChd), &cut, &["truncated or corrupt"]);
+    assert_fails(
+        nifti::read_label_map(&cut, LabelConvention::ImageChd),
+        &cut,
+        &["truncated or corrupt"],
+    );
     // Damaged CRC.
     let mut bad = gz.clone();
     let n = bad.len();
     bad[n - 8] ^= 0xff;
     let path = dir.path().join("crc.nii.gz");
     fs::write(&path, &bad).unwrap();
-    assert_fails(nifti::read_label_map(&path, LabelConvention::ImageChd), &path, &["truncated or corrupt"]);
+    assert_fails(
+        nifti::read_label_map(&path, LabelConvention::ImageChd),
+        &path,
+        &["truncated or corrupt"],
+    );
     // Only the gzip magic.
     let path = dir.path().join("magic-only.nii.gz");
     fs::write(&path, [0x1f, 0x8b]).unwrap();
@@ -467,13 +585,26 @@ fn vox_offset_is_checked_and_extensions_skipped() {
     raw.vox_offset = 368.0;
     raw.gap = vec![0xab; 20];
     let path = raw.write(dir.path(), "ext.nii");
-    assert_eq!(nifti::read_label_map(&path, LabelConvention::ImageChd).unwrap().data, LABELS);
+    assert_eq!(
+        nifti::read_label_map(&path, LabelConvention::ImageChd)
+            .unwrap()
+            .data,
+        LABELS
+    );
     // 0: unset, data follow the header.
     let mut raw = good.clone();
     raw.vox_offset = 0.0;
     let path = raw.write(dir.path(), "zero-offset.nii");
-    assert_eq!(nifti::read_label_map(&path, LabelConvention::ImageChd).unwrap().data, LABELS);
-    for (name, off, needle) in [("low.nii", 100.0, "inside the header"), ("frac.nii", 352.5, "whole number")] {
+    assert_eq!(
+        nifti::read_label_map(&path, LabelConvention::ImageChd)
+            .unwrap()
+            .data,
+        LABELS
+    );
+    for (name, off, needle) in [
+        ("low.nii", 100.0, "inside the header"),
+        ("frac.nii", 352.5, "whole number"),
+    ] {
         let mut raw = good.clone();
         raw.vox_offset = off;
         let path = raw.write(dir.path(), name);
@@ -490,7 +621,12 @@ fn gzip_is_detected_by_content_not_name() {
     let plain_named_gz = dir.path().join("really-plain.nii.gz");
     fs::write(&plain_named_gz, raw.bytes()).unwrap();
     for path in [&gz_named_nii, &plain_named_gz] {
-        assert_eq!(nifti::read_label_map(path, LabelConvention::ImageChd).unwrap().data, LABELS);
+        assert_eq!(
+            nifti::read_label_map(path, LabelConvention::ImageChd)
+                .unwrap()
+                .data,
+            LABELS
+        );
     }
     assert!(nifti::read_header(&gz_named_nii).unwrap().gzipped);
     assert!(!nifti::read_header(&plain_named_gz).unwrap().gzipped);
@@ -508,9 +644,18 @@ fn values_outside_the_convention_are_listed_once() {
     let msg = assert_fails(
         nifti::read_label_map(&path, LabelConvention::ImageChd),
         &path,
-        &["3 voxels", "imagechd", "9 (2 voxels)", "12 (1 voxel)", "--labels"],
+        &[
+            "3 voxels",
+            "imagechd",
+            "9 (2 voxels)",
+            "12 (1 voxel)",
+            "--labels",
+        ],
     );
-    assert!(msg.find("9 (2").unwrap() < msg.find("12 (1 voxel)").unwrap(), "most frequent first: {msg}");
+    assert!(
+        msg.find("9 (2").unwrap() < msg.find("12 (1 voxel)").unwrap(),
+        "most frequent first: {msg}"
+    );
 
     // 3 is not a raw MMWHS intensity, but fits the small conventions.
     let raw = RawNifti::new([3, 1, 1], 4, encode(4, &[0.0, 3.0, 1.0], false), false);
@@ -518,13 +663,23 @@ fn values_outside_the_convention_are_listed_once() {
     assert_fails(
         nifti::read_label_map(&path, LabelConvention::MmwhsRaw),
         &path,
-        &["mmwhs-raw", "205 Myo", "3 (1 voxel)", "1 (1 voxel)", "--labels imagechd or --labels mmwhs"],
+        &[
+            "mmwhs-raw",
+            "205 Myo",
+            "3 (1 voxel)",
+            "1 (1 voxel)",
+            "--labels imagechd or --labels mmwhs",
+        ],
     );
 
     // Raw intensities read as ImageCHD: the hint names mmwhs-raw.
     let raw = RawNifti::new([3, 1, 1], 4, encode(4, &[0.0, 205.0, 850.0], false), false);
     let path = raw.write(dir.path(), "raw.nii");
-    assert_fails(nifti::read_label_map(&path, LabelConvention::ImageChd), &path, &["--labels mmwhs-raw"]);
+    assert_fails(
+        nifti::read_label_map(&path, LabelConvention::ImageChd),
+        &path,
+        &["--labels mmwhs-raw"],
+    );
 
     // An intensity image: many values, no convention fits.
     let values: Vec<f64> = (0..64).map(|n| (n * 37 % 1000) as f64 - 200.0).collect();
@@ -547,10 +702,17 @@ fn reading_and_writing_with_different_conventions_relabels() {
     let chd_path = dir.path().join("chd.nii");
     nifti::write_label_map(&chd_path, &read, LabelConvention::ImageChd).unwrap();
     let (_, values) = nifti::read_values(&chd_path).unwrap();
-    assert_eq!(values, map.data.iter().map(|&l| l as i64).collect::<Vec<_>>());
+    assert_eq!(
+        values,
+        map.data.iter().map(|&l| l as i64).collect::<Vec<_>>()
+    );
     let (hdr, raw_values) = nifti::read_values(&raw_path).unwrap();
     assert_eq!(hdr.datatype, Datatype::Int16);
-    let lv = map.data.iter().position(|&l| l == Structure::LV.label()).unwrap();
+    let lv = map
+        .data
+        .iter()
+        .position(|&l| l == Structure::LV.label())
+        .unwrap();
     assert_eq!(raw_values[lv], 500);
 }
 
@@ -562,7 +724,11 @@ fn oriented(sform_code: i16, qform_code: i16) -> RawNifti {
     raw.pixdim = [1.0, 2.0, 3.0, 4.0, 1.0, 1.0, 1.0, 1.0];
     raw.sform_code = sform_code;
     raw.qform_code = qform_code;
-    raw.srow = [[0.0, 3.0, 0.0, -5.0], [2.0, 0.0, 0.0, 6.0], [0.0, 0.0, -4.0, 7.0]];
+    raw.srow = [
+        [0.0, 3.0, 0.0, -5.0],
+        [2.0, 0.0, 0.0, 6.0],
+        [0.0, 0.0, -4.0, 7.0],
+    ];
     // 90 degrees about z.
     raw.quatern = [0.0, 0.0, std::f32::consts::FRAC_1_SQRT_2];
     raw.qoffset = [1.0, 2.0, 3.0];
@@ -572,8 +738,12 @@ fn oriented(sform_code: i16, qform_code: i16) -> RawNifti {
 #[test]
 fn sform_beats_qform_beats_pixdim() {
     let dir = tempdir();
-    let sform = Matrix4::new(0.0, 3.0, 0.0, -5.0, 2.0, 0.0, 0.0, 6.0, 0.0, 0.0, -4.0, 7.0, 0.0, 0.0, 0.0, 1.0);
-    let qform = Matrix4::new(0.0, -3.0, 0.0, 1.0, 2.0, 0.0, 0.0, 2.0, 0.0, 0.0, 4.0, 3.0, 0.0, 0.0, 0.0, 1.0);
+    let sform = Matrix4::new(
+        0.0, 3.0, 0.0, -5.0, 2.0, 0.0, 0.0, 6.0, 0.0, 0.0, -4.0, 7.0, 0.0, 0.0, 0.0, 1.0,
+    );
+    let qform = Matrix4::new(
+        0.0, -3.0, 0.0, 1.0, 2.0, 0.0, 0.0, 2.0, 0.0, 0.0, 4.0, 3.0, 0.0, 0.0, 0.0, 1.0,
+    );
     let pixdim = Matrix4::from_diagonal(&Vector4::new(2.0, 3.0, 4.0, 1.0));
     for (name, s, q, source, expected) in [
         ("both.nii", 1, 1, AffineSource::Sform, sform),
@@ -584,7 +754,11 @@ fn sform_beats_qform_beats_pixdim() {
         let path = oriented(s, q).write(dir.path(), name);
         let hdr = nifti::read_header(&path).unwrap();
         assert_eq!(hdr.affine_source, source, "{name}");
-        assert!(approx(&hdr.affine, &expected, 1e-6), "{name}: {}", hdr.affine);
+        assert!(
+            approx(&hdr.affine, &expected, 1e-6),
+            "{name}: {}",
+            hdr.affine
+        );
         let map = nifti::read_label_map(&path, LabelConvention::ImageChd).unwrap();
         assert!(approx(&map.affine, &expected, 1e-6), "{name}");
     }
@@ -600,7 +774,8 @@ fn qfac_minus_one_flips_k_like_the_real_file() {
     raw.pixdim = [-1.0, 0.488281, 0.488281, 0.625, 0.0, 0.0, 0.0, 0.0];
     let path = raw.write(dir.path(), "qfac.nii");
     let expected = Matrix4::new(
-        -0.488281, 0.0, 0.0, 112.1, 0.0, 0.488281, 0.0, -124.5116, 0.0, 0.0, 0.625, -179.875, 0.0, 0.0, 0.0, 1.0,
+        -0.488281, 0.0, 0.0, 112.1, 0.0, 0.488281, 0.0, -124.5116, 0.0, 0.0, 0.625, -179.875, 0.0,
+        0.0, 0.0, 1.0,
     );
     let map = nifti::read_label_map(&path, LabelConvention::ImageChd).unwrap();
     assert!(approx(&map.affine, &expected, 1e-5), "{}", map.affine);
@@ -625,7 +800,11 @@ fn singular_affines_are_rejected() {
     let mut raw = oriented(0, 0);
     raw.pixdim[3] = 0.0;
     let path = raw.write(dir.path(), "zero-pixdim.nii");
-    assert_fails(nifti::read_label_map(&path, LabelConvention::ImageChd), &path, &["singular"]);
+    assert_fails(
+        nifti::read_label_map(&path, LabelConvention::ImageChd),
+        &path,
+        &["singular"],
+    );
 }
 
 #[test]
@@ -636,10 +815,16 @@ fn spatial_units_are_converted_to_mm() {
     raw.xyzt_units = 1 | 8; // metres, seconds
     let path = raw.write(dir.path(), "metres.nii");
     let hdr = nifti::read_header(&path).unwrap();
-    assert!((hdr.affine[(0, 0)] - 0.001).abs() < 1e-9, "header affine stays in file units");
+    assert!(
+        (hdr.affine[(0, 0)] - 0.001).abs() < 1e-9,
+        "header affine stays in file units"
+    );
     let map = nifti::read_label_map(&path, LabelConvention::ImageChd).unwrap();
     let s = map.spacing();
-    assert!((s[0] - 1.0).abs() < 1e-6 && (s[1] - 2.0).abs() < 1e-6 && (s[2] - 0.5).abs() < 1e-6, "{s:?}");
+    assert!(
+        (s[0] - 1.0).abs() < 1e-6 && (s[1] - 2.0).abs() < 1e-6 && (s[2] - 0.5).abs() < 1e-6,
+        "{s:?}"
+    );
 }
 
 // ---------------------------------------------------------------------------
@@ -654,20 +839,36 @@ fn round_trips_in_every_convention_plain_and_gzip() {
             let path = dir.path().join(format!("map-{convention}.{ext}"));
             nifti::write_label_map(&path, &map, convention).unwrap();
             let bytes = fs::read(&path).unwrap();
-            assert_eq!(bytes.starts_with(&[0x1f, 0x8b]), ext == "nii.gz", "{}", path.display());
+            assert_eq!(
+                bytes.starts_with(&[0x1f, 0x8b]),
+                ext == "nii.gz",
+                "{}",
+                path.display()
+            );
 
             let back = nifti::read_label_map(&path, convention).unwrap();
             assert_eq!(back, map, "{}", path.display());
 
             let hdr = nifti::read_header(&path).unwrap();
-            let expected_type = if convention == LabelConvention::MmwhsRaw { Datatype::Int16 } else { Datatype::Uint8 };
+            let expected_type = if convention == LabelConvention::MmwhsRaw {
+                Datatype::Int16
+            } else {
+                Datatype::Uint8
+            };
             assert_eq!(hdr.datatype, expected_type);
             assert_eq!((hdr.sform_code, hdr.qform_code, hdr.xyzt_units), (1, 1, 2));
             assert_eq!(hdr.vox_offset, 352);
             assert!(!hdr.big_endian);
-            assert!(approx(&hdr.qform_affine(), &hdr.sform_affine(), 1e-6), "qform agrees with sform");
+            assert!(
+                approx(&hdr.qform_affine(), &hdr.sform_affine(), 1e-6),
+                "qform agrees with sform"
+            );
             let (_, values) = nifti::read_values(&path).unwrap();
-            let expected: Vec<i64> = map.data.iter().map(|&l| convention.from_internal(l)).collect();
+            let expected: Vec<i64> = map
+                .data
+                .iter()
+                .map(|&l| convention.from_internal(l))
+                .collect();
             assert_eq!(values, expected);
 
             // Writing the same map again, or what was read, gives the same bytes.
@@ -684,9 +885,10 @@ fn rewriting_what_was_read_is_byte_identical() {
     // then on read -> write is a fixed point.
     let dir = tempdir();
     let mut map = sample_map();
-    map.affine = affine_from(rotation([1.0, 2.0, -0.5], 0.9) * Matrix3::from_diagonal(&[0.7, 1.1, 0.3].into()), [
-        -3.3, 17.77, 101.01,
-    ]);
+    map.affine = affine_from(
+        rotation([1.0, 2.0, -0.5], 0.9) * Matrix3::from_diagonal(&[0.7, 1.1, 0.3].into()),
+        [-3.3, 17.77, 101.01],
+    );
     let p1 = dir.path().join("a.nii.gz");
     nifti::write_label_map(&p1, &map, LabelConvention::Mmwhs).unwrap();
     let m1 = nifti::read_label_map(&p1, LabelConvention::Mmwhs).unwrap();
@@ -716,11 +918,17 @@ fn qform_of_left_handed_and_sheared_affines() {
     nifti::write_label_map(&path, &map, LabelConvention::ImageChd).unwrap();
     let hdr = nifti::read_header(&path).unwrap();
     assert_eq!(hdr.pixdim[0], -1.0);
-    assert!(approx(&hdr.qform_affine(), &map.affine, 1e-5), "{}\n{}", hdr.qform_affine(), map.affine);
+    assert!(
+        approx(&hdr.qform_affine(), &map.affine, 1e-5),
+        "{}\n{}",
+        hdr.qform_affine(),
+        map.affine
+    );
 
     // Sheared: the sform keeps the shear, the qform is rotation x zooms.
     let shear = Matrix3::new(1.0, 0.3, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0);
-    let lin = rotation([1.0, 1.0, 1.0], 0.5) * shear * Matrix3::from_diagonal(&[0.5, 0.5, 2.0].into());
+    let lin =
+        rotation([1.0, 1.0, 1.0], 0.5) * shear * Matrix3::from_diagonal(&[0.5, 0.5, 2.0].into());
     map.affine = affine_from(lin, [1.0, 2.0, 3.0]);
     let path = dir.path().join("shear.nii");
     nifti::write_label_map(&path, &map, LabelConvention::ImageChd).unwrap();
@@ -731,13 +939,24 @@ fn qform_of_left_handed_and_sheared_affines() {
     let qlin: Matrix3<f64> = q.fixed_view::<3, 3>(0, 0).into();
     for c in 0..3 {
         let norm = qlin.column(c).norm();
-        assert!((norm - lin.column(c).norm()).abs() < 1e-5, "column {c} keeps its length");
+        assert!(
+            (norm - lin.column(c).norm()).abs() < 1e-5,
+            "column {c} keeps its length"
+        );
         for d in c + 1..3 {
-            assert!(qlin.column(c).dot(&qlin.column(d)).abs() < 1e-5, "qform columns are orthogonal");
+            assert!(
+                qlin.column(c).dot(&qlin.column(d)).abs() < 1e-5,
+                "qform columns are orthogonal"
+            );
         }
     }
     assert!(qlin.determinant() > 0.0);
-    assert!((q.fixed_view::<3, 1>(0, 3) - map.affine.fixed_view::<3, 1>(0, 3)).abs().max() < 1e-5);
+    assert!(
+        (q.fixed_view::<3, 1>(0, 3) - map.affine.fixed_view::<3, 1>(0, 3))
+            .abs()
+            .max()
+            < 1e-5
+    );
 }
 
 #[test]
@@ -747,27 +966,44 @@ fn failed_writes_leave_existing_files_untouched() {
     fs::write(&path, b"old content").unwrap();
     let mut bad = sample_map();
     bad.data.pop();
-    let msg = nifti::write_label_map(&path, &bad, LabelConvention::ImageChd).unwrap_err().to_string();
-    assert!(msg.contains("keep.nii.gz") && msg.contains("voxels"), "{msg}");
+    let msg = nifti::write_label_map(&path, &bad, LabelConvention::ImageChd)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        msg.contains("keep.nii.gz") && msg.contains("voxels"),
+        "{msg}"
+    );
     let mut bad = sample_map();
     bad.data[0] = 9;
-    let msg = nifti::write_label_map(&path, &bad, LabelConvention::ImageChd).unwrap_err().to_string();
+    let msg = nifti::write_label_map(&path, &bad, LabelConvention::ImageChd)
+        .unwrap_err()
+        .to_string();
     assert!(msg.contains("label 9"), "{msg}");
     let mut bad = sample_map();
     bad.affine[(0, 1)] = 0.0; // column j becomes zero
-    let msg = nifti::write_label_map(&path, &bad, LabelConvention::ImageChd).unwrap_err().to_string();
+    let msg = nifti::write_label_map(&path, &bad, LabelConvention::ImageChd)
+        .unwrap_err()
+        .to_string();
     assert!(msg.contains("singular"), "{msg}");
     assert_eq!(fs::read(&path).unwrap(), b"old content");
 
     // An I/O failure (missing directory) names the file.
     let nowhere = dir.path().join("no-such-dir").join("x.nii");
-    let msg = nifti::write_label_map(&nowhere, &sample_map(), LabelConvention::ImageChd).unwrap_err().to_string();
+    let msg = nifti::write_label_map(&nowhere, &sample_map(), LabelConvention::ImageChd)
+        .unwrap_err()
+        .to_string();
     assert!(msg.contains("x.nii"), "{msg}");
 
     // A successful overwrite replaces the file and leaves no temporary behind.
     nifti::write_label_map(&path, &sample_map(), LabelConvention::ImageChd).unwrap();
-    assert_eq!(nifti::read_label_map(&path, LabelConvention::ImageChd).unwrap(), sample_map());
-    let names: Vec<String> = fs::read_dir(dir.path()).unwrap().map(|e| e.unwrap().file_name().into_string().unwrap()).collect();
+    assert_eq!(
+        nifti::read_label_map(&path, LabelConvention::ImageChd).unwrap(),
+        sample_map()
+    );
+    let names: Vec<String> = fs::read_dir(dir.path())
+        .unwrap()
+        .map(|e| e.unwrap().file_name().into_string().unwrap())
+        .collect();
     assert_eq!(names, ["keep.nii.gz"], "no temporary files remain");
 }
 
@@ -804,9 +1040,16 @@ fn check_nearest(input: &LabelMap, out: &LabelMap) -> usize {
                 }
                 let idx = p.map(|x| x.round());
                 let inside = (0..3).all(|a| idx[a] >= 0.0 && idx[a] < input.dims[a] as f64);
-                let expected =
-                    if inside { input.get(idx[0] as usize, idx[1] as usize, idx[2] as usize) } else { 0 };
-                assert_eq!(out.get(i, j, k), expected, "output voxel ({i}, {j}, {k}), input index {p:?}");
+                let expected = if inside {
+                    input.get(idx[0] as usize, idx[1] as usize, idx[2] as usize)
+                } else {
+                    0
+                };
+                assert_eq!(
+                    out.get(i, j, k),
+                    expected,
+                    "output voxel ({i}, {j}, {k}), input index {p:?}"
+                );
                 checked += 1;
             }
         }
@@ -839,20 +1082,39 @@ fn isotropic_resampling_handles_permuted_flipped_and_rotated_affines() {
         let out = resample::resample_isotropic(&input, spacing);
         // An axis-aligned RAS+ grid of the requested spacing.
         let expected_lin = Matrix3::from_diagonal_element(spacing);
-        assert!((out.affine.fixed_view::<3, 3>(0, 0) - expected_lin).abs().max() < 1e-12, "{name}");
+        assert!(
+            (out.affine.fixed_view::<3, 3>(0, 0) - expected_lin)
+                .abs()
+                .max()
+                < 1e-12,
+            "{name}"
+        );
         // It covers every input voxel centre.
         let inv = out.affine.try_inverse().unwrap();
         for corner in 0..8 {
-            let ijk = [0, 1, 2].map(|a| if corner & (1 << a) != 0 { input.dims[a] as f64 - 1.0 } else { 0.0 });
+            let ijk = [0, 1, 2].map(|a| {
+                if corner & (1 << a) != 0 {
+                    input.dims[a] as f64 - 1.0
+                } else {
+                    0.0
+                }
+            });
             let w = input.world(ijk);
             let p = inv * Vector4::new(w[0], w[1], w[2], 1.0);
             for a in 0..3 {
-                assert!(p[a] > -1e-6 && p[a] < out.dims[a] as f64 - 1.0 + 1e-6, "{name}: corner {corner} outside");
+                assert!(
+                    p[a] > -1e-6 && p[a] < out.dims[a] as f64 - 1.0 + 1e-6,
+                    "{name}: corner {corner} outside"
+                );
             }
         }
         // Every unambiguous output voxel holds the nearest input label.
         let checked = check_nearest(&input, &out);
-        assert!(checked > out.len() / 2, "{name}: only {checked} of {} voxels checked", out.len());
+        assert!(
+            checked > out.len() / 2,
+            "{name}: only {checked} of {} voxels checked",
+            out.len()
+        );
     }
 }
 
@@ -911,10 +1173,18 @@ fn real_map_round_trips_through_another_convention() {
     assert!(approx(&back.affine, &map.affine, 1e-4));
     let hdr = nifti::read_header(&path).unwrap();
     assert_eq!((hdr.datatype, hdr.pixdim[0]), (Datatype::Uint8, -1.0));
-    assert!(approx(&hdr.qform_affine(), &map.affine, 1e-4), "qform reproduces the original");
+    assert!(
+        approx(&hdr.qform_affine(), &map.affine, 1e-4),
+        "qform reproduces the original"
+    );
     // Read as the wrong convention, the file is refused with a pointer to the right one.
-    let err = nifti::read_label_map(Path::new(REAL_MAP), LabelConvention::MmwhsRaw).unwrap_err().to_string();
-    assert!(err.contains("wh.nii.gz") && err.contains("--labels imagechd or --labels mmwhs"), "{err}");
+    let err = nifti::read_label_map(Path::new(REAL_MAP), LabelConvention::MmwhsRaw)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("wh.nii.gz") && err.contains("--labels imagechd or --labels mmwhs"),
+        "{err}"
+    );
 }
 
 #[test]
@@ -928,6 +1198,10 @@ fn real_map_resampled_to_1mm_keeps_every_volume_within_5_percent() {
         let v_in = before[s.label() as usize] as f64 * map.voxel_volume();
         let v_out = after[s.label() as usize] as f64 * out.voxel_volume();
         let rel = (v_out - v_in).abs() / v_in;
-        assert!(rel < 0.05, "{s}: {v_in:.0} mm^3 -> {v_out:.0} mm^3 ({:.2} %)", rel * 100.0);
+        assert!(
+            rel < 0.05,
+            "{s}: {v_in:.0} mm^3 -> {v_out:.0} mm^3 ({:.2} %)",
+            rel * 100.0
+        );
     }
 }

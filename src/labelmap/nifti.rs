@@ -283,12 +283,16 @@ impl NiftiHeader {
         let [b, c, d] = self.quatern.map(|x| x as f64);
         let rot = quaternion_to_rotation(quaternion_a(b, c, d), b, c, d);
         let qfac = if self.pixdim[0] < 0.0 { -1.0 } else { 1.0 };
-        let zoom = [self.pixdim[1] as f64, self.pixdim[2] as f64, self.pixdim[3] as f64 * qfac];
+        let zoom = [
+            self.pixdim[1] as f64,
+            self.pixdim[2] as f64,
+            self.pixdim[3] as f64 * qfac,
+        ];
         let mut a = Matrix4::identity();
         for r in 0..3 {
             for col in 0..3 {
                 // `+ 0.0` turns the -0.0 of products with zero into 0.0.
-            a[(r, col)] = rot[(r, col)] * zoom[col] + 0.0;
+                a[(r, col)] = rot[(r, col)] * zoom[col] + 0.0;
             }
             a[(r, 3)] = self.qoffset[r] as f64;
         }
@@ -356,7 +360,11 @@ pub fn read_label_map(path: &Path, convention: LabelConvention) -> Result<LabelM
     let tally = decode_into(&hdr, data, &mut labels, &|v| lut.get(v));
     check_integral(path, &hdr, &tally)?;
     check_in_convention(path, convention, &tally, &labels)?;
-    Ok(LabelMap { dims: hdr.dims, data: labels, affine: hdr.affine_mm() })
+    Ok(LabelMap {
+        dims: hdr.dims,
+        data: labels,
+        affine: hdr.affine_mm(),
+    })
 }
 
 /// Reads and validates the header only (the voxel data are not read, so a
@@ -364,7 +372,10 @@ pub fn read_label_map(path: &Path, convention: LabelConvention) -> Result<LabelM
 pub fn read_header(path: &Path) -> Result<NiftiHeader> {
     let mut file = File::open(path).map_err(|e| Error::io(path, e))?;
     let mut head = Vec::with_capacity(SINGLE_VOX_OFFSET);
-    (&mut file).take(SINGLE_VOX_OFFSET as u64).read_to_end(&mut head).map_err(|e| Error::io(path, e))?;
+    (&mut file)
+        .take(SINGLE_VOX_OFFSET as u64)
+        .read_to_end(&mut head)
+        .map_err(|e| Error::io(path, e))?;
     if head.is_empty() {
         return Err(Error::format(path, "file is empty (0 bytes)"));
     }
@@ -402,7 +413,9 @@ fn read_file_bytes(path: &Path) -> Result<(Vec<u8>, bool)> {
         return Ok((raw, false));
     }
     let mut out = Vec::with_capacity(gzip_size_hint(&raw));
-    MultiGzDecoder::new(&raw[..]).read_to_end(&mut out).map_err(|e| gzip_error(path, e))?;
+    MultiGzDecoder::new(&raw[..])
+        .read_to_end(&mut out)
+        .map_err(|e| gzip_error(path, e))?;
     Ok((out, true))
 }
 
@@ -474,10 +487,17 @@ fn parse_header(path: &Path, bytes: &[u8], gzipped: bool) -> Result<NiftiHeader>
     let vox_offset = check_vox_offset(f.f32(108)).map_err(fail)?;
     let (scl_slope, scl_inter) = (f.f32(112), f.f32(116));
     if scl_slope.is_finite() && scl_slope != 0.0 && !scl_inter.is_finite() {
-        return Err(fail(format!("scl_slope is {scl_slope} but scl_inter is {scl_inter} (not finite)")));
+        return Err(fail(format!(
+            "scl_slope is {scl_slope} but scl_inter is {scl_inter} (not finite)"
+        )));
     }
     let srow = [f.f32s::<4>(280), f.f32s::<4>(296), f.f32s::<4>(312)];
-    let descrip = String::from_utf8_lossy(&bytes[148..228]).split('\0').next().unwrap_or("").trim().to_string();
+    let descrip = String::from_utf8_lossy(&bytes[148..228])
+        .split('\0')
+        .next()
+        .unwrap_or("")
+        .trim()
+        .to_string();
     let mut hdr = NiftiHeader {
         big_endian: big,
         gzipped,
@@ -545,11 +565,15 @@ fn check_dims(dim: &[i16; 8]) -> std::result::Result<[usize; 3], String> {
         return Err(format!("dim[0] = {n} is invalid (must be 1 to 7)"));
     }
     if n < 3 {
-        return Err(format!("image is {n}-D (dim[0] = {n}); a label map must be 3-D"));
+        return Err(format!(
+            "image is {n}-D (dim[0] = {n}); a label map must be 3-D"
+        ));
     }
     for (i, &d) in dim.iter().enumerate().take(n as usize + 1).skip(1) {
         if d < 1 {
-            return Err(format!("dim[{i}] = {d}: every dimension must be at least 1"));
+            return Err(format!(
+                "dim[{i}] = {d}: every dimension must be at least 1"
+            ));
         }
     }
     if n >= 4 && dim[4] > 1 {
@@ -569,7 +593,9 @@ fn check_dims(dim: &[i16; 8]) -> std::result::Result<[usize; 3], String> {
 
 fn check_vox_offset(v: f32) -> std::result::Result<usize, String> {
     if !v.is_finite() || v < 0.0 || v.fract() != 0.0 {
-        return Err(format!("vox_offset {v} is not a non-negative whole number of bytes"));
+        return Err(format!(
+            "vox_offset {v} is not a non-negative whole number of bytes"
+        ));
     }
     match v as usize {
         0 => Ok(SINGLE_VOX_OFFSET),
@@ -586,7 +612,10 @@ fn best_affine(hdr: &NiftiHeader) -> std::result::Result<(AffineSource, Matrix4<
         (AffineSource::Sform, hdr.sform_affine())
     } else if hdr.qform_code > 0 {
         if let Some(i) = (1..=3).find(|&i| hdr.pixdim[i] < 0.0) {
-            return Err(format!("qform is used but pixdim[{i}] = {} is negative", hdr.pixdim[i]));
+            return Err(format!(
+                "qform is used but pixdim[{i}] = {} is negative",
+                hdr.pixdim[i]
+            ));
         }
         (AffineSource::Qform, hdr.qform_affine())
     } else {
@@ -614,11 +643,20 @@ fn voxel_bytes<'a>(path: &Path, hdr: &NiftiHeader, bytes: &'a [u8]) -> Result<&'
         .iter()
         .try_fold(hdr.datatype.size(), |acc, &d| acc.checked_mul(d))
         .filter(|&n| n.checked_add(hdr.vox_offset).is_some())
-        .ok_or_else(|| Error::format(path, format!("image dimensions {:?} are too large", hdr.dims)))?;
+        .ok_or_else(|| {
+            Error::format(
+                path,
+                format!("image dimensions {:?} are too large", hdr.dims),
+            )
+        })?;
     let found = bytes.len().saturating_sub(hdr.vox_offset);
     if found < need {
         let [nx, ny, nz] = hdr.dims;
-        let after = if hdr.gzipped { " after decompression" } else { "" };
+        let after = if hdr.gzipped {
+            " after decompression"
+        } else {
+            ""
+        };
         return Err(Error::format(
             path,
             format!(
@@ -754,9 +792,21 @@ fn decode_into<T: Send, S: Fn(i64) -> Option<T> + Sync>(
             const N: usize = std::mem::size_of::<$t>();
             let wrap = $wrap;
             if big {
-                convert(data, out, |b: [u8; N]| wrap(<$t>::from_be_bytes(b)), scale, sink)
+                convert(
+                    data,
+                    out,
+                    |b: [u8; N]| wrap(<$t>::from_be_bytes(b)),
+                    scale,
+                    sink,
+                )
             } else {
-                convert(data, out, |b: [u8; N]| wrap(<$t>::from_le_bytes(b)), scale, sink)
+                convert(
+                    data,
+                    out,
+                    |b: [u8; N]| wrap(<$t>::from_le_bytes(b)),
+                    scale,
+                    sink,
+                )
             }
         }};
     }
@@ -768,7 +818,8 @@ fn decode_into<T: Send, S: Fn(i64) -> Option<T> + Sync>(
         Datatype::Int32 => run!(i32, |v: i32| Sample::Int(v as i64)),
         Datatype::Uint32 => run!(u32, |v: u32| Sample::Int(v as i64)),
         Datatype::Int64 => run!(i64, Sample::Int),
-        Datatype::Uint64 => run!(u64, |v: u64| i64::try_from(v).map_or(Sample::Huge(v), Sample::Int)),
+        Datatype::Uint64 => run!(u64, |v: u64| i64::try_from(v)
+            .map_or(Sample::Huge(v), Sample::Int)),
         Datatype::Float32 => run!(f32, |v: f32| Sample::Float(v as f64)),
         Datatype::Float64 => run!(f64, Sample::Float),
     }
@@ -786,7 +837,9 @@ impl InternalLut {
     const INVALID: u8 = u8::MAX;
 
     fn new(convention: LabelConvention) -> InternalLut {
-        let table = (0..Self::SIZE).map(|v| convention.to_internal(v).unwrap_or(Self::INVALID)).collect();
+        let table = (0..Self::SIZE)
+            .map(|v| convention.to_internal(v).unwrap_or(Self::INVALID))
+            .collect();
         InternalLut { convention, table }
     }
 
@@ -811,7 +864,11 @@ fn check_integral(path: &Path, hdr: &NiftiHeader, tally: &Tally) -> Result<()> {
         Some((m, b)) => format!(" after scaling by scl_slope {m} and scl_inter {b}"),
         None => String::new(),
     };
-    let what = if hdr.datatype.is_float() { "non-integral or non-finite" } else { "out-of-range or non-integral" };
+    let what = if hdr.datatype.is_float() {
+        "non-integral or non-finite"
+    } else {
+        "out-of-range or non-integral"
+    };
     Err(Error::format(
         path,
         format!(
@@ -825,22 +882,37 @@ fn check_integral(path: &Path, hdr: &NiftiHeader, tally: &Tally) -> Result<()> {
 }
 
 /// One error listing every file value outside `convention`.
-fn check_in_convention(path: &Path, convention: LabelConvention, tally: &Tally, labels: &[u8]) -> Result<()> {
+fn check_in_convention(
+    path: &Path,
+    convention: LabelConvention,
+    tally: &Tally,
+    labels: &[u8],
+) -> Result<()> {
     if tally.refused.is_empty() {
         return Ok(());
     }
     let mut refused: Vec<(i64, usize)> = tally.refused.iter().map(|(&v, &n)| (v, n)).collect();
     refused.sort_by(|a, b| b.1.cmp(&a.1).then(a.0.cmp(&b.0)));
     let total: usize = refused.iter().map(|r| r.1).sum();
-    let mut listed: Vec<String> =
-        refused.iter().take(MAX_LISTED_VALUES).map(|&(v, n)| format!("{v} ({})", voxels(n))).collect();
+    let mut listed: Vec<String> = refused
+        .iter()
+        .take(MAX_LISTED_VALUES)
+        .map(|&(v, n)| format!("{v} ({})", voxels(n)))
+        .collect();
     if refused.len() > MAX_LISTED_VALUES {
-        listed.push(format!("and {} more distinct values", refused.len() - MAX_LISTED_VALUES));
+        listed.push(format!(
+            "and {} more distinct values",
+            refused.len() - MAX_LISTED_VALUES
+        ));
     }
     // Every distinct file value, to tell which convention would fit.
     let mut present: Vec<i64> = refused.iter().map(|r| r.0).collect();
     let counts = label_counts(labels);
-    present.extend((0..=7u8).filter(|&l| counts[l as usize] > 0).map(|l| convention.from_internal(l)));
+    present.extend(
+        (0..=7u8)
+            .filter(|&l| counts[l as usize] > 0)
+            .map(|l| convention.from_internal(l)),
+    );
     Err(Error::format(
         path,
         format!(
@@ -874,7 +946,10 @@ fn label_counts(labels: &[u8]) -> [usize; 256] {
 fn describe_convention(c: LabelConvention) -> String {
     let mut s: Vec<Structure> = Structure::ALL.to_vec();
     s.sort_by_key(|&s| c.value_of(s));
-    let parts: Vec<String> = s.iter().map(|&s| format!("{} {}", c.value_of(s), s.name())).collect();
+    let parts: Vec<String> = s
+        .iter()
+        .map(|&s| format!("{} {}", c.value_of(s), s.name()))
+        .collect();
     format!("0 background, {}", parts.join(", "))
 }
 
@@ -891,7 +966,10 @@ fn convention_hint(current: LabelConvention, present: &[i64]) -> String {
             .into()
     } else {
         let opts: Vec<String> = fits.iter().map(|c| format!("--labels {c}")).collect();
-        format!("the file's values fit {}; pass that option if it is the file's convention", opts.join(" or "))
+        format!(
+            "the file's values fit {}; pass that option if it is the file's convention",
+            opts.join(" or ")
+        )
     }
 }
 
@@ -901,16 +979,26 @@ fn convention_hint(current: LabelConvention, present: &[i64]) -> String {
 /// Writes `map` with its labels converted to `convention`: gzip-compressed
 /// when the file name ends in `.gz`. The file appears complete or not at all.
 pub fn write_label_map(path: &Path, map: &LabelMap, convention: LabelConvention) -> Result<()> {
-    let invalid = |reason: String| Error::Invalid(format!("cannot write {}: {reason}", path.display()));
+    let invalid =
+        |reason: String| Error::Invalid(format!("cannot write {}: {reason}", path.display()));
     check_writable(map).map_err(invalid)?;
     let values: [i64; 8] = std::array::from_fn(|l| convention.from_internal(l as u8));
-    let datatype = if values.iter().all(|&v| (0..256).contains(&v)) { Datatype::Uint8 } else { Datatype::Int16 };
+    let datatype = if values.iter().all(|&v| (0..256).contains(&v)) {
+        Datatype::Uint8
+    } else {
+        Datatype::Int16
+    };
     let header = encode_header(map, datatype, convention, &values).map_err(invalid)?;
-    let gzip = path.file_name().is_some_and(|n| n.to_string_lossy().to_ascii_lowercase().ends_with(".gz"));
+    let gzip = path
+        .file_name()
+        .is_some_and(|n| n.to_string_lossy().to_ascii_lowercase().ends_with(".gz"));
     write_atomically(path, |file| {
         if gzip {
             let gz = GzBuilder::new().mtime(0).operating_system(255);
-            let mut w = gz.write(BufWriter::with_capacity(1 << 20, file), Compression::new(GZIP_LEVEL));
+            let mut w = gz.write(
+                BufWriter::with_capacity(1 << 20, file),
+                Compression::new(GZIP_LEVEL),
+            );
             write_body(&mut w, &header, map, datatype, &values)?;
             w.finish()?.flush()
         } else {
@@ -924,13 +1012,22 @@ pub fn write_label_map(path: &Path, map: &LabelMap, convention: LabelConvention)
 fn check_writable(map: &LabelMap) -> std::result::Result<(), String> {
     let n: usize = map.dims.iter().product();
     if map.data.len() != n {
-        return Err(format!("the map has {} voxels but its dimensions {:?} need {n}", map.data.len(), map.dims));
+        return Err(format!(
+            "the map has {} voxels but its dimensions {:?} need {n}",
+            map.data.len(),
+            map.dims
+        ));
     }
     if let Some(&d) = map.dims.iter().find(|&&d| d == 0 || d > i16::MAX as usize) {
-        return Err(format!("dimension {d} cannot be stored in NIfTI-1 (1 to {})", i16::MAX));
+        return Err(format!(
+            "dimension {d} cannot be stored in NIfTI-1 (1 to {})",
+            i16::MAX
+        ));
     }
     if let Some(l) = map.data.iter().find(|&&l| l > 7) {
-        return Err(format!("the map holds label {l}, which is not an internal label (0 to 7)"));
+        return Err(format!(
+            "the map holds label {l}, which is not an internal label (0 to 7)"
+        ));
     }
     Ok(())
 }
@@ -948,7 +1045,11 @@ fn write_body<W: Write>(
         buf.clear();
         match datatype {
             Datatype::Uint8 => buf.extend(chunk.iter().map(|&l| values[l as usize] as u8)),
-            _ => buf.extend(chunk.iter().flat_map(|&l| (values[l as usize] as i16).to_le_bytes())),
+            _ => buf.extend(
+                chunk
+                    .iter()
+                    .flat_map(|&l| (values[l as usize] as i16).to_le_bytes()),
+            ),
         }
         w.write_all(&buf)?;
     }
@@ -967,14 +1068,25 @@ fn encode_header(
     let mut put = |at: usize, b: &[u8]| h[at..at + b.len()].copy_from_slice(b);
     put(0, &(HEADER_SIZE as i32).to_le_bytes());
     put(38, b"r");
-    let dim = [3, map.dims[0] as i16, map.dims[1] as i16, map.dims[2] as i16, 1, 1, 1, 1];
+    let dim = [
+        3,
+        map.dims[0] as i16,
+        map.dims[1] as i16,
+        map.dims[2] as i16,
+        1,
+        1,
+        1,
+        1,
+    ];
     for (i, d) in dim.iter().enumerate() {
         put(40 + 2 * i, &d.to_le_bytes());
     }
     put(68, &INTENT_LABEL.to_le_bytes());
     put(70, &datatype.code().to_le_bytes());
     put(72, &(8 * datatype.size() as i16).to_le_bytes());
-    let pixdim = [q.qfac, q.zooms[0], q.zooms[1], q.zooms[2], 1.0, 1.0, 1.0, 1.0];
+    let pixdim = [
+        q.qfac, q.zooms[0], q.zooms[1], q.zooms[2], 1.0, 1.0, 1.0, 1.0,
+    ];
     for (i, p) in pixdim.iter().enumerate() {
         put(76 + 4 * i, &(*p as f32).to_le_bytes());
     }
@@ -992,7 +1104,10 @@ fn encode_header(
     }
     for r in 0..3 {
         for c in 0..4 {
-            put(280 + 16 * r + 4 * c, &(map.affine[(r, c)] as f32).to_le_bytes());
+            put(
+                280 + 16 * r + 4 * c,
+                &(map.affine[(r, c)] as f32).to_le_bytes(),
+            );
         }
     }
     put(344, b"n+1\0");
@@ -1017,7 +1132,9 @@ fn qform_of(affine: &Matrix4<f64>) -> std::result::Result<Qform, String> {
     let lin: Matrix3<f64> = affine.fixed_view::<3, 3>(0, 0).into();
     let zooms: [f64; 3] = std::array::from_fn(|c| lin.column(c).norm());
     if lin.determinant() == 0.0 || zooms.contains(&0.0) {
-        return Err(format!("the affine's linear part is singular (column norms {zooms:?})"));
+        return Err(format!(
+            "the affine's linear part is singular (column norms {zooms:?})"
+        ));
     }
     let mut r = lin;
     for (c, z) in zooms.iter().enumerate() {
@@ -1030,7 +1147,12 @@ fn qform_of(affine: &Matrix4<f64>) -> std::result::Result<Qform, String> {
     let svd = r.svd(true, true);
     let rotation = svd.u.unwrap() * svd.v_t.unwrap();
     let [_, b, c, d] = rotation_to_quaternion(&rotation);
-    Ok(Qform { bcd: [b, c, d], offset: [affine[(0, 3)], affine[(1, 3)], affine[(2, 3)]], qfac, zooms })
+    Ok(Qform {
+        bcd: [b, c, d],
+        offset: [affine[(0, 3)], affine[(1, 3)], affine[(2, 3)]],
+        qfac,
+        zooms,
+    })
 }
 
 /// Unit quaternion (a, b, c, d) with a >= 0 of a proper rotation
@@ -1039,16 +1161,36 @@ fn rotation_to_quaternion(m: &Matrix3<f64>) -> [f64; 4] {
     let t = m.trace();
     let q = if t > 0.0 {
         let s = 2.0 * (t + 1.0).sqrt();
-        [s / 4.0, (m[(2, 1)] - m[(1, 2)]) / s, (m[(0, 2)] - m[(2, 0)]) / s, (m[(1, 0)] - m[(0, 1)]) / s]
+        [
+            s / 4.0,
+            (m[(2, 1)] - m[(1, 2)]) / s,
+            (m[(0, 2)] - m[(2, 0)]) / s,
+            (m[(1, 0)] - m[(0, 1)]) / s,
+        ]
     } else if m[(0, 0)] > m[(1, 1)] && m[(0, 0)] > m[(2, 2)] {
         let s = 2.0 * (1.0 + m[(0, 0)] - m[(1, 1)] - m[(2, 2)]).sqrt();
-        [(m[(2, 1)] - m[(1, 2)]) / s, s / 4.0, (m[(0, 1)] + m[(1, 0)]) / s, (m[(0, 2)] + m[(2, 0)]) / s]
+        [
+            (m[(2, 1)] - m[(1, 2)]) / s,
+            s / 4.0,
+            (m[(0, 1)] + m[(1, 0)]) / s,
+            (m[(0, 2)] + m[(2, 0)]) / s,
+        ]
     } else if m[(1, 1)] > m[(2, 2)] {
         let s = 2.0 * (1.0 + m[(1, 1)] - m[(0, 0)] - m[(2, 2)]).sqrt();
-        [(m[(0, 2)] - m[(2, 0)]) / s, (m[(0, 1)] + m[(1, 0)]) / s, s / 4.0, (m[(1, 2)] + m[(2, 1)]) / s]
+        [
+            (m[(0, 2)] - m[(2, 0)]) / s,
+            (m[(0, 1)] + m[(1, 0)]) / s,
+            s / 4.0,
+            (m[(1, 2)] + m[(2, 1)]) / s,
+        ]
     } else {
         let s = 2.0 * (1.0 + m[(2, 2)] - m[(0, 0)] - m[(1, 1)]).sqrt();
-        [(m[(1, 0)] - m[(0, 1)]) / s, (m[(0, 2)] + m[(2, 0)]) / s, (m[(1, 2)] + m[(2, 1)]) / s, s / 4.0]
+        [
+            (m[(1, 0)] - m[(0, 1)]) / s,
+            (m[(0, 2)] + m[(2, 0)]) / s,
+            (m[(1, 2)] + m[(2, 1)]) / s,
+            s / 4.0,
+        ]
     };
     let n = q.iter().map(|x| x * x).sum::<f64>().sqrt();
     let sign = if q[0] < 0.0 { -1.0 } else { 1.0 };
@@ -1076,9 +1218,12 @@ fn write_atomically(path: &Path, write: impl FnOnce(&mut File) -> io::Result<()>
 /// within one file system).
 fn temp_path(path: &Path) -> Result<PathBuf> {
     static COUNTER: AtomicU64 = AtomicU64::new(0);
-    let name = path
-        .file_name()
-        .ok_or_else(|| Error::Invalid(format!("cannot write {}: the path has no file name", path.display())))?;
+    let name = path.file_name().ok_or_else(|| {
+        Error::Invalid(format!(
+            "cannot write {}: the path has no file name",
+            path.display()
+        ))
+    })?;
     let n = COUNTER.fetch_add(1, Ordering::Relaxed);
     let tmp = format!(".{}.tmp-{}-{n}", name.to_string_lossy(), std::process::id());
     Ok(path.with_file_name(tmp))

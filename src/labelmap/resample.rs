@@ -25,7 +25,10 @@ use super::LabelMap;
 /// If `spacing_mm` is not positive and finite, or the map's affine is not
 /// invertible (maps read from files always have an invertible affine).
 pub fn resample_isotropic(map: &LabelMap, spacing_mm: f64) -> LabelMap {
-    assert!(spacing_mm.is_finite() && spacing_mm > 0.0, "resampling spacing must be positive, got {spacing_mm}");
+    assert!(
+        spacing_mm.is_finite() && spacing_mm > 0.0,
+        "resampling spacing must be positive, got {spacing_mm}"
+    );
     let (lo, hi) = world_bounds(map);
     let mut dims = [1usize; 3];
     let mut origin = [0.0; 3];
@@ -47,7 +50,10 @@ pub fn resample_isotropic(map: &LabelMap, spacing_mm: f64) -> LabelMap {
 /// # Panics
 /// If the map's affine is not invertible.
 pub fn resample_to_grid(map: &LabelMap, dims: [usize; 3], affine: Matrix4<f64>) -> LabelMap {
-    let inverse = map.affine.try_inverse().expect("label map affine must be invertible to resample");
+    let inverse = map
+        .affine
+        .try_inverse()
+        .expect("label map affine must be invertible to resample");
     // Output index -> input (fractional) index, in one matrix.
     let m = inverse * affine;
     let mut out = LabelMap::new(dims, affine);
@@ -55,16 +61,19 @@ pub fn resample_to_grid(map: &LabelMap, dims: [usize; 3], affine: Matrix4<f64>) 
     if out.data.is_empty() {
         return out;
     }
-    out.data.par_chunks_mut(nx * ny).enumerate().for_each(|(k, slice)| {
-        for j in 0..ny {
-            let row_start = m * Vector4::new(0.0, j as f64, k as f64, 1.0);
-            let step = m.column(0);
-            for (i, o) in slice[j * nx..(j + 1) * nx].iter_mut().enumerate() {
-                let p = [0, 1, 2].map(|a| row_start[a] + i as f64 * step[a]);
-                *o = sample(map, p);
+    out.data
+        .par_chunks_mut(nx * ny)
+        .enumerate()
+        .for_each(|(k, slice)| {
+            for j in 0..ny {
+                let row_start = m * Vector4::new(0.0, j as f64, k as f64, 1.0);
+                let step = m.column(0);
+                for (i, o) in slice[j * nx..(j + 1) * nx].iter_mut().enumerate() {
+                    let p = [0, 1, 2].map(|a| row_start[a] + i as f64 * step[a]);
+                    *o = sample(map, p);
+                }
             }
-        }
-    });
+        });
     out
 }
 
