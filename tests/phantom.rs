@@ -169,7 +169,7 @@ fn previews_of_every_cohort_type_show_a_heart() {
         let d: Diagnosis = t.parse().unwrap();
         let plan = SubjectPlan { name: format!("p{i}"), index: i, diagnosis: d, split: Split::Train };
         let (_, map) = generate_subject(&plan, &CohortOptions { size: 96, spacing_mm: 1.7, ..coarse() }).unwrap();
-        let img = chdmesh::preview::render_preview(&map, &format!("{t}"));
+        let img = chdmesh::preview::render_preview(&map, t);
         // Every structure's colour shows, and the heart fills a real part of the picture.
         for s in Structure::ALL {
             let c = s.color();

@@ -310,16 +310,12 @@ fn writing_into_a_missing_directory_names_the_file() {
     assert!(!path.exists());
 }
 
-/// For people: writes the phantom's picture to /tmp/preview_test.png.
+/// For people: writes the phantom's picture to `$TMPDIR/preview_test.png`.
 #[test]
 fn write_example_for_inspection() {
-    let map = iso_phantom();
-    write_preview(
-        Path::new("/tmp/preview_test.png"),
-        &map,
-        "phantom.nii.gz (synthetic)  Normal",
-    )
-    .unwrap();
+    let path = std::env::temp_dir().join("preview_test.png");
+    write_preview(&path, &iso_phantom(), "phantom.nii.gz (synthetic)  Normal").unwrap();
+    assert!(path.exists());
 }
 
 /// Mean column and row of a structure in a panel.
