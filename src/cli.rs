@@ -275,12 +275,12 @@ fn diagnose_cohort(dir: &Path, min_contact_mm2: f64) -> Result<ExitCode> {
             join(&r.pulmonary_from)
         ));
     }
-    phantom::write_atomic(&dir.join("diagnose_report.csv"), csv.as_bytes())?;
+    crate::fsutil::write_atomic(&dir.join("diagnose_report.csv"), csv.as_bytes())?;
     let json: Vec<serde_json::Value> = results
         .iter()
         .map(|(s, truth, split, r)| serde_json::json!({"subject": s, "split": split, "truth": truth, "report": r}))
         .collect();
-    phantom::write_atomic(&dir.join("diagnose_report.json"), &serde_json::to_vec_pretty(&json)?)?;
+    crate::fsutil::write_atomic(&dir.join("diagnose_report.json"), &serde_json::to_vec_pretty(&json)?)?;
     println!("{:<14} {:>5} {:>8}", "type", "n", "correct");
     let mut types: Vec<&String> = results.iter().map(|r| &r.1).collect();
     types.sort();

@@ -12,6 +12,7 @@
 pub mod anatomy;
 pub mod cli;
 pub mod error;
+pub mod fsutil;
 pub mod labelmap;
 pub mod phantom;
 pub mod preview;

@@ -31,9 +31,7 @@
 //! Text uses an embedded 5x7 bitmap font (with descenders) drawn at 2x. The
 //! output is deterministic: the same map and title give identical PNG bytes.
 
-use std::fs;
-use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::path::Path;
 
 use nalgebra::{Matrix4, Vector4};
 use rayon::prelude::*;
@@ -741,30 +739,6 @@ pub fn encode_png(img: &Image) -> Result<Vec<u8>> {
 /// temporary file in the same directory, then a rename). Errors name `path`.
 pub fn write_preview(path: &Path, map: &LabelMap, title: &str) -> Result<()> {
     let bytes = encode_png(&render_preview(map, title))?;
-    write_atomic(path, &bytes)
+    crate::fsutil::write_atomic(path, &bytes)
 }
 
-fn temp_path(path: &Path) -> Result<PathBuf> {
-    let name = path.file_name().ok_or_else(|| {
-        Error::io(
-            path,
-            std::io::Error::new(std::io::ErrorKind::InvalidInput, "not a file name"),
-        )
-    })?;
-    static SERIAL: AtomicU64 = AtomicU64::new(0);
-    let n = SERIAL.fetch_add(1, Ordering::Relaxed);
-    let tmp = format!(".{}.tmp-{}-{n}", name.to_string_lossy(), std::process::id());
-    Ok(path.with_file_name(tmp))
-}
-
-fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    let tmp = temp_path(path)?;
-    if let Err(e) = fs::write(&tmp, bytes) {
-        let _ = fs::remove_file(&tmp);
-        return Err(Error::io(path, e));
-    }
-    fs::rename(&tmp, path).map_err(|e| {
-        let _ = fs::remove_file(&tmp);
-        Error::io(path, e)
-    })
-}

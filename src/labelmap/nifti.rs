@@ -53,8 +53,7 @@
 use std::collections::HashMap;
 use std::fs::{self, File};
 use std::io::{self, BufWriter, Read, Seek, Write};
-use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::path::Path;
 
 use flate2::read::MultiGzDecoder;
 use flate2::{Compression, GzBuilder};
@@ -992,7 +991,7 @@ pub fn write_label_map(path: &Path, map: &LabelMap, convention: LabelConvention)
     let gzip = path
         .file_name()
         .is_some_and(|n| n.to_string_lossy().to_ascii_lowercase().ends_with(".gz"));
-    write_atomically(path, |file| {
+    crate::fsutil::write_atomically(path, |file| {
         if gzip {
             let gz = GzBuilder::new().mtime(0).operating_system(255);
             let mut w = gz.write(
@@ -1195,38 +1194,6 @@ fn rotation_to_quaternion(m: &Matrix3<f64>) -> [f64; 4] {
     let n = q.iter().map(|x| x * x).sum::<f64>().sqrt();
     let sign = if q[0] < 0.0 { -1.0 } else { 1.0 };
     q.map(|x| sign * x / n)
-}
-
-/// Runs `write` on a temporary file next to `path`, then renames it over
-/// `path`; on any error the temporary file is removed and `path` is untouched.
-fn write_atomically(path: &Path, write: impl FnOnce(&mut File) -> io::Result<()>) -> Result<()> {
-    let tmp = temp_path(path)?;
-    let result = (|| {
-        let mut file = File::create(&tmp)?;
-        write(&mut file)?;
-        file.sync_all()?;
-        drop(file);
-        fs::rename(&tmp, path)
-    })();
-    result.map_err(|e| {
-        let _ = fs::remove_file(&tmp);
-        Error::io(path, e)
-    })
-}
-
-/// `.<name>.tmp-<pid>-<n>` in the same directory (rename is atomic only
-/// within one file system).
-fn temp_path(path: &Path) -> Result<PathBuf> {
-    static COUNTER: AtomicU64 = AtomicU64::new(0);
-    let name = path.file_name().ok_or_else(|| {
-        Error::Invalid(format!(
-            "cannot write {}: the path has no file name",
-            path.display()
-        ))
-    })?;
-    let n = COUNTER.fetch_add(1, Ordering::Relaxed);
-    let tmp = format!(".{}.tmp-{}-{n}", name.to_string_lossy(), std::process::id());
-    Ok(path.with_file_name(tmp))
 }
 
 #[cfg(test)]

@@ -243,17 +243,6 @@ struct CohortRecord<'a> {
     subjects: Vec<SubjectRecord<'a>>,
 }
 
-/// Writes a file atomically (temporary name in the same folder, then rename).
-pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
-    let name = path.file_name().ok_or_else(|| Error::Invalid(format!("{}: not a file name", path.display())))?;
-    let tmp = dir.join(format!(".{}.tmp-{}", name.to_string_lossy(), std::process::id()));
-    std::fs::write(&tmp, bytes).map_err(|e| Error::io(&tmp, e))?;
-    std::fs::rename(&tmp, path).map_err(|e| {
-        let _ = std::fs::remove_file(&tmp);
-        Error::io(path, e)
-    })
-}
 
 /// The diagnosis table: one row per subject, 0/1 flags in vector order, split.
 pub fn diagnosis_csv(plans: &[SubjectPlan]) -> String {
@@ -321,8 +310,8 @@ pub fn write_cohort(out: &Path, opts: &CohortOptions, progress: &(dyn Fn(usize, 
             .collect(),
     };
     let json = serde_json::to_vec_pretty(&record).map_err(|e| Error::Invalid(format!("serialising subjects.json: {e}")))?;
-    write_atomic(&out.join("subjects.json"), &json)?;
-    write_atomic(&out.join("diagnosis.csv"), diagnosis_csv(&plans).as_bytes())?;
+    crate::fsutil::write_atomic(&out.join("subjects.json"), &json)?;
+    crate::fsutil::write_atomic(&out.join("diagnosis.csv"), diagnosis_csv(&plans).as_bytes())?;
     Ok(plans)
 }
 
