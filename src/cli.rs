@@ -152,15 +152,23 @@ pub fn run() -> Result<ExitCode> {
     }
 }
 
-/// A one-line progress report with an ETA, on stderr.
+/// Progress with an ETA on stderr: one rewritten line on a terminal, a line
+/// per tenth of the work otherwise (logs stay readable).
 pub fn progress_printer(what: &'static str) -> impl Fn(usize, usize) + Sync {
+    use std::io::IsTerminal;
     let start = Instant::now();
+    let tty = std::io::stderr().is_terminal();
     move |done: usize, total: usize| {
+        let step = (total / 10).max(1);
+        if !tty && done % step != 0 && done != total {
+            return;
+        }
         let el = start.elapsed().as_secs_f64();
         let eta = if done > 0 { el / done as f64 * (total - done) as f64 } else { 0.0 };
+        let line = format!("{what}: {done}/{total}  {el:.0} s elapsed, ETA {eta:.0} s");
         let mut e = std::io::stderr().lock();
-        let _ = write!(e, "\r{what}: {done}/{total}  {el:.0} s elapsed, ETA {eta:.0} s   ");
-        if done == total {
+        let _ = if tty { write!(e, "\r{line}   ") } else { writeln!(e, "{line}") };
+        if tty && done == total {
             let _ = writeln!(e);
         }
     }
