@@ -164,22 +164,12 @@ impl LabelConvention {
         }
     }
 
-    /// The structure a file value stands for; `Ok(None)` for background (0),
-    /// `Err(())` for a value outside the convention.
-    pub fn structure_of(self, value: i64) -> std::result::Result<Option<Structure>, ()> {
-        if value == 0 {
-            return Ok(None);
-        }
-        Structure::ALL
-            .into_iter()
-            .find(|&s| self.value_of(s) == value)
-            .map(Some)
-            .ok_or(())
-    }
-
     /// Internal label (0..=7) for a file value, or `None` if the value is outside the convention.
     pub fn to_internal(self, value: i64) -> Option<u8> {
-        self.structure_of(value).ok().map(|s| s.map_or(0, Structure::label))
+        if value == 0 {
+            return Some(0);
+        }
+        Structure::ALL.into_iter().find(|&s| self.value_of(s) == value).map(Structure::label)
     }
 
     /// File value for an internal label (0..=7).

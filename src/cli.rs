@@ -160,7 +160,7 @@ pub fn progress_printer(what: &'static str) -> impl Fn(usize, usize) + Sync {
     let tty = std::io::stderr().is_terminal();
     move |done: usize, total: usize| {
         let step = (total / 10).max(1);
-        if !tty && done % step != 0 && done != total {
+        if !tty && !done.is_multiple_of(step) && done != total {
             return;
         }
         let el = start.elapsed().as_secs_f64();
@@ -175,7 +175,7 @@ pub fn progress_printer(what: &'static str) -> impl Fn(usize, usize) + Sync {
 }
 
 fn run_phantom(a: PhantomArgs) -> Result<ExitCode> {
-    if a.size < 16 || !(a.spacing > 0.0) {
+    if a.size < 16 || a.spacing.is_nan() || a.spacing <= 0.0 {
         bail!("--size must be at least 16 and --spacing positive (got {} and {})", a.size, a.spacing);
     }
     let types = a.types.iter().map(|t| t.parse()).collect::<crate::Result<Vec<Diagnosis>>>()?;
@@ -364,7 +364,7 @@ fn run_relabel(a: RelabelArgs) -> Result<ExitCode> {
 }
 
 fn run_resample(a: ResampleArgs) -> Result<ExitCode> {
-    if !(a.spacing > 0.0) {
+    if a.spacing.is_nan() || a.spacing <= 0.0 {
         bail!("--spacing must be positive (got {})", a.spacing);
     }
     let conv = a.labels.convention()?;
