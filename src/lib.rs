@@ -14,6 +14,7 @@ pub mod cli;
 pub mod error;
 pub mod fsutil;
 pub mod labelmap;
+pub mod mesh;
 pub mod phantom;
 pub mod preview;
 pub mod topology;

@@ -191,8 +191,8 @@ impl HeartParams {
         let rv = Ellipsoid::new(V3::new(-2.0, 22.0, 2.0) + r.jit3(1.5), r.scale3(V3::new(36.0, 26.0, 30.0), 0.92, 1.08));
         let base_level = 0.47 * lv.semi_axes.x;
         let gap_mm = 3.0;
-        let la = Ellipsoid::new(V3::new(39.0, 2.0, -18.0) + r.jit3(1.5), r.scale3(V3::new(22.0, 29.0, 23.0), 0.9, 1.1));
-        let ra = Ellipsoid::new(V3::new(38.0, 48.0, -17.0) + r.jit3(1.5), r.scale3(V3::new(24.0, 21.0, 27.0), 0.9, 1.1));
+        let la = Ellipsoid::new(V3::new(40.0, 1.0, -20.0) + r.jit3(1.5), r.scale3(V3::new(24.0, 31.0, 26.0), 0.9, 1.1));
+        let ra = Ellipsoid::new(V3::new(39.0, 50.0, -19.0) + r.jit3(1.5), r.scale3(V3::new(27.0, 23.0, 30.0), 0.9, 1.1));
         let atrial_septum_s = 25.0;
 
         let valve_split = base_level + gap_mm / 2.0;
