@@ -10,13 +10,17 @@
 //! - [`preview`]: pictures for people.
 
 pub mod anatomy;
+pub mod cgal;
 pub mod cli;
 pub mod error;
 pub mod fsutil;
 pub mod labelmap;
 pub mod mesh;
+pub mod meshio;
 pub mod phantom;
 pub mod preview;
+pub mod svmp;
+pub mod tetgen;
 pub mod topology;
 
 pub use error::{Error, Result};
