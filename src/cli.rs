@@ -11,7 +11,7 @@ use std::time::Instant;
 use crate::anatomy::{Defect, Diagnosis, LabelConvention};
 use crate::labelmap::{nifti, resample, LabelMap};
 use crate::phantom::{self, CohortOptions};
-use crate::{preview, topology};
+use crate::{meshing, meshio, preview, topology, validate};
 
 #[derive(Parser)]
 #[command(name = "chdmesh", version, about = "Simulation-ready whole-heart meshes with congenital heart defects (SDF4CHD)")]
@@ -34,6 +34,12 @@ enum Command {
     Relabel(RelabelArgs),
     /// Resample a label map to an isotropic grid (nearest neighbour).
     Resample(ResampleArgs),
+    /// Validation gate for surfaces and volumes: self-intersections within and between
+    /// structures, manifoldness, TetGen quality. Exits 2 when a gate fails.
+    Validate(ValidateArgs),
+    /// Surfaces and volume meshes of every structure of a segmentation (extract, remesh,
+    /// validate, tetrahedralise, write .vtp/.vtu).
+    Mesh(MeshArgs),
 }
 
 #[derive(Args)]
@@ -130,6 +136,60 @@ struct RelabelArgs {
 }
 
 #[derive(Args)]
+struct ValidateArgs {
+    /// Surfaces (.vtp, .stl) or volumes (.vtu, their boundary is checked).
+    #[arg(required = true)]
+    files: Vec<PathBuf>,
+    /// Label convention of the files' region ids (wh_template.vtp: mmwhs).
+    #[command(flatten)]
+    labels: LabelsArg,
+    /// Library that finds the intersecting face pairs.
+    #[arg(long, default_value = "cgal")]
+    engine: String,
+    /// Tetrahedralise each structure with TetGen (-pq1.414Y) and report tet quality.
+    #[arg(long)]
+    tetrahedralize: bool,
+    /// Gate: most intersecting face pairs between any two structures.
+    #[arg(long)]
+    max_intersections_between: Option<usize>,
+    /// Gate: most intersecting face pairs within any structure.
+    #[arg(long, default_value_t = 0)]
+    max_intersections_within: usize,
+    /// Gate: smallest scaled Jacobian (implies --tetrahedralize).
+    #[arg(long)]
+    min_scaled_jacobian: Option<f64>,
+    /// Print the reports as JSON.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Args)]
+struct MeshArgs {
+    /// Label map (.nii / .nii.gz).
+    file: PathBuf,
+    #[command(flatten)]
+    labels: LabelsArg,
+    /// Output folder.
+    #[arg(long, short)]
+    out: PathBuf,
+    /// Target edge length of the surfaces (mm).
+    #[arg(long, default_value_t = 1.5)]
+    target_edge: f64,
+    /// Gaussian smoothing of each structure's mask before extraction (mm).
+    #[arg(long, default_value_t = 1.0)]
+    smooth_mm: f64,
+    /// Surfaces only (no TetGen volume meshes).
+    #[arg(long)]
+    no_volume: bool,
+    /// Also write one binary STL per structure.
+    #[arg(long)]
+    stl: bool,
+    /// Also write the svMultiPhysics mesh-complete layout per structure.
+    #[arg(long)]
+    svmp: bool,
+}
+
+#[derive(Args)]
 struct ResampleArgs {
     input: PathBuf,
     output: PathBuf,
@@ -149,6 +209,8 @@ pub fn run() -> Result<ExitCode> {
         Command::Info(a) => run_info(a),
         Command::Relabel(a) => run_relabel(a),
         Command::Resample(a) => run_resample(a),
+        Command::Validate(a) => run_validate(a),
+        Command::Mesh(a) => run_mesh(a),
     }
 }
 
@@ -373,4 +435,93 @@ fn run_resample(a: ResampleArgs) -> Result<ExitCode> {
     nifti::write_label_map(&a.output, &out, conv)?;
     println!("wrote {} ({:?} at {} mm)", a.output.display(), out.dims, a.spacing);
     Ok(ExitCode::SUCCESS)
+}
+
+fn validate_options(a: &ValidateArgs) -> Result<validate::ValidateOptions> {
+    Ok(validate::ValidateOptions {
+        engine: a.engine.parse()?,
+        max_within: a.max_intersections_within,
+        max_between: a.max_intersections_between,
+        tetrahedralize: a.tetrahedralize,
+        min_scaled_jacobian: a.min_scaled_jacobian,
+        ..validate::ValidateOptions::default()
+    })
+}
+
+/// A file's surface: a surface file as it is, a volume's boundary per region.
+fn read_for_validation(path: &Path, conv: LabelConvention) -> Result<crate::mesh::TriMesh> {
+    let is_vtu = path.extension().is_some_and(|e| e.eq_ignore_ascii_case("vtu"));
+    if is_vtu {
+        if let Ok(v) = meshio::read_volume(path) {
+            return Ok(validate::boundary_surface(&v));
+        }
+    }
+    Ok(meshio::read_surface(path, conv)?)
+}
+
+fn run_validate(a: ValidateArgs) -> Result<ExitCode> {
+    let opts = validate_options(&a)?;
+    let conv = a.labels.convention()?;
+    let mut reports = Vec::new();
+    for f in &a.files {
+        let mesh = read_for_validation(f, conv)?;
+        if mesh.triangles.is_empty() {
+            bail!("{}: the file holds no triangles", f.display());
+        }
+        let r = validate::validate_surface(&f.display().to_string(), &mesh, &opts)?;
+        if !a.json {
+            print!("{}", validate::table(&r));
+        }
+        reports.push(r);
+    }
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&reports)?);
+    }
+    Ok(if reports.iter().all(|r| r.passed) { ExitCode::SUCCESS } else { ExitCode::from(2) })
+}
+
+fn run_mesh(a: MeshArgs) -> Result<ExitCode> {
+    if !(a.target_edge.is_finite() && a.target_edge > 0.0) || !(a.smooth_mm.is_finite() && a.smooth_mm >= 0.0) {
+        bail!("--target-edge must be positive and --smooth-mm non-negative (got {} and {})", a.target_edge, a.smooth_mm);
+    }
+    let t = Instant::now();
+    let map = a.labels.read(&a.file)?;
+    let opts = meshing::MeshingOptions {
+        smooth_mm: a.smooth_mm,
+        target_edge_mm: a.target_edge,
+        tetrahedralize: !a.no_volume,
+        ..meshing::MeshingOptions::default()
+    };
+    let meshes = meshing::mesh_label_map(&map, &opts).with_context(|| format!("meshing {}", a.file.display()))?;
+    let written = meshing::write_outputs(&a.out, &meshes, &meshing::OutputOptions { stl: a.stl, svmp: a.svmp })?;
+    let surfaces: Vec<crate::mesh::TriMesh> = meshes.iter().map(|m| m.surface.clone()).collect();
+    let vopts = validate::ValidateOptions { tetrahedralize: !a.no_volume, ..validate::ValidateOptions::default() };
+    let report = validate::validate_surface(&a.out.join("surfaces.vtp").display().to_string(), &crate::mesh::TriMesh::merge(&surfaces), &vopts)?;
+    let volumes: Vec<serde_json::Value> = meshes
+        .iter()
+        .map(|m| {
+            serde_json::json!({
+                "structure": m.structure.name(),
+                "mask_volume_ml": m.mask_volume_ml,
+                "surface_volume_ml": m.surface.signed_volume() / 1000.0,
+                "vertices": m.surface.vertices.len(),
+                "faces": m.surface.triangles.len(),
+                "tets": m.volume.as_ref().map(|v| v.tets.len()),
+            })
+        })
+        .collect();
+    let json = serde_json::json!({
+        "input": a.file.display().to_string(),
+        "labels": a.labels.convention()?.to_string(),
+        "smooth_mm": a.smooth_mm,
+        "target_edge_mm": a.target_edge,
+        "structures": volumes,
+        "validation": report,
+        "files": written.iter().map(|p| p.display().to_string()).collect::<Vec<_>>(),
+        "seconds": t.elapsed().as_secs_f64(),
+    });
+    crate::fsutil::write_atomic(&a.out.join("report.json"), &serde_json::to_vec_pretty(&json)?)?;
+    print!("{}", validate::table(&report));
+    println!("wrote {} files to {} in {:.1} s (report.json)", written.len() + 1, a.out.display(), t.elapsed().as_secs_f64());
+    Ok(if report.passed { ExitCode::SUCCESS } else { ExitCode::from(2) })
 }

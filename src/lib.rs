@@ -8,6 +8,11 @@
 //! - [`phantom`]: the synthetic CHD phantom cohort (the embedded default data).
 //! - [`topology`]: the topology checker (`diagnose`): contacts, components, diagnosis.
 //! - [`preview`]: pictures for people.
+//! - [`mesh`]: triangle and tet meshes, invariants, extraction, smoothing.
+//! - [`cgal`], [`tetgen`]: the C++ libraries behind cxx bridges.
+//! - [`meshing`]: label map -> remeshed surfaces -> volumes (`chdmesh mesh`).
+//! - [`validate`]: the validation gate (`chdmesh validate`).
+//! - [`meshio`], [`svmp`]: VTK/STL files and the svMultiPhysics layout.
 
 pub mod anatomy;
 pub mod cgal;
@@ -16,11 +21,13 @@ pub mod error;
 pub mod fsutil;
 pub mod labelmap;
 pub mod mesh;
+pub mod meshing;
 pub mod meshio;
 pub mod phantom;
 pub mod preview;
 pub mod svmp;
 pub mod tetgen;
 pub mod topology;
+pub mod validate;
 
 pub use error::{Error, Result};

@@ -1,0 +1,338 @@
+//! Meshing a segmentation (`chdmesh mesh`): for each structure, a cleaned
+//! and lightly smoothed mask, its 0.5 level set, the largest component,
+//! CGAL isotropic remeshing to a target edge length, a self-intersection
+//! check, and a TetGen volume mesh that keeps the surface.
+//!
+//! Real segmentations are messy. Before extraction each structure's mask is
+//! reduced to its largest 6-connected component (islands and parts joined
+//! only through voxel edges or corners go), enclosed background cavities
+//! are filled (pin-holes), and the mask is smoothed with a Gaussian of
+//! `smooth_mm` (the paper uses 2 mm; default 1 mm keeps thin walls). A
+//! structure cut by the volume's border is capped there by the extractor.
+
+use nalgebra::{Matrix4, Vector4};
+use rayon::prelude::*;
+
+use crate::anatomy::Structure;
+use crate::error::{Error, Result};
+use crate::labelmap::LabelMap;
+use crate::mesh::{self, TetMesh, TriMesh};
+use crate::tetgen::{self, TetOptions};
+use crate::topology;
+
+#[derive(Clone, Debug)]
+pub struct MeshingOptions {
+    /// Gaussian sigma applied to each structure's mask before extraction (mm; 0 = none).
+    pub smooth_mm: f64,
+    /// Target edge length of the remeshed surfaces (mm).
+    pub target_edge_mm: f64,
+    pub remesh_iterations: u32,
+    /// Tetrahedralise each structure (TetGen, surface kept).
+    pub tetrahedralize: bool,
+    pub tet_options: TetOptions,
+}
+
+impl Default for MeshingOptions {
+    fn default() -> Self {
+        MeshingOptions {
+            smooth_mm: 1.0,
+            target_edge_mm: 1.5,
+            remesh_iterations: 5,
+            tetrahedralize: true,
+            tet_options: TetOptions { quality_radius_edge: Some(1.414), ..TetOptions::default() },
+        }
+    }
+}
+
+/// One structure's meshes.
+#[derive(Clone, Debug)]
+pub struct StructureMesh {
+    pub structure: Structure,
+    pub surface: TriMesh,
+    pub volume: Option<TetMesh>,
+    /// Voxel-mask volume (mL) before any processing, for comparison.
+    pub mask_volume_ml: f64,
+}
+
+/// A sub-box of a grid: first index and size per axis.
+#[derive(Clone, Copy, Debug)]
+struct Crop {
+    lo: [usize; 3],
+    dims: [usize; 3],
+}
+
+fn crop_around(map: &LabelMap, label: u8, margin: [usize; 3]) -> Option<Crop> {
+    let [nx, ny, _] = map.dims;
+    let mut lo = [usize::MAX; 3];
+    let mut hi = [0usize; 3];
+    for (v, &l) in map.data.iter().enumerate() {
+        if l == label {
+            let ijk = [v % nx, (v / nx) % ny, v / (nx * ny)];
+            for a in 0..3 {
+                lo[a] = lo[a].min(ijk[a]);
+                hi[a] = hi[a].max(ijk[a]);
+            }
+        }
+    }
+    if lo[0] == usize::MAX {
+        return None;
+    }
+    let mut c = Crop { lo: [0; 3], dims: [0; 3] };
+    for a in 0..3 {
+        c.lo[a] = lo[a].saturating_sub(margin[a]);
+        let end = (hi[a] + margin[a] + 1).min(map.dims[a]);
+        c.dims[a] = end - c.lo[a];
+    }
+    Some(c)
+}
+
+/// The crop's own voxel -> world affine.
+fn crop_affine(map: &LabelMap, c: &Crop) -> Matrix4<f64> {
+    let shift = map.affine * Vector4::new(c.lo[0] as f64, c.lo[1] as f64, c.lo[2] as f64, 1.0);
+    let mut a = map.affine;
+    for r in 0..3 {
+        a[(r, 3)] = shift[r];
+    }
+    a
+}
+
+/// The structure's mask in the crop: largest 6-connected component, enclosed
+/// cavities filled. 1 inside, 0 outside.
+fn clean_mask(map: &LabelMap, label: u8, c: &Crop, affine: Matrix4<f64>) -> LabelMap {
+    let mut m = LabelMap::new(c.dims, affine);
+    for k in 0..c.dims[2] {
+        for j in 0..c.dims[1] {
+            for i in 0..c.dims[0] {
+                let src = map.index(i + c.lo[0], j + c.lo[1], k + c.lo[2]);
+                let dst = m.index(i, j, k);
+                m.data[dst] = u8::from(map.data[src] == label);
+            }
+        }
+    }
+    topology::keep_largest_components(&mut m);
+    // Background components that do not reach the crop's border are cavities.
+    let inverted = LabelMap { data: m.data.iter().map(|&x| if x == 1 { 0 } else { 1 }).collect(), ..m.clone() };
+    let cc = topology::components(&inverted);
+    let mut touches_border = vec![false; cc.info.len() + 1];
+    let [nx, ny, nz] = c.dims;
+    for k in 0..nz {
+        for j in 0..ny {
+            for i in 0..nx {
+                if i == 0 || j == 0 || k == 0 || i + 1 == nx || j + 1 == ny || k + 1 == nz {
+                    touches_border[cc.ids[m.index(i, j, k)] as usize] = true;
+                }
+            }
+        }
+    }
+    for (v, &id) in cc.ids.iter().enumerate() {
+        if id != 0 && !touches_border[id as usize] {
+            m.data[v] = 1;
+        }
+    }
+    m
+}
+
+/// Separable Gaussian blur (sigma in voxels per axis), replicating the border.
+fn gaussian_blur(values: &mut [f32], dims: [usize; 3], sigma: [f64; 3]) {
+    let strides = [1, dims[0], dims[0] * dims[1]];
+    for axis in 0..3 {
+        if sigma[axis] <= 0.0 {
+            continue;
+        }
+        let radius = (3.0 * sigma[axis]).ceil() as isize;
+        let kernel: Vec<f32> = (-radius..=radius).map(|x| (-(x * x) as f64 / (2.0 * sigma[axis].powi(2))).exp() as f32).collect();
+        let sum: f32 = kernel.iter().sum();
+        let kernel: Vec<f32> = kernel.iter().map(|w| w / sum).collect();
+        let n = dims[axis] as isize;
+        let stride = strides[axis];
+        // Every line along `axis` starts at an index whose `axis` coordinate is 0.
+        let starts: Vec<usize> = (0..values.len()).filter(|&v| (v / stride) % dims[axis] == 0).collect();
+        let src = values.to_vec();
+        let lines: Vec<(usize, Vec<f32>)> = starts
+            .par_iter()
+            .map(|&s| {
+                let line: Vec<f32> = (0..n)
+                    .map(|x| {
+                        kernel
+                            .iter()
+                            .enumerate()
+                            .map(|(t, w)| {
+                                let y = (x + t as isize - radius).clamp(0, n - 1) as usize;
+                                w * src[s + y * stride]
+                            })
+                            .sum()
+                    })
+                    .collect();
+                (s, line)
+            })
+            .collect();
+        for (s, line) in lines {
+            for (x, v) in line.into_iter().enumerate() {
+                values[s + x * stride] = v;
+            }
+        }
+    }
+}
+
+/// The extracted (not yet remeshed) surface of one structure, labelled with it.
+pub fn raw_surface(map: &LabelMap, s: Structure, smooth_mm: f64) -> Result<TriMesh> {
+    let spacing = map.spacing();
+    let margin = spacing.map(|h| ((3.0 * smooth_mm / h).ceil() as usize) + 2);
+    let crop = crop_around(map, s.label(), margin)
+        .ok_or_else(|| Error::Invalid(format!("the label map has no {} ({})", s.name(), s.long_name())))?;
+    let affine = crop_affine(map, &crop);
+    let mask = clean_mask(map, s.label(), &crop, affine);
+    let mut field: Vec<f32> = mask.data.iter().map(|&x| x as f32).collect();
+    gaussian_blur(&mut field, crop.dims, spacing.map(|h| smooth_mm / h));
+    let mut surface = mesh::extract_level_set(&field, crop.dims, &affine, 0.5, true)?;
+    if surface.triangles.is_empty() {
+        return Err(Error::Invalid(format!(
+            "{} vanished after smoothing with {smooth_mm} mm (structure thinner than the kernel?)",
+            s.name()
+        )));
+    }
+    surface.labels.fill(s.label());
+    Ok(mesh::keep_largest_component(&surface))
+}
+
+/// Remeshes a closed surface with CGAL and checks it has no self-intersections;
+/// a failed check is retried after a light Taubin smoothing.
+pub fn remesh_checked(surface: &TriMesh, opts: &MeshingOptions, name: &str) -> Result<TriMesh> {
+    let mut current = surface.clone();
+    for attempt in 0..3 {
+        let mut out = crate::cgal::isotropic_remesh(&current, opts.target_edge_mm, opts.remesh_iterations, false)?;
+        out.labels.fill(surface.labels.first().copied().unwrap_or(0));
+        let pairs = crate::cgal::self_intersections(&out)?;
+        if pairs.is_empty() && out.is_closed() && out.edge_manifold() {
+            return Ok(out);
+        }
+        if attempt == 2 {
+            return Err(Error::Invalid(format!(
+                "{name}: the remeshed surface still has {} self-intersecting face pairs after 3 attempts",
+                pairs.len()
+            )));
+        }
+        mesh::taubin_smooth(&mut out, 10);
+        current = out;
+    }
+    unreachable!("the loop returns on its last attempt")
+}
+
+/// Surfaces (and volumes) of every structure present in the map.
+pub fn mesh_label_map(map: &LabelMap, opts: &MeshingOptions) -> Result<Vec<StructureMesh>> {
+    let present: Vec<Structure> = Structure::ALL.into_iter().filter(|s| map.data.contains(&s.label())).collect();
+    if present.is_empty() {
+        return Err(Error::Invalid("the label map holds no structure (all background)".into()));
+    }
+    let voxel_ml = map.voxel_volume() / 1000.0;
+    present
+        .par_iter()
+        .map(|&s| {
+            let raw = raw_surface(map, s, opts.smooth_mm)?;
+            let surface = remesh_checked(&raw, opts, s.name())?;
+            let volume = if opts.tetrahedralize {
+                let t = tetgen::tetrahedralize(&surface.vertices, &surface.triangles, &opts.tet_options)
+                    .map_err(|e| Error::Invalid(format!("{}: {e}", s.name())))?;
+                let n = t.tets.len();
+                Some(TetMesh { vertices: t.vertices, tets: t.tets, regions: vec![s.label(); n] })
+            } else {
+                None
+            };
+            Ok(StructureMesh { structure: s, surface, volume, mask_volume_ml: map.count(s) as f64 * voxel_ml })
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn blur_preserves_mass_and_constant_fields() {
+        let dims = [9, 7, 5];
+        let mut v = vec![0f32; 9 * 7 * 5];
+        v[4 + 9 * (3 + 7 * 2)] = 1.0;
+        gaussian_blur(&mut v, dims, [1.0, 0.8, 0.6]);
+        let total: f32 = v.iter().sum();
+        assert!((total - 1.0).abs() < 1e-3, "{total}");
+        let mut c = vec![0.5f32; 9 * 7 * 5];
+        gaussian_blur(&mut c, dims, [1.5, 1.5, 1.5]);
+        assert!(c.iter().all(|x| (x - 0.5).abs() < 1e-5));
+    }
+
+    #[test]
+    fn clean_mask_drops_islands_and_fills_cavities() {
+        let mut m = LabelMap::isotropic([12, 12, 12], 1.0, [0.0; 3]);
+        for k in 2..9 {
+            for j in 2..9 {
+                for i in 2..9 {
+                    let v = m.index(i, j, k);
+                    m.data[v] = 1;
+                }
+            }
+        }
+        let cavity = m.index(5, 5, 5);
+        m.data[cavity] = 0;
+        let island = m.index(10, 10, 10);
+        m.data[island] = 1;
+        let crop = crop_around(&m, 1, [1, 1, 1]).unwrap();
+        let clean = clean_mask(&m, 1, &crop, crop_affine(&m, &crop));
+        assert_eq!(clean.data.iter().filter(|&&x| x == 1).count(), 7 * 7 * 7);
+    }
+}
+
+/// What `chdmesh mesh` writes, and where.
+#[derive(Clone, Debug, Default)]
+pub struct OutputOptions {
+    pub stl: bool,
+    pub svmp: bool,
+}
+
+/// Writes `surfaces.vtp` (all structures), `<structure>.vtp`, `volume.vtu`
+/// (every structure's tets, region = label), optionally `<structure>.stl` and
+/// `svmp/<structure>/` (mesh-complete layout). Returns the files written.
+pub fn write_outputs(dir: &std::path::Path, meshes: &[StructureMesh], out: &OutputOptions) -> Result<Vec<std::path::PathBuf>> {
+    use crate::meshio::{self, SurfaceArrays};
+    std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+    let mut written = Vec::new();
+    let surfaces: Vec<TriMesh> = meshes.iter().map(|m| m.surface.clone()).collect();
+    let all = dir.join("surfaces.vtp");
+    meshio::write_vtp(&all, &TriMesh::merge(&surfaces), &SurfaceArrays::default())?;
+    written.push(all);
+    for m in meshes {
+        let name = m.structure.name();
+        let f = dir.join(format!("{name}.vtp"));
+        meshio::write_vtp(&f, &m.surface, &SurfaceArrays::default())?;
+        written.push(f);
+        if out.stl {
+            let f = dir.join(format!("{name}.stl"));
+            meshio::write_stl(&f, &m.surface)?;
+            written.push(f);
+        }
+        if let (true, Some(v)) = (out.svmp, &m.volume) {
+            let f = dir.join("svmp").join(name);
+            std::fs::create_dir_all(f.parent().expect("has a parent")).map_err(|e| Error::io(&f, e))?;
+            crate::svmp::write_mesh_complete(&f, v, &[(name.to_lowercase(), m.surface.clone())])?;
+            written.push(f);
+        }
+    }
+    let volumes: Vec<&TetMesh> = meshes.iter().filter_map(|m| m.volume.as_ref()).collect();
+    if !volumes.is_empty() {
+        let f = dir.join("volume.vtu");
+        meshio::write_vtu(&f, &merge_volumes(&volumes))?;
+        written.push(f);
+    }
+    Ok(written)
+}
+
+/// Concatenates tet meshes (vertex sets kept apart: one region per input).
+pub fn merge_volumes(parts: &[&TetMesh]) -> TetMesh {
+    let mut out = TetMesh::default();
+    for p in parts {
+        let base = out.vertices.len() as u32;
+        out.vertices.extend_from_slice(&p.vertices);
+        out.tets.extend(p.tets.iter().map(|t| t.map(|i| i + base)));
+        out.regions.extend_from_slice(&p.regions);
+    }
+    out
+}

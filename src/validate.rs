@@ -1,0 +1,301 @@
+//! The validation stage as a gate: per structure, intersecting face pairs
+//! within it (the paper's measure) and between every two structures (counted
+//! separately: separately extracted surfaces of touching structures cross),
+//! manifoldness and closedness, and optionally a TetGen tetrahedralisation
+//! with Jacobian and dihedral statistics. Gates decide the exit status.
+
+use serde::Serialize;
+use std::time::Instant;
+
+use crate::anatomy::Structure;
+use crate::error::Result;
+use crate::mesh::TriMesh;
+use crate::tetgen::{self, QualityStats, TetOptions};
+
+/// Which library finds the intersecting face pairs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Engine {
+    Cgal,
+    Tetgen,
+}
+
+impl std::str::FromStr for Engine {
+    type Err = crate::Error;
+    fn from_str(s: &str) -> Result<Self> {
+        match s.to_ascii_lowercase().as_str() {
+            "cgal" => Ok(Engine::Cgal),
+            "tetgen" => Ok(Engine::Tetgen),
+            _ => Err(crate::Error::Parse(format!("unknown engine '{s}' (expected cgal or tetgen)"))),
+        }
+    }
+}
+
+/// Gates and options.
+#[derive(Clone, Debug)]
+pub struct ValidateOptions {
+    pub engine: Engine,
+    /// Most intersecting face pairs allowed within any one structure (default 0).
+    pub max_within: usize,
+    /// Most pairs allowed between any two structures; `None`: reported, not gated.
+    pub max_between: Option<usize>,
+    /// Tetrahedralise each structure (TetGen, surface kept) and report quality.
+    pub tetrahedralize: bool,
+    pub tet_options: TetOptions,
+    /// Smallest scaled Jacobian allowed (implies `tetrahedralize`).
+    pub min_scaled_jacobian: Option<f64>,
+}
+
+impl Default for ValidateOptions {
+    fn default() -> Self {
+        ValidateOptions {
+            engine: Engine::Cgal,
+            max_within: 0,
+            max_between: None,
+            tetrahedralize: false,
+            tet_options: TetOptions { quality_radius_edge: Some(1.414), ..TetOptions::default() },
+            min_scaled_jacobian: None,
+        }
+    }
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct TetReport {
+    pub switches: String,
+    pub seconds: f64,
+    pub quality: QualityStats,
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct StructureReport {
+    pub label: u8,
+    pub name: String,
+    pub vertices: usize,
+    pub faces: usize,
+    pub closed: bool,
+    pub edge_manifold: bool,
+    pub consistently_oriented: bool,
+    pub outward: bool,
+    pub euler_characteristic: i64,
+    pub components: usize,
+    pub volume_ml: f64,
+    pub intersecting_pairs: usize,
+    pub faces_involved: usize,
+    pub tetrahedralization: Option<TetReport>,
+    /// Errors of a stage that could not run (e.g. TetGen failed); they fail the gate.
+    pub errors: Vec<String>,
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct PairReport {
+    pub a: String,
+    pub b: String,
+    pub intersecting_pairs: usize,
+    pub faces_involved: usize,
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct Gate {
+    pub name: String,
+    pub passed: bool,
+    pub detail: String,
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct ValidationReport {
+    pub file: String,
+    pub engine: Engine,
+    pub structures: Vec<StructureReport>,
+    pub between: Vec<PairReport>,
+    pub gates: Vec<Gate>,
+    pub passed: bool,
+    pub seconds: f64,
+}
+
+/// Display name of a face label.
+pub fn label_name(label: u8) -> String {
+    Structure::from_label(label).map_or_else(|| if label == 0 { "surface".into() } else { format!("region{label}") }, |s| s.name().into())
+}
+
+fn distinct_faces(pairs: &[(u32, u32)], side: impl Fn(&(u32, u32)) -> [Option<u32>; 2]) -> usize {
+    let mut f: Vec<u32> = pairs.iter().flat_map(|p| side(p)).flatten().collect();
+    f.sort_unstable();
+    f.dedup();
+    f.len()
+}
+
+/// Intersecting face pairs within one closed surface.
+pub fn self_intersections(mesh: &TriMesh, engine: Engine) -> Result<Vec<(u32, u32)>> {
+    match engine {
+        Engine::Cgal => crate::cgal::self_intersections(mesh),
+        Engine::Tetgen => tetgen::self_intersections(&mesh.vertices, &mesh.triangles),
+    }
+}
+
+fn structure_report(label: u8, mesh: &TriMesh, opts: &ValidateOptions) -> StructureReport {
+    let mut errors = Vec::new();
+    let (pairs, involved) = match self_intersections(mesh, opts.engine) {
+        Ok(p) => (p.len(), distinct_faces(&p, |&(a, b)| [Some(a), Some(b)])),
+        Err(e) => {
+            errors.push(format!("intersection test failed: {e}"));
+            (0, 0)
+        }
+    };
+    let tetrahedralization = (opts.tetrahedralize || opts.min_scaled_jacobian.is_some()).then(|| {
+        let t = Instant::now();
+        let switches = opts.tet_options.switches().unwrap_or_default();
+        match tetgen::tetrahedralize(&mesh.vertices, &mesh.triangles, &opts.tet_options) {
+            Ok(tets) => Some(TetReport {
+                switches,
+                seconds: t.elapsed().as_secs_f64(),
+                quality: tetgen::quality_stats(&tets.vertices, &tets.tets),
+            }),
+            Err(e) => {
+                errors.push(format!("tetrahedralisation failed: {e}"));
+                None
+            }
+        }
+    });
+    StructureReport {
+        label,
+        name: label_name(label),
+        vertices: mesh.vertices.len(),
+        faces: mesh.triangles.len(),
+        closed: mesh.is_closed(),
+        edge_manifold: mesh.edge_manifold(),
+        consistently_oriented: mesh.consistently_oriented(),
+        outward: mesh.is_outward(),
+        euler_characteristic: mesh.euler_characteristic(),
+        components: mesh.connected_components().1,
+        volume_ml: mesh.signed_volume() / 1000.0,
+        intersecting_pairs: pairs,
+        faces_involved: involved,
+        tetrahedralization: tetrahedralization.flatten(),
+        errors,
+    }
+}
+
+fn pair_report(a: (u8, &TriMesh), b: (u8, &TriMesh)) -> Result<PairReport> {
+    let pairs = crate::cgal::intersecting_pairs_between(a.1, b.1)?;
+    let fa = distinct_faces(&pairs, |&(x, _)| [Some(x), None]);
+    let fb = distinct_faces(&pairs, |&(_, y)| [Some(y), None]);
+    Ok(PairReport { a: label_name(a.0), b: label_name(b.0), intersecting_pairs: pairs.len(), faces_involved: fa + fb })
+}
+
+fn gates(structures: &[StructureReport], between: &[PairReport], opts: &ValidateOptions) -> Vec<Gate> {
+    let mut g = Vec::new();
+    for s in structures {
+        let topo_ok = s.closed && s.edge_manifold && s.consistently_oriented;
+        g.push(Gate {
+            name: format!("{}: closed, manifold, oriented", s.name),
+            passed: topo_ok,
+            detail: format!("closed {}, edge-manifold {}, oriented {}", s.closed, s.edge_manifold, s.consistently_oriented),
+        });
+        g.push(Gate {
+            name: format!("{}: intersections within <= {}", s.name, opts.max_within),
+            passed: s.errors.is_empty() && s.intersecting_pairs <= opts.max_within,
+            detail: if s.errors.is_empty() { format!("{} pairs", s.intersecting_pairs) } else { s.errors.join("; ") },
+        });
+        if let Some(min) = opts.min_scaled_jacobian {
+            let got = s.tetrahedralization.as_ref().map(|t| t.quality.scaled_jacobian.min);
+            g.push(Gate {
+                name: format!("{}: scaled Jacobian >= {min}", s.name),
+                passed: got.is_some_and(|v| v >= min),
+                detail: got.map_or("no tetrahedralisation".into(), |v| format!("min {v:.4}")),
+            });
+        }
+    }
+    if let Some(max) = opts.max_between {
+        for p in between {
+            g.push(Gate {
+                name: format!("{}-{}: intersections between <= {max}", p.a, p.b),
+                passed: p.intersecting_pairs <= max,
+                detail: format!("{} pairs", p.intersecting_pairs),
+            });
+        }
+    }
+    g
+}
+
+/// Validates a labelled surface (one closed surface per label).
+pub fn validate_surface(file: &str, mesh: &TriMesh, opts: &ValidateOptions) -> Result<ValidationReport> {
+    let t = Instant::now();
+    let labels = mesh.label_set();
+    let parts: Vec<(u8, TriMesh)> = labels.iter().map(|&l| (l, mesh.submesh(l))).collect();
+    let structures: Vec<StructureReport> = {
+        use rayon::prelude::*;
+        parts.par_iter().map(|(l, m)| structure_report(*l, m, opts)).collect()
+    };
+    let mut between = Vec::new();
+    for i in 0..parts.len() {
+        for j in i + 1..parts.len() {
+            between.push(pair_report((parts[i].0, &parts[i].1), (parts[j].0, &parts[j].1))?);
+        }
+    }
+    let gates = gates(&structures, &between, opts);
+    Ok(ValidationReport {
+        file: file.to_string(),
+        engine: opts.engine,
+        passed: gates.iter().all(|g| g.passed),
+        structures,
+        between,
+        gates,
+        seconds: t.elapsed().as_secs_f64(),
+    })
+}
+
+/// The human table.
+pub fn table(r: &ValidationReport) -> String {
+    use std::fmt::Write;
+    let mut s = String::new();
+    let _ = writeln!(s, "{} ({} s, engine {:?})", r.file, format_args!("{:.2}", r.seconds), r.engine);
+    let _ = writeln!(s, "{:<8} {:>8} {:>8} {:>6} {:>8} {:>6} {:>5} {:>9} {:>8} {:>9} {:>8} {:>9}",
+        "struct", "verts", "faces", "closed", "manifold", "euler", "comp", "vol mL", "pairs", "faces-in", "tets", "min SJ");
+    for x in &r.structures {
+        let (tets, sj) = x.tetrahedralization.as_ref().map_or(("-".into(), "-".into()), |t| {
+            (t.quality.tets.to_string(), format!("{:.4}", t.quality.scaled_jacobian.min))
+        });
+        let _ = writeln!(s, "{:<8} {:>8} {:>8} {:>6} {:>8} {:>6} {:>5} {:>9.3} {:>8} {:>9} {:>8} {:>9}",
+            x.name, x.vertices, x.faces, x.closed, x.edge_manifold, x.euler_characteristic, x.components,
+            x.volume_ml, x.intersecting_pairs, x.faces_involved, tets, sj);
+        for e in &x.errors {
+            let _ = writeln!(s, "  error: {e}");
+        }
+    }
+    let crossing: Vec<&PairReport> = r.between.iter().filter(|p| p.intersecting_pairs > 0).collect();
+    if !crossing.is_empty() {
+        let _ = writeln!(s, "between structures (face pairs / faces involved):");
+        for p in crossing {
+            let _ = writeln!(s, "  {:>4}-{:<4} {:>7} / {}", p.a, p.b, p.intersecting_pairs, p.faces_involved);
+        }
+    }
+    for g in r.gates.iter().filter(|g| !g.passed) {
+        let _ = writeln!(s, "FAILED {}: {}", g.name, g.detail);
+    }
+    let _ = writeln!(s, "{}", if r.passed { "all gates passed" } else { "gate failed" });
+    s
+}
+
+/// The boundary of a tet mesh, per region: faces used by exactly one tet of
+/// that region, oriented outward for positively oriented (VTK order) tets.
+pub fn boundary_surface(volume: &crate::mesh::TetMesh) -> TriMesh {
+    use std::collections::HashMap;
+    let mut count: HashMap<(u8, [u32; 3]), (u32, [u32; 3])> = HashMap::new();
+    for (t, &[a, b, c, d]) in volume.tets.iter().enumerate() {
+        let region = volume.regions.get(t).copied().unwrap_or(0);
+        for f in [[a, c, b], [a, b, d], [b, c, d], [a, d, c]] {
+            let mut key = f;
+            key.sort_unstable();
+            count.entry((region, key)).and_modify(|e| e.0 += 1).or_insert((1, f));
+        }
+    }
+    let mut faces: Vec<(u8, [u32; 3])> = count.into_iter().filter(|(_, v)| v.0 == 1).map(|((r, _), v)| (r, v.1)).collect();
+    faces.sort_unstable();
+    let mut mesh = TriMesh {
+        vertices: volume.vertices.clone(),
+        triangles: faces.iter().map(|f| f.1).collect(),
+        labels: faces.iter().map(|f| f.0).collect(),
+    };
+    mesh.remove_duplicate_vertices();
+    mesh
+}
