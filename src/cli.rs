@@ -507,6 +507,7 @@ fn run_mesh(a: MeshArgs) -> Result<ExitCode> {
                 "vertices": m.surface.vertices.len(),
                 "faces": m.surface.triangles.len(),
                 "tets": m.volume.as_ref().map(|v| v.tets.len()),
+                "timings": m.timings,
             })
         })
         .collect();

@@ -52,6 +52,15 @@ pub struct StructureMesh {
     pub volume: Option<TetMesh>,
     /// Voxel-mask volume (mL) before any processing, for comparison.
     pub mask_volume_ml: f64,
+    /// Seconds spent in each stage.
+    pub timings: StageTimes,
+}
+
+#[derive(Clone, Copy, Debug, Default, serde::Serialize)]
+pub struct StageTimes {
+    pub extract_s: f64,
+    pub remesh_s: f64,
+    pub tetrahedralize_s: f64,
 }
 
 /// A sub-box of a grid: first index and size per axis.
@@ -228,8 +237,11 @@ pub fn mesh_label_map(map: &LabelMap, opts: &MeshingOptions) -> Result<Vec<Struc
     present
         .par_iter()
         .map(|&s| {
+            let clock = std::time::Instant::now();
             let raw = raw_surface(map, s, opts.smooth_mm)?;
+            let extract_s = clock.elapsed().as_secs_f64();
             let surface = remesh_checked(&raw, opts, s.name())?;
+            let remesh_s = clock.elapsed().as_secs_f64() - extract_s;
             let volume = if opts.tetrahedralize {
                 let t = tetgen::tetrahedralize(&surface.vertices, &surface.triangles, &opts.tet_options)
                     .map_err(|e| Error::Invalid(format!("{}: {e}", s.name())))?;
@@ -238,7 +250,9 @@ pub fn mesh_label_map(map: &LabelMap, opts: &MeshingOptions) -> Result<Vec<Struc
             } else {
                 None
             };
-            Ok(StructureMesh { structure: s, surface, volume, mask_volume_ml: map.count(s) as f64 * voxel_ml })
+            let tetrahedralize_s = clock.elapsed().as_secs_f64() - extract_s - remesh_s;
+            let timings = StageTimes { extract_s, remesh_s, tetrahedralize_s };
+            Ok(StructureMesh { structure: s, surface, volume, mask_volume_ml: map.count(s) as f64 * voxel_ml, timings })
         })
         .collect()
 }

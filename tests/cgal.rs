@@ -10,84 +10,18 @@ use chdmesh::labelmap::nifti::read_label_map;
 use chdmesh::mesh::{extract_level_set, extract_structure, TriMesh};
 use chdmesh::Error;
 use nalgebra::Matrix4;
-use std::collections::HashMap;
 use std::f64::consts::PI;
 use std::path::Path;
 use std::time::Instant;
 
-type V = [f64; 3];
+mod common;
+use common::V;
 
-/// Unit icosphere: `subdivisions` midpoint subdivisions of the icosahedron
-/// (3 -> 642 vertices), triangles oriented outwards, labelled `label`.
+/// Unit icosphere (3 subdivisions -> 642 vertices), labelled `label`.
 fn icosphere(subdivisions: u32, label: u8) -> TriMesh {
-    let t = (1.0 + 5f64.sqrt()) / 2.0;
-    let mut v: Vec<V> = [
-        [-1.0, t, 0.0],
-        [1.0, t, 0.0],
-        [-1.0, -t, 0.0],
-        [1.0, -t, 0.0],
-        [0.0, -1.0, t],
-        [0.0, 1.0, t],
-        [0.0, -1.0, -t],
-        [0.0, 1.0, -t],
-        [t, 0.0, -1.0],
-        [t, 0.0, 1.0],
-        [-t, 0.0, -1.0],
-        [-t, 0.0, 1.0],
-    ]
-    .iter()
-    .map(|&p| normalize(p))
-    .collect();
-    let mut f: Vec<[u32; 3]> = vec![
-        [0, 11, 5],
-        [0, 5, 1],
-        [0, 1, 7],
-        [0, 7, 10],
-        [0, 10, 11],
-        [1, 5, 9],
-        [5, 11, 4],
-        [11, 10, 2],
-        [10, 7, 6],
-        [7, 1, 8],
-        [3, 9, 4],
-        [3, 4, 2],
-        [3, 2, 6],
-        [3, 6, 8],
-        [3, 8, 9],
-        [4, 9, 5],
-        [2, 4, 11],
-        [6, 2, 10],
-        [8, 6, 7],
-        [9, 8, 1],
-    ];
-    for _ in 0..subdivisions {
-        let mut mid: HashMap<(u32, u32), u32> = HashMap::new();
-        let mut next = Vec::with_capacity(f.len() * 4);
-        for &[a, b, c] in &f {
-            let mut m = |i: u32, j: u32| {
-                let key = (i.min(j), i.max(j));
-                *mid.entry(key).or_insert_with(|| {
-                    let (p, q) = (v[i as usize], v[j as usize]);
-                    v.push(normalize([p[0] + q[0], p[1] + q[1], p[2] + q[2]]));
-                    (v.len() - 1) as u32
-                })
-            };
-            let (ab, bc, ca) = (m(a, b), m(b, c), m(c, a));
-            next.extend([[a, ab, ca], [b, bc, ab], [c, ca, bc], [ab, bc, ca]]);
-        }
-        f = next;
-    }
-    let labels = vec![label; f.len()];
-    TriMesh {
-        vertices: v,
-        triangles: f,
-        labels,
-    }
-}
-
-fn normalize(p: V) -> V {
-    let n = (p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt();
-    [p[0] / n, p[1] / n, p[2] / n]
+    let (vertices, triangles) = common::icosphere(subdivisions);
+    let labels = vec![label; triangles.len()];
+    TriMesh { vertices, triangles, labels }
 }
 
 fn shifted(m: &TriMesh, d: V) -> TriMesh {

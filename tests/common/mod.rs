@@ -2,6 +2,7 @@
 //! break any part of them.
 #![allow(dead_code)]
 
+use std::collections::HashMap;
 use std::fs;
 use std::path::{Path, PathBuf};
 
@@ -172,5 +173,117 @@ pub fn gzip(bytes: &[u8]) -> Vec<u8> {
     let mut e = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::default());
     e.write_all(bytes).unwrap();
     e.finish().unwrap()
+}
+
+
+pub type V = [f64; 3];
+
+// ---------------------------------------------------------------------------
+// Icospheres
+
+/// Unit icosphere: `subdivisions` midpoint subdivisions of the icosahedron
+/// (3 -> 642 vertices, 5 -> 10,242), triangles oriented outwards.
+pub fn icosphere(subdivisions: u32) -> (Vec<V>, Vec<[u32; 3]>) {
+    let t = (1.0 + 5f64.sqrt()) / 2.0;
+    let mut v: Vec<V> = [
+        [-1.0, t, 0.0],
+        [1.0, t, 0.0],
+        [-1.0, -t, 0.0],
+        [1.0, -t, 0.0],
+        [0.0, -1.0, t],
+        [0.0, 1.0, t],
+        [0.0, -1.0, -t],
+        [0.0, 1.0, -t],
+        [t, 0.0, -1.0],
+        [t, 0.0, 1.0],
+        [-t, 0.0, -1.0],
+        [-t, 0.0, 1.0],
+    ]
+    .iter()
+    .map(|&p| normalize(p))
+    .collect();
+    let mut f: Vec<[u32; 3]> = vec![
+        [0, 11, 5],
+        [0, 5, 1],
+        [0, 1, 7],
+        [0, 7, 10],
+        [0, 10, 11],
+        [1, 5, 9],
+        [5, 11, 4],
+        [11, 10, 2],
+        [10, 7, 6],
+        [7, 1, 8],
+        [3, 9, 4],
+        [3, 4, 2],
+        [3, 2, 6],
+        [3, 6, 8],
+        [3, 8, 9],
+        [4, 9, 5],
+        [2, 4, 11],
+        [6, 2, 10],
+        [8, 6, 7],
+        [9, 8, 1],
+    ];
+    for _ in 0..subdivisions {
+        let mut mid: HashMap<(u32, u32), u32> = HashMap::new();
+        let mut next = Vec::with_capacity(f.len() * 4);
+        for &[a, b, c] in &f {
+            let mut m = |i: u32, j: u32| {
+                let key = (i.min(j), i.max(j));
+                *mid.entry(key).or_insert_with(|| {
+                    let (p, q) = (v[i as usize], v[j as usize]);
+                    v.push(normalize([p[0] + q[0], p[1] + q[1], p[2] + q[2]]));
+                    (v.len() - 1) as u32
+                })
+            };
+            let (ab, bc, ca) = (m(a, b), m(b, c), m(c, a));
+            next.extend([[a, ab, ca], [b, bc, ab], [c, ca, bc], [ab, bc, ca]]);
+        }
+        f = next;
+    }
+    for t in &f {
+        let (a, b, c) = (v[t[0] as usize], v[t[1] as usize], v[t[2] as usize]);
+        assert!(
+            dot(cross(sub(b, a), sub(c, a)), a) > 0.0,
+            "icosphere face not outward"
+        );
+    }
+    (v, f)
+}
+
+/// Two unit icospheres, the second shifted by `d`, as one surface.
+///
+/// A shift along x alone is degenerate: the icosphere is symmetric under
+/// x -> -x, so the second sphere is the mirror image of the first in the
+/// plane x = dx/2 and every crossing is an exact edge-edge contact on that
+/// plane (TetGen then counts 270 touching pairs at 642 vertices, which no
+/// f64 brute force can confirm). `SHIFT` adds a small y, z component that
+/// breaks the symmetry.
+pub fn two_spheres(subdivisions: u32, d: V) -> (Vec<V>, Vec<[u32; 3]>) {
+    let (v, f) = icosphere(subdivisions);
+    let n = v.len() as u32;
+    let mut verts = v.clone();
+    verts.extend(v.iter().map(|p| [p[0] + d[0], p[1] + d[1], p[2] + d[2]]));
+    let mut tris = f.clone();
+    tris.extend(f.iter().map(|t| t.map(|k| k + n)));
+    (verts, tris)
+}
+
+pub fn normalize(p: V) -> V {
+    let n = dot(p, p).sqrt();
+    [p[0] / n, p[1] / n, p[2] / n]
+}
+pub fn sub(a: V, b: V) -> V {
+    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
+}
+pub fn dot(a: V, b: V) -> f64 {
+    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+}
+pub fn cross(a: V, b: V) -> V {
+    [
+        a[1] * b[2] - a[2] * b[1],
+        a[2] * b[0] - a[0] * b[2],
+        a[0] * b[1] - a[1] * b[0],
+    ]
 }
 
