@@ -175,9 +175,13 @@ struct MeshArgs {
     /// Target edge length of the surfaces (mm).
     #[arg(long, default_value_t = 1.5)]
     target_edge: f64,
-    /// Gaussian smoothing of each structure's mask before extraction (mm).
-    #[arg(long, default_value_t = 1.0)]
+    /// Gaussian smoothing of each structure's mask before extraction (mm; the paper
+    /// uses 2; off by default: it erodes thin vessels).
+    #[arg(long, default_value_t = 0.0)]
     smooth_mm: f64,
+    /// Taubin (non-shrinking) smoothing passes on each extracted surface.
+    #[arg(long, default_value_t = 0)]
+    taubin: usize,
     /// Surfaces only (no TetGen volume meshes).
     #[arg(long)]
     no_volume: bool,
@@ -488,6 +492,7 @@ fn run_mesh(a: MeshArgs) -> Result<ExitCode> {
     let map = a.labels.read(&a.file)?;
     let opts = meshing::MeshingOptions {
         smooth_mm: a.smooth_mm,
+        taubin_iterations: a.taubin,
         target_edge_mm: a.target_edge,
         tetrahedralize: !a.no_volume,
         ..meshing::MeshingOptions::default()

@@ -6,9 +6,15 @@
 //! Real segmentations are messy. Before extraction each structure's mask is
 //! reduced to its largest 6-connected component (islands and parts joined
 //! only through voxel edges or corners go), enclosed background cavities
-//! are filled (pin-holes), and the mask is smoothed with a Gaussian of
-//! `smooth_mm` (the paper uses 2 mm; default 1 mm keeps thin walls). A
-//! structure cut by the volume's border is capped there by the extractor.
+//! are filled (pin-holes). The voxel staircase is removed by isotropic
+//! remeshing at an edge length several voxels long. The paper instead blurs
+//! each mask with a 2 mm Gaussian; `smooth_mm` offers that, and
+//! `taubin_iterations` a non-shrinking surface smoothing, both off by
+//! default: on the real CT map a 1 mm blur erodes the distal PA branches by
+//! 3 mm (thin tubes fall below the 0.5 level) and 10 Taubin passes by
+//! 1.3 mm, while plain remeshing keeps every bounding box within 0.34 mm of
+//! the voxels' and every volume within 0.2 %. A structure cut by the
+//! volume's border is capped there by the extractor.
 
 use nalgebra::{Matrix4, Vector4};
 use rayon::prelude::*;
@@ -24,6 +30,9 @@ use crate::topology;
 pub struct MeshingOptions {
     /// Gaussian sigma applied to each structure's mask before extraction (mm; 0 = none).
     pub smooth_mm: f64,
+    /// Taubin (non-shrinking) smoothing passes on the extracted surface,
+    /// which removes the voxel staircase without eroding thin vessels.
+    pub taubin_iterations: usize,
     /// Target edge length of the remeshed surfaces (mm).
     pub target_edge_mm: f64,
     pub remesh_iterations: u32,
@@ -35,7 +44,8 @@ pub struct MeshingOptions {
 impl Default for MeshingOptions {
     fn default() -> Self {
         MeshingOptions {
-            smooth_mm: 1.0,
+            smooth_mm: 0.0,
+            taubin_iterations: 0,
             target_edge_mm: 1.5,
             remesh_iterations: 5,
             tetrahedralize: true,
@@ -238,7 +248,8 @@ pub fn mesh_label_map(map: &LabelMap, opts: &MeshingOptions) -> Result<Vec<Struc
         .par_iter()
         .map(|&s| {
             let clock = std::time::Instant::now();
-            let raw = raw_surface(map, s, opts.smooth_mm)?;
+            let mut raw = raw_surface(map, s, opts.smooth_mm)?;
+            mesh::taubin_smooth(&mut raw, opts.taubin_iterations);
             let extract_s = clock.elapsed().as_secs_f64();
             let surface = remesh_checked(&raw, opts, s.name())?;
             let remesh_s = clock.elapsed().as_secs_f64() - extract_s;
