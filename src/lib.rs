@@ -23,6 +23,7 @@ pub mod labelmap;
 pub mod mesh;
 pub mod meshing;
 pub mod meshio;
+pub mod model;
 pub mod phantom;
 pub mod preview;
 pub mod svmp;

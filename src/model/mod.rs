@@ -1,0 +1,5 @@
+//! The SDF4CHD model: training samples from label maps, the networks
+//! (libtorch through tch), training, checkpoints, type templates.
+
+pub mod network;
+pub mod samples;
