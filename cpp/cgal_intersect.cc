@@ -17,6 +17,19 @@ namespace cgal {
 
 using namespace cgal_impl;
 
+// Sorts and de-duplicates face pairs and flattens them for the bridge.
+static rust::Vec<uint32_t> sorted_flat_pairs(std::vector<std::pair<uint32_t, uint32_t>>& p) {
+  std::sort(p.begin(), p.end());
+  p.erase(std::unique(p.begin(), p.end()), p.end());
+  rust::Vec<uint32_t> out;
+  out.reserve(2 * p.size());
+  for (const auto& q : p) {
+    out.push_back(q.first);
+    out.push_back(q.second);
+  }
+  return out;
+}
+
 rust::Vec<uint32_t> self_intersections(rust::Slice<const double> xyz,
                                        rust::Slice<const uint32_t> tri) {
   Mesh m = build_mesh(xyz, tri);
@@ -28,15 +41,7 @@ rust::Vec<uint32_t> self_intersections(rust::Slice<const double> xyz,
     uint32_t a = uint32_t(fp.first), b = uint32_t(fp.second);
     p.emplace_back(std::min(a, b), std::max(a, b));
   }
-  std::sort(p.begin(), p.end());
-  p.erase(std::unique(p.begin(), p.end()), p.end());
-  rust::Vec<uint32_t> out;
-  out.reserve(2 * p.size());
-  for (const auto& q : p) {
-    out.push_back(q.first);
-    out.push_back(q.second);
-  }
-  return out;
+  return sorted_flat_pairs(p);
 }
 
 bool does_self_intersect(rust::Slice<const double> xyz,
@@ -89,15 +94,7 @@ rust::Vec<uint32_t> intersecting_pairs_between(
         if (do_intersect(ta[x.info()], tb[y.info()]))
           p.emplace_back(x.info(), y.info());
       });
-  std::sort(p.begin(), p.end());
-  p.erase(std::unique(p.begin(), p.end()), p.end());
-  rust::Vec<uint32_t> out;
-  out.reserve(2 * p.size());
-  for (const auto& q : p) {
-    out.push_back(q.first);
-    out.push_back(q.second);
-  }
-  return out;
+  return sorted_flat_pairs(p);
 }
 
 uint8_t closed_manifold_bits(rust::Slice<const uint32_t> tri) {

@@ -220,14 +220,7 @@ pub fn write_vtp(path: &Path, mesh: &TriMesh, extra: &SurfaceArrays) -> Result<(
         data: Attributes { point, cell },
         ..Default::default()
     };
-    let vtk = Vtk {
-        version: Version::new_xml(1, 0),
-        title: String::new(),
-        byte_order: ByteOrder::LittleEndian,
-        data: DataSet::inline(piece),
-        file_path: None,
-    };
-    write_bytes(path, &xml_bytes(path, vtk)?)
+    write_piece(path, piece)
 }
 
 /// Writes a tetrahedral volume as VTK XML UnstructuredGrid: VTK_TETRA cells,
@@ -264,6 +257,11 @@ pub fn write_vtu(path: &Path, mesh: &TetMesh) -> Result<()> {
             ],
         },
     };
+    write_piece(path, piece)
+}
+
+/// Wraps one dataset piece as little-endian VTK XML and writes it atomically.
+fn write_piece(path: &Path, piece: impl Into<DataSet>) -> Result<()> {
     let vtk = Vtk {
         version: Version::new_xml(1, 0),
         title: String::new(),

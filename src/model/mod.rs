@@ -1,5 +1,6 @@
 //! The SDF4CHD model: training samples from label maps, the networks
 //! (libtorch through tch), training, checkpoints, type templates.
 
+pub mod config;
 pub mod network;
 pub mod samples;

@@ -1,0 +1,201 @@
+//! Network sizes of the SDF4CHD model ([`NetworkConfig`]), stored with
+//! every checkpoint so that a model can be rebuilt exactly.
+//!
+//! Two presets:
+//! - [`NetworkConfig::paper`]: the reference implementation's configuration
+//!   (`config/gen_test_wh.yml`), field for field.
+//! - [`NetworkConfig::small`]: the same method (same encodings, same latent
+//!   grid 27 x 4 x 4 x 4, same Euler integration) with narrower and shallower
+//!   MLPs, sized for training on a 2-core CPU.
+//!
+//! Layer counts are counts of *hidden* `width -> width` layers: an MLP with
+//! `type_mlp_layers = 6` has 1 input layer, 6 hidden layers and 1 output
+//! layer (8 linear layers, as the reference's type decoder).
+
+use serde::{Deserialize, Serialize};
+
+use crate::anatomy::{Defect, Structure};
+use crate::{Error, Result};
+
+/// The names accepted by [`NetworkConfig::from_preset`].
+pub const PRESETS: [&str; 2] = ["paper", "small"];
+
+/// Sizes and switches of the whole network (type encoder, type decoder,
+/// flow and correction). Latent codes are not part of the network; only
+/// their shape (`z_s_dim` x `latent_res`^3) is fixed here.
+#[derive(Serialize, Deserialize, Clone, Debug, PartialEq)]
+pub struct NetworkConfig {
+    /// Name of the preset this configuration came from (a label only).
+    pub preset: String,
+    /// Occupancy channels, one per structure (7: [`Structure::COUNT`]).
+    pub out_dim: i64,
+    /// Length of the diagnosis vector (6: [`Defect::COUNT`]).
+    pub type_dim: i64,
+    /// Length of the type code z_t produced by the type encoder.
+    pub z_t_dim: i64,
+    /// Channels of each latent shape grid (z_s and z_ds). Must equal the
+    /// flow/correction positional encoding's size `3 (2 pe_flow_freqs + 1)`,
+    /// because their input is the element-wise product of the two.
+    pub z_s_dim: i64,
+    /// Nodes per axis of the latent grids (reference `l_dim`), spanning
+    /// [-1, 1] exactly (align_corners).
+    pub latent_res: i64,
+    /// Width of every hidden layer (reference `latent_dim`).
+    pub width: i64,
+    /// Hidden `width -> width` layers of the type encoder and decoder.
+    pub type_mlp_layers: i64,
+    /// Hidden layers of the flow (velocity) network D.
+    pub flow_mlp_layers: i64,
+    /// Hidden layers of the correction network C.
+    pub correction_mlp_layers: i64,
+    /// Frequencies of the type decoder's positional encoding (39 dims for 6).
+    pub pe_type_freqs: i64,
+    /// Frequencies of the flow and correction encodings (27 dims for 4).
+    pub pe_flow_freqs: i64,
+    /// Forward Euler steps of the flow.
+    pub euler_steps: i64,
+    /// Euler step size h; the reference integrates t in [0, 1]
+    /// (`euler_steps * step_size = 1`).
+    pub step_size: f64,
+    /// Instance-normalise each latent grid (per channel, over its spatial
+    /// nodes, no affine, eps 1e-5) before sampling it.
+    pub instance_norm: bool,
+    /// Lipschitz-bounded type decoder layers (and the regulariser's bound).
+    pub lipschitz: bool,
+}
+
+impl NetworkConfig {
+    /// The reference implementation's configuration: 7 outputs, 6 defects,
+    /// z_t 32, z_s 27 on a 4^3 grid, width 512, 6 hidden layers in every
+    /// MLP, PE with 6 (type) and 4 (flow, correction) frequencies, 5 Euler
+    /// steps of 0.2, instance norm and Lipschitz layers on. 6,394,931
+    /// parameters.
+    pub fn paper() -> NetworkConfig {
+        NetworkConfig {
+            preset: "paper".into(),
+            out_dim: Structure::COUNT as i64,
+            type_dim: Defect::COUNT as i64,
+            z_t_dim: 32,
+            z_s_dim: 27,
+            latent_res: 4,
+            width: 512,
+            type_mlp_layers: 6,
+            flow_mlp_layers: 6,
+            correction_mlp_layers: 6,
+            pe_type_freqs: 6,
+            pe_flow_freqs: 4,
+            euler_steps: 5,
+            step_size: 0.2,
+            instance_norm: true,
+            lipschitz: true,
+        }
+    }
+
+    /// A CPU-sized model: width 128 and 4 hidden layers per MLP, everything
+    /// else as [`paper`](Self::paper) (same encodings, z_t 32, grid
+    /// 27 x 4 x 4 x 4, 5 Euler steps of 0.2, instance norm, Lipschitz).
+    /// 287,025 parameters.
+    ///
+    /// Why these sizes: a training step evaluates the flow MLP 5 times per
+    /// point, so its cost dominates. The hidden layers cost width^2 per
+    /// point and layer: 4 x 128^2 is 1/24 of the paper's 6 x 512^2, i.e.
+    /// about 1 MFLOP per point forward instead of about 22. On a 2-core CPU
+    /// (~100-150 GFLOP/s on matrices this small, forward + backward about
+    /// 3x forward) a batch of 4 shapes x 4096 points then takes well under a
+    /// second, so an epoch over ~70 subjects (18 batches) is seconds and a
+    /// few hundred epochs fit in well under an hour. Width 128 still
+    /// exceeds the 39 + 32 = 71 input features of the type decoder, and the
+    /// depth keeps the flow able to represent smooth, non-affine velocity
+    /// fields over the coarse 4^3 latent grid.
+    pub fn small() -> NetworkConfig {
+        NetworkConfig {
+            preset: "small".into(),
+            width: 128,
+            type_mlp_layers: 4,
+            flow_mlp_layers: 4,
+            correction_mlp_layers: 4,
+            ..NetworkConfig::paper()
+        }
+    }
+
+    /// The preset named `name` (one of [`PRESETS`]).
+    pub fn from_preset(name: &str) -> Result<NetworkConfig> {
+        match name {
+            "paper" => Ok(NetworkConfig::paper()),
+            "small" => Ok(NetworkConfig::small()),
+            _ => Err(Error::Parse(format!(
+                "unknown network preset '{name}' (presets: {})",
+                PRESETS.join(", ")
+            ))),
+        }
+    }
+
+    /// Size of a positional encoding with `freqs` frequencies:
+    /// x plus a sin and a cos per frequency, 3 values each.
+    pub fn pe_dim(freqs: i64) -> i64 {
+        3 * (2 * freqs + 1)
+    }
+
+    /// Checks that every size is usable and consistent.
+    pub fn validate(&self) -> Result<()> {
+        let positive = [
+            ("z_t_dim", self.z_t_dim),
+            ("z_s_dim", self.z_s_dim),
+            ("latent_res", self.latent_res),
+            ("width", self.width),
+            ("euler_steps", self.euler_steps),
+        ];
+        for (name, v) in positive {
+            if v <= 0 {
+                return Err(Error::Invalid(format!("network config: {name} must be positive, got {v}")));
+            }
+        }
+        let non_negative = [
+            ("type_mlp_layers", self.type_mlp_layers),
+            ("flow_mlp_layers", self.flow_mlp_layers),
+            ("correction_mlp_layers", self.correction_mlp_layers),
+            ("pe_type_freqs", self.pe_type_freqs),
+            ("pe_flow_freqs", self.pe_flow_freqs),
+        ];
+        for (name, v) in non_negative {
+            if v < 0 {
+                return Err(Error::Invalid(format!("network config: {name} must not be negative, got {v}")));
+            }
+        }
+        if self.out_dim != Structure::COUNT as i64 {
+            return Err(Error::Invalid(format!(
+                "network config: out_dim must be {} (one channel per structure), got {}",
+                Structure::COUNT,
+                self.out_dim
+            )));
+        }
+        if self.type_dim != Defect::COUNT as i64 {
+            return Err(Error::Invalid(format!(
+                "network config: type_dim must be {} (the diagnosis vector), got {}",
+                Defect::COUNT,
+                self.type_dim
+            )));
+        }
+        if self.latent_res < 2 {
+            return Err(Error::Invalid(format!(
+                "network config: latent_res must be at least 2 (grid nodes on both faces of the cube), got {}",
+                self.latent_res
+            )));
+        }
+        let pe = NetworkConfig::pe_dim(self.pe_flow_freqs);
+        if self.z_s_dim != pe {
+            return Err(Error::Invalid(format!(
+                "network config: z_s_dim ({}) must equal the flow encoding's size 3*(2*pe_flow_freqs+1) = {pe}: \
+                 the flow input is their element-wise product",
+                self.z_s_dim
+            )));
+        }
+        if !(self.step_size.is_finite() && self.step_size > 0.0) {
+            return Err(Error::Invalid(format!(
+                "network config: step_size must be positive and finite, got {}",
+                self.step_size
+            )));
+        }
+        Ok(())
+    }
+}
