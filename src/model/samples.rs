@@ -1,1 +1,895 @@
-//! Training samples (being written).
+//! Training samples from label maps: exact signed distance fields, the
+//! reference's boundary-weighted point sampling, occupancy targets, and an
+//! on-disk cache of the distance fields.
+//!
+//! # Conventions
+//! - **Grid order**: every per-voxel array here uses the label map's layout,
+//!   x fastest: `v = i + nx * (j + ny * k)`.
+//! - **Coordinates**: points are always `[x, y, z]`, in the same axis order
+//!   as voxel indices `(i, j, k)`, world millimetres and the network cube.
+//!   (The reference stacks `(z, y, x)`; we do not flip anywhere.) A voxel
+//!   index point goes to world mm through the label map's affine, then to
+//!   the cube `[-1, 1]^3` through the one [`CubeMapping`].
+//! - **Signed distance** ([`signed_distance`]): for a structure with inside
+//!   set `S` (voxels carrying its label), `sdf(v) = -d(v, outside)` for
+//!   `v` in `S` and `sdf(v) = +d(v, S)` otherwise, where `d(v, A)` is the
+//!   exact Euclidean distance (mm, per-axis spacing) from the centre of `v`
+//!   to the nearest voxel centre of `A`, over the voxels of the grid only.
+//!   Negative inside, positive outside (as SimpleITK's
+//!   SignedMaurerDistanceMap with insideIsPositive=false), but symmetric:
+//!   the complement's field is exactly the negation, `|sdf| >=` the smallest
+//!   spacing, and the zero level of the trilinearly interpolated field lies
+//!   halfway between neighbouring inside and outside centres, which is
+//!   where the boundary of a voxelised shape is. (Maurer puts 0 on the
+//!   inside contour voxels instead, half a voxel inward.) Where the other
+//!   class does not occur at all (an absent structure, or one filling the
+//!   grid) the distance is the grid's diagonal length in mm.
+//! - **Inside indicator**: `sdf < 0`, i.e. the voxel carries the label.
+//!   Occupancy targets are its trilinear interpolation, so they are soft
+//!   (between 0 and 1) within one voxel of a boundary, as in the reference.
+//!   Outside the grid the indicator is continued from the border voxels
+//!   (clamped, like `grid_sample(padding_mode='border')`).
+//! - **Boundary voxels** ("near"): voxels where `|sdf_c|` is at most one
+//!   voxel (the largest spacing) for some channel `c`: on both sides of
+//!   every boundary, every voxel with a face neighbour of the other class
+//!   (on anisotropic grids also the few whose nearest other-class centre is
+//!   a diagonal closer than the largest spacing).
+//!
+//! # Distance transform
+//! Felzenszwalb & Huttenlocher's separable squared-distance transform
+//! (lower envelope of parabolas), one pass per axis with that axis's
+//! squared spacing as weight, in f64, parallel over lines (rayon). It is
+//! exact: the tests compare it bit for bit with brute force. Each structure
+//! needs two transforms (to its inside, for outside voxels; to its outside,
+//! for inside voxels); the second runs on the structure's bounding box
+//! grown by one voxel only. [`prepare`] takes a few hundred ms for a 128^3
+//! subject on two cores.
+//!
+//! # Sampling (the reference's `sample_points_from_sdf`, fixed)
+//! `n - n/4` points are boundary voxels drawn with replacement, weighted by
+//! the number of channels near a boundary there; `n/4` points are drawn over
+//! the whole grid with probability proportional to
+//! `sum_c exp(20 (max|sdf_c| - |sdf_c|) / mean|sdf_c|)` (max and mean over
+//! the grid), evaluated in the shifted, overflow-free form described at
+//! [`SubjectSamples::far_prob`]. Every point then gets Gaussian jitter of
+//! one voxel (sigma = spacing along each axis, i.e. 1 in index units).
+//! Differences from the reference, on purpose: boundary voxels are those
+//! on both sides of the boundary (the reference's `|sdf| < 1e-3` catches
+//! only the inside contour of a Maurer map); the whole-grid quarter is
+//! drawn with replacement (an O(1) alias table instead of an O(voxels)
+//! draw per call; the jitter makes repeated voxels distinct points, and
+//! while no single voxel carries a sizeable share of the weight the two
+//! differ negligibly); the coordinates are not flipped and go through the
+//! one cube mapping rather than `2(i/128 - 0.5)` (whose +-1 is off the
+//! `align_corners=True` grid by a voxel).
+//!
+//! # Cache
+//! [`prepare_cached`] keeps the seven fields of a subject in one file under
+//! a SHA-256 key of the label-map file and the grid; the sampling tables
+//! are rebuilt from them on load (tens of ms).
+
+use std::fs;
+use std::path::{Path, PathBuf};
+
+use nalgebra::{Matrix4, Vector4};
+use rand::Rng;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::StandardNormal;
+use rayon::prelude::*;
+use sha2::{Digest, Sha256};
+
+use crate::anatomy::{CubeMapping, Structure};
+use crate::error::{Error, Result};
+use crate::fsutil::write_atomic;
+use crate::labelmap::LabelMap;
+
+/// Occupancy channels, one per structure in [`Structure::ALL`] order.
+pub const CHANNELS: usize = Structure::COUNT;
+
+/// The reference's `factor` in the whole-grid sampling weight.
+pub const FAR_FACTOR: f64 = 20.0;
+
+/// Version of the cache file format and of the definition of its content;
+/// part of the cache key, so a change invalidates old caches.
+pub const CACHE_FORMAT_VERSION: u32 = 1;
+
+const CACHE_MAGIC: &[u8; 8] = b"CHDMSDF\0";
+/// Magic, version (u32), channels (u32), dims (3 x u64), affine (16 x f64,
+/// column-major); then the payload, then its checksum (u64).
+const CACHE_HEADER_LEN: usize = 8 + 4 + 4 + 3 * 8 + 16 * 8;
+
+// ---------------------------------------------------------------------------
+// Exact Euclidean distance transform (Felzenszwalb & Huttenlocher).
+
+/// Per-line work buffers of the lower-envelope pass.
+struct Line {
+    f: Vec<f64>,
+    out: Vec<f64>,
+    /// Envelope: parabola apexes, their `f + w q^2`, and where each starts.
+    v: Vec<usize>,
+    h: Vec<f64>,
+    z: Vec<f64>,
+}
+
+impl Line {
+    fn new(n: usize) -> Line {
+        Line {
+            f: vec![0.0; n],
+            out: vec![0.0; n],
+            v: Vec::with_capacity(n),
+            h: Vec::with_capacity(n),
+            z: Vec::with_capacity(n),
+        }
+    }
+
+    /// `out[p] = min_q f[q] + w (p - q)^2` (infinite where every `f` is).
+    fn envelope(&mut self, w: f64) {
+        let n = self.f.len();
+        self.v.clear();
+        self.h.clear();
+        self.z.clear();
+        let two_w = 2.0 * w;
+        for q in 0..n {
+            let fq = self.f[q];
+            if fq == f64::INFINITY {
+                continue;
+            }
+            let hq = fq + w * (q as f64 * q as f64);
+            let mut s = f64::NEG_INFINITY;
+            while let (Some(&r), Some(&hr), Some(&zr)) =
+                (self.v.last(), self.h.last(), self.z.last())
+            {
+                s = (hq - hr) / (two_w * (q - r) as f64);
+                if s > zr {
+                    break;
+                }
+                self.v.pop();
+                self.h.pop();
+                self.z.pop();
+                s = f64::NEG_INFINITY;
+            }
+            self.v.push(q);
+            self.h.push(hq);
+            self.z.push(s);
+        }
+        if self.v.is_empty() {
+            self.out.fill(f64::INFINITY);
+            return;
+        }
+        let m = self.v.len();
+        let (f, v, z) = (&self.f, &self.v, &self.z);
+        let at = |p: usize, r: usize| {
+            let d = p as f64 - r as f64;
+            f[r] + w * (d * d)
+        };
+        let mut k = 0;
+        for (p, out) in self.out.iter_mut().enumerate() {
+            let x = p as f64;
+            while k + 1 < m && z[k + 1] < x {
+                k += 1;
+            }
+            let mut best = at(p, v[k]);
+            // At a breakpoint (up to rounding) both parabolas are candidates.
+            if k + 1 < m && z[k + 1] - x < 1e-6 {
+                best = best.min(at(p, v[k + 1]));
+            }
+            if k > 0 && x - z[k] < 1e-6 {
+                best = best.min(at(p, v[k - 1]));
+            }
+            *out = best;
+        }
+    }
+}
+
+/// First pass along x straight from the sites: `w d^2`, `d` the index
+/// distance to the nearest site on the line.
+fn x_pass(labels: &[u8], site: impl Fn(u8) -> bool, w: f64, out: &mut [f64]) {
+    let n = labels.len();
+    let mut last: Option<usize> = None;
+    for p in 0..n {
+        if site(labels[p]) {
+            last = Some(p);
+        }
+        out[p] = last.map_or(f64::INFINITY, |q| (p - q) as f64);
+    }
+    let mut next: Option<usize> = None;
+    for p in (0..n).rev() {
+        if site(labels[p]) {
+            next = Some(p);
+        }
+        if let Some(q) = next {
+            let d = (q - p) as f64;
+            if d < out[p] {
+                out[p] = d;
+            }
+        }
+        let d = out[p];
+        out[p] = if d.is_finite() {
+            w * (d * d)
+        } else {
+            f64::INFINITY
+        };
+    }
+}
+
+/// A box of voxels: `lo[a] .. lo[a] + len[a]` along each axis.
+#[derive(Clone, Copy, Debug)]
+struct Region {
+    lo: [usize; 3],
+    len: [usize; 3],
+}
+
+impl Region {
+    fn count(&self) -> usize {
+        self.len[0] * self.len[1] * self.len[2]
+    }
+}
+
+/// Squared distance (mm^2) from every voxel centre of `region` to the
+/// nearest site inside `region`, in the region's "j-major" layout
+/// `i + nx * (k + nz * j)` (region-relative indices); infinite where there
+/// is no site. `sites` (region-relative) bounds where sites can be: lines
+/// outside it are known to be infinite after the first passes and skipped.
+fn squared_edt(
+    labels: &[u8],
+    full: [usize; 3],
+    region: Region,
+    sites: Region,
+    spacing: [f64; 3],
+    site: impl Fn(u8) -> bool + Sync,
+) -> Vec<f64> {
+    let [nx, ny, nz] = region.len;
+    let n = region.count();
+    if n == 0 {
+        return Vec::new();
+    }
+    let w = spacing.map(|h| h * h);
+    let in_sites = |a: usize, x: usize| (sites.lo[a]..sites.lo[a] + sites.len[a]).contains(&x);
+    // x then y, one z slab per task (the slab stays in cache).
+    let mut g = vec![f64::INFINITY; n];
+    g.par_chunks_mut(nx * ny).enumerate().for_each(|(k, slab)| {
+        if !in_sites(2, k) {
+            return;
+        }
+        for j in (0..ny).filter(|&j| in_sites(1, j)) {
+            let row = region.lo[0] + full[0] * ((region.lo[1] + j) + full[1] * (region.lo[2] + k));
+            x_pass(
+                &labels[row..row + nx],
+                &site,
+                w[0],
+                &mut slab[j * nx..(j + 1) * nx],
+            );
+        }
+        let mut line = Line::new(ny);
+        for i in 0..nx {
+            for j in 0..ny {
+                line.f[j] = slab[i + nx * j];
+            }
+            line.envelope(w[1]);
+            for j in 0..ny {
+                slab[i + nx * j] = line.out[j];
+            }
+        }
+    });
+    // z, one (x, z) plane per task, written j-major so the planes are disjoint.
+    let mut t = vec![0.0f64; n];
+    t.par_chunks_mut(nx * nz)
+        .enumerate()
+        .for_each(|(j, plane)| {
+            for k in 0..nz {
+                let row = nx * (j + ny * k);
+                plane[k * nx..(k + 1) * nx].copy_from_slice(&g[row..row + nx]);
+            }
+            let mut line = Line::new(nz);
+            for i in 0..nx {
+                for k in 0..nz {
+                    line.f[k] = plane[i + nx * k];
+                }
+                line.envelope(w[2]);
+                for k in 0..nz {
+                    plane[i + nx * k] = line.out[k];
+                }
+            }
+        });
+    t
+}
+
+/// Length of the grid's diagonal (mm): the distance used when the other
+/// class is absent.
+fn grid_diagonal_mm(dims: [usize; 3], spacing: [f64; 3]) -> f64 {
+    (0..3)
+        .map(|a| (dims[a] as f64 * spacing[a]).powi(2))
+        .sum::<f64>()
+        .sqrt()
+}
+
+/// Bounding box of the voxels carrying `label`, or `None`.
+fn bounding_box(map: &LabelMap, label: u8) -> Option<Region> {
+    let [nx, ny, _] = map.dims;
+    let slab = nx * ny;
+    if slab == 0 {
+        return None;
+    }
+    let boxes: Vec<Option<([usize; 3], [usize; 3])>> = map
+        .data
+        .par_chunks(slab)
+        .enumerate()
+        .map(|(k, s)| {
+            let mut b: Option<([usize; 3], [usize; 3])> = None;
+            for (v, _) in s.iter().enumerate().filter(|(_, &l)| l == label) {
+                let p = [v % nx, v / nx, k];
+                let (lo, hi) = b.get_or_insert((p, p));
+                for a in 0..3 {
+                    lo[a] = lo[a].min(p[a]);
+                    hi[a] = hi[a].max(p[a]);
+                }
+            }
+            b
+        })
+        .collect();
+    let (lo, hi) = boxes.into_iter().flatten().reduce(|(l1, h1), (l2, h2)| {
+        (
+            std::array::from_fn(|a| l1[a].min(l2[a])),
+            std::array::from_fn(|a| h1[a].max(h2[a])),
+        )
+    })?;
+    Some(Region {
+        lo,
+        len: std::array::from_fn(|a| hi[a] + 1 - lo[a]),
+    })
+}
+
+/// Signed distance (mm) of every voxel centre to the boundary of `s`:
+/// negative inside, positive outside, `|sdf|` the exact distance to the
+/// nearest voxel centre of the other class (see the module docs). Uses the
+/// per-axis spacing [`LabelMap::spacing`] (exact for affines with
+/// orthogonal columns: scalings and rotations). Parallel over lines.
+///
+/// Work is confined to the structure's bounding box where it can be: the
+/// nearest outside voxel of an inside voxel always has an inside face
+/// neighbour (a step from it towards the inside voxel gets closer, so it
+/// is not outside), hence lies in the box grown by one voxel.
+pub fn signed_distance(map: &LabelMap, s: Structure) -> Vec<f32> {
+    let label = s.label();
+    let dims = map.dims;
+    let spacing = map.spacing();
+    let [nx, ny, nz] = dims;
+    let n = map.data.len();
+    let fallback = grid_diagonal_mm(dims, spacing);
+    let Some(bbox) = bounding_box(map, label) else {
+        return vec![fallback as f32; n];
+    };
+    let full = Region {
+        lo: [0; 3],
+        len: dims,
+    };
+    // The box grown by one voxel, clipped to the grid.
+    let lo: [usize; 3] = std::array::from_fn(|a| bbox.lo[a].saturating_sub(1));
+    let grown = Region {
+        lo,
+        len: std::array::from_fn(|a| (bbox.lo[a] + bbox.len[a] + 1).min(dims[a]) - lo[a]),
+    };
+    let (d_in, d_out) = rayon::join(
+        || squared_edt(&map.data, dims, full, bbox, spacing, |l| l == label),
+        || {
+            squared_edt(
+                &map.data,
+                dims,
+                grown,
+                Region {
+                    lo: [0; 3],
+                    len: grown.len,
+                },
+                spacing,
+                |l| l != label,
+            )
+        },
+    );
+    let [gx, _, gz] = grown.len;
+    let mut sdf = vec![0.0f32; n];
+    sdf.par_chunks_mut(nx * ny)
+        .enumerate()
+        .for_each(|(k, slab)| {
+            for j in 0..ny {
+                for i in 0..nx {
+                    let v = i + nx * j;
+                    let (sq, sign) = if map.data[v + k * nx * ny] == label {
+                        let (r, q, p) = (i - grown.lo[0], j - grown.lo[1], k - grown.lo[2]);
+                        (d_out[r + gx * (p + gz * q)], -1.0)
+                    } else {
+                        (d_in[i + nx * (k + nz * j)], 1.0)
+                    };
+                    let d = if sq.is_finite() { sq.sqrt() } else { fallback };
+                    slab[v] = (sign * d) as f32;
+                }
+            }
+        });
+    sdf
+}
+
+/// [`signed_distance`] for all seven structures, in [`Structure::ALL`]
+/// order, computed in parallel.
+pub fn signed_distances(map: &LabelMap) -> [Vec<f32>; CHANNELS] {
+    let all: Vec<Vec<f32>> = Structure::ALL
+        .par_iter()
+        .map(|&s| signed_distance(map, s))
+        .collect();
+    all.try_into().expect("one field per structure")
+}
+
+// ---------------------------------------------------------------------------
+// Per-subject sample sets.
+
+/// Everything needed to draw training points for one subject.
+#[derive(Clone, Debug)]
+pub struct SubjectSamples {
+    pub dims: [usize; 3],
+    /// Voxel index (i, j, k, 1) -> world (x, y, z, 1) in mm.
+    pub affine: Matrix4<f64>,
+    /// Seven signed distance channels (mm), [`Structure::ALL`] order, grid layout.
+    pub sdf: Vec<Vec<f32>>,
+    /// Bit `c` set where channel `c` is inside (`sdf[c] < 0`).
+    pub inside: Vec<u8>,
+    /// Boundary voxels (indices), ascending.
+    pub near: Vec<u32>,
+    /// Number of channels near a boundary at each `near` voxel (1..=7).
+    pub near_weight: Vec<f32>,
+    /// Alias table (Vose) over all voxels for the whole-grid quarter: draw a
+    /// voxel `i` uniformly, keep it with probability `far_prob[i]`, else
+    /// take `far_alias[i]`. The distribution is proportional to
+    /// `sum_c exp(20 (max_c - |sdf_c|) / mean_c)`, computed as
+    /// `sum_c exp(20 (max_c / mean_c - M) - 20 |sdf_c| / mean_c)` with
+    /// `M = max_c max_c / mean_c`: the same distribution up to a constant,
+    /// with every exponent <= 0 (no overflow), and the largest term of the
+    /// voxel nearest a boundary >= e^-20 (no total underflow).
+    pub far_prob: Vec<f32>,
+    pub far_alias: Vec<u32>,
+    /// Inclusive running sum of `near_weight` (exact integers).
+    near_cum: Vec<u64>,
+}
+
+/// Builds the sample set of a label map (all seven distance fields plus the
+/// sampling tables).
+///
+/// # Panics
+/// If the grid has more than `u32::MAX` voxels.
+pub fn prepare(map: &LabelMap) -> SubjectSamples {
+    let sdf = signed_distances(map).into_iter().collect();
+    SubjectSamples::from_sdf(map.dims, map.affine, sdf)
+}
+
+/// Vose's alias method; `w` non-negative with positive `total`.
+fn alias_table(w: &[f64], total: f64) -> (Vec<f32>, Vec<u32>) {
+    let n = w.len();
+    let scale = n as f64 / total;
+    let mut prob: Vec<f64> = w.iter().map(|&x| x * scale).collect();
+    let mut alias: Vec<u32> = (0..n as u32).collect();
+    let mut small: Vec<u32> = Vec::new();
+    let mut large: Vec<u32> = Vec::new();
+    for (i, &p) in prob.iter().enumerate() {
+        if p < 1.0 {
+            small.push(i as u32);
+        } else {
+            large.push(i as u32);
+        }
+    }
+    while let (Some(&s), Some(&l)) = (small.last(), large.last()) {
+        small.pop();
+        alias[s as usize] = l;
+        let rest = (prob[l as usize] + prob[s as usize]) - 1.0;
+        prob[l as usize] = rest;
+        if rest < 1.0 {
+            large.pop();
+            small.push(l);
+        }
+    }
+    // What is left is 1 up to rounding.
+    for i in small.into_iter().chain(large) {
+        prob[i as usize] = 1.0;
+        alias[i as usize] = i;
+    }
+    (prob.into_iter().map(|p| p as f32).collect(), alias)
+}
+
+impl SubjectSamples {
+    /// The sample set from already computed distance channels (seven, each
+    /// `dims` long, grid layout, the sign convention of [`signed_distance`]).
+    ///
+    /// # Panics
+    /// If the channel count or lengths do not match `dims`, or the grid has
+    /// more than `u32::MAX` voxels.
+    pub fn from_sdf(dims: [usize; 3], affine: Matrix4<f64>, sdf: Vec<Vec<f32>>) -> SubjectSamples {
+        let n = dims[0] * dims[1] * dims[2];
+        assert_eq!(sdf.len(), CHANNELS, "expected {CHANNELS} distance channels");
+        assert!(
+            sdf.iter().all(|c| c.len() == n),
+            "distance channels must have {n} voxels"
+        );
+        assert!(
+            n <= u32::MAX as usize,
+            "grid of {n} voxels is too large (at most 2^32 - 1)"
+        );
+        let spacing: [f64; 3] = std::array::from_fn(|a| affine.fixed_view::<3, 1>(0, a).norm());
+        let h_max = spacing.iter().copied().fold(0.0, f64::max);
+        let near_limit = (h_max * (1.0 + 1e-6)) as f32;
+
+        // One pass per z slab (deterministic order whatever the schedule):
+        // inside bits, boundary voxels, and per channel the sum and max of |sdf|.
+        let slab = (dims[0] * dims[1]).max(1);
+        let mut inside = vec![0u8; n];
+        struct Part {
+            near: Vec<(u32, f32)>,
+            sum: [f64; CHANNELS],
+            max: [f32; CHANNELS],
+        }
+        let parts: Vec<Part> = inside
+            .par_chunks_mut(slab)
+            .enumerate()
+            .map(|(k, bits)| {
+                let mut part = Part {
+                    near: Vec::new(),
+                    sum: [0.0; CHANNELS],
+                    max: [0.0; CHANNELS],
+                };
+                for (o, b) in bits.iter_mut().enumerate() {
+                    let v = k * slab + o;
+                    let mut count = 0u8;
+                    for (c, channel) in sdf.iter().enumerate() {
+                        let x = channel[v];
+                        let d = x.abs();
+                        *b |= u8::from(x < 0.0) << c;
+                        count += u8::from(d <= near_limit);
+                        part.sum[c] += d as f64;
+                        part.max[c] = part.max[c].max(d);
+                    }
+                    if count > 0 {
+                        part.near.push((v as u32, count as f32));
+                    }
+                }
+                part
+            })
+            .collect();
+        let mut near = Vec::new();
+        let mut near_weight = Vec::new();
+        let mut near_cum = Vec::new();
+        let mut acc = 0u64;
+        let mut mean = [0.0f64; CHANNELS];
+        let mut max = [0.0f64; CHANNELS];
+        for p in &parts {
+            for &(v, w) in &p.near {
+                near.push(v);
+                near_weight.push(w);
+                acc += w as u64;
+                near_cum.push(acc);
+            }
+            for c in 0..CHANNELS {
+                mean[c] += p.sum[c];
+                max[c] = max[c].max(p.max[c] as f64);
+            }
+        }
+        drop(parts);
+
+        let (far_prob, far_alias) = if n == 0 {
+            (Vec::new(), Vec::new())
+        } else {
+            // |sdf| >= the smallest spacing > 0; the guard is for degenerate affines.
+            let mean = mean.map(|m| (m / n as f64).max(f64::MIN_POSITIVE));
+            let ratio: [f64; CHANNELS] = std::array::from_fn(|c| max[c] / mean[c]);
+            let top = ratio.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+            let offset: [f64; CHANNELS] = std::array::from_fn(|c| FAR_FACTOR * (ratio[c] - top));
+            let gain: [f64; CHANNELS] = std::array::from_fn(|c| FAR_FACTOR / mean[c]);
+            let mut w = vec![0.0f64; n];
+            let totals: Vec<f64> = w
+                .par_chunks_mut(slab)
+                .enumerate()
+                .map(|(k, out)| {
+                    let mut total = 0.0;
+                    for (o, x) in out.iter_mut().enumerate() {
+                        let v = k * slab + o;
+                        let mut sum = 0.0;
+                        for c in 0..CHANNELS {
+                            let e = offset[c] - gain[c] * sdf[c][v].abs() as f64;
+                            // Terms below e^-80 weigh < 1e-34 against a total
+                            // >= e^-20: below the table's f32 resolution, as
+                            // is the error of the f32 exponential.
+                            if e > -80.0 {
+                                sum += (e as f32).exp() as f64;
+                            }
+                        }
+                        *x = sum;
+                        total += sum;
+                    }
+                    total
+                })
+                .collect();
+            alias_table(&w, totals.iter().sum())
+        };
+        SubjectSamples {
+            dims,
+            affine,
+            sdf,
+            inside,
+            near,
+            near_weight,
+            far_prob,
+            far_alias,
+            near_cum,
+        }
+    }
+
+    /// Frees the seven distance channels, keeping what sampling and targets
+    /// use (inside bits and tables): 28 bytes less per voxel, 56 MB for a
+    /// 128^3 subject, when a whole cohort stays in memory for training.
+    pub fn drop_distance_fields(&mut self) {
+        self.sdf = Vec::new();
+    }
+
+    /// Number of voxels.
+    pub fn len(&self) -> usize {
+        self.inside.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.inside.is_empty()
+    }
+
+    /// Voxel index triple of a linear index.
+    fn ijk(&self, v: usize) -> [usize; 3] {
+        let [nx, ny, _] = self.dims;
+        [v % nx, (v / nx) % ny, v / (nx * ny)]
+    }
+
+    /// Trilinear interpolation of the inside indicators at fractional voxel
+    /// index `p`, each coordinate clamped to the grid (border padding).
+    fn occupancy_at_index(&self, p: [f64; 3]) -> [f32; CHANNELS] {
+        let [nx, ny, _] = self.dims;
+        let mut base = [0usize; 3];
+        let mut step = [0usize; 3];
+        let mut t = [0.0f64; 3];
+        for a in 0..3 {
+            let n = self.dims[a];
+            let x = if p[a].is_nan() {
+                0.0
+            } else {
+                p[a].clamp(0.0, (n - 1) as f64)
+            };
+            if n == 1 {
+                continue;
+            }
+            let i0 = (x.floor() as usize).min(n - 2);
+            base[a] = i0;
+            step[a] = 1;
+            t[a] = x - i0 as f64;
+        }
+        let mut acc = [0.0f64; CHANNELS];
+        for corner in 0..8 {
+            let mut wgt = 1.0;
+            let mut idx = [0usize; 3];
+            for a in 0..3 {
+                let hi = (corner >> a) & 1 == 1;
+                idx[a] = base[a] + if hi { step[a] } else { 0 };
+                wgt *= if hi { t[a] } else { 1.0 - t[a] };
+            }
+            if wgt == 0.0 {
+                continue;
+            }
+            let bits = self.inside[idx[0] + nx * (idx[1] + ny * idx[2])];
+            for (c, a) in acc.iter_mut().enumerate() {
+                if (bits >> c) & 1 == 1 {
+                    *a += wgt;
+                }
+            }
+        }
+        acc.map(|x| x.clamp(0.0, 1.0) as f32)
+    }
+}
+
+/// Draws `n` training points (see the module docs): `n - n/4` around
+/// boundary voxels, `n/4` over the whole grid (all `n` there when the map
+/// has no boundary), each jittered by N(0, 1 voxel) per axis. Returns the
+/// points in cube coordinates `[x, y, z]` (through `mapping`) and their
+/// seven occupancy targets in [0, 1]. Deterministic given the rng state;
+/// empty for an empty grid.
+pub fn sample_points(
+    s: &SubjectSamples,
+    mapping: &CubeMapping,
+    n: usize,
+    rng: &mut ChaCha8Rng,
+) -> (Vec<[f32; 3]>, Vec<[f32; CHANNELS]>) {
+    if s.is_empty() || n == 0 {
+        return (Vec::new(), Vec::new());
+    }
+    let total_near = s.near_cum.last().copied().unwrap_or(0);
+    let n_near = if total_near == 0 { 0 } else { n - n / 4 };
+    let mut voxels = Vec::with_capacity(n);
+    for _ in 0..n_near {
+        let u = rng.gen_range(0..total_near);
+        voxels.push(s.near[s.near_cum.partition_point(|&c| c <= u)] as usize);
+    }
+    let len = s.len();
+    for _ in n_near..n {
+        let i = rng.gen_range(0..len);
+        let u: f32 = rng.gen();
+        voxels.push(if u < s.far_prob[i] {
+            i
+        } else {
+            s.far_alias[i] as usize
+        });
+    }
+    let mut points = Vec::with_capacity(n);
+    let mut targets = Vec::with_capacity(n);
+    for v in voxels {
+        let ijk = s.ijk(v);
+        let mut p = [0.0f64; 3];
+        for a in 0..3 {
+            let jitter: f64 = rng.sample(StandardNormal);
+            p[a] = ijk[a] as f64 + jitter;
+        }
+        let w = s.affine * Vector4::new(p[0], p[1], p[2], 1.0);
+        let cube = mapping.to_cube([w[0], w[1], w[2]]);
+        points.push(cube.map(|x| x as f32));
+        targets.push(s.occupancy_at_index(p));
+    }
+    (points, targets)
+}
+
+/// Occupancy targets (trilinear inside indicators, border-clamped) at
+/// arbitrary world points (mm, `[x, y, z]`), for evaluation.
+pub fn occupancy_targets_at(
+    s: &SubjectSamples,
+    points_mm: &[[f64; 3]],
+) -> Result<Vec<[f32; CHANNELS]>> {
+    if s.is_empty() {
+        return Err(Error::Invalid(
+            "cannot evaluate occupancy on an empty grid".into(),
+        ));
+    }
+    let inv = s.affine.try_inverse().ok_or_else(|| {
+        Error::Invalid("the label map's affine is singular; cannot locate points".into())
+    })?;
+    Ok(points_mm
+        .par_iter()
+        .map(|q| {
+            let p = inv * Vector4::new(q[0], q[1], q[2], 1.0);
+            s.occupancy_at_index([p[0], p[1], p[2]])
+        })
+        .collect())
+}
+
+// ---------------------------------------------------------------------------
+// Cache.
+
+/// Cheap 64-bit checksum of the payload (detects bit rot, not an attacker).
+fn checksum(bytes: &[u8]) -> u64 {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    let mut chunks = bytes.chunks_exact(8);
+    for c in &mut chunks {
+        let x = u64::from_le_bytes(c.try_into().expect("8 bytes"));
+        h = (h ^ x).wrapping_mul(0x0000_0100_0000_01b3).rotate_left(29);
+    }
+    for &b in chunks.remainder() {
+        h = (h ^ b as u64).wrapping_mul(0x0000_0100_0000_01b3);
+    }
+    h ^ bytes.len() as u64
+}
+
+fn encode_cache(map: &LabelMap, sdf: &[Vec<f32>]) -> Vec<u8> {
+    let n: usize = sdf.iter().map(Vec::len).sum();
+    let mut out = Vec::with_capacity(CACHE_HEADER_LEN + 4 * n + 8);
+    out.extend_from_slice(CACHE_MAGIC);
+    out.extend_from_slice(&CACHE_FORMAT_VERSION.to_le_bytes());
+    out.extend_from_slice(&(sdf.len() as u32).to_le_bytes());
+    for d in map.dims {
+        out.extend_from_slice(&(d as u64).to_le_bytes());
+    }
+    for x in map.affine.iter() {
+        out.extend_from_slice(&x.to_le_bytes());
+    }
+    for channel in sdf {
+        for x in channel {
+            out.extend_from_slice(&x.to_le_bytes());
+        }
+    }
+    let sum = checksum(&out[CACHE_HEADER_LEN..]);
+    out.extend_from_slice(&sum.to_le_bytes());
+    out
+}
+
+/// The cached channels if the file is complete, intact and agrees with
+/// `map` (dimensions, affine, and the sign of every value with the labels).
+fn decode_cache(bytes: &[u8], map: &LabelMap) -> Option<Vec<Vec<f32>>> {
+    let n = map.data.len();
+    if bytes.len() != CACHE_HEADER_LEN + CHANNELS * n * 4 + 8 || &bytes[..8] != CACHE_MAGIC {
+        return None;
+    }
+    let u32_at = |o: usize| u32::from_le_bytes(bytes[o..o + 4].try_into().expect("4 bytes"));
+    let u64_at = |o: usize| u64::from_le_bytes(bytes[o..o + 8].try_into().expect("8 bytes"));
+    if u32_at(8) != CACHE_FORMAT_VERSION || u32_at(12) as usize != CHANNELS {
+        return None;
+    }
+    if (0..3).any(|a| u64_at(16 + 8 * a) != map.dims[a] as u64) {
+        return None;
+    }
+    if map
+        .affine
+        .iter()
+        .enumerate()
+        .any(|(e, x)| u64_at(40 + 8 * e) != x.to_bits())
+    {
+        return None;
+    }
+    let payload = &bytes[CACHE_HEADER_LEN..bytes.len() - 8];
+    if checksum(payload) != u64_at(bytes.len() - 8) {
+        return None;
+    }
+    if n == 0 {
+        return Some(vec![Vec::new(); CHANNELS]);
+    }
+    let sdf: Vec<Vec<f32>> = payload
+        .par_chunks_exact(4 * n)
+        .map(|c| {
+            c.chunks_exact(4)
+                .map(|b| f32::from_le_bytes(b.try_into().expect("4 bytes")))
+                .collect()
+        })
+        .collect();
+    let consistent = (0..CHANNELS).into_par_iter().all(|c| {
+        let label = c as u8 + 1;
+        sdf[c]
+            .iter()
+            .zip(&map.data)
+            .all(|(&x, &l)| x.is_finite() && x != 0.0 && ((x < 0.0) == (l == label)))
+    });
+    consistent.then_some(sdf)
+}
+
+/// `<hex sha256>.sdf` of the format version, the label-map file's bytes and
+/// the grid the map was given on (dims, affine, labels): the same file read
+/// with another label convention or resampled onto another grid is another
+/// entry, not a stale one.
+fn cache_name(file_bytes: &[u8], map: &LabelMap) -> String {
+    let mut h = Sha256::new();
+    h.update(b"chdmesh sdf cache\0");
+    h.update(CACHE_FORMAT_VERSION.to_le_bytes());
+    h.update((file_bytes.len() as u64).to_le_bytes());
+    h.update(file_bytes);
+    for d in map.dims {
+        h.update((d as u64).to_le_bytes());
+    }
+    for x in map.affine.iter() {
+        h.update(x.to_le_bytes());
+    }
+    h.update(&map.data);
+    let digest = h.finalize();
+    let hex: String = digest.iter().map(|b| format!("{b:02x}")).collect();
+    format!("{hex}.sdf")
+}
+
+/// [`prepare`] with the distance fields cached in `cache_dir` (created if
+/// needed). The key is the SHA-256 of [`CACHE_FORMAT_VERSION`], the bytes of
+/// the label-map file `map_path` and the grid of `map` (normally the map
+/// read from that file; a map derived from it, e.g. resampled, gets its own
+/// entry). The file `<key>.sdf` holds a header (magic, version, channel
+/// count, dims, affine), the seven channels as f32 little-endian in grid
+/// layout, and a checksum; it is written atomically
+/// ([`crate::fsutil::write_atomic`]). A cache file that is truncated,
+/// corrupt, of another version or inconsistent with `map` is never
+/// trusted: it is rebuilt and replaced.
+pub fn prepare_cached(map_path: &Path, map: &LabelMap, cache_dir: &Path) -> Result<SubjectSamples> {
+    let path = cache_path(map_path, map, cache_dir)?;
+    if let Ok(bytes) = fs::read(&path) {
+        if let Some(sdf) = decode_cache(&bytes, map) {
+            return Ok(SubjectSamples::from_sdf(map.dims, map.affine, sdf));
+        }
+    }
+    let samples = prepare(map);
+    fs::create_dir_all(cache_dir).map_err(|e| Error::io(cache_dir, e))?;
+    write_atomic(&path, &encode_cache(map, &samples.sdf))?;
+    Ok(samples)
+}
+
+/// Path of the cache file [`prepare_cached`] uses for `map` read from `map_path`.
+pub fn cache_path(map_path: &Path, map: &LabelMap, cache_dir: &Path) -> Result<PathBuf> {
+    let file_bytes = fs::read(map_path).map_err(|e| Error::io(map_path, e))?;
+    Ok(cache_dir.join(cache_name(&file_bytes, map)))
+}
