@@ -99,14 +99,14 @@ impl NetworkConfig {
     /// Why these sizes: a training step evaluates the flow MLP 5 times per
     /// point, so its cost dominates. The hidden layers cost width^2 per
     /// point and layer: 4 x 128^2 is 1/24 of the paper's 6 x 512^2, i.e.
-    /// about 1 MFLOP per point forward instead of about 22. On a 2-core CPU
-    /// (~100-150 GFLOP/s on matrices this small, forward + backward about
-    /// 3x forward) a batch of 4 shapes x 4096 points then takes well under a
-    /// second, so an epoch over ~70 subjects (18 batches) is seconds and a
-    /// few hundred epochs fit in well under an hour. Width 128 still
-    /// exceeds the 39 + 32 = 71 input features of the type decoder, and the
-    /// depth keeps the flow able to represent smooth, non-affine velocity
-    /// fields over the coarse 4^3 latent grid.
+    /// about 1 MFLOP per point forward instead of about 22. Measured on a
+    /// 2-core CPU (tests/network.rs), forward + backward of a batch of
+    /// 4 shapes x 4096 points takes about 0.55 s, so an epoch over ~70
+    /// subjects (18 batches) is about 10 s and 200 epochs take about half an
+    /// hour; width 64 would halve that again but leaves the 71 input
+    /// features of the type decoder (39 PE + 32 z_t) wider than its layers.
+    /// The depth keeps the flow able to represent smooth, non-affine
+    /// velocity fields over the coarse 4^3 latent grid.
     pub fn small() -> NetworkConfig {
         NetworkConfig {
             preset: "small".into(),
@@ -147,7 +147,9 @@ impl NetworkConfig {
         ];
         for (name, v) in positive {
             if v <= 0 {
-                return Err(Error::Invalid(format!("network config: {name} must be positive, got {v}")));
+                return Err(Error::Invalid(format!(
+                    "network config: {name} must be positive, got {v}"
+                )));
             }
         }
         let non_negative = [
@@ -159,7 +161,9 @@ impl NetworkConfig {
         ];
         for (name, v) in non_negative {
             if v < 0 {
-                return Err(Error::Invalid(format!("network config: {name} must not be negative, got {v}")));
+                return Err(Error::Invalid(format!(
+                    "network config: {name} must not be negative, got {v}"
+                )));
             }
         }
         if self.out_dim != Structure::COUNT as i64 {

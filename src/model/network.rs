@@ -33,23 +33,25 @@
 //!   the shape part (flow + correction) under [`SHAPE_PATH`], group
 //!   [`SHAPE_GROUP`]. Latent codes are not created here.
 //!
-//! Where this differs from the reference implementation, on purpose:
+//! Choices where the paper, the reference code and tch disagree:
 //! - The paper text says leaky ReLU slope 0.02 everywhere; the reference
-//!   code (followed here) uses 0.02 after the type encoder's first layer,
+//!   code (followed here, not the paper) uses 0.02 after the type encoder's first layer,
 //!   0.01 in the rest of the type networks and 0.2 in the flow and
 //!   correction networks.
 //! - The Lipschitz scale `min(1, softplus(c) / rowsum|W|)` is computed as
 //!   `softplus(c) / max(rowsum|W|, softplus(c))`: the same value and
 //!   gradient, without a division by zero for an all-zero row.
-//! - The flow network's unused z_t argument is dropped.
+//! - The flow network's unused z_t argument is dropped (not copied).
+//! - The latent codes (the reference's `nn.Embedding(max_norm = 1)` with
+//!   kaiming-normal init) belong to the trainer, not to this module.
 //! - PyTorch's default `nn.Linear` init (kaiming-uniform with a = sqrt(5),
 //!   i.e. weights and biases U(-1/sqrt(fan_in), 1/sqrt(fan_in))) is set
 //!   explicitly for the flow and correction networks: tch's default
 //!   `nn::linear` draws weights with the ReLU gain, U(-sqrt(6/fan_in), ..),
 //!   which is sqrt(6) times wider, so it does *not* match PyTorch.
 //!
-//! Leaky ReLU with a slope other than 0.01 is `max(x, slope x)` (correct for
-//! 0 < slope < 1, slower than a fused kernel; see `toolchain.md`).
+//! Leaky ReLU with a slope other than 0.01 is `(1 - slope) relu(x) + slope x`
+//! (see [`leaky_relu`]; correct for 0 < slope < 1).
 
 use tch::nn::{self, Module};
 use tch::{Kind, Tensor};
@@ -91,19 +93,31 @@ pub fn output_activation(x: &Tensor) -> Tensor {
     x.minimum(&(x * 0.05 + 0.99)).maximum(&(x * 0.05))
 }
 
-/// Leaky ReLU with any slope in (0, 1): tch's `leaky_relu` is fixed at 0.01.
+/// Leaky ReLU with any slope in (0, 1): tch's `leaky_relu` is fixed at 0.01
+/// (used as is for 0.01). Other slopes are `(1 - slope) relu(x) + slope x`,
+/// equal to `max(x, slope x)` up to float rounding (1 ulp for x > 0) and
+/// with the same gradient, but built from kernels with fast backward passes:
+/// measured on 2 cores, 16,384 x 128 activations, forward + backward, it
+/// costs about 4 ms against 15 ms for `maximum` (0.5 ms for the fused
+/// `leaky_relu`; a C++ shim calling `at::leaky_relu(x, slope)` would close
+/// that gap).
 pub fn leaky_relu(x: &Tensor, slope: f64) -> Tensor {
     if slope == 0.01 {
         x.leaky_relu()
     } else {
-        x.maximum(&(x * slope))
+        x.relu() * (1.0 - slope) + x * slope
     }
 }
 
 /// Per-channel instance normalisation of latent grids `[B, C, D, H, W]` over
 /// their spatial nodes (biased variance, eps 1e-5, no affine).
 pub fn instance_norm(z: &Tensor) -> Tensor {
-    assert_eq!(z.dim(), 5, "instance_norm: expected a [B, C, D, H, W] grid, got {:?}", z.size());
+    assert_eq!(
+        z.dim(),
+        5,
+        "instance_norm: expected a [B, C, D, H, W] grid, got {:?}",
+        z.size()
+    );
     let dims: &[i64] = &[2, 3, 4];
     let centred = z - z.mean_dim(dims, true, Kind::Float);
     let var = (&centred * &centred).mean_dim(dims, true, Kind::Float);
@@ -130,15 +144,30 @@ pub fn sample_grid(grid: &Tensor, p: &Tensor) -> Tensor {
 
 fn xavier_uniform(in_dim: i64, out_dim: i64) -> nn::Init {
     let bound = (6.0 / (in_dim + out_dim) as f64).sqrt();
-    nn::Init::Uniform { lo: -bound, up: bound }
+    nn::Init::Uniform {
+        lo: -bound,
+        up: bound,
+    }
 }
 
 /// PyTorch's default `nn.Linear` init: U(-1/sqrt(fan_in), 1/sqrt(fan_in))
 /// for weights (kaiming-uniform, a = sqrt(5)) and biases.
 fn torch_default_linear(p: &nn::Path, in_dim: i64, out_dim: i64) -> nn::Linear {
     let bound = 1.0 / (in_dim as f64).sqrt();
-    let init = nn::Init::Uniform { lo: -bound, up: bound };
-    nn::linear(p, in_dim, out_dim, nn::LinearConfig { ws_init: init, bs_init: Some(init), bias: true })
+    let init = nn::Init::Uniform {
+        lo: -bound,
+        up: bound,
+    };
+    nn::linear(
+        p,
+        in_dim,
+        out_dim,
+        nn::LinearConfig {
+            ws_init: init,
+            bs_init: Some(init),
+            bias: true,
+        },
+    )
 }
 
 fn linear_params(layers: &[nn::Linear]) -> Vec<Tensor> {
@@ -197,11 +226,21 @@ impl TypeEncoder {
             .into_iter()
             .enumerate()
             .map(|(i, (a, b))| {
-                let c = nn::LinearConfig { ws_init: xavier_uniform(a, b), bs_init: Some(nn::Init::Const(0.0)), bias: true };
+                let c = nn::LinearConfig {
+                    ws_init: xavier_uniform(a, b),
+                    bs_init: Some(nn::Init::Const(0.0)),
+                    bias: true,
+                };
                 nn::linear(p / format!("l{i}"), a, b, c)
             })
             .collect();
-        TypeEncoder { mlp: Mlp { layers, first_slope: 0.02, slope: 0.01 } }
+        TypeEncoder {
+            mlp: Mlp {
+                layers,
+                first_slope: 0.02,
+                slope: 0.01,
+            },
+        }
     }
 
     pub fn forward(&self, diagnosis: &Tensor) -> Tensor {
@@ -230,7 +269,11 @@ pub struct LipLinear {
 
 impl LipLinear {
     pub fn new(p: &nn::Path, in_dim: i64, out_dim: i64, lipschitz: bool) -> LipLinear {
-        let ws = p.var("weight", &[out_dim, in_dim], xavier_uniform(in_dim, out_dim));
+        let ws = p.var(
+            "weight",
+            &[out_dim, in_dim],
+            xavier_uniform(in_dim, out_dim),
+        );
         let bs = p.var("bias", &[out_dim], nn::Init::Const(0.0));
         let c = lipschitz.then(|| {
             let init = tch::no_grad(|| ws.abs().sum_dim_intlist(1, false, Kind::Float).max());
@@ -285,7 +328,10 @@ impl TypeDecoder {
             .enumerate()
             .map(|(i, (a, b))| LipLinear::new(&(p / format!("l{i}")), a, b, cfg.lipschitz))
             .collect();
-        TypeDecoder { layers, pe_freqs: cfg.pe_type_freqs }
+        TypeDecoder {
+            layers,
+            pe_freqs: cfg.pe_type_freqs,
+        }
     }
 
     /// `p_t` `[B, N, 3]` (type space), `z_t` `[B, z_t_dim]` -> `[B, N, 7]`.
@@ -339,12 +385,20 @@ impl GridConditionedMlp {
             .enumerate()
             .map(|(i, (a, b))| torch_default_linear(&(p / format!("l{i}")), a, b))
             .collect();
-        GridConditionedMlp { mlp: Mlp { layers, first_slope: 0.2, slope: 0.2 }, pe_freqs: cfg.pe_flow_freqs }
+        GridConditionedMlp {
+            mlp: Mlp {
+                layers,
+                first_slope: 0.2,
+                slope: 0.2,
+            },
+            pe_freqs: cfg.pe_flow_freqs,
+        }
     }
 
     /// `p` `[B, N, 3]`, `grid` `[B, C, R, R, R]` *already normalised*.
     pub fn forward(&self, p: &Tensor, grid: &Tensor) -> Tensor {
-        self.mlp.forward(&(positional_encoding(p, self.pe_freqs) * sample_grid(grid, p)))
+        self.mlp
+            .forward(&(positional_encoding(p, self.pe_freqs) * sample_grid(grid, p)))
     }
 
     pub fn parameters(&self) -> Vec<Tensor> {
@@ -380,7 +434,12 @@ impl Sdf4chd {
             type_encoder: TypeEncoder::new(&(&t / "encoder"), cfg),
             type_decoder: TypeDecoder::new(&(&t / "decoder"), cfg),
             flow_net: GridConditionedMlp::new(&(&s / "flow"), cfg, cfg.flow_mlp_layers, 3),
-            correction: GridConditionedMlp::new(&(&s / "correction"), cfg, cfg.correction_mlp_layers, 1),
+            correction: GridConditionedMlp::new(
+                &(&s / "correction"),
+                cfg,
+                cfg.correction_mlp_layers,
+                1,
+            ),
         })
     }
 
@@ -422,7 +481,13 @@ impl Sdf4chd {
     /// `z_s`, `z_ds` `[B, 27, 4, 4, 4]` -> `(act(s0), act(s1))`, each
     /// `[B, N, 7]`: s0 is the type template at the inversely flowed point,
     /// s1 adds the correction C(p) to every channel.
-    pub fn forward(&self, p: &Tensor, diagnosis: &Tensor, z_s: &Tensor, z_ds: &Tensor) -> (Tensor, Tensor) {
+    pub fn forward(
+        &self,
+        p: &Tensor,
+        diagnosis: &Tensor,
+        z_s: &Tensor,
+        z_ds: &Tensor,
+    ) -> (Tensor, Tensor) {
         let z_t = self.type_encoder.forward(diagnosis);
         let p_t = self.flow(p, z_s, true).tanh();
         let s0 = self.type_decoder.forward(&p_t, &z_t);
@@ -434,7 +499,11 @@ impl Sdf4chd {
     /// The type template: `act(T_dec(T_enc(diagnosis), p))` for type-space
     /// points `p` `[B, N, 3]` -> `[B, N, 7]`.
     pub fn type_template(&self, p: &Tensor, diagnosis: &Tensor) -> Tensor {
-        output_activation(&self.type_decoder.forward(p, &self.type_encoder.forward(diagnosis)))
+        output_activation(
+            &self
+                .type_decoder
+                .forward(p, &self.type_encoder.forward(diagnosis)),
+        )
     }
 
     /// `prod_i softplus(c_i)` over the type decoder's layers (see
@@ -459,7 +528,11 @@ impl Sdf4chd {
 
     /// Number of scalar parameters of the network (latent codes excluded).
     pub fn parameter_count(&self) -> usize {
-        self.type_parameters().iter().chain(self.shape_parameters().iter()).map(|t| t.numel()).sum()
+        self.type_parameters()
+            .iter()
+            .chain(self.shape_parameters().iter())
+            .map(|t| t.numel())
+            .sum()
     }
 }
 
