@@ -23,6 +23,7 @@ fn main() {
     println!("cargo:rerun-if-changed=cpp/tetgen_shim.cc");
 
     cgal();
+    torch_ops();
 }
 
 /// CGAL 5.5 (Debian libcgal-dev, header-only) behind a cxx bridge:
@@ -54,4 +55,25 @@ fn cgal() {
     for f in files {
         println!("cargo:rerun-if-changed={f}");
     }
+}
+
+/// A few ATen ops called directly (src/torch_ops.rs), compiled against the
+/// pinned libtorch's headers (C++20, the wheel's new C++ ABI).
+fn torch_ops() {
+    let Ok(lib_dir) = std::env::var("DEP_TCH_LIBTORCH_LIB") else {
+        panic!("DEP_TCH_LIBTORCH_LIB is not set: torch-sys did not report its libtorch");
+    };
+    let include = std::path::Path::new(&lib_dir).join("../include");
+    cc::Build::new()
+        .cpp(true)
+        .file("cpp/torch_ops.cc")
+        .include(&include)
+        .include(include.join("torch/csrc/api/include"))
+        .std("c++20")
+        .opt_level(2)
+        .debug(false)
+        .define("_GLIBCXX_USE_CXX11_ABI", "1")
+        .warnings(false)
+        .compile("chdmesh_torch_ops");
+    println!("cargo:rerun-if-changed=cpp/torch_ops.cc");
 }

@@ -29,6 +29,7 @@ pub mod preview;
 pub mod svmp;
 pub mod tetgen;
 pub mod topology;
+pub mod torch_ops;
 pub mod validate;
 
 pub use error::{Error, Result};

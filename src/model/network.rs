@@ -93,19 +93,16 @@ pub fn output_activation(x: &Tensor) -> Tensor {
     x.minimum(&(x * 0.05 + 0.99)).maximum(&(x * 0.05))
 }
 
-/// Leaky ReLU with any slope in (0, 1): tch's `leaky_relu` is fixed at 0.01
-/// (used as is for 0.01). Other slopes are `(1 - slope) relu(x) + slope x`,
-/// equal to `max(x, slope x)` up to float rounding (1 ulp for x > 0) and
-/// with the same gradient, but built from kernels with fast backward passes:
-/// measured on 2 cores, 16,384 x 128 activations, forward + backward, it
-/// costs about 4 ms against 15 ms for `maximum` (0.5 ms for the fused
-/// `leaky_relu`; a C++ shim calling `at::leaky_relu(x, slope)` would close
-/// that gap).
+/// Leaky ReLU with any slope: tch's `leaky_relu` is fixed at 0.01 (used as
+/// is for 0.01); other slopes call `at::leaky_relu(x, slope)` through the
+/// C++ shim in [`crate::torch_ops`], the same fused kernel. (Composites were
+/// measured slower on 2 cores, 16,384 x 128, forward + backward: about 15 ms
+/// for `maximum(x, a x)`, 4 ms for `(1-a) relu(x) + a x`, 0.5 ms fused.)
 pub fn leaky_relu(x: &Tensor, slope: f64) -> Tensor {
     if slope == 0.01 {
         x.leaky_relu()
     } else {
-        x.relu() * (1.0 - slope) + x * slope
+        crate::torch_ops::leaky_relu(x, slope)
     }
 }
 
