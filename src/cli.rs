@@ -8,10 +8,11 @@ use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::Instant;
 
-use crate::anatomy::{Defect, Diagnosis, LabelConvention};
+use crate::anatomy::{Diagnosis, LabelConvention};
 use crate::labelmap::{nifti, resample, LabelMap};
 use crate::phantom::{self, CohortOptions};
 use crate::{meshing, meshio, preview, topology, validate};
+use crate::model::train::read_diagnosis_table;
 
 #[derive(Parser)]
 #[command(name = "chdmesh", version, about = "Simulation-ready whole-heart meshes with congenital heart defects (SDF4CHD)")]
@@ -40,6 +41,10 @@ enum Command {
     /// Surfaces and volume meshes of every structure of a segmentation (extract, remesh,
     /// validate, tetrahedralise, write .vtp/.vtu).
     Mesh(MeshArgs),
+    /// Train the SDF4CHD model on a cohort folder (labels/*.nii.gz + diagnosis.csv).
+    Train(TrainArgs),
+    /// Write the type template of a trained model for a CHD type as a label map.
+    TypeTemplate(TypeTemplateArgs),
 }
 
 #[derive(Args)]
@@ -194,6 +199,76 @@ struct MeshArgs {
 }
 
 #[derive(Args)]
+struct TrainArgs {
+    /// Cohort folder: labels/<subject>.nii.gz (ImageCHD labels) and diagnosis.csv.
+    #[arg(long)]
+    data: PathBuf,
+    /// Model directory to write (weights.safetensors, optimizer.safetensors, config.json, train_log.csv).
+    #[arg(long)]
+    out: PathBuf,
+    /// Network preset: small (CPU-sized) or paper (the reference's sizes).
+    #[arg(long, default_value = "small")]
+    preset: String,
+    /// Total training steps (default: small 4000, paper 36000).
+    #[arg(long)]
+    steps: Option<usize>,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Shapes per step.
+    #[arg(long, default_value_t = 4)]
+    batch: usize,
+    /// Points per shape and step (default: small 4096, paper 16384).
+    #[arg(long)]
+    points: Option<usize>,
+    /// Base learning rate, cosine-decayed to a tenth (default: small 5e-4, paper 1e-4).
+    #[arg(long)]
+    lr: Option<f64>,
+    /// Pretraining iterations of the type network on a Normal subject.
+    #[arg(long, default_value_t = 500)]
+    pretrain_steps: usize,
+    /// Steps per shape-only / type-only phase.
+    #[arg(long, default_value_t = 100)]
+    alter_period: usize,
+    /// First step of joint training (default: half of --steps).
+    #[arg(long)]
+    joint_after: Option<usize>,
+    /// Write a checkpoint every K steps (and at the end).
+    #[arg(long, default_value_t = 500)]
+    checkpoint_every: usize,
+    /// Continue from the checkpoint in --out (same data and settings).
+    #[arg(long)]
+    resume: bool,
+    /// Stop after this many completed steps (a later --resume continues).
+    #[arg(long)]
+    stop_after: Option<usize>,
+    /// Also write the loss log (CSV) here.
+    #[arg(long)]
+    log: Option<PathBuf>,
+    /// Distance-field cache folder (default: DATA/.cache).
+    #[arg(long)]
+    cache: Option<PathBuf>,
+}
+
+#[derive(Args)]
+struct TypeTemplateArgs {
+    /// Model directory written by `chdmesh train`.
+    #[arg(long)]
+    model: PathBuf,
+    /// CHD type, e.g. Normal, VSD+PuA, or a 6-vector 0,1,0,0.5,0,0.
+    #[arg(long = "type", value_name = "TYPE")]
+    type_: String,
+    /// Output label map (.nii.gz, ImageCHD labels, mm affine).
+    #[arg(long, short)]
+    output: PathBuf,
+    /// Grid size (voxels per axis) over the model's cube.
+    #[arg(long, default_value_t = 96)]
+    size: usize,
+    /// Also write a preview PNG.
+    #[arg(long)]
+    preview: Option<PathBuf>,
+}
+
+#[derive(Args)]
 struct ResampleArgs {
     input: PathBuf,
     output: PathBuf,
@@ -215,6 +290,8 @@ pub fn run() -> Result<ExitCode> {
         Command::Resample(a) => run_resample(a),
         Command::Validate(a) => run_validate(a),
         Command::Mesh(a) => run_mesh(a),
+        Command::Train(a) => run_train(a),
+        Command::TypeTemplate(a) => run_type_template(a),
     }
 }
 
@@ -290,32 +367,6 @@ fn run_diagnose(a: DiagnoseArgs) -> Result<ExitCode> {
         }
     }
     Ok(ExitCode::SUCCESS)
-}
-
-/// Reads a cohort's diagnosis.csv: (subject, diagnosis, split) rows.
-fn read_diagnosis_table(path: &Path) -> Result<Vec<(String, Diagnosis, String)>> {
-    let text = std::fs::read_to_string(path).with_context(|| format!("{}: cannot read", path.display()))?;
-    let mut lines = text.lines();
-    let header: Vec<&str> = lines.next().unwrap_or("").split(',').map(str::trim).collect();
-    let col = |name: &str| header.iter().position(|h| *h == name);
-    let subject = col("subject").with_context(|| format!("{}: no 'subject' column", path.display()))?;
-    let split = col("split");
-    let defect_cols: Vec<(Defect, usize)> = Defect::ALL
-        .iter()
-        .map(|d| col(d.name()).map(|c| (*d, c)).with_context(|| format!("{}: no '{}' column", path.display(), d)))
-        .collect::<Result<_>>()?;
-    let mut rows = Vec::new();
-    for (n, line) in lines.enumerate().filter(|(_, l)| !l.trim().is_empty()) {
-        let f: Vec<&str> = line.split(',').map(str::trim).collect();
-        let get = |c: usize| f.get(c).copied().with_context(|| format!("{}: line {} is short", path.display(), n + 2));
-        let mut v = [0.0f32; Defect::COUNT];
-        for (d, c) in &defect_cols {
-            v[d.index()] = get(*c)?.parse().with_context(|| format!("{}: line {}: {} is not 0/1", path.display(), n + 2, d))?;
-        }
-        let diag = Diagnosis::from_weights(v).with_context(|| format!("{}: line {}", path.display(), n + 2))?;
-        rows.push((get(subject)?.to_string(), diag, split.map_or(Ok(""), get)?.to_string()));
-    }
-    Ok(rows)
 }
 
 fn diagnose_cohort(dir: &Path, min_contact_mm2: f64) -> Result<ExitCode> {
@@ -530,4 +581,61 @@ fn run_mesh(a: MeshArgs) -> Result<ExitCode> {
     print!("{}", validate::table(&report));
     println!("wrote {} files to {} in {:.1} s (report.json)", written.len() + 1, a.out.display(), t.elapsed().as_secs_f64());
     Ok(if report.passed { ExitCode::SUCCESS } else { ExitCode::from(2) })
+}
+
+fn run_train(a: TrainArgs) -> Result<ExitCode> {
+    use crate::model::train;
+    let mut o = train::TrainOptions::new(&a.data, &a.out, &a.preset)?;
+    if let Some(s) = a.steps {
+        o.steps = s;
+        o.joint_after = s / 2;
+    }
+    if let Some(j) = a.joint_after {
+        o.joint_after = j;
+    }
+    if let Some(p) = a.points {
+        o.points = p;
+    }
+    if let Some(lr) = a.lr {
+        o.lr = lr;
+    }
+    o.seed = a.seed;
+    o.batch = a.batch;
+    o.pretrain_steps = a.pretrain_steps;
+    o.alter_period = a.alter_period;
+    o.checkpoint_every = a.checkpoint_every;
+    o.resume = a.resume;
+    o.stop_after = a.stop_after;
+    o.log = a.log;
+    o.cache = a.cache;
+    let t = Instant::now();
+    let r = train::train(&o)?;
+    let last = r.losses.last().map_or(f64::NAN, |l| l.loss);
+    println!(
+        "trained {} to step {} of {} ({} this run, {:.3} s/step, last loss {last:.5}) in {:.0} s",
+        a.out.display(),
+        r.step,
+        o.steps,
+        r.losses.len(),
+        r.seconds_per_step,
+        t.elapsed().as_secs_f64()
+    );
+    Ok(ExitCode::SUCCESS)
+}
+
+fn run_type_template(a: TypeTemplateArgs) -> Result<ExitCode> {
+    use crate::model::{checkpoint, template};
+    if !(8..=512).contains(&a.size) {
+        bail!("--size must be between 8 and 512 (got {})", a.size);
+    }
+    let diagnosis: Diagnosis = a.type_.parse()?;
+    let m = checkpoint::load(&a.model)?;
+    let map = template::type_template_label_map(&m.model, &m.config.mapping, &diagnosis, a.size);
+    nifti::write_label_map(&a.output, &map, LabelConvention::ImageChd)?;
+    println!("wrote {} ({}^3, type template of {diagnosis})", a.output.display(), a.size);
+    if let Some(png) = &a.preview {
+        preview::write_preview(png, &map, &format!("type template: {diagnosis}"))?;
+        println!("wrote {}", png.display());
+    }
+    Ok(ExitCode::SUCCESS)
 }

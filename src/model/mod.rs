@@ -4,3 +4,6 @@
 pub mod config;
 pub mod network;
 pub mod samples;
+pub mod checkpoint;
+pub mod template;
+pub mod train;

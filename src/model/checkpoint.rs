@@ -1,0 +1,406 @@
+//! Model directories (checkpoints): everything needed to rebuild a trained
+//! SDF4CHD model, evaluate it, or resume its training bit for bit.
+//!
+//! A model directory holds
+//! - `weights.safetensors`: the VarStore, i.e. the network variables
+//!   (`type.*`, `shape.*`, see [`crate::model::network`]) and the
+//!   auto-decoder's latent codes `codes.z_s` and `codes.z_ds`, each
+//!   `[subjects, z_s_dim, R, R, R]`, row `i` belonging to `subjects[i]` of
+//!   the config;
+//! - `optimizer.safetensors`: the Adam moments `m.<variable>` and
+//!   `v.<variable>` of every variable (the per-group step counts are in
+//!   the config), so that resuming reproduces the uninterrupted run;
+//! - `config.json`: a [`ModelConfig`] (network sizes, orders, the cube
+//!   mapping, the training-data fingerprint, training settings, versions,
+//!   the completed step);
+//! - `train_log.csv`: the per-step loss log up to this checkpoint.
+//!
+//! [`save`] writes the directory atomically: everything goes into a
+//! temporary sibling directory first; only when that is complete is the
+//! previous directory moved aside, the new one renamed into place and the
+//! old one deleted. An interruption therefore leaves either the old or the
+//! new checkpoint (in the instant between the two renames, the old one
+//! under `.<name>.old-<pid>`).
+//!
+//! [`save`] only ever replaces an empty directory or a model directory (one
+//! with `config.json`), never another folder.
+//!
+//! [`load`] never panics on bad input: a missing or unparsable config, a
+//! truncated or foreign weights file, variables of the wrong shape (e.g.
+//! weights of another preset) are errors naming the file.
+
+use std::collections::{BTreeMap, HashMap};
+use std::fs;
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+use tch::nn::{self, VarStore};
+use tch::{Device, Kind, Tensor};
+
+use crate::anatomy::{CubeMapping, Defect, Structure};
+use crate::fsutil::write_atomic;
+use crate::model::config::{NetworkConfig, PRESETS};
+use crate::model::network::Sdf4chd;
+use crate::{Error, Result};
+
+pub const WEIGHTS_FILE: &str = "weights.safetensors";
+pub const OPTIMIZER_FILE: &str = "optimizer.safetensors";
+pub const CONFIG_FILE: &str = "config.json";
+pub const LOG_FILE: &str = "train_log.csv";
+/// Version of the model-directory format.
+pub const FORMAT_VERSION: u32 = 1;
+/// VarStore sub-path of the latent codes.
+pub const CODES_PATH: &str = "codes";
+/// Optimiser group of the latent codes (after the network's type and shape groups).
+pub const CODES_GROUP: usize = 2;
+/// The tch version the crate is pinned to (Cargo.toml).
+pub const TCH_VERSION: &str = "0.27.0";
+
+/// Training hyper-parameters, stored so that a resumed run can check it
+/// continues the same run. See [`crate::model::train::TrainOptions`].
+#[derive(Serialize, Deserialize, Clone, Debug, PartialEq)]
+pub struct TrainSettings {
+    pub steps: usize,
+    pub batch: usize,
+    pub points: usize,
+    pub lr: f64,
+    pub pretrain_steps: usize,
+    pub alter_period: usize,
+    pub joint_after: usize,
+    pub seed: u64,
+}
+
+/// `config.json` of a model directory.
+#[derive(Serialize, Deserialize, Clone, Debug, PartialEq)]
+pub struct ModelConfig {
+    pub format_version: u32,
+    /// Name of the network preset (also `network.preset`).
+    pub preset: String,
+    pub network: NetworkConfig,
+    /// Occupancy channel order (structure names).
+    pub structures: Vec<String>,
+    /// Diagnosis-vector order (defect names).
+    pub diagnosis_order: Vec<String>,
+    /// The one mm <-> cube mapping of the training cohort.
+    pub mapping: CubeMapping,
+    /// SHA-256 (hex) over the sorted `subject \t label-file SHA-256 \t
+    /// diagnosis` lines of the training subjects.
+    pub data_fingerprint: String,
+    /// Training subjects in code order (row i of the code tensors).
+    pub subjects: Vec<String>,
+    /// Their diagnoses (type strings), same order.
+    pub diagnoses: Vec<String>,
+    pub train: TrainSettings,
+    pub command_line: Vec<String>,
+    pub seed: u64,
+    pub crate_version: String,
+    pub tch_version: String,
+    /// Completed training steps (pretraining not counted).
+    pub step: usize,
+    /// Adam step count per optimiser group (type, shape, codes).
+    pub adam_steps: [u64; 3],
+}
+
+impl ModelConfig {
+    /// The fixed orders of this crate (structures, defects).
+    pub fn orders() -> (Vec<String>, Vec<String>) {
+        (
+            Structure::ALL
+                .iter()
+                .map(|s| s.name().to_string())
+                .collect(),
+            Defect::ALL.iter().map(|d| d.name().to_string()).collect(),
+        )
+    }
+}
+
+/// A model rebuilt from a directory.
+pub struct LoadedModel {
+    pub vs: VarStore,
+    pub model: Sdf4chd,
+    /// `[subjects, z_s_dim, R, R, R]`, shared with `vs`.
+    pub z_s: Tensor,
+    pub z_ds: Tensor,
+    pub config: ModelConfig,
+    /// Adam moments by name (`m.<var>`, `v.<var>`), when the directory has them.
+    pub optimizer: Option<HashMap<String, Tensor>>,
+    /// The training log saved with the checkpoint (empty when absent).
+    pub log: String,
+}
+
+/// Builds a fresh VarStore (CPU) with the network and zero code tensors for
+/// `subjects` shapes.
+pub fn build(cfg: &NetworkConfig, subjects: usize) -> Result<(VarStore, Sdf4chd, Tensor, Tensor)> {
+    let vs = VarStore::new(Device::Cpu);
+    let model = Sdf4chd::new(&vs.root(), cfg)?;
+    let r = cfg.latent_res;
+    let shape = [subjects as i64, cfg.z_s_dim, r, r, r];
+    let codes = vs.root().set_group(CODES_GROUP) / CODES_PATH;
+    let z_s = codes.var("z_s", &shape, nn::Init::Const(0.0));
+    let z_ds = codes.var("z_ds", &shape, nn::Init::Const(0.0));
+    Ok((vs, model, z_s, z_ds))
+}
+
+fn tch_err(path: &Path, e: tch::TchError) -> Error {
+    Error::format(path, e.to_string())
+}
+
+/// Writes the model directory `dir` atomically (see the module docs).
+/// `optimizer` are named tensors (Adam moments) for `optimizer.safetensors`.
+pub fn save(
+    dir: &Path,
+    vs: &VarStore,
+    config: &ModelConfig,
+    optimizer: &[(String, Tensor)],
+    log: &str,
+) -> Result<()> {
+    let name = dir
+        .file_name()
+        .ok_or_else(|| {
+            Error::Invalid(format!(
+                "cannot write model {}: the path has no name",
+                dir.display()
+            ))
+        })?
+        .to_string_lossy()
+        .into_owned();
+    let parent = match dir.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
+        _ => PathBuf::from("."),
+    };
+    fs::create_dir_all(&parent).map_err(|e| Error::io(&parent, e))?;
+    let pid = std::process::id();
+    let tmp = parent.join(format!(".{name}.tmp-{pid}"));
+    let old = parent.join(format!(".{name}.old-{pid}"));
+    if tmp.exists() {
+        fs::remove_dir_all(&tmp).map_err(|e| Error::io(&tmp, e))?;
+    }
+    let result = (|| {
+        fs::create_dir_all(&tmp).map_err(|e| Error::io(&tmp, e))?;
+        let w = tmp.join(WEIGHTS_FILE);
+        vs.save(&w).map_err(|e| tch_err(&w, e))?;
+        if !optimizer.is_empty() {
+            let o = tmp.join(OPTIMIZER_FILE);
+            Tensor::write_safetensors(optimizer, &o).map_err(|e| tch_err(&o, e))?;
+        }
+        let json = serde_json::to_vec_pretty(config)
+            .map_err(|e| Error::Invalid(format!("cannot encode config: {e}")))?;
+        write_atomic(&tmp.join(CONFIG_FILE), &json)?;
+        write_atomic(&tmp.join(LOG_FILE), log.as_bytes())?;
+        Ok(())
+    })();
+    if let Err(e) = result {
+        let _ = fs::remove_dir_all(&tmp);
+        return Err(e);
+    }
+    let had_old = dir.exists();
+    if had_old && !dir.join(CONFIG_FILE).is_file() && !is_empty_dir(dir) {
+        let _ = fs::remove_dir_all(&tmp);
+        return Err(Error::Invalid(format!(
+            "{} exists and is not a model directory (no {CONFIG_FILE}): not replacing it",
+            dir.display()
+        )));
+    }
+    if had_old {
+        if old.exists() {
+            fs::remove_dir_all(&old).map_err(|e| Error::io(&old, e))?;
+        }
+        fs::rename(dir, &old).map_err(|e| Error::io(dir, e))?;
+    }
+    if let Err(e) = fs::rename(&tmp, dir) {
+        if had_old {
+            let _ = fs::rename(&old, dir);
+        }
+        return Err(Error::io(dir, e));
+    }
+    if had_old {
+        fs::remove_dir_all(&old).map_err(|e| Error::io(&old, e))?;
+    }
+    Ok(())
+}
+
+fn is_empty_dir(dir: &Path) -> bool {
+    fs::read_dir(dir)
+        .map(|mut d| d.next().is_none())
+        .unwrap_or(false)
+}
+
+/// Reads `config.json` of a model directory.
+pub fn read_config(dir: &Path) -> Result<ModelConfig> {
+    let path = dir.join(CONFIG_FILE);
+    if !path.is_file() {
+        return Err(Error::format(
+            dir,
+            format!("not a model directory: {CONFIG_FILE} is missing"),
+        ));
+    }
+    let text = fs::read_to_string(&path).map_err(|e| Error::io(&path, e))?;
+    let cfg: ModelConfig = serde_json::from_str(&text)
+        .map_err(|e| Error::format(&path, format!("cannot parse: {e}")))?;
+    if cfg.format_version != FORMAT_VERSION {
+        return Err(Error::format(
+            &path,
+            format!(
+                "model format version {} (this build reads {FORMAT_VERSION})",
+                cfg.format_version
+            ),
+        ));
+    }
+    cfg.network
+        .validate()
+        .map_err(|e| Error::format(&path, e.to_string()))?;
+    let (structures, defects) = ModelConfig::orders();
+    if cfg.structures != structures || cfg.diagnosis_order != defects {
+        return Err(Error::format(
+            &path,
+            format!(
+                "structure order {:?} / diagnosis order {:?} differ from this build's {structures:?} / {defects:?}",
+                cfg.structures, cfg.diagnosis_order
+            ),
+        ));
+    }
+    if cfg.subjects.is_empty() || cfg.subjects.len() != cfg.diagnoses.len() {
+        return Err(Error::format(
+            &path,
+            format!(
+                "{} subjects but {} diagnoses",
+                cfg.subjects.len(),
+                cfg.diagnoses.len()
+            ),
+        ));
+    }
+    Ok(cfg)
+}
+
+fn shapes_of(vs: &VarStore) -> BTreeMap<String, Vec<i64>> {
+    vs.variables()
+        .into_iter()
+        .map(|(k, t)| (k, t.size()))
+        .collect()
+}
+
+/// The presets whose network variables (codes aside) have exactly these shapes.
+fn presets_matching(found: &BTreeMap<String, Vec<i64>>) -> Vec<&'static str> {
+    PRESETS
+        .iter()
+        .copied()
+        .filter(|p| {
+            let vs = VarStore::new(Device::Cpu);
+            let Ok(cfg) = NetworkConfig::from_preset(p) else {
+                return false;
+            };
+            if Sdf4chd::new(&vs.root(), &cfg).is_err() {
+                return false;
+            }
+            let want = shapes_of(&vs);
+            let have: BTreeMap<&String, &Vec<i64>> = found
+                .iter()
+                .filter(|(k, _)| !k.starts_with(&format!("{CODES_PATH}.")))
+                .collect();
+            want.len() == have.len() && want.iter().all(|(k, s)| have.get(k) == Some(&s))
+        })
+        .collect()
+}
+
+fn read_named(path: &Path) -> Result<HashMap<String, Tensor>> {
+    let list = Tensor::read_safetensors(path).map_err(|e| tch_err(path, e))?;
+    Ok(list.into_iter().collect())
+}
+
+/// Loads a model directory (see the module docs for what is checked).
+pub fn load(dir: &Path) -> Result<LoadedModel> {
+    let config = read_config(dir)?;
+    let (vs, model, z_s, z_ds) = build(&config.network, config.subjects.len())?;
+    let wpath = dir.join(WEIGHTS_FILE);
+    if !wpath.is_file() {
+        return Err(Error::format(
+            dir,
+            format!("not a complete model directory: {WEIGHTS_FILE} is missing"),
+        ));
+    }
+    let found = read_named(&wpath)?;
+    let expected = vs.variables();
+    let found_shapes: BTreeMap<String, Vec<i64>> =
+        found.iter().map(|(k, t)| (k.clone(), t.size())).collect();
+    let mut names: Vec<&String> = expected.keys().collect();
+    names.sort();
+    let mismatch = |what: String| -> Error {
+        let matching = presets_matching(&found_shapes);
+        let hint = match matching.as_slice() {
+            [] => "they match no known preset".to_string(),
+            ps => format!("they match preset '{}'", ps.join("' / '")),
+        };
+        Error::format(
+            &wpath,
+            format!(
+                "{what}: the weights do not fit {CONFIG_FILE}'s network (preset '{}'); {hint}",
+                config.preset
+            ),
+        )
+    };
+    for name in &names {
+        let var = &expected[*name];
+        let Some(src) = found.get(*name) else {
+            return Err(mismatch(format!("variable '{name}' is missing")));
+        };
+        if src.size() != var.size() {
+            return Err(mismatch(format!(
+                "variable '{name}' has shape {:?}, expected {:?}",
+                src.size(),
+                var.size()
+            )));
+        }
+        if src.kind() != Kind::Float {
+            return Err(Error::format(
+                &wpath,
+                format!("variable '{name}' is {:?}, expected Float", src.kind()),
+            ));
+        }
+    }
+    if let Some(extra) = found.keys().find(|k| !expected.contains_key(*k)) {
+        return Err(mismatch(format!("unexpected variable '{extra}'")));
+    }
+    tch::no_grad(|| -> Result<()> {
+        for name in &names {
+            let mut var = expected[*name].shallow_clone();
+            var.f_copy_(&found[*name]).map_err(|e| tch_err(&wpath, e))?;
+        }
+        Ok(())
+    })?;
+    let opath = dir.join(OPTIMIZER_FILE);
+    let optimizer = if opath.is_file() {
+        let moments = read_named(&opath)?;
+        for name in &names {
+            for prefix in ["m", "v"] {
+                let key = format!("{prefix}.{name}");
+                match moments.get(&key) {
+                    Some(t) if t.size() == expected[*name].size() && t.kind() == Kind::Float => {}
+                    Some(t) => {
+                        return Err(Error::format(
+                            &opath,
+                            format!(
+                                "'{key}' has shape {:?}, expected {:?}",
+                                t.size(),
+                                expected[*name].size()
+                            ),
+                        ))
+                    }
+                    None => return Err(Error::format(&opath, format!("'{key}' is missing"))),
+                }
+            }
+        }
+        Some(moments)
+    } else {
+        None
+    };
+    let log = fs::read_to_string(dir.join(LOG_FILE)).unwrap_or_default();
+    Ok(LoadedModel {
+        vs,
+        model,
+        z_s,
+        z_ds,
+        config,
+        optimizer,
+        log,
+    })
+}

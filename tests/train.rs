@@ -1,0 +1,301 @@
+//! Training, checkpoints and type templates on a tiny phantom cohort.
+
+use std::path::Path;
+
+use chdmesh::anatomy::{Diagnosis, LabelConvention, Structure};
+use chdmesh::labelmap::nifti;
+use chdmesh::model::checkpoint::{self, CONFIG_FILE, WEIGHTS_FILE};
+use chdmesh::model::config::NetworkConfig;
+use chdmesh::model::samples::CHANNELS;
+use chdmesh::model::template;
+use chdmesh::model::train::{self, Phase, TrainOptions};
+use chdmesh::phantom::{self, CohortOptions};
+use tch::Tensor;
+
+fn cohort(dir: &Path) {
+    phantom::write_cohort(
+        dir,
+        &CohortOptions {
+            n: 14,
+            types: vec![],
+            seed: 1,
+            size: 48,
+            spacing_mm: 3.5,
+        },
+        &|_, _| {},
+    )
+    .unwrap();
+    let rows = train::read_diagnosis_table(&dir.join("diagnosis.csv")).unwrap();
+    assert!(
+        rows.iter().any(|r| r.2 == "train"),
+        "the cohort has no training subjects"
+    );
+}
+
+fn tiny() -> NetworkConfig {
+    NetworkConfig {
+        preset: "tiny".into(),
+        width: 32,
+        type_mlp_layers: 2,
+        flow_mlp_layers: 2,
+        correction_mlp_layers: 2,
+        ..NetworkConfig::small()
+    }
+}
+
+fn options(data: &Path, out: &Path, steps: usize) -> TrainOptions {
+    let mut o = TrainOptions::new(data, out, "small").unwrap();
+    o.network = tiny();
+    o.steps = steps;
+    o.points = 256;
+    o.lr = 2e-3;
+    o.pretrain_steps = 5;
+    o.alter_period = 3;
+    o.joint_after = steps / 2;
+    o.checkpoint_every = steps;
+    o.progress = false;
+    o.command_line = vec!["test".into()];
+    o
+}
+
+fn err_text<T>(r: chdmesh::Result<T>) -> String {
+    match r {
+        Ok(_) => panic!("expected an error"),
+        Err(e) => e.to_string(),
+    }
+}
+
+#[test]
+fn loss_decreases() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("cohort");
+    cohort(&data);
+    let mut o = options(&data, &tmp.path().join("model"), 30);
+    o.joint_after = 0;
+    o.points = 512;
+    let r = train::train(&o).unwrap();
+    assert_eq!(r.step, 30);
+    assert_eq!(r.losses.len(), 30);
+    let mean = |s: &[train::StepLoss]| s.iter().map(|l| l.loss).sum::<f64>() / s.len() as f64;
+    let (first, last) = (mean(&r.losses[..5]), mean(&r.losses[25..]));
+    eprintln!("loss: first 5 steps {first:.5}, last 5 steps {last:.5}");
+    assert!(
+        last < 0.9 * first,
+        "loss did not decrease: first 5 steps {first}, last 5 {last}"
+    );
+    let log = std::fs::read_to_string(tmp.path().join("model").join(checkpoint::LOG_FILE)).unwrap();
+    assert!(log.starts_with(train::LOG_HEADER));
+    assert_eq!(log.lines().filter(|l| l.contains(",joint,")).count(), 30);
+    assert_eq!(log.lines().filter(|l| l.contains(",pretrain,")).count(), 5);
+}
+
+fn variables(dir: &Path) -> Vec<(String, Tensor)> {
+    let mut v = Tensor::read_safetensors(dir.join(WEIGHTS_FILE)).unwrap();
+    v.extend(Tensor::read_safetensors(dir.join(checkpoint::OPTIMIZER_FILE)).unwrap());
+    v.sort_by(|a, b| a.0.cmp(&b.0));
+    v
+}
+
+#[test]
+fn resume_reproduces_the_uninterrupted_run() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("cohort");
+    cohort(&data);
+    let (a, b) = (tmp.path().join("a"), tmp.path().join("b"));
+    let mut oa = options(&data, &a, 12);
+    oa.checkpoint_every = 6;
+    let ra = train::train(&oa).unwrap();
+    assert_eq!(ra.step, 12);
+
+    let mut ob = options(&data, &b, 12);
+    ob.checkpoint_every = 6;
+    ob.stop_after = Some(6);
+    assert_eq!(train::train(&ob).unwrap().step, 6);
+    assert_eq!(checkpoint::read_config(&b).unwrap().step, 6);
+    ob.stop_after = None;
+    ob.resume = true;
+    let rb = train::train(&ob).unwrap();
+    assert_eq!(rb.resumed_from, Some(6));
+    assert_eq!(rb.step, 12);
+    assert_eq!(rb.losses.len(), 6);
+    for (x, y) in ra.losses[6..].iter().zip(&rb.losses) {
+        assert_eq!(x.loss, y.loss);
+    }
+    let (va, vb) = (variables(&a), variables(&b));
+    assert_eq!(va.len(), vb.len());
+    assert!(
+        va.iter().any(|(k, _)| k == "codes.z_s") && va.iter().any(|(k, _)| k == "m.codes.z_ds")
+    );
+    for ((ka, ta), (kb, tb)) in va.iter().zip(&vb) {
+        assert_eq!(ka, kb);
+        let diff = (ta - tb).abs().max().double_value(&[]);
+        assert_eq!(diff, 0.0, "{ka} differs by {diff}");
+    }
+    let (ca, cb) = (
+        checkpoint::read_config(&a).unwrap(),
+        checkpoint::read_config(&b).unwrap(),
+    );
+    assert_eq!(ca.adam_steps, cb.adam_steps);
+    assert_eq!(ca.data_fingerprint, cb.data_fingerprint);
+
+    // Training again into a model directory without resume is refused, and
+    // so is writing a model over another folder.
+    let e = err_text(train::train(&options(&data, &b, 12)));
+    assert!(e.contains("already holds a model"), "{e}");
+    let e = err_text(train::train(&options(&data, &data, 12)));
+    assert!(e.contains("not a model directory"), "{e}");
+    assert!(data.join("diagnosis.csv").is_file());
+
+    // Resuming with other settings is refused.
+    let mut oc = options(&data, &b, 12);
+    oc.resume = true;
+    oc.lr = 1e-3;
+    assert!(err_text(train::train(&oc)).contains("training settings"));
+}
+
+#[test]
+fn bad_model_directories_are_errors() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("cohort");
+    cohort(&data);
+    // A small-preset model (a single cheap step).
+    let dir = tmp.path().join("small");
+    let mut o = options(&data, &dir, 1);
+    o.network = NetworkConfig::small();
+    o.pretrain_steps = 0;
+    o.points = 16;
+    train::train(&o).unwrap();
+    let m = checkpoint::load(&dir).unwrap();
+    assert_eq!(m.config.preset, "small");
+    assert_eq!(m.z_s.size(), [14, 27, 4, 4, 4]);
+
+    // No config.json.
+    let empty = tmp.path().join("empty");
+    std::fs::create_dir_all(&empty).unwrap();
+    assert!(err_text(checkpoint::load(&empty)).contains(CONFIG_FILE));
+    // Unparsable config.json.
+    std::fs::write(empty.join(CONFIG_FILE), "{ not json").unwrap();
+    assert!(err_text(checkpoint::load(&empty)).contains("cannot parse"));
+
+    // The weights of the small preset, a config claiming paper.
+    let wrong = tmp.path().join("wrong");
+    std::fs::create_dir_all(&wrong).unwrap();
+    std::fs::copy(dir.join(WEIGHTS_FILE), wrong.join(WEIGHTS_FILE)).unwrap();
+    let mut cfg: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.join(CONFIG_FILE)).unwrap()).unwrap();
+    cfg["network"] = serde_json::to_value(NetworkConfig::paper()).unwrap();
+    cfg["preset"] = "paper".into();
+    std::fs::write(wrong.join(CONFIG_FILE), serde_json::to_vec(&cfg).unwrap()).unwrap();
+    let e = err_text(checkpoint::load(&wrong));
+    assert!(
+        e.contains("'paper'") && e.contains("'small'") && e.contains(WEIGHTS_FILE),
+        "{e}"
+    );
+
+    // Truncated weights.
+    let cut = tmp.path().join("cut");
+    std::fs::create_dir_all(&cut).unwrap();
+    std::fs::copy(dir.join(CONFIG_FILE), cut.join(CONFIG_FILE)).unwrap();
+    let bytes = std::fs::read(dir.join(WEIGHTS_FILE)).unwrap();
+    std::fs::write(cut.join(WEIGHTS_FILE), &bytes[..bytes.len() / 2]).unwrap();
+    let e = err_text(checkpoint::load(&cut));
+    assert!(e.contains(WEIGHTS_FILE), "{e}");
+    // Weights missing entirely.
+    std::fs::remove_file(cut.join(WEIGHTS_FILE)).unwrap();
+    assert!(err_text(checkpoint::load(&cut)).contains(WEIGHTS_FILE));
+}
+
+#[test]
+fn bad_training_data_are_errors() {
+    let tmp = tempfile::tempdir().unwrap();
+    // Empty folder: no diagnosis.csv.
+    let empty = tmp.path().join("empty");
+    std::fs::create_dir_all(&empty).unwrap();
+    let e = err_text(train::train(&options(&empty, &tmp.path().join("m0"), 2)));
+    assert!(e.contains("diagnosis.csv"), "{e}");
+    // A table without training subjects.
+    std::fs::write(
+        empty.join("diagnosis.csv"),
+        "subject,ASD,VSD,DORV,PuA,ToF,TGA,split\nx,0,0,0,0,0,0,test\n",
+    )
+    .unwrap();
+    let e = err_text(train::train(&options(&empty, &tmp.path().join("m0"), 2)));
+    assert!(
+        e.contains("no training subjects in") && e.contains("diagnosis.csv"),
+        "{e}"
+    );
+
+    // A label map without the pulmonary artery.
+    let data = tmp.path().join("cohort");
+    cohort(&data);
+    let file = data.join("labels").join("phantom_0003.nii.gz");
+    let mut map = nifti::read_label_map(&file, LabelConvention::ImageChd).unwrap();
+    for l in map.data.iter_mut() {
+        if *l == Structure::PA.label() {
+            *l = 0;
+        }
+    }
+    nifti::write_label_map(&file, &map, LabelConvention::ImageChd).unwrap();
+    let e = err_text(train::train(&options(&data, &tmp.path().join("m1"), 2)));
+    assert!(e.contains("phantom_0003.nii.gz") && e.contains("PA"), "{e}");
+    assert!(!tmp.path().join("m1").exists());
+}
+
+#[test]
+fn type_template_is_a_label_map() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("cohort");
+    cohort(&data);
+    let dir = tmp.path().join("model");
+    train::train(&options(&data, &dir, 4)).unwrap();
+    let m = checkpoint::load(&dir).unwrap();
+    let d: Diagnosis = "VSD+PuA".parse().unwrap();
+    let map = template::type_template_label_map(&m.model, &m.config.mapping, &d, 20);
+    assert_eq!(map.dims, [20, 20, 20]);
+    assert!(map.data.iter().all(|&l| l <= 7));
+    // The grid spans the model's cube in mm.
+    let c = m.config.mapping;
+    let first = map.world([0.0, 0.0, 0.0]);
+    let h = 2.0 * c.half_extent_mm / 20.0;
+    for a in 0..3 {
+        assert!((first[a] - (c.center_mm[a] - c.half_extent_mm + 0.5 * h)).abs() < 1e-9);
+    }
+    let out = tmp.path().join("t.nii.gz");
+    nifti::write_label_map(&out, &map, LabelConvention::ImageChd).unwrap();
+    let back = nifti::read_label_map(&out, LabelConvention::ImageChd).unwrap();
+    assert_eq!(back.dims, map.dims);
+    assert!(
+        back.data == map.data,
+        "labels changed in the NIfTI round trip"
+    );
+    // NIfTI stores the affine in f32.
+    assert!((back.affine - map.affine).abs().max() < 1e-4);
+}
+
+#[test]
+fn occupancy_to_labels_is_argmax_with_background() {
+    let (dims, affine) = template::cube_grid(
+        &chdmesh::anatomy::CubeMapping::new([0.0; 3], 10.0).unwrap(),
+        2,
+    );
+    let mut ch: [Vec<f32>; CHANNELS] = std::array::from_fn(|_| vec![0.0; 8]);
+    ch[2][0] = 0.9; // LA
+    ch[5][0] = 0.7;
+    ch[6][1] = 0.5; // PA exactly at the threshold
+    ch[0][2] = 0.49; // below: background
+    ch[3][3] = 0.8;
+    ch[4][3] = 0.8; // tie: the first channel wins
+    let map = template::occupancy_to_labels(&ch, dims, affine);
+    assert_eq!(&map.data[..4], &[3, 7, 0, 4]);
+    assert!(map.data[4..].iter().all(|&l| l == 0));
+}
+
+#[test]
+fn phases_and_schedule() {
+    let p: Vec<Phase> = (0..8).map(|s| Phase::of(s, 2, 6)).collect();
+    use Phase::*;
+    assert_eq!(p, [Shape, Shape, Type, Type, Shape, Shape, Joint, Joint]);
+    assert_eq!(train::learning_rate(1.0, 0, 100), 1.0);
+    assert!((train::learning_rate(1.0, 100, 100) - train::LR_FLOOR).abs() < 1e-12);
+    assert!(train::learning_rate(1.0, 60, 100) < train::learning_rate(1.0, 40, 100));
+}
