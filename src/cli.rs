@@ -587,22 +587,22 @@ fn run_train(a: TrainArgs) -> Result<ExitCode> {
     use crate::model::train;
     let mut o = train::TrainOptions::new(&a.data, &a.out, &a.preset)?;
     if let Some(s) = a.steps {
-        o.steps = s;
-        o.joint_after = s / 2;
+        o.train.steps = s;
+        o.train.joint_after = s / 2;
     }
     if let Some(j) = a.joint_after {
-        o.joint_after = j;
+        o.train.joint_after = j;
     }
     if let Some(p) = a.points {
-        o.points = p;
+        o.train.points = p;
     }
     if let Some(lr) = a.lr {
-        o.lr = lr;
+        o.train.lr = lr;
     }
-    o.seed = a.seed;
-    o.batch = a.batch;
-    o.pretrain_steps = a.pretrain_steps;
-    o.alter_period = a.alter_period;
+    o.train.seed = a.seed;
+    o.train.batch = a.batch;
+    o.train.pretrain_steps = a.pretrain_steps;
+    o.train.alter_period = a.alter_period;
     o.checkpoint_every = a.checkpoint_every;
     o.resume = a.resume;
     o.stop_after = a.stop_after;
@@ -615,7 +615,7 @@ fn run_train(a: TrainArgs) -> Result<ExitCode> {
         "trained {} to step {} of {} ({} this run, {:.3} s/step, last loss {last:.5}) in {:.0} s",
         a.out.display(),
         r.step,
-        o.steps,
+        o.train.steps,
         r.losses.len(),
         r.seconds_per_step,
         t.elapsed().as_secs_f64()

@@ -46,12 +46,12 @@ fn tiny() -> NetworkConfig {
 fn options(data: &Path, out: &Path, steps: usize) -> TrainOptions {
     let mut o = TrainOptions::new(data, out, "small").unwrap();
     o.network = tiny();
-    o.steps = steps;
-    o.points = 256;
-    o.lr = 2e-3;
-    o.pretrain_steps = 5;
-    o.alter_period = 3;
-    o.joint_after = steps / 2;
+    o.train.steps = steps;
+    o.train.points = 256;
+    o.train.lr = 2e-3;
+    o.train.pretrain_steps = 5;
+    o.train.alter_period = 3;
+    o.train.joint_after = steps / 2;
     o.checkpoint_every = steps;
     o.progress = false;
     o.command_line = vec!["test".into()];
@@ -71,8 +71,8 @@ fn loss_decreases() {
     let data = tmp.path().join("cohort");
     cohort(&data);
     let mut o = options(&data, &tmp.path().join("model"), 30);
-    o.joint_after = 0;
-    o.points = 512;
+    o.train.joint_after = 0;
+    o.train.points = 512;
     let r = train::train(&o).unwrap();
     assert_eq!(r.step, 30);
     assert_eq!(r.losses.len(), 30);
@@ -149,7 +149,7 @@ fn resume_reproduces_the_uninterrupted_run() {
     // Resuming with other settings is refused.
     let mut oc = options(&data, &b, 12);
     oc.resume = true;
-    oc.lr = 1e-3;
+    oc.train.lr = 1e-3;
     assert!(err_text(train::train(&oc)).contains("training settings"));
 }
 
@@ -162,8 +162,8 @@ fn bad_model_directories_are_errors() {
     let dir = tmp.path().join("small");
     let mut o = options(&data, &dir, 1);
     o.network = NetworkConfig::small();
-    o.pretrain_steps = 0;
-    o.points = 16;
+    o.train.pretrain_steps = 0;
+    o.train.points = 16;
     train::train(&o).unwrap();
     let m = checkpoint::load(&dir).unwrap();
     assert_eq!(m.config.preset, "small");

@@ -151,20 +151,9 @@ pub struct TrainOptions {
     /// Network sizes; `network.preset` names the preset (any config that
     /// validates may be given, e.g. a tiny one for tests).
     pub network: NetworkConfig,
-    pub seed: u64,
-    /// Total main steps (pretraining not counted).
-    pub steps: usize,
-    /// Subjects per step.
-    pub batch: usize,
-    /// Points per subject and step.
-    pub points: usize,
-    /// Base learning rate of every group (see the module docs).
-    pub lr: f64,
-    pub pretrain_steps: usize,
-    /// Steps per alternation phase.
-    pub alter_period: usize,
-    /// First step of joint training.
-    pub joint_after: usize,
+    /// The hyper-parameters stored with the model (steps, batch, points,
+    /// lr, pretraining, alternation, joint start, seed).
+    pub train: TrainSettings,
     pub checkpoint_every: usize,
     /// Continue from the checkpoint in `out` when there is one.
     pub resume: bool,
@@ -198,14 +187,16 @@ impl TrainOptions {
             data: data.to_path_buf(),
             out: out.to_path_buf(),
             network,
-            seed: 0,
-            steps,
-            batch: 4,
-            points,
-            lr,
-            pretrain_steps: 500,
-            alter_period: 100,
-            joint_after: steps / 2,
+            train: TrainSettings {
+                seed: 0,
+                steps,
+                batch: 4,
+                points,
+                lr,
+                pretrain_steps: 500,
+                alter_period: 100,
+                joint_after: steps / 2,
+            },
             checkpoint_every: 500,
             resume: false,
             stop_after: None,
@@ -216,32 +207,19 @@ impl TrainOptions {
         })
     }
 
-    fn settings(&self) -> TrainSettings {
-        TrainSettings {
-            steps: self.steps,
-            batch: self.batch,
-            points: self.points,
-            lr: self.lr,
-            pretrain_steps: self.pretrain_steps,
-            alter_period: self.alter_period,
-            joint_after: self.joint_after,
-            seed: self.seed,
-        }
-    }
-
     fn validate(&self) -> Result<()> {
         self.network.validate()?;
         let bad = |m: String| Err(Error::Invalid(m));
-        if self.steps == 0 || self.batch == 0 || self.points < 4 {
+        if self.train.steps == 0 || self.train.batch == 0 || self.train.points < 4 {
             return bad(format!(
                 "steps and batch must be positive and points at least 4 (got {}, {}, {})",
-                self.steps, self.batch, self.points
+                self.train.steps, self.train.batch, self.train.points
             ));
         }
-        if !(self.lr.is_finite() && self.lr > 0.0) {
-            return bad(format!("learning rate must be positive (got {})", self.lr));
+        if !(self.train.lr.is_finite() && self.train.lr > 0.0) {
+            return bad(format!("learning rate must be positive (got {})", self.train.lr));
         }
-        if self.alter_period == 0 || self.checkpoint_every == 0 {
+        if self.train.alter_period == 0 || self.checkpoint_every == 0 {
             return bad("alter_period and checkpoint_every must be positive".into());
         }
         Ok(())
@@ -749,7 +727,7 @@ pub fn train(opts: &TrainOptions) -> Result<TrainReport> {
         .unwrap_or_else(|| opts.data.join(".cache"));
     let cohort = load_cohort(&opts.data, &cache, opts.progress)?;
     let n = cohort.subjects.len();
-    let settings = opts.settings();
+    let settings = opts.train.clone();
     let (structures, diagnosis_order) = ModelConfig::orders();
     let mut config = ModelConfig {
         format_version: checkpoint::FORMAT_VERSION,
@@ -767,7 +745,7 @@ pub fn train(opts: &TrainOptions) -> Result<TrainReport> {
             .collect(),
         train: settings.clone(),
         command_line: opts.command_line.clone(),
-        seed: opts.seed,
+        seed: opts.train.seed,
         crate_version: env!("CARGO_PKG_VERSION").to_string(),
         tch_version: checkpoint::TCH_VERSION.to_string(),
         step: 0,
@@ -854,12 +832,12 @@ pub fn train(opts: &TrainOptions) -> Result<TrainReport> {
             // initial weights, so that concurrent runs in one process
             // (tests) cannot interleave their draws.
             let _guard = INIT_LOCK.lock().unwrap_or_else(|e| e.into_inner());
-            tch::manual_seed(opts.seed as i64);
+            tch::manual_seed(opts.train.seed as i64);
             checkpoint::build(&opts.network, n)?
         };
         tch::no_grad(|| {
             for (slot, z) in [&z_s, &z_ds].into_iter().enumerate() {
-                let mut rng = step_rng(opts.seed, "codes", 0, slot);
+                let mut rng = step_rng(opts.train.seed, "codes", 0, slot);
                 let v: Vec<f32> = (0..z.numel())
                     .map(|_| (rng.sample::<f64, _>(StandardNormal) * CODE_INIT_STD) as f32)
                     .collect();
@@ -872,7 +850,7 @@ pub fn train(opts: &TrainOptions) -> Result<TrainReport> {
         let adam = Adam::new(vs.variables());
         (vs, model, z_s, z_ds, adam, log, 0)
     };
-    let end = opts.stop_after.unwrap_or(opts.steps).min(opts.steps);
+    let end = opts.stop_after.unwrap_or(opts.train.steps).min(opts.train.steps);
     let diags: Vec<[f32; Defect::COUNT]> = cohort
         .subjects
         .iter()
@@ -899,15 +877,15 @@ pub fn train(opts: &TrainOptions) -> Result<TrainReport> {
     };
     for step in start_step..end {
         let t0 = Instant::now();
-        let phase = Phase::of(step, opts.alter_period, opts.joint_after);
-        let lr = learning_rate(opts.lr, step, opts.steps);
-        let idx = batch_indices(opts.seed, step, n, opts.batch);
+        let phase = Phase::of(step, opts.train.alter_period, opts.train.joint_after);
+        let lr = learning_rate(opts.train.lr, step, opts.train.steps);
+        let idx = batch_indices(opts.train.seed, step, n, opts.train.batch);
         let chosen: Vec<&Subject> = idx.iter().map(|&i| &cohort.subjects[i]).collect();
         let (p, occ) = batch_tensors(
             &chosen,
             &cohort.mapping,
-            opts.points,
-            opts.seed,
+            opts.train.points,
+            opts.train.seed,
             "points",
             step,
         );
@@ -970,7 +948,7 @@ fn pretrain(
     opts: &TrainOptions,
     log: &mut String,
 ) {
-    if opts.pretrain_steps == 0 {
+    if opts.train.pretrain_steps == 0 {
         return;
     }
     let template = cohort
@@ -981,7 +959,7 @@ fn pretrain(
     if opts.progress {
         eprintln!(
             "train: pretraining the type network on {} ({} iterations)",
-            template.name, opts.pretrain_steps
+            template.name, opts.train.pretrain_steps
         );
     }
     let mut adam = Adam::new(
@@ -989,28 +967,28 @@ fn pretrain(
             .into_iter()
             .filter(|(k, _)| group_of(k) == Some(0)),
     );
-    for it in 0..opts.pretrain_steps {
+    for it in 0..opts.train.pretrain_steps {
         let t0 = Instant::now();
         let (p, occ) = batch_tensors(
             &[template],
             &cohort.mapping,
-            opts.points,
-            opts.seed,
+            opts.train.points,
+            opts.train.seed,
             "pretrain-points",
             it,
         );
-        let mut rng = step_rng(opts.seed, "pretrain-type", it, 0);
+        let mut rng = step_rng(opts.train.seed, "pretrain-type", it, 0);
         let d: [f32; Defect::COUNT] =
             std::array::from_fn(|_| if rng.gen_bool(0.5) { 1.0 } else { 0.0 });
         let pred = model.type_template(&p, &diag_tensor(&[d]));
         let loss = ((&pred - &occ).square() * (&occ + 1.0)).mean(Kind::Float);
         adam.zero_grad();
         loss.backward();
-        adam.step([true, false, false], opts.lr);
+        adam.step([true, false, false], opts.train.lr);
         let l = loss.double_value(&[]);
         log.push_str(&format!(
             "{it},pretrain,{:e},{l:e},,{l:e},,,{:.4}\n",
-            opts.lr,
+            opts.train.lr,
             t0.elapsed().as_secs_f64()
         ));
     }
