@@ -209,7 +209,7 @@ struct TrainArgs {
     /// Network preset: small (CPU-sized) or paper (the reference's sizes).
     #[arg(long, default_value = "small")]
     preset: String,
-    /// Total training steps (default: small 4000, paper 36000).
+    /// Total training steps (default: small 5000, paper 36000).
     #[arg(long)]
     steps: Option<usize>,
     #[arg(long, default_value_t = 0)]
@@ -229,6 +229,10 @@ struct TrainArgs {
     /// Steps per shape-only / type-only phase.
     #[arg(long, default_value_t = 100)]
     alter_period: usize,
+    /// Oversample every CHD type to at least this many entries of the list
+    /// batches are drawn from (the reference's pad_num; 1 = uniform over subjects).
+    #[arg(long, default_value_t = crate::model::train::PAD_PER_TYPE)]
+    pad_per_type: usize,
     /// First step of joint training (default: half of --steps).
     #[arg(long)]
     joint_after: Option<usize>,
@@ -266,6 +270,10 @@ struct TypeTemplateArgs {
     /// Also write a preview PNG.
     #[arg(long)]
     preview: Option<PathBuf>,
+    /// Keep only the largest 6-connected component of each structure (what
+    /// the template stage meshes); the rest becomes background.
+    #[arg(long)]
+    largest_component: bool,
 }
 
 #[derive(Args)]
@@ -603,6 +611,7 @@ fn run_train(a: TrainArgs) -> Result<ExitCode> {
     o.train.batch = a.batch;
     o.train.pretrain_steps = a.pretrain_steps;
     o.train.alter_period = a.alter_period;
+    o.train.pad_per_type = a.pad_per_type;
     o.checkpoint_every = a.checkpoint_every;
     o.resume = a.resume;
     o.stop_after = a.stop_after;
@@ -630,7 +639,10 @@ fn run_type_template(a: TypeTemplateArgs) -> Result<ExitCode> {
     }
     let diagnosis: Diagnosis = a.type_.parse()?;
     let m = checkpoint::load(&a.model)?;
-    let map = template::type_template_label_map(&m.model, &m.config.mapping, &diagnosis, a.size);
+    let mut map = template::type_template_label_map(&m.model, &m.config.mapping, &diagnosis, a.size);
+    if a.largest_component {
+        crate::topology::keep_largest_components(&mut map);
+    }
     nifti::write_label_map(&a.output, &map, LabelConvention::ImageChd)?;
     println!("wrote {} ({}^3, type template of {diagnosis})", a.output.display(), a.size);
     if let Some(png) = &a.preview {

@@ -611,3 +611,73 @@ fn whole_grid_table_follows_the_reference_weight() {
         }
     }
 }
+
+#[test]
+fn junction_set_is_boundary_voxels_near_two_blood_pools() {
+    use chdmesh::model::samples::JUNCTION_MM;
+    let map = random_blobs(5);
+    let s = prepare(&map);
+    let fields: Vec<Vec<f32>> = Structure::ALL.iter().map(|&st| brute_force(&map, st)).collect();
+    let mut expected = Vec::new();
+    for v in 0..map.len() {
+        let near = s.near.binary_search(&(v as u32)).is_ok();
+        let pools = Structure::ALL
+            .iter()
+            .filter(|st| st.is_blood_pool() && fields[st.index()][v].abs() <= JUNCTION_MM)
+            .count();
+        if near && pools >= 2 {
+            expected.push(v as u32);
+        }
+    }
+    assert!(!expected.is_empty() && expected.len() < s.near.len());
+    assert_eq!(s.junction, expected);
+}
+
+#[test]
+fn junction_quarter_lands_where_two_pools_meet() {
+    // A VSD phantom: the septal hole and valve planes are junctions; Normal
+    // has junctions too (valve gaps), but none across the 8-12 mm septum.
+    let plan = SubjectPlan {
+        name: "v".into(),
+        index: 0,
+        diagnosis: "VSD".parse().unwrap(),
+        split: Split::Train,
+    };
+    let opts = CohortOptions { n: 1, types: vec![], seed: 0, size: 96, spacing_mm: 1.6 };
+    let map = generate_subject(&plan, &opts).unwrap().1;
+    let s = prepare(&map);
+    let share = s.junction.len() as f64 / s.near.len() as f64;
+    eprintln!("VSD 96^3: {} junction of {} boundary voxels ({:.1}%)", s.junction.len(), s.near.len(), 100.0 * share);
+    assert!(share > 0.005 && share < 0.5, "junction share {share}");
+    // Every LV voxel with an RV face neighbour (the defect) is a junction voxel.
+    let [nx, _, _] = map.dims;
+    let lv = Structure::LV.label();
+    let rv = Structure::RV.label();
+    let mut contacts = 0;
+    for v in 0..map.len() - 1 {
+        if map.data[v] == lv && map.data[v + 1] == rv || map.data[v] == rv && map.data[v + 1] == lv {
+            contacts += 1;
+            assert!(s.junction.binary_search(&(v as u32)).is_ok(), "contact voxel {v} (nx {nx})");
+        }
+    }
+    assert!(contacts > 0, "the VSD phantom has an LV-RV contact along x");
+    let mapping = CubeMapping::new([0.0; 3], 200.0).unwrap();
+    let n = 4096;
+    let (p, _) = sample_points(&s, &mapping, n, &mut ChaCha8Rng::seed_from_u64(1));
+    assert_eq!(p.len(), n);
+    // The first quarter comes from junction voxels: within a jittered voxel
+    // of two blood pools.
+    let inv = map.affine.try_inverse().unwrap();
+    let pools: Vec<usize> = Structure::ALL.iter().filter(|s| s.is_blood_pool()).map(|s| s.index()).collect();
+    let mut close = 0;
+    for q in &p[..n / 4] {
+        let mm = mapping.to_mm(q.map(|x| x as f64));
+        let ijk = inv * Vector4::new(mm[0], mm[1], mm[2], 1.0);
+        let near_pools = pools
+            .iter()
+            .filter(|&&c| sdf_at(&s, c, [ijk[0], ijk[1], ijk[2]]).abs() <= 3.0 + 2.5 * 1.6)
+            .count();
+        close += usize::from(near_pools >= 2);
+    }
+    assert!(close as f64 >= 0.9 * (n / 4) as f64, "{close} of {} junction points near two pools", n / 4);
+}

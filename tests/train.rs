@@ -299,3 +299,26 @@ fn phases_and_schedule() {
     assert!((train::learning_rate(1.0, 100, 100) - train::LR_FLOOR).abs() < 1e-12);
     assert!(train::learning_rate(1.0, 60, 100) < train::learning_rate(1.0, 40, 100));
 }
+
+#[test]
+fn padding_oversamples_rare_types_to_pad_num() {
+    // Types A x5, B x1, C x2 (first-appearance order A, B, C).
+    let a = [0.0f32; 6];
+    let b = [0.0, 1.0, 0.0, 0.0, 0.0, 0.0];
+    let c = [1.0, 1.0, 0.0, 0.0, 0.0, 0.0];
+    let diags = [a, a, b, a, c, a, a, c];
+    let list = train::padded_subject_list(3, &diags, 4);
+    // Every subject once, in order, then B to 4 entries and C to 4; A stays 5.
+    assert_eq!(&list[..8], &[0, 1, 2, 3, 4, 5, 6, 7]);
+    assert_eq!(list.len(), 8 + 3 + 2);
+    assert!(list[8..11].iter().all(|&i| i == 2));
+    assert!(list[11..].iter().all(|&i| i == 4 || i == 7));
+    assert_eq!(list, train::padded_subject_list(3, &diags, 4), "deterministic");
+    assert_eq!(train::padded_subject_list(3, &diags, 1), (0..8).collect::<Vec<_>>());
+    // Batches are distinct list entries, mapped to subjects.
+    let batch = train::batch_indices(0, 7, &list, 4);
+    assert_eq!(batch.len(), 4);
+    assert!(batch.iter().all(|i| *i < 8));
+    assert_eq!(batch, train::batch_indices(0, 7, &list, 4));
+    assert_eq!(train::batch_indices(0, 0, &[5, 6], 3).len(), 3);
+}

@@ -68,6 +68,15 @@ pub struct TrainSettings {
     pub alter_period: usize,
     pub joint_after: usize,
     pub seed: u64,
+    /// Every CHD type (and Normal) appears at least this many times in the
+    /// list batches are drawn from (the reference's `pad_num`); 1 = no padding.
+    #[serde(default = "no_padding")]
+    pub pad_per_type: usize,
+}
+
+/// Models written before type padding existed drew subjects uniformly.
+fn no_padding() -> usize {
+    1
 }
 
 /// `config.json` of a model directory.

@@ -45,15 +45,26 @@
 //! grown by one voxel only. [`prepare`] takes a few hundred ms for a 128^3
 //! subject on two cores.
 //!
-//! # Sampling (the reference's `sample_points_from_sdf`, fixed)
-//! `n - n/4` points are boundary voxels drawn with replacement, weighted by
-//! the number of channels near a boundary there; `n/4` points are drawn over
+//! # Sampling (the reference's `sample_points_from_sdf`, fixed, plus junctions)
+//! `n/4` points are **junction** voxels ([`SubjectSamples::junction`]), drawn
+//! uniformly with replacement: boundary voxels where two different blood
+//! pools both lie within [`JUNCTION_MM`] (valve planes, arterial roots,
+//! septal defects, the atrial septum). `n - n/2` points are boundary voxels
+//! drawn with replacement, weighted by the number of channels near a
+//! boundary there (they take the junction quarter too when a map has no
+//! junction); `n/4` points are drawn over
 //! the whole grid with probability proportional to
 //! `sum_c exp(20 (max|sdf_c| - |sdf_c|) / mean|sdf_c|)` (max and mean over
 //! the grid), evaluated in the shifted, overflow-free form described at
 //! [`SubjectSamples::far_prob`]. Every point then gets Gaussian jitter of
 //! one voxel (sigma = spacing along each axis, i.e. 1 in index units).
-//! Differences from the reference, on purpose: boundary voxels are those
+//! Differences from the reference, on purpose: the junction quarter is
+//! ours. The reference draws its boundary points in proportion to surface
+//! area, so the places that decide a heart's topology (a 4 mm septal hole,
+//! a 3 mm valve-plane gap, the root where an artery meets a ventricle) get
+//! well under 1 % of the points, and a CPU-sized training run learns type
+//! templates whose connections are blurred averages; the junction quarter
+//! gives those places a fixed share of the loss. Boundary voxels are those
 //! on both sides of the boundary (the reference's `|sdf| < 1e-3` catches
 //! only the inside contour of a Maurer map); the whole-grid quarter is
 //! drawn with replacement (an O(1) alias table instead of an O(voxels)
@@ -88,6 +99,11 @@ pub const CHANNELS: usize = Structure::COUNT;
 
 /// The reference's `factor` in the whole-grid sampling weight.
 pub const FAR_FACTOR: f64 = 20.0;
+
+/// A boundary voxel is a junction voxel when at least two different blood
+/// pools (every structure but Myo) have `|sdf| <=` this many mm there: two
+/// pools in contact or separated by a gap of up to about twice this.
+pub const JUNCTION_MM: f32 = 3.0;
 
 /// Version of the cache file format and of the definition of its content;
 /// part of the cache key, so a change invalidates old caches.
@@ -434,6 +450,9 @@ pub struct SubjectSamples {
     pub near: Vec<u32>,
     /// Number of channels near a boundary at each `near` voxel (1..=7).
     pub near_weight: Vec<f32>,
+    /// Junction voxels (indices), ascending: the `near` voxels where at
+    /// least two blood pools have `|sdf| <=` [`JUNCTION_MM`].
+    pub junction: Vec<u32>,
     /// Alias table (Vose) over all voxels for the whole-grid quarter: draw a
     /// voxel `i` uniformly, keep it with probability `far_prob[i]`, else
     /// take `far_alias[i]`. The distribution is proportional to
@@ -517,8 +536,14 @@ impl SubjectSamples {
         // inside bits, boundary voxels, and per channel the sum and max of |sdf|.
         let slab = (dims[0] * dims[1]).max(1);
         let mut inside = vec![0u8; n];
+        let pools: Vec<usize> = Structure::ALL
+            .iter()
+            .filter(|s| s.is_blood_pool())
+            .map(|s| s.index())
+            .collect();
         struct Part {
             near: Vec<(u32, f32)>,
+            junction: Vec<u32>,
             sum: [f64; CHANNELS],
             max: [f32; CHANNELS],
         }
@@ -528,6 +553,7 @@ impl SubjectSamples {
             .map(|(k, bits)| {
                 let mut part = Part {
                     near: Vec::new(),
+                    junction: Vec::new(),
                     sum: [0.0; CHANNELS],
                     max: [0.0; CHANNELS],
                 };
@@ -544,6 +570,13 @@ impl SubjectSamples {
                     }
                     if count > 0 {
                         part.near.push((v as u32, count as f32));
+                        let close = pools
+                            .iter()
+                            .filter(|&&c| sdf[c][v].abs() <= JUNCTION_MM)
+                            .count();
+                        if close >= 2 {
+                            part.junction.push(v as u32);
+                        }
                     }
                 }
                 part
@@ -552,10 +585,12 @@ impl SubjectSamples {
         let mut near = Vec::new();
         let mut near_weight = Vec::new();
         let mut near_cum = Vec::new();
+        let mut junction = Vec::new();
         let mut acc = 0u64;
         let mut mean = [0.0f64; CHANNELS];
         let mut max = [0.0f64; CHANNELS];
         for p in &parts {
+            junction.extend_from_slice(&p.junction);
             for &(v, w) in &p.near {
                 near.push(v);
                 near_weight.push(w);
@@ -611,6 +646,7 @@ impl SubjectSamples {
             inside,
             near,
             near_weight,
+            junction,
             far_prob,
             far_alias,
             near_cum,
@@ -684,9 +720,10 @@ impl SubjectSamples {
     }
 }
 
-/// Draws `n` training points (see the module docs): `n - n/4` around
-/// boundary voxels, `n/4` over the whole grid (all `n` there when the map
-/// has no boundary), each jittered by N(0, 1 voxel) per axis. Returns the
+/// Draws `n` training points (see the module docs): `n/4` around junction
+/// voxels, `n - n/2` around boundary voxels (`n - n/4` when there is no
+/// junction), `n/4` over the whole grid (all `n` there when the map has no
+/// boundary), each jittered by N(0, 1 voxel) per axis. Returns the
 /// points in cube coordinates `[x, y, z]` (through `mapping`) and their
 /// seven occupancy targets in [0, 1]. Deterministic given the rng state;
 /// empty for an empty grid.
@@ -700,14 +737,18 @@ pub fn sample_points(
         return (Vec::new(), Vec::new());
     }
     let total_near = s.near_cum.last().copied().unwrap_or(0);
-    let n_near = if total_near == 0 { 0 } else { n - n / 4 };
+    let n_junction = if s.junction.is_empty() { 0 } else { n / 4 };
+    let n_near = if total_near == 0 { 0 } else { n - n / 4 - n_junction };
     let mut voxels = Vec::with_capacity(n);
+    for _ in 0..n_junction {
+        voxels.push(s.junction[rng.gen_range(0..s.junction.len())] as usize);
+    }
     for _ in 0..n_near {
         let u = rng.gen_range(0..total_near);
         voxels.push(s.near[s.near_cum.partition_point(|&c| c <= u)] as usize);
     }
     let len = s.len();
-    for _ in n_near..n {
+    for _ in n_junction + n_near..n {
         let i = rng.gen_range(0..len);
         let u: f32 = rng.gen();
         voxels.push(if u < s.far_prob[i] {

@@ -26,7 +26,9 @@
 //!    subject fed to T_dec directly. Own Adam (type group only), constant
 //!    lr, gradients zeroed every iteration (the reference forgets to, so
 //!    its gradients accumulate).
-//! 5. **Main steps** `0..steps`: a batch of `batch` distinct subjects and
+//! 5. **Main steps** `0..steps`: a batch of `batch` distinct entries of the
+//!    padded subject list ([`padded_subject_list`]: every type oversampled to
+//!    `pad_per_type` entries, the reference's `pad_num` 10) and
 //!    `points` samples per subject ([`sample_points`]), loss
 //!    `2 MSE(s1, occ) + 2 MSE(s0, occ) + 0.01 mean(z^2) + 1e-8 Lip`, the
 //!    mean over the batch's z_s and z_ds together. Phases in steps (the
@@ -87,6 +89,9 @@ pub const W_LIP: f64 = 1e-8;
 pub const MAPPING_MARGIN: f64 = 0.05;
 /// Final learning rate as a fraction of the base.
 pub const LR_FLOOR: f64 = 0.1;
+/// The reference's `pad_num`: rare types are oversampled to this many
+/// entries of the list batches are drawn from.
+pub const PAD_PER_TYPE: usize = 10;
 /// Standard deviation of the initial latent codes.
 pub const CODE_INIT_STD: f64 = 0.01;
 
@@ -171,7 +176,7 @@ pub struct TrainOptions {
 }
 
 impl TrainOptions {
-    /// Defaults for `preset`: small: 4000 steps, 4096 points, lr 5e-4;
+    /// Defaults for `preset`: small: 5000 steps, 4096 points, lr 5e-4;
     /// paper: 36000 steps (2000 epochs of 18 batches), 16384 points, lr 1e-4.
     /// Both: batch 4, seed 0, 500 pretraining iterations, alternation period
     /// 100 steps, joint training in the second half, a checkpoint every 500
@@ -181,7 +186,7 @@ impl TrainOptions {
         let (steps, points, lr) = if preset == "paper" {
             (36_000, 16_384, 1e-4)
         } else {
-            (4000, 4096, 5e-4)
+            (5000, 4096, 5e-4)
         };
         Ok(TrainOptions {
             data: data.to_path_buf(),
@@ -196,6 +201,7 @@ impl TrainOptions {
                 pretrain_steps: 500,
                 alter_period: 100,
                 joint_after: steps / 2,
+                pad_per_type: PAD_PER_TYPE,
             },
             checkpoint_every: 500,
             resume: false,
@@ -596,15 +602,40 @@ fn batch_tensors(
     )
 }
 
-/// The batch (subject indices) of a main step: `batch` distinct subjects
-/// (all of them, then repeats, when the cohort is smaller).
-pub fn batch_indices(seed: u64, step: usize, n: usize, batch: usize) -> Vec<usize> {
+/// The list main-step batches are drawn from (the reference's `pad_num`
+/// padding): every subject once, then, for every type (distinct diagnosis
+/// vector) with fewer than `pad_per_type` subjects, its subjects again,
+/// drawn with replacement, until it has `pad_per_type` entries. Types in
+/// first-appearance order; deterministic under `seed`.
+pub fn padded_subject_list(seed: u64, diags: &[[f32; Defect::COUNT]], pad_per_type: usize) -> Vec<usize> {
+    let mut types: Vec<([f32; Defect::COUNT], Vec<usize>)> = Vec::new();
+    for (i, d) in diags.iter().enumerate() {
+        match types.iter_mut().find(|(t, _)| t == d) {
+            Some((_, members)) => members.push(i),
+            None => types.push((*d, vec![i])),
+        }
+    }
+    let mut list: Vec<usize> = (0..diags.len()).collect();
+    for (t, (_, members)) in types.iter().enumerate() {
+        let mut rng = step_rng(seed, "pad", t, 0);
+        for _ in members.len()..pad_per_type {
+            list.push(members[rng.gen_range(0..members.len())]);
+        }
+    }
+    list
+}
+
+/// The batch of a main step: `batch` distinct entries of `list` (see
+/// [`padded_subject_list`]; all of them, then repeats, when it is shorter),
+/// as subject indices. A padded subject can appear twice in one batch.
+pub fn batch_indices(seed: u64, step: usize, list: &[usize], batch: usize) -> Vec<usize> {
+    let n = list.len();
     let mut rng = step_rng(seed, "batch", step, 0);
     let mut idx = rand::seq::index::sample(&mut rng, n, batch.min(n)).into_vec();
     while idx.len() < batch {
         idx.push(rng.gen_range(0..n));
     }
-    idx
+    idx.into_iter().map(|i| list[i]).collect()
 }
 
 /// One main step's loss terms.
@@ -856,6 +887,7 @@ pub fn train(opts: &TrainOptions) -> Result<TrainReport> {
         .iter()
         .map(|s| s.diagnosis.vector())
         .collect();
+    let draw_list = padded_subject_list(opts.train.seed, &diags, opts.train.pad_per_type);
     let progress = Progress {
         tty: std::io::stderr().is_terminal(),
         every: ((end.saturating_sub(start_step)) / 50).max(1),
@@ -879,7 +911,7 @@ pub fn train(opts: &TrainOptions) -> Result<TrainReport> {
         let t0 = Instant::now();
         let phase = Phase::of(step, opts.train.alter_period, opts.train.joint_after);
         let lr = learning_rate(opts.train.lr, step, opts.train.steps);
-        let idx = batch_indices(opts.train.seed, step, n, opts.train.batch);
+        let idx = batch_indices(opts.train.seed, step, &draw_list, opts.train.batch);
         let chosen: Vec<&Subject> = idx.iter().map(|&i| &cohort.subjects[i]).collect();
         let (p, occ) = batch_tensors(
             &chosen,
