@@ -11,6 +11,7 @@
 //!   edge-manifold, consistently outward-oriented surfaces with no duplicate
 //!   vertices (see `marching.rs` for why).
 //! - [`taubin_smooth`]: non-shrinking smoothing that keeps connectivity.
+//! - [`rasterize`]: closed labelled surfaces back to a label map.
 //!
 //! Definitions used by the checks (an "edge" is an unordered vertex pair used
 //! by at least one face):
@@ -22,11 +23,13 @@
 //! - *outward*: the signed enclosed volume is positive.
 
 mod marching;
+pub mod rasterize;
 mod smooth;
 
 pub use marching::{
     extract_level_set, extract_occupancy, extract_structure, keep_largest_component,
 };
+pub use rasterize::rasterize;
 pub use smooth::taubin_smooth;
 
 use serde::Serialize;
