@@ -11,6 +11,8 @@
 //! - [`mesh`]: triangle and tet meshes, invariants, extraction, smoothing.
 //! - [`cgal`], [`tetgen`]: the C++ libraries behind cxx bridges.
 //! - [`meshing`]: label map -> remeshed surfaces -> volumes (`chdmesh mesh`).
+//! - [`model`]: the SDF4CHD networks, training, checkpoints, type templates.
+//! - [`generate`]: template stage -> flow stage -> validation -> writers (`chdmesh generate`).
 //! - [`validate`]: the validation gate (`chdmesh validate`).
 //! - [`meshio`], [`svmp`]: VTK/STL files and the svMultiPhysics layout.
 
@@ -19,6 +21,7 @@ pub mod cgal;
 pub mod cli;
 pub mod error;
 pub mod fsutil;
+pub mod generate;
 pub mod labelmap;
 pub mod mesh;
 pub mod meshing;

@@ -214,27 +214,35 @@ pub fn raw_surface(map: &LabelMap, s: Structure, smooth_mm: f64) -> Result<TriMe
     Ok(mesh::keep_largest_component(&surface))
 }
 
-/// Remeshes a closed surface with CGAL and checks it has no self-intersections;
-/// a failed check is retried after a light Taubin smoothing.
+/// Remeshes a closed surface with CGAL and checks it has no self-intersections.
+/// Where a wall is thinner than the target edge, remeshing can fold it; a
+/// failed check is retried from the extracted surface with the edge
+/// shortened by a quarter each time (at most 4 tries, down to 0.42 x), then
+/// once more after a light Taubin smoothing.
 pub fn remesh_checked(surface: &TriMesh, opts: &MeshingOptions, name: &str) -> Result<TriMesh> {
-    let mut current = surface.clone();
-    for attempt in 0..3 {
-        let mut out = crate::cgal::isotropic_remesh(&current, opts.target_edge_mm, opts.remesh_iterations, false)?;
-        out.labels.fill(surface.labels.first().copied().unwrap_or(0));
+    const TRIES: i32 = 4;
+    let label = surface.labels.first().copied().unwrap_or(0);
+    let mut last = 0;
+    for attempt in 0..=TRIES {
+        let edge = opts.target_edge_mm * 0.75f64.powi(attempt.min(TRIES - 1));
+        let mut input = surface.clone();
+        if attempt == TRIES {
+            mesh::taubin_smooth(&mut input, 10);
+        }
+        let mut out = crate::cgal::isotropic_remesh(&input, edge, opts.remesh_iterations, false)?;
+        out.labels.fill(label);
         let pairs = crate::cgal::self_intersections(&out)?;
         if pairs.is_empty() && out.is_closed() && out.edge_manifold() {
             return Ok(out);
         }
-        if attempt == 2 {
-            return Err(Error::Invalid(format!(
-                "{name}: the remeshed surface still has {} self-intersecting face pairs after 3 attempts",
-                pairs.len()
-            )));
-        }
-        mesh::taubin_smooth(&mut out, 10);
-        current = out;
+        last = pairs.len();
     }
-    unreachable!("the loop returns on its last attempt")
+    Err(Error::Invalid(format!(
+        "{name}: the remeshed surface still has {last} self-intersecting face pairs after {} attempts (target edge {} mm down to {:.2} mm, then smoothed)",
+        TRIES + 1,
+        opts.target_edge_mm,
+        opts.target_edge_mm * 0.75f64.powi(TRIES - 1)
+    )))
 }
 
 /// Surfaces (and volumes) of every structure present in the map.

@@ -14,6 +14,8 @@ use crate::phantom::{self, CohortOptions};
 use crate::{meshing, meshio, preview, topology, validate};
 use crate::model::train::read_diagnosis_table;
 
+mod generate;
+
 #[derive(Parser)]
 #[command(name = "chdmesh", version, about = "Simulation-ready whole-heart meshes with congenital heart defects (SDF4CHD)")]
 struct Cli {
@@ -45,6 +47,13 @@ enum Command {
     Train(TrainArgs),
     /// Write the type template of a trained model for a CHD type as a label map.
     TypeTemplate(TypeTemplateArgs),
+    /// Template stage: mesh a type's template (cached per model, type and options).
+    Template(generate::TemplateCmdArgs),
+    /// Generate vertex-corresponding meshes of a CHD type: template -> flow -> validation -> files.
+    /// Exits 2 when a subject fails a gate.
+    Generate(generate::GenerateArgs),
+    /// Interpolate between two types (fixed shape code) or two shape codes (fixed type).
+    Interpolate(generate::InterpolateArgs),
 }
 
 #[derive(Args)]
@@ -300,6 +309,9 @@ pub fn run() -> Result<ExitCode> {
         Command::Mesh(a) => run_mesh(a),
         Command::Train(a) => run_train(a),
         Command::TypeTemplate(a) => run_type_template(a),
+        Command::Template(a) => generate::run_template(a),
+        Command::Generate(a) => generate::run_generate(a),
+        Command::Interpolate(a) => generate::run_interpolate(a),
     }
 }
 

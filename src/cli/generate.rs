@@ -1,0 +1,301 @@
+//! `chdmesh template`, `generate` and `interpolate`: thin layers over
+//! [`crate::generate`].
+
+use anyhow::{bail, Context, Result};
+use clap::Args;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::time::Instant;
+
+use crate::anatomy::Diagnosis;
+use crate::generate::{self, flow, CodeSource, GenerateOptions, SubjectRecord, TemplateOptions, TypeTemplate};
+use crate::meshing::{self, MeshingOptions, OutputOptions};
+use crate::model::checkpoint::{self, LoadedModel};
+
+/// Template-stage options shared by every command that meshes a type.
+#[derive(Args, Clone)]
+pub struct TemplateArgs {
+    /// Model directory written by `chdmesh train`.
+    #[arg(long)]
+    pub model: PathBuf,
+    /// Voxels per axis of the fully evaluated coarse grid of the type template.
+    #[arg(long, default_value_t = 64)]
+    pub coarse: usize,
+    /// Refinements by 2 near the level sets (64 with 1 gives 128^3).
+    #[arg(long, default_value_t = 1)]
+    pub levels: usize,
+    /// Target edge length of the template surfaces (mm).
+    #[arg(long, default_value_t = 2.0)]
+    pub target_edge: f64,
+    /// Template cache folder (default: $XDG_CACHE_HOME/chdmesh/templates or ~/.cache/chdmesh/templates).
+    #[arg(long)]
+    pub cache: Option<PathBuf>,
+}
+
+impl TemplateArgs {
+    fn options(&self) -> Result<TemplateOptions> {
+        if !(4..=256).contains(&self.coarse) || self.levels > 3 {
+            bail!("--coarse must be 4..=256 and --levels at most 3 (got {} and {})", self.coarse, self.levels);
+        }
+        if !(self.target_edge.is_finite() && self.target_edge > 0.0) {
+            bail!("--target-edge must be positive (got {})", self.target_edge);
+        }
+        Ok(TemplateOptions {
+            coarse: self.coarse,
+            levels: self.levels,
+            meshing: MeshingOptions { target_edge_mm: self.target_edge, ..MeshingOptions::default() },
+        })
+    }
+
+    fn cache_root(&self) -> PathBuf {
+        if let Some(c) = &self.cache {
+            return c.clone();
+        }
+        let base = std::env::var_os("XDG_CACHE_HOME")
+            .map(PathBuf::from)
+            .or_else(|| std::env::var_os("HOME").map(|h| PathBuf::from(h).join(".cache")))
+            .unwrap_or_else(std::env::temp_dir);
+        base.join("chdmesh").join("templates")
+    }
+
+    fn load(&self) -> Result<(LoadedModel, String)> {
+        let m = checkpoint::load(&self.model)?;
+        let fp = generate::template::model_fingerprint(&self.model)?;
+        Ok((m, fp))
+    }
+
+    fn template(&self, m: &LoadedModel, fp: &str, d: &Diagnosis) -> Result<TypeTemplate> {
+        let t = Instant::now();
+        let tt = generate::type_template(m, fp, d, &self.options()?, &self.cache_root())
+            .with_context(|| format!("template stage for {d} (model {})", self.model.display()))?;
+        let verts: usize = tt.structures.iter().map(|s| s.surface.vertices.len()).sum();
+        let tets: usize = tt.structures.iter().map(|s| s.volume.as_ref().map_or(0, |v| v.tets.len())).sum();
+        eprintln!(
+            "template {d}: {verts} surface vertices, {tets} tets ({}, {:.1} s)",
+            if tt.from_cache { "cached" } else { "built" },
+            t.elapsed().as_secs_f64()
+        );
+        Ok(tt)
+    }
+}
+
+#[derive(Args)]
+pub struct TemplateCmdArgs {
+    #[command(flatten)]
+    pub template: TemplateArgs,
+    /// CHD type, e.g. Normal, VSD+ToF, or a 6-vector 0,1,0,0.5,0,0.
+    #[arg(long = "type", value_name = "TYPE")]
+    pub type_: String,
+    /// Write the template's meshes, label map and validation report here.
+    #[arg(long, short)]
+    pub out: PathBuf,
+}
+
+/// How generated subjects get their codes and what is written.
+#[derive(Args, Clone)]
+pub struct SubjectArgs {
+    /// Shape codes: training-stats (per-element mean and std of the training codes),
+    /// prior (N(0, sigma^2)) or subject:NAME (a training subject's code).
+    #[arg(long, default_value = "training-stats")]
+    pub code: String,
+    /// Spread of sampled codes (training-stats: around the mean; prior: the std).
+    #[arg(long, default_value_t = 1.0)]
+    pub sigma: f64,
+    /// Voxel size of each subject's rasterised label map (mm).
+    #[arg(long, default_value_t = 1.25)]
+    pub raster_spacing: f64,
+    /// Also write one binary STL per structure.
+    #[arg(long)]
+    pub stl: bool,
+    /// Also write the svMultiPhysics mesh-complete layout per structure.
+    #[arg(long)]
+    pub svmp: bool,
+    /// Fail subjects whose pushed volume has an inverted tet.
+    #[arg(long)]
+    pub reject_inverted: bool,
+    /// Tetrahedralise each pushed surface with TetGen instead of pushing the template's tets
+    /// (surfaces still correspond; volumes then do not).
+    #[arg(long)]
+    pub retetrahedralize: bool,
+}
+
+impl SubjectArgs {
+    pub fn options(&self, seed: u64) -> Result<GenerateOptions> {
+        if !(self.sigma.is_finite() && self.sigma >= 0.0) {
+            bail!("--sigma must be non-negative (got {})", self.sigma);
+        }
+        let code = match self.code.parse::<CodeSource>()? {
+            CodeSource::TrainingStats { .. } => CodeSource::TrainingStats { sigma: self.sigma },
+            CodeSource::Prior { .. } => CodeSource::Prior { sigma: self.sigma },
+            c => c,
+        };
+        Ok(GenerateOptions {
+            code,
+            seed,
+            raster_spacing_mm: self.raster_spacing,
+            outputs: OutputOptions { stl: self.stl, svmp: self.svmp },
+            reject_inverted: self.reject_inverted,
+            retetrahedralize: self.retetrahedralize,
+            ..GenerateOptions::default()
+        })
+    }
+}
+
+#[derive(Args)]
+pub struct GenerateArgs {
+    #[command(flatten)]
+    pub template: TemplateArgs,
+    /// CHD type (repeatable: --type Normal --type VSD+ToF); N subjects of each.
+    #[arg(long = "type", value_name = "TYPE", required = true)]
+    pub types: Vec<String>,
+    /// Subjects per type.
+    #[arg(long, default_value_t = 1)]
+    pub n: usize,
+    /// Code seed: subject i of a run with seed S always gets the same code.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// First code index (subjects are FIRST..FIRST+N).
+    #[arg(long, default_value_t = 0)]
+    pub first: usize,
+    /// Output folder: one folder per subject, plus generate.json and manifest.csv.
+    #[arg(long, short)]
+    pub out: PathBuf,
+    #[command(flatten)]
+    pub subject: SubjectArgs,
+}
+
+#[derive(Args)]
+pub struct InterpolateArgs {
+    #[command(flatten)]
+    pub template: TemplateArgs,
+    /// Start type (type interpolation) or the fixed type (code interpolation).
+    #[arg(long = "from-type", value_name = "TYPE")]
+    pub from_type: String,
+    /// End type: interpolate the diagnosis vector with a fixed shape code.
+    #[arg(long = "to-type", value_name = "TYPE")]
+    pub to_type: Option<String>,
+    /// Code index of the start (and, for type interpolation, the fixed) shape code.
+    #[arg(long, default_value_t = 0)]
+    pub from_code: usize,
+    /// Code index of the end shape code: interpolate codes with a fixed type.
+    #[arg(long)]
+    pub to_code: Option<usize>,
+    /// Number of steps, both ends included.
+    #[arg(long, default_value_t = 5)]
+    pub steps: usize,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    #[arg(long, short)]
+    pub out: PathBuf,
+    #[command(flatten)]
+    pub subject: SubjectArgs,
+}
+
+pub fn run_template(a: TemplateCmdArgs) -> Result<ExitCode> {
+    let d: Diagnosis = a.type_.parse()?;
+    let (m, fp) = a.template.load()?;
+    let tt = a.template.template(&m, &fp, &d)?;
+    let written = meshing::write_outputs(&a.out, &tt.structures, &OutputOptions::default())?;
+    crate::labelmap::nifti::write_label_map(&a.out.join("template.nii.gz"), &tt.label_map, crate::anatomy::LabelConvention::ImageChd)?;
+    let merged = crate::mesh::TriMesh::merge(&tt.structures.iter().map(|s| s.surface.clone()).collect::<Vec<_>>());
+    let report = crate::validate::validate_surface(&format!("template {d}"), &merged, &Default::default())?;
+    let topo = crate::topology::analyse(&tt.label_map, crate::topology::DEFAULT_MIN_CONTACT_MM2);
+    let json = serde_json::json!({
+        "model": a.template.model.display().to_string(),
+        "model_fingerprint": fp,
+        "type": d.to_string(),
+        "diagnosis_of_template": topo.diagnosis,
+        "cache": tt.cache_dir.display().to_string(),
+        "validation": report,
+    });
+    crate::fsutil::write_atomic(&a.out.join("report.json"), &serde_json::to_vec_pretty(&json)?)?;
+    print!("{}", crate::validate::table(&report));
+    println!(
+        "template {d} (its label map is diagnosed {}): wrote {} files to {} (report.json, template.nii.gz)",
+        topo.diagnosis,
+        written.len() + 2,
+        a.out.display()
+    );
+    Ok(if report.passed { ExitCode::SUCCESS } else { ExitCode::from(2) })
+}
+
+/// Writes `generate.json` (all records) and `manifest.csv` (one row each).
+fn write_summary(out: &Path, records: &[SubjectRecord], name: &str) -> Result<()> {
+    crate::fsutil::write_atomic(&out.join(format!("{name}.json")), &serde_json::to_vec_pretty(records)?)?;
+    let mut csv = String::from("subject,requested,diagnosed,diagnosis_matches,passed,intersecting_pairs_within,inverted_tets,min_jacobian,seconds\n");
+    for r in records {
+        let within: usize = r.structures.iter().map(|s| s.intersecting_pairs).sum();
+        let minj = r.structures.iter().filter_map(|s| s.jacobian.as_ref()).map(|j| j.min).fold(f64::INFINITY, f64::min);
+        csv.push_str(&format!(
+            "{},{},{},{},{},{within},{},{minj:.6},{:.2}\n",
+            r.subject, r.requested, r.diagnosed, r.diagnosis_matches, r.passed, r.inverted_tets, r.timings.total_s
+        ));
+    }
+    crate::fsutil::write_atomic(&out.join(format!("{name}.csv")), csv.as_bytes())?;
+    Ok(())
+}
+
+pub fn run_generate(a: GenerateArgs) -> Result<ExitCode> {
+    let types: Vec<Diagnosis> = a.types.iter().map(|t| t.parse()).collect::<crate::Result<_>>()?;
+    if a.n == 0 {
+        bail!("--n must be at least 1");
+    }
+    let opts = a.subject.options(a.seed)?;
+    let (m, fp) = a.template.load()?;
+    std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
+    let clock = Instant::now();
+    let mut records = Vec::new();
+    for d in &types {
+        let tt = a.template.template(&m, &fp, d)?;
+        for i in a.first..a.first + a.n {
+            let r = generate::generate_subject(&m, &fp, &tt, &opts, i, &a.out)
+                .with_context(|| format!("subject {}", generate::subject_name(d, i)))?;
+            println!("{}", generate::record_line(&r));
+            records.push(r);
+        }
+    }
+    write_summary(&a.out, &records, "manifest")?;
+    let failed = records.iter().filter(|r| !r.passed).count();
+    let matched = records.iter().filter(|r| r.diagnosis_matches).count();
+    println!(
+        "{} subjects in {:.1} s: {} passed the gates, {failed} failed; {matched} diagnosed as requested; {}/manifest.{{csv,json}}",
+        records.len(),
+        clock.elapsed().as_secs_f64(),
+        records.len() - failed,
+        a.out.display()
+    );
+    Ok(if failed == 0 { ExitCode::SUCCESS } else { ExitCode::from(2) })
+}
+
+pub fn run_interpolate(a: InterpolateArgs) -> Result<ExitCode> {
+    if a.steps < 2 {
+        bail!("--steps must be at least 2 (both ends are included)");
+    }
+    if a.to_type.is_some() == a.to_code.is_some() {
+        bail!("give exactly one of --to-type (type interpolation, fixed code) and --to-code (code interpolation, fixed type)");
+    }
+    let from: Diagnosis = a.from_type.parse()?;
+    let opts = a.subject.options(a.seed)?;
+    let (m, fp) = a.template.load()?;
+    std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
+    let code_a = flow::shape_code(&m, &opts.code, a.seed, a.from_code)?;
+    let mut records = Vec::new();
+    for k in 0..a.steps {
+        let t = k as f32 / (a.steps - 1) as f32;
+        let (d, code) = match (&a.to_type, a.to_code) {
+            (Some(to), _) => (from.lerp(&to.parse()?, t), code_a.shallow_clone()),
+            (None, Some(j)) => {
+                let code_b = flow::shape_code(&m, &opts.code, a.seed, j)?;
+                (from.clone(), &code_a * (1.0 - t as f64) + code_b * t as f64)
+            }
+            _ => unreachable!("checked above"),
+        };
+        let tt = a.template.template(&m, &fp, &d)?;
+        let r = generate::generate_subject_with_code(&m, &fp, &tt, &opts, &code, k, &format!("step_{k:02}"), &a.out)?;
+        println!("step {k} (t = {t:.2}, type {d}): {}", generate::record_line(&r));
+        records.push(r);
+    }
+    write_summary(&a.out, &records, "interpolation")?;
+    println!("{} steps written to {} (interpolation.{{csv,json}})", records.len(), a.out.display());
+    Ok(ExitCode::SUCCESS)
+}

@@ -1,0 +1,133 @@
+//! The flow stage: template vertices pushed through the NODE for a shape
+//! code, and where the codes come from.
+//!
+//! Type space is the network cube; a template vertex `x` (mm) goes to
+//! `to_mm(flow(to_cube(x), z_s))`, the forward flow (type -> patient
+//! space; training uses the inverse, patient -> type), 5 Euler steps, no
+//! tanh (as the reference's mesh generation). Batched, without gradients.
+//! The correction network is not used: it adds an occupancy offset, not a
+//! displacement, so it cannot move vertices.
+//!
+//! Codes ([`CodeSource`]):
+//! - `training-stats` (default, as the reference samples): each of the
+//!   27 x 4^3 code elements drawn from N(mean, std^2) of that element over
+//!   the training subjects' codes, times `sigma` around the mean.
+//! - `prior`: N(0, sigma^2) per element. Every grid is instance-normalised
+//!   before use, so the scale sigma does not change the shape: all prior
+//!   draws are equally "typical", whatever sigma.
+//! - a training subject's own code (`subject:<name>`), or a code file.
+
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, StandardNormal};
+use sha2::{Digest, Sha256};
+use tch::{Kind, Tensor};
+
+use crate::anatomy::CubeMapping;
+use crate::error::{Error, Result};
+use crate::model::checkpoint::LoadedModel;
+use crate::model::network::Sdf4chd;
+
+/// Points per flow call.
+pub const FLOW_BATCH: usize = 65_536;
+
+/// Where a subject's shape code comes from.
+#[derive(Clone, Debug, PartialEq)]
+pub enum CodeSource {
+    /// Per-element mean and standard deviation of the training codes.
+    TrainingStats { sigma: f64 },
+    /// N(0, sigma^2) per element.
+    Prior { sigma: f64 },
+    /// The code of a training subject (by name).
+    Subject(String),
+}
+
+impl CodeSource {
+    pub fn describe(&self) -> String {
+        match self {
+            CodeSource::TrainingStats { sigma } => format!("training-stats (sigma {sigma})"),
+            CodeSource::Prior { sigma } => format!("prior N(0, {sigma}^2)"),
+            CodeSource::Subject(s) => format!("subject:{s}"),
+        }
+    }
+}
+
+impl std::str::FromStr for CodeSource {
+    type Err = Error;
+    /// `training-stats`, `prior`, or `subject:NAME` (sigma set separately).
+    fn from_str(s: &str) -> Result<CodeSource> {
+        match s {
+            "training-stats" => Ok(CodeSource::TrainingStats { sigma: 1.0 }),
+            "prior" => Ok(CodeSource::Prior { sigma: 1.0 }),
+            _ => match s.strip_prefix("subject:") {
+                Some(name) if !name.is_empty() => Ok(CodeSource::Subject(name.to_string())),
+                _ => Err(Error::Parse(format!(
+                    "unknown code source '{s}' (expected training-stats, prior or subject:NAME)"
+                ))),
+            },
+        }
+    }
+}
+
+/// A ChaCha8 stream for subject `index` of a run with `seed`: independent
+/// of how many subjects run, in which order or on which shard.
+pub fn subject_rng(seed: u64, index: usize) -> ChaCha8Rng {
+    let mut h = Sha256::new();
+    h.update(b"chdmesh-code");
+    h.update(seed.to_le_bytes());
+    h.update((index as u64).to_le_bytes());
+    ChaCha8Rng::from_seed(h.finalize().into())
+}
+
+/// The shape code `[1, C, R, R, R]` of subject `index` (see the module docs).
+pub fn shape_code(model: &LoadedModel, source: &CodeSource, seed: u64, index: usize) -> Result<Tensor> {
+    let z = &model.z_s;
+    let shape = z.size();
+    let per: Vec<i64> = std::iter::once(1).chain(shape[1..].iter().copied()).collect();
+    let numel: usize = shape[1..].iter().product::<i64>() as usize;
+    let normal = |rng: &mut ChaCha8Rng| -> Vec<f32> {
+        (0..numel).map(|_| <StandardNormal as Distribution<f64>>::sample(&StandardNormal, rng) as f32).collect()
+    };
+    match source {
+        CodeSource::Subject(name) => {
+            let i = model.config.subjects.iter().position(|s| s == name).ok_or_else(|| {
+                Error::Invalid(format!("the model has no training subject '{name}' (it has {})", model.config.subjects.len()))
+            })?;
+            Ok(z.get(i as i64).unsqueeze(0).detach().copy())
+        }
+        CodeSource::Prior { sigma } => {
+            let e = normal(&mut subject_rng(seed, index));
+            Ok(Tensor::from_slice(&e).view(per.as_slice()) * *sigma)
+        }
+        CodeSource::TrainingStats { sigma } => {
+            if shape[0] < 2 {
+                return Err(Error::Invalid(
+                    "training-stats codes need a model trained on at least 2 subjects".into(),
+                ));
+            }
+            let (mean, std) = tch::no_grad(|| {
+                let flat = z.detach().view([shape[0], -1]);
+                (flat.mean_dim(0, false, Kind::Float), flat.std_dim(0, false, false))
+            });
+            let e = Tensor::from_slice(&normal(&mut subject_rng(seed, index)));
+            Ok((mean + std * e * *sigma).view(per.as_slice()))
+        }
+    }
+}
+
+/// Pushes points (mm) from type space to patient space with the shape code
+/// `z_s` `[1, C, R, R, R]` (see the module docs).
+pub fn push_points(model: &Sdf4chd, mapping: &CubeMapping, z_s: &Tensor, points_mm: &[[f64; 3]]) -> Vec<[f64; 3]> {
+    let mut out = Vec::with_capacity(points_mm.len());
+    tch::no_grad(|| {
+        for chunk in points_mm.chunks(FLOW_BATCH) {
+            let flat: Vec<f32> = chunk.iter().flat_map(|p| mapping.to_cube(*p).map(|x| x as f32)).collect();
+            let p = Tensor::from_slice(&flat).view([1, chunk.len() as i64, 3]);
+            let q = model.flow(&p, z_s, false).to_kind(Kind::Double).contiguous().view([-1]);
+            let mut v = vec![0f64; chunk.len() * 3];
+            q.copy_data(&mut v, chunk.len() * 3);
+            out.extend(v.chunks_exact(3).map(|c| mapping.to_mm([c[0], c[1], c[2]])));
+        }
+    });
+    out
+}

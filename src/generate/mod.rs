@@ -1,0 +1,348 @@
+//! The generation pipeline (`chdmesh generate`, `chdmesh interpolate`):
+//! template stage ([`template`]) -> flow stage ([`flow`]) -> validation ->
+//! writers, one subject at a time.
+//!
+//! A subject of type T with code index i:
+//! 1. T's template (cached per model, type and options): per structure a
+//!    surface and a tet volume that starts with the surface's vertices.
+//! 2. Every volume vertex is pushed through the forward flow of the code;
+//!    the pushed surface is the first vertices with the template's faces,
+//!    the pushed volume all of them with the template's tets. So every
+//!    subject of T shares T's surface and tet connectivity, vertex for
+//!    vertex. (With `retetrahedralize`, TetGen meshes each pushed surface
+//!    afresh instead; surfaces still correspond, volumes do not.)
+//! 3. Jacobians: for each pushed tet, the ratio of its signed volume to the
+//!    template tet's, the determinant of the (piecewise linear) flow's
+//!    gradient; a tet is inverted when it is <= 0. The flow is not
+//!    guaranteed to be a diffeomorphism after 5 Euler steps, so this is
+//!    measured, not assumed; `reject_inverted` turns it into a gate.
+//! 4. Validation: intersecting face pairs within every structure (gate:
+//!    zero) and between every two (reported: neighbouring structures share
+//!    an interface and separately meshed interfaces cross), manifoldness.
+//! 5. The surfaces are rasterised to a label map (image-segmentation pair,
+//!    mm affine) and diagnosed by the topology checker; the record says
+//!    whether that gives the requested type.
+//! 6. Outputs go to `<out>/<subject>/` through a temporary folder renamed
+//!    at the end, so a subject folder is either complete or absent:
+//!    `surfaces.vtp`, `<structure>.vtp`, `volume.vtu`, `labels.nii.gz`,
+//!    `record.json` (and STL, svMultiPhysics by option).
+
+pub mod flow;
+pub mod template;
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use serde::Serialize;
+
+use crate::anatomy::{Diagnosis, LabelConvention};
+use crate::error::{Error, Result};
+use crate::labelmap::{nifti, LabelMap};
+use crate::mesh::{rasterize, TetMesh, TriMesh};
+use crate::meshing::{write_outputs, OutputOptions, StageTimes, StructureMesh};
+use crate::model::checkpoint::LoadedModel;
+use crate::tetgen::{self, QualityStats};
+use crate::topology;
+use crate::validate::{self, PairReport, ValidateOptions};
+
+pub use flow::CodeSource;
+pub use template::{type_template, TemplateOptions, TypeTemplate};
+
+/// Everything `generate` needs besides the model and the template.
+#[derive(Clone, Debug)]
+pub struct GenerateOptions {
+    pub code: CodeSource,
+    pub seed: u64,
+    /// Voxel size of the rasterised label map (mm).
+    pub raster_spacing_mm: f64,
+    pub outputs: OutputOptions,
+    /// Fail a subject whose pushed volume has an inverted tet.
+    pub reject_inverted: bool,
+    /// TetGen on every pushed surface instead of pushing the template's tets.
+    pub retetrahedralize: bool,
+    pub validate: ValidateOptions,
+}
+
+impl Default for GenerateOptions {
+    fn default() -> Self {
+        GenerateOptions {
+            code: CodeSource::TrainingStats { sigma: 1.0 },
+            seed: 0,
+            raster_spacing_mm: 1.25,
+            outputs: OutputOptions::default(),
+            reject_inverted: false,
+            retetrahedralize: false,
+            validate: ValidateOptions::default(),
+        }
+    }
+}
+
+/// Jacobian determinants of the pushed tets relative to the template's.
+#[derive(Clone, Debug, Serialize)]
+pub struct JacobianReport {
+    pub tets: usize,
+    /// Tets whose determinant is <= 0.
+    pub inverted: usize,
+    pub min: f64,
+    pub mean: f64,
+    pub max: f64,
+}
+
+/// Determinant of the piecewise-linear map `template -> pushed` on every tet
+/// (signed volume ratio), summarised.
+pub fn jacobian_report(template: &TetMesh, pushed: &[[f64; 3]]) -> JacobianReport {
+    let (mut min, mut max, mut sum, mut inverted) = (f64::INFINITY, f64::NEG_INFINITY, 0.0, 0);
+    for t in &template.tets {
+        let v0 = tetgen::tet_quality(t.map(|k| template.vertices[k as usize])).signed_volume;
+        let v1 = tetgen::tet_quality(t.map(|k| pushed[k as usize])).signed_volume;
+        let j = v1 / v0;
+        min = min.min(j);
+        max = max.max(j);
+        sum += j;
+        inverted += usize::from(!(j > 0.0));
+    }
+    let n = template.tets.len();
+    JacobianReport { tets: n, inverted, min, mean: if n > 0 { sum / n as f64 } else { f64::NAN }, max }
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct StructureRecord {
+    pub name: String,
+    pub vertices: usize,
+    pub faces: usize,
+    pub tets: usize,
+    pub intersecting_pairs: usize,
+    pub closed_manifold: bool,
+    pub volume_ml: f64,
+    pub jacobian: Option<JacobianReport>,
+    pub quality: Option<QualityStats>,
+}
+
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct SubjectTimes {
+    pub flow_s: f64,
+    pub validate_s: f64,
+    pub rasterize_s: f64,
+    pub diagnose_s: f64,
+    pub write_s: f64,
+    pub total_s: f64,
+}
+
+/// The per-subject JSON record.
+#[derive(Clone, Debug, Serialize)]
+pub struct SubjectRecord {
+    pub subject: String,
+    pub requested: String,
+    pub diagnosis_vector: [f32; 6],
+    pub model_fingerprint: String,
+    pub code_source: String,
+    pub seed: u64,
+    pub index: usize,
+    pub structures: Vec<StructureRecord>,
+    pub between: Vec<PairReport>,
+    /// Pushed tets with a non-positive Jacobian, all structures.
+    pub inverted_tets: usize,
+    /// The diagnosis the topology checker gives the rasterised label map.
+    pub diagnosed: String,
+    pub diagnosis_matches: bool,
+    pub passed: bool,
+    pub failures: Vec<String>,
+    pub timings: SubjectTimes,
+    pub files: Vec<String>,
+}
+
+/// A file-system friendly name of a diagnosis: `VSD+ToF` -> `VSD_ToF`.
+pub fn type_slug(d: &Diagnosis) -> String {
+    d.to_string().replace('+', "_").replace('=', "-")
+}
+
+/// The subject folder name of code `index` of type `d`.
+pub fn subject_name(d: &Diagnosis, index: usize) -> String {
+    format!("{}_{index:04}", type_slug(d))
+}
+
+/// One generated anatomy in memory.
+pub struct Anatomy {
+    pub structures: Vec<StructureMesh>,
+    pub jacobians: Vec<Option<JacobianReport>>,
+}
+
+/// Pushes a template through the flow of `code` (steps 2-3 of the module docs).
+pub fn push_template(model: &LoadedModel, template: &TypeTemplate, code: &tch::Tensor, retetrahedralize: bool) -> Result<Anatomy> {
+    let mut all = Vec::new();
+    let mut offsets = Vec::new();
+    for s in &template.structures {
+        let v = s.volume.as_ref().ok_or_else(|| Error::Invalid("the template has no volume mesh".into()))?;
+        offsets.push(all.len());
+        all.extend_from_slice(&v.vertices);
+    }
+    let pushed = flow::push_points(&model.model, &model.config.mapping, code, &all);
+    let mut structures = Vec::new();
+    let mut jacobians = Vec::new();
+    for (s, &o) in template.structures.iter().zip(&offsets) {
+        let tv = s.volume.as_ref().expect("checked above");
+        let moved = &pushed[o..o + tv.vertices.len()];
+        let surface = TriMesh {
+            vertices: moved[..s.surface.vertices.len()].to_vec(),
+            triangles: s.surface.triangles.clone(),
+            labels: s.surface.labels.clone(),
+        };
+        let (volume, jac) = if retetrahedralize {
+            let t = tetgen::tetrahedralize(&surface.vertices, &surface.triangles, &Default::default())
+                .map_err(|e| Error::Invalid(format!("{}: {e}", s.structure.name())))?;
+            let n = t.tets.len();
+            (TetMesh { vertices: t.vertices, tets: t.tets, regions: vec![s.structure.label(); n] }, None)
+        } else {
+            let jac = jacobian_report(tv, moved);
+            (TetMesh { vertices: moved.to_vec(), tets: tv.tets.clone(), regions: tv.regions.clone() }, Some(jac))
+        };
+        structures.push(StructureMesh {
+            structure: s.structure,
+            surface,
+            volume: Some(volume),
+            mask_volume_ml: 0.0,
+            timings: StageTimes::default(),
+        });
+        jacobians.push(jac);
+    }
+    Ok(Anatomy { structures, jacobians })
+}
+
+/// The label map of an anatomy (step 5): its surfaces rasterised on an
+/// isotropic grid around them.
+pub fn anatomy_label_map(structures: &[StructureMesh], spacing_mm: f64) -> Result<LabelMap> {
+    let merged = TriMesh::merge(&structures.iter().map(|s| s.surface.clone()).collect::<Vec<_>>());
+    let (dims, affine) = rasterize::grid_around(&merged, spacing_mm, 3.0 * spacing_mm)?;
+    rasterize(&merged, dims, affine)
+}
+
+/// Generates, validates and writes one subject (see the module docs).
+pub fn generate_subject(
+    model: &LoadedModel,
+    fingerprint: &str,
+    template: &TypeTemplate,
+    opts: &GenerateOptions,
+    index: usize,
+    out: &Path,
+) -> Result<SubjectRecord> {
+    let code = flow::shape_code(model, &opts.code, opts.seed, index)?;
+    generate_subject_with_code(model, fingerprint, template, opts, &code, index, &subject_name(&template.diagnosis, index), out)
+}
+
+/// [`generate_subject`] with a given shape code `[1, C, R, R, R]`, written
+/// to `<out>/<name>/` (`index` is recorded).
+#[allow(clippy::too_many_arguments)]
+pub fn generate_subject_with_code(
+    model: &LoadedModel,
+    fingerprint: &str,
+    template: &TypeTemplate,
+    opts: &GenerateOptions,
+    code: &tch::Tensor,
+    index: usize,
+    name: &str,
+    out: &Path,
+) -> Result<SubjectRecord> {
+    let clock = Instant::now();
+    let mut times = SubjectTimes::default();
+    let name = name.to_string();
+    let anatomy = push_template(model, template, code, opts.retetrahedralize)?;
+    times.flow_s = clock.elapsed().as_secs_f64();
+
+    let t = Instant::now();
+    let merged = TriMesh::merge(&anatomy.structures.iter().map(|s| s.surface.clone()).collect::<Vec<_>>());
+    let report = validate::validate_surface(&name, &merged, &opts.validate)?;
+    times.validate_s = t.elapsed().as_secs_f64();
+
+    let t = Instant::now();
+    let map = anatomy_label_map(&anatomy.structures, opts.raster_spacing_mm)?;
+    times.rasterize_s = t.elapsed().as_secs_f64();
+    let t = Instant::now();
+    let topo = topology::analyse(&map, topology::DEFAULT_MIN_CONTACT_MM2);
+    times.diagnose_s = t.elapsed().as_secs_f64();
+    let requested = template.diagnosis.to_string();
+    let diagnosis_matches = template.diagnosis.is_binary() && topo.diagnosis == requested;
+
+    let mut failures: Vec<String> = report.gates.iter().filter(|g| !g.passed).map(|g| format!("{}: {}", g.name, g.detail)).collect();
+    let mut structures = Vec::new();
+    let mut inverted = 0;
+    for ((s, jac), sr) in anatomy.structures.iter().zip(&anatomy.jacobians).zip(&report.structures) {
+        let v = s.volume.as_ref().expect("pushed volumes exist");
+        if let Some(j) = jac {
+            inverted += j.inverted;
+        }
+        structures.push(StructureRecord {
+            name: s.structure.name().to_string(),
+            vertices: s.surface.vertices.len(),
+            faces: s.surface.triangles.len(),
+            tets: v.tets.len(),
+            intersecting_pairs: sr.intersecting_pairs,
+            closed_manifold: sr.closed && sr.edge_manifold && sr.consistently_oriented,
+            volume_ml: sr.volume_ml,
+            jacobian: jac.clone(),
+            quality: Some(tetgen::quality_stats(&v.vertices, &v.tets)),
+        });
+    }
+    if opts.reject_inverted && inverted > 0 {
+        failures.push(format!("{inverted} inverted tets (--reject-inverted)"));
+    }
+
+    let t = Instant::now();
+    let final_dir = out.join(&name);
+    let tmp = out.join(format!(".tmp-{name}"));
+    let _ = std::fs::remove_dir_all(&tmp);
+    let written = write_outputs(&tmp, &anatomy.structures, &opts.outputs)?;
+    nifti::write_label_map(&tmp.join("labels.nii.gz"), &map, LabelConvention::ImageChd)?;
+    let mut files: Vec<String> = written
+        .iter()
+        .filter_map(|p| p.strip_prefix(&tmp).ok())
+        .map(|p| p.display().to_string())
+        .collect();
+    files.push("labels.nii.gz".into());
+    files.push("record.json".into());
+    times.write_s = t.elapsed().as_secs_f64();
+    times.total_s = clock.elapsed().as_secs_f64();
+    let record = SubjectRecord {
+        subject: name.clone(),
+        requested,
+        diagnosis_vector: template.diagnosis.vector(),
+        model_fingerprint: fingerprint.to_string(),
+        code_source: opts.code.describe(),
+        seed: opts.seed,
+        index,
+        structures,
+        between: report.between.clone(),
+        inverted_tets: inverted,
+        diagnosed: topo.diagnosis.clone(),
+        diagnosis_matches,
+        passed: failures.is_empty(),
+        failures,
+        timings: times,
+        files,
+    };
+    crate::fsutil::write_atomic(&tmp.join("record.json"), serde_json::to_string_pretty(&record).expect("serialisable").as_bytes())?;
+    if final_dir.exists() {
+        std::fs::remove_dir_all(&final_dir).map_err(|e| Error::io(&final_dir, e))?;
+    }
+    std::fs::rename(&tmp, &final_dir).map_err(|e| Error::io(&final_dir, e))?;
+    Ok(record)
+}
+
+/// Summary line of a record, for the terminal.
+pub fn record_line(r: &SubjectRecord) -> String {
+    let within: usize = r.structures.iter().map(|s| s.intersecting_pairs).sum();
+    format!(
+        "{}: {} | intersecting pairs within structures {} | inverted tets {} | diagnosed {}{} | {:.1} s",
+        r.subject,
+        if r.passed { "pass" } else { "FAIL" },
+        within,
+        r.inverted_tets,
+        r.diagnosed,
+        if r.diagnosis_matches { " (matches)" } else { "" },
+        r.timings.total_s
+    )
+}
+
+/// The folder of a subject's outputs.
+pub fn subject_dir(out: &Path, d: &Diagnosis, index: usize) -> PathBuf {
+    out.join(subject_name(d, index))
+}

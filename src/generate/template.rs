@@ -1,0 +1,204 @@
+//! The template stage: a type's zero-level sets, meshed once per model and
+//! diagnosis and cached.
+//!
+//! 1. The type decoder is evaluated coarse to fine over the model's cube
+//!    ([`type_template_refined`]) and turned into a label map (argmax
+//!    channel, background below 0.5), so structures never overlap.
+//! 2. Each structure is meshed by [`mesh_label_map`]: largest component,
+//!    enclosed cavities filled, marching tetrahedra, CGAL isotropic
+//!    remeshing to the target edge, a self-intersection check, and a TetGen
+//!    tetrahedralisation that keeps the surface (its first vertices are the
+//!    surface's, in order), which is what gives a whole cohort one surface
+//!    and one tet connectivity per type.
+//! 3. The result is cached under `<cache>/<key>/` with the key a SHA-256 of
+//!    the model's fingerprint, the diagnosis vector and every option, so a
+//!    cohort meshes each type once and a changed model or option never
+//!    reads a stale template.
+
+use std::path::{Path, PathBuf};
+
+use sha2::{Digest, Sha256};
+
+use crate::anatomy::{Diagnosis, LabelConvention, Structure};
+use crate::error::{Error, Result};
+use crate::labelmap::{nifti, LabelMap};
+use crate::mesh::{TetMesh, TriMesh};
+use crate::meshing::{mesh_label_map, MeshingOptions, StageTimes, StructureMesh};
+use crate::meshio;
+use crate::model::checkpoint::{LoadedModel, CONFIG_FILE, WEIGHTS_FILE};
+use crate::model::template::type_template_refined;
+
+/// Bumped whenever what the cache holds, or how it is made, changes.
+const TEMPLATE_CACHE_VERSION: u32 = 1;
+
+#[derive(Clone, Debug)]
+pub struct TemplateOptions {
+    /// Voxels per axis of the first, fully evaluated grid.
+    pub coarse: usize,
+    /// Refinements by 2 near the level sets (64 and 1 give 128^3).
+    pub levels: usize,
+    /// Surface remeshing and tetrahedralisation.
+    pub meshing: MeshingOptions,
+}
+
+impl Default for TemplateOptions {
+    fn default() -> Self {
+        TemplateOptions {
+            coarse: 64,
+            levels: 1,
+            meshing: MeshingOptions { target_edge_mm: 2.0, ..MeshingOptions::default() },
+        }
+    }
+}
+
+impl TemplateOptions {
+    /// Everything that changes the result, as one line (part of the cache key).
+    fn key_text(&self) -> String {
+        let m = &self.meshing;
+        format!(
+            "coarse={} levels={} smooth={} taubin={} edge={} remesh_it={} tet={} tetopts={:?}",
+            self.coarse,
+            self.levels,
+            m.smooth_mm,
+            m.taubin_iterations,
+            m.target_edge_mm,
+            m.remesh_iterations,
+            m.tetrahedralize,
+            m.tet_options
+        )
+    }
+}
+
+/// One type's meshes: per structure the surface and the volume whose first
+/// `surface.vertices.len()` vertices are the surface's.
+#[derive(Clone, Debug)]
+pub struct TypeTemplate {
+    pub diagnosis: Diagnosis,
+    /// The refined label map the meshes came from (model cube, mm).
+    pub label_map: LabelMap,
+    pub structures: Vec<StructureMesh>,
+    /// Where the cached copy lives.
+    pub cache_dir: PathBuf,
+    /// True when read from the cache.
+    pub from_cache: bool,
+}
+
+/// SHA-256 (hex) of a model directory's weights and config: what identifies
+/// a trained model in caches and records.
+pub fn model_fingerprint(dir: &Path) -> Result<String> {
+    let mut h = Sha256::new();
+    for name in [WEIGHTS_FILE, CONFIG_FILE] {
+        let p = dir.join(name);
+        let bytes = std::fs::read(&p).map_err(|e| Error::io(&p, e))?;
+        h.update((bytes.len() as u64).to_le_bytes());
+        h.update(&bytes);
+    }
+    Ok(hex(&h.finalize()))
+}
+
+fn hex(bytes: &[u8]) -> String {
+    bytes.iter().map(|b| format!("{b:02x}")).collect()
+}
+
+fn cache_key(fingerprint: &str, diagnosis: &Diagnosis, opts: &TemplateOptions) -> String {
+    let mut h = Sha256::new();
+    h.update(TEMPLATE_CACHE_VERSION.to_le_bytes());
+    h.update(fingerprint.as_bytes());
+    for w in diagnosis.vector() {
+        h.update(w.to_le_bytes());
+    }
+    h.update(opts.key_text().as_bytes());
+    hex(&h.finalize())[..24].to_string()
+}
+
+/// The type template of `diagnosis` (see the module docs): from
+/// `<cache_root>/<key>/` when present and intact, else built and cached.
+pub fn type_template(
+    model: &LoadedModel,
+    fingerprint: &str,
+    diagnosis: &Diagnosis,
+    opts: &TemplateOptions,
+    cache_root: &Path,
+) -> Result<TypeTemplate> {
+    let dir = cache_root.join(cache_key(fingerprint, diagnosis, opts));
+    if let Ok(t) = read_cached(&dir, diagnosis) {
+        return Ok(t);
+    }
+    let label_map = type_template_refined(&model.model, &model.config.mapping, diagnosis, opts.coarse, opts.levels);
+    let missing: Vec<&str> = Structure::ALL.iter().filter(|s| label_map.count(**s) == 0).map(|s| s.name()).collect();
+    if !missing.is_empty() {
+        return Err(Error::Invalid(format!(
+            "the type template of {diagnosis} has no {} (occupancy below 0.5 everywhere): the model cannot mesh this type",
+            missing.join(", ")
+        )));
+    }
+    let structures = mesh_label_map(&label_map, &opts.meshing)
+        .map_err(|e| Error::Invalid(format!("meshing the type template of {diagnosis}: {e}")))?;
+    if opts.meshing.tetrahedralize {
+        write_cache(&dir, &label_map, &structures, diagnosis, opts)?;
+    }
+    Ok(TypeTemplate { diagnosis: diagnosis.clone(), label_map, structures, cache_dir: dir, from_cache: false })
+}
+
+fn write_cache(dir: &Path, map: &LabelMap, structures: &[StructureMesh], d: &Diagnosis, opts: &TemplateOptions) -> Result<()> {
+    // Written into a temporary folder, renamed into place at the end: a
+    // killed run never leaves a half-written template behind.
+    let parent = dir.parent().expect("cache dir has a parent");
+    std::fs::create_dir_all(parent).map_err(|e| Error::io(parent, e))?;
+    let tmp = parent.join(format!(".tmp-{}-{}", std::process::id(), dir.file_name().unwrap().to_string_lossy()));
+    let _ = std::fs::remove_dir_all(&tmp);
+    std::fs::create_dir_all(&tmp).map_err(|e| Error::io(&tmp, e))?;
+    nifti::write_label_map(&tmp.join("template.nii.gz"), map, LabelConvention::ImageChd)?;
+    for s in structures {
+        let name = s.structure.name();
+        meshio::write_vtp(&tmp.join(format!("{name}.vtp")), &s.surface, &Default::default())?;
+        let v = s.volume.as_ref().expect("tetrahedralised");
+        meshio::write_vtu(&tmp.join(format!("{name}.vtu")), v)?;
+    }
+    let meta = serde_json::json!({
+        "diagnosis": d.to_string(),
+        "diagnosis_vector": d.vector(),
+        "options": opts.key_text(),
+        "structures": structures.iter().map(|s| serde_json::json!({
+            "name": s.structure.name(),
+            "surface_vertices": s.surface.vertices.len(),
+            "surface_faces": s.surface.triangles.len(),
+            "tets": s.volume.as_ref().map_or(0, |v| v.tets.len()),
+            "timings": s.timings,
+        })).collect::<Vec<_>>(),
+    });
+    crate::fsutil::write_atomic(&tmp.join("template.json"), serde_json::to_string_pretty(&meta).unwrap().as_bytes())?;
+    match std::fs::rename(&tmp, dir) {
+        Ok(()) => Ok(()),
+        // Another process cached the same template first: keep theirs.
+        Err(_) if dir.join("template.json").is_file() => {
+            let _ = std::fs::remove_dir_all(&tmp);
+            Ok(())
+        }
+        Err(e) => Err(Error::io(dir, e)),
+    }
+}
+
+fn read_cached(dir: &Path, diagnosis: &Diagnosis) -> Result<TypeTemplate> {
+    if !dir.join("template.json").is_file() {
+        return Err(Error::Invalid("not cached".into()));
+    }
+    let label_map = nifti::read_label_map(&dir.join("template.nii.gz"), LabelConvention::ImageChd)?;
+    let mut structures = Vec::new();
+    for s in Structure::ALL {
+        let surface: TriMesh = meshio::read_surface(&dir.join(format!("{}.vtp", s.name())), LabelConvention::ImageChd)?;
+        let volume: TetMesh = meshio::read_volume(&dir.join(format!("{}.vtu", s.name())))?;
+        let n = surface.vertices.len();
+        if volume.vertices.len() < n || volume.vertices[..n] != surface.vertices[..] {
+            return Err(Error::format(dir, format!("cached {} volume does not start with its surface's vertices", s.name())));
+        }
+        structures.push(StructureMesh {
+            structure: s,
+            mask_volume_ml: label_map.count(s) as f64 * label_map.voxel_volume() / 1000.0,
+            surface,
+            volume: Some(volume),
+            timings: StageTimes::default(),
+        });
+    }
+    Ok(TypeTemplate { diagnosis: diagnosis.clone(), label_map, structures, cache_dir: dir.to_path_buf(), from_cache: true })
+}

@@ -1,0 +1,149 @@
+//! The generation pipeline on a tiny fixture model: template stage and its
+//! cache, the flow stage's correspondence, Jacobians, records and files.
+
+use std::path::Path;
+
+use chdmesh::anatomy::{Diagnosis, Structure};
+use chdmesh::generate::{self, flow, CodeSource, GenerateOptions, TemplateOptions};
+use chdmesh::meshing::MeshingOptions;
+use chdmesh::model::checkpoint;
+use chdmesh::model::config::NetworkConfig;
+use chdmesh::model::train::{self, TrainOptions};
+use chdmesh::phantom::{self, CohortOptions};
+
+/// A tiny model whose type network was pretrained long enough on a Normal
+/// phantom to produce all seven structures.
+fn fixture_model(dir: &Path) -> std::path::PathBuf {
+    let data = dir.join("cohort");
+    phantom::write_cohort(
+        &data,
+        &CohortOptions { n: 14, types: vec![], seed: 1, size: 48, spacing_mm: 3.5 },
+        &|_, _| {},
+    )
+    .unwrap();
+    let out = dir.join("model");
+    let mut o = TrainOptions::new(&data, &out, "small").unwrap();
+    o.network = NetworkConfig {
+        preset: "tiny".into(),
+        width: 48,
+        type_mlp_layers: 2,
+        flow_mlp_layers: 2,
+        correction_mlp_layers: 2,
+        ..NetworkConfig::small()
+    };
+    o.train.steps = 30;
+    o.train.points = 1024;
+    o.train.lr = 2e-3;
+    o.train.pretrain_steps = 400;
+    o.train.alter_period = 5;
+    o.train.joint_after = 15;
+    o.checkpoint_every = 30;
+    o.progress = false;
+    o.command_line = vec!["test".into()];
+    train::train(&o).unwrap();
+    out
+}
+
+fn options() -> TemplateOptions {
+    TemplateOptions {
+        coarse: 32,
+        levels: 1,
+        meshing: MeshingOptions { target_edge_mm: 4.0, ..MeshingOptions::default() },
+    }
+}
+
+#[test]
+fn template_stage_flow_stage_and_records() {
+    let tmp = tempfile::tempdir().unwrap();
+    let model_dir = fixture_model(tmp.path());
+    let m = checkpoint::load(&model_dir).unwrap();
+    let fp = generate::template::model_fingerprint(&model_dir).unwrap();
+    let cache = tmp.path().join("cache");
+    let d: Diagnosis = "Normal".parse().unwrap();
+
+    // Template stage: every structure, volumes that start with the surface.
+    let t = generate::type_template(&m, &fp, &d, &options(), &cache).unwrap();
+    assert!(!t.from_cache);
+    assert_eq!(t.structures.len(), Structure::COUNT);
+    for s in &t.structures {
+        let v = s.volume.as_ref().unwrap();
+        assert!(s.surface.is_closed() && s.surface.edge_manifold(), "{}", s.structure);
+        assert_eq!(&v.vertices[..s.surface.vertices.len()], &s.surface.vertices[..]);
+        assert!(!v.tets.is_empty());
+    }
+    // Cached: the same meshes, read back.
+    let again = generate::type_template(&m, &fp, &d, &options(), &cache).unwrap();
+    assert!(again.from_cache);
+    for (a, b) in t.structures.iter().zip(&again.structures) {
+        assert_eq!(a.surface.vertices, b.surface.vertices);
+        assert_eq!(a.surface.triangles, b.surface.triangles);
+        assert_eq!(a.volume.as_ref().unwrap().tets, b.volume.as_ref().unwrap().tets);
+    }
+    // Another option is another cache entry.
+    let mut coarser = options();
+    coarser.meshing.target_edge_mm = 5.0;
+    assert!(!generate::type_template(&m, &fp, &d, &coarser, &cache).unwrap().from_cache);
+
+    // Flow stage: two codes, one connectivity; different positions.
+    let out = tmp.path().join("out");
+    std::fs::create_dir_all(&out).unwrap();
+    let opts = GenerateOptions::default();
+    let r0 = generate::generate_subject(&m, &fp, &t, &opts, 0, &out).unwrap();
+    let r1 = generate::generate_subject(&m, &fp, &t, &opts, 1, &out).unwrap();
+    let a0 = generate::push_template(&m, &t, &flow::shape_code(&m, &opts.code, 0, 0).unwrap(), false).unwrap();
+    let a1 = generate::push_template(&m, &t, &flow::shape_code(&m, &opts.code, 0, 1).unwrap(), false).unwrap();
+    for ((s0, s1), st) in a0.structures.iter().zip(&a1.structures).zip(&t.structures) {
+        assert_eq!(s0.surface.triangles, st.surface.triangles);
+        assert_eq!(s1.surface.triangles, st.surface.triangles);
+        assert_eq!(s0.volume.as_ref().unwrap().tets, st.volume.as_ref().unwrap().tets);
+        assert_ne!(s0.surface.vertices, s1.surface.vertices, "two codes, two shapes");
+        // The surface is the volume's first vertices, after the push too.
+        let v0 = s0.volume.as_ref().unwrap();
+        assert_eq!(&v0.vertices[..s0.surface.vertices.len()], &s0.surface.vertices[..]);
+    }
+    // Deterministic: the same code index gives the same vertices.
+    let again0 = generate::push_template(&m, &t, &flow::shape_code(&m, &opts.code, 0, 0).unwrap(), false).unwrap();
+    assert_eq!(again0.structures[0].surface.vertices, a0.structures[0].surface.vertices);
+
+    // Records and files.
+    for r in [&r0, &r1] {
+        assert_eq!(r.structures.len(), Structure::COUNT);
+        let dir = out.join(&r.subject);
+        for f in &r.files {
+            assert!(dir.join(f).is_file(), "{} missing", f);
+        }
+        for s in &r.structures {
+            let j = s.jacobian.as_ref().unwrap();
+            assert_eq!(j.tets, s.tets);
+            assert!(j.min <= j.mean && j.mean <= j.max);
+        }
+        assert_eq!(r.inverted_tets, r.structures.iter().map(|s| s.jacobian.as_ref().unwrap().inverted).sum::<usize>());
+        let json: serde_json::Value = serde_json::from_slice(&std::fs::read(dir.join("record.json")).unwrap()).unwrap();
+        assert_eq!(json["subject"], r.subject);
+    }
+    assert!(!out.read_dir().unwrap().any(|e| e.unwrap().file_name().to_string_lossy().starts_with(".tmp")));
+
+    // The identity code keeps a template vertex near itself only if the flow
+    // is small; here just check that a training subject's code is usable.
+    let code = flow::shape_code(&m, &CodeSource::Subject(m.config.subjects[0].clone()), 0, 0).unwrap();
+    assert_eq!(code.size(), vec![1, 27, 4, 4, 4]);
+    assert!(flow::shape_code(&m, &CodeSource::Subject("nobody".into()), 0, 0).is_err());
+}
+
+#[test]
+fn jacobian_of_a_known_map() {
+    use chdmesh::mesh::TetMesh;
+    let tet = TetMesh {
+        vertices: vec![[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
+        tets: vec![[0, 1, 2, 3]],
+        regions: vec![1],
+    };
+    // x -> diag(2, 3, 0.5) x has determinant 3; a mirror inverts.
+    let scaled: Vec<[f64; 3]> = tet.vertices.iter().map(|p| [2.0 * p[0], 3.0 * p[1], 0.5 * p[2]]).collect();
+    let j = generate::jacobian_report(&tet, &scaled);
+    assert!((j.min - 3.0).abs() < 1e-12 && j.inverted == 0);
+    let mirrored: Vec<[f64; 3]> = tet.vertices.iter().map(|p| [-p[0], p[1], p[2]]).collect();
+    let j = generate::jacobian_report(&tet, &mirrored);
+    assert_eq!(j.inverted, 1);
+    assert!((j.min + 1.0).abs() < 1e-12);
+}
