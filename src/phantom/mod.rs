@@ -163,10 +163,7 @@ pub fn subject_rng(seed: u64, index: usize) -> ChaCha8Rng {
 /// primitives are thereby separated by at least one voxel, as in real
 /// segmentations.
 fn separate_unintended_contacts(map: &mut LabelMap, allowed: &BTreeSet<(u8, u8)>) {
-    // Higher wins: ventricles, then arteries, then atria, then myocardium.
-    fn priority(l: u8) -> u8 {
-        [0, 7, 6, 3, 2, 1, 5, 4][l as usize]
-    }
+    let priority = separation_priority;
     let ok = |a: u8, b: u8| a == b || a == 0 || b == 0 || allowed.contains(&(a.min(b), a.max(b)));
     let [nx, ny, nz] = map.dims;
     let src = map.data.clone();
@@ -197,11 +194,58 @@ fn separate_unintended_contacts(map: &mut LabelMap, allowed: &BTreeSet<(u8, u8)>
     }
 }
 
+/// Smallest distance (mm, between voxel centres) kept between two blood
+/// pools that must not touch. Drawn primitives overlap or nearly touch in
+/// places (the aortic root and the RV infundibulum, for one), and a
+/// one-voxel gap there is a "contact" for any model that cannot resolve a
+/// voxel: a learned template would show a VSD or an overriding aorta in
+/// every heart. Real septa and walls are millimetres thick.
+pub const MIN_POOL_GAP_MM: f32 = 4.0;
+
+/// Widens every gap between blood pools that must not touch to
+/// [`MIN_POOL_GAP_MM`]: voxels of the lower-priority pool that close to a
+/// higher-priority one become myocardium between the two ventricles (the
+/// septum) and background elsewhere. Pairs the design connects (valves,
+/// roots, defects) are left alone.
+fn widen_unintended_gaps(map: &mut LabelMap, allowed: &BTreeSet<(u8, u8)>) {
+    let pools: Vec<Structure> = Structure::ALL.into_iter().filter(|s| s.is_blood_pool()).collect();
+    let mut by_priority = pools.clone();
+    by_priority.sort_by_key(|s| std::cmp::Reverse(separation_priority(s.label())));
+    for s in by_priority {
+        let losers: Vec<u8> = pools
+            .iter()
+            .map(|t| t.label())
+            .filter(|&t| {
+                t != s.label()
+                    && separation_priority(t) < separation_priority(s.label())
+                    && !allowed.contains(&(t.min(s.label()), t.max(s.label())))
+            })
+            .collect();
+        if losers.is_empty() || map.count(s) == 0 {
+            continue;
+        }
+        let d = crate::model::samples::signed_distance(map, s);
+        let ventricles = [Structure::LV.label(), Structure::RV.label()];
+        for (v, l) in map.data.iter_mut().enumerate() {
+            if losers.contains(l) && d[v] <= MIN_POOL_GAP_MM {
+                *l = if ventricles.contains(l) && ventricles.contains(&s.label()) { Structure::Myo.label() } else { 0 };
+            }
+        }
+    }
+}
+
+/// Which of two structures keeps a contested voxel: ventricles, then
+/// arteries, then atria, then myocardium.
+fn separation_priority(l: u8) -> u8 {
+    [0, 7, 6, 3, 2, 1, 5, 4][l as usize]
+}
+
 /// Builds one subject's label map from its parameters.
 pub fn build_label_map(params: &HeartParams, opts: &CohortOptions) -> Result<LabelMap> {
     let dims = [opts.size; 3];
     let mut map = params.rasterize(dims, opts.spacing_mm);
     let allowed: BTreeSet<(u8, u8)> = params.contacts.iter().map(|(a, b)| (a.label(), b.label())).collect();
+    widen_unintended_gaps(&mut map, &allowed);
     separate_unintended_contacts(&mut map, &allowed);
     topology::keep_largest_components(&mut map);
     for s in Structure::ALL {
