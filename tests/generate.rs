@@ -85,7 +85,9 @@ fn template_stage_flow_stage_and_records() {
     assert!(!generate::type_template(&m, &fp, &d, &coarser, &cache).unwrap().from_cache);
 
     // Flow stage: two codes, one connectivity; different positions.
-    let out = tmp.path().join("out");
+    // Kept for the Python cross-checks (tests/python/test_generate.py).
+    let out = Path::new(env!("CARGO_MANIFEST_DIR")).join("target/generate-samples");
+    let _ = std::fs::remove_dir_all(&out);
     std::fs::create_dir_all(&out).unwrap();
     let opts = GenerateOptions::default();
     let r0 = generate::generate_subject(&m, &fp, &t, &opts, 0, &out).unwrap();
