@@ -149,3 +149,50 @@ fn jacobian_of_a_known_map() {
     assert_eq!(j.inverted, 1);
     assert!((j.min + 1.0).abs() < 1e-12);
 }
+
+#[test]
+fn fitting_is_deterministic_and_codes_round_trip() {
+    use chdmesh::model::fit::{self, FitOptions, ReduceOnPlateau};
+    let tmp = tempfile::tempdir().unwrap();
+    let model_dir = fixture_model(tmp.path());
+    let m = checkpoint::load(&model_dir).unwrap();
+    let map = chdmesh::labelmap::nifti::read_label_map(
+        &tmp.path().join("cohort/labels").join(format!("{}.nii.gz", m.config.subjects[0])),
+        chdmesh::anatomy::LabelConvention::ImageChd,
+    )
+    .unwrap();
+    let samples = chdmesh::model::samples::prepare(&map);
+    let d: Diagnosis = m.config.diagnoses[0].parse().unwrap();
+    let opts = FitOptions { iterations: 40, points: 1024, code_res: 8, ..FitOptions::default() };
+    let a = fit::fit(&m, &samples, &d, &opts).unwrap();
+    let b = fit::fit(&m, &samples, &d, &opts).unwrap();
+    assert_eq!(a.losses, b.losses, "same seed, same fit");
+    assert_eq!(a.z_s.size(), vec![1, 27, 8, 8, 8]);
+    assert!(a.z_s.equal(&b.z_s) && a.z_ds.equal(&b.z_ds));
+    let other = fit::fit(&m, &samples, &d, &FitOptions { seed: 1, ..opts.clone() }).unwrap();
+    assert_ne!(a.losses, other.losses);
+    assert!(a.losses.iter().all(|l| l.is_finite()));
+    let first: f64 = a.losses[..5].iter().sum();
+    let last: f64 = a.losses[35..].iter().sum();
+    assert!(last < first, "fitting lowers the loss: {first} -> {last}");
+    // Codes round trip, and a fitted (8^3) code drives the flow stage.
+    let f = tmp.path().join("codes.safetensors");
+    fit::save_codes(&f, &a.z_s, &a.z_ds).unwrap();
+    let (zs, zds) = fit::load_codes(&f, 27).unwrap();
+    assert!(zs.equal(&a.z_s) && zds.equal(&a.z_ds));
+    let code = flow::shape_code(&m, &CodeSource::File(f.clone()), 0, 0).unwrap();
+    assert!(code.equal(&a.z_s));
+    std::fs::write(&f, b"not a safetensors file").unwrap();
+    let e = fit::load_codes(&f, 27).unwrap_err().to_string();
+    assert!(e.contains("codes.safetensors"), "{e}");
+    // The reconstruction is a label map on the subject's grid.
+    let rec = fit::reconstruct_label_map(&m, &d, &a.z_s, &a.z_ds, map.dims, map.affine, true);
+    assert_eq!(rec.dims, map.dims);
+    assert!(rec.data.iter().any(|&l| l > 0));
+    // ReduceLROnPlateau: patience 2, factor 0.5.
+    let mut p = ReduceOnPlateau::new(1.0, 0.5, 2);
+    let lrs: Vec<f64> = [5.0, 4.0, 4.0, 4.0, 4.0, 3.0, 3.0, 3.0, 3.0].iter().map(|&l| p.step(l)).collect();
+    assert_eq!(lrs, vec![1.0, 1.0, 1.0, 1.0, 0.5, 0.5, 0.5, 0.5, 0.25]);
+    // A bad option is an error, not a panic.
+    assert!(fit::fit(&m, &samples, &d, &FitOptions { iterations: 0, ..opts }).is_err());
+}

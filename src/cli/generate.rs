@@ -95,7 +95,8 @@ pub struct TemplateCmdArgs {
 #[derive(Args, Clone)]
 pub struct SubjectArgs {
     /// Shape codes: training-stats (per-element mean and std of the training codes),
-    /// prior (N(0, sigma^2)) or subject:NAME (a training subject's code).
+    /// prior (N(0, sigma^2)), subject:NAME (a training subject's code) or
+    /// file:CODES.safetensors (written by `chdmesh fit`).
     #[arg(long, default_value = "training-stats")]
     pub code: String,
     /// Spread of sampled codes (training-stats: around the mean; prior: the std).
@@ -235,6 +236,35 @@ fn write_summary(out: &Path, records: &[SubjectRecord], name: &str) -> Result<()
     Ok(())
 }
 
+/// Per requested type: subjects, gates passed, diagnosed as requested,
+/// subjects with an inverted tet, the largest within-structure intersection
+/// count and the smallest Jacobian.
+fn type_table(records: &[SubjectRecord]) -> String {
+    let mut types: Vec<&str> = records.iter().map(|r| r.requested.as_str()).collect();
+    types.dedup();
+    let mut s = format!(
+        "{:<16} {:>4} {:>7} {:>10} {:>9} {:>15} {:>9}\n",
+        "type", "n", "passed", "diagnosed", "inverted", "max pairs/str.", "min J"
+    );
+    for t in types {
+        let rs: Vec<&SubjectRecord> = records.iter().filter(|r| r.requested == t).collect();
+        let n = rs.len();
+        let count = |f: &dyn Fn(&SubjectRecord) -> bool| rs.iter().filter(|r| f(r)).count();
+        let max_pairs = rs.iter().flat_map(|r| r.structures.iter().map(|s| s.intersecting_pairs)).max().unwrap_or(0);
+        let min_j = rs
+            .iter()
+            .flat_map(|r| r.structures.iter().filter_map(|s| s.jacobian.as_ref().map(|j| j.min)))
+            .fold(f64::INFINITY, f64::min);
+        s.push_str(&format!(
+            "{t:<16} {n:>4} {:>7} {:>9.0}% {:>9} {max_pairs:>15} {min_j:>9.3}\n",
+            count(&|r| r.passed),
+            100.0 * count(&|r| r.diagnosis_matches) as f64 / n as f64,
+            count(&|r| r.inverted_tets > 0),
+        ));
+    }
+    s
+}
+
 pub fn run_generate(a: GenerateArgs) -> Result<ExitCode> {
     let types: Vec<Diagnosis> = a.types.iter().map(|t| t.parse()).collect::<crate::Result<_>>()?;
     if a.n == 0 {
@@ -255,6 +285,7 @@ pub fn run_generate(a: GenerateArgs) -> Result<ExitCode> {
         }
     }
     write_summary(&a.out, &records, "manifest")?;
+    print!("{}", type_table(&records));
     let failed = records.iter().filter(|r| !r.passed).count();
     let matched = records.iter().filter(|r| r.diagnosis_matches).count();
     println!(
@@ -297,5 +328,69 @@ pub fn run_interpolate(a: InterpolateArgs) -> Result<ExitCode> {
     }
     write_summary(&a.out, &records, "interpolation")?;
     println!("{} steps written to {} (interpolation.{{csv,json}})", records.len(), a.out.display());
+    Ok(ExitCode::SUCCESS)
+}
+
+#[derive(Args)]
+pub struct FitArgs {
+    /// Model directory written by `chdmesh train`.
+    #[arg(long)]
+    pub model: PathBuf,
+    /// Label map of the anatomy to fit (all seven structures).
+    pub file: PathBuf,
+    #[arg(long, default_value = "imagechd")]
+    pub labels: String,
+    /// Its CHD type, e.g. VSD+PuA.
+    #[arg(long)]
+    pub diagnosis: String,
+    /// Output folder: codes.safetensors, fit_log.csv, reconstruction.nii.gz (+ s0 without correction).
+    #[arg(long, short)]
+    pub out: PathBuf,
+    #[arg(long, default_value_t = 260)]
+    pub iterations: usize,
+    #[arg(long, default_value_t = 32768)]
+    pub points: usize,
+    #[arg(long, default_value_t = 0.01)]
+    pub lr: f64,
+    /// Nodes per axis of the fitted codes (4 as in training; 8 as the paper's Table 3).
+    #[arg(long, default_value_t = 4)]
+    pub code_res: i64,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+}
+
+pub fn run_fit(a: FitArgs) -> Result<ExitCode> {
+    use crate::labelmap::nifti;
+    use crate::model::fit;
+    let clock = Instant::now();
+    let d: Diagnosis = a.diagnosis.parse()?;
+    let conv: crate::anatomy::LabelConvention = a.labels.parse()?;
+    let map = nifti::read_label_map(&a.file, conv)?;
+    if let Some(s) = crate::anatomy::Structure::ALL.iter().find(|s| map.count(**s) == 0) {
+        bail!("{}: structure {} ({}) is empty: fitting needs all seven structures", a.file.display(), s.name(), s.long_name());
+    }
+    let m = checkpoint::load(&a.model)?;
+    let samples = crate::model::samples::prepare(&map);
+    let opts = fit::FitOptions { iterations: a.iterations, lr: a.lr, points: a.points, code_res: a.code_res, seed: a.seed };
+    let r = fit::fit(&m, &samples, &d, &opts).with_context(|| format!("fitting {}", a.file.display()))?;
+    std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
+    fit::save_codes(&a.out.join("codes.safetensors"), &r.z_s, &r.z_ds)?;
+    let mut log = String::from("iteration,lr,loss\n");
+    for (i, (l, lr)) in r.losses.iter().zip(&r.learning_rates).enumerate() {
+        log.push_str(&format!("{i},{lr:e},{l:e}\n"));
+    }
+    crate::fsutil::write_atomic(&a.out.join("fit_log.csv"), log.as_bytes())?;
+    for (name, corr) in [("reconstruction.nii.gz", true), ("reconstruction_s0.nii.gz", false)] {
+        let rec = fit::reconstruct_label_map(&m, &d, &r.z_s, &r.z_ds, map.dims, map.affine, corr);
+        nifti::write_label_map(&a.out.join(name), &rec, crate::anatomy::LabelConvention::ImageChd)?;
+    }
+    println!(
+        "fitted {} ({d}) in {:.1} s: loss {:.5} -> {:.5}; wrote {}/codes.safetensors, fit_log.csv, reconstruction.nii.gz, reconstruction_s0.nii.gz",
+        a.file.display(),
+        clock.elapsed().as_secs_f64(),
+        r.losses.first().copied().unwrap_or(f64::NAN),
+        r.losses.last().copied().unwrap_or(f64::NAN),
+        a.out.display()
+    );
     Ok(ExitCode::SUCCESS)
 }

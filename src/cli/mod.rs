@@ -54,6 +54,8 @@ enum Command {
     Generate(generate::GenerateArgs),
     /// Interpolate between two types (fixed shape code) or two shape codes (fixed type).
     Interpolate(generate::InterpolateArgs),
+    /// MAP-fit the shape and correction codes of a label map (network frozen).
+    Fit(generate::FitArgs),
 }
 
 #[derive(Args)]
@@ -312,6 +314,7 @@ pub fn run() -> Result<ExitCode> {
         Command::Template(a) => generate::run_template(a),
         Command::Generate(a) => generate::run_generate(a),
         Command::Interpolate(a) => generate::run_interpolate(a),
+        Command::Fit(a) => generate::run_fit(a),
     }
 }
 

@@ -15,7 +15,8 @@
 //! - `prior`: N(0, sigma^2) per element. Every grid is instance-normalised
 //!   before use, so the scale sigma does not change the shape: all prior
 //!   draws are equally "typical", whatever sigma.
-//! - a training subject's own code (`subject:<name>`), or a code file.
+//! - a training subject's own code (`subject:<name>`), or a code fitted to
+//!   a label map by `chdmesh fit` (`file:<codes.safetensors>`).
 
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -40,6 +41,8 @@ pub enum CodeSource {
     Prior { sigma: f64 },
     /// The code of a training subject (by name).
     Subject(String),
+    /// A code file written by `chdmesh fit`.
+    File(std::path::PathBuf),
 }
 
 impl CodeSource {
@@ -48,23 +51,29 @@ impl CodeSource {
             CodeSource::TrainingStats { sigma } => format!("training-stats (sigma {sigma})"),
             CodeSource::Prior { sigma } => format!("prior N(0, {sigma}^2)"),
             CodeSource::Subject(s) => format!("subject:{s}"),
+            CodeSource::File(p) => format!("file:{}", p.display()),
         }
     }
 }
 
 impl std::str::FromStr for CodeSource {
     type Err = Error;
-    /// `training-stats`, `prior`, or `subject:NAME` (sigma set separately).
+    /// `training-stats`, `prior`, `subject:NAME` or `file:PATH` (sigma set separately).
     fn from_str(s: &str) -> Result<CodeSource> {
         match s {
             "training-stats" => Ok(CodeSource::TrainingStats { sigma: 1.0 }),
             "prior" => Ok(CodeSource::Prior { sigma: 1.0 }),
-            _ => match s.strip_prefix("subject:") {
-                Some(name) if !name.is_empty() => Ok(CodeSource::Subject(name.to_string())),
-                _ => Err(Error::Parse(format!(
-                    "unknown code source '{s}' (expected training-stats, prior or subject:NAME)"
-                ))),
-            },
+            _ => {
+                if let Some(name) = s.strip_prefix("subject:").filter(|n| !n.is_empty()) {
+                    Ok(CodeSource::Subject(name.to_string()))
+                } else if let Some(path) = s.strip_prefix("file:").filter(|n| !n.is_empty()) {
+                    Ok(CodeSource::File(path.into()))
+                } else {
+                    Err(Error::Parse(format!(
+                        "unknown code source '{s}' (expected training-stats, prior, subject:NAME or file:PATH)"
+                    )))
+                }
+            }
         }
     }
 }
@@ -95,6 +104,7 @@ pub fn shape_code(model: &LoadedModel, source: &CodeSource, seed: u64, index: us
             })?;
             Ok(z.get(i as i64).unsqueeze(0).detach().copy())
         }
+        CodeSource::File(path) => Ok(crate::model::fit::load_codes(path, shape[1])?.0),
         CodeSource::Prior { sigma } => {
             let e = normal(&mut subject_rng(seed, index));
             Ok(Tensor::from_slice(&e).view(per.as_slice()) * *sigma)

@@ -442,11 +442,11 @@ impl Sdf4chd {
 
     /// Instance-normalises a latent grid when the config asks for it.
     pub fn prepare_grid(&self, z: &Tensor) -> Tensor {
+        // Any cubic resolution: fitting may use a finer code than training.
         let s = z.size();
-        let r = self.cfg.latent_res;
         assert!(
-            s.len() == 5 && s[1] == self.cfg.z_s_dim && s[2..] == [r, r, r],
-            "latent grid: expected [B, {}, {r}, {r}, {r}], got {s:?}",
+            s.len() == 5 && s[1] == self.cfg.z_s_dim && s[2] >= 2 && s[2] == s[3] && s[3] == s[4],
+            "latent grid: expected [B, {}, R, R, R] with R >= 2, got {s:?}",
             self.cfg.z_s_dim
         );
         if self.cfg.instance_norm {

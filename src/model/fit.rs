@@ -1,0 +1,222 @@
+//! MAP fitting of an unseen anatomy (the reference's `test_gen.fit`): the
+//! network frozen, the diagnosis given, only the shape code z_s and the
+//! correction code z_ds optimised.
+//!
+//! - Codes start from N(0, 0.01^2) (ChaCha8 under the seed), on a
+//!   `code_res`^3 grid: 4 as in training, or larger (the paper's Table 3
+//!   enlarges the code at fit time; the networks sample any grid).
+//! - Loss per iteration, on freshly drawn points ([`sample_points`]):
+//!   `MSE(s0, occ) + 3 mean((s1 - occ)^2 (occ + 1)) + 1e-4 (mean z_s^2 + mean z_ds^2) / 2`.
+//! - Adam (betas 0.5, 0.999) at lr 0.01, with PyTorch's ReduceLROnPlateau
+//!   (factor 0.6, patience 15, relative threshold 1e-4) stepped on every
+//!   iteration's loss; 260 iterations; 32,768 points per iteration.
+//!
+//! Deterministic: the codes and every iteration's points come from the
+//! seed; torch runs nothing random.
+
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, StandardNormal};
+use tch::{Kind, Tensor};
+
+use crate::anatomy::{Defect, Diagnosis};
+use crate::error::{Error, Result};
+use crate::model::checkpoint::{LoadedModel, CODES_PATH};
+use crate::model::samples::{sample_points, SubjectSamples, CHANNELS};
+use crate::labelmap::LabelMap;
+use crate::model::template::occupancy_label;
+use crate::model::train::{step_rng, Adam};
+
+#[derive(Clone, Debug)]
+pub struct FitOptions {
+    pub iterations: usize,
+    pub lr: f64,
+    pub points: usize,
+    /// Nodes per axis of the fitted code grids.
+    pub code_res: i64,
+    pub seed: u64,
+}
+
+impl Default for FitOptions {
+    fn default() -> Self {
+        FitOptions { iterations: 260, lr: 0.01, points: 32_768, code_res: 4, seed: 0 }
+    }
+}
+
+/// Fitted codes and the loss of every iteration.
+pub struct FitResult {
+    /// `[1, C, R, R, R]`.
+    pub z_s: Tensor,
+    pub z_ds: Tensor,
+    pub losses: Vec<f64>,
+    pub learning_rates: Vec<f64>,
+}
+
+/// PyTorch's `ReduceLROnPlateau(mode='min', factor, patience,
+/// threshold=1e-4, threshold_mode='rel', cooldown=0, min_lr=0)`.
+#[derive(Clone, Debug)]
+pub struct ReduceOnPlateau {
+    pub lr: f64,
+    factor: f64,
+    patience: usize,
+    best: f64,
+    bad: usize,
+}
+
+impl ReduceOnPlateau {
+    pub fn new(lr: f64, factor: f64, patience: usize) -> ReduceOnPlateau {
+        ReduceOnPlateau { lr, factor, patience, best: f64::INFINITY, bad: 0 }
+    }
+
+    /// Records a loss; returns the learning rate for the next step.
+    pub fn step(&mut self, loss: f64) -> f64 {
+        if loss < self.best * (1.0 - 1e-4) {
+            self.best = loss;
+            self.bad = 0;
+        } else {
+            self.bad += 1;
+            if self.bad > self.patience {
+                self.lr *= self.factor;
+                self.bad = 0;
+            }
+        }
+        self.lr
+    }
+}
+
+/// The fitting loss (see the module docs) and its value.
+fn fit_loss(model: &LoadedModel, p: &Tensor, occ: &Tensor, diag: &Tensor, z_s: &Tensor, z_ds: &Tensor) -> Tensor {
+    let (s0, s1) = model.model.forward(p, diag, z_s, z_ds);
+    let mse0 = (&s0 - occ).square().mean(Kind::Float);
+    let weighted = ((&s1 - occ).square() * (occ + 1.0)).mean(Kind::Float);
+    let reg = (z_s.square().mean(Kind::Float) + z_ds.square().mean(Kind::Float)) * 0.5;
+    mse0 + weighted * 3.0 + reg * 1e-4
+}
+
+/// Fits the codes of one subject (see the module docs).
+pub fn fit(model: &LoadedModel, samples: &SubjectSamples, diagnosis: &Diagnosis, opts: &FitOptions) -> Result<FitResult> {
+    if samples.is_empty() {
+        return Err(Error::Invalid("cannot fit an empty label map".into()));
+    }
+    if opts.iterations == 0 || opts.points < 4 || opts.code_res < 2 || !(opts.lr > 0.0) {
+        return Err(Error::Invalid(format!(
+            "fit: iterations must be positive, points at least 4, code resolution at least 2 and lr positive (got {}, {}, {}, {})",
+            opts.iterations, opts.points, opts.code_res, opts.lr
+        )));
+    }
+    // Freeze the network: gradients reach the codes only.
+    for (_, t) in model.vs.variables() {
+        let _ = t.set_requires_grad(false);
+    }
+    let r = opts.code_res;
+    let c = model.config.network.z_s_dim;
+    let mut rng: ChaCha8Rng = step_rng(opts.seed, "fit-codes", 0, 0);
+    let mut init = || {
+        let v: Vec<f32> = (0..(c * r * r * r) as usize)
+            .map(|_| (<StandardNormal as Distribution<f64>>::sample(&StandardNormal, &mut rng) * 0.01) as f32)
+            .collect();
+        Tensor::from_slice(&v).view([1, c, r, r, r]).set_requires_grad(true)
+    };
+    let z_s = init();
+    let z_ds = init();
+    let mut adam = Adam::new([
+        (format!("{CODES_PATH}.z_s"), z_s.shallow_clone()),
+        (format!("{CODES_PATH}.z_ds"), z_ds.shallow_clone()),
+    ]);
+    let diag = Tensor::from_slice(&diagnosis.vector()).view([1, Defect::COUNT as i64]);
+    let mut plateau = ReduceOnPlateau::new(opts.lr, 0.6, 15);
+    let mut lr = opts.lr;
+    let mut losses = Vec::with_capacity(opts.iterations);
+    let mut lrs = Vec::with_capacity(opts.iterations);
+    for it in 0..opts.iterations {
+        let (pts, occ) = sample_points(samples, &model.config.mapping, opts.points, &mut step_rng(opts.seed, "fit-points", it, 0));
+        let n = pts.len() as i64;
+        let p = Tensor::from_slice(&pts.concat()).view([1, n, 3]);
+        let o = Tensor::from_slice(&occ.concat()).view([1, n, CHANNELS as i64]);
+        let loss = fit_loss(model, &p, &o, &diag, &z_s, &z_ds);
+        let value = loss.double_value(&[]);
+        if !value.is_finite() {
+            return Err(Error::Invalid(format!("fitting diverged at iteration {it}: loss {value}")));
+        }
+        adam.zero_grad();
+        loss.backward();
+        adam.step([false, false, true], lr);
+        losses.push(value);
+        lrs.push(lr);
+        lr = plateau.step(value);
+    }
+    Ok(FitResult { z_s: z_s.detach(), z_ds: z_ds.detach(), losses, learning_rates: lrs })
+}
+
+/// The reconstruction's occupancy at mm points: `act(s1)` with the
+/// correction (`with_correction`) or `act(s0)`, seven channels per point.
+pub fn occupancy_at(
+    model: &LoadedModel,
+    diagnosis: &Diagnosis,
+    z_s: &Tensor,
+    z_ds: &Tensor,
+    points_mm: &[[f64; 3]],
+    with_correction: bool,
+) -> Vec<[f32; CHANNELS]> {
+    const BATCH: usize = 32_768;
+    let diag = Tensor::from_slice(&diagnosis.vector()).view([1, Defect::COUNT as i64]);
+    let mut out = Vec::with_capacity(points_mm.len());
+    tch::no_grad(|| {
+        for chunk in points_mm.chunks(BATCH) {
+            let flat: Vec<f32> = chunk.iter().flat_map(|q| model.config.mapping.to_cube(*q).map(|x| x as f32)).collect();
+            let p = Tensor::from_slice(&flat).view([1, chunk.len() as i64, 3]);
+            let (s0, s1) = model.model.forward(&p, &diag, z_s, z_ds);
+            let s = if with_correction { s1 } else { s0 };
+            let s = s.to_kind(Kind::Float).contiguous().view([-1]);
+            let mut v = vec![0f32; chunk.len() * CHANNELS];
+            s.copy_data(&mut v, chunk.len() * CHANNELS);
+            out.extend(v.chunks_exact(CHANNELS).map(|row| <[f32; CHANNELS]>::try_from(row).expect("7 channels")));
+        }
+    });
+    out
+}
+
+/// The reconstruction as a label map on a grid (`dims`, voxel -> mm
+/// `affine`): the occupancy label ([`occupancy_label`]) at every voxel centre.
+pub fn reconstruct_label_map(
+    model: &LoadedModel,
+    diagnosis: &Diagnosis,
+    z_s: &Tensor,
+    z_ds: &Tensor,
+    dims: [usize; 3],
+    affine: nalgebra::Matrix4<f64>,
+    with_correction: bool,
+) -> LabelMap {
+    let mut map = LabelMap::new(dims, affine);
+    let points: Vec<[f64; 3]> = (0..map.data.len())
+        .map(|v| map.world([(v % dims[0]) as f64, ((v / dims[0]) % dims[1]) as f64, (v / (dims[0] * dims[1])) as f64]))
+        .collect();
+    for (l, row) in map.data.iter_mut().zip(occupancy_at(model, diagnosis, z_s, z_ds, &points, with_correction)) {
+        *l = occupancy_label(&row);
+    }
+    map
+}
+
+/// Writes fitted codes (`z_s`, `z_ds`) as safetensors, atomically.
+pub fn save_codes(path: &std::path::Path, z_s: &Tensor, z_ds: &Tensor) -> Result<()> {
+    let tmp = path.with_extension("safetensors.tmp");
+    Tensor::write_safetensors(&[("z_s", z_s), ("z_ds", z_ds)], &tmp).map_err(|e| Error::format(&tmp, e.to_string()))?;
+    std::fs::rename(&tmp, path).map_err(|e| Error::io(path, e))
+}
+
+/// Reads codes written by [`save_codes`]: `(z_s, z_ds)`, each `[1, C, R, R, R]`.
+pub fn load_codes(path: &std::path::Path, channels: i64) -> Result<(Tensor, Tensor)> {
+    let list = Tensor::read_safetensors(path).map_err(|e| Error::format(path, e.to_string()))?;
+    let get = |name: &str| -> Result<Tensor> {
+        let t = list
+            .iter()
+            .find(|(k, _)| k == name)
+            .map(|(_, t)| t.shallow_clone())
+            .ok_or_else(|| Error::format(path, format!("no '{name}' tensor (not a code file written by chdmesh fit?)")))?;
+        let s = t.size();
+        if s.len() != 5 || s[0] != 1 || s[1] != channels || s[2] < 2 || s[2] != s[3] || s[3] != s[4] || t.kind() != Kind::Float {
+            return Err(Error::format(path, format!("'{name}' has shape {s:?} ({:?}); expected [1, {channels}, R, R, R] float", t.kind())));
+        }
+        Ok(t)
+    };
+    Ok((get("z_s")?, get("z_ds")?))
+}
