@@ -1,0 +1,64 @@
+//! The shipped default model (templates/default-model) through the binary:
+//! it loads, its type templates mesh, and interpolating Normal -> VSD+ToF
+//! with one fixed shape code grows the LV-RV contact monotonically (the
+//! paper's Figure 4 as a number). Also checks that `fit` refuses a label
+//! map with an empty structure with a clear error.
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+use chdmesh::anatomy::{LabelConvention, Structure};
+use chdmesh::labelmap::nifti;
+use chdmesh::topology;
+
+const MODEL: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/templates/default-model");
+
+fn chdmesh(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_chdmesh")).args(args).output().expect("run chdmesh")
+}
+
+#[test]
+fn interpolating_normal_to_tof_grows_the_ventricular_contact() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("interp");
+    let cache = tmp.path().join("cache");
+    let o = chdmesh(&[
+        "interpolate", "--model", MODEL, "--from-type", "Normal", "--to-type", "VSD+ToF", "--steps", "5",
+        "--out", out.to_str().unwrap(), "--cache", cache.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let lv = Structure::LV.label() as usize;
+    let rv = Structure::RV.label() as usize;
+    let areas: Vec<f64> = (0..5)
+        .map(|k| {
+            let f = out.join(format!("step_{k:02}")).join("labels.nii.gz");
+            let map = nifti::read_label_map(&f, LabelConvention::ImageChd).unwrap();
+            topology::contact_areas(&map)[lv][rv]
+        })
+        .collect();
+    eprintln!("LV-RV contact along Normal -> VSD+ToF (mm^2): {areas:?}");
+    assert!(areas.windows(2).all(|w| w[1] >= w[0]), "not monotone: {areas:?}");
+    assert!(areas[0] < topology::DEFAULT_MIN_CONTACT_MM2, "the Normal end has a VSD: {areas:?}");
+    assert!(areas[4] >= topology::DEFAULT_MIN_CONTACT_MM2, "the VSD+ToF end has no VSD: {areas:?}");
+    let json: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("interpolation.json")).unwrap()).unwrap();
+    assert_eq!(json.as_array().unwrap().len(), 5);
+}
+
+#[test]
+fn fit_refuses_a_map_with_an_empty_structure() {
+    let tmp = tempfile::tempdir().unwrap();
+    let real = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/real/wh.nii.gz");
+    let mut map = nifti::read_label_map(&real, LabelConvention::ImageChd).unwrap();
+    for l in map.data.iter_mut() {
+        if *l == Structure::PA.label() {
+            *l = 0;
+        }
+    }
+    let f = tmp.path().join("no_pa.nii.gz");
+    nifti::write_label_map(&f, &map, LabelConvention::ImageChd).unwrap();
+    let o = chdmesh(&["fit", "--model", MODEL, f.to_str().unwrap(), "--diagnosis", "Normal", "-o", tmp.path().join("fit").to_str().unwrap()]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && !err.contains("panicked"), "{err}");
+    assert!(err.contains("no_pa.nii.gz") && err.contains("PA"), "{err}");
+    assert!(!tmp.path().join("fit").exists(), "nothing written on a refused input");
+}
