@@ -196,3 +196,58 @@ fn fitting_is_deterministic_and_codes_round_trip() {
     // A bad option is an error, not a panic.
     assert!(fit::fit(&m, &samples, &d, &FitOptions { iterations: 0, ..opts }).is_err());
 }
+
+#[test]
+fn dice_and_subsampling() {
+    use chdmesh::model::eval::{dice, subsample};
+    // Truth: 4 LV, 2 RV; prediction: 3 of the LV right, one LV called RV, RV right, one extra Myo.
+    let truth = [1, 1, 1, 1, 2, 2, 0, 0];
+    let pred = [1, 1, 1, 2, 2, 2, 5, 0];
+    let d = dice(&truth, &pred);
+    assert!((d[0] - 2.0 * 3.0 / 7.0).abs() < 1e-12); // LV: 2*3/(4+3)
+    assert!((d[1] - 2.0 * 2.0 / 5.0).abs() < 1e-12); // RV: 2*2/(2+3)
+    assert_eq!(d[2], 1.0); // LA absent from both
+    assert_eq!(d[4], 0.0); // Myo only predicted
+    assert!((d[7] - 2.0 * 6.0 / 13.0).abs() < 1e-12); // WH: 2*6/(6+7)
+    let mut map = chdmesh::labelmap::LabelMap::isotropic([5, 4, 3], 1.5, [1.0, 2.0, 3.0]);
+    for (v, l) in map.data.iter_mut().enumerate() {
+        *l = (v % 8) as u8;
+    }
+    let s = subsample(&map, 2);
+    assert_eq!(s.dims, [3, 2, 2]);
+    assert_eq!(s.data[s.index(1, 1, 1)], map.data[map.index(2, 2, 2)]);
+    assert_eq!(s.world([1.0, 1.0, 1.0]), map.world([2.0, 2.0, 2.0]));
+}
+
+#[test]
+fn evaluation_reports_seen_and_unseen_dice() {
+    use chdmesh::model::eval::{self, EvalOptions};
+    use chdmesh::model::fit::FitOptions;
+    let tmp = tempfile::tempdir().unwrap();
+    let model_dir = fixture_model(tmp.path());
+    let m = checkpoint::load(&model_dir).unwrap();
+    // The 14-subject fixture cohort has no test split (one subject per
+    // type); fitting its training subjects exercises the same path.
+    let opts = EvalOptions {
+        split: "train".into(),
+        fit: FitOptions { iterations: 5, points: 512, ..FitOptions::default() },
+        grid_step: 2,
+        max_subjects: Some(2),
+    };
+    let rows = eval::evaluate(&m, &tmp.path().join("cohort"), &opts, &|_| {}).unwrap();
+    assert_eq!(rows.iter().filter(|r| r.set == "seen").count(), 2);
+    assert!(rows.iter().any(|r| r.set == "unseen"));
+    for r in &rows {
+        assert!(r.with_correction.iter().chain(&r.without_correction).all(|d| (0.0..=1.0).contains(d)), "{r:?}");
+    }
+    let s = eval::summary(&rows);
+    let wh = &s["seen"]["WH"];
+    let mean = rows.iter().filter(|r| r.set == "seen").map(|r| r.with_correction[7]).sum::<f64>() / 2.0;
+    assert!((wh["mean"].as_f64().unwrap() - mean).abs() < 1e-12);
+    assert!(s["unseen"]["LV"]["std"].as_f64().unwrap() >= 0.0);
+    let md = eval::markdown(&rows);
+    assert!(md.contains("| WH |") && md.contains("seen (n=2)"), "{md}");
+    let bad = EvalOptions { split: "nosuchsplit".into(), ..opts };
+    let e = eval::evaluate(&m, &tmp.path().join("cohort"), &bad, &|_| {}).unwrap_err().to_string();
+    assert!(e.contains("nosuchsplit") && e.contains("diagnosis.csv"), "{e}");
+}

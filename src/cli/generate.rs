@@ -380,9 +380,9 @@ pub fn run_fit(a: FitArgs) -> Result<ExitCode> {
         log.push_str(&format!("{i},{lr:e},{l:e}\n"));
     }
     crate::fsutil::write_atomic(&a.out.join("fit_log.csv"), log.as_bytes())?;
-    for (name, corr) in [("reconstruction.nii.gz", true), ("reconstruction_s0.nii.gz", false)] {
-        let rec = fit::reconstruct_label_map(&m, &d, &r.z_s, &r.z_ds, map.dims, map.affine, corr);
-        nifti::write_label_map(&a.out.join(name), &rec, crate::anatomy::LabelConvention::ImageChd)?;
+    let (s0, s1) = fit::reconstruct_label_maps(&m, &d, &r.z_s, &r.z_ds, map.dims, map.affine);
+    for (name, rec) in [("reconstruction.nii.gz", &s1), ("reconstruction_s0.nii.gz", &s0)] {
+        nifti::write_label_map(&a.out.join(name), rec, crate::anatomy::LabelConvention::ImageChd)?;
     }
     println!(
         "fitted {} ({d}) in {:.1} s: loss {:.5} -> {:.5}; wrote {}/codes.safetensors, fit_log.csv, reconstruction.nii.gz, reconstruction_s0.nii.gz",
@@ -392,5 +392,84 @@ pub fn run_fit(a: FitArgs) -> Result<ExitCode> {
         r.losses.last().copied().unwrap_or(f64::NAN),
         a.out.display()
     );
+    Ok(ExitCode::SUCCESS)
+}
+
+#[derive(Args)]
+pub struct EvalArgs {
+    /// Model directory written by `chdmesh train`.
+    #[arg(long)]
+    pub model: PathBuf,
+    /// Cohort folder (labels/, diagnosis.csv) the model was trained on.
+    #[arg(long)]
+    pub data: PathBuf,
+    /// Split whose subjects are fitted (unseen).
+    #[arg(long, default_value = "test")]
+    pub split: String,
+    /// Summary JSON ({"seen": {"WH": {"mean", "std"}, ..}, "unseen": ..}); per-subject
+    /// rows go to the same name with .csv, the paper-shaped table with .md.
+    #[arg(long)]
+    pub json: PathBuf,
+    /// Evaluate every K-th voxel per axis of each subject's grid.
+    #[arg(long, default_value_t = 2)]
+    pub grid_step: usize,
+    #[arg(long, default_value_t = 260)]
+    pub fit_iterations: usize,
+    #[arg(long, default_value_t = 32768)]
+    pub fit_points: usize,
+    /// Nodes per axis of the fitted codes (4 or 8).
+    #[arg(long, default_value_t = 4)]
+    pub code_res: i64,
+    /// At most N subjects of each set.
+    #[arg(long)]
+    pub max_subjects: Option<usize>,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+}
+
+pub fn run_eval(a: EvalArgs) -> Result<ExitCode> {
+    use crate::model::eval;
+    let clock = Instant::now();
+    let m = checkpoint::load(&a.model)?;
+    let opts = eval::EvalOptions {
+        split: a.split.clone(),
+        fit: crate::model::fit::FitOptions {
+            iterations: a.fit_iterations,
+            points: a.fit_points,
+            code_res: a.code_res,
+            seed: a.seed,
+            ..Default::default()
+        },
+        grid_step: a.grid_step,
+        max_subjects: a.max_subjects,
+    };
+    let rows = eval::evaluate(&m, &a.data, &opts, &|r| {
+        eprintln!("eval: {} ({}, {}): WH {:.3} ({:.1} s)", r.subject, r.set, r.diagnosis, r.with_correction[7], r.seconds)
+    })?;
+    let summary = eval::summary(&rows);
+    let json = serde_json::json!({
+        "model": a.model.display().to_string(),
+        "data": a.data.display().to_string(),
+        "split": a.split,
+        "grid_step": a.grid_step,
+        "fit": { "iterations": a.fit_iterations, "points": a.fit_points, "code_res": a.code_res, "seed": a.seed },
+        "seen": summary["seen"],
+        "unseen": summary["unseen"],
+        "without_correction": summary["without_correction"],
+        "subjects": rows,
+    });
+    crate::fsutil::write_atomic(&a.json, &serde_json::to_vec_pretty(&json)?)?;
+    let mut csv = format!("subject,diagnosis,set,correction,{}\n", eval::dice_names().join(","));
+    for r in &rows {
+        for (corr, d) in [("yes", &r.with_correction), ("no", &r.without_correction)] {
+            let v: Vec<String> = d.iter().map(|x| format!("{x:.5}")).collect();
+            csv.push_str(&format!("{},{},{},{corr},{}\n", r.subject, r.diagnosis, r.set, v.join(",")));
+        }
+    }
+    crate::fsutil::write_atomic(&a.json.with_extension("csv"), csv.as_bytes())?;
+    let md = eval::markdown(&rows);
+    crate::fsutil::write_atomic(&a.json.with_extension("md"), md.as_bytes())?;
+    print!("{md}");
+    println!("{} subjects in {:.0} s; wrote {} (.csv, .md)", rows.len(), clock.elapsed().as_secs_f64(), a.json.display());
     Ok(ExitCode::SUCCESS)
 }

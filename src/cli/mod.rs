@@ -56,6 +56,8 @@ enum Command {
     Interpolate(generate::InterpolateArgs),
     /// MAP-fit the shape and correction codes of a label map (network frozen).
     Fit(generate::FitArgs),
+    /// Dice per structure and whole heart, seen (training codes) and unseen (fitted) subjects.
+    Eval(generate::EvalArgs),
 }
 
 #[derive(Args)]
@@ -315,6 +317,7 @@ pub fn run() -> Result<ExitCode> {
         Command::Generate(a) => generate::run_generate(a),
         Command::Interpolate(a) => generate::run_interpolate(a),
         Command::Fit(a) => generate::run_fit(a),
+        Command::Eval(a) => generate::run_eval(a),
     }
 }
 

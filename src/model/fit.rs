@@ -147,36 +147,59 @@ pub fn fit(model: &LoadedModel, samples: &SubjectSamples, diagnosis: &Diagnosis,
     Ok(FitResult { z_s: z_s.detach(), z_ds: z_ds.detach(), losses, learning_rates: lrs })
 }
 
-/// The reconstruction's occupancy at mm points: `act(s1)` with the
-/// correction (`with_correction`) or `act(s0)`, seven channels per point.
-pub fn occupancy_at(
+/// The reconstruction's occupancies at mm points, one forward pass for
+/// both: `(act(s0), act(s1))` per point (without and with the correction).
+pub fn occupancy_pair_at(
     model: &LoadedModel,
     diagnosis: &Diagnosis,
     z_s: &Tensor,
     z_ds: &Tensor,
     points_mm: &[[f64; 3]],
-    with_correction: bool,
-) -> Vec<[f32; CHANNELS]> {
+) -> Vec<([f32; CHANNELS], [f32; CHANNELS])> {
     const BATCH: usize = 32_768;
     let diag = Tensor::from_slice(&diagnosis.vector()).view([1, Defect::COUNT as i64]);
+    let rows = |t: Tensor, n: usize| -> Vec<[f32; CHANNELS]> {
+        let t = t.to_kind(Kind::Float).contiguous().view([-1]);
+        let mut v = vec![0f32; n * CHANNELS];
+        t.copy_data(&mut v, n * CHANNELS);
+        v.chunks_exact(CHANNELS).map(|r| <[f32; CHANNELS]>::try_from(r).expect("7 channels")).collect()
+    };
     let mut out = Vec::with_capacity(points_mm.len());
     tch::no_grad(|| {
         for chunk in points_mm.chunks(BATCH) {
             let flat: Vec<f32> = chunk.iter().flat_map(|q| model.config.mapping.to_cube(*q).map(|x| x as f32)).collect();
             let p = Tensor::from_slice(&flat).view([1, chunk.len() as i64, 3]);
             let (s0, s1) = model.model.forward(&p, &diag, z_s, z_ds);
-            let s = if with_correction { s1 } else { s0 };
-            let s = s.to_kind(Kind::Float).contiguous().view([-1]);
-            let mut v = vec![0f32; chunk.len() * CHANNELS];
-            s.copy_data(&mut v, chunk.len() * CHANNELS);
-            out.extend(v.chunks_exact(CHANNELS).map(|row| <[f32; CHANNELS]>::try_from(row).expect("7 channels")));
+            out.extend(rows(s0, chunk.len()).into_iter().zip(rows(s1, chunk.len())));
         }
     });
     out
 }
 
-/// The reconstruction as a label map on a grid (`dims`, voxel -> mm
-/// `affine`): the occupancy label ([`occupancy_label`]) at every voxel centre.
+/// Both reconstructions as label maps on a grid (`dims`, voxel -> mm
+/// `affine`): the occupancy label ([`occupancy_label`]) at every voxel
+/// centre, `(without correction, with correction)`.
+pub fn reconstruct_label_maps(
+    model: &LoadedModel,
+    diagnosis: &Diagnosis,
+    z_s: &Tensor,
+    z_ds: &Tensor,
+    dims: [usize; 3],
+    affine: nalgebra::Matrix4<f64>,
+) -> (LabelMap, LabelMap) {
+    let mut s0 = LabelMap::new(dims, affine);
+    let mut s1 = LabelMap::new(dims, affine);
+    let points: Vec<[f64; 3]> = (0..s0.data.len())
+        .map(|v| s0.world([(v % dims[0]) as f64, ((v / dims[0]) % dims[1]) as f64, (v / (dims[0] * dims[1])) as f64]))
+        .collect();
+    for (v, (r0, r1)) in occupancy_pair_at(model, diagnosis, z_s, z_ds, &points).into_iter().enumerate() {
+        s0.data[v] = occupancy_label(&r0);
+        s1.data[v] = occupancy_label(&r1);
+    }
+    (s0, s1)
+}
+
+/// One reconstruction as a label map: with the correction (`s1`) or without (`s0`).
 pub fn reconstruct_label_map(
     model: &LoadedModel,
     diagnosis: &Diagnosis,
@@ -186,14 +209,12 @@ pub fn reconstruct_label_map(
     affine: nalgebra::Matrix4<f64>,
     with_correction: bool,
 ) -> LabelMap {
-    let mut map = LabelMap::new(dims, affine);
-    let points: Vec<[f64; 3]> = (0..map.data.len())
-        .map(|v| map.world([(v % dims[0]) as f64, ((v / dims[0]) % dims[1]) as f64, (v / (dims[0] * dims[1])) as f64]))
-        .collect();
-    for (l, row) in map.data.iter_mut().zip(occupancy_at(model, diagnosis, z_s, z_ds, &points, with_correction)) {
-        *l = occupancy_label(&row);
+    let (s0, s1) = reconstruct_label_maps(model, diagnosis, z_s, z_ds, dims, affine);
+    if with_correction {
+        s1
+    } else {
+        s0
     }
-    map
 }
 
 /// Writes fitted codes (`z_s`, `z_ds`) as safetensors, atomically.

@@ -1,0 +1,219 @@
+//! Reconstruction accuracy as in the paper's tables (`chdmesh eval`): Dice
+//! per structure and whole heart, for seen subjects (their training codes)
+//! and unseen subjects (codes fitted with [`crate::model::fit`]), with and
+//! without the correction network.
+//!
+//! - Dice of structure c: `2 |A_c ∩ B_c| / (|A_c| + |B_c|)` over voxels, A the
+//!   ground truth, B the reconstruction's label map (argmax channel,
+//!   background below 0.5, as the reference). WH is the Dice of the union
+//!   of all seven structures (foreground against background). A structure
+//!   absent from both is Dice 1.
+//! - Grid: the subject's own grid, every `grid_step`-th voxel per axis (the
+//!   centres kept exactly; 2 turns 128^3 into 64^3 and costs an eighth),
+//!   so the figure is the full-grid Dice estimated on a regular subsample.
+
+use std::path::Path;
+
+use serde::Serialize;
+
+use crate::anatomy::{Diagnosis, LabelConvention, Structure};
+use crate::error::{Error, Result};
+use crate::labelmap::{nifti, LabelMap};
+use crate::model::checkpoint::LoadedModel;
+use crate::model::fit::{self, FitOptions};
+use crate::model::samples;
+use crate::model::train::read_diagnosis_table;
+
+/// Column names of a Dice row: the seven structures, then WH.
+pub fn dice_names() -> Vec<&'static str> {
+    Structure::ALL.iter().map(|s| s.name()).chain(std::iter::once("WH")).collect()
+}
+
+/// Dice per structure (ImageCHD order) and whole heart, see the module docs.
+pub fn dice(truth: &[u8], pred: &[u8]) -> [f64; Structure::COUNT + 1] {
+    let mut inter = [0u64; Structure::COUNT + 1];
+    let mut a = [0u64; Structure::COUNT + 1];
+    let mut b = [0u64; Structure::COUNT + 1];
+    for (&t, &p) in truth.iter().zip(pred) {
+        let wh = Structure::COUNT;
+        if t > 0 {
+            a[t as usize - 1] += 1;
+            a[wh] += 1;
+        }
+        if p > 0 {
+            b[p as usize - 1] += 1;
+            b[wh] += 1;
+        }
+        if t > 0 && t == p {
+            inter[t as usize - 1] += 1;
+        }
+        if t > 0 && p > 0 {
+            inter[wh] += 1;
+        }
+    }
+    std::array::from_fn(|c| if a[c] + b[c] == 0 { 1.0 } else { 2.0 * inter[c] as f64 / (a[c] + b[c]) as f64 })
+}
+
+/// Every `step`-th voxel of a map per axis, with the matching affine.
+pub fn subsample(map: &LabelMap, step: usize) -> LabelMap {
+    let step = step.max(1);
+    let dims = map.dims.map(|n| n.div_ceil(step));
+    let mut affine = map.affine;
+    for c in 0..3 {
+        for r in 0..3 {
+            affine[(r, c)] *= step as f64;
+        }
+    }
+    let mut out = LabelMap::new(dims, affine);
+    for k in 0..dims[2] {
+        for j in 0..dims[1] {
+            for i in 0..dims[0] {
+                let v = out.index(i, j, k);
+                out.data[v] = map.data[map.index(i * step, j * step, k * step)];
+            }
+        }
+    }
+    out
+}
+
+#[derive(Clone, Debug)]
+pub struct EvalOptions {
+    /// Split of `diagnosis.csv` whose subjects are fitted (unseen).
+    pub split: String,
+    pub fit: FitOptions,
+    pub grid_step: usize,
+    /// At most this many of each set (seen first in code order, unseen in
+    /// table order); `None` = all.
+    pub max_subjects: Option<usize>,
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct SubjectDice {
+    pub subject: String,
+    pub diagnosis: String,
+    /// "seen" or "unseen".
+    pub set: &'static str,
+    pub with_correction: [f64; Structure::COUNT + 1],
+    pub without_correction: [f64; Structure::COUNT + 1],
+    pub seconds: f64,
+}
+
+fn evaluate_one(
+    model: &LoadedModel,
+    name: &str,
+    d: &Diagnosis,
+    set: &'static str,
+    codes: (tch::Tensor, tch::Tensor),
+    truth: &LabelMap,
+    step: usize,
+) -> SubjectDice {
+    let t = std::time::Instant::now();
+    let grid = subsample(truth, step);
+    let (s0, s1) = fit::reconstruct_label_maps(model, d, &codes.0, &codes.1, grid.dims, grid.affine);
+    SubjectDice {
+        subject: name.to_string(),
+        diagnosis: d.to_string(),
+        set,
+        with_correction: dice(&grid.data, &s1.data),
+        without_correction: dice(&grid.data, &s0.data),
+        seconds: t.elapsed().as_secs_f64(),
+    }
+}
+
+fn read_subject(data: &Path, name: &str) -> Result<LabelMap> {
+    nifti::read_label_map(&data.join("labels").join(format!("{name}.nii.gz")), LabelConvention::ImageChd)
+}
+
+/// Seen subjects (the model's training subjects found in `data`) and the
+/// fitted subjects of `opts.split`; `progress` is called after each.
+pub fn evaluate(
+    model: &LoadedModel,
+    data: &Path,
+    opts: &EvalOptions,
+    progress: &dyn Fn(&SubjectDice),
+) -> Result<Vec<SubjectDice>> {
+    let table = read_diagnosis_table(&data.join("diagnosis.csv"))?;
+    let limit = opts.max_subjects.unwrap_or(usize::MAX);
+    let mut rows = Vec::new();
+    for (i, name) in model.config.subjects.iter().enumerate().take(limit) {
+        let d: Diagnosis = model.config.diagnoses[i].parse()?;
+        let truth = read_subject(data, name)?;
+        let codes = (model.z_s.get(i as i64).unsqueeze(0), model.z_ds.get(i as i64).unsqueeze(0));
+        let r = evaluate_one(model, name, &d, "seen", codes, &truth, opts.grid_step);
+        progress(&r);
+        rows.push(r);
+    }
+    let unseen: Vec<_> = table.iter().filter(|(_, _, s)| *s == opts.split).take(limit).collect();
+    if unseen.is_empty() {
+        return Err(Error::Invalid(format!(
+            "no subjects of split '{}' in {}",
+            opts.split,
+            data.join("diagnosis.csv").display()
+        )));
+    }
+    for (name, d, _) in unseen {
+        let truth = read_subject(data, name)?;
+        let r = fit::fit(model, &samples::prepare(&truth), d, &opts.fit)?;
+        let row = evaluate_one(model, name, d, "unseen", (r.z_s, r.z_ds), &truth, opts.grid_step);
+        progress(&row);
+        rows.push(row);
+    }
+    Ok(rows)
+}
+
+fn mean_std(v: &[f64]) -> (f64, f64) {
+    let n = v.len() as f64;
+    let m = v.iter().sum::<f64>() / n;
+    let var = v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / n;
+    (m, var.sqrt())
+}
+
+/// `{"seen": {"WH": {"mean", "std"}, "LV": ..}, "unseen": {..}}` with the
+/// correction, and the same under `"without_correction"`.
+pub fn summary(rows: &[SubjectDice]) -> serde_json::Value {
+    let block = |set: &str, with: bool| {
+        let mut m = serde_json::Map::new();
+        for (c, name) in dice_names().into_iter().enumerate() {
+            let v: Vec<f64> = rows
+                .iter()
+                .filter(|r| r.set == set)
+                .map(|r| if with { r.with_correction[c] } else { r.without_correction[c] })
+                .collect();
+            if v.is_empty() {
+                continue;
+            }
+            let (mean, std) = mean_std(&v);
+            m.insert(name.to_string(), serde_json::json!({ "mean": mean, "std": std, "n": v.len() }));
+        }
+        serde_json::Value::Object(m)
+    };
+    serde_json::json!({
+        "seen": block("seen", true),
+        "unseen": block("unseen", true),
+        "without_correction": { "seen": block("seen", false), "unseen": block("unseen", false) },
+    })
+}
+
+/// The paper-shaped Markdown table: rows seen/unseen x with/without
+/// correction, columns the structures and WH, `mean ± std`.
+pub fn markdown(rows: &[SubjectDice]) -> String {
+    let names = dice_names();
+    let mut s = format!("| set | correction | {} |\n|---|---|{}\n", names.join(" | "), "---|".repeat(names.len()));
+    for set in ["seen", "unseen"] {
+        for with in [true, false] {
+            let sel: Vec<&SubjectDice> = rows.iter().filter(|r| r.set == set).collect();
+            if sel.is_empty() {
+                continue;
+            }
+            let cells: Vec<String> = (0..names.len())
+                .map(|c| {
+                    let v: Vec<f64> = sel.iter().map(|r| if with { r.with_correction[c] } else { r.without_correction[c] }).collect();
+                    let (m, sd) = mean_std(&v);
+                    format!("{m:.3} ± {sd:.3}")
+                })
+                .collect();
+            s.push_str(&format!("| {set} (n={}) | {} | {} |\n", sel.len(), if with { "yes" } else { "no" }, cells.join(" | ")));
+        }
+    }
+    s
+}
