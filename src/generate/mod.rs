@@ -30,7 +30,7 @@
 pub mod flow;
 pub mod template;
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::time::Instant;
 
 use serde::Serialize;
@@ -340,9 +340,4 @@ pub fn record_line(r: &SubjectRecord) -> String {
         if r.diagnosis_matches { " (matches)" } else { "" },
         r.timings.total_s
     )
-}
-
-/// The folder of a subject's outputs.
-pub fn subject_dir(out: &Path, d: &Diagnosis, index: usize) -> PathBuf {
-    out.join(subject_name(d, index))
 }
