@@ -95,6 +95,7 @@ pub struct SubjectDice {
     pub set: &'static str,
     pub with_correction: [f64; Structure::COUNT + 1],
     pub without_correction: [f64; Structure::COUNT + 1],
+    /// Wall time of the subject (fit included for unseen ones).
     pub seconds: f64,
 }
 
@@ -152,9 +153,11 @@ pub fn evaluate(
         )));
     }
     for (name, d, _) in unseen {
+        let t = std::time::Instant::now();
         let truth = read_subject(data, name)?;
         let r = fit::fit(model, &samples::prepare(&truth), d, &opts.fit)?;
-        let row = evaluate_one(model, name, d, "unseen", (r.z_s, r.z_ds), &truth, opts.grid_step);
+        let mut row = evaluate_one(model, name, d, "unseen", (r.z_s, r.z_ds), &truth, opts.grid_step);
+        row.seconds = t.elapsed().as_secs_f64(); // the fit included
         progress(&row);
         rows.push(row);
     }
