@@ -186,7 +186,7 @@ fn fitting_is_deterministic_and_codes_round_trip() {
     let e = fit::load_codes(&f, 27).unwrap_err().to_string();
     assert!(e.contains("codes.safetensors"), "{e}");
     // The reconstruction is a label map on the subject's grid.
-    let rec = fit::reconstruct_label_map(&m, &d, &a.z_s, &a.z_ds, map.dims, map.affine, true);
+    let (_, rec) = fit::reconstruct_label_maps(&m, &d, &a.z_s, &a.z_ds, map.dims, map.affine);
     assert_eq!(rec.dims, map.dims);
     assert!(rec.data.iter().any(|&l| l > 0));
     // ReduceLROnPlateau: patience 2, factor 0.5.

@@ -199,24 +199,6 @@ pub fn reconstruct_label_maps(
     (s0, s1)
 }
 
-/// One reconstruction as a label map: with the correction (`s1`) or without (`s0`).
-pub fn reconstruct_label_map(
-    model: &LoadedModel,
-    diagnosis: &Diagnosis,
-    z_s: &Tensor,
-    z_ds: &Tensor,
-    dims: [usize; 3],
-    affine: nalgebra::Matrix4<f64>,
-    with_correction: bool,
-) -> LabelMap {
-    let (s0, s1) = reconstruct_label_maps(model, diagnosis, z_s, z_ds, dims, affine);
-    if with_correction {
-        s1
-    } else {
-        s0
-    }
-}
-
 /// Writes fitted codes (`z_s`, `z_ds`) as safetensors, atomically.
 pub fn save_codes(path: &std::path::Path, z_s: &Tensor, z_ds: &Tensor) -> Result<()> {
     let tmp = path.with_extension("safetensors.tmp");
