@@ -1,0 +1,44 @@
+"""The README's first command (scripts/run-default) on the shipped model:
+it sets itself up, generates and validates a small cohort, and what it
+writes loads in pyvista and nibabel with the documented arrays. One subject
+per type (CHDMESH_DEFAULT_N=1) to keep CI short."""
+import csv
+import json
+import os
+import subprocess
+from pathlib import Path
+
+import nibabel as nib
+import numpy as np
+import pyvista as pv
+
+ROOT = Path(__file__).resolve().parents[2]
+TYPES = ["Normal", "VSD", "VSD+ToF", "VSD+TGA", "VSD+PuA"]
+
+
+def test_run_default_output_loads_in_pyvista(tmp_path):
+    out = tmp_path / "cohort"
+    env = dict(os.environ, CHDMESH_DEFAULT_N="1")
+    run = subprocess.run(["bash", str(ROOT / "scripts" / "run-default"), str(out)], capture_output=True, text=True, env=env)
+    assert run.returncode in (0, 2), run.stderr[-2000:]
+    assert "Done (exit" in run.stdout
+    rows = list(csv.DictReader(open(out / "manifest.csv")))
+    assert [r["requested"] for r in rows] == TYPES
+    for r in rows:
+        d = out / r["subject"]
+        rec = json.loads((d / "record.json").read_text())
+        assert rec["passed"] == (r["passed"] == "true")
+        surf = pv.read(d / "surfaces.vtp")
+        assert sorted(set(surf.cell_data["StructureId"])) == list(range(1, 8))
+        assert surf.cell_data["StructureId"].dtype == np.int32
+        vol = pv.read(d / "volume.vtu")
+        assert set(vol.celltypes) == {pv.CellType.TETRA}
+        assert vol.n_cells == sum(s["tets"] for s in rec["structures"])
+        assert (vol.point_data["GlobalNodeID"] == np.arange(1, vol.n_points + 1)).all()
+        for s in rec["structures"]:
+            m = pv.read(d / f"{s['name']}.vtp")
+            assert m.n_points == s["vertices"] and m.n_cells == s["faces"]
+            # Zero intersections within a structure is the gate the record reports.
+            assert (s["intersecting_pairs"] == 0) or not rec["passed"]
+        img = nib.load(d / "labels.nii.gz")
+        assert set(np.unique(np.asarray(img.dataobj))) <= set(range(8))
