@@ -614,23 +614,76 @@ fn whole_grid_table_follows_the_reference_weight() {
 
 #[test]
 fn junction_set_is_boundary_voxels_near_two_blood_pools() {
-    use chdmesh::model::samples::JUNCTION_MM;
+    use chdmesh::model::samples::{JUNCTION_MM, SEPARATION_MM};
     let map = random_blobs(5);
     let s = prepare(&map);
     let fields: Vec<Vec<f32>> = Structure::ALL.iter().map(|&st| brute_force(&map, st)).collect();
     let mut expected = Vec::new();
+    let mut expected_separation = Vec::new();
     for v in 0..map.len() {
         let near = s.near.binary_search(&(v as u32)).is_ok();
-        let pools = Structure::ALL
-            .iter()
-            .filter(|st| st.is_blood_pool() && fields[st.index()][v].abs() <= JUNCTION_MM)
-            .count();
-        if near && pools >= 2 {
+        let pools = |mm: f32| {
+            Structure::ALL
+                .iter()
+                .filter(|st| st.is_blood_pool() && fields[st.index()][v].abs() <= mm)
+                .count()
+        };
+        if near && pools(JUNCTION_MM) >= 2 {
             expected.push(v as u32);
+        } else if near && pools(SEPARATION_MM) >= 2 {
+            expected_separation.push(v as u32);
         }
     }
     assert!(!expected.is_empty() && expected.len() < s.near.len());
+    assert!(!expected_separation.is_empty());
     assert_eq!(s.junction, expected);
+    assert_eq!(s.separation, expected_separation);
+}
+
+#[test]
+fn separation_share_samples_a_pulmonary_atresia_gap() {
+    // PuA: the RV outflow and the PA trunk are 4-8 mm apart, no junction
+    // there; the separation voxels cover that gap and the n/8 share after
+    // the junction quarter lands within SEPARATION_MM of two pools.
+    use chdmesh::model::samples::SEPARATION_MM;
+    let plan = SubjectPlan {
+        name: "p".into(),
+        index: 0,
+        diagnosis: "VSD+PuA".parse().unwrap(),
+        split: Split::Train,
+    };
+    let opts = CohortOptions { n: 1, types: vec![], seed: 0, size: 96, spacing_mm: 1.6 };
+    let map = generate_subject(&plan, &opts).unwrap().1;
+    let s = prepare(&map);
+    let (rv, pa) = (Structure::RV.index(), Structure::PA.index());
+    let in_gap = s
+        .separation
+        .iter()
+        .filter(|&&v| s.sdf[rv][v as usize].abs() <= SEPARATION_MM && s.sdf[pa][v as usize].abs() <= SEPARATION_MM)
+        .count();
+    let rv_pa_junction = s
+        .junction
+        .iter()
+        .filter(|&&v| s.sdf[rv][v as usize].abs() <= 3.0 && s.sdf[pa][v as usize].abs() <= 3.0)
+        .count();
+    eprintln!("PuA 96^3: {in_gap} RV-PA separation voxels, {rv_pa_junction} RV-PA junction voxels");
+    assert!(in_gap > 0, "the atresia gap has separation voxels");
+    assert_eq!(rv_pa_junction, 0, "a PuA heart has no RV-PA junction");
+    let mapping = CubeMapping::new([0.0; 3], 200.0).unwrap();
+    let n = 4096;
+    let (p, _) = sample_points(&s, &mapping, n, &mut ChaCha8Rng::seed_from_u64(2));
+    let inv = map.affine.try_inverse().unwrap();
+    let pools: Vec<usize> = Structure::ALL.iter().filter(|s| s.is_blood_pool()).map(|s| s.index()).collect();
+    let close = p[n / 4..n / 4 + n / 8]
+        .iter()
+        .filter(|q| {
+            let mm = mapping.to_mm(q.map(|x| x as f64));
+            let ijk = inv * Vector4::new(mm[0], mm[1], mm[2], 1.0);
+            let near = pools.iter().filter(|&&c| sdf_at(&s, c, [ijk[0], ijk[1], ijk[2]]).abs() <= SEPARATION_MM as f64 + 2.5 * 1.6);
+            near.count() >= 2
+        })
+        .count();
+    assert!(close as f64 >= 0.9 * (n / 8) as f64, "{close} of {} separation points near two pools", n / 8);
 }
 
 #[test]

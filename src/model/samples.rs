@@ -49,22 +49,30 @@
 //! `n/4` points are **junction** voxels ([`SubjectSamples::junction`]), drawn
 //! uniformly with replacement: boundary voxels where two different blood
 //! pools both lie within [`JUNCTION_MM`] (valve planes, arterial roots,
-//! septal defects, the atrial septum). `n - n/2` points are boundary voxels
+//! septal defects). `n/8` points are **separation** voxels
+//! ([`SubjectSamples::separation`]): the other boundary voxels where two
+//! pools lie within [`SEPARATION_MM`], the near misses where pools must stay
+//! apart (the atrial septum, the aortic root beside the RV infundibulum, a
+//! pulmonary atresia's gap). The remaining `n - n/4 - n/4 - n/8` points of
+//! the first three quarters are boundary voxels
 //! drawn with replacement, weighted by the number of channels near a
-//! boundary there (they take the junction quarter too when a map has no
-//! junction); `n/4` points are drawn over
+//! boundary there (they take the junction or separation share too when a
+//! map has none); `n/4` points are drawn over
 //! the whole grid with probability proportional to
 //! `sum_c exp(20 (max|sdf_c| - |sdf_c|) / mean|sdf_c|)` (max and mean over
 //! the grid), evaluated in the shifted, overflow-free form described at
 //! [`SubjectSamples::far_prob`]. Every point then gets Gaussian jitter of
 //! one voxel (sigma = spacing along each axis, i.e. 1 in index units).
-//! Differences from the reference, on purpose: the junction quarter is
-//! ours. The reference draws its boundary points in proportion to surface
+//! Differences from the reference, on purpose: the junction and separation
+//! shares are ours. The reference draws its boundary points in proportion to surface
 //! area, so the places that decide a heart's topology (a 4 mm septal hole,
 //! a 3 mm valve-plane gap, the root where an artery meets a ventricle) get
 //! well under 1 % of the points, and a CPU-sized training run learns type
 //! templates whose connections are blurred averages; the junction quarter
-//! gives those places a fixed share of the loss. Boundary voxels are those
+//! gives those places a fixed share of the loss. Junctions alone taught a
+//! model connections and not separations (its templates showed an ASD and
+//! an overriding aorta in every type, and no pulmonary atresia), hence the
+//! separation share. Boundary voxels are those
 //! on both sides of the boundary (the reference's `|sdf| < 1e-3` catches
 //! only the inside contour of a Maurer map); the whole-grid quarter is
 //! drawn with replacement (an O(1) alias table instead of an O(voxels)
@@ -104,6 +112,14 @@ pub const FAR_FACTOR: f64 = 20.0;
 /// pools (every structure but Myo) have `|sdf| <=` this many mm there: two
 /// pools in contact or separated by a gap of up to about twice this.
 pub const JUNCTION_MM: f32 = 3.0;
+
+/// A boundary voxel that is not a junction voxel is a *separation* voxel
+/// when two different blood pools have `|sdf| <=` this many mm there: the
+/// near misses, where two pools that must not touch come within a few mm
+/// (the atrial septum, the aortic root beside the RV infundibulum, the
+/// 4-8 mm gap of a pulmonary atresia). Junction voxels alone teach where
+/// pools connect and almost nothing about where they must stay apart.
+pub const SEPARATION_MM: f32 = 7.0;
 
 /// Version of the cache file format and of the definition of its content;
 /// part of the cache key, so a change invalidates old caches.
@@ -453,6 +469,9 @@ pub struct SubjectSamples {
     /// Junction voxels (indices), ascending: the `near` voxels where at
     /// least two blood pools have `|sdf| <=` [`JUNCTION_MM`].
     pub junction: Vec<u32>,
+    /// Separation voxels (indices), ascending: the other `near` voxels
+    /// where at least two blood pools have `|sdf| <=` [`SEPARATION_MM`].
+    pub separation: Vec<u32>,
     /// Alias table (Vose) over all voxels for the whole-grid quarter: draw a
     /// voxel `i` uniformly, keep it with probability `far_prob[i]`, else
     /// take `far_alias[i]`. The distribution is proportional to
@@ -544,6 +563,7 @@ impl SubjectSamples {
         struct Part {
             near: Vec<(u32, f32)>,
             junction: Vec<u32>,
+            separation: Vec<u32>,
             sum: [f64; CHANNELS],
             max: [f32; CHANNELS],
         }
@@ -554,6 +574,7 @@ impl SubjectSamples {
                 let mut part = Part {
                     near: Vec::new(),
                     junction: Vec::new(),
+                    separation: Vec::new(),
                     sum: [0.0; CHANNELS],
                     max: [0.0; CHANNELS],
                 };
@@ -570,12 +591,11 @@ impl SubjectSamples {
                     }
                     if count > 0 {
                         part.near.push((v as u32, count as f32));
-                        let close = pools
-                            .iter()
-                            .filter(|&&c| sdf[c][v].abs() <= JUNCTION_MM)
-                            .count();
-                        if close >= 2 {
+                        let within = |mm: f32| pools.iter().filter(|&&c| sdf[c][v].abs() <= mm).count();
+                        if within(JUNCTION_MM) >= 2 {
                             part.junction.push(v as u32);
+                        } else if within(SEPARATION_MM) >= 2 {
+                            part.separation.push(v as u32);
                         }
                     }
                 }
@@ -586,11 +606,13 @@ impl SubjectSamples {
         let mut near_weight = Vec::new();
         let mut near_cum = Vec::new();
         let mut junction = Vec::new();
+        let mut separation = Vec::new();
         let mut acc = 0u64;
         let mut mean = [0.0f64; CHANNELS];
         let mut max = [0.0f64; CHANNELS];
         for p in &parts {
             junction.extend_from_slice(&p.junction);
+            separation.extend_from_slice(&p.separation);
             for &(v, w) in &p.near {
                 near.push(v);
                 near_weight.push(w);
@@ -647,6 +669,7 @@ impl SubjectSamples {
             near,
             near_weight,
             junction,
+            separation,
             far_prob,
             far_alias,
             near_cum,
@@ -721,12 +744,13 @@ impl SubjectSamples {
 }
 
 /// Draws `n` training points (see the module docs): `n/4` around junction
-/// voxels, `n - n/2` around boundary voxels (`n - n/4` when there is no
-/// junction), `n/4` over the whole grid (all `n` there when the map has no
-/// boundary), each jittered by N(0, 1 voxel) per axis. Returns the
-/// points in cube coordinates `[x, y, z]` (through `mapping`) and their
-/// seven occupancy targets in [0, 1]. Deterministic given the rng state;
-/// empty for an empty grid.
+/// voxels, `n/8` around separation voxels, the rest of the first
+/// three quarters around boundary voxels (a missing junction or separation
+/// set gives its share to them), `n/4` over the whole grid (all `n` there
+/// when the map has no boundary), each jittered by N(0, 1 voxel) per axis.
+/// Returns the points in cube coordinates `[x, y, z]` (through `mapping`)
+/// and their seven occupancy targets in [0, 1]. Deterministic given the
+/// rng state; empty for an empty grid.
 pub fn sample_points(
     s: &SubjectSamples,
     mapping: &CubeMapping,
@@ -737,18 +761,23 @@ pub fn sample_points(
         return (Vec::new(), Vec::new());
     }
     let total_near = s.near_cum.last().copied().unwrap_or(0);
-    let n_junction = if s.junction.is_empty() { 0 } else { n / 4 };
-    let n_near = if total_near == 0 { 0 } else { n - n / 4 - n_junction };
+    let share = |set: &[u32], n_set: usize| if set.is_empty() || total_near == 0 { 0 } else { n_set };
+    let n_junction = share(&s.junction, n / 4);
+    let n_separation = share(&s.separation, n / 8);
+    let n_near = if total_near == 0 { 0 } else { n - n / 4 - n_junction - n_separation };
     let mut voxels = Vec::with_capacity(n);
     for _ in 0..n_junction {
         voxels.push(s.junction[rng.gen_range(0..s.junction.len())] as usize);
+    }
+    for _ in 0..n_separation {
+        voxels.push(s.separation[rng.gen_range(0..s.separation.len())] as usize);
     }
     for _ in 0..n_near {
         let u = rng.gen_range(0..total_near);
         voxels.push(s.near[s.near_cum.partition_point(|&c| c <= u)] as usize);
     }
     let len = s.len();
-    for _ in n_junction + n_near..n {
+    for _ in voxels.len()..n {
         let i = rng.gen_range(0..len);
         let u: f32 = rng.gen();
         voxels.push(if u < s.far_prob[i] {
