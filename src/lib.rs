@@ -7,16 +7,18 @@
 //! - [`labelmap`]: NIfTI label maps, resampling, relabelling.
 //! - [`phantom`]: the synthetic CHD phantom cohort (the embedded default data).
 //! - [`topology`]: the topology checker (`diagnose`): contacts, components, diagnosis.
-//! - [`preview`]: pictures for people.
+//! - [`preview`]: pictures for people (slices); [`render`]: rendered surfaces, contact sheets.
 //! - [`mesh`]: triangle and tet meshes, invariants, extraction, smoothing.
 //! - [`cgal`], [`tetgen`]: the C++ libraries behind cxx bridges.
 //! - [`meshing`]: label map -> remeshed surfaces -> volumes (`chdmesh mesh`).
 //! - [`model`]: the SDF4CHD networks, training, checkpoints, type templates.
 //! - [`generate`]: template stage -> flow stage -> validation -> writers (`chdmesh generate`).
 //! - [`validate`]: the validation gate (`chdmesh validate`).
+//! - [`cohort`]: sweeps from a config (`chdmesh cohort`): shards, resume, gates, manifests.
 //! - [`meshio`], [`svmp`]: VTK/STL files and the svMultiPhysics layout.
 
 pub mod anatomy;
+pub mod cohort;
 pub mod cgal;
 pub mod cli;
 pub mod error;
@@ -29,6 +31,7 @@ pub mod meshio;
 pub mod model;
 pub mod phantom;
 pub mod preview;
+pub mod render;
 pub mod svmp;
 pub mod tetgen;
 pub mod topology;

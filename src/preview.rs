@@ -555,7 +555,7 @@ fn draw_char(img: &mut Image, c: char, x: usize, y: usize, color: [u8; 3]) {
 }
 
 /// Draws a line of text with its glyph cell's top-left corner at (x, y).
-fn draw_text(img: &mut Image, s: &str, x: usize, y: usize, color: [u8; 3]) {
+pub fn draw_text(img: &mut Image, s: &str, x: usize, y: usize, color: [u8; 3]) {
     for (n, c) in s.chars().enumerate() {
         draw_char(img, c, x + n * CHAR_W, y, color);
     }

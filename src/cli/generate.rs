@@ -8,6 +8,7 @@ use std::process::ExitCode;
 use std::time::Instant;
 
 use crate::anatomy::Diagnosis;
+use crate::cohort::{manifest, sheet, ManifestRow};
 use crate::generate::{self, flow, CodeSource, GenerateOptions, SubjectRecord, TemplateOptions, TypeTemplate};
 use crate::meshing::{self, MeshingOptions, OutputOptions};
 use crate::model::checkpoint::{self, LoadedModel};
@@ -48,14 +49,7 @@ impl TemplateArgs {
     }
 
     fn cache_root(&self) -> PathBuf {
-        if let Some(c) = &self.cache {
-            return c.clone();
-        }
-        let base = std::env::var_os("XDG_CACHE_HOME")
-            .map(PathBuf::from)
-            .or_else(|| std::env::var_os("HOME").map(|h| PathBuf::from(h).join(".cache")))
-            .unwrap_or_else(std::env::temp_dir);
-        base.join("chdmesh").join("templates")
+        self.cache.clone().unwrap_or_else(generate::template::default_cache_root)
     }
 
     fn load(&self) -> Result<(LoadedModel, String)> {
@@ -188,6 +182,9 @@ pub struct InterpolateArgs {
     pub seed: u64,
     #[arg(long, short)]
     pub out: PathBuf,
+    /// Do not write strip.png (every step rendered from the front, side by side).
+    #[arg(long)]
+    pub no_strip: bool,
     #[command(flatten)]
     pub subject: SubjectArgs,
 }
@@ -220,49 +217,21 @@ pub fn run_template(a: TemplateCmdArgs) -> Result<ExitCode> {
     Ok(if report.passed { ExitCode::SUCCESS } else { ExitCode::from(2) })
 }
 
-/// Writes `generate.json` (all records) and `manifest.csv` (one row each).
-fn write_summary(out: &Path, records: &[SubjectRecord], name: &str) -> Result<()> {
-    crate::fsutil::write_atomic(&out.join(format!("{name}.json")), &serde_json::to_vec_pretty(records)?)?;
-    let mut csv = String::from("subject,requested,diagnosed,diagnosis_matches,passed,intersecting_pairs_within,inverted_tets,min_jacobian,seconds\n");
-    for r in records {
-        let within: usize = r.structures.iter().map(|s| s.intersecting_pairs).sum();
-        let minj = r.structures.iter().filter_map(|s| s.jacobian.as_ref()).map(|j| j.min).fold(f64::INFINITY, f64::min);
-        csv.push_str(&format!(
-            "{},{},{},{},{},{within},{},{minj:.6},{:.2}\n",
-            r.subject, r.requested, r.diagnosed, r.diagnosis_matches, r.passed, r.inverted_tets, r.timings.total_s
-        ));
-    }
-    crate::fsutil::write_atomic(&out.join(format!("{name}.csv")), csv.as_bytes())?;
-    Ok(())
+/// Manifest rows of records, judged by the default gates (those of `validate`).
+fn rows(records: &[SubjectRecord]) -> Vec<ManifestRow> {
+    let gates = crate::cohort::config::Gates::default();
+    records
+        .iter()
+        .map(|r| ManifestRow::from_record(&serde_json::to_value(r).expect("serialisable"), &gates))
+        .collect::<crate::Result<_>>()
+        .expect("a fresh record has every field")
 }
 
-/// Per requested type: subjects, gates passed, diagnosed as requested,
-/// subjects with an inverted tet, the largest within-structure intersection
-/// count and the smallest Jacobian.
-fn type_table(records: &[SubjectRecord]) -> String {
-    let mut types: Vec<&str> = records.iter().map(|r| r.requested.as_str()).collect();
-    types.dedup();
-    let mut s = format!(
-        "{:<16} {:>4} {:>7} {:>10} {:>9} {:>15} {:>9}\n",
-        "type", "n", "passed", "diagnosed", "inverted", "max pairs/str.", "min J"
-    );
-    for t in types {
-        let rs: Vec<&SubjectRecord> = records.iter().filter(|r| r.requested == t).collect();
-        let n = rs.len();
-        let count = |f: &dyn Fn(&SubjectRecord) -> bool| rs.iter().filter(|r| f(r)).count();
-        let max_pairs = rs.iter().flat_map(|r| r.structures.iter().map(|s| s.intersecting_pairs)).max().unwrap_or(0);
-        let min_j = rs
-            .iter()
-            .flat_map(|r| r.structures.iter().filter_map(|s| s.jacobian.as_ref().map(|j| j.min)))
-            .fold(f64::INFINITY, f64::min);
-        s.push_str(&format!(
-            "{t:<16} {n:>4} {:>7} {:>9.0}% {:>9} {max_pairs:>15} {min_j:>9.3}\n",
-            count(&|r| r.passed),
-            100.0 * count(&|r| r.diagnosis_matches) as f64 / n as f64,
-            count(&|r| r.inverted_tets > 0),
-        ));
-    }
-    s
+/// Writes `<name>.json` (all records) and `<name>.csv` (one manifest row each).
+fn write_summary(out: &Path, records: &[SubjectRecord], name: &str) -> Result<()> {
+    crate::fsutil::write_atomic(&out.join(format!("{name}.json")), &serde_json::to_vec_pretty(records)?)?;
+    crate::fsutil::write_atomic(&out.join(format!("{name}.csv")), manifest::csv(&rows(records)).as_bytes())?;
+    Ok(())
 }
 
 pub fn run_generate(a: GenerateArgs) -> Result<ExitCode> {
@@ -285,7 +254,7 @@ pub fn run_generate(a: GenerateArgs) -> Result<ExitCode> {
         }
     }
     write_summary(&a.out, &records, "manifest")?;
-    print!("{}", type_table(&records));
+    print!("{}", manifest::type_table(&rows(&records)));
     let failed = records.iter().filter(|r| !r.passed).count();
     let matched = records.iter().filter(|r| r.diagnosis_matches).count();
     println!(
@@ -327,6 +296,12 @@ pub fn run_interpolate(a: InterpolateArgs) -> Result<ExitCode> {
         records.push(r);
     }
     write_summary(&a.out, &records, "interpolation")?;
+    if !a.no_strip {
+        let entries: Vec<(String, String)> = records.iter().map(|r| (r.subject.clone(), r.requested.clone())).collect();
+        let title = format!("interpolation, {} steps, anterior view", records.len());
+        let p = sheet::write_sheet(&a.out, &entries, &m.config.mapping, entries.len(), &title, "strip.png")?;
+        println!("strip: {}", p.display());
+    }
     println!("{} steps written to {} (interpolation.{{csv,json}})", records.len(), a.out.display());
     Ok(ExitCode::SUCCESS)
 }

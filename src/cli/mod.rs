@@ -14,6 +14,7 @@ use crate::phantom::{self, CohortOptions};
 use crate::{meshing, meshio, preview, topology, validate};
 use crate::model::train::read_diagnosis_table;
 
+mod cohort;
 mod generate;
 
 #[derive(Parser)]
@@ -54,6 +55,9 @@ enum Command {
     Generate(generate::GenerateArgs),
     /// Interpolate between two types (fixed shape code) or two shape codes (fixed type).
     Interpolate(generate::InterpolateArgs),
+    /// Cohort sweep from a config: subjects in parallel, resumable, --shard I/N, gates, manifest,
+    /// contact sheet. `chdmesh cohort merge SWEEP.toml` joins shards. Exits 2 when a subject fails.
+    Cohort(cohort::CohortArgs),
     /// MAP-fit the shape and correction codes of a label map (network frozen).
     Fit(generate::FitArgs),
     /// Dice per structure and whole heart, seen (training codes) and unseen (fitted) subjects.
@@ -316,6 +320,7 @@ pub fn run() -> Result<ExitCode> {
         Command::Template(a) => generate::run_template(a),
         Command::Generate(a) => generate::run_generate(a),
         Command::Interpolate(a) => generate::run_interpolate(a),
+        Command::Cohort(a) => cohort::run_cohort(a),
         Command::Fit(a) => generate::run_fit(a),
         Command::Eval(a) => generate::run_eval(a),
     }

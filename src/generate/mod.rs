@@ -61,6 +61,10 @@ pub struct GenerateOptions {
     /// TetGen on every pushed surface instead of pushing the template's tets.
     pub retetrahedralize: bool,
     pub validate: ValidateOptions,
+    /// Copied into every record: a key of everything that decides a
+    /// subject's files, so a resumed sweep can tell a finished subject of
+    /// the same settings from a stale one (empty outside sweeps).
+    pub run_key: String,
 }
 
 impl Default for GenerateOptions {
@@ -73,6 +77,7 @@ impl Default for GenerateOptions {
             reject_inverted: false,
             retetrahedralize: false,
             validate: ValidateOptions::default(),
+            run_key: String::new(),
         }
     }
 }
@@ -149,6 +154,8 @@ pub struct SubjectRecord {
     pub failures: Vec<String>,
     pub timings: SubjectTimes,
     pub files: Vec<String>,
+    /// [`GenerateOptions::run_key`].
+    pub run_key: String,
 }
 
 /// A file-system friendly name of a diagnosis: `VSD+ToF` -> `VSD_ToF`.
@@ -318,6 +325,7 @@ pub fn generate_subject_with_code(
         failures,
         timings: times,
         files,
+        run_key: opts.run_key.clone(),
     };
     crate::fsutil::write_atomic(&tmp.join("record.json"), serde_json::to_string_pretty(&record).expect("serialisable").as_bytes())?;
     if final_dir.exists() {

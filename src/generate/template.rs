@@ -53,7 +53,7 @@ impl Default for TemplateOptions {
 
 impl TemplateOptions {
     /// Everything that changes the result, as one line (part of the cache key).
-    fn key_text(&self) -> String {
+    pub fn key_text(&self) -> String {
         let m = &self.meshing;
         format!(
             "coarse={} levels={} smooth={} taubin={} edge={} remesh_it={} tet={} tetopts={:?}",
@@ -67,6 +67,16 @@ impl TemplateOptions {
             m.tet_options
         )
     }
+}
+
+/// The template cache used when none is named: `$XDG_CACHE_HOME/chdmesh/templates`,
+/// else `~/.cache/chdmesh/templates`, else under the system's temp folder.
+pub fn default_cache_root() -> std::path::PathBuf {
+    let base = std::env::var_os("XDG_CACHE_HOME")
+        .map(std::path::PathBuf::from)
+        .or_else(|| std::env::var_os("HOME").map(|h| std::path::PathBuf::from(h).join(".cache")))
+        .unwrap_or_else(std::env::temp_dir);
+    base.join("chdmesh").join("templates")
 }
 
 /// One type's meshes: per structure the surface and the volume whose first

@@ -1,0 +1,241 @@
+//! The sweep config (`SWEEP.toml`): model, types and counts, codes, outputs,
+//! template options and gates, read strictly (unknown keys are errors, so a
+//! misspelt gate cannot silently switch itself off). Relative paths are
+//! relative to the config file's folder, so a config works from any
+//! working directory (a cluster job's, for one).
+
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+use sha2::{Digest, Sha256};
+
+use crate::anatomy::Diagnosis;
+use crate::error::{Error, Result};
+use crate::generate::{CodeSource, GenerateOptions, TemplateOptions};
+use crate::meshing::{MeshingOptions, OutputOptions};
+
+#[derive(Deserialize, Serialize, Clone, Debug, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct SweepConfig {
+    /// Model directory written by `chdmesh train`.
+    pub model: PathBuf,
+    /// Output folder: one folder per subject, the manifests, the contact sheet.
+    pub out: PathBuf,
+    /// Code seed: subject i of a sweep with seed S always gets the same code
+    /// (whatever its type, shard or thread).
+    #[serde(default)]
+    pub seed: u64,
+    /// `training-stats`, `prior`, `subject:NAME` or `file:CODES.safetensors`.
+    #[serde(default = "default_code")]
+    pub code: String,
+    #[serde(default = "one")]
+    pub sigma: f64,
+    /// Subjects generated at once (0: one per core). The network runs with
+    /// `cores / threads` torch threads per subject, so the two together fill
+    /// the machine without oversubscribing it.
+    #[serde(default)]
+    pub threads: usize,
+    pub types: Vec<TypeCount>,
+    #[serde(default)]
+    pub outputs: Outputs,
+    #[serde(default)]
+    pub template: TemplateSettings,
+    #[serde(default)]
+    pub gates: Gates,
+}
+
+/// `n` subjects of one type, code indices `first..first + n`.
+#[derive(Deserialize, Serialize, Clone, Debug, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct TypeCount {
+    #[serde(rename = "type")]
+    pub type_: String,
+    pub n: usize,
+    #[serde(default)]
+    pub first: usize,
+}
+
+#[derive(Deserialize, Serialize, Clone, Debug, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct Outputs {
+    pub stl: bool,
+    pub svmp: bool,
+    /// `contact-sheet.png`: every subject rendered, a row per type.
+    pub contact_sheet: bool,
+    /// Columns of the contact sheet (subjects shown per type).
+    pub contact_sheet_columns: usize,
+    /// Voxel size of each subject's rasterised label map (mm).
+    pub raster_spacing_mm: f64,
+    /// TetGen on each pushed surface instead of pushing the template's tets.
+    pub retetrahedralize: bool,
+}
+
+impl Default for Outputs {
+    fn default() -> Self {
+        Outputs {
+            stl: false,
+            svmp: false,
+            contact_sheet: true,
+            contact_sheet_columns: 10,
+            raster_spacing_mm: 1.25,
+            retetrahedralize: false,
+        }
+    }
+}
+
+#[derive(Deserialize, Serialize, Clone, Debug, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct TemplateSettings {
+    pub coarse: usize,
+    pub levels: usize,
+    pub target_edge_mm: f64,
+    /// Template cache (default: `$XDG_CACHE_HOME/chdmesh/templates`).
+    pub cache: Option<PathBuf>,
+}
+
+impl Default for TemplateSettings {
+    fn default() -> Self {
+        let t = TemplateOptions::default();
+        TemplateSettings { coarse: t.coarse, levels: t.levels, target_edge_mm: t.meshing.target_edge_mm, cache: None }
+    }
+}
+
+/// What every subject must satisfy. A failed gate fails the subject and the
+/// sweep's exit status, never the other subjects.
+#[derive(Deserialize, Serialize, Clone, Debug, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct Gates {
+    /// Most intersecting face pairs within any one structure's surface.
+    pub max_intersecting_pairs_within: usize,
+    /// Most intersecting face pairs between two structures (unset: reported only;
+    /// neighbouring structures meshed separately share an interface).
+    pub max_intersecting_pairs_between: Option<usize>,
+    /// Smallest scaled Jacobian of any volume tet (unset: reported only).
+    pub min_scaled_jacobian: Option<f64>,
+    /// Most pushed tets with a non-positive flow Jacobian (unset: reported only).
+    pub max_inverted_tets: Option<usize>,
+    /// The rasterised label map must be diagnosed as the requested type.
+    pub require_diagnosis: bool,
+}
+
+impl Default for Gates {
+    fn default() -> Self {
+        Gates {
+            max_intersecting_pairs_within: 0,
+            max_intersecting_pairs_between: None,
+            min_scaled_jacobian: None,
+            max_inverted_tets: None,
+            require_diagnosis: false,
+        }
+    }
+}
+
+fn default_code() -> String {
+    "training-stats".into()
+}
+
+fn one() -> f64 {
+    1.0
+}
+
+impl SweepConfig {
+    /// Reads and checks `path`; relative paths become relative to its folder.
+    pub fn load(path: &Path) -> Result<SweepConfig> {
+        let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+        let mut cfg: SweepConfig = toml::from_str(&text).map_err(|e| Error::format(path, e.to_string()))?;
+        let base = path.parent().unwrap_or(Path::new("."));
+        let resolve = |p: &Path| if p.is_absolute() { p.to_path_buf() } else { base.join(p) };
+        cfg.model = resolve(&cfg.model);
+        cfg.out = resolve(&cfg.out);
+        cfg.template.cache = cfg.template.cache.as_deref().map(resolve);
+        cfg.check().map_err(|e| Error::format(path, e.to_string()))?;
+        Ok(cfg)
+    }
+
+    /// Values serde cannot check: types parse, counts, ranges, no type twice.
+    pub fn check(&self) -> Result<()> {
+        if self.types.is_empty() {
+            return Err(Error::Invalid("no [[types]] entries".into()));
+        }
+        let mut seen = Vec::new();
+        for t in &self.types {
+            let d: Diagnosis = t.type_.parse()?;
+            if t.n == 0 {
+                return Err(Error::Invalid(format!("type {}: n must be at least 1", t.type_)));
+            }
+            if seen.contains(&d) {
+                return Err(Error::Invalid(format!("type {d} is listed twice")));
+            }
+            seen.push(d);
+        }
+        if !(self.sigma.is_finite() && self.sigma >= 0.0) {
+            return Err(Error::Invalid(format!("sigma must be non-negative, got {}", self.sigma)));
+        }
+        self.code.parse::<CodeSource>()?;
+        let o = &self.outputs;
+        if !(o.raster_spacing_mm.is_finite() && o.raster_spacing_mm > 0.0) || o.contact_sheet_columns == 0 {
+            return Err(Error::Invalid("outputs: raster_spacing_mm must be positive and contact_sheet_columns at least 1".into()));
+        }
+        let t = &self.template;
+        if !(4..=256).contains(&t.coarse) || t.levels > 3 || !(t.target_edge_mm.is_finite() && t.target_edge_mm > 0.0) {
+            return Err(Error::Invalid(format!(
+                "template: coarse must be 4..=256, levels at most 3 and target_edge_mm positive (got {}, {}, {})",
+                t.coarse, t.levels, t.target_edge_mm
+            )));
+        }
+        Ok(())
+    }
+
+    pub fn diagnoses(&self) -> Vec<Diagnosis> {
+        self.types.iter().map(|t| t.type_.parse().expect("checked at load")).collect()
+    }
+
+    pub fn template_options(&self) -> TemplateOptions {
+        TemplateOptions {
+            coarse: self.template.coarse,
+            levels: self.template.levels,
+            meshing: MeshingOptions { target_edge_mm: self.template.target_edge_mm, ..MeshingOptions::default() },
+        }
+    }
+
+    pub fn code_source(&self) -> CodeSource {
+        match self.code.parse::<CodeSource>().expect("checked at load") {
+            CodeSource::TrainingStats { .. } => CodeSource::TrainingStats { sigma: self.sigma },
+            CodeSource::Prior { .. } => CodeSource::Prior { sigma: self.sigma },
+            c => c,
+        }
+    }
+
+    /// The generation options of every subject, with `run_key` set to
+    /// [`Self::run_key`] for `model_fingerprint`.
+    pub fn generate_options(&self, model_fingerprint: &str) -> GenerateOptions {
+        GenerateOptions {
+            code: self.code_source(),
+            seed: self.seed,
+            raster_spacing_mm: self.outputs.raster_spacing_mm,
+            outputs: OutputOptions { stl: self.outputs.stl, svmp: self.outputs.svmp },
+            retetrahedralize: self.outputs.retetrahedralize,
+            run_key: self.run_key(model_fingerprint),
+            ..GenerateOptions::default()
+        }
+    }
+
+    /// SHA-256 of everything that decides a subject's files besides its type
+    /// and index (which its folder name holds): the model, the codes, the
+    /// template and output options. Gates, threads and shards are not in
+    /// it: changing a gate re-judges finished subjects without redoing them.
+    pub fn run_key(&self, model_fingerprint: &str) -> String {
+        let o = &self.outputs;
+        let text = format!(
+            "chdmesh-sweep-v1\nmodel={model_fingerprint}\nseed={}\ncode={}\ntemplate={}\nstl={} svmp={} raster={} retet={}\n",
+            self.seed,
+            self.code_source().describe(),
+            self.template_options().key_text(),
+            o.stl,
+            o.svmp,
+            o.raster_spacing_mm,
+            o.retetrahedralize
+        );
+        format!("{:x}", Sha256::digest(text.as_bytes()))
+    }
+}

@@ -1,0 +1,280 @@
+//! Manifest rows (one per subject, from its `record.json`), the sweep's
+//! gates applied to them, and the CSV/JSON manifest files.
+//!
+//! A row is always built from the record's JSON, whether the subject was
+//! generated in this run or found finished by a resumed one, so both give
+//! the same row. Timings are the only fields that differ between two runs
+//! of the same sweep; they come last in the CSV and sit under `timings` in
+//! the JSON.
+
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+use serde_json::Value;
+
+use super::config::Gates;
+use crate::error::{Error, Result};
+use crate::fsutil::write_atomic;
+
+#[derive(Serialize, Deserialize, Clone, Debug, PartialEq)]
+pub struct Timings {
+    pub flow_s: f64,
+    pub validate_s: f64,
+    pub rasterize_s: f64,
+    pub diagnose_s: f64,
+    pub write_s: f64,
+    pub total_s: f64,
+}
+
+#[derive(Serialize, Deserialize, Clone, Debug, PartialEq)]
+pub struct ManifestRow {
+    pub subject: String,
+    /// Requested type.
+    #[serde(rename = "type")]
+    pub type_: String,
+    pub index: usize,
+    pub passed: bool,
+    /// Why the subject failed (gates, or the error that stopped it).
+    pub failures: Vec<String>,
+    pub diagnosed: String,
+    pub diagnosis_matches: bool,
+    /// Largest count of intersecting face pairs within one structure.
+    pub max_pairs_within: usize,
+    /// Largest count between two structures.
+    pub max_pairs_between: usize,
+    pub inverted_tets: usize,
+    /// Smallest flow Jacobian (pushed tet volume / template tet volume).
+    pub min_flow_jacobian: Option<f64>,
+    /// Smallest scaled Jacobian (element quality) of any volume tet.
+    pub min_scaled_jacobian: Option<f64>,
+    pub surface_vertices: usize,
+    pub tets: usize,
+    /// Paths relative to the sweep's output folder.
+    pub files: Vec<String>,
+    pub timings: Option<Timings>,
+}
+
+fn field<'a>(v: &'a Value, key: &str) -> Result<&'a Value> {
+    v.get(key).ok_or_else(|| Error::Invalid(format!("record has no '{key}'")))
+}
+
+fn uint(v: &Value, key: &str) -> Result<usize> {
+    field(v, key)?.as_u64().map(|x| x as usize).ok_or_else(|| Error::Invalid(format!("record: '{key}' is not a count")))
+}
+
+fn text(v: &Value, key: &str) -> Result<String> {
+    field(v, key)?.as_str().map(str::to_string).ok_or_else(|| Error::Invalid(format!("record: '{key}' is not text")))
+}
+
+/// Smallest value of `path` over the record's structures (nulls skipped).
+fn min_over_structures(structures: &[Value], path: &[&str]) -> Option<f64> {
+    structures
+        .iter()
+        .filter_map(|s| path.iter().try_fold(s, |v, k| v.get(*k)).and_then(Value::as_f64))
+        .reduce(f64::min)
+}
+
+impl ManifestRow {
+    /// The row of a subject from its `record.json` value, judged by `gates`.
+    pub fn from_record(record: &Value, gates: &Gates) -> Result<ManifestRow> {
+        let subject = text(record, "subject")?;
+        let structures = field(record, "structures")?
+            .as_array()
+            .ok_or_else(|| Error::Invalid("record: 'structures' is not a list".into()))?;
+        let mut max_within = 0;
+        let (mut vertices, mut tets) = (0, 0);
+        let mut closed = true;
+        for s in structures {
+            max_within = max_within.max(uint(s, "intersecting_pairs")?);
+            vertices += uint(s, "vertices")?;
+            tets += uint(s, "tets")?;
+            closed &= field(s, "closed_manifold")?.as_bool().unwrap_or(false);
+        }
+        let max_between = field(record, "between")?
+            .as_array()
+            .map(|ps| ps.iter().filter_map(|p| p.get("intersecting_pairs").and_then(Value::as_u64)).max().unwrap_or(0))
+            .unwrap_or(0) as usize;
+        let timings = record.get("timings").and_then(|t| serde_json::from_value(t.clone()).ok());
+        let files = field(record, "files")?
+            .as_array()
+            .map(|fs| fs.iter().filter_map(Value::as_str).map(|f| format!("{subject}/{f}")).collect())
+            .unwrap_or_default();
+        let mut row = ManifestRow {
+            type_: text(record, "requested")?,
+            index: uint(record, "index")?,
+            passed: false,
+            failures: Vec::new(),
+            diagnosed: text(record, "diagnosed")?,
+            diagnosis_matches: field(record, "diagnosis_matches")?.as_bool().unwrap_or(false),
+            max_pairs_within: max_within,
+            max_pairs_between: max_between,
+            inverted_tets: uint(record, "inverted_tets")?,
+            min_flow_jacobian: min_over_structures(structures, &["jacobian", "min"]),
+            min_scaled_jacobian: min_over_structures(structures, &["quality", "scaled_jacobian", "min"]),
+            surface_vertices: vertices,
+            tets,
+            files,
+            timings,
+            subject,
+        };
+        if !closed {
+            row.failures.push("a surface is not a closed, consistently oriented 2-manifold".into());
+        }
+        row.apply_gates(gates);
+        Ok(row)
+    }
+
+    /// The row of a subject whose generation failed with `error`.
+    pub fn failed(subject: &str, type_: &str, index: usize, error: &str) -> ManifestRow {
+        ManifestRow {
+            subject: subject.to_string(),
+            type_: type_.to_string(),
+            index,
+            passed: false,
+            failures: vec![format!("error: {error}")],
+            diagnosed: String::new(),
+            diagnosis_matches: false,
+            max_pairs_within: 0,
+            max_pairs_between: 0,
+            inverted_tets: 0,
+            min_flow_jacobian: None,
+            min_scaled_jacobian: None,
+            surface_vertices: 0,
+            tets: 0,
+            files: Vec::new(),
+            timings: None,
+        }
+    }
+
+    fn apply_gates(&mut self, g: &Gates) {
+        let mut fail = |why: String| self.failures.push(why);
+        if self.max_pairs_within > g.max_intersecting_pairs_within {
+            fail(format!(
+                "{} intersecting face pairs within a structure (gate {})",
+                self.max_pairs_within, g.max_intersecting_pairs_within
+            ));
+        }
+        if let Some(max) = g.max_intersecting_pairs_between.filter(|&m| self.max_pairs_between > m) {
+            fail(format!("{} intersecting face pairs between two structures (gate {max})", self.max_pairs_between));
+        }
+        if let Some(min) = g.min_scaled_jacobian {
+            match self.min_scaled_jacobian {
+                Some(j) if j >= min => {}
+                j => fail(format!("smallest scaled Jacobian {j:?} (gate {min})")),
+            }
+        }
+        if let Some(max) = g.max_inverted_tets.filter(|&m| self.inverted_tets > m) {
+            fail(format!("{} inverted pushed tets (gate {max})", self.inverted_tets));
+        }
+        if g.require_diagnosis && !self.diagnosis_matches {
+            fail(format!("diagnosed {} instead of {}", self.diagnosed, self.type_));
+        }
+        self.passed = self.failures.is_empty();
+    }
+}
+
+/// The manifest file (JSON): the sweep's identity and its rows in plan order.
+#[derive(Serialize, Deserialize, Clone, Debug, PartialEq)]
+pub struct Manifest {
+    pub run_key: String,
+    pub model: String,
+    pub model_fingerprint: String,
+    /// `Some((i, n))` for a shard's manifest, `None` for a whole sweep.
+    pub shard: Option<(usize, usize)>,
+    /// Subjects of the plan this manifest covers.
+    pub planned: usize,
+    pub rows: Vec<ManifestRow>,
+}
+
+impl Manifest {
+    pub fn failed(&self) -> usize {
+        self.rows.iter().filter(|r| !r.passed).count()
+    }
+}
+
+const CSV_HEADER: &str = "subject,type,index,passed,failures,diagnosed,diagnosis_matches,max_pairs_within,max_pairs_between,\
+inverted_tets,min_flow_jacobian,min_scaled_jacobian,surface_vertices,tets,flow_s,validate_s,rasterize_s,diagnose_s,write_s,total_s\n";
+
+fn opt(x: Option<f64>) -> String {
+    x.map(|v| format!("{v:.6}")).unwrap_or_default()
+}
+
+/// CSV of the rows (failures joined by `; `, quoted).
+pub fn csv(rows: &[ManifestRow]) -> String {
+    let mut s = String::from(CSV_HEADER);
+    for r in rows {
+        let t = r.timings.as_ref();
+        let times: Vec<String> = [
+            t.map(|t| t.flow_s),
+            t.map(|t| t.validate_s),
+            t.map(|t| t.rasterize_s),
+            t.map(|t| t.diagnose_s),
+            t.map(|t| t.write_s),
+            t.map(|t| t.total_s),
+        ]
+        .iter()
+        .map(|x| x.map(|v| format!("{v:.3}")).unwrap_or_default())
+        .collect();
+        s.push_str(&format!(
+            "{},{},{},{},\"{}\",{},{},{},{},{},{},{},{},{},{}\n",
+            r.subject,
+            r.type_,
+            r.index,
+            r.passed,
+            r.failures.join("; ").replace('"', "'"),
+            r.diagnosed,
+            r.diagnosis_matches,
+            r.max_pairs_within,
+            r.max_pairs_between,
+            r.inverted_tets,
+            opt(r.min_flow_jacobian),
+            opt(r.min_scaled_jacobian),
+            r.surface_vertices,
+            r.tets,
+            times.join(",")
+        ));
+    }
+    s
+}
+
+/// Writes `<dir>/<stem>.json` and `<dir>/<stem>.csv` atomically.
+pub fn write(dir: &Path, stem: &str, m: &Manifest) -> Result<()> {
+    let json = serde_json::to_vec_pretty(m).expect("serialisable");
+    write_atomic(&dir.join(format!("{stem}.json")), &json)?;
+    write_atomic(&dir.join(format!("{stem}.csv")), csv(&m.rows).as_bytes())
+}
+
+pub fn read(path: &Path) -> Result<Manifest> {
+    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    serde_json::from_slice(&bytes).map_err(|e| Error::format(path, e.to_string()))
+}
+
+/// Per type: subjects, passed, diagnosed as requested, subjects with an
+/// inverted tet, the largest within-structure pair count, the smallest
+/// flow Jacobian. Types in first-appearance order.
+pub fn type_table(rows: &[ManifestRow]) -> String {
+    let mut types: Vec<&str> = Vec::new();
+    for r in rows {
+        if !types.contains(&r.type_.as_str()) {
+            types.push(&r.type_);
+        }
+    }
+    let mut s = format!(
+        "{:<16} {:>4} {:>7} {:>10} {:>9} {:>15} {:>9}\n",
+        "type", "n", "passed", "diagnosed", "inverted", "max pairs/str.", "min J"
+    );
+    for t in types {
+        let rs: Vec<&ManifestRow> = rows.iter().filter(|r| r.type_ == t).collect();
+        let n = rs.len();
+        let count = |f: &dyn Fn(&ManifestRow) -> bool| rs.iter().filter(|r| f(r)).count();
+        let max_pairs = rs.iter().map(|r| r.max_pairs_within).max().unwrap_or(0);
+        let min_j = rs.iter().filter_map(|r| r.min_flow_jacobian).fold(f64::INFINITY, f64::min);
+        s.push_str(&format!(
+            "{t:<16} {n:>4} {:>7} {:>9.0}% {:>9} {max_pairs:>15} {min_j:>9.3}\n",
+            count(&|r| r.passed),
+            100.0 * count(&|r| r.diagnosis_matches) as f64 / n as f64,
+            count(&|r| r.inverted_tets > 0),
+        ));
+    }
+    s
+}
