@@ -144,7 +144,11 @@ impl SweepConfig {
         let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
         let mut cfg: SweepConfig = toml::from_str(&text).map_err(|e| Error::format(path, e.to_string()))?;
         let base = path.parent().unwrap_or(Path::new("."));
-        let resolve = |p: &Path| if p.is_absolute() { p.to_path_buf() } else { base.join(p) };
+        // `base/./x` -> `base/x`, so printed paths stay readable.
+        let resolve = |p: &Path| -> PathBuf {
+            let joined = if p.is_absolute() { p.to_path_buf() } else { base.join(p) };
+            joined.components().filter(|c| !matches!(c, std::path::Component::CurDir)).collect()
+        };
         cfg.model = resolve(&cfg.model);
         cfg.out = resolve(&cfg.out);
         cfg.template.cache = cfg.template.cache.as_deref().map(resolve);

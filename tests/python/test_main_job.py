@@ -23,7 +23,8 @@ def test_run_default_output_loads_in_pyvista(tmp_path):
     assert run.returncode in (0, 2), run.stderr[-2000:]
     assert "Done (exit" in run.stdout
     rows = list(csv.DictReader(open(out / "manifest.csv")))
-    assert [r["requested"] for r in rows] == TYPES
+    assert [r["type"] for r in rows] == TYPES
+    assert (out / "contact-sheet.png").read_bytes()[1:4] == b"PNG"
     for r in rows:
         d = out / r["subject"]
         rec = json.loads((d / "record.json").read_text())
