@@ -185,3 +185,23 @@ fn bad_configs_are_clear_errors() {
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("/nonexistent/sweep.toml"));
 }
+
+#[test]
+fn table4_is_the_share_of_intersected_faces_per_structure() {
+    use chdmesh::cohort::manifest::{intersected_faces_table, StructureFaces};
+    let row = |t: &str, lv: (usize, usize), pa: (usize, usize)| {
+        let mut r = cohort::ManifestRow::failed("s", t, 0, "x");
+        r.structures = vec![
+            StructureFaces { name: "LV".into(), faces: lv.0, intersected_faces: lv.1 },
+            StructureFaces { name: "PA".into(), faces: pa.0, intersected_faces: pa.1 },
+        ];
+        r
+    };
+    let rows = [row("Normal", (1000, 0), (400, 4)), row("Normal", (1000, 10), (600, 0)), row("VSD", (2000, 0), (1000, 0))];
+    let t = intersected_faces_table(&rows);
+    let line = |label: &str| t.lines().find(|l| l.starts_with(&format!("| {label} |"))).unwrap().to_string();
+    // Normal: LV 10 of 2000 = 0.50 %, PA 4 of 1000 = 0.40 %; structures absent from the rows: "-".
+    assert_eq!(line("Normal"), "| Normal | 2 | 0.50 % | - | - | - | - | - | 0.40 % |");
+    assert_eq!(line("VSD"), "| VSD | 1 | 0.00 % | - | - | - | - | - | 0.00 % |");
+    assert_eq!(line("all"), "| all | 3 | 0.25 % | - | - | - | - | - | 0.20 % |");
+}

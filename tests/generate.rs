@@ -220,6 +220,46 @@ fn dice_and_subsampling() {
 }
 
 #[test]
+fn vsd_analysis_finds_hits_and_misses() {
+    use chdmesh::labelmap::LabelMap;
+    use chdmesh::model::eval::{vsd_analysis, vsd_region};
+    // An 8 x 8 x 8 grid of 2 mm voxels: LV at x < 4, RV at x >= 5, septum
+    // (Myo) at x = 4 except a 2 x 2 hole (a VSD of 4 x 4 mm = 16 mm^2 of
+    // LV|RV faces... the hole voxels are LV, so the faces sit at x = 4|5).
+    let build = |hole: bool, shift: usize| {
+        let mut m = LabelMap::isotropic([8, 8, 8], 2.0, [0.0; 3]);
+        for k in 0..8 {
+            for j in 0..8 {
+                for i in 0..8 {
+                    let v = m.index(i, j, k);
+                    m.data[v] = if i < 4 { 1 } else if i == 4 { 5 } else { 2 };
+                    if hole && i == 4 && (3 + shift..5 + shift).contains(&j) && (3..5).contains(&k) {
+                        m.data[v] = 1;
+                    }
+                }
+            }
+        }
+        m
+    };
+    let truth = build(true, 0);
+    let region = vsd_region(&truth);
+    // Contact voxels: the 4 hole voxels (x=4) and the 4 RV voxels behind them (x=5),
+    // grown by one voxel: x 3..=6, j 2..=5, k 2..=5 = 4 x 4 x 4.
+    assert_eq!(region.iter().filter(|&&r| r).count(), 64);
+    let same = vsd_analysis(&truth, &truth);
+    assert_eq!(same.dice, 1.0);
+    assert!((same.truth_contact_mm2 - 16.0).abs() < 1e-9, "{}", same.truth_contact_mm2);
+    assert!(!same.missed);
+    // Shifted by one voxel: overlapping regions, Dice between 0 and 1, not missed.
+    let shifted = vsd_analysis(&truth, &build(true, 1));
+    assert!(shifted.dice > 0.5 && shifted.dice < 1.0, "{}", shifted.dice);
+    assert!(!shifted.missed);
+    // Closed septum: missed, Dice 0.
+    let closed = vsd_analysis(&truth, &build(false, 0));
+    assert_eq!((closed.dice, closed.contact_mm2, closed.missed), (0.0, 0.0, true));
+}
+
+#[test]
 fn evaluation_reports_seen_and_unseen_dice() {
     use chdmesh::model::eval::{self, EvalOptions};
     use chdmesh::model::fit::FitOptions;
@@ -245,8 +285,15 @@ fn evaluation_reports_seen_and_unseen_dice() {
     let mean = rows.iter().filter(|r| r.set == "seen").map(|r| r.with_correction[7]).sum::<f64>() / 2.0;
     assert!((wh["mean"].as_f64().unwrap() - mean).abs() < 1e-12);
     assert!(s["unseen"]["LV"]["std"].as_f64().unwrap() >= 0.0);
+    for r in &rows {
+        assert_eq!(r.vsd.is_some(), r.diagnosis.contains("VSD"), "{r:?}");
+    }
+    let n_vsd = rows.iter().filter(|r| r.set == "unseen" && r.vsd.is_some()).count();
+    if n_vsd > 0 {
+        assert_eq!(s["vsd"]["unseen"]["n"].as_u64().unwrap() as usize, n_vsd);
+    }
     let md = eval::markdown(&rows);
-    assert!(md.contains("| WH |") && md.contains("seen (n=2)"), "{md}");
+    assert!(md.contains("| WH |") && md.contains("seen (n=2)") && md.contains("VSD analysis"), "{md}");
     let bad = EvalOptions { split: "nosuchsplit".into(), ..opts };
     let e = eval::evaluate(&m, &tmp.path().join("cohort"), &bad, &|_| {}).unwrap_err().to_string();
     assert!(e.contains("nosuchsplit") && e.contains("diagnosis.csv"), "{e}");

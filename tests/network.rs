@@ -51,6 +51,12 @@ fn presets_and_validation() {
         NetworkConfig::from_preset("small").unwrap(),
         NetworkConfig::small()
     );
+    // The Table 4 ablation: the small/paper networks with one displacement step of size 1.
+    for (name, base) in [("small-displacement", NetworkConfig::small()), ("paper-displacement", NetworkConfig::paper())] {
+        let d = NetworkConfig::from_preset(name).unwrap();
+        assert_eq!((d.euler_steps, d.step_size, d.preset.as_str()), (1, 1.0, name));
+        assert_eq!(NetworkConfig { preset: base.preset.clone(), euler_steps: 5, step_size: 0.2, ..d }, base);
+    }
     let err = NetworkConfig::from_preset("huge").unwrap_err().to_string();
     assert!(err.contains("paper") && err.contains("small"), "{err}");
     let p = NetworkConfig::paper();

@@ -58,7 +58,7 @@ fn summary(m: &cohort::Manifest, out: &std::path::Path) -> ExitCode {
         println!("FAIL {}: {}", r.subject, r.failures.join("; "));
     }
     println!(
-        "{} subjects: {} passed the gates, {failed} failed; manifest {}/manifest*.{{csv,json}}",
+        "{} subjects: {} passed the gates, {failed} failed; manifest {}/manifest*.{{csv,json}}, report.md",
         m.rows.len(),
         m.rows.len() - failed,
         out.display()

@@ -223,7 +223,8 @@ struct TrainArgs {
     /// Model directory to write (weights.safetensors, optimizer.safetensors, config.json, train_log.csv).
     #[arg(long)]
     out: PathBuf,
-    /// Network preset: small (CPU-sized) or paper (the reference's sizes).
+    /// Network preset: small (CPU-sized), paper (the reference's sizes), or small-displacement /
+    /// paper-displacement (the Table 4 ablation: one predicted displacement instead of the flow).
     #[arg(long, default_value = "small")]
     preset: String,
     /// Total training steps (default: small 5000, paper 36000).

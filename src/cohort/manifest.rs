@@ -49,9 +49,19 @@ pub struct ManifestRow {
     pub min_scaled_jacobian: Option<f64>,
     pub surface_vertices: usize,
     pub tets: usize,
+    /// Per structure: surface faces, and those in an intersecting pair
+    /// within the structure (the paper's Table 4 counts these).
+    pub structures: Vec<StructureFaces>,
     /// Paths relative to the sweep's output folder.
     pub files: Vec<String>,
     pub timings: Option<Timings>,
+}
+
+#[derive(Serialize, Deserialize, Clone, Debug, PartialEq)]
+pub struct StructureFaces {
+    pub name: String,
+    pub faces: usize,
+    pub intersected_faces: usize,
 }
 
 fn field<'a>(v: &'a Value, key: &str) -> Result<&'a Value> {
@@ -84,7 +94,14 @@ impl ManifestRow {
         let mut max_within = 0;
         let (mut vertices, mut tets) = (0, 0);
         let mut closed = true;
+        let mut per_structure = Vec::new();
         for s in structures {
+            per_structure.push(StructureFaces {
+                name: text(s, "name")?,
+                faces: uint(s, "faces")?,
+                // Records older than this field: unknown, counted as none.
+                intersected_faces: s.get("intersected_faces").and_then(Value::as_u64).unwrap_or(0) as usize,
+            });
             max_within = max_within.max(uint(s, "intersecting_pairs")?);
             vertices += uint(s, "vertices")?;
             tets += uint(s, "tets")?;
@@ -113,6 +130,7 @@ impl ManifestRow {
             min_scaled_jacobian: min_over_structures(structures, &["quality", "scaled_jacobian", "min"]),
             surface_vertices: vertices,
             tets,
+            structures: per_structure,
             files,
             timings,
             subject,
@@ -141,6 +159,7 @@ impl ManifestRow {
             min_scaled_jacobian: None,
             surface_vertices: 0,
             tets: 0,
+            structures: Vec::new(),
             files: Vec::new(),
             timings: None,
         }
@@ -237,11 +256,16 @@ pub fn csv(rows: &[ManifestRow]) -> String {
     s
 }
 
-/// Writes `<dir>/<stem>.json` and `<dir>/<stem>.csv` atomically.
+/// Writes `<dir>/<stem>.json` and `<dir>/<stem>.csv` atomically, and for a
+/// whole sweep (not a shard) `<dir>/report.md`.
 pub fn write(dir: &Path, stem: &str, m: &Manifest) -> Result<()> {
     let json = serde_json::to_vec_pretty(m).expect("serialisable");
     write_atomic(&dir.join(format!("{stem}.json")), &json)?;
-    write_atomic(&dir.join(format!("{stem}.csv")), csv(&m.rows).as_bytes())
+    write_atomic(&dir.join(format!("{stem}.csv")), csv(&m.rows).as_bytes())?;
+    if m.shard.is_none() {
+        write_atomic(&dir.join("report.md"), report_markdown(m).as_bytes())?;
+    }
+    Ok(())
 }
 
 pub fn read(path: &Path) -> Result<Manifest> {
@@ -277,4 +301,54 @@ pub fn type_table(rows: &[ManifestRow]) -> String {
         ));
     }
     s
+}
+
+/// The paper's Table 4 for one sweep: per structure, the percentage of
+/// surface faces that intersect another face of the same structure, over
+/// every subject of the sweep (and per type). Markdown.
+pub fn intersected_faces_table(rows: &[ManifestRow]) -> String {
+    let names: Vec<String> = crate::anatomy::Structure::ALL.iter().map(|s| s.name().to_string()).collect();
+    let mut out = format!("| type | n | {} |\n|---|---|{}\n", names.join(" | "), "---|".repeat(names.len()));
+    let mut types: Vec<&str> = Vec::new();
+    for r in rows {
+        if !types.contains(&r.type_.as_str()) {
+            types.push(&r.type_);
+        }
+    }
+    let line = |label: &str, rs: &[&ManifestRow]| {
+        let cells: Vec<String> = names
+            .iter()
+            .map(|n| {
+                let (f, i) = rs
+                    .iter()
+                    .flat_map(|r| r.structures.iter().filter(|s| &s.name == n))
+                    .fold((0usize, 0usize), |(f, i), s| (f + s.faces, i + s.intersected_faces));
+                if f == 0 { "-".to_string() } else { format!("{:.2} %", 100.0 * i as f64 / f as f64) }
+            })
+            .collect();
+        format!("| {label} | {} | {} |\n", rs.len(), cells.join(" | "))
+    };
+    for t in &types {
+        let rs: Vec<&ManifestRow> = rows.iter().filter(|r| r.type_ == *t).collect();
+        out.push_str(&line(t, &rs));
+    }
+    let all: Vec<&ManifestRow> = rows.iter().collect();
+    out.push_str(&line("all", &all));
+    out
+}
+
+/// `report.md` of a sweep: gates, the per-type table, Table 4.
+pub fn report_markdown(m: &Manifest) -> String {
+    let failed = m.failed();
+    format!(
+        "# Sweep report\n\nModel `{}` (fingerprint `{}`), {} subjects, {} passed the gates, {failed} failed.\n\n\
+         ## Per type\n\n```\n{}```\n\n\
+         ## Intersected faces within each structure (the paper's Table 4)\n\n{}",
+        m.model,
+        &m.model_fingerprint[..16.min(m.model_fingerprint.len())],
+        m.rows.len(),
+        m.rows.len() - failed,
+        type_table(&m.rows),
+        intersected_faces_table(&m.rows)
+    )
 }

@@ -117,6 +117,8 @@ pub struct StructureRecord {
     pub faces: usize,
     pub tets: usize,
     pub intersecting_pairs: usize,
+    /// Faces of this structure in at least one intersecting pair within it.
+    pub intersected_faces: usize,
     pub closed_manifold: bool,
     pub volume_ml: f64,
     pub jacobian: Option<JacobianReport>,
@@ -283,6 +285,7 @@ pub fn generate_subject_with_code(
             faces: s.surface.triangles.len(),
             tets: v.tets.len(),
             intersecting_pairs: sr.intersecting_pairs,
+            intersected_faces: sr.faces_involved,
             closed_manifold: sr.closed && sr.edge_manifold && sr.consistently_oriented,
             volume_ml: sr.volume_ml,
             jacobian: jac.clone(),

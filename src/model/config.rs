@@ -7,6 +7,11 @@
 //! - [`NetworkConfig::small`]: the same method (same encodings, same latent
 //!   grid 27 x 4 x 4 x 4, same Euler integration) with narrower and shallower
 //!   MLPs, sized for training on a 2-core CPU.
+//! - `paper-displacement`, `small-displacement`: the paper's Table 4
+//!   ablation. The flow is replaced by one displacement predicted by the
+//!   same network D from the same inputs: a single Euler step of size 1,
+//!   `p' = p + D(p)` (inverse `p - D(p)`), no integration, so nothing keeps
+//!   the map invertible. Everything else as the base preset.
 //!
 //! Layer counts are counts of *hidden* `width -> width` layers: an MLP with
 //! `type_mlp_layers = 6` has 1 input layer, 6 hidden layers and 1 output
@@ -18,7 +23,7 @@ use crate::anatomy::{Defect, Structure};
 use crate::{Error, Result};
 
 /// The names accepted by [`NetworkConfig::from_preset`].
-pub const PRESETS: [&str; 2] = ["paper", "small"];
+pub const PRESETS: [&str; 4] = ["paper", "small", "paper-displacement", "small-displacement"];
 
 /// Sizes and switches of the whole network (type encoder, type decoder,
 /// flow and correction). Latent codes are not part of the network; only
@@ -118,11 +123,19 @@ impl NetworkConfig {
         }
     }
 
+    /// `base` with the flow replaced by one predicted displacement (see the
+    /// module docs).
+    pub fn displacement(base: NetworkConfig) -> NetworkConfig {
+        NetworkConfig { preset: format!("{}-displacement", base.preset), euler_steps: 1, step_size: 1.0, ..base }
+    }
+
     /// The preset named `name` (one of [`PRESETS`]).
     pub fn from_preset(name: &str) -> Result<NetworkConfig> {
         match name {
             "paper" => Ok(NetworkConfig::paper()),
             "small" => Ok(NetworkConfig::small()),
+            "paper-displacement" => Ok(NetworkConfig::displacement(NetworkConfig::paper())),
+            "small-displacement" => Ok(NetworkConfig::displacement(NetworkConfig::small())),
             _ => Err(Error::Parse(format!(
                 "unknown network preset '{name}' (presets: {})",
                 PRESETS.join(", ")

@@ -11,18 +11,27 @@
 //! - Grid: the subject's own grid, every `grid_step`-th voxel per axis (the
 //!   centres kept exactly; 2 turns 128^3 into 64^3 and costs an eighth),
 //!   so the figure is the full-grid Dice estimated on a regular subsample.
+//! - **VSD analysis** (the paper's, for every subject diagnosed with a VSD):
+//!   the defect is where the LV and RV blood pools meet. Its region is
+//!   every voxel within one voxel (26-neighbourhood) of a voxel pair LV|RV
+//!   sharing a face, so a one-voxel shift of a thin interface is not a
+//!   total miss; Dice of that region between the ground truth and the
+//!   reconstruction, the LV-RV contact areas (mm^2), and *missed*: the
+//!   reconstruction's contact is below the topology checker's threshold
+//!   ([`topology::DEFAULT_MIN_CONTACT_MM2`]) while the truth's is not.
 
 use std::path::Path;
 
 use serde::Serialize;
 
-use crate::anatomy::{Diagnosis, LabelConvention, Structure};
+use crate::anatomy::{Defect, Diagnosis, LabelConvention, Structure};
 use crate::error::{Error, Result};
 use crate::labelmap::{nifti, LabelMap};
 use crate::model::checkpoint::LoadedModel;
 use crate::model::fit::{self, FitOptions};
 use crate::model::samples;
 use crate::model::train::read_diagnosis_table;
+use crate::topology;
 
 /// Column names of a Dice row: the seven structures, then WH.
 pub fn dice_names() -> Vec<&'static str> {
@@ -87,6 +96,83 @@ pub struct EvalOptions {
     pub max_subjects: Option<usize>,
 }
 
+/// The defect region of a label map (see the module docs): voxels within
+/// one voxel of an LV|RV face.
+pub fn vsd_region(map: &LabelMap) -> Vec<bool> {
+    let (lv, rv) = (Structure::LV.label(), Structure::RV.label());
+    let [nx, ny, nz] = map.dims;
+    let mut contact = vec![false; map.len()];
+    for k in 0..nz {
+        for j in 0..ny {
+            for i in 0..nx {
+                let a = map.data[map.index(i, j, k)];
+                if a != lv && a != rv {
+                    continue;
+                }
+                let other = if a == lv { rv } else { lv };
+                for (di, dj, dk) in [(1, 0, 0), (0, 1, 0), (0, 0, 1)] {
+                    let (x, y, z) = (i + di, j + dj, k + dk);
+                    if x < nx && y < ny && z < nz && map.data[map.index(x, y, z)] == other {
+                        contact[map.index(i, j, k)] = true;
+                        contact[map.index(x, y, z)] = true;
+                    }
+                }
+            }
+        }
+    }
+    let mut region = vec![false; map.len()];
+    for k in 0..nz {
+        for j in 0..ny {
+            for i in 0..nx {
+                if !contact[map.index(i, j, k)] {
+                    continue;
+                }
+                for z in k.saturating_sub(1)..(k + 2).min(nz) {
+                    for y in j.saturating_sub(1)..(j + 2).min(ny) {
+                        for x in i.saturating_sub(1)..(i + 2).min(nx) {
+                            region[map.index(x, y, z)] = true;
+                        }
+                    }
+                }
+            }
+        }
+    }
+    region
+}
+
+fn region_dice(a: &[bool], b: &[bool]) -> f64 {
+    let (mut inter, mut na, mut nb) = (0u64, 0u64, 0u64);
+    for (&x, &y) in a.iter().zip(b) {
+        na += x as u64;
+        nb += y as u64;
+        inter += (x && y) as u64;
+    }
+    if na + nb == 0 { 1.0 } else { 2.0 * inter as f64 / (na + nb) as f64 }
+}
+
+/// One reconstruction of a VSD subject against its ground truth.
+#[derive(Clone, Debug, Serialize)]
+pub struct VsdResult {
+    pub dice: f64,
+    pub truth_contact_mm2: f64,
+    pub contact_mm2: f64,
+    pub missed: bool,
+}
+
+/// [`VsdResult`] of `pred` against `truth` (same grid).
+pub fn vsd_analysis(truth: &LabelMap, pred: &LabelMap) -> VsdResult {
+    let (lv, rv) = (Structure::LV.label() as usize, Structure::RV.label() as usize);
+    let truth_contact_mm2 = topology::contact_areas(truth)[lv][rv];
+    let contact_mm2 = topology::contact_areas(pred)[lv][rv];
+    let threshold = topology::DEFAULT_MIN_CONTACT_MM2;
+    VsdResult {
+        dice: region_dice(&vsd_region(truth), &vsd_region(pred)),
+        truth_contact_mm2,
+        contact_mm2,
+        missed: truth_contact_mm2 >= threshold && contact_mm2 < threshold,
+    }
+}
+
 #[derive(Clone, Debug, Serialize)]
 pub struct SubjectDice {
     pub subject: String,
@@ -95,6 +181,8 @@ pub struct SubjectDice {
     pub set: &'static str,
     pub with_correction: [f64; Structure::COUNT + 1],
     pub without_correction: [f64; Structure::COUNT + 1],
+    /// VSD analysis with and without correction (VSD subjects only).
+    pub vsd: Option<[VsdResult; 2]>,
     /// Wall time of the subject (fit included for unseen ones).
     pub seconds: f64,
 }
@@ -117,6 +205,7 @@ fn evaluate_one(
         set,
         with_correction: dice(&grid.data, &s1.data),
         without_correction: dice(&grid.data, &s0.data),
+        vsd: d.has(Defect::VSD).then(|| [vsd_analysis(&grid, &s1), vsd_analysis(&grid, &s0)]),
         seconds: t.elapsed().as_secs_f64(),
     }
 }
@@ -190,10 +279,22 @@ pub fn summary(rows: &[SubjectDice]) -> serde_json::Value {
         }
         serde_json::Value::Object(m)
     };
+    let vsd = |set: &str, with: usize| {
+        let v: Vec<&VsdResult> = rows.iter().filter(|r| r.set == set).filter_map(|r| r.vsd.as_ref().map(|x| &x[with])).collect();
+        if v.is_empty() {
+            return serde_json::Value::Null;
+        }
+        let (mean, std) = mean_std(&v.iter().map(|x| x.dice).collect::<Vec<_>>());
+        serde_json::json!({ "dice": { "mean": mean, "std": std }, "n": v.len(), "missed": v.iter().filter(|x| x.missed).count() })
+    };
     serde_json::json!({
         "seen": block("seen", true),
         "unseen": block("unseen", true),
         "without_correction": { "seen": block("seen", false), "unseen": block("unseen", false) },
+        "vsd": {
+            "seen": vsd("seen", 0), "unseen": vsd("unseen", 0),
+            "without_correction": { "seen": vsd("seen", 1), "unseen": vsd("unseen", 1) },
+        },
     })
 }
 
@@ -216,6 +317,18 @@ pub fn markdown(rows: &[SubjectDice]) -> String {
                 })
                 .collect();
             s.push_str(&format!("| {set} (n={}) | {} | {} |\n", sel.len(), if with { "yes" } else { "no" }, cells.join(" | ")));
+        }
+    }
+    s.push_str("\nVSD analysis (defect region = within one voxel of the LV-RV interface):\n\n");
+    s.push_str("| set | correction | VSD subjects | defect Dice | missed defects |\n|---|---|---|---|---|\n");
+    for set in ["seen", "unseen"] {
+        for (k, with) in [(0, "yes"), (1, "no")] {
+            let v: Vec<&VsdResult> = rows.iter().filter(|r| r.set == set).filter_map(|r| r.vsd.as_ref().map(|x| &x[k])).collect();
+            if v.is_empty() {
+                continue;
+            }
+            let (m, sd) = mean_std(&v.iter().map(|x| x.dice).collect::<Vec<_>>());
+            s.push_str(&format!("| {set} | {with} | {} | {m:.3} ± {sd:.3} | {} |\n", v.len(), v.iter().filter(|x| x.missed).count()));
         }
     }
     s

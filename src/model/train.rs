@@ -176,14 +176,15 @@ pub struct TrainOptions {
 }
 
 impl TrainOptions {
-    /// Defaults for `preset`: small: 5000 steps, 4096 points, lr 5e-4;
-    /// paper: 36000 steps (2000 epochs of 18 batches), 16384 points, lr 1e-4.
+    /// Defaults for `preset`: small (and small-displacement): 5000 steps,
+    /// 4096 points, lr 5e-4; paper (and paper-displacement): 36000 steps
+    /// (2000 epochs of 18 batches), 16384 points, lr 1e-4.
     /// Both: batch 4, seed 0, 500 pretraining iterations, alternation period
     /// 100 steps, joint training in the second half, a checkpoint every 500
     /// steps.
     pub fn new(data: &Path, out: &Path, preset: &str) -> Result<TrainOptions> {
         let network = NetworkConfig::from_preset(preset)?;
-        let (steps, points, lr) = if preset == "paper" {
+        let (steps, points, lr) = if network.width == NetworkConfig::paper().width {
             (36_000, 16_384, 1e-4)
         } else {
             (5000, 4096, 5e-4)
