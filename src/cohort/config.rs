@@ -102,10 +102,10 @@ impl Default for TemplateSettings {
 
 /// What every subject must satisfy. A failed gate fails the subject and the
 /// sweep's exit status, never the other subjects.
-#[derive(Deserialize, Serialize, Clone, Debug, PartialEq)]
+#[derive(Deserialize, Serialize, Clone, Debug, PartialEq, Default)]
 #[serde(deny_unknown_fields, default)]
 pub struct Gates {
-    /// Most intersecting face pairs within any one structure's surface.
+    /// Most intersecting face pairs within any one structure's surface (default 0).
     pub max_intersecting_pairs_within: usize,
     /// Most intersecting face pairs between two structures (unset: reported only;
     /// neighbouring structures meshed separately share an interface).
@@ -116,18 +116,6 @@ pub struct Gates {
     pub max_inverted_tets: Option<usize>,
     /// The rasterised label map must be diagnosed as the requested type.
     pub require_diagnosis: bool,
-}
-
-impl Default for Gates {
-    fn default() -> Self {
-        Gates {
-            max_intersecting_pairs_within: 0,
-            max_intersecting_pairs_between: None,
-            min_scaled_jacobian: None,
-            max_inverted_tets: None,
-            require_diagnosis: false,
-        }
-    }
 }
 
 fn default_code() -> String {
