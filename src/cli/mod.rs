@@ -251,6 +251,9 @@ struct TrainArgs {
     /// batches are drawn from (the reference's pad_num; 1 = uniform over subjects).
     #[arg(long, default_value_t = crate::model::train::PAD_PER_TYPE)]
     pad_per_type: usize,
+    /// Weight of the type decoder's Lipschitz-bound term (the reference's 1e-8).
+    #[arg(long, default_value_t = crate::model::train::W_LIP)]
+    lipschitz_weight: f64,
     /// First step of joint training (default: half of --steps).
     #[arg(long)]
     joint_after: Option<usize>,
@@ -636,6 +639,7 @@ fn run_train(a: TrainArgs) -> Result<ExitCode> {
     o.train.pretrain_steps = a.pretrain_steps;
     o.train.alter_period = a.alter_period;
     o.train.pad_per_type = a.pad_per_type;
+    o.train.lipschitz_weight = a.lipschitz_weight;
     o.checkpoint_every = a.checkpoint_every;
     o.resume = a.resume;
     o.stop_after = a.stop_after;

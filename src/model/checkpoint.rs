@@ -72,6 +72,14 @@ pub struct TrainSettings {
     /// list batches are drawn from (the reference's `pad_num`); 1 = no padding.
     #[serde(default = "no_padding")]
     pub pad_per_type: usize,
+    /// Weight of the type decoder's Lipschitz-bound term (the reference's 1e-8).
+    #[serde(default = "reference_lipschitz_weight")]
+    pub lipschitz_weight: f64,
+}
+
+/// Models written before the weight was a setting used the reference's.
+fn reference_lipschitz_weight() -> f64 {
+    crate::model::train::W_LIP
 }
 
 /// Models written before type padding existed drew subjects uniformly.

@@ -30,7 +30,7 @@
 //!    padded subject list ([`padded_subject_list`]: every type oversampled to
 //!    `pad_per_type` entries, the reference's `pad_num` 10) and
 //!    `points` samples per subject ([`sample_points`]), loss
-//!    `2 MSE(s1, occ) + 2 MSE(s0, occ) + 0.01 mean(z^2) + 1e-8 Lip`, the
+//!    `2 MSE(s1, occ) + 2 MSE(s0, occ) + 0.01 mean(z^2) + w Lip` (w: `lipschitz_weight`, the reference's 1e-8 by default), the
 //!    mean over the batch's z_s and z_ds together. Phases in steps (the
 //!    reference counts epochs): steps `[0, joint_after)` alternate
 //!    `alter_period` steps shape-only (flow, correction, codes) with
@@ -81,7 +81,8 @@ use crate::{Error, Result};
 /// Adam's betas (the reference's).
 pub const BETAS: (f64, f64) = (0.5, 0.999);
 pub const ADAM_EPS: f64 = 1e-8;
-/// Loss weights (the reference's).
+/// Loss weights (the reference's; the Lipschitz one is the default of
+/// [`TrainSettings::lipschitz_weight`]).
 pub const W_OCC: f64 = 2.0;
 pub const W_CODE: f64 = 0.01;
 pub const W_LIP: f64 = 1e-8;
@@ -203,6 +204,7 @@ impl TrainOptions {
                 alter_period: 100,
                 joint_after: steps / 2,
                 pad_per_type: PAD_PER_TYPE,
+                lipschitz_weight: W_LIP,
             },
             checkpoint_every: 500,
             resume: false,
@@ -222,6 +224,9 @@ impl TrainOptions {
                 "steps and batch must be positive and points at least 4 (got {}, {}, {})",
                 self.train.steps, self.train.batch, self.train.points
             ));
+        }
+        if !(self.train.lipschitz_weight.is_finite() && self.train.lipschitz_weight >= 0.0) {
+            return bad(format!("Lipschitz weight must be non-negative (got {})", self.train.lipschitz_weight));
         }
         if !(self.train.lr.is_finite() && self.train.lr > 0.0) {
             return bad(format!("learning rate must be positive (got {})", self.train.lr));
@@ -658,13 +663,14 @@ pub fn training_loss(
     diag: &Tensor,
     z_s: &Tensor,
     z_ds: &Tensor,
+    w_lip: f64,
 ) -> (Tensor, StepLoss) {
     let (s0, s1) = model.forward(p, diag, z_s, z_ds);
     let occ_s1 = (&s1 - occ).square().mean(Kind::Float);
     let occ_s0 = (&s0 - occ).square().mean(Kind::Float);
     let code = (z_s.square().mean(Kind::Float) + z_ds.square().mean(Kind::Float)) * 0.5;
     let lip = model.lipschitz_bound();
-    let total = &occ_s1 * W_OCC + &occ_s0 * W_OCC + &code * W_CODE + &lip * W_LIP;
+    let total = &occ_s1 * W_OCC + &occ_s0 * W_OCC + &code * W_CODE + &lip * w_lip;
     let v = |t: &Tensor| t.double_value(&[]);
     let terms = StepLoss {
         loss: v(&total),
@@ -927,7 +933,7 @@ pub fn train(opts: &TrainOptions) -> Result<TrainReport> {
         adam.set_trainable(phase.groups());
         let zs_b = z_s.index_select(0, &it);
         let zds_b = z_ds.index_select(0, &it);
-        let (total, terms) = training_loss(&model, &p, &occ, &diag, &zs_b, &zds_b);
+        let (total, terms) = training_loss(&model, &p, &occ, &diag, &zs_b, &zds_b, opts.train.lipschitz_weight);
         if !terms.loss.is_finite() {
             return Err(Error::Invalid(format!(
                 "training diverged at step {step}: loss {}",
