@@ -2,7 +2,8 @@
 //! area, shading follows Lambert, occlusion and orientation follow the
 //! conventions, output is deterministic, and sheets are laid out as stated.
 
-use std::collections::HashMap;
+mod common;
+
 use std::f64::consts::PI;
 
 use chdmesh::anatomy::Structure;
@@ -17,73 +18,10 @@ use chdmesh::render::{
 // Test meshes and helpers
 // ---------------------------------------------------------------------------
 
-fn normalize(p: [f64; 3]) -> [f64; 3] {
-    let n = (p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt();
-    [p[0] / n, p[1] / n, p[2] / n]
-}
-
 /// An outward-wound icosphere of radius `r` around `c`, all faces `s`.
 fn icosphere(subdivisions: u32, c: [f64; 3], r: f64, s: Structure) -> TriMesh {
-    let t = (1.0 + 5f64.sqrt()) / 2.0;
-    let mut v: Vec<[f64; 3]> = [
-        [-1.0, t, 0.0],
-        [1.0, t, 0.0],
-        [-1.0, -t, 0.0],
-        [1.0, -t, 0.0],
-        [0.0, -1.0, t],
-        [0.0, 1.0, t],
-        [0.0, -1.0, -t],
-        [0.0, 1.0, -t],
-        [t, 0.0, -1.0],
-        [t, 0.0, 1.0],
-        [-t, 0.0, -1.0],
-        [-t, 0.0, 1.0],
-    ]
-    .iter()
-    .map(|&p| normalize(p))
-    .collect();
-    let mut f: Vec<[u32; 3]> = vec![
-        [0, 11, 5],
-        [0, 5, 1],
-        [0, 1, 7],
-        [0, 7, 10],
-        [0, 10, 11],
-        [1, 5, 9],
-        [5, 11, 4],
-        [11, 10, 2],
-        [10, 7, 6],
-        [7, 1, 8],
-        [3, 9, 4],
-        [3, 4, 2],
-        [3, 2, 6],
-        [3, 6, 8],
-        [3, 8, 9],
-        [4, 9, 5],
-        [2, 4, 11],
-        [6, 2, 10],
-        [8, 6, 7],
-        [9, 8, 1],
-    ];
-    for _ in 0..subdivisions {
-        let mut mid: HashMap<(u32, u32), u32> = HashMap::new();
-        let mut next = Vec::with_capacity(f.len() * 4);
-        for &[a, b, cc] in &f {
-            let mut m = |i: u32, j: u32| {
-                *mid.entry((i.min(j), i.max(j))).or_insert_with(|| {
-                    let (p, q) = (v[i as usize], v[j as usize]);
-                    v.push(normalize([p[0] + q[0], p[1] + q[1], p[2] + q[2]]));
-                    (v.len() - 1) as u32
-                })
-            };
-            let (ab, bc, ca) = (m(a, b), m(b, cc), m(cc, a));
-            next.extend([[a, ab, ca], [b, bc, ab], [cc, ca, bc], [ab, bc, ca]]);
-        }
-        f = next;
-    }
-    let vertices = v
-        .into_iter()
-        .map(|p| [c[0] + r * p[0], c[1] + r * p[1], c[2] + r * p[2]])
-        .collect();
+    let (v, f) = common::icosphere(subdivisions);
+    let vertices = v.into_iter().map(|p| [c[0] + r * p[0], c[1] + r * p[1], c[2] + r * p[2]]).collect();
     let labels = vec![s.label(); f.len()];
     TriMesh { vertices, triangles: f, labels }
 }

@@ -15,16 +15,7 @@ use serde_json::Value;
 use super::config::Gates;
 use crate::error::{Error, Result};
 use crate::fsutil::write_atomic;
-
-#[derive(Serialize, Deserialize, Clone, Debug, PartialEq)]
-pub struct Timings {
-    pub flow_s: f64,
-    pub validate_s: f64,
-    pub rasterize_s: f64,
-    pub diagnose_s: f64,
-    pub write_s: f64,
-    pub total_s: f64,
-}
+use crate::generate::SubjectTimes;
 
 #[derive(Serialize, Deserialize, Clone, Debug, PartialEq)]
 pub struct ManifestRow {
@@ -54,7 +45,7 @@ pub struct ManifestRow {
     pub structures: Vec<StructureFaces>,
     /// Paths relative to the sweep's output folder.
     pub files: Vec<String>,
-    pub timings: Option<Timings>,
+    pub timings: Option<SubjectTimes>,
 }
 
 #[derive(Serialize, Deserialize, Clone, Debug, PartialEq)]

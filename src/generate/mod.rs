@@ -125,7 +125,7 @@ pub struct StructureRecord {
     pub quality: Option<QualityStats>,
 }
 
-#[derive(Clone, Debug, Default, Serialize)]
+#[derive(Clone, Debug, Default, PartialEq, Serialize, serde::Deserialize)]
 pub struct SubjectTimes {
     pub flow_s: f64,
     pub validate_s: f64,
