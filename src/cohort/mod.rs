@@ -151,6 +151,24 @@ fn run_subject(
     ManifestRow::from_record(&value, &cfg.gates).unwrap_or_else(|e| failed(e.to_string()))
 }
 
+/// Each type's template, or the error of its template stage.
+type Templates = Vec<(Diagnosis, std::result::Result<TypeTemplate, String>)>;
+
+/// The template stage for `types` (each once, in first-appearance order;
+/// cached across runs). A type whose template fails keeps its error, which
+/// fails only that type's subjects.
+fn build_templates(cfg: &SweepConfig, model: &LoadedModel, fingerprint: &str, types: &[Diagnosis]) -> Templates {
+    let cache = cfg.template.cache.clone().unwrap_or_else(template::default_cache_root);
+    let mut templates: Templates = Vec::new();
+    for d in types {
+        if !templates.iter().any(|(t, _)| t == d) {
+            let t = generate::type_template(model, fingerprint, d, &cfg.template_options(), &cache).map_err(|e| e.to_string());
+            templates.push((*d, t));
+        }
+    }
+    templates
+}
+
 /// Runs the sweep (or one shard of it); see the module docs. `progress` is
 /// called with (done, total) as subjects finish.
 pub fn run_sweep(cfg: &SweepConfig, shard: Option<Shard>, progress: &(dyn Fn(usize, usize) + Sync)) -> Result<SweepReport> {
@@ -171,17 +189,9 @@ pub fn run_sweep(cfg: &SweepConfig, shard: Option<Shard>, progress: &(dyn Fn(usi
     }
     let resumed = mine.len() - todo.len();
 
-    // Template stage, once per type still to do (cached across runs).
     let clock = Instant::now();
-    let cache = cfg.template.cache.clone().unwrap_or_else(template::default_cache_root);
-    let mut templates: Vec<(Diagnosis, std::result::Result<TypeTemplate, String>)> = Vec::new();
-    for &k in &todo {
-        let d = mine[k].diagnosis;
-        if !templates.iter().any(|(t, _)| *t == d) {
-            let t = generate::type_template(&model, &fingerprint, &d, &cfg.template_options(), &cache).map_err(|e| e.to_string());
-            templates.push((d, t));
-        }
-    }
+    let types: Vec<Diagnosis> = todo.iter().map(|&k| mine[k].diagnosis).collect();
+    let templates = build_templates(cfg, &model, &fingerprint, &types);
     let template_s = clock.elapsed().as_secs_f64();
 
     let (workers, torch_threads) = thread_split(cfg.threads, todo.len());
@@ -200,16 +210,16 @@ pub fn run_sweep(cfg: &SweepConfig, shard: Option<Shard>, progress: &(dyn Fn(usi
             .map_init(
                 || checkpoint::load(&cfg.model).map_err(|e| e.to_string()),
                 |worker_model, &k| {
-                tch::set_num_threads(torch_threads as i32);
-                let p = mine[k];
-                let t = templates.iter().find(|(d, _)| *d == p.diagnosis).map(|(_, t)| t.as_ref()).expect("built above");
-                let row = match worker_model {
-                    Ok(m) => run_subject(m, &fingerprint, t, &opts, cfg, p),
-                    Err(e) => ManifestRow::failed(&p.name, &p.diagnosis.to_string(), p.index, e),
-                };
-                progress(done.fetch_add(1, Ordering::SeqCst) + 1, total);
-                (k, row)
-            },
+                    tch::set_num_threads(torch_threads as i32);
+                    let p = mine[k];
+                    let t = templates.iter().find(|(d, _)| *d == p.diagnosis).map(|(_, t)| t.as_ref()).expect("built above");
+                    let row = match worker_model {
+                        Ok(m) => run_subject(m, &fingerprint, t, &opts, cfg, p),
+                        Err(e) => ManifestRow::failed(&p.name, &p.diagnosis.to_string(), p.index, e),
+                    };
+                    progress(done.fetch_add(1, Ordering::SeqCst) + 1, total);
+                    (k, row)
+                },
             )
             .collect()
     });
