@@ -45,13 +45,13 @@ pub const MARGIN_MM: f64 = 10.0;
 /// Pixels spanned by the largest field-of-view extent.
 pub const PANEL_TARGET_PX: f64 = 360.0;
 
-const PAGE_BG: [u8; 3] = [32, 32, 32];
-const PANEL_BG: [u8; 3] = [0, 0, 0];
-const PANEL_FRAME: [u8; 3] = [96, 96, 96];
-const TEXT: [u8; 3] = [235, 235, 235];
+pub const PAGE_BG: [u8; 3] = [32, 32, 32];
+pub const PANEL_BG: [u8; 3] = [0, 0, 0];
+pub const PANEL_FRAME: [u8; 3] = [96, 96, 96];
+pub const TEXT: [u8; 3] = [235, 235, 235];
 const TEXT_DIM: [u8; 3] = [150, 150, 150];
 const LETTER: [u8; 3] = [255, 255, 110];
-const UNKNOWN_LABEL: [u8; 3] = [128, 128, 128];
+pub const UNKNOWN_LABEL: [u8; 3] = [128, 128, 128];
 
 /// Integer scale of the bitmap font.
 const FONT_SCALE: usize = 2;

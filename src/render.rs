@@ -38,15 +38,12 @@ use crate::mesh::TriMesh;
 use crate::preview::{draw_text, encode_png, text_width, Image};
 
 /// Background of a rendered tile (the preview's panel colour).
-pub const TILE_BG: [u8; 3] = [0, 0, 0];
-/// Page background of a contact sheet (the preview's page colour).
-pub const PAGE_BG: [u8; 3] = [32, 32, 32];
-/// Title, caption and legend text.
-pub const TEXT: [u8; 3] = [235, 235, 235];
-/// Colour of faces whose label is not one of [`Structure::ALL`].
-pub const UNKNOWN_LABEL: [u8; 3] = [128, 128, 128];
+pub const TILE_BG: [u8; 3] = crate::preview::PANEL_BG;
+/// Page background of a contact sheet, title/caption/legend text, and the
+/// colour of faces whose label is not one of [`Structure::ALL`]: the preview's.
+pub use crate::preview::{PAGE_BG, TEXT, UNKNOWN_LABEL};
 /// Frame drawn 1 px outside each tile, so black tiles stand out on the page.
-const TILE_FRAME: [u8; 3] = [96, 96, 96];
+const TILE_FRAME: [u8; 3] = crate::preview::PANEL_FRAME;
 
 /// Ambient term of the shading: surfaces seen edge-on keep this brightness.
 pub const AMBIENT: f64 = 0.35;

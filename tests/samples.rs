@@ -646,14 +646,7 @@ fn separation_share_samples_a_pulmonary_atresia_gap() {
     // there; the separation voxels cover that gap and the n/8 share after
     // the junction quarter lands within SEPARATION_MM of two pools.
     use chdmesh::model::samples::SEPARATION_MM;
-    let plan = SubjectPlan {
-        name: "p".into(),
-        index: 0,
-        diagnosis: "VSD+PuA".parse().unwrap(),
-        split: Split::Train,
-    };
-    let opts = CohortOptions { n: 1, types: vec![], seed: 0, size: 96, spacing_mm: 1.6 };
-    let map = generate_subject(&plan, &opts).unwrap().1;
+    let map = phantom_96("VSD+PuA");
     let s = prepare(&map);
     let (rv, pa) = (Structure::RV.index(), Structure::PA.index());
     let in_gap = s
@@ -686,18 +679,18 @@ fn separation_share_samples_a_pulmonary_atresia_gap() {
     assert!(close as f64 >= 0.9 * (n / 8) as f64, "{close} of {} separation points near two pools", n / 8);
 }
 
+/// One phantom of `diagnosis` on a 96^3 grid of 1.6 mm voxels.
+fn phantom_96(diagnosis: &str) -> LabelMap {
+    let plan = SubjectPlan { name: "t".into(), index: 0, diagnosis: diagnosis.parse().unwrap(), split: Split::Train };
+    let opts = CohortOptions { n: 1, types: vec![], seed: 0, size: 96, spacing_mm: 1.6 };
+    generate_subject(&plan, &opts).unwrap().1
+}
+
 #[test]
 fn junction_quarter_lands_where_two_pools_meet() {
     // A VSD phantom: the septal hole and valve planes are junctions; Normal
     // has junctions too (valve gaps), but none across the 8-12 mm septum.
-    let plan = SubjectPlan {
-        name: "v".into(),
-        index: 0,
-        diagnosis: "VSD".parse().unwrap(),
-        split: Split::Train,
-    };
-    let opts = CohortOptions { n: 1, types: vec![], seed: 0, size: 96, spacing_mm: 1.6 };
-    let map = generate_subject(&plan, &opts).unwrap().1;
+    let map = phantom_96("VSD");
     let s = prepare(&map);
     let share = s.junction.len() as f64 / s.near.len() as f64;
     eprintln!("VSD 96^3: {} junction of {} boundary voxels ({:.1}%)", s.junction.len(), s.near.len(), 100.0 * share);
