@@ -292,8 +292,25 @@ fn evaluation_reports_seen_and_unseen_dice() {
     if n_vsd > 0 {
         assert_eq!(s["vsd"]["unseen"]["n"].as_u64().unwrap() as usize, n_vsd);
     }
+    // Diagnosis consistency: the truth's diagnosis at the evaluation grid,
+    // recomputed here, and the counts of the summary.
+    for r in rows.iter().filter(|r| r.set == "seen") {
+        let truth = chdmesh::labelmap::nifti::read_label_map(
+            &tmp.path().join("cohort").join("labels").join(format!("{}.nii.gz", r.subject)),
+            chdmesh::anatomy::LabelConvention::ImageChd,
+        )
+        .unwrap();
+        let at_grid = eval::subsample(&truth, 2);
+        let expect = chdmesh::topology::analyse(&at_grid, chdmesh::topology::DEFAULT_MIN_CONTACT_MM2).diagnosis;
+        assert_eq!(r.truth_diagnosed, expect);
+    }
+    let c = eval::Consistency::of(&rows, "seen");
+    let direct = rows.iter().filter(|r| r.set == "seen" && r.diagnosed[0] == r.diagnosis).count();
+    assert_eq!((c.n, c.with_correction), (2, direct));
+    assert_eq!(s["diagnosis"]["seen"]["consistent"].as_u64().unwrap() as usize, direct);
     let md = eval::markdown(&rows);
     assert!(md.contains("| WH |") && md.contains("seen (n=2)") && md.contains("VSD analysis"), "{md}");
+    assert!(md.contains("Diagnosis consistency"), "{md}");
     let bad = EvalOptions { split: "nosuchsplit".into(), ..opts };
     let e = eval::evaluate(&m, &tmp.path().join("cohort"), &bad, &|_| {}).unwrap_err().to_string();
     assert!(e.contains("nosuchsplit") && e.contains("diagnosis.csv"), "{e}");

@@ -427,8 +427,8 @@ fn paper_parameter_count_and_forward_shapes() {
     let p_t = model.flow(&p, &z_s, true).tanh();
     let raw0 = model
         .type_decoder
-        .forward(&p_t, &model.type_encoder.forward(&d));
-    let ds = model.correction.forward(&p, &model.prepare_grid(&z_ds));
+        .forward(&p_t, &model.type_encoder.as_ref().unwrap().forward(&d));
+    let ds = model.correction.as_ref().unwrap().forward(&p, &model.prepare_grid(&z_ds));
     assert_eq!(ds.size(), [2, 100, 1]);
     assert!(max_abs_diff(&s0, &output_activation(&raw0)) < 1e-6);
     assert!(max_abs_diff(&s1, &output_activation(&(&raw0 + &ds))) < 1e-6);

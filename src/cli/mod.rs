@@ -15,6 +15,8 @@ use crate::{meshing, meshio, preview, topology, validate};
 use crate::model::train::read_diagnosis_table;
 
 mod cohort;
+mod eval;
+mod sample;
 mod generate;
 
 #[derive(Parser)]
@@ -61,7 +63,13 @@ enum Command {
     /// MAP-fit the shape and correction codes of a label map (network frozen).
     Fit(generate::FitArgs),
     /// Dice per structure and whole heart, seen (training codes) and unseen (fitted) subjects.
-    Eval(generate::EvalArgs),
+    Eval(eval::EvalArgs),
+    /// Evaluate several models (SDF4CHD, baselines) on the same split; one Dice and
+    /// diagnosis-consistency table (compare.md, compare.json).
+    Compare(eval::CompareArgs),
+    /// Decode label maps straight from sampled shape codes (any architecture, no meshes)
+    /// and report how many `diagnose` as the requested type.
+    Sample(sample::SampleArgs),
 }
 
 #[derive(Args)]
@@ -254,6 +262,14 @@ struct TrainArgs {
     /// Weight of the type decoder's Lipschitz-bound term (the reference's 1e-8).
     #[arg(long, default_value_t = crate::model::train::W_LIP)]
     lipschitz_weight: f64,
+    /// Weight of the type-space term keeping pools that never touch in a
+    /// subject apart in its type template (default: small presets 2, paper 0).
+    #[arg(long)]
+    separated_weight: Option<f64>,
+    /// Weight of the type-space term making pools that touch in a subject
+    /// meet in its type template (default: small presets 0.02, paper 0).
+    #[arg(long)]
+    touching_weight: Option<f64>,
     /// First step of joint training (default: half of --steps).
     #[arg(long)]
     joint_after: Option<usize>,
@@ -326,7 +342,9 @@ pub fn run() -> Result<ExitCode> {
         Command::Interpolate(a) => generate::run_interpolate(a),
         Command::Cohort(a) => cohort::run_cohort(a),
         Command::Fit(a) => generate::run_fit(a),
-        Command::Eval(a) => generate::run_eval(a),
+        Command::Eval(a) => eval::run_eval(a),
+        Command::Compare(a) => eval::run_compare(a),
+        Command::Sample(a) => sample::run_sample(a),
     }
 }
 
@@ -640,6 +658,12 @@ fn run_train(a: TrainArgs) -> Result<ExitCode> {
     o.train.alter_period = a.alter_period;
     o.train.pad_per_type = a.pad_per_type;
     o.train.lipschitz_weight = a.lipschitz_weight;
+    if let Some(w) = a.separated_weight {
+        o.train.separated_weight = w;
+    }
+    if let Some(w) = a.touching_weight {
+        o.train.touching_weight = w;
+    }
     o.checkpoint_every = a.checkpoint_every;
     o.resume = a.resume;
     o.stop_after = a.stop_after;
@@ -667,6 +691,7 @@ fn run_type_template(a: TypeTemplateArgs) -> Result<ExitCode> {
     }
     let diagnosis: Diagnosis = a.type_.parse()?;
     let m = checkpoint::load(&a.model)?;
+    m.model.require_template().map_err(|e| crate::Error::format(&a.model, e.to_string()))?;
     let mut map = template::type_template_label_map(&m.model, &m.config.mapping, &diagnosis, a.size);
     if a.largest_component {
         crate::topology::keep_largest_components(&mut map);

@@ -28,6 +28,7 @@
 //!    `record.json` (and STL, svMultiPhysics by option).
 
 pub mod flow;
+pub mod implicit;
 pub mod template;
 
 use std::path::Path;

@@ -130,6 +130,7 @@ pub fn type_template(
     opts: &TemplateOptions,
     cache_root: &Path,
 ) -> Result<TypeTemplate> {
+    model.model.require_template()?;
     let dir = cache_root.join(cache_key(fingerprint, diagnosis, opts));
     if let Ok(t) = read_cached(&dir, diagnosis) {
         return Ok(t);

@@ -75,6 +75,13 @@ pub struct TrainSettings {
     /// Weight of the type decoder's Lipschitz-bound term (the reference's 1e-8).
     #[serde(default = "reference_lipschitz_weight")]
     pub lipschitz_weight: f64,
+    /// Weights of the type-space contact terms (separated pools, touching
+    /// pools; see `model::contacts`). Models written before they existed
+    /// trained without them (0).
+    #[serde(default)]
+    pub separated_weight: f64,
+    #[serde(default)]
+    pub touching_weight: f64,
 }
 
 /// Models written before the weight was a setting used the reference's.

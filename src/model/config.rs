@@ -12,6 +12,10 @@
 //!   same network D from the same inputs: a single Euler step of size 1,
 //!   `p' = p + D(p)` (inverse `p - D(p)`), no integration, so nothing keeps
 //!   the map invertible. Everything else as the base preset.
+//! - `{paper,small}-{ndf,deepsdf,cdeepsdf}`: the paper's baselines
+//!   ([`Architecture`]), built from the base preset's parts as its
+//!   supplementary material describes, so that sizes, encodings, codes and
+//!   training match ours.
 //!
 //! Layer counts are counts of *hidden* `width -> width` layers: an MLP with
 //! `type_mlp_layers = 6` has 1 input layer, 6 hidden layers and 1 output
@@ -23,7 +27,71 @@ use crate::anatomy::{Defect, Structure};
 use crate::{Error, Result};
 
 /// The names accepted by [`NetworkConfig::from_preset`].
-pub const PRESETS: [&str; 4] = ["paper", "small", "paper-displacement", "small-displacement"];
+pub const PRESETS: [&str; 10] = [
+    "paper",
+    "small",
+    "paper-displacement",
+    "small-displacement",
+    "paper-ndf",
+    "small-ndf",
+    "paper-deepsdf",
+    "small-deepsdf",
+    "paper-cdeepsdf",
+    "small-cdeepsdf",
+];
+
+/// Which model the network is: SDF4CHD or one of the paper's baselines.
+/// Every architecture has the implicit decoder (the "type decoder" T_dec:
+/// same layers, same output activation and occupancy loss); they differ in
+/// what feeds it.
+#[derive(Serialize, Deserialize, Clone, Copy, Debug, PartialEq, Eq, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum Architecture {
+    /// SDF4CHD: T_dec(PE6(flow^-1(p)), T_enc(d)) plus the correction C.
+    #[default]
+    Sdf4chd,
+    /// Neural Diffeomorphic Flow: one implicit template T_dec(PE6(p_t))
+    /// (no type input) deformed by the same flow; no correction.
+    Ndf,
+    /// DeepSDF, multi-structure: T_dec(cat[PE6(p), z_s(p)]) with the input
+    /// fed again at the middle layer (DeepSDF's latent_in), no Lipschitz
+    /// bound, no flow, no type, no correction.
+    Deepsdf,
+    /// Conditional DeepSDF: DeepSDF with T_enc(d) concatenated to its input.
+    Cdeepsdf,
+}
+
+impl Architecture {
+    pub fn name(self) -> &'static str {
+        match self {
+            Architecture::Sdf4chd => "sdf4chd",
+            Architecture::Ndf => "ndf",
+            Architecture::Deepsdf => "deepsdf",
+            Architecture::Cdeepsdf => "cdeepsdf",
+        }
+    }
+
+    /// Points reach the decoder through the flow (and a template exists to
+    /// mesh and push): SDF4CHD and NDF.
+    pub fn has_flow(self) -> bool {
+        matches!(self, Architecture::Sdf4chd | Architecture::Ndf)
+    }
+
+    /// The decoder sees the diagnosis through T_enc: SDF4CHD and CDeepSDF.
+    pub fn has_type_input(self) -> bool {
+        matches!(self, Architecture::Sdf4chd | Architecture::Cdeepsdf)
+    }
+
+    /// The correction network C: SDF4CHD only.
+    pub fn has_correction(self) -> bool {
+        self == Architecture::Sdf4chd
+    }
+
+    /// The decoder reads the shape grid at the point itself: the DeepSDFs.
+    pub fn decodes_shape(self) -> bool {
+        !self.has_flow()
+    }
+}
 
 /// Sizes and switches of the whole network (type encoder, type decoder,
 /// flow and correction). Latent codes are not part of the network; only
@@ -67,6 +135,14 @@ pub struct NetworkConfig {
     pub instance_norm: bool,
     /// Lipschitz-bounded type decoder layers (and the regulariser's bound).
     pub lipschitz: bool,
+    /// SDF4CHD or a baseline (configs written before baselines existed are
+    /// SDF4CHD).
+    #[serde(default)]
+    pub architecture: Architecture,
+}
+
+fn unknown_preset(name: &str) -> Error {
+    Error::Parse(format!("unknown network preset '{name}' (presets: {})", PRESETS.join(", ")))
 }
 
 impl NetworkConfig {
@@ -93,6 +169,7 @@ impl NetworkConfig {
             step_size: 0.2,
             instance_norm: true,
             lipschitz: true,
+            architecture: Architecture::Sdf4chd,
         }
     }
 
@@ -129,18 +206,59 @@ impl NetworkConfig {
         NetworkConfig { preset: format!("{}-displacement", base.preset), euler_steps: 1, step_size: 1.0, ..base }
     }
 
+    /// `base` turned into one of the paper's baselines: NDF keeps every
+    /// size (its T_dec simply loses the type input); the DeepSDFs use
+    /// T_dec's width and depth (the paper preset's 8 x 512 is DeepSDF's own
+    /// size) without the Lipschitz layers, which belong to our method.
+    pub fn baseline(base: NetworkConfig, architecture: Architecture) -> NetworkConfig {
+        NetworkConfig {
+            preset: format!("{}-{}", base.preset, architecture.name()),
+            lipschitz: base.lipschitz && !architecture.decodes_shape(),
+            architecture,
+            ..base
+        }
+    }
+
     /// The preset named `name` (one of [`PRESETS`]).
     pub fn from_preset(name: &str) -> Result<NetworkConfig> {
-        match name {
-            "paper" => Ok(NetworkConfig::paper()),
-            "small" => Ok(NetworkConfig::small()),
-            "paper-displacement" => Ok(NetworkConfig::displacement(NetworkConfig::paper())),
-            "small-displacement" => Ok(NetworkConfig::displacement(NetworkConfig::small())),
-            _ => Err(Error::Parse(format!(
-                "unknown network preset '{name}' (presets: {})",
-                PRESETS.join(", ")
-            ))),
+        let (base, variant) = name.split_once('-').unwrap_or((name, ""));
+        let base = match base {
+            "paper" => NetworkConfig::paper(),
+            "small" => NetworkConfig::small(),
+            _ => return Err(unknown_preset(name)),
+        };
+        match variant {
+            "" => Ok(base),
+            "displacement" => Ok(NetworkConfig::displacement(base)),
+            "ndf" => Ok(NetworkConfig::baseline(base, Architecture::Ndf)),
+            "deepsdf" => Ok(NetworkConfig::baseline(base, Architecture::Deepsdf)),
+            "cdeepsdf" => Ok(NetworkConfig::baseline(base, Architecture::Cdeepsdf)),
+            _ => Err(unknown_preset(name)),
         }
+    }
+
+    /// The decoder layer whose input gets the decoder's input concatenated
+    /// again (DeepSDF's `latent_in`, layer 4 of 8): the middle layer for the
+    /// DeepSDFs, none otherwise.
+    pub fn decoder_skip_layer(&self) -> Option<usize> {
+        self.architecture
+            .decodes_shape()
+            .then_some((self.type_mlp_layers as usize + 2) / 2)
+    }
+
+    /// Width of the implicit decoder's input: PE6 of the point, plus z_t
+    /// when the architecture has a type input, plus the sampled shape grid
+    /// for the DeepSDFs.
+    pub fn decoder_input_dim(&self) -> i64 {
+        let a = self.architecture;
+        NetworkConfig::pe_dim(self.pe_type_freqs)
+            + if a.has_type_input() { self.z_t_dim } else { 0 }
+            + if a.decodes_shape() { self.z_s_dim } else { 0 }
+    }
+
+    /// True when the model has a type template to mesh (SDF4CHD, NDF).
+    pub fn has_template(&self) -> bool {
+        self.architecture.has_flow()
     }
 
     /// Size of a positional encoding with `freqs` frequencies:

@@ -19,6 +19,11 @@
 //!   reconstruction, the LV-RV contact areas (mm^2), and *missed*: the
 //!   reconstruction's contact is below the topology checker's threshold
 //!   ([`topology::DEFAULT_MIN_CONTACT_MM2`]) while the truth's is not.
+//! - **Diagnosis consistency**: `diagnose` (the topology checker, default
+//!   threshold) on every reconstruction, with and without correction,
+//!   against the subject's diagnosis; and, as the ceiling of what the grid
+//!   allows, on the ground truth subsampled to the same grid (a thin
+//!   septum or defect can vanish at a coarse `grid_step`).
 
 use std::path::Path;
 
@@ -183,6 +188,10 @@ pub struct SubjectDice {
     pub without_correction: [f64; Structure::COUNT + 1],
     /// VSD analysis with and without correction (VSD subjects only).
     pub vsd: Option<[VsdResult; 2]>,
+    /// `diagnose` on the reconstruction with and without correction.
+    pub diagnosed: [String; 2],
+    /// `diagnose` on the ground truth at the evaluation grid.
+    pub truth_diagnosed: String,
     /// Wall time of the subject (fit included for unseen ones).
     pub seconds: f64,
 }
@@ -199,6 +208,7 @@ fn evaluate_one(
     let t = std::time::Instant::now();
     let grid = subsample(truth, step);
     let (s0, s1) = fit::reconstruct_label_maps(model, d, &codes.0, &codes.1, grid.dims, grid.affine);
+    let diagnose = |m: &LabelMap| topology::analyse(m, topology::DEFAULT_MIN_CONTACT_MM2).diagnosis;
     SubjectDice {
         subject: name.to_string(),
         diagnosis: d.to_string(),
@@ -206,6 +216,8 @@ fn evaluate_one(
         with_correction: dice(&grid.data, &s1.data),
         without_correction: dice(&grid.data, &s0.data),
         vsd: d.has(Defect::VSD).then(|| [vsd_analysis(&grid, &s1), vsd_analysis(&grid, &s0)]),
+        diagnosed: [diagnose(&s1), diagnose(&s0)],
+        truth_diagnosed: diagnose(&grid),
         seconds: t.elapsed().as_secs_f64(),
     }
 }
@@ -287,6 +299,18 @@ pub fn summary(rows: &[SubjectDice]) -> serde_json::Value {
         let (mean, std) = mean_std(&v.iter().map(|x| x.dice).collect::<Vec<_>>());
         serde_json::json!({ "dice": { "mean": mean, "std": std }, "n": v.len(), "missed": v.iter().filter(|x| x.missed).count() })
     };
+    let consistency = |set: &str| {
+        let c = Consistency::of(rows, set);
+        if c.n == 0 {
+            return serde_json::Value::Null;
+        }
+        serde_json::json!({
+            "n": c.n,
+            "consistent": c.with_correction,
+            "consistent_without_correction": c.without_correction,
+            "truth_consistent": c.truth,
+        })
+    };
     serde_json::json!({
         "seen": block("seen", true),
         "unseen": block("unseen", true),
@@ -295,7 +319,49 @@ pub fn summary(rows: &[SubjectDice]) -> serde_json::Value {
             "seen": vsd("seen", 0), "unseen": vsd("unseen", 0),
             "without_correction": { "seen": vsd("seen", 1), "unseen": vsd("unseen", 1) },
         },
+        "diagnosis": { "seen": consistency("seen"), "unseen": consistency("unseen") },
     })
+}
+
+/// How many reconstructions of a set `diagnose` as the subject's own type.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Consistency {
+    pub n: usize,
+    pub with_correction: usize,
+    pub without_correction: usize,
+    /// The ground truth at the evaluation grid (the ceiling).
+    pub truth: usize,
+}
+
+impl Consistency {
+    pub fn of(rows: &[SubjectDice], set: &str) -> Consistency {
+        let mut c = Consistency::default();
+        for r in rows.iter().filter(|r| r.set == set) {
+            c.n += 1;
+            c.with_correction += (r.diagnosed[0] == r.diagnosis) as usize;
+            c.without_correction += (r.diagnosed[1] == r.diagnosis) as usize;
+            c.truth += (r.truth_diagnosed == r.diagnosis) as usize;
+        }
+        c
+    }
+}
+
+/// `mean ± std` of column `c` (0..7 structures, 7 WH) over `rows`.
+pub fn dice_cell(rows: &[&SubjectDice], c: usize, with_correction: bool) -> String {
+    let v: Vec<f64> = rows.iter().map(|r| if with_correction { r.with_correction[c] } else { r.without_correction[c] }).collect();
+    let (m, sd) = mean_std(&v);
+    format!("{m:.3} ± {sd:.3}")
+}
+
+/// The VSD analysis of a set: (subjects, mean defect Dice, missed).
+pub fn vsd_counts(rows: &[SubjectDice], set: &str, with_correction: bool) -> Option<(usize, f64, usize)> {
+    let k = if with_correction { 0 } else { 1 };
+    let v: Vec<&VsdResult> = rows.iter().filter(|r| r.set == set).filter_map(|r| r.vsd.as_ref().map(|x| &x[k])).collect();
+    if v.is_empty() {
+        return None;
+    }
+    let (m, _) = mean_std(&v.iter().map(|x| x.dice).collect::<Vec<_>>());
+    Some((v.len(), m, v.iter().filter(|x| x.missed).count()))
 }
 
 /// The paper-shaped Markdown table: rows seen/unseen x with/without
@@ -309,13 +375,7 @@ pub fn markdown(rows: &[SubjectDice]) -> String {
             if sel.is_empty() {
                 continue;
             }
-            let cells: Vec<String> = (0..names.len())
-                .map(|c| {
-                    let v: Vec<f64> = sel.iter().map(|r| if with { r.with_correction[c] } else { r.without_correction[c] }).collect();
-                    let (m, sd) = mean_std(&v);
-                    format!("{m:.3} ± {sd:.3}")
-                })
-                .collect();
+            let cells: Vec<String> = (0..names.len()).map(|c| dice_cell(&sel, c, with)).collect();
             s.push_str(&format!("| {set} (n={}) | {} | {} |\n", sel.len(), if with { "yes" } else { "no" }, cells.join(" | ")));
         }
     }
@@ -329,6 +389,15 @@ pub fn markdown(rows: &[SubjectDice]) -> String {
             }
             let (m, sd) = mean_std(&v.iter().map(|x| x.dice).collect::<Vec<_>>());
             s.push_str(&format!("| {set} | {with} | {} | {m:.3} ± {sd:.3} | {} |\n", v.len(), v.iter().filter(|x| x.missed).count()));
+        }
+    }
+    s.push_str("\nDiagnosis consistency (`diagnose` on each reconstruction = the subject's diagnosis; ");
+    s.push_str("the last column is the ground truth at the same grid):\n\n");
+    s.push_str("| set | subjects | with correction | without correction | ground truth |\n|---|---|---|---|---|\n");
+    for set in ["seen", "unseen"] {
+        let c = Consistency::of(rows, set);
+        if c.n > 0 {
+            s.push_str(&format!("| {set} | {} | {} | {} | {} |\n", c.n, c.with_correction, c.without_correction, c.truth));
         }
     }
     s

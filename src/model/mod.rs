@@ -2,6 +2,7 @@
 //! (libtorch through tch), training, checkpoints, type templates.
 
 pub mod config;
+pub mod contacts;
 pub mod eval;
 pub mod fit;
 pub mod network;

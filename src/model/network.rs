@@ -308,36 +308,62 @@ impl LipLinear {
     }
 }
 
-/// T_dec: `cat[PE6(p_t) (39), z_t (32)] = 71 -> w`, hidden x (w -> w),
-/// `w -> 7`, Lipschitz layers, leaky ReLU 0.01 between layers, 7 raw
-/// occupancy channels (before [`output_activation`]).
+/// T_dec, the implicit decoder of every architecture: `cat[PE6(p_t) (39),
+/// z_t (32)] = 71 -> w` for SDF4CHD (PE6 alone for NDF, `cat[PE6(p),
+/// (z_t,) z_s(p) (27)]` for the DeepSDFs), hidden x (w -> w), `w -> 7`,
+/// Lipschitz layers (when configured), leaky ReLU 0.01 between layers, 7
+/// raw occupancy channels (before [`output_activation`]). With a skip layer
+/// ([`NetworkConfig::decoder_skip_layer`]) that layer's input is
+/// `cat[h, input]`.
 #[derive(Debug)]
 pub struct TypeDecoder {
     pub layers: Vec<LipLinear>,
     pe_freqs: i64,
+    skip: Option<usize>,
 }
 
 impl TypeDecoder {
     pub fn new(p: &nn::Path, cfg: &NetworkConfig) -> TypeDecoder {
-        let in_dim = NetworkConfig::pe_dim(cfg.pe_type_freqs) + cfg.z_t_dim;
+        let in_dim = cfg.decoder_input_dim();
+        let skip = cfg.decoder_skip_layer();
         let layers = layer_dims(in_dim, cfg.width, cfg.type_mlp_layers, cfg.out_dim)
             .into_iter()
             .enumerate()
-            .map(|(i, (a, b))| LipLinear::new(&(p / format!("l{i}")), a, b, cfg.lipschitz))
+            .map(|(i, (a, b))| {
+                let a = if Some(i) == skip { a + in_dim } else { a };
+                LipLinear::new(&(p / format!("l{i}")), a, b, cfg.lipschitz)
+            })
             .collect();
         TypeDecoder {
             layers,
             pe_freqs: cfg.pe_type_freqs,
+            skip,
         }
     }
 
     /// `p_t` `[B, N, 3]` (type space), `z_t` `[B, z_t_dim]` -> `[B, N, 7]`.
     pub fn forward(&self, p_t: &Tensor, z_t: &Tensor) -> Tensor {
-        let (b, n) = (p_t.size()[0], p_t.size()[1]);
-        let z = z_t.unsqueeze(1).expand([b, n, z_t.size()[1]], false);
-        let mut h = Tensor::cat(&[positional_encoding(p_t, self.pe_freqs), z], -1);
+        self.forward_with(p_t, Some(z_t), None)
+    }
+
+    /// The decoder on `cat[PE(p), z_t (per shape, when given), features
+    /// (per point `[B, N, F]`, when given)]`.
+    pub fn forward_with(&self, p: &Tensor, z_t: Option<&Tensor>, features: Option<&Tensor>) -> Tensor {
+        let (b, n) = (p.size()[0], p.size()[1]);
+        let mut parts = vec![positional_encoding(p, self.pe_freqs)];
+        if let Some(z_t) = z_t {
+            parts.push(z_t.unsqueeze(1).expand([b, n, z_t.size()[1]], false));
+        }
+        if let Some(f) = features {
+            parts.push(f.shallow_clone());
+        }
+        let input = Tensor::cat(&parts, -1);
+        let mut h = input.shallow_clone();
         let last = self.layers.len() - 1;
         for (i, layer) in self.layers.iter().enumerate() {
+            if Some(i) == self.skip {
+                h = Tensor::cat(&[&h, &input], -1);
+            }
             h = layer.forward(&h);
             if i < last {
                 h = h.leaky_relu();
@@ -408,36 +434,60 @@ pub type FlowNet = GridConditionedMlp;
 /// The correction network C: `[B, N, 3]` -> `[B, N, 1]`.
 pub type CorrectionNet = GridConditionedMlp;
 
-/// The whole SDF4CHD model.
+/// The whole model: SDF4CHD, or one of the baselines with the parts its
+/// [`Architecture`] has (see [`crate::model::config`]).
 #[derive(Debug)]
 pub struct Sdf4chd {
     pub cfg: NetworkConfig,
-    pub type_encoder: TypeEncoder,
+    /// SDF4CHD and CDeepSDF.
+    pub type_encoder: Option<TypeEncoder>,
     pub type_decoder: TypeDecoder,
-    pub flow_net: FlowNet,
-    pub correction: CorrectionNet,
+    /// SDF4CHD and NDF.
+    pub flow_net: Option<FlowNet>,
+    /// SDF4CHD.
+    pub correction: Option<CorrectionNet>,
 }
 
 impl Sdf4chd {
     /// Builds the model under `root`: `root/type/{encoder,decoder}` (group
     /// [`TYPE_GROUP`]) and `root/shape/{flow,correction}` (group
-    /// [`SHAPE_GROUP`]).
+    /// [`SHAPE_GROUP`]), the parts its architecture has.
     pub fn new(root: &nn::Path, cfg: &NetworkConfig) -> Result<Sdf4chd> {
         cfg.validate()?;
+        let arch = cfg.architecture;
         let t = root.set_group(TYPE_GROUP) / TYPE_PATH;
         let s = root.set_group(SHAPE_GROUP) / SHAPE_PATH;
         Ok(Sdf4chd {
             cfg: cfg.clone(),
-            type_encoder: TypeEncoder::new(&(&t / "encoder"), cfg),
+            type_encoder: arch.has_type_input().then(|| TypeEncoder::new(&(&t / "encoder"), cfg)),
             type_decoder: TypeDecoder::new(&(&t / "decoder"), cfg),
-            flow_net: GridConditionedMlp::new(&(&s / "flow"), cfg, cfg.flow_mlp_layers, 3),
-            correction: GridConditionedMlp::new(
-                &(&s / "correction"),
-                cfg,
-                cfg.correction_mlp_layers,
-                1,
-            ),
+            flow_net: arch
+                .has_flow()
+                .then(|| GridConditionedMlp::new(&(&s / "flow"), cfg, cfg.flow_mlp_layers, 3)),
+            correction: arch.has_correction().then(|| {
+                GridConditionedMlp::new(&(&s / "correction"), cfg, cfg.correction_mlp_layers, 1)
+            }),
         })
+    }
+
+    /// An error naming the model's architecture when it has no type
+    /// template (the DeepSDFs), for the commands that mesh templates.
+    pub fn require_template(&self) -> Result<()> {
+        if self.cfg.has_template() {
+            Ok(())
+        } else {
+            Err(crate::Error::Invalid(format!(
+                "preset '{}' is a {} baseline: it decodes each shape directly and has no type \
+                 template to mesh or flow (use an sdf4chd or ndf model)",
+                self.cfg.preset,
+                self.cfg.architecture.name()
+            )))
+        }
+    }
+
+    /// z_t of a batch of diagnoses `[B, 6]`; `None` without a type input.
+    fn type_code(&self, diagnosis: &Tensor) -> Option<Tensor> {
+        self.type_encoder.as_ref().map(|e| e.forward(diagnosis))
     }
 
     /// Instance-normalises a latent grid when the config asks for it.
@@ -464,12 +514,16 @@ impl Sdf4chd {
     }
 
     /// [`flow`](Self::flow) with an explicit number of steps and step size.
+    /// The identity for the DeepSDFs (they have no flow).
     pub fn flow_with(&self, p: &Tensor, z_s: &Tensor, inverse: bool, steps: i64, h: f64) -> Tensor {
+        let Some(flow_net) = &self.flow_net else {
+            return p.shallow_clone();
+        };
         let grid = self.prepare_grid(z_s);
         let dt = if inverse { -h } else { h };
         let mut x = p.shallow_clone();
         for _ in 0..steps {
-            x = &x + self.flow_net.forward(&x, &grid) * dt;
+            x = &x + flow_net.forward(&x, &grid) * dt;
         }
         x
     }
@@ -477,7 +531,9 @@ impl Sdf4chd {
     /// `p` `[B, N, 3]` (patient space), `diagnosis` `[B, 6]`, raw grids
     /// `z_s`, `z_ds` `[B, 27, 4, 4, 4]` -> `(act(s0), act(s1))`, each
     /// `[B, N, 7]`: s0 is the type template at the inversely flowed point,
-    /// s1 adds the correction C(p) to every channel.
+    /// s1 adds the correction C(p) to every channel (s1 = s0 for the
+    /// baselines, which have no correction). The DeepSDFs decode
+    /// `T_dec(cat[PE6(p), (z_t,) z_s(p)])` directly.
     pub fn forward(
         &self,
         p: &Tensor,
@@ -485,22 +541,42 @@ impl Sdf4chd {
         z_s: &Tensor,
         z_ds: &Tensor,
     ) -> (Tensor, Tensor) {
-        let z_t = self.type_encoder.forward(diagnosis);
-        let p_t = self.flow(p, z_s, true).tanh();
-        let s0 = self.type_decoder.forward(&p_t, &z_t);
-        let ds = self.correction.forward(p, &self.prepare_grid(z_ds));
-        let s1 = &s0 + ds;
+        self.forward_flowed(p, &self.flow(p, z_s, true), diagnosis, z_s, z_ds)
+    }
+
+    /// [`forward`](Self::forward) after the inverse flow: `flowed` is
+    /// `flow(p, z_s, inverse)` (before the tanh), computed by the caller so
+    /// that it can reuse the flowed points (the training loss's contact
+    /// term).
+    pub fn forward_flowed(
+        &self,
+        p: &Tensor,
+        flowed: &Tensor,
+        diagnosis: &Tensor,
+        z_s: &Tensor,
+        z_ds: &Tensor,
+    ) -> (Tensor, Tensor) {
+        let z_t = self.type_code(diagnosis);
+        let s0 = if self.cfg.architecture.decodes_shape() {
+            let shape = sample_grid(&self.prepare_grid(z_s), p);
+            self.type_decoder.forward_with(p, z_t.as_ref(), Some(&shape))
+        } else {
+            self.type_decoder.forward_with(&flowed.tanh(), z_t.as_ref(), None)
+        };
+        let s1 = match &self.correction {
+            Some(c) => &s0 + c.forward(p, &self.prepare_grid(z_ds)),
+            None => s0.shallow_clone(),
+        };
         (output_activation(&s0), output_activation(&s1))
     }
 
     /// The type template: `act(T_dec(T_enc(diagnosis), p))` for type-space
-    /// points `p` `[B, N, 3]` -> `[B, N, 7]`.
+    /// points `p` `[B, N, 3]` -> `[B, N, 7]` (NDF: its one template,
+    /// whatever the diagnosis). Panics for the DeepSDFs, which have none
+    /// (callers check [`require_template`](Self::require_template)).
     pub fn type_template(&self, p: &Tensor, diagnosis: &Tensor) -> Tensor {
-        output_activation(
-            &self
-                .type_decoder
-                .forward(p, &self.type_encoder.forward(diagnosis)),
-        )
+        assert!(self.cfg.has_template(), "{}", self.require_template().unwrap_err());
+        output_activation(&self.type_decoder.forward_with(p, self.type_code(diagnosis).as_ref(), None))
     }
 
     /// `prod_i softplus(c_i)` over the type decoder's layers (see
@@ -511,16 +587,14 @@ impl Sdf4chd {
 
     /// The type encoder's and decoder's variables (shared with the VarStore).
     pub fn type_parameters(&self) -> Vec<Tensor> {
-        let mut v = self.type_encoder.parameters();
+        let mut v: Vec<Tensor> = self.type_encoder.iter().flat_map(|e| e.parameters()).collect();
         v.extend(self.type_decoder.parameters());
         v
     }
 
     /// The flow's and correction's variables (shared with the VarStore).
     pub fn shape_parameters(&self) -> Vec<Tensor> {
-        let mut v = self.flow_net.parameters();
-        v.extend(self.correction.parameters());
-        v
+        self.flow_net.iter().chain(self.correction.iter()).flat_map(|m| m.parameters()).collect()
     }
 
     /// Number of scalar parameters of the network (latent codes excluded).

@@ -25,13 +25,23 @@
 //!    `d` a random Bernoulli(0.5) type vector per iteration, points of that
 //!    subject fed to T_dec directly. Own Adam (type group only), constant
 //!    lr, gradients zeroed every iteration (the reference forgets to, so
-//!    its gradients accumulate).
+//!    its gradients accumulate). Skipped for the DeepSDF baselines (their
+//!    decoder needs a shape code, there is no type network alone).
+//!    Baselines (`architecture` other than sdf4chd) train exactly like
+//!    SDF4CHD otherwise; the phases still alternate the two optimiser groups
+//!    (for the DeepSDFs the "shape" phase trains the codes alone).
 //! 5. **Main steps** `0..steps`: a batch of `batch` distinct entries of the
 //!    padded subject list ([`padded_subject_list`]: every type oversampled to
 //!    `pad_per_type` entries, the reference's `pad_num` 10) and
 //!    `points` samples per subject ([`sample_points`]), loss
-//!    `2 MSE(s1, occ) + 2 MSE(s0, occ) + 0.01 mean(z^2) + w Lip` (w: `lipschitz_weight`, the reference's 1e-8 by default), the
-//!    mean over the batch's z_s and z_ds together. Phases in steps (the
+//!    `2 MSE(s1, occ) + 2 MSE(s0, occ) + 0.01 mean(z^2) + w Lip + w_s S + w_t T`
+//!    (w: `lipschitz_weight`, the reference's 1e-8 by default), the
+//!    mean over the batch's z_s and z_ds together. `S` and `T` are the
+//!    type-space contact terms of [`crate::model::contacts`] (not in the
+//!    reference): separated pools must not come within a voxel of each
+//!    other in the type template, touching pools must meet somewhere; their
+//!    weights default to [`W_SEPARATED_SMALL`], [`W_TOUCHING_SMALL`] for
+//!    the small presets and to 0 for the paper presets. Phases in steps (the
 //!    reference counts epochs): steps `[0, joint_after)` alternate
 //!    `alter_period` steps shape-only (flow, correction, codes) with
 //!    `alter_period` steps type-only (encoder, decoder); from `joint_after`
@@ -54,7 +64,7 @@
 //!    count, same machine).
 //! 8. **Output**: a model directory ([`crate::model::checkpoint`]) every
 //!    `checkpoint_every` steps and at the end, with the per-step log
-//!    `train_log.csv` (`step,phase,lr,loss,occ_s1,occ_s0,code_reg,lip,seconds`;
+//!    `train_log.csv` (`step,phase,lr,loss,occ_s1,occ_s0,code_reg,lip,separated,touching,seconds`;
 //!    pretraining rows have phase `pretrain`, `occ_s0` holds their weighted
 //!    loss and `occ_s1` is empty).
 
@@ -73,7 +83,8 @@ use tch::{Kind, Tensor};
 use crate::anatomy::{CubeMapping, Defect, Diagnosis, LabelConvention, Structure};
 use crate::labelmap::{nifti, LabelMap};
 use crate::model::checkpoint::{self, ModelConfig, TrainSettings, CODES_PATH};
-use crate::model::config::NetworkConfig;
+use crate::model::config::{Architecture, NetworkConfig};
+use crate::model::contacts::{self, mask_tensors, subject_contacts, ContactMasks, CONTACT_PROBE_MM};
 use crate::model::network::{Sdf4chd, SHAPE_PATH, TYPE_PATH};
 use crate::model::samples::{prepare_cached, sample_points, SubjectSamples, CHANNELS};
 use crate::{Error, Result};
@@ -86,6 +97,14 @@ pub const ADAM_EPS: f64 = 1e-8;
 pub const W_OCC: f64 = 2.0;
 pub const W_CODE: f64 = 0.01;
 pub const W_LIP: f64 = 1e-8;
+/// Default weights of the contact terms ([`crate::model::contacts`]) for
+/// the small presets: separated pools, touching pools. The separated
+/// weight equals the occupancy weight, so at an offending probe the term
+/// pulls about as hard as the occupancy error; the touching term starts
+/// near 0.5 (soft templates) and its weight puts it at about the occupancy
+/// terms' size. The paper presets keep the reference's loss (0, 0).
+pub const W_SEPARATED_SMALL: f64 = 2.0;
+pub const W_TOUCHING_SMALL: f64 = 0.02;
 /// Margin added to the cohort box's half side.
 pub const MAPPING_MARGIN: f64 = 0.05;
 /// Final learning rate as a fraction of the base.
@@ -185,11 +204,17 @@ impl TrainOptions {
     /// steps.
     pub fn new(data: &Path, out: &Path, preset: &str) -> Result<TrainOptions> {
         let network = NetworkConfig::from_preset(preset)?;
-        let (steps, points, lr) = if network.width == NetworkConfig::paper().width {
-            (36_000, 16_384, 1e-4)
+        let (steps, points, lr, mut contact) = if network.width == NetworkConfig::paper().width {
+            (36_000, 16_384, 1e-4, [0.0, 0.0])
         } else {
-            (5000, 4096, 5e-4)
+            (5000, 4096, 5e-4, [W_SEPARATED_SMALL, W_TOUCHING_SMALL])
         };
+        if network.architecture != Architecture::Sdf4chd {
+            // The baselines train with the paper's loss: the contact term
+            // shapes type templates, which they do not have (NDF's single
+            // template cannot follow per-type contacts).
+            contact = [0.0, 0.0];
+        }
         Ok(TrainOptions {
             data: data.to_path_buf(),
             out: out.to_path_buf(),
@@ -205,6 +230,8 @@ impl TrainOptions {
                 joint_after: steps / 2,
                 pad_per_type: PAD_PER_TYPE,
                 lipschitz_weight: W_LIP,
+                separated_weight: contact[0],
+                touching_weight: contact[1],
             },
             checkpoint_every: 500,
             resume: false,
@@ -227,6 +254,11 @@ impl TrainOptions {
         }
         if !(self.train.lipschitz_weight.is_finite() && self.train.lipschitz_weight >= 0.0) {
             return bad(format!("Lipschitz weight must be non-negative (got {})", self.train.lipschitz_weight));
+        }
+        for (what, w) in [("separated", self.train.separated_weight), ("touching", self.train.touching_weight)] {
+            if !(w.is_finite() && w >= 0.0) {
+                return bad(format!("{what}-contact weight must be non-negative (got {w})"));
+            }
         }
         if !(self.train.lr.is_finite() && self.train.lr > 0.0) {
             return bad(format!("learning rate must be positive (got {})", self.train.lr));
@@ -422,6 +454,8 @@ pub struct Subject {
     pub diagnosis: Diagnosis,
     pub file: PathBuf,
     pub samples: SubjectSamples,
+    /// Its blood-pool contacts (the contact term's targets).
+    pub contacts: ContactMasks,
 }
 
 /// World bounding box (min, max) of the labelled voxel centres of `map`;
@@ -544,6 +578,7 @@ pub fn load_cohort(data: &Path, cache: &Path, progress: bool) -> Result<Cohort> 
             diagnosis,
             file,
             samples,
+            contacts: subject_contacts(&map),
         });
         if progress {
             eprintln!(
@@ -652,6 +687,19 @@ pub struct StepLoss {
     pub occ_s0: f64,
     pub code_reg: f64,
     pub lip: f64,
+    /// The contact terms ([`crate::model::contacts`]); `None` when both
+    /// weights are 0 (not computed).
+    pub separated: Option<f64>,
+    pub touching: Option<f64>,
+}
+
+/// A batch's contact-term inputs: weights (separated, touching), the
+/// masks ([`mask_tensors`]) and the probe step in cube units.
+pub struct ContactBatch {
+    pub weights: [f64; 2],
+    pub separated: Tensor,
+    pub touching: Tensor,
+    pub h: f64,
 }
 
 /// The training loss for a batch (see the module docs); returns the total
@@ -664,20 +712,30 @@ pub fn training_loss(
     z_s: &Tensor,
     z_ds: &Tensor,
     w_lip: f64,
+    contact: Option<&ContactBatch>,
 ) -> (Tensor, StepLoss) {
-    let (s0, s1) = model.forward(p, diag, z_s, z_ds);
+    let flowed = model.flow(p, z_s, true);
+    let (s0, s1) = model.forward_flowed(p, &flowed, diag, z_s, z_ds);
     let occ_s1 = (&s1 - occ).square().mean(Kind::Float);
     let occ_s0 = (&s0 - occ).square().mean(Kind::Float);
     let code = (z_s.square().mean(Kind::Float) + z_ds.square().mean(Kind::Float)) * 0.5;
     let lip = model.lipschitz_bound();
-    let total = &occ_s1 * W_OCC + &occ_s0 * W_OCC + &code * W_CODE + &lip * w_lip;
+    let mut total = &occ_s1 * W_OCC + &occ_s0 * W_OCC + &code * W_CODE + &lip * w_lip;
     let v = |t: &Tensor| t.double_value(&[]);
+    let wanted = |c: &&ContactBatch| model.cfg.has_template() && c.weights.iter().any(|&w| w > 0.0);
+    let contact_terms = contact.filter(wanted).map(|c| {
+        let (sep, touch) = contacts::contact_terms(model, &flowed.tanh(), diag, &c.separated, &c.touching, c.h);
+        total = &total + &sep * c.weights[0] + &touch * c.weights[1];
+        (v(&sep), v(&touch))
+    });
     let terms = StepLoss {
         loss: v(&total),
         occ_s1: v(&occ_s1),
         occ_s0: v(&occ_s0),
         code_reg: v(&code),
         lip: v(&lip),
+        separated: contact_terms.map(|t| t.0),
+        touching: contact_terms.map(|t| t.1),
     };
     (total, terms)
 }
@@ -695,7 +753,7 @@ pub struct TrainReport {
     pub seconds_per_step: f64,
 }
 
-pub const LOG_HEADER: &str = "step,phase,lr,loss,occ_s1,occ_s0,code_reg,lip,seconds\n";
+pub const LOG_HEADER: &str = "step,phase,lr,loss,occ_s1,occ_s0,code_reg,lip,separated,touching,seconds\n";
 
 fn diag_tensor(diags: &[[f32; Defect::COUNT]]) -> Tensor {
     let flat: Vec<f32> = diags.iter().flatten().copied().collect();
@@ -933,7 +991,15 @@ pub fn train(opts: &TrainOptions) -> Result<TrainReport> {
         adam.set_trainable(phase.groups());
         let zs_b = z_s.index_select(0, &it);
         let zds_b = z_ds.index_select(0, &it);
-        let (total, terms) = training_loss(&model, &p, &occ, &diag, &zs_b, &zds_b, opts.train.lipschitz_weight);
+        let (separated, touching) = mask_tensors(&chosen.iter().map(|s| &s.contacts).collect::<Vec<_>>());
+        let contact = ContactBatch {
+            weights: [opts.train.separated_weight, opts.train.touching_weight],
+            separated,
+            touching,
+            h: CONTACT_PROBE_MM / cohort.mapping.half_extent_mm,
+        };
+        let (total, terms) =
+            training_loss(&model, &p, &occ, &diag, &zs_b, &zds_b, opts.train.lipschitz_weight, Some(&contact));
         if !terms.loss.is_finite() {
             return Err(Error::Invalid(format!(
                 "training diverged at step {step}: loss {}",
@@ -945,13 +1011,15 @@ pub fn train(opts: &TrainOptions) -> Result<TrainReport> {
         adam.step(phase.groups(), lr);
         let secs = t0.elapsed().as_secs_f64();
         log.push_str(&format!(
-            "{step},{},{lr:e},{:e},{:e},{:e},{:e},{:e},{secs:.4}\n",
+            "{step},{},{lr:e},{:e},{:e},{:e},{:e},{:e},{},{},{secs:.4}\n",
             phase.name(),
             terms.loss,
             terms.occ_s1,
             terms.occ_s0,
             terms.code_reg,
-            terms.lip
+            terms.lip,
+            optional(terms.separated),
+            optional(terms.touching)
         ));
         losses.push(terms);
         let done = step + 1;
@@ -979,6 +1047,11 @@ pub fn train(opts: &TrainOptions) -> Result<TrainReport> {
     })
 }
 
+/// A log field: the value, or empty when it was not computed.
+fn optional(x: Option<f64>) -> String {
+    x.map_or(String::new(), |x| format!("{x:e}"))
+}
+
 /// Pretraining of the type network (see the module docs).
 fn pretrain(
     model: &Sdf4chd,
@@ -987,7 +1060,9 @@ fn pretrain(
     opts: &TrainOptions,
     log: &mut String,
 ) {
-    if opts.train.pretrain_steps == 0 {
+    if opts.train.pretrain_steps == 0 || !model.cfg.has_template() {
+        // The DeepSDFs have no type network to pretrain: their decoder
+        // needs a shape code.
         return;
     }
     let template = cohort
@@ -1026,7 +1101,7 @@ fn pretrain(
         adam.step([true, false, false], opts.train.lr);
         let l = loss.double_value(&[]);
         log.push_str(&format!(
-            "{it},pretrain,{:e},{l:e},,{l:e},,,{:.4}\n",
+            "{it},pretrain,{:e},{l:e},,{l:e},,,,,{:.4}\n",
             opts.train.lr,
             t0.elapsed().as_secs_f64()
         ));

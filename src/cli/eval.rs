@@ -1,0 +1,252 @@
+//! `chdmesh eval` and `chdmesh compare`: thin layers over
+//! [`crate::model::eval`].
+
+use anyhow::{bail, Result};
+use clap::Args;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::time::Instant;
+
+use crate::model::checkpoint;
+use crate::model::eval::{self, Consistency, SubjectDice};
+
+/// What `eval` and `compare` share: the data, the split and the fit.
+#[derive(Args, Clone)]
+pub struct EvalSettings {
+    /// Cohort folder (labels/, diagnosis.csv) the model was trained on.
+    #[arg(long)]
+    pub data: PathBuf,
+    /// Split whose subjects are fitted (unseen).
+    #[arg(long, default_value = "test")]
+    pub split: String,
+    /// Evaluate every K-th voxel per axis of each subject's grid.
+    #[arg(long, default_value_t = 2)]
+    pub grid_step: usize,
+    #[arg(long, default_value_t = 260)]
+    pub fit_iterations: usize,
+    #[arg(long, default_value_t = 32768)]
+    pub fit_points: usize,
+    /// Nodes per axis of the fitted codes (4 or 8).
+    #[arg(long, default_value_t = 4)]
+    pub code_res: i64,
+    /// At most N subjects of each set.
+    #[arg(long)]
+    pub max_subjects: Option<usize>,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+}
+
+#[derive(Args)]
+pub struct EvalArgs {
+    /// Model directory written by `chdmesh train`.
+    #[arg(long)]
+    pub model: PathBuf,
+    #[command(flatten)]
+    pub settings: EvalSettings,
+    /// Summary JSON ({"seen": {"WH": {"mean", "std"}, ..}, "unseen": ..}); per-subject
+    /// rows go to the same name with .csv, the paper-shaped table with .md.
+    #[arg(long)]
+    pub json: PathBuf,
+}
+
+#[derive(Args)]
+pub struct CompareArgs {
+    /// Model directories (SDF4CHD and baselines), evaluated in this order.
+    #[arg(long, num_args = 1.., required = true)]
+    pub models: Vec<PathBuf>,
+    #[command(flatten)]
+    pub settings: EvalSettings,
+    /// Output folder: compare.md, compare.json and each model's eval
+    /// (<name>/eval.json, .csv, .md).
+    #[arg(short = 'o', long, default_value = "compare")]
+    pub out: PathBuf,
+}
+
+/// One model evaluated: its rows and the eval JSON.
+struct Evaluated {
+    name: String,
+    preset: String,
+    architecture: &'static str,
+    has_correction: bool,
+    rows: Vec<SubjectDice>,
+    json: serde_json::Value,
+}
+
+fn evaluate_model(model: &Path, s: &EvalSettings) -> Result<Evaluated> {
+    let m = checkpoint::load(model)?;
+    let opts = eval::EvalOptions {
+        split: s.split.clone(),
+        fit: crate::model::fit::FitOptions {
+            iterations: s.fit_iterations,
+            points: s.fit_points,
+            code_res: s.code_res,
+            seed: s.seed,
+            ..Default::default()
+        },
+        grid_step: s.grid_step,
+        max_subjects: s.max_subjects,
+    };
+    let rows = eval::evaluate(&m, &s.data, &opts, &|r| {
+        eprintln!(
+            "eval {}: {} ({}, {}): WH {:.3}, diagnosed {} ({:.1} s)",
+            model.display(),
+            r.subject,
+            r.set,
+            r.diagnosis,
+            r.with_correction[7],
+            r.diagnosed[0],
+            r.seconds
+        )
+    })?;
+    let summary = eval::summary(&rows);
+    let json = serde_json::json!({
+        "model": model.display().to_string(),
+        "preset": m.config.preset,
+        "architecture": m.config.network.architecture.name(),
+        "data": s.data.display().to_string(),
+        "split": s.split,
+        "grid_step": s.grid_step,
+        "fit": { "iterations": s.fit_iterations, "points": s.fit_points, "code_res": s.code_res, "seed": s.seed },
+        "seen": summary["seen"],
+        "unseen": summary["unseen"],
+        "without_correction": summary["without_correction"],
+        "vsd": summary["vsd"],
+        "diagnosis": summary["diagnosis"],
+        "subjects": rows,
+    });
+    let name = model.file_name().map_or_else(|| model.display().to_string(), |n| n.to_string_lossy().into_owned());
+    Ok(Evaluated {
+        name,
+        preset: m.config.preset.clone(),
+        architecture: m.config.network.architecture.name(),
+        has_correction: m.config.network.architecture.has_correction(),
+        rows,
+        json,
+    })
+}
+
+/// Writes `json` and, beside it, the per-subject CSV and the Markdown table.
+fn write_eval(path: &Path, e: &Evaluated) -> Result<String> {
+    crate::fsutil::write_atomic(path, &serde_json::to_vec_pretty(&e.json)?)?;
+    let mut csv = format!("subject,diagnosis,set,correction,{},diagnosed,truth_diagnosed\n", eval::dice_names().join(","));
+    for r in &e.rows {
+        for (k, (corr, d)) in [("yes", &r.with_correction), ("no", &r.without_correction)].into_iter().enumerate() {
+            let v: Vec<String> = d.iter().map(|x| format!("{x:.5}")).collect();
+            csv.push_str(&format!(
+                "{},{},{},{corr},{},{},{}\n",
+                r.subject,
+                r.diagnosis,
+                r.set,
+                v.join(","),
+                r.diagnosed[k],
+                r.truth_diagnosed
+            ));
+        }
+    }
+    crate::fsutil::write_atomic(&path.with_extension("csv"), csv.as_bytes())?;
+    let md = eval::markdown(&e.rows);
+    crate::fsutil::write_atomic(&path.with_extension("md"), md.as_bytes())?;
+    Ok(md)
+}
+
+pub fn run_eval(a: EvalArgs) -> Result<ExitCode> {
+    let clock = Instant::now();
+    let e = evaluate_model(&a.model, &a.settings)?;
+    print!("{}", write_eval(&a.json, &e)?);
+    println!("{} subjects in {:.0} s; wrote {} (.csv, .md)", e.rows.len(), clock.elapsed().as_secs_f64(), a.json.display());
+    Ok(ExitCode::SUCCESS)
+}
+
+/// The comparison table (see [`run_compare`]).
+fn compare_markdown(models: &[Evaluated], s: &EvalSettings) -> String {
+    let names = eval::dice_names();
+    let mut md = format!(
+        "# Model comparison: split `{}` unseen (codes fitted at {r}^3, {} iterations), training subjects seen\n\n",
+        s.split,
+        s.fit_iterations,
+        r = s.code_res
+    );
+    for set in ["seen", "unseen"] {
+        md.push_str(&format!("## Dice, {set}\n\n| model | architecture | {} |\n|---|---|{}\n", names.join(" | "), "---|".repeat(names.len())));
+        for e in models {
+            let sel: Vec<&SubjectDice> = e.rows.iter().filter(|r| r.set == set).collect();
+            if sel.is_empty() {
+                continue;
+            }
+            let corrections: &[bool] = if e.has_correction { &[false, true] } else { &[true] };
+            for &with in corrections {
+                let label = if e.has_correction && with { format!("{}+Corr", e.name) } else { e.name.clone() };
+                let cells: Vec<String> = (0..names.len()).map(|c| eval::dice_cell(&sel, c, with)).collect();
+                md.push_str(&format!("| {label} (n={}) | {} | {} |\n", sel.len(), e.architecture, cells.join(" | ")));
+            }
+        }
+        md.push('\n');
+    }
+    md.push_str("## Topology of the reconstructions\n\n");
+    md.push_str("`diagnose` on each reconstruction against the subject's diagnosis (ground truth at the same grid in the last column), ");
+    md.push_str("and the VSD analysis (defects missed among the VSD subjects).\n\n");
+    md.push_str("| model | set | consistent | consistent without correction | VSD subjects | VSD missed | defect Dice | ground truth consistent |\n");
+    md.push_str("|---|---|---|---|---|---|---|---|\n");
+    for e in models {
+        for set in ["seen", "unseen"] {
+            let c: Consistency = Consistency::of(&e.rows, set);
+            if c.n == 0 {
+                continue;
+            }
+            let pct = |k: usize| format!("{k}/{} ({:.0} %)", c.n, 100.0 * k as f64 / c.n as f64);
+            let (nv, dice, missed) = eval::vsd_counts(&e.rows, set, true).map_or(("0".into(), "-".into(), "-".into()), |(n, d, m)| {
+                (n.to_string(), format!("{d:.3}"), m.to_string())
+            });
+            let without = if e.has_correction { pct(c.without_correction) } else { "-".into() };
+            md.push_str(&format!(
+                "| {} | {set} | {} | {without} | {nv} | {missed} | {dice} | {} |\n",
+                e.name,
+                pct(c.with_correction),
+                pct(c.truth)
+            ));
+        }
+    }
+    md
+}
+
+/// `chdmesh compare`: every model evaluated on the same data, split, grid
+/// and fit settings; one Markdown/JSON table.
+pub fn run_compare(a: CompareArgs) -> Result<ExitCode> {
+    let clock = Instant::now();
+    let mut names = std::collections::BTreeSet::new();
+    for m in &a.models {
+        let name = m.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+        if !names.insert(name.clone()) {
+            bail!("two models named '{name}': the per-model folders under {} would collide", a.out.display());
+        }
+    }
+    std::fs::create_dir_all(&a.out).map_err(|e| crate::Error::io(&a.out, e))?;
+    let mut done = Vec::new();
+    for m in &a.models {
+        let e = evaluate_model(m, &a.settings)?;
+        let dir = a.out.join(&e.name);
+        std::fs::create_dir_all(&dir).map_err(|err| crate::Error::io(&dir, err))?;
+        write_eval(&dir.join("eval.json"), &e)?;
+        done.push(e);
+    }
+    let md = compare_markdown(&done, &a.settings);
+    let json = serde_json::json!({
+        "split": a.settings.split,
+        "code_res": a.settings.code_res,
+        "models": done.iter().map(|e| serde_json::json!({
+            "name": e.name,
+            "preset": e.preset,
+            "architecture": e.architecture,
+            "seen": e.json["seen"],
+            "unseen": e.json["unseen"],
+            "without_correction": e.json["without_correction"],
+            "vsd": e.json["vsd"],
+            "diagnosis": e.json["diagnosis"],
+        })).collect::<Vec<_>>(),
+    });
+    crate::fsutil::write_atomic(&a.out.join("compare.json"), &serde_json::to_vec_pretty(&json)?)?;
+    crate::fsutil::write_atomic(&a.out.join("compare.md"), md.as_bytes())?;
+    print!("{md}");
+    println!("{} models in {:.0} s; wrote {}/compare.md, compare.json", done.len(), clock.elapsed().as_secs_f64(), a.out.display());
+    Ok(ExitCode::SUCCESS)
+}
