@@ -263,7 +263,7 @@ struct TrainArgs {
     #[arg(long, default_value_t = crate::model::train::W_LIP)]
     lipschitz_weight: f64,
     /// Weight of the type-space term keeping pools that never touch in a
-    /// subject apart in its type template (default: small presets 2, paper 0).
+    /// subject apart in its type template (default: small presets 20, paper 0).
     #[arg(long)]
     separated_weight: Option<f64>,
     /// Weight of the type-space term making pools that touch in a subject

@@ -98,12 +98,16 @@ pub const W_OCC: f64 = 2.0;
 pub const W_CODE: f64 = 0.01;
 pub const W_LIP: f64 = 1e-8;
 /// Default weights of the contact terms ([`crate::model::contacts`]) for
-/// the small presets: separated pools, touching pools. The separated
-/// weight equals the occupancy weight, so at an offending probe the term
-/// pulls about as hard as the occupancy error; the touching term starts
-/// near 0.5 (soft templates) and its weight puts it at about the occupancy
-/// terms' size. The paper presets keep the reference's loss (0, 0).
-pub const W_SEPARATED_SMALL: f64 = 2.0;
+/// the small presets: separated pools, touching pools. The touching term
+/// starts near 0.5 (soft templates) and its weight puts it at about the
+/// occupancy terms' size. The separated term is a mean over all probes of
+/// what only a few leaking probes contribute (about 2e-4 once trained), so
+/// its weight is large: measured on the default cohort, 2 left a spurious
+/// ASD (LA-RA leak) in the templates of every type without one (10 of 14
+/// templates right), 20 removed them but also the ASD of most ASD types
+/// (8 of 14, and 6 of the 7 sweep types). The paper presets keep the
+/// reference's loss (0, 0).
+pub const W_SEPARATED_SMALL: f64 = 20.0;
 pub const W_TOUCHING_SMALL: f64 = 0.02;
 /// Margin added to the cohort box's half side.
 pub const MAPPING_MARGIN: f64 = 0.05;
