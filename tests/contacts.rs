@@ -5,7 +5,9 @@
 use chdmesh::anatomy::Structure;
 use chdmesh::labelmap::LabelMap;
 use chdmesh::model::config::NetworkConfig;
-use chdmesh::model::contacts::{contact_terms, mask_tensors, probe_offsets, subject_contacts, CONTACT_PROBE_STRIDE, CONTACT_TOP_K};
+use chdmesh::model::contacts::{
+    contact_terms, mask_tensors, probe_offsets, subject_contacts, varying_pairs, CONTACT_PROBE_STRIDE, CONTACT_TOP_K,
+};
 use chdmesh::model::network::Sdf4chd;
 use nalgebra::Matrix4;
 use tch::{nn, Device, Kind, Tensor};
@@ -68,6 +70,32 @@ fn contact_classes_come_from_shared_faces() {
             assert_eq!(m.touching[a][b], m.touching[b][a]);
         }
     }
+}
+
+#[test]
+fn varying_pairs_are_those_a_diagnosis_switches() {
+    // A second subject with an "ASD" (LA touches RA, the septum voxel
+    // relabelled) and LV-RV kept: only LA-RA varies between the two.
+    let first = layout();
+    let mut second = layout();
+    for j in 0..2 {
+        for k in 0..2 {
+            let v = second.index(7, j, k);
+            second.data[v] = Structure::LA.label();
+        }
+    }
+    let (a, b) = (subject_contacts(&first), subject_contacts(&second));
+    let (la, ra) = (Structure::LA.index(), Structure::RA.index());
+    assert_eq!(b.touching[la][ra], 1.0, "the relabelled septum makes LA-RA touch");
+    let v = varying_pairs([&a, &b]);
+    for i in 0..7 {
+        for j in 0..7 {
+            let expected = if (i, j) == (la, ra) || (i, j) == (ra, la) { 1.0 } else { 0.0 };
+            assert_eq!(v[i][j], expected, "pair ({i}, {j})");
+        }
+    }
+    // One subject alone switches nothing.
+    assert!(varying_pairs([&b]).iter().flatten().all(|&x| x == 0.0));
 }
 
 #[test]

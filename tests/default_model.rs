@@ -1,7 +1,8 @@
 //! The shipped default model (templates/default-model) through the binary:
 //! it loads, its type templates mesh, and interpolating Normal -> VSD+ToF
 //! with one fixed shape code grows the LV-RV contact monotonically (the
-//! paper's Figure 4 as a number). Also checks that `fit` refuses a label
+//! paper's Figure 4 as a number), and every training type's template is
+//! diagnosed as its own type. Also checks that `fit` refuses a label
 //! map with an empty structure with a clear error.
 
 use std::path::Path;
@@ -67,4 +68,34 @@ fn fit_refuses_a_map_with_an_empty_structure() {
     assert!(!o.status.success() && !err.contains("panicked"), "{err}");
     assert!(err.contains("no_pa.nii.gz") && err.contains("PA"), "{err}");
     assert!(!tmp.path().join("fit").exists(), "nothing written on a refused input");
+}
+
+/// Issue 4's check on the shipped model: the type template of every CHD
+/// type in its training data, turned into a label map as the template stage
+/// meshes it (128^3, argmax channel, background below 0.5, the largest
+/// component of each structure), is diagnosed as its own type.
+#[test]
+fn every_training_type_template_is_diagnosed_as_its_own_type() {
+    let config: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(Path::new(MODEL).join("config.json")).unwrap()).unwrap();
+    let mut types: Vec<&str> = config["diagnoses"].as_array().unwrap().iter().map(|d| d.as_str().unwrap()).collect();
+    types.sort();
+    types.dedup();
+    assert!(types.len() >= 7, "the default cohort has 14 types in training: {types:?}");
+    let tmp = tempfile::tempdir().unwrap();
+    let mut wrong = Vec::new();
+    for t in &types {
+        let f = tmp.path().join(format!("{}.nii.gz", t.replace('+', "_")));
+        let f = f.to_str().unwrap();
+        let o = chdmesh(&["type-template", "--model", MODEL, "--type", t, "-o", f, "--size", "128", "--largest-component"]);
+        assert!(o.status.success(), "{t}: {}", String::from_utf8_lossy(&o.stderr));
+        let o = chdmesh(&["diagnose", f, "--json"]);
+        assert!(o.status.success(), "{t}: {}", String::from_utf8_lossy(&o.stderr));
+        let got: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+        let got = got["diagnosis"].as_str().unwrap().to_string();
+        if chdmesh(&["diagnose", f, "--expect", t]).status.code() != Some(0) {
+            wrong.push(format!("{t} read as {got}"));
+        }
+    }
+    assert!(wrong.is_empty(), "type templates diagnosed as another type: {wrong:?}");
 }

@@ -267,9 +267,14 @@ struct TrainArgs {
     #[arg(long)]
     separated_weight: Option<f64>,
     /// Weight of the type-space term making pools that touch in a subject
-    /// meet in its type template (default: small presets 0.02, paper 0).
+    /// meet in its type template (default: small presets 0.1, paper 0).
     #[arg(long)]
     touching_weight: Option<f64>,
+    /// Pools the touching term covers: all touching pairs, or only those
+    /// separated in some other subject (default: small presets varying,
+    /// paper all).
+    #[arg(long, value_enum)]
+    touching_pairs: Option<crate::model::checkpoint::TouchingPairs>,
     /// First step of joint training (default: half of --steps).
     #[arg(long)]
     joint_after: Option<usize>,
@@ -663,6 +668,9 @@ fn run_train(a: TrainArgs) -> Result<ExitCode> {
     }
     if let Some(w) = a.touching_weight {
         o.train.touching_weight = w;
+    }
+    if let Some(p) = a.touching_pairs {
+        o.train.touching_pairs = p;
     }
     o.checkpoint_every = a.checkpoint_every;
     o.resume = a.resume;

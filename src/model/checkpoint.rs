@@ -82,6 +82,23 @@ pub struct TrainSettings {
     pub separated_weight: f64,
     #[serde(default)]
     pub touching_weight: f64,
+    /// The pairs the touching term covers. Models written before the
+    /// choice existed covered all (`all`).
+    #[serde(default)]
+    pub touching_pairs: TouchingPairs,
+}
+
+/// Which of a subject's touching pools the touching term asks to meet in
+/// its type template (see `model::contacts`).
+#[derive(Serialize, Deserialize, Clone, Copy, Debug, PartialEq, Eq, Default, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum TouchingPairs {
+    /// Every touching pair.
+    #[default]
+    All,
+    /// Only pairs that are separated in some other training subject: the
+    /// contacts a diagnosis switches (LA-RA, LV-RV, the outflow tracts).
+    Varying,
 }
 
 /// Models written before the weight was a setting used the reference's.

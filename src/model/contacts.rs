@@ -28,6 +28,11 @@
 //!   `(1 - mean of the CONTACT_TOP_K largest P_ab)^2` (both orders
 //!   averaged): somewhere the two pools do meet.
 //!
+//! With `TouchingPairs::Varying` (the small presets' default) the touching
+//! mean is only over [`varying_pairs`]: spread over every touching pair, the
+//! ASD's LA-RA was a seventh of a small term and the ASD types' templates
+//! lost it once the separated weight was high enough to stop the leaks.
+//!
 //! The probes are every [`CONTACT_PROBE_STRIDE`]-th point, so the term
 //! follows the sampling mix (junction and separation voxels are 3/8 of the
 //! points) at a sixth of a forward pass more.
@@ -73,6 +78,30 @@ pub fn subject_contacts(map: &LabelMap) -> ContactMasks {
         }
     }
     m
+}
+
+/// The pairs that touch in some subject and are separated in another: the
+/// contacts a diagnosis switches. Contacts every subject has (a chamber and
+/// its vessel, an atrium and its ventricle) are left to the occupancy loss,
+/// so the touching term's mean is over the defects' pairs and an ASD's
+/// LA-RA weighs as much as the pairs every heart has.
+pub fn varying_pairs<'a>(masks: impl IntoIterator<Item = &'a ContactMasks>) -> [[f32; C]; C] {
+    let (mut ever_sep, mut ever_touch) = ([[false; C]; C], [[false; C]; C]);
+    for m in masks {
+        for i in 0..C {
+            for j in 0..C {
+                ever_sep[i][j] |= m.separated[i][j] > 0.0;
+                ever_touch[i][j] |= m.touching[i][j] > 0.0;
+            }
+        }
+    }
+    let mut out = [[0.0; C]; C];
+    for i in 0..C {
+        for j in 0..C {
+            out[i][j] = if ever_sep[i][j] && ever_touch[i][j] { 1.0 } else { 0.0 };
+        }
+    }
+    out
 }
 
 /// `[B, 7, 7]` tensors (separated, touching) of a batch's subjects.

@@ -82,7 +82,7 @@ use tch::{Kind, Tensor};
 
 use crate::anatomy::{CubeMapping, Defect, Diagnosis, LabelConvention, Structure};
 use crate::labelmap::{nifti, LabelMap};
-use crate::model::checkpoint::{self, ModelConfig, TrainSettings, CODES_PATH};
+use crate::model::checkpoint::{self, ModelConfig, TouchingPairs, TrainSettings, CODES_PATH};
 use crate::model::config::{Architecture, NetworkConfig};
 use crate::model::contacts::{self, mask_tensors, subject_contacts, ContactMasks, CONTACT_PROBE_MM};
 use crate::model::network::{Sdf4chd, SHAPE_PATH, TYPE_PATH};
@@ -98,17 +98,20 @@ pub const W_OCC: f64 = 2.0;
 pub const W_CODE: f64 = 0.01;
 pub const W_LIP: f64 = 1e-8;
 /// Default weights of the contact terms ([`crate::model::contacts`]) for
-/// the small presets: separated pools, touching pools. The touching term
-/// starts near 0.5 (soft templates) and its weight puts it at about the
-/// occupancy terms' size. The separated term is a mean over all probes of
-/// what only a few leaking probes contribute (about 2e-4 once trained), so
-/// its weight is large: measured on the default cohort, 2 left a spurious
-/// ASD (LA-RA leak) in the templates of every type without one (10 of 14
-/// templates right), 20 removed them but also the ASD of most ASD types
-/// (8 of 14, and 6 of the 7 sweep types). The paper presets keep the
+/// the small presets: separated pools, touching pools (over the varying
+/// pairs only, [`TouchingPairs::Varying`]). The separated term is a mean
+/// over all probes of what only a few leaking probes contribute (about
+/// 2e-4 once trained), so its weight is large: measured on the default
+/// cohort with the touching term over all pairs at 0.02, a separated
+/// weight of 2 left a spurious ASD (LA-RA leak) in the templates of the
+/// types without one (10 of 14 templates right), 20 removed the leaks but
+/// also the ASD of most ASD types (8 of 14). Restricting the touching term
+/// to the varying pairs and raising it gave the ASD back (fine-tuning the
+/// 20 model 600 steps at 0.2: all 7 ASD templates right, no leak); 0.1
+/// puts it at about the occupancy terms' size. The paper presets keep the
 /// reference's loss (0, 0).
 pub const W_SEPARATED_SMALL: f64 = 20.0;
-pub const W_TOUCHING_SMALL: f64 = 0.02;
+pub const W_TOUCHING_SMALL: f64 = 0.1;
 /// Margin added to the cohort box's half side.
 pub const MAPPING_MARGIN: f64 = 0.05;
 /// Final learning rate as a fraction of the base.
@@ -236,6 +239,7 @@ impl TrainOptions {
                 lipschitz_weight: W_LIP,
                 separated_weight: contact[0],
                 touching_weight: contact[1],
+                touching_pairs: if contact[1] > 0.0 { TouchingPairs::Varying } else { TouchingPairs::All },
             },
             checkpoint_every: 500,
             resume: false,
@@ -965,6 +969,14 @@ pub fn train(opts: &TrainOptions) -> Result<TrainReport> {
         end,
         enabled: opts.progress,
     };
+    let touching_kept = match opts.train.touching_pairs {
+        TouchingPairs::All => None,
+        TouchingPairs::Varying => {
+            let keep = contacts::varying_pairs(cohort.subjects.iter().map(|s| &s.contacts));
+            let v: Vec<f32> = keep.iter().flatten().copied().collect();
+            Some(Tensor::from_slice(&v).view([1, Structure::COUNT as i64, Structure::COUNT as i64]))
+        }
+    };
     let mut losses = Vec::new();
     let run_start = Instant::now();
     let save = |step: usize, adam: &Adam, log: &str, config: &mut ModelConfig| -> Result<()> {
@@ -995,7 +1007,10 @@ pub fn train(opts: &TrainOptions) -> Result<TrainReport> {
         adam.set_trainable(phase.groups());
         let zs_b = z_s.index_select(0, &it);
         let zds_b = z_ds.index_select(0, &it);
-        let (separated, touching) = mask_tensors(&chosen.iter().map(|s| &s.contacts).collect::<Vec<_>>());
+        let (separated, mut touching) = mask_tensors(&chosen.iter().map(|s| &s.contacts).collect::<Vec<_>>());
+        if let Some(keep) = &touching_kept {
+            touching *= keep;
+        }
         let contact = ContactBatch {
             weights: [opts.train.separated_weight, opts.train.touching_weight],
             separated,
