@@ -3,6 +3,20 @@
 //! autograd, and hand the result back as a tch tensor.
 
 use tch::Tensor;
+
+/// Makes glibc's malloc keep freed memory for reuse instead of handing
+/// every block over 32 MB back to the kernel: network activations of tens
+/// of MB are otherwise mapped and page-faulted again on every layer of
+/// every call (`../shared/reference/toolchain.md`; measured by
+/// `cargo bench --bench generate`). Call once at start-up, before any
+/// thread allocates. The price is that the process keeps its peak heap.
+pub fn keep_freed_memory() {
+    // SAFETY: mallopt only sets allocator parameters; it is thread-safe in glibc.
+    unsafe {
+        libc::mallopt(libc::M_MMAP_MAX, 0);
+        libc::mallopt(libc::M_TRIM_THRESHOLD, i32::MAX);
+    }
+}
 use torch_sys::C_tensor;
 
 extern "C" {

@@ -106,6 +106,24 @@ fn unknown_type_names_are_rejected_with_the_cause() {
 }
 
 #[test]
+fn generate_refuses_unknown_types_and_bad_sigmas_before_writing_anything() {
+    let dir = tempfile::tempdir().unwrap();
+    let model = concat!(env!("CARGO_MANIFEST_DIR"), "/templates/default-model");
+    let out_dir = dir.path().join("out");
+    let out = out_dir.to_str().unwrap();
+    let run = |extra: &[&str]| {
+        let mut args = vec!["generate", "--model", model, "--n", "1", "-o", out];
+        args.extend_from_slice(extra);
+        chdmesh(&args)
+    };
+    assert_clean_failure(&run(&["--type", "VSD+Fontan"]), &["VSD+Fontan", "unknown defect 'Fontan'"]);
+    assert_clean_failure(&run(&["--type", "VSD", "--sigma", "-1"]), &["--sigma", "between 0 and 10", "-1"]);
+    assert_clean_failure(&run(&["--type", "VSD", "--sigma", "1e9"]), &["--sigma", "1000000000"]);
+    assert_clean_failure(&run(&["--type", "VSD", "--sigma", "NaN"]), &["--sigma", "NaN"]);
+    assert!(!out_dir.exists(), "a refused run wrote {out}");
+}
+
+#[test]
 fn a_failed_command_leaves_existing_outputs_untouched() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();

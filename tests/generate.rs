@@ -79,6 +79,12 @@ fn template_stage_flow_stage_and_records() {
         assert_eq!(a.surface.triangles, b.surface.triangles);
         assert_eq!(a.volume.as_ref().unwrap().tets, b.volume.as_ref().unwrap().tets);
     }
+    // A corrupt entry is not trusted: rebuilt, the same meshes, and cached again.
+    std::fs::write(again.cache_dir.join("LV.vtu"), b"<VTKFile truncated").unwrap();
+    let rebuilt = generate::type_template(&m, &fp, &d, &options(), &cache).unwrap();
+    assert!(!rebuilt.from_cache, "a corrupt cache entry was read");
+    assert_eq!(rebuilt.structures[0].surface.vertices, t.structures[0].surface.vertices);
+    assert!(generate::type_template(&m, &fp, &d, &options(), &cache).unwrap().from_cache, "the rebuilt entry is cached");
     // Another option is another cache entry.
     let mut coarser = options();
     coarser.meshing.target_edge_mm = 5.0;

@@ -20,10 +20,10 @@ pub struct TemplateArgs {
     #[arg(long)]
     pub model: PathBuf,
     /// Voxels per axis of the fully evaluated coarse grid of the type template.
-    #[arg(long, default_value_t = 64)]
+    #[arg(long, default_value_t = 32)]
     pub coarse: usize,
-    /// Refinements by 2 near the level sets (64 with 1 gives 128^3).
-    #[arg(long, default_value_t = 1)]
+    /// Refinements by 2 near the level sets (32 with 2 gives 128^3).
+    #[arg(long, default_value_t = 2)]
     pub levels: usize,
     /// Target edge length of the template surfaces (mm).
     #[arg(long, default_value_t = 2.0)]
@@ -94,7 +94,7 @@ pub struct SubjectArgs {
     #[arg(long, default_value = "training-stats")]
     pub code: String,
     /// Spread of sampled codes (training-stats: around the mean; prior: the std).
-    #[arg(long, default_value_t = 1.0)]
+    #[arg(long, default_value_t = 1.0, allow_negative_numbers = true)]
     pub sigma: f64,
     /// Voxel size of each subject's rasterised label map (mm).
     #[arg(long, default_value_t = 1.25)]
@@ -116,9 +116,7 @@ pub struct SubjectArgs {
 
 impl SubjectArgs {
     pub fn options(&self, seed: u64) -> Result<GenerateOptions> {
-        if !(self.sigma.is_finite() && self.sigma >= 0.0) {
-            bail!("--sigma must be non-negative (got {})", self.sigma);
-        }
+        flow::check_sigma(self.sigma).map_err(|e| anyhow::anyhow!("--{e}"))?;
         let code = match self.code.parse::<CodeSource>()? {
             CodeSource::TrainingStats { .. } => CodeSource::TrainingStats { sigma: self.sigma },
             CodeSource::Prior { .. } => CodeSource::Prior { sigma: self.sigma },

@@ -160,9 +160,7 @@ impl SweepConfig {
             }
             seen.push(d);
         }
-        if !(self.sigma.is_finite() && self.sigma >= 0.0) {
-            return Err(Error::Invalid(format!("sigma must be non-negative, got {}", self.sigma)));
-        }
+        crate::generate::flow::check_sigma(self.sigma)?;
         self.code.parse::<CodeSource>()?;
         let o = &self.outputs;
         if !(o.raster_spacing_mm.is_finite() && o.raster_spacing_mm > 0.0) || o.contact_sheet_columns == 0 {

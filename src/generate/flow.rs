@@ -32,6 +32,21 @@ use crate::model::network::Sdf4chd;
 /// Points per flow call.
 pub const FLOW_BATCH: usize = 65_536;
 
+/// The largest accepted code spread: beyond 10 standard deviations of the
+/// training codes a sampled code describes nothing the model has seen.
+pub const MAX_SIGMA: f64 = 10.0;
+
+/// `sigma` is finite and in `[0, MAX_SIGMA]`.
+pub fn check_sigma(sigma: f64) -> Result<()> {
+    if sigma.is_finite() && (0.0..=MAX_SIGMA).contains(&sigma) {
+        Ok(())
+    } else {
+        Err(Error::Invalid(format!(
+            "sigma must be between 0 and {MAX_SIGMA} (standard deviations of the training codes), got {sigma}"
+        )))
+    }
+}
+
 /// Where a subject's shape code comes from.
 #[derive(Clone, Debug, PartialEq)]
 pub enum CodeSource {

@@ -29,13 +29,13 @@ use crate::model::checkpoint::{LoadedModel, CONFIG_FILE, WEIGHTS_FILE};
 use crate::model::template::type_template_refined;
 
 /// Bumped whenever what the cache holds, or how it is made, changes.
-const TEMPLATE_CACHE_VERSION: u32 = 1;
+const TEMPLATE_CACHE_VERSION: u32 = 2;
 
 #[derive(Clone, Debug)]
 pub struct TemplateOptions {
     /// Voxels per axis of the first, fully evaluated grid.
     pub coarse: usize,
-    /// Refinements by 2 near the level sets (64 and 1 give 128^3).
+    /// Refinements by 2 near the level sets (32 and 2 give 128^3).
     pub levels: usize,
     /// Surface remeshing and tetrahedralisation.
     pub meshing: MeshingOptions,
@@ -44,8 +44,8 @@ pub struct TemplateOptions {
 impl Default for TemplateOptions {
     fn default() -> Self {
         TemplateOptions {
-            coarse: 64,
-            levels: 1,
+            coarse: 32,
+            levels: 2,
             meshing: MeshingOptions { target_edge_mm: 2.0, ..MeshingOptions::default() },
         }
     }
@@ -132,10 +132,17 @@ pub fn type_template(
 ) -> Result<TypeTemplate> {
     model.model.require_template()?;
     let dir = cache_root.join(cache_key(fingerprint, diagnosis, opts));
-    if let Ok(t) = read_cached(&dir, diagnosis) {
-        return Ok(t);
+    match read_cached(&dir, diagnosis) {
+        Ok(t) => return Ok(t),
+        // An entry that does not read back whole is not trusted: it is
+        // removed and rebuilt (the rename below needs the name free).
+        Err(e) if dir.exists() => {
+            eprintln!("template cache entry {} unreadable ({e}); rebuilding it", dir.display());
+            std::fs::remove_dir_all(&dir).map_err(|e| Error::io(&dir, e))?;
+        }
+        Err(_) => {}
     }
-    let label_map = type_template_refined(&model.model, &model.config.mapping, diagnosis, opts.coarse, opts.levels);
+    let label_map = type_template_refined(&model.model, &model.config.mapping, diagnosis, opts.coarse, opts.levels).map;
     let missing: Vec<&str> = Structure::ALL.iter().filter(|s| label_map.count(**s) == 0).map(|s| s.name()).collect();
     if !missing.is_empty() {
         return Err(Error::Invalid(format!(

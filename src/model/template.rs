@@ -76,79 +76,139 @@ pub fn occupancy_label(row: &[f32; CHANNELS]) -> u8 {
     }
 }
 
+/// Occupancy margin below which a voxel's label counts as uncertain in
+/// [`refine_coarse_to_fine`]: the distance of the winning channel from the
+/// 0.5 cut-off or from the runner-up, whichever is smaller. Chosen by
+/// `cargo bench --bench generate`, which compares the refined label maps
+/// of the shipped model with the dense 128^3 grid's: identical for all
+/// seven sweep types at this margin (32^3 refined twice), 2 to 35 voxels
+/// off at 0.05, 15 to 77 at 0 (label changes only).
+pub const REFINE_MARGIN: f32 = 0.1;
+
+/// The decision margin of one voxel's occupancies (see [`REFINE_MARGIN`]).
+pub fn decision_margin(row: &[f32; CHANNELS]) -> f32 {
+    let (mut top, mut second) = (f32::MIN, f32::MIN);
+    for &v in row {
+        if v > top {
+            second = top;
+            top = v;
+        } else if v > second {
+            second = v;
+        }
+    }
+    if top < 0.5 {
+        0.5 - top
+    } else {
+        (top - 0.5).min(top - second)
+    }
+}
+
+/// A coarse-to-fine label map and the number of points the network was
+/// evaluated at.
+pub struct Refined {
+    pub map: LabelMap,
+    pub evaluations: usize,
+}
+
 /// The type template as a label map on a `coarse * 2^levels` grid over the
-/// model's cube, evaluated coarse to fine: the coarse grid is evaluated
-/// everywhere; at each finer level only the children of voxels whose label
-/// differs from one of their 26 neighbours are evaluated, the others
-/// inherit their parent's label. (The reference evaluates 64^3 and refines
-/// to 128^3 the same way.) Features thinner than a coarse voxel that no
-/// coarse label hints at are missed, as in any such scheme.
+/// model's cube, evaluated coarse to fine (see [`refine_coarse_to_fine`]).
 pub fn type_template_refined(
     model: &Sdf4chd,
     mapping: &CubeMapping,
     diagnosis: &Diagnosis,
     coarse: usize,
     levels: usize,
-) -> LabelMap {
-    let (dims, affine) = cube_grid(mapping, coarse);
-    let mut map = occupancy_to_labels(&type_template_grid(model, diagnosis, dims, &affine, mapping), dims, affine);
-    for _ in 0..levels {
-        map = refine_once(model, mapping, diagnosis, &map);
-    }
-    map
+) -> Refined {
+    refine_coarse_to_fine(&mut |p| type_template_at(model, diagnosis, p), mapping, coarse, levels, REFINE_MARGIN)
 }
 
-/// Voxels whose label differs from one of their 26 neighbours.
-fn label_boundary(map: &LabelMap) -> Vec<bool> {
-    let [nx, ny, nz] = map.dims;
-    let mut out = vec![false; map.data.len()];
-    for k in 0..nz {
-        for j in 0..ny {
-            for i in 0..nx {
-                let v = map.index(i, j, k);
-                let l = map.data[v];
-                let mut differs = false;
-                'n: for dk in -1i64..=1 {
-                    for dj in -1i64..=1 {
-                        for di in -1i64..=1 {
-                            let (a, b, c) = (i as i64 + di, j as i64 + dj, k as i64 + dk);
-                            if a < 0 || b < 0 || c < 0 || a >= nx as i64 || b >= ny as i64 || c >= nz as i64 {
-                                continue;
-                            }
-                            if map.data[map.index(a as usize, b as usize, c as usize)] != l {
-                                differs = true;
-                                break 'n;
-                            }
-                        }
-                    }
+/// Coarse-to-fine evaluation of an occupancy field (`evaluate`: cube points
+/// -> seven channels) on a `coarse * 2^levels` grid over the cube. The
+/// coarse grid is evaluated everywhere. At each finer level a voxel sits
+/// inside the cube spanned by its parent and the parent's 7 neighbours
+/// towards it (its octant); it inherits the parent's label when those 8
+/// share that label with a margin of at least `margin`, and is evaluated
+/// otherwise. The reference refines every child of a coarse voxel whose 26
+/// neighbours are not all alike; looking only towards the child halves
+/// that, and the margin test catches thin features (a septum, a gap
+/// between pools) that lower the occupancies around them without flipping
+/// a coarse label. Features that leave no trace on the coarse grid are
+/// missed, as in any such scheme.
+pub fn refine_coarse_to_fine(
+    evaluate: &mut dyn FnMut(&[[f32; 3]]) -> Vec<[f32; CHANNELS]>,
+    mapping: &CubeMapping,
+    coarse: usize,
+    levels: usize,
+    margin: f32,
+) -> Refined {
+    let (dims, affine) = cube_grid(mapping, coarse);
+    let n = dims[0] * dims[1] * dims[2];
+    let points: Vec<[f32; 3]> = (0..n).map(|v| voxel_cube_point(v, dims, &affine, mapping)).collect();
+    let rows = evaluate(&points);
+    let mut map = LabelMap::new(dims, affine);
+    let mut certain = vec![false; n];
+    for (v, row) in rows.iter().enumerate() {
+        map.data[v] = occupancy_label(row);
+        certain[v] = decision_margin(row) >= margin;
+    }
+    let mut evaluations = n;
+    for _ in 0..levels {
+        let (fine, fine_certain, count) = refine_once(evaluate, mapping, &map, &certain, margin);
+        map = fine;
+        certain = fine_certain;
+        evaluations += count;
+    }
+    Refined { map, evaluations }
+}
+
+/// Whether fine voxel `(i, j, k)` takes its parent's label without an
+/// evaluation: its octant block of the coarse grid is uniform and certain.
+fn inherits(coarse: &LabelMap, certain: &[bool], i: usize, j: usize, k: usize) -> bool {
+    let [nx, ny, nz] = coarse.dims;
+    let (pi, pj, pk) = (i / 2, j / 2, k / 2);
+    let label = coarse.data[coarse.index(pi, pj, pk)];
+    // Towards the child: +1 for an odd index, -1 for an even one, clamped.
+    let step = |p: usize, odd: bool, n: usize| if odd { (p + 1).min(n - 1) } else { p.saturating_sub(1) };
+    let (qi, qj, qk) = (step(pi, i % 2 == 1, nx), step(pj, j % 2 == 1, ny), step(pk, k % 2 == 1, nz));
+    for c in [pk, qk] {
+        for b in [pj, qj] {
+            for a in [pi, qi] {
+                let v = coarse.index(a, b, c);
+                if coarse.data[v] != label || !certain[v] {
+                    return false;
                 }
-                out[v] = differs;
             }
         }
     }
-    out
+    true
 }
 
-fn refine_once(model: &Sdf4chd, mapping: &CubeMapping, diagnosis: &Diagnosis, coarse: &LabelMap) -> LabelMap {
+fn refine_once(
+    evaluate: &mut dyn FnMut(&[[f32; 3]]) -> Vec<[f32; CHANNELS]>,
+    mapping: &CubeMapping,
+    coarse: &LabelMap,
+    certain: &[bool],
+    margin: f32,
+) -> (LabelMap, Vec<bool>, usize) {
     let size = coarse.dims[0] * 2;
     let (dims, affine) = cube_grid(mapping, size);
     let mut fine = LabelMap::new(dims, affine);
-    let uncertain = label_boundary(coarse);
+    let mut fine_certain = vec![true; fine.data.len()];
     let mut todo = Vec::new();
     for v in 0..fine.data.len() {
         let (i, j, k) = (v % size, (v / size) % size, v / (size * size));
-        let parent = coarse.index(i / 2, j / 2, k / 2);
-        if uncertain[parent] {
-            todo.push(v);
+        if inherits(coarse, certain, i, j, k) {
+            fine.data[v] = coarse.data[coarse.index(i / 2, j / 2, k / 2)];
         } else {
-            fine.data[v] = coarse.data[parent];
+            todo.push(v);
         }
     }
     let points: Vec<[f32; 3]> = todo.iter().map(|&v| voxel_cube_point(v, dims, &affine, mapping)).collect();
-    for (v, row) in todo.iter().zip(type_template_at(model, diagnosis, &points)) {
+    for (v, row) in todo.iter().zip(evaluate(&points)) {
         fine.data[*v] = occupancy_label(&row);
+        fine_certain[*v] = decision_margin(&row) >= margin;
     }
-    fine
+    (fine, fine_certain, todo.len())
 }
 
 /// A `size`^3 isotropic grid covering the cube `[-1, 1]^3` of `mapping`
