@@ -41,8 +41,8 @@ fn interpolating_normal_to_tof_grows_the_ventricular_contact() {
     // Monotone up to the rasterisation's noise: the contact is counted in
     // voxel faces (1.5625 mm^2) of each step's own 1.25 mm label map, so a
     // fully open defect's area moves by a few faces between steps. The
-    // shipped model measures [0, 4.7, 112.5, 190.6, 184.4]: strictly
-    // monotone except the last step, 4 faces (3 %) below the one before.
+    // shipped model measures [0, 76.6, 334.4, 362.5, 448.4] (strictly
+    // monotone); the previous one ended 4 faces (3 %) below its 4th step.
     let tolerance = 0.05 * areas.iter().cloned().fold(0.0, f64::max);
     assert!(areas.windows(2).all(|w| w[1] >= w[0] - tolerance), "not monotone: {areas:?}");
     assert!(areas[0] < topology::DEFAULT_MIN_CONTACT_MM2, "the Normal end has a VSD: {areas:?}");
