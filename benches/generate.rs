@@ -26,7 +26,7 @@ use chdmesh::anatomy::{CubeMapping, Diagnosis};
 use chdmesh::generate::flow::push_points;
 use chdmesh::model::checkpoint;
 use chdmesh::model::config::NetworkConfig;
-use chdmesh::model::network::Sdf4chd;
+use chdmesh::model::network::{layer_dims, Sdf4chd};
 use chdmesh::model::samples::CHANNELS;
 use chdmesh::model::template::{refine_coarse_to_fine, type_template_at, type_template_label_map, REFINE_MARGIN};
 use chdmesh::topology;
@@ -69,13 +69,6 @@ fn seconds<T>(f: impl FnOnce() -> T) -> (T, f64) {
 /// Multiply-accumulates per point of an MLP with these layer shapes.
 fn macs(layers: &[(i64, i64)]) -> f64 {
     layers.iter().map(|(a, b)| (a * b) as f64).sum()
-}
-
-fn mlp_layers(input: i64, width: i64, hidden: i64, out: i64) -> Vec<(i64, i64)> {
-    let mut l = vec![(input, width)];
-    l.extend((0..hidden).map(|_| (width, width)));
-    l.push((width, out));
-    l
 }
 
 /// GFLOP/s of `Linear(512, 512)` on 65536 rows, best of 5 (the baseline's ceiling shape).
@@ -128,8 +121,7 @@ fn paper_template(base: &Option<serde_json::Value>) {
     let net = Sdf4chd::new(&vs.root(), &cfg).expect("paper network");
     let diagnosis: Diagnosis = "VSD+ToF".parse().expect("type");
     let mapping = CubeMapping { center_mm: [0.0; 3], half_extent_mm: 80.0 };
-    let dec_in = 3 + 6 * cfg.pe_type_freqs + cfg.z_t_dim;
-    let dec_macs = macs(&mlp_layers(dec_in, cfg.width, cfg.type_mlp_layers, CHANNELS as i64));
+    let dec_macs = macs(&layer_dims(cfg.decoder_input_dim(), cfg.width, cfg.type_mlp_layers, CHANNELS as i64));
     type_template_at(&net, &diagnosis, &[[0.0; 3]; 4096]); // warm-up
     // The dense grid: every voxel centre of 128^3 over the cube.
     let centre = |i: usize| (i as f32 + 0.5) / 128.0 * 2.0 - 1.0;
@@ -202,7 +194,7 @@ fn vertex_push(base: &Option<serde_json::Value>, ceiling: f64, allocator: &str) 
     let mapping = CubeMapping { center_mm: [0.0; 3], half_extent_mm: 80.0 };
     let u = Vec::<f32>::try_from(Tensor::rand([20_000 * 3], (Kind::Float, Device::Cpu))).expect("points");
     let points: Vec<[f64; 3]> = u.chunks_exact(3).map(|c| [c[0], c[1], c[2]].map(|x| (x as f64 * 2.0 - 1.0) * 80.0)).collect();
-    let d_macs = macs(&mlp_layers(cfg.z_s_dim, cfg.width, cfg.flow_mlp_layers, 3));
+    let d_macs = macs(&layer_dims(cfg.z_s_dim, cfg.width, cfg.flow_mlp_layers, 3));
     let gflop = 2.0 * d_macs * 5.0 * points.len() as f64 / 1e9;
     push_points(&net, &mapping, &z, &points[..1000]); // warm-up
     let times: Vec<f64> = (0..5).map(|_| seconds(|| push_points(&net, &mapping, &z, &points).len()).1).collect();

@@ -202,7 +202,9 @@ impl Mlp {
     }
 }
 
-fn layer_dims(in_dim: i64, width: i64, hidden: i64, out_dim: i64) -> Vec<(i64, i64)> {
+/// The `(in, out)` shapes of an MLP's Linear layers: `in -> width`,
+/// `hidden` x `width -> width`, `width -> out`.
+pub fn layer_dims(in_dim: i64, width: i64, hidden: i64, out_dim: i64) -> Vec<(i64, i64)> {
     let mut dims = vec![(in_dim, width)];
     dims.extend((0..hidden).map(|_| (width, width)));
     dims.push((width, out_dim));
