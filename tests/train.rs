@@ -153,6 +153,85 @@ fn resume_reproduces_the_uninterrupted_run() {
     assert!(err_text(train::train(&oc)).contains("training settings"));
 }
 
+fn weights_only(dir: &Path) -> Vec<(String, Tensor)> {
+    let mut v = Tensor::read_safetensors(dir.join(WEIGHTS_FILE)).unwrap();
+    v.sort_by(|a, b| a.0.cmp(&b.0));
+    v
+}
+
+#[test]
+fn fine_tuning_starts_from_the_parent_and_records_its_recipe() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("cohort");
+    cohort(&data);
+    let parent = tmp.path().join("parent");
+    train::train(&options(&data, &parent, 8)).unwrap();
+
+    // One step at a vanishing learning rate: the weights and codes must be
+    // the parent's (a fresh initialisation differs by O(0.1)).
+    let child = tmp.path().join("child");
+    let mut o = options(&data, &child, 1);
+    o.init_from = Some(parent.clone());
+    o.train.lr = 1e-12;
+    o.train.joint_after = 0;
+    let r = train::train(&o).unwrap();
+    assert_eq!(r.step, 1);
+    let (vp, vc) = (weights_only(&parent), weights_only(&child));
+    assert_eq!(vp.len(), vc.len());
+    assert!(vc.iter().any(|(k, _)| k == "codes.z_s"));
+    for ((kp, tp), (kc, tc)) in vp.iter().zip(&vc) {
+        assert_eq!(kp, kc);
+        let diff = (tp - tc).abs().max().double_value(&[]);
+        assert!(diff < 1e-8, "{kp} moved by {diff}: not started from the parent");
+    }
+    let log = std::fs::read_to_string(child.join(checkpoint::LOG_FILE)).unwrap();
+    assert_eq!(log.lines().filter(|l| l.contains(",pretrain,")).count(), 0, "fine-tuning pretrained again");
+    let c = checkpoint::read_config(&child).unwrap();
+    let lineage = c.init_from.expect("the parent is recorded");
+    let pc = checkpoint::read_config(&parent).unwrap();
+    assert_eq!(lineage.step, 8);
+    assert_eq!(lineage.train, pc.train);
+    assert_eq!(lineage.command_line, pc.command_line);
+    assert!(pc.init_from.is_none());
+
+    // A fine-tune can be interrupted and resumed like any run.
+    let tuned = tmp.path().join("tuned");
+    let mut o = options(&data, &tuned, 6);
+    o.init_from = Some(parent.clone());
+    o.train.joint_after = 0;
+    o.stop_after = Some(3);
+    train::train(&o).unwrap();
+    o.stop_after = None;
+    o.resume = true;
+    assert_eq!(train::train(&o).unwrap().resumed_from, Some(3));
+
+    // Resuming it from another parent, or fine-tuning with another network
+    // or on other data, is refused with the file named.
+    let mut o2 = o.clone();
+    o2.init_from = Some(child.clone());
+    let e = err_text(train::train(&o2));
+    assert!(e.contains("initialised from another model"), "{e}");
+    let mut o3 = options(&data, &tmp.path().join("wide"), 2);
+    o3.init_from = Some(parent.clone());
+    o3.network.width = 48;
+    let e = err_text(train::train(&o3));
+    assert!(e.contains("network") && e.contains(CONFIG_FILE), "{e}");
+    let other = tmp.path().join("other");
+    phantom::write_cohort(
+        &other,
+        &CohortOptions { n: 14, types: vec![], seed: 2, size: 48, spacing_mm: 3.5 },
+        &|_, _| {},
+    )
+    .unwrap();
+    let mut o4 = options(&other, &tmp.path().join("elsewhere"), 2);
+    o4.init_from = Some(parent.clone());
+    let e = err_text(train::train(&o4));
+    assert!(e.contains("other data"), "{e}");
+    let mut o5 = options(&data, &tmp.path().join("orphan"), 2);
+    o5.init_from = Some(tmp.path().join("missing"));
+    assert!(err_text(train::train(&o5)).contains("missing"));
+}
+
 #[test]
 fn bad_model_directories_are_errors() {
     let tmp = tempfile::tempdir().unwrap();

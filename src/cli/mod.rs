@@ -284,6 +284,11 @@ struct TrainArgs {
     /// Continue from the checkpoint in --out (same data and settings).
     #[arg(long)]
     resume: bool,
+    /// Fine-tune: start from this model's weights and training codes (same data and
+    /// network; no pretraining, fresh optimiser, this run's schedule). The parent's
+    /// recipe is kept in the new config.json under init_from.
+    #[arg(long, value_name = "MODEL")]
+    init_from: Option<PathBuf>,
     /// Stop after this many completed steps (a later --resume continues).
     #[arg(long)]
     stop_after: Option<usize>,
@@ -674,6 +679,7 @@ fn run_train(a: TrainArgs) -> Result<ExitCode> {
     }
     o.checkpoint_every = a.checkpoint_every;
     o.resume = a.resume;
+    o.init_from = a.init_from;
     o.stop_after = a.stop_after;
     o.log = a.log;
     o.cache = a.cache;

@@ -140,6 +140,37 @@ pub struct ModelConfig {
     pub step: usize,
     /// Adam step count per optimiser group (type, shape, codes).
     pub adam_steps: [u64; 3],
+    /// A fine-tuned model: the model its weights and codes started from
+    /// (absent for a model trained from a fresh initialisation).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub init_from: Option<InitFrom>,
+}
+
+/// The lineage of a fine-tuned model: the run it started from, as that
+/// run's config recorded it (its own parent included), so that the whole
+/// recipe stays in the model's `config.json`.
+#[derive(Serialize, Deserialize, Clone, Debug, PartialEq)]
+pub struct InitFrom {
+    /// The parent model directory, as given on the command line.
+    pub path: String,
+    /// The parent's completed steps.
+    pub step: usize,
+    pub train: TrainSettings,
+    pub command_line: Vec<String>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub init_from: Option<Box<InitFrom>>,
+}
+
+impl InitFrom {
+    pub fn of(path: &Path, parent: &ModelConfig) -> InitFrom {
+        InitFrom {
+            path: path.display().to_string(),
+            step: parent.step,
+            train: parent.train.clone(),
+            command_line: parent.command_line.clone(),
+            init_from: parent.init_from.clone().map(Box::new),
+        }
+    }
 }
 
 impl ModelConfig {

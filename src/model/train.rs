@@ -62,7 +62,13 @@
 //!    torch after initialisation. A run resumed from the checkpoint of step
 //!    `k` therefore repeats the uninterrupted run exactly (same thread
 //!    count, same machine).
-//! 8. **Output**: a model directory ([`crate::model::checkpoint`]) every
+//! 8. **Fine-tuning** (`init_from`): the weights and training codes of
+//!    another model of the same data and network replace the
+//!    initialisation and the pretraining; the schedule, phases and Adam
+//!    moments are this run's, and the parent's recipe is kept in
+//!    `config.json` (`init_from`). Use another seed than the parent's, or
+//!    the first steps repeat its batches.
+//! 9. **Output**: a model directory ([`crate::model::checkpoint`]) every
 //!    `checkpoint_every` steps and at the end, with the per-step log
 //!    `train_log.csv` (`step,phase,lr,loss,occ_s1,occ_s0,code_reg,lip,separated,touching,seconds`;
 //!    pretraining rows have phase `pretrain`, `occ_s0` holds their weighted
@@ -189,6 +195,10 @@ pub struct TrainOptions {
     pub checkpoint_every: usize,
     /// Continue from the checkpoint in `out` when there is one.
     pub resume: bool,
+    /// Fine-tune: start from this model's weights and training codes (same
+    /// data and network) instead of a fresh initialisation, without
+    /// pretraining, under this run's schedule and with fresh Adam moments.
+    pub init_from: Option<PathBuf>,
     /// Stop after this many completed steps (a checkpoint is written), as if
     /// interrupted; the schedule still spans `steps`.
     pub stop_after: Option<usize>,
@@ -243,6 +253,7 @@ impl TrainOptions {
             },
             checkpoint_every: 500,
             resume: false,
+            init_from: None,
             stop_after: None,
             log: None,
             cache: None,
@@ -803,7 +814,28 @@ impl Progress {
     }
 }
 
-/// Runs (or resumes) a training run; see the module docs.
+/// Refuses to continue or fine-tune a model (config at `at`) that was
+/// trained on other data or with another network than this run's.
+fn check_same_run_inputs(c: &ModelConfig, this: &ModelConfig, at: &Path, opts: &TrainOptions) -> Result<()> {
+    if c.data_fingerprint != this.data_fingerprint || c.subjects != this.subjects {
+        return Err(Error::format(
+            at,
+            format!("the model was trained on other data than {}", opts.data.display()),
+        ));
+    }
+    if c.network != opts.network {
+        return Err(Error::format(
+            at,
+            format!(
+                "the model's network (preset '{}') differs from the requested preset '{}'",
+                c.preset, opts.network.preset
+            ),
+        ));
+    }
+    Ok(())
+}
+
+/// Runs (or resumes, or fine-tunes) a training run; see the module docs.
 pub fn train(opts: &TrainOptions) -> Result<TrainReport> {
     opts.validate()?;
     let has_model = opts.out.join(checkpoint::CONFIG_FILE).is_file();
@@ -854,28 +886,29 @@ pub fn train(opts: &TrainOptions) -> Result<TrainReport> {
         tch_version: checkpoint::TCH_VERSION.to_string(),
         step: 0,
         adam_steps: [0; 3],
+        init_from: None,
     };
     let resumable = opts.resume && has_model;
+    // A fine-tune's parent: checked and recorded always, its weights loaded
+    // only when the run starts (a resumed fine-tune has its own).
+    let parent = match &opts.init_from {
+        Some(dir) => {
+            let c = checkpoint::read_config(dir)?;
+            check_same_run_inputs(&c, &config, &dir.join(checkpoint::CONFIG_FILE), opts)?;
+            config.init_from = Some(checkpoint::InitFrom::of(dir, &c));
+            if resumable { None } else { Some(checkpoint::load(dir)?) }
+        }
+        None => None,
+    };
     let (vs, model, z_s, z_ds, mut adam, mut log, start_step) = if resumable {
         let loaded = checkpoint::load(&opts.out)?;
         let c = &loaded.config;
         let at = opts.out.join(checkpoint::CONFIG_FILE);
-        if c.data_fingerprint != cohort.fingerprint || c.subjects != config.subjects {
+        check_same_run_inputs(c, &config, &at, opts)?;
+        if c.init_from != config.init_from {
             return Err(Error::format(
                 &at,
-                format!(
-                    "the checkpoint was trained on other data than {}",
-                    opts.data.display()
-                ),
-            ));
-        }
-        if c.network != opts.network {
-            return Err(Error::format(
-                &at,
-                format!(
-                    "the checkpoint's network (preset '{}') differs from the requested preset '{}'",
-                    c.preset, opts.network.preset
-                ),
+                "the checkpoint was initialised from another model than --init-from names",
             ));
         }
         if c.train != settings {
@@ -924,6 +957,12 @@ pub fn train(opts: &TrainOptions) -> Result<TrainReport> {
             log,
             step,
         )
+    } else if let Some(p) = parent {
+        if opts.progress {
+            eprintln!("train: fine-tuning from {}", opts.init_from.as_ref().unwrap().display());
+        }
+        let adam = Adam::new(p.vs.variables());
+        (p.vs, p.model, p.z_s, p.z_ds, adam, String::from(LOG_HEADER), 0)
     } else {
         if opts.resume && opts.progress {
             eprintln!(
