@@ -216,6 +216,25 @@ fn baselines_train_evaluate_compare_and_sample_through_the_same_commands() {
     assert_eq!(json["models"][0]["diagnosis"]["unseen"]["n"], 1);
     assert!(cmp.join("ndf").join("eval.json").is_file());
 
+    // --reuse: the same models and settings give the same table from the
+    // stored evals; other fit settings are evaluated again.
+    let compare = |iterations: &str| {
+        let out = chdmesh(&[
+            "compare", "--models", cdeep.to_str().unwrap(), ndf.to_str().unwrap(), "--data", data.to_str().unwrap(),
+            "--split", "train", "--max-subjects", "1", "--fit-iterations", iterations, "--fit-points", "256", "-o", cmp.to_str().unwrap(), "--reuse",
+        ]);
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        String::from_utf8_lossy(&out.stderr).into_owned()
+    };
+    let err = compare("2");
+    assert_eq!(err.matches("compare: reusing").count(), 2, "{err}");
+    assert!(!err.contains("eval "), "a model was evaluated again: {err}");
+    assert_eq!(std::fs::read_to_string(cmp.join("compare.md")).unwrap(), md);
+    let err = compare("3");
+    assert_eq!(err.matches("evaluating again").count(), 2, "{err}");
+    let json: serde_json::Value = serde_json::from_slice(&std::fs::read(cmp.join("ndf").join("eval.json")).unwrap()).unwrap();
+    assert_eq!(json["fit"]["iterations"], 3);
+
     // sample: deterministic, one row per subject.
     let run = |dir: &Path| {
         let out = chdmesh(&["sample", "--model", cdeep.to_str().unwrap(), "--types", "Normal,VSD", "--n", "2", "--size", "16", "-o", dir.to_str().unwrap()]);

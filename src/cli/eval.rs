@@ -60,6 +60,11 @@ pub struct CompareArgs {
     /// (<name>/eval.json, .csv, .md).
     #[arg(short = 'o', long, default_value = "compare")]
     pub out: PathBuf,
+    /// Reuse a model's <name>/eval.json when it was made from the same weights
+    /// and config, data, split, grid and fit settings (an interrupted compare
+    /// continues; models may be evaluated apart with `eval --json OUT/<name>/eval.json`).
+    #[arg(long)]
+    pub reuse: bool,
 }
 
 /// One model evaluated: its rows and the eval JSON.
@@ -72,7 +77,53 @@ struct Evaluated {
     json: serde_json::Value,
 }
 
+/// What an eval JSON must record to stand for a new evaluation of `model`
+/// under `s` (see [`CompareArgs::reuse`]).
+fn eval_key(model: &Path, s: &EvalSettings) -> Result<serde_json::Value> {
+    Ok(serde_json::json!({
+        "model_fingerprint": crate::generate::template::model_fingerprint(model)?,
+        "data": s.data.display().to_string(),
+        "split": s.split,
+        "grid_step": s.grid_step,
+        "fit": { "iterations": s.fit_iterations, "points": s.fit_points, "code_res": s.code_res, "seed": s.seed },
+        "max_subjects": s.max_subjects,
+    }))
+}
+
+/// A previous evaluation of `model` under `s` from `path`, if its key
+/// matches; `None` (it is redone) when absent or made otherwise.
+fn reuse_eval(path: &Path, model: &Path, s: &EvalSettings) -> Result<Option<Evaluated>> {
+    let Ok(bytes) = std::fs::read(path) else { return Ok(None) };
+    let Ok(json) = serde_json::from_slice::<serde_json::Value>(&bytes) else {
+        eprintln!("compare: {} is not JSON; evaluating again", path.display());
+        return Ok(None);
+    };
+    let key = eval_key(model, s)?;
+    let same = key.as_object().is_some_and(|k| k.iter().all(|(name, v)| json.get(name) == Some(v)));
+    if !same {
+        eprintln!("compare: {} was made from another model or settings; evaluating again", path.display());
+        return Ok(None);
+    }
+    let rows: Vec<SubjectDice> = serde_json::from_value(json["subjects"].clone())
+        .map_err(|e| crate::Error::format(path, format!("subjects: {e}")))?;
+    let c = checkpoint::read_config(model)?;
+    eprintln!("compare: reusing {} ({} subjects)", path.display(), rows.len());
+    Ok(Some(Evaluated {
+        name: model_name(model),
+        preset: c.preset.clone(),
+        architecture: c.network.architecture.name(),
+        has_correction: c.network.architecture.has_correction(),
+        rows,
+        json,
+    }))
+}
+
+fn model_name(model: &Path) -> String {
+    model.file_name().map_or_else(|| model.display().to_string(), |n| n.to_string_lossy().into_owned())
+}
+
 fn evaluate_model(model: &Path, s: &EvalSettings) -> Result<Evaluated> {
+    let key = eval_key(model, s)?;
     let m = checkpoint::load(model)?;
     let opts = eval::EvalOptions {
         split: s.split.clone(),
@@ -99,14 +150,10 @@ fn evaluate_model(model: &Path, s: &EvalSettings) -> Result<Evaluated> {
         )
     })?;
     let summary = eval::summary(&rows);
-    let json = serde_json::json!({
+    let mut json = serde_json::json!({
         "model": model.display().to_string(),
         "preset": m.config.preset,
         "architecture": m.config.network.architecture.name(),
-        "data": s.data.display().to_string(),
-        "split": s.split,
-        "grid_step": s.grid_step,
-        "fit": { "iterations": s.fit_iterations, "points": s.fit_points, "code_res": s.code_res, "seed": s.seed },
         "seen": summary["seen"],
         "unseen": summary["unseen"],
         "without_correction": summary["without_correction"],
@@ -114,9 +161,11 @@ fn evaluate_model(model: &Path, s: &EvalSettings) -> Result<Evaluated> {
         "diagnosis": summary["diagnosis"],
         "subjects": rows,
     });
-    let name = model.file_name().map_or_else(|| model.display().to_string(), |n| n.to_string_lossy().into_owned());
+    for (k, v) in key.as_object().expect("the key is an object") {
+        json[k] = v.clone();
+    }
     Ok(Evaluated {
-        name,
+        name: model_name(model),
         preset: m.config.preset.clone(),
         architecture: m.config.network.architecture.name(),
         has_correction: m.config.network.architecture.has_correction(),
@@ -215,7 +264,7 @@ pub fn run_compare(a: CompareArgs) -> Result<ExitCode> {
     let clock = Instant::now();
     let mut names = std::collections::BTreeSet::new();
     for m in &a.models {
-        let name = m.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+        let name = model_name(m);
         if !names.insert(name.clone()) {
             bail!("two models named '{name}': the per-model folders under {} would collide", a.out.display());
         }
@@ -223,10 +272,18 @@ pub fn run_compare(a: CompareArgs) -> Result<ExitCode> {
     std::fs::create_dir_all(&a.out).map_err(|e| crate::Error::io(&a.out, e))?;
     let mut done = Vec::new();
     for m in &a.models {
-        let e = evaluate_model(m, &a.settings)?;
-        let dir = a.out.join(&e.name);
-        std::fs::create_dir_all(&dir).map_err(|err| crate::Error::io(&dir, err))?;
-        write_eval(&dir.join("eval.json"), &e)?;
+        let dir = a.out.join(model_name(m));
+        let path = dir.join("eval.json");
+        let reused = if a.reuse { reuse_eval(&path, m, &a.settings)? } else { None };
+        let e = match reused {
+            Some(e) => e,
+            None => {
+                let e = evaluate_model(m, &a.settings)?;
+                std::fs::create_dir_all(&dir).map_err(|err| crate::Error::io(&dir, err))?;
+                write_eval(&path, &e)?;
+                e
+            }
+        };
         done.push(e);
     }
     let md = compare_markdown(&done, &a.settings);

@@ -27,7 +27,7 @@
 
 use std::path::Path;
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::anatomy::{Defect, Diagnosis, LabelConvention, Structure};
 use crate::error::{Error, Result};
@@ -156,7 +156,7 @@ fn region_dice(a: &[bool], b: &[bool]) -> f64 {
 }
 
 /// One reconstruction of a VSD subject against its ground truth.
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct VsdResult {
     pub dice: f64,
     pub truth_contact_mm2: f64,
@@ -178,12 +178,12 @@ pub fn vsd_analysis(truth: &LabelMap, pred: &LabelMap) -> VsdResult {
     }
 }
 
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct SubjectDice {
     pub subject: String,
     pub diagnosis: String,
     /// "seen" or "unseen".
-    pub set: &'static str,
+    pub set: String,
     pub with_correction: [f64; Structure::COUNT + 1],
     pub without_correction: [f64; Structure::COUNT + 1],
     /// VSD analysis with and without correction (VSD subjects only).
@@ -212,7 +212,7 @@ fn evaluate_one(
     SubjectDice {
         subject: name.to_string(),
         diagnosis: d.to_string(),
-        set,
+        set: set.to_string(),
         with_correction: dice(&grid.data, &s1.data),
         without_correction: dice(&grid.data, &s0.data),
         vsd: d.has(Defect::VSD).then(|| [vsd_analysis(&grid, &s1), vsd_analysis(&grid, &s0)]),
