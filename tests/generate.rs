@@ -279,6 +279,8 @@ fn evaluation_reports_seen_and_unseen_dice() {
         fit: FitOptions { iterations: 5, points: 512, ..FitOptions::default() },
         grid_step: 2,
         max_subjects: Some(2),
+        sets: eval::EvalSets::Both,
+        largest_component: false,
     };
     let rows = eval::evaluate(&m, &tmp.path().join("cohort"), &opts, &|_| {}).unwrap();
     assert_eq!(rows.iter().filter(|r| r.set == "seen").count(), 2);
@@ -317,7 +319,30 @@ fn evaluation_reports_seen_and_unseen_dice() {
     let md = eval::markdown(&rows);
     assert!(md.contains("| WH |") && md.contains("seen (n=2)") && md.contains("VSD analysis"), "{md}");
     assert!(md.contains("Diagnosis consistency"), "{md}");
-    let bad = EvalOptions { split: "nosuchsplit".into(), ..opts };
+    let bad = EvalOptions { split: "nosuchsplit".into(), ..opts.clone() };
     let e = eval::evaluate(&m, &tmp.path().join("cohort"), &bad, &|_| {}).unwrap_err().to_string();
     assert!(e.contains("nosuchsplit") && e.contains("diagnosis.csv"), "{e}");
+    // --largest-component scores each structure's largest component: the
+    // same Dice as filtering the reconstruction by hand.
+    let lcc = EvalOptions { sets: eval::EvalSets::Seen, max_subjects: Some(1), largest_component: true, ..opts.clone() };
+    let row = &eval::evaluate(&m, &tmp.path().join("cohort"), &lcc, &|_| {}).unwrap()[0];
+    let truth = chdmesh::labelmap::nifti::read_label_map(
+        &tmp.path().join("cohort").join("labels").join(format!("{}.nii.gz", row.subject)),
+        chdmesh::anatomy::LabelConvention::ImageChd,
+    )
+    .unwrap();
+    let grid = eval::subsample(&truth, 2);
+    let d: chdmesh::anatomy::Diagnosis = row.diagnosis.parse().unwrap();
+    let (_, mut s1) = chdmesh::model::fit::reconstruct_label_maps(&m, &d, &m.z_s.get(0).unsqueeze(0), &m.z_ds.get(0).unsqueeze(0), grid.dims, grid.affine);
+    chdmesh::topology::keep_largest_components(&mut s1);
+    assert_eq!(row.with_correction, eval::dice(&grid.data, &s1.data));
+    // One set alone: the same rows of that set, none of the other.
+    for (sets, set) in [(eval::EvalSets::Seen, "seen"), (eval::EvalSets::Unseen, "unseen")] {
+        let only = eval::evaluate(&m, &tmp.path().join("cohort"), &EvalOptions { sets, ..opts.clone() }, &|_| {}).unwrap();
+        let expect: Vec<_> = rows.iter().filter(|r| r.set == set).collect();
+        assert_eq!(only.len(), expect.len());
+        for (a, b) in only.iter().zip(expect) {
+            assert_eq!((a.set.as_str(), &a.subject, a.with_correction), (set, &b.subject, b.with_correction));
+        }
+    }
 }

@@ -7,7 +7,7 @@ use chdmesh::anatomy::{CubeMapping, Diagnosis, LabelConvention, Structure};
 use chdmesh::labelmap::nifti::{read_label_map, write_label_map};
 use chdmesh::labelmap::LabelMap;
 use chdmesh::model::samples::{
-    cache_path, occupancy_targets_at, prepare, prepare_cached, sample_points, signed_distance,
+    cache_path, occupancy_targets_at, prepare, prepare_cached, sample_points, sample_points_mixed, signed_distance,
     signed_distances, SubjectSamples, CHANNELS,
 };
 use chdmesh::phantom::{generate_subject, CohortOptions, Split, SubjectPlan};
@@ -223,6 +223,53 @@ fn sdf_at(s: &SubjectSamples, c: usize, p: [f64; 3]) -> f64 {
         acc += w * s.sdf[c][idx[0] + nx * (idx[1] + ny * idx[2])] as f64;
     }
     acc
+}
+
+/// Share of `points` farther than `mm` from every structure's surface.
+fn far_share(s: &SubjectSamples, map: &LabelMap, mapping: &CubeMapping, points: &[[f32; 3]], mm: f64) -> f64 {
+    let inv = map.affine.try_inverse().unwrap();
+    let far = points
+        .iter()
+        .filter(|p| {
+            let w = mapping.to_mm(p.map(|x| x as f64));
+            let q = inv * Vector4::new(w[0], w[1], w[2], 1.0);
+            (0..CHANNELS).all(|c| sdf_at(s, c, [q[0], q[1], q[2]]).abs() > mm)
+        })
+        .count();
+    far as f64 / points.len() as f64
+}
+
+#[test]
+fn a_uniform_share_reaches_the_far_background_the_reference_weights_never_draw() {
+    let map = phantom(64, 2.5);
+    let s = prepare(&map);
+    let mapping = CubeMapping::new([0.0; 3], 80.0).unwrap();
+    let n = 8192;
+    let draw = |k| sample_points_mixed(&s, &mapping, n, k, &mut ChaCha8Rng::seed_from_u64(5));
+    // No uniform share is exactly the reference's scheme, draw for draw.
+    assert_eq!(draw(0), sample_points(&s, &mapping, n, &mut ChaCha8Rng::seed_from_u64(5)));
+    let (base, _) = draw(0);
+    let (mixed, targets) = draw(n / 8);
+    assert_eq!(mixed.len(), n);
+    // Voxels farther than 25 mm from every surface: the uniform eighth
+    // brings a share of them in proportion to their volume, the
+    // exponential weights about none.
+    let (b, m) = (far_share(&s, &map, &mapping, &base, 25.0), far_share(&s, &map, &mapping, &mixed, 25.0));
+    let tail = far_share(&s, &map, &mapping, &mixed[n - n / 8..], 25.0);
+    eprintln!("points > 25 mm from any surface: reference {:.2} %, with a uniform eighth {:.2} % (of that eighth {:.1} %)", 100.0 * b, 100.0 * m, 100.0 * tail);
+    assert!(b < 0.002, "the reference weights drew {b} far points");
+    assert!(tail > 0.1, "the uniform eighth is not uniform: {tail} far");
+    assert!(m > 10.0 * b.max(1e-4));
+    // Far points are background in every channel.
+    for (p, t) in mixed.iter().zip(&targets).skip(n - n / 8) {
+        if far_share(&s, &map, &mapping, &[*p], 25.0) == 1.0 {
+            assert!(t.iter().all(|&x| x == 0.0), "{t:?}");
+        }
+    }
+    // The share never exceeds the whole-grid quarter it is taken from.
+    let (all, _) = draw(n);
+    assert_eq!(all.len(), n);
+    assert!(far_share(&s, &map, &mapping, &all, 25.0) < 0.25 + 1e-9 + b);
 }
 
 #[test]

@@ -318,6 +318,14 @@ fn bad_training_data_are_errors() {
     let e = err_text(train::train(&options(&data, &tmp.path().join("m1"), 2)));
     assert!(e.contains("phantom_0003.nii.gz") && e.contains("PA"), "{e}");
     assert!(!tmp.path().join("m1").exists());
+    // A uniform share beyond the whole-grid quarter it comes from.
+    for bad in [0.3, -0.1, f64::NAN] {
+        let mut o = options(&data, &tmp.path().join("m2"), 2);
+        o.train.uniform_fraction = bad;
+        let e = err_text(train::train(&o));
+        assert!(e.contains("uniform share") && e.contains("0.25"), "{e}");
+        assert!(!tmp.path().join("m2").exists());
+    }
 }
 
 #[test]

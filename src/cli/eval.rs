@@ -32,6 +32,14 @@ pub struct EvalSettings {
     /// At most N subjects of each set.
     #[arg(long)]
     pub max_subjects: Option<usize>,
+    /// Evaluate both sets, only the seen ones (training codes, no fitting: the
+    /// quick check of a model), or only the unseen ones.
+    #[arg(long, value_enum, default_value = "both")]
+    pub sets: eval::EvalSets,
+    /// Score each structure's largest connected component of the reconstructions
+    /// only (the paper's post-processing of islands; default: the raw argmax).
+    #[arg(long)]
+    pub largest_component: bool,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
 }
@@ -87,6 +95,8 @@ fn eval_key(model: &Path, s: &EvalSettings) -> Result<serde_json::Value> {
         "grid_step": s.grid_step,
         "fit": { "iterations": s.fit_iterations, "points": s.fit_points, "code_res": s.code_res, "seed": s.seed },
         "max_subjects": s.max_subjects,
+        "sets": s.sets,
+        "largest_component": s.largest_component,
     }))
 }
 
@@ -136,6 +146,8 @@ fn evaluate_model(model: &Path, s: &EvalSettings) -> Result<Evaluated> {
         },
         grid_step: s.grid_step,
         max_subjects: s.max_subjects,
+        sets: s.sets,
+        largest_component: s.largest_component,
     };
     let rows = eval::evaluate(&m, &s.data, &opts, &|r| {
         eprintln!(
@@ -200,6 +212,10 @@ fn write_eval(path: &Path, e: &Evaluated) -> Result<String> {
 
 pub fn run_eval(a: EvalArgs) -> Result<ExitCode> {
     let clock = Instant::now();
+    // Made before the (long) evaluation, so that a bad path fails at once.
+    if let Some(dir) = a.json.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).map_err(|e| crate::Error::io(dir, e))?;
+    }
     let e = evaluate_model(&a.model, &a.settings)?;
     print!("{}", write_eval(&a.json, &e)?);
     println!("{} subjects in {:.0} s; wrote {} (.csv, .md)", e.rows.len(), clock.elapsed().as_secs_f64(), a.json.display());
@@ -210,9 +226,10 @@ pub fn run_eval(a: EvalArgs) -> Result<ExitCode> {
 fn compare_markdown(models: &[Evaluated], s: &EvalSettings) -> String {
     let names = eval::dice_names();
     let mut md = format!(
-        "# Model comparison: split `{}` unseen (codes fitted at {r}^3, {} iterations), training subjects seen\n\n",
+        "# Model comparison: split `{}` unseen (codes fitted at {r}^3, {} iterations), training subjects seen{}\n\n",
         s.split,
         s.fit_iterations,
+        if s.largest_component { "; largest component per structure" } else { "" },
         r = s.code_res
     );
     for set in ["seen", "unseen"] {

@@ -275,6 +275,11 @@ struct TrainArgs {
     /// paper all).
     #[arg(long, value_enum)]
     touching_pairs: Option<crate::model::checkpoint::TouchingPairs>,
+    /// Share of each subject's points drawn uniformly over its grid (taken from the
+    /// whole-grid quarter, at most 0.25; default 0, the reference's sampling): teaches
+    /// the model that voxels far from every surface are empty (no detached islands).
+    #[arg(long)]
+    uniform_fraction: Option<f64>,
     /// First step of joint training (default: half of --steps).
     #[arg(long)]
     joint_after: Option<usize>,
@@ -676,6 +681,9 @@ fn run_train(a: TrainArgs) -> Result<ExitCode> {
     }
     if let Some(p) = a.touching_pairs {
         o.train.touching_pairs = p;
+    }
+    if let Some(f) = a.uniform_fraction {
+        o.train.uniform_fraction = f;
     }
     o.checkpoint_every = a.checkpoint_every;
     o.resume = a.resume;

@@ -86,6 +86,18 @@ pub struct TrainSettings {
     /// choice existed covered all (`all`).
     #[serde(default)]
     pub touching_pairs: TouchingPairs,
+    /// Share of each subject's points drawn uniformly over its grid, taken
+    /// from the whole-grid quarter (`model::samples::sample_points_mixed`);
+    /// 0 (models written before it existed) is the reference's sampling.
+    #[serde(default)]
+    pub uniform_fraction: f64,
+}
+
+impl TrainSettings {
+    /// Uniformly drawn points among `n` (see `uniform_fraction`).
+    pub fn uniform_points(&self, n: usize) -> usize {
+        (self.uniform_fraction * n as f64).round() as usize
+    }
 }
 
 /// Which of a subject's touching pools the touching term asks to meet in

@@ -7,7 +7,9 @@
 //!   ground truth, B the reconstruction's label map (argmax channel,
 //!   background below 0.5, as the reference). WH is the Dice of the union
 //!   of all seven structures (foreground against background). A structure
-//!   absent from both is Dice 1.
+//!   absent from both is Dice 1. With `largest_component` each structure's
+//!   largest 6-connected component alone is scored (the paper's fix for
+//!   islands, and what the template stage meshes).
 //! - Grid: the subject's own grid, every `grid_step`-th voxel per axis (the
 //!   centres kept exactly; 2 turns 128^3 into 64^3 and costs an eighth),
 //!   so the figure is the full-grid Dice estimated on a regular subsample.
@@ -99,6 +101,23 @@ pub struct EvalOptions {
     /// At most this many of each set (seen first in code order, unseen in
     /// table order); `None` = all.
     pub max_subjects: Option<usize>,
+    pub sets: EvalSets,
+    /// Keep each structure's largest 6-connected component of every
+    /// reconstruction before scoring, as the template stage does before
+    /// meshing and the paper's post-processing of islands; off is the
+    /// reference's raw argmax.
+    pub largest_component: bool,
+}
+
+/// Which subjects an evaluation covers: seen alone is the quick check of a
+/// trained model (no fitting).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum EvalSets {
+    #[default]
+    Both,
+    Seen,
+    Unseen,
 }
 
 /// The defect region of a label map (see the module docs): voxels within
@@ -204,10 +223,15 @@ fn evaluate_one(
     codes: (tch::Tensor, tch::Tensor),
     truth: &LabelMap,
     step: usize,
+    largest_component: bool,
 ) -> SubjectDice {
     let t = std::time::Instant::now();
     let grid = subsample(truth, step);
-    let (s0, s1) = fit::reconstruct_label_maps(model, d, &codes.0, &codes.1, grid.dims, grid.affine);
+    let (mut s0, mut s1) = fit::reconstruct_label_maps(model, d, &codes.0, &codes.1, grid.dims, grid.affine);
+    if largest_component {
+        topology::keep_largest_components(&mut s0);
+        topology::keep_largest_components(&mut s1);
+    }
     let diagnose = |m: &LabelMap| topology::analyse(m, topology::DEFAULT_MIN_CONTACT_MM2).diagnosis;
     SubjectDice {
         subject: name.to_string(),
@@ -237,13 +261,17 @@ pub fn evaluate(
     let table = read_diagnosis_table(&data.join("diagnosis.csv"))?;
     let limit = opts.max_subjects.unwrap_or(usize::MAX);
     let mut rows = Vec::new();
-    for (i, name) in model.config.subjects.iter().enumerate().take(limit) {
+    let seen_limit = if opts.sets == EvalSets::Unseen { 0 } else { limit };
+    for (i, name) in model.config.subjects.iter().enumerate().take(seen_limit) {
         let d: Diagnosis = model.config.diagnoses[i].parse()?;
         let truth = read_subject(data, name)?;
         let codes = (model.z_s.get(i as i64).unsqueeze(0), model.z_ds.get(i as i64).unsqueeze(0));
-        let r = evaluate_one(model, name, &d, "seen", codes, &truth, opts.grid_step);
+        let r = evaluate_one(model, name, &d, "seen", codes, &truth, opts.grid_step, opts.largest_component);
         progress(&r);
         rows.push(r);
+    }
+    if opts.sets == EvalSets::Seen {
+        return Ok(rows);
     }
     let unseen: Vec<_> = table.iter().filter(|(_, _, s)| *s == opts.split).take(limit).collect();
     if unseen.is_empty() {
@@ -257,7 +285,7 @@ pub fn evaluate(
         let t = std::time::Instant::now();
         let truth = read_subject(data, name)?;
         let r = fit::fit(model, &samples::prepare(&truth), d, &opts.fit)?;
-        let mut row = evaluate_one(model, name, d, "unseen", (r.z_s, r.z_ds), &truth, opts.grid_step);
+        let mut row = evaluate_one(model, name, d, "unseen", (r.z_s, r.z_ds), &truth, opts.grid_step, opts.largest_component);
         row.seconds = t.elapsed().as_secs_f64(); // the fit included
         progress(&row);
         rows.push(row);

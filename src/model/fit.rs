@@ -21,7 +21,7 @@ use tch::{Kind, Tensor};
 use crate::anatomy::{Defect, Diagnosis};
 use crate::error::{Error, Result};
 use crate::model::checkpoint::{LoadedModel, CODES_PATH};
-use crate::model::samples::{sample_points, SubjectSamples, CHANNELS};
+use crate::model::samples::{sample_points_mixed, SubjectSamples, CHANNELS};
 use crate::labelmap::LabelMap;
 use crate::model::template::occupancy_label;
 use crate::model::train::{step_rng, Adam};
@@ -128,7 +128,9 @@ pub fn fit(model: &LoadedModel, samples: &SubjectSamples, diagnosis: &Diagnosis,
     let mut losses = Vec::with_capacity(opts.iterations);
     let mut lrs = Vec::with_capacity(opts.iterations);
     for it in 0..opts.iterations {
-        let (pts, occ) = sample_points(samples, &model.config.mapping, opts.points, &mut step_rng(opts.seed, "fit-points", it, 0));
+        // Sampled as the model was trained (its uniform share included).
+        let uniform = model.config.train.uniform_points(opts.points);
+        let (pts, occ) = sample_points_mixed(samples, &model.config.mapping, opts.points, uniform, &mut step_rng(opts.seed, "fit-points", it, 0));
         let n = pts.len() as i64;
         let p = Tensor::from_slice(&pts.concat()).view([1, n, 3]);
         let o = Tensor::from_slice(&occ.concat()).view([1, n, CHANNELS as i64]);

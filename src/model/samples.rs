@@ -757,6 +757,23 @@ pub fn sample_points(
     n: usize,
     rng: &mut ChaCha8Rng,
 ) -> (Vec<[f32; 3]>, Vec<[f32; CHANNELS]>) {
+    sample_points_mixed(s, mapping, n, 0, rng)
+}
+
+/// [`sample_points`] with `n_uniform` of the whole-grid quarter drawn
+/// uniformly over the grid's voxels instead (at most `n/4`; 0 is exactly
+/// [`sample_points`], the same draws). The whole-grid weight
+/// `exp(20 (max|sdf| - |sdf|) / mean|sdf|)` all but never reaches voxels
+/// far from every surface, so a model trained on it alone is free to put
+/// detached islands there (measured on the default model: LV voxels 35 mm
+/// from any LV); a uniform share is what teaches it that far is empty.
+pub fn sample_points_mixed(
+    s: &SubjectSamples,
+    mapping: &CubeMapping,
+    n: usize,
+    n_uniform: usize,
+    rng: &mut ChaCha8Rng,
+) -> (Vec<[f32; 3]>, Vec<[f32; CHANNELS]>) {
     if s.is_empty() || n == 0 {
         return (Vec::new(), Vec::new());
     }
@@ -777,7 +794,8 @@ pub fn sample_points(
         voxels.push(s.near[s.near_cum.partition_point(|&c| c <= u)] as usize);
     }
     let len = s.len();
-    for _ in voxels.len()..n {
+    let n_uniform = n_uniform.min(n - voxels.len());
+    for _ in voxels.len()..n - n_uniform {
         let i = rng.gen_range(0..len);
         let u: f32 = rng.gen();
         voxels.push(if u < s.far_prob[i] {
@@ -785,6 +803,9 @@ pub fn sample_points(
         } else {
             s.far_alias[i] as usize
         });
+    }
+    for _ in 0..n_uniform {
+        voxels.push(rng.gen_range(0..len));
     }
     let mut points = Vec::with_capacity(n);
     let mut targets = Vec::with_capacity(n);

@@ -92,7 +92,7 @@ use crate::model::checkpoint::{self, ModelConfig, TouchingPairs, TrainSettings, 
 use crate::model::config::{Architecture, NetworkConfig};
 use crate::model::contacts::{self, mask_tensors, subject_contacts, ContactMasks, CONTACT_PROBE_MM};
 use crate::model::network::{Sdf4chd, SHAPE_PATH, TYPE_PATH};
-use crate::model::samples::{prepare_cached, sample_points, SubjectSamples, CHANNELS};
+use crate::model::samples::{prepare_cached, sample_points_mixed, SubjectSamples, CHANNELS};
 use crate::{Error, Result};
 
 /// Adam's betas (the reference's).
@@ -250,6 +250,7 @@ impl TrainOptions {
                 separated_weight: contact[0],
                 touching_weight: contact[1],
                 touching_pairs: if contact[1] > 0.0 { TouchingPairs::Varying } else { TouchingPairs::All },
+                uniform_fraction: 0.0,
             },
             checkpoint_every: 500,
             resume: false,
@@ -278,6 +279,12 @@ impl TrainOptions {
             if !(w.is_finite() && w >= 0.0) {
                 return bad(format!("{what}-contact weight must be non-negative (got {w})"));
             }
+        }
+        if !(0.0..=0.25).contains(&self.train.uniform_fraction) {
+            return bad(format!(
+                "the uniform share of the points must lie in [0, 0.25], the whole-grid quarter it is taken from (got {})",
+                self.train.uniform_fraction
+            ));
         }
         if !(self.train.lr.is_finite() && self.train.lr > 0.0) {
             return bad(format!("learning rate must be positive (got {})", self.train.lr));
@@ -631,6 +638,7 @@ fn batch_tensors(
     subjects: &[&Subject],
     mapping: &CubeMapping,
     n: usize,
+    n_uniform: usize,
     seed: u64,
     domain: &str,
     step: usize,
@@ -639,10 +647,11 @@ fn batch_tensors(
         .par_iter()
         .enumerate()
         .map(|(slot, s)| {
-            sample_points(
+            sample_points_mixed(
                 &s.samples,
                 mapping,
                 n,
+                n_uniform,
                 &mut step_rng(seed, domain, step, slot),
             )
         })
@@ -1037,6 +1046,7 @@ pub fn train(opts: &TrainOptions) -> Result<TrainReport> {
             &chosen,
             &cohort.mapping,
             opts.train.points,
+            opts.train.uniform_points(opts.train.points),
             opts.train.seed,
             "points",
             step,
@@ -1145,6 +1155,7 @@ fn pretrain(
             &[template],
             &cohort.mapping,
             opts.train.points,
+            opts.train.uniform_points(opts.train.points),
             opts.train.seed,
             "pretrain-points",
             it,
