@@ -89,11 +89,17 @@ fn loss_decreases() {
     assert_eq!(log.lines().filter(|l| l.contains(",pretrain,")).count(), 5);
 }
 
-fn variables(dir: &Path) -> Vec<(String, Tensor)> {
-    let mut v = Tensor::read_safetensors(dir.join(WEIGHTS_FILE)).unwrap();
-    v.extend(Tensor::read_safetensors(dir.join(checkpoint::OPTIMIZER_FILE)).unwrap());
+/// The named tensors of `files` in a model directory, sorted by name.
+fn tensors(dir: &Path, files: &[&str]) -> Vec<(String, Tensor)> {
+    let mut v: Vec<(String, Tensor)> =
+        files.iter().flat_map(|f| Tensor::read_safetensors(dir.join(f)).unwrap()).collect();
     v.sort_by(|a, b| a.0.cmp(&b.0));
     v
+}
+
+/// Weights, codes and optimiser moments.
+fn variables(dir: &Path) -> Vec<(String, Tensor)> {
+    tensors(dir, &[WEIGHTS_FILE, checkpoint::OPTIMIZER_FILE])
 }
 
 #[test]
@@ -153,12 +159,6 @@ fn resume_reproduces_the_uninterrupted_run() {
     assert!(err_text(train::train(&oc)).contains("training settings"));
 }
 
-fn weights_only(dir: &Path) -> Vec<(String, Tensor)> {
-    let mut v = Tensor::read_safetensors(dir.join(WEIGHTS_FILE)).unwrap();
-    v.sort_by(|a, b| a.0.cmp(&b.0));
-    v
-}
-
 #[test]
 fn fine_tuning_starts_from_the_parent_and_records_its_recipe() {
     let tmp = tempfile::tempdir().unwrap();
@@ -176,7 +176,7 @@ fn fine_tuning_starts_from_the_parent_and_records_its_recipe() {
     o.train.joint_after = 0;
     let r = train::train(&o).unwrap();
     assert_eq!(r.step, 1);
-    let (vp, vc) = (weights_only(&parent), weights_only(&child));
+    let (vp, vc) = (tensors(&parent, &[WEIGHTS_FILE]), tensors(&child, &[WEIGHTS_FILE]));
     assert_eq!(vp.len(), vc.len());
     assert!(vc.iter().any(|(k, _)| k == "codes.z_s"));
     for ((kp, tp), (kc, tc)) in vp.iter().zip(&vc) {
