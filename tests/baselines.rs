@@ -208,12 +208,18 @@ fn baselines_train_evaluate_compare_and_sample_through_the_same_commands() {
     ]);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let md = std::fs::read_to_string(cmp.join("compare.md")).unwrap();
-    for needle in ["| cdeepsdf (n=1) | cdeepsdf |", "| ndf (n=1) | ndf |", "## Topology of the reconstructions", "| cdeepsdf | unseen |"] {
+    for needle in [
+        "| cdeepsdf (n=1) | cdeepsdf |", "| ndf (n=1) | ndf |", "## Topology of the reconstructions", "| cdeepsdf | unseen |",
+        "## Defects kept in the reconstructions", "| ndf | unseen |",
+    ] {
         assert!(md.contains(needle), "{needle} in\n{md}");
     }
     let json: serde_json::Value = serde_json::from_slice(&std::fs::read(cmp.join("compare.json")).unwrap()).unwrap();
     assert_eq!(json["models"].as_array().unwrap().len(), 2);
     assert_eq!(json["models"][0]["diagnosis"]["unseen"]["n"], 1);
+    // Each unseen subject either has a defect or lacks it.
+    let vsd = &json["models"][0]["defects"]["unseen"]["VSD"];
+    assert_eq!(vsd["present"].as_u64().unwrap() + vsd["absent"].as_u64().unwrap(), 1, "{vsd}");
     assert!(cmp.join("ndf").join("eval.json").is_file());
 
     // --reuse: the same models and settings give the same table from the

@@ -346,3 +346,46 @@ fn evaluation_reports_seen_and_unseen_dice() {
         }
     }
 }
+
+/// A reconstruction row with only the diagnoses set (Dice are not read).
+fn diagnosed_row(set: &str, diagnosis: &str, reconstruction: &str) -> chdmesh::model::eval::SubjectDice {
+    chdmesh::model::eval::SubjectDice {
+        subject: format!("s-{diagnosis}-{reconstruction}"),
+        diagnosis: diagnosis.into(),
+        set: set.into(),
+        with_correction: [0.0; Structure::COUNT + 1],
+        without_correction: [0.0; Structure::COUNT + 1],
+        vsd: None,
+        diagnosed: [reconstruction.into(), "Normal".into()],
+        truth_diagnosed: diagnosis.into(),
+        seconds: 0.0,
+    }
+}
+
+#[test]
+fn defect_tallies_count_the_defects_a_reconstruction_keeps_loses_and_adds() {
+    use chdmesh::anatomy::Defect;
+    use chdmesh::model::eval;
+    let rows = vec![
+        diagnosed_row("unseen", "VSD+PuA", "VSD"),          // PuA reconnected
+        diagnosed_row("unseen", "VSD+PuA", "VSD+PuA"),      // kept
+        diagnosed_row("unseen", "Normal", "ASD"),           // an ASD added
+        diagnosed_row("unseen", "ASD+VSD", "ASD+VSD+ToF"),  // ToF added
+        diagnosed_row("seen", "VSD", "Normal"),             // other set: not counted
+    ];
+    let t = eval::defect_tallies(&rows, "unseen").unwrap();
+    let get = |d: Defect| *t.iter().find(|t| t.defect == d).unwrap();
+    assert_eq!(t.len(), Defect::COUNT);
+    let pua = get(Defect::PuA);
+    assert_eq!((pua.present, pua.kept, pua.absent, pua.added), (2, 1, 2, 0));
+    let vsd = get(Defect::VSD);
+    assert_eq!((vsd.present, vsd.kept, vsd.absent, vsd.added), (3, 3, 1, 0));
+    let asd = get(Defect::ASD);
+    assert_eq!((asd.present, asd.kept, asd.absent, asd.added), (1, 1, 3, 1));
+    assert_eq!(get(Defect::ToF).added, 1);
+    let seen = eval::defect_tallies(&rows, "seen").unwrap();
+    assert_eq!(seen.iter().find(|t| t.defect == Defect::VSD).map(|t| (t.present, t.kept)), Some((1, 0)));
+    // A diagnosis that does not parse names the subject.
+    let e = eval::defect_tallies(&[diagnosed_row("seen", "VSD", "VSD+XYZ")], "seen").unwrap_err().to_string();
+    assert!(e.contains("s-VSD-VSD+XYZ") && e.contains("XYZ"), "{e}");
+}

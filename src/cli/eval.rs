@@ -7,6 +7,7 @@ use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::Instant;
 
+use crate::anatomy::Defect;
 use crate::model::checkpoint;
 use crate::model::eval::{self, Consistency, SubjectDice};
 
@@ -223,7 +224,7 @@ pub fn run_eval(a: EvalArgs) -> Result<ExitCode> {
 }
 
 /// The comparison table (see [`run_compare`]).
-fn compare_markdown(models: &[Evaluated], s: &EvalSettings) -> String {
+fn compare_markdown(models: &[Evaluated], s: &EvalSettings) -> Result<String> {
     let names = eval::dice_names();
     let mut md = format!(
         "# Model comparison: split `{}` unseen (codes fitted at {r}^3, {} iterations), training subjects seen{}\n\n",
@@ -272,7 +273,48 @@ fn compare_markdown(models: &[Evaluated], s: &EvalSettings) -> String {
             ));
         }
     }
-    md
+    md.push_str(&defects_markdown(models)?);
+    Ok(md)
+}
+
+/// Per defect, reconstructions (with correction) that keep it among the
+/// subjects that have it, and `+k` that show it where the subject has not.
+fn defects_markdown(models: &[Evaluated]) -> Result<String> {
+    let names: Vec<&str> = Defect::ALL.iter().map(|d| d.name()).collect();
+    let mut md = String::from("\n## Defects kept in the reconstructions\n\n");
+    md.push_str("Per defect: reconstructions that keep it / subjects that have it; `+k`: reconstructions that show it in a subject without it.\n\n");
+    md.push_str(&format!("| model | set | {} |\n|---|---|{}\n", names.join(" | "), "---|".repeat(names.len())));
+    for e in models {
+        for set in ["seen", "unseen"] {
+            let t = eval::defect_tallies(&e.rows, set)?;
+            if t.iter().all(|t| t.present + t.absent == 0) {
+                continue;
+            }
+            let cells: Vec<String> = t
+                .iter()
+                .map(|t| if t.present == 0 { format!("- (+{})", t.added) } else { format!("{}/{} (+{})", t.kept, t.present, t.added) })
+                .collect();
+            md.push_str(&format!("| {} | {set} | {} |\n", e.name, cells.join(" | ")));
+        }
+    }
+    Ok(md)
+}
+
+/// The per-defect tallies of both sets as JSON.
+fn defects_json(e: &Evaluated) -> Result<serde_json::Value> {
+    let mut out = serde_json::Map::new();
+    for set in ["seen", "unseen"] {
+        let t = eval::defect_tallies(&e.rows, set)?;
+        let m: serde_json::Map<String, serde_json::Value> = t
+            .iter()
+            .map(|t| {
+                let v = serde_json::json!({ "present": t.present, "kept": t.kept, "absent": t.absent, "added": t.added });
+                (t.defect.name().to_string(), v)
+            })
+            .collect();
+        out.insert(set.to_string(), serde_json::Value::Object(m));
+    }
+    Ok(serde_json::Value::Object(out))
 }
 
 /// `chdmesh compare`: every model evaluated on the same data, split, grid
@@ -303,11 +345,12 @@ pub fn run_compare(a: CompareArgs) -> Result<ExitCode> {
         };
         done.push(e);
     }
-    let md = compare_markdown(&done, &a.settings);
+    let md = compare_markdown(&done, &a.settings)?;
+    let defects = done.iter().map(defects_json).collect::<Result<Vec<_>>>()?;
     let json = serde_json::json!({
         "split": a.settings.split,
         "code_res": a.settings.code_res,
-        "models": done.iter().map(|e| serde_json::json!({
+        "models": done.iter().zip(defects).map(|(e, defects)| serde_json::json!({
             "name": e.name,
             "preset": e.preset,
             "architecture": e.architecture,
@@ -316,6 +359,7 @@ pub fn run_compare(a: CompareArgs) -> Result<ExitCode> {
             "without_correction": e.json["without_correction"],
             "vsd": e.json["vsd"],
             "diagnosis": e.json["diagnosis"],
+            "defects": defects,
         })).collect::<Vec<_>>(),
     });
     crate::fsutil::write_atomic(&a.out.join("compare.json"), &serde_json::to_vec_pretty(&json)?)?;

@@ -374,6 +374,44 @@ impl Consistency {
     }
 }
 
+/// One defect over a set: how many subjects have it and how many of their
+/// reconstructions (with correction) still show it; how many subjects lack it
+/// and how many of their reconstructions show it anyway. The paper's claim
+/// (baselines lose small VSDs and the PuA disconnection) is a `kept` count.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct DefectTally {
+    pub defect: Defect,
+    pub present: usize,
+    pub kept: usize,
+    pub absent: usize,
+    pub added: usize,
+}
+
+/// [`DefectTally`] of every defect, in [`Defect::ALL`] order.
+pub fn defect_tallies(rows: &[SubjectDice], set: &str) -> Result<Vec<DefectTally>> {
+    let parse = |s: &str, r: &SubjectDice| {
+        s.parse::<Diagnosis>().map_err(|e| Error::Parse(format!("subject {}: diagnosis '{s}': {e}", r.subject)))
+    };
+    let mut out: Vec<DefectTally> =
+        Defect::ALL.iter().map(|&defect| DefectTally { defect, present: 0, kept: 0, absent: 0, added: 0 }).collect();
+    for r in rows.iter().filter(|r| r.set == set) {
+        let (truth, recon) = (parse(&r.diagnosis, r)?, parse(&r.diagnosed[0], r)?);
+        for t in &mut out {
+            match (truth.has(t.defect), recon.has(t.defect)) {
+                (true, kept) => {
+                    t.present += 1;
+                    t.kept += kept as usize;
+                }
+                (false, added) => {
+                    t.absent += 1;
+                    t.added += added as usize;
+                }
+            }
+        }
+    }
+    Ok(out)
+}
+
 /// `mean ± std` of column `c` (0..7 structures, 7 WH) over `rows`.
 pub fn dice_cell(rows: &[&SubjectDice], c: usize, with_correction: bool) -> String {
     let v: Vec<f64> = rows.iter().map(|r| if with_correction { r.with_correction[c] } else { r.without_correction[c] }).collect();
