@@ -252,4 +252,23 @@ fn baselines_train_evaluate_compare_and_sample_through_the_same_commands() {
     assert_eq!(a, b);
     assert_eq!(a.lines().count(), 5, "{a}");
     assert!(a.lines().nth(1).unwrap().starts_with("Normal,0,"));
+
+    // --largest-component: every structure of every written map is one piece.
+    let dir = tmp.path().join("s-lcc");
+    let out = chdmesh(&[
+        "sample", "--model", cdeep.to_str().unwrap(), "--types", "VSD", "--n", "2", "--size", "24", "--write-maps",
+        "--largest-component", "-o", dir.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(std::fs::read_to_string(dir.join("samples.md")).unwrap().contains("largest component per structure"));
+    for i in 0..2 {
+        let path = dir.join("VSD").join(format!("{i:04}.nii.gz"));
+        let map = chdmesh::labelmap::nifti::read_label_map(&path, chdmesh::anatomy::LabelConvention::ImageChd).unwrap();
+        let cc = chdmesh::topology::components(&map);
+        let mut pieces = std::collections::HashMap::new();
+        for &(label, _) in &cc.info {
+            *pieces.entry(label).or_insert(0) += 1;
+        }
+        assert!(pieces.values().all(|&n| n == 1), "{}: pieces per label {pieces:?}", path.display());
+    }
 }

@@ -14,6 +14,7 @@ use crate::generate::flow::CodeSource;
 use crate::generate::implicit;
 use crate::labelmap::nifti;
 use crate::model::checkpoint;
+use crate::topology;
 
 #[derive(Args)]
 pub struct SampleArgs {
@@ -39,6 +40,11 @@ pub struct SampleArgs {
     /// Also write every label map (<out>/<type>/<index>.nii.gz).
     #[arg(long)]
     pub write_maps: bool,
+    /// Keep only each structure's largest connected component before
+    /// `diagnose` (the rule the template stage applies before meshing, so
+    /// that implicit samples and meshed cohorts are read alike).
+    #[arg(long)]
+    pub largest_component: bool,
     #[arg(short = 'o', long)]
     pub out: PathBuf,
 }
@@ -58,19 +64,23 @@ pub fn run_sample(a: SampleArgs) -> Result<ExitCode> {
     let clock = Instant::now();
     let mut csv = String::from("type,index,diagnosed,consistent\n");
     let mut md = format!(
-        "Implicit samples of {} ({}, {} per type, seed {}, codes {}, {}^3 grid): `diagnose` = the requested type\n\n\
+        "Implicit samples of {} ({}, {} per type, seed {}, codes {}, {}^3 grid{}): `diagnose` = the requested type\n\n\
          | type | subjects | consistent | rate |\n|---|---|---|---|\n",
         a.model.display(),
         m.config.preset,
         a.n,
         a.seed,
         code.describe(),
-        a.size
+        a.size,
+        if a.largest_component { ", largest component per structure" } else { "" }
     );
     for d in &types {
         let mut ok = 0;
         for i in 0..a.n {
-            let map = implicit::sample_label_map(&m, d, &code, a.seed, i, a.size)?;
+            let mut map = implicit::sample_label_map(&m, d, &code, a.seed, i, a.size)?;
+            if a.largest_component {
+                topology::keep_largest_components(&mut map);
+            }
             let diagnosed = implicit::diagnose(&map);
             let consistent = diagnosed == d.to_string();
             ok += consistent as usize;
