@@ -224,7 +224,7 @@ pub fn run_eval(a: EvalArgs) -> Result<ExitCode> {
 }
 
 /// The comparison table (see [`run_compare`]).
-fn compare_markdown(models: &[Evaluated], s: &EvalSettings) -> Result<String> {
+fn compare_markdown(models: &[Evaluated], tallies: &[SetTallies], s: &EvalSettings) -> String {
     let names = eval::dice_names();
     let mut md = format!(
         "# Model comparison: split `{}` unseen (codes fitted at {r}^3, {} iterations), training subjects seen{}\n\n",
@@ -273,20 +273,26 @@ fn compare_markdown(models: &[Evaluated], s: &EvalSettings) -> Result<String> {
             ));
         }
     }
-    md.push_str(&defects_markdown(models)?);
-    Ok(md)
+    md.push_str(&defects_markdown(models, tallies));
+    md
+}
+
+/// A model's [`eval::DefectTally`]s of the seen and the unseen set.
+type SetTallies = [(&'static str, Vec<eval::DefectTally>); 2];
+
+fn set_tallies(e: &Evaluated) -> Result<SetTallies> {
+    Ok([("seen", eval::defect_tallies(&e.rows, "seen")?), ("unseen", eval::defect_tallies(&e.rows, "unseen")?)])
 }
 
 /// Per defect, reconstructions (with correction) that keep it among the
 /// subjects that have it, and `+k` that show it where the subject has not.
-fn defects_markdown(models: &[Evaluated]) -> Result<String> {
+fn defects_markdown(models: &[Evaluated], tallies: &[SetTallies]) -> String {
     let names: Vec<&str> = Defect::ALL.iter().map(|d| d.name()).collect();
     let mut md = String::from("\n## Defects kept in the reconstructions\n\n");
     md.push_str("Per defect: reconstructions that keep it / subjects that have it; `+k`: reconstructions that show it in a subject without it.\n\n");
     md.push_str(&format!("| model | set | {} |\n|---|---|{}\n", names.join(" | "), "---|".repeat(names.len())));
-    for e in models {
-        for set in ["seen", "unseen"] {
-            let t = eval::defect_tallies(&e.rows, set)?;
+    for (e, sets) in models.iter().zip(tallies) {
+        for (set, t) in sets {
             if t.iter().all(|t| t.present + t.absent == 0) {
                 continue;
             }
@@ -297,14 +303,13 @@ fn defects_markdown(models: &[Evaluated]) -> Result<String> {
             md.push_str(&format!("| {} | {set} | {} |\n", e.name, cells.join(" | ")));
         }
     }
-    Ok(md)
+    md
 }
 
 /// The per-defect tallies of both sets as JSON.
-fn defects_json(e: &Evaluated) -> Result<serde_json::Value> {
+fn defects_json(sets: &SetTallies) -> serde_json::Value {
     let mut out = serde_json::Map::new();
-    for set in ["seen", "unseen"] {
-        let t = eval::defect_tallies(&e.rows, set)?;
+    for (set, t) in sets {
         let m: serde_json::Map<String, serde_json::Value> = t
             .iter()
             .map(|t| {
@@ -314,7 +319,7 @@ fn defects_json(e: &Evaluated) -> Result<serde_json::Value> {
             .collect();
         out.insert(set.to_string(), serde_json::Value::Object(m));
     }
-    Ok(serde_json::Value::Object(out))
+    serde_json::Value::Object(out)
 }
 
 /// `chdmesh compare`: every model evaluated on the same data, split, grid
@@ -345,12 +350,12 @@ pub fn run_compare(a: CompareArgs) -> Result<ExitCode> {
         };
         done.push(e);
     }
-    let md = compare_markdown(&done, &a.settings)?;
-    let defects = done.iter().map(defects_json).collect::<Result<Vec<_>>>()?;
+    let tallies = done.iter().map(set_tallies).collect::<Result<Vec<_>>>()?;
+    let md = compare_markdown(&done, &tallies, &a.settings);
     let json = serde_json::json!({
         "split": a.settings.split,
         "code_res": a.settings.code_res,
-        "models": done.iter().zip(defects).map(|(e, defects)| serde_json::json!({
+        "models": done.iter().zip(&tallies).map(|(e, sets)| serde_json::json!({
             "name": e.name,
             "preset": e.preset,
             "architecture": e.architecture,
@@ -359,7 +364,7 @@ pub fn run_compare(a: CompareArgs) -> Result<ExitCode> {
             "without_correction": e.json["without_correction"],
             "vsd": e.json["vsd"],
             "diagnosis": e.json["diagnosis"],
-            "defects": defects,
+            "defects": defects_json(sets),
         })).collect::<Vec<_>>(),
     });
     crate::fsutil::write_atomic(&a.out.join("compare.json"), &serde_json::to_vec_pretty(&json)?)?;
