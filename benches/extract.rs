@@ -28,7 +28,11 @@ fn field() -> Vec<f32> {
                 let p = [i as f64, j as f64, k as f64];
                 let d = spheres
                     .iter()
-                    .map(|(c, r)| ((p[0] - c[0]).powi(2) + (p[1] - c[1]).powi(2) + (p[2] - c[2]).powi(2)).sqrt() - r)
+                    .map(|(c, r)| {
+                        ((p[0] - c[0]).powi(2) + (p[1] - c[1]).powi(2) + (p[2] - c[2]).powi(2))
+                            .sqrt()
+                            - r
+                    })
                     .fold(f64::INFINITY, f64::min);
                 v[i + N * (j + N * k)] = d as f32;
             }
@@ -54,14 +58,18 @@ fn main() {
         faces = mesh.triangles.len();
     }
     let ours = median(times);
-    println!("chdmesh marching tetrahedra, {N}^3: {ours:.3} s, {faces} triangles, {:.2} M triangles/s", faces as f64 / ours / 1e6);
+    println!(
+        "chdmesh marching tetrahedra, {N}^3: {ours:.3} s, {faces} triangles, {:.2} M triangles/s",
+        faces as f64 / ours / 1e6
+    );
 
     let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("target/bench");
     std::fs::create_dir_all(&dir).unwrap();
     let grid = dir.join("grid256.f32");
     let bytes: Vec<u8> = values.iter().flat_map(|x| x.to_le_bytes()).collect();
     std::fs::write(&grid, bytes).unwrap();
-    let python = std::env::var("BENCH_PYTHON").unwrap_or_else(|_| format!("{}/.venv-test/bin/python", env!("CARGO_MANIFEST_DIR")));
+    let python = std::env::var("BENCH_PYTHON")
+        .unwrap_or_else(|_| format!("{}/.venv-test/bin/python", env!("CARGO_MANIFEST_DIR")));
     let script = format!(
         "import numpy as np, time\nfrom skimage.measure import marching_cubes\n\
          v = np.fromfile('{}', dtype='<f4').reshape(({N},{N},{N}))\nts=[]\n\
@@ -76,9 +84,15 @@ fn main() {
             let sk: f64 = it.next().and_then(|x| x.parse().ok()).unwrap_or(f64::NAN);
             let sk_faces: usize = it.next().and_then(|x| x.parse().ok()).unwrap_or(0);
             println!("skimage marching_cubes,     {N}^3: {sk:.3} s, {sk_faces} triangles, {:.2} M triangles/s", sk_faces as f64 / sk / 1e6);
-            println!("ratio (skimage time / ours): {:.2}x  (>= 1 means ours is at least as fast)", sk / ours);
+            println!(
+                "ratio (skimage time / ours): {:.2}x  (>= 1 means ours is at least as fast)",
+                sk / ours
+            );
         }
-        Ok(out) => println!("skimage baseline failed: {}", String::from_utf8_lossy(&out.stderr)),
+        Ok(out) => println!(
+            "skimage baseline failed: {}",
+            String::from_utf8_lossy(&out.stderr)
+        ),
         Err(e) => println!("skimage baseline not run ({python}: {e}); run scripts/bench-extract"),
     }
 }

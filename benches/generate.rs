@@ -28,7 +28,9 @@ use chdmesh::model::checkpoint;
 use chdmesh::model::config::NetworkConfig;
 use chdmesh::model::network::{layer_dims, Sdf4chd};
 use chdmesh::model::samples::CHANNELS;
-use chdmesh::model::template::{refine_coarse_to_fine, type_template_at, type_template_label_map, REFINE_MARGIN};
+use chdmesh::model::template::{
+    refine_coarse_to_fine, type_template_at, type_template_label_map, REFINE_MARGIN,
+};
 use chdmesh::topology;
 use tch::{nn, Device, Kind, Tensor};
 
@@ -120,21 +122,37 @@ fn paper_template(base: &Option<serde_json::Value>) {
     let vs = nn::VarStore::new(Device::Cpu);
     let net = Sdf4chd::new(&vs.root(), &cfg).expect("paper network");
     let diagnosis: Diagnosis = "VSD+ToF".parse().expect("type");
-    let mapping = CubeMapping { center_mm: [0.0; 3], half_extent_mm: 80.0 };
-    let dec_macs = macs(&layer_dims(cfg.decoder_input_dim(), cfg.width, cfg.type_mlp_layers, CHANNELS as i64));
+    let mapping = CubeMapping {
+        center_mm: [0.0; 3],
+        half_extent_mm: 80.0,
+    };
+    let dec_macs = macs(&layer_dims(
+        cfg.decoder_input_dim(),
+        cfg.width,
+        cfg.type_mlp_layers,
+        CHANNELS as i64,
+    ));
     type_template_at(&net, &diagnosis, &[[0.0; 3]; 4096]); // warm-up
-    // The dense grid: every voxel centre of 128^3 over the cube.
+                                                           // The dense grid: every voxel centre of 128^3 over the cube.
     let centre = |i: usize| (i as f32 + 0.5) / 128.0 * 2.0 - 1.0;
-    let grid: Vec<[f32; 3]> = (0..128usize.pow(3)).map(|v| [centre(v % 128), centre((v / 128) % 128), centre(v / 16384)]).collect();
+    let grid: Vec<[f32; 3]> = (0..128usize.pow(3))
+        .map(|v| [centre(v % 128), centre((v / 128) % 128), centre(v / 16384)])
+        .collect();
     let (dense, t_dense) = seconds(|| type_template_at(&net, &diagnosis, &grid).len());
-    println!("\n== template evaluation, paper preset (random weights; ellipsoid stand-in decides) ==");
-    println!("dense 128^3:            {dense:>8} evaluations  {t_dense:7.2} s  ({:.0} GFLOP/s)", 2.0 * dec_macs * dense as f64 / t_dense / 1e9);
+    println!(
+        "\n== template evaluation, paper preset (random weights; ellipsoid stand-in decides) =="
+    );
+    println!(
+        "dense 128^3:            {dense:>8} evaluations  {t_dense:7.2} s  ({:.0} GFLOP/s)",
+        2.0 * dec_macs * dense as f64 / t_dense / 1e9
+    );
     for (coarse, levels) in [(32, 2), (64, 1)] {
         let mut run = |p: &[[f32; 3]]| {
             type_template_at(&net, &diagnosis, p);
             p.iter().map(ellipsoid_occupancy).collect()
         };
-        let (r, t) = seconds(|| refine_coarse_to_fine(&mut run, &mapping, coarse, levels, REFINE_MARGIN));
+        let (r, t) =
+            seconds(|| refine_coarse_to_fine(&mut run, &mapping, coarse, levels, REFINE_MARGIN));
         println!(
             "ours {coarse}^3 x{levels} refinements: {:>8} evaluations  {t:7.2} s  = {:.1} % of dense evaluations, {:.1}x faster than dense",
             r.evaluations,
@@ -142,13 +160,19 @@ fn paper_template(base: &Option<serde_json::Value>) {
             t_dense / t
         );
         if (coarse, levels) == (32, 2) {
-            let (be, bt) = (get(base, &["template_eval", "total_evals"]), get(base, &["template_eval", "t_total"]));
+            let (be, bt) = (
+                get(base, &["template_eval", "total_evals"]),
+                get(base, &["template_eval", "t_total"]),
+            );
             println!(
                 "baseline 64^3 -> 128^3 (PyTorch): {be:>8.0} evaluations  {bt:7.2} s  ({:.1} % of dense); ours is {:.2}x faster (target >= 2.5x)",
                 100.0 * be / dense as f64,
                 bt / t
             );
-            println!("baseline dense 128^3 (PyTorch):   {:7.2} s", get(base, &["template_eval", "t_dense128"]));
+            println!(
+                "baseline dense 128^3 (PyTorch):   {:7.2} s",
+                get(base, &["template_eval", "t_dense128"])
+            );
         }
     }
 }
@@ -161,18 +185,33 @@ fn shipped_template(root: &str) {
     let mapping = &model.config.mapping;
     println!("\n== template evaluation, shipped small model (its own occupancies decide) ==");
     println!("type       dense 128^3 s | coarse x levels, margin: evaluations (% of dense), s, voxels != dense, diagnosis dense/ours");
-    for t in ["Normal", "ASD", "VSD", "VSD+ToF", "VSD+TGA", "VSD+DORV", "VSD+PuA"] {
+    for t in [
+        "Normal", "ASD", "VSD", "VSD+ToF", "VSD+TGA", "VSD+DORV", "VSD+PuA",
+    ] {
         let d: Diagnosis = t.parse().expect("type");
-        let (mut dense, t_dense) = seconds(|| type_template_label_map(&model.model, mapping, &d, 128));
+        let (mut dense, t_dense) =
+            seconds(|| type_template_label_map(&model.model, mapping, &d, 128));
         println!("{t:<10} {t_dense:7.2}");
         topology::keep_largest_components(&mut dense);
         let dense_dx = topology::analyse(&dense, topology::DEFAULT_MIN_CONTACT_MM2).diagnosis;
-        for (coarse, levels, margin) in [(32, 2, REFINE_MARGIN), (32, 2, 0.25), (32, 2, 0.05), (32, 2, 0.0), (64, 1, REFINE_MARGIN)] {
+        for (coarse, levels, margin) in [
+            (32, 2, REFINE_MARGIN),
+            (32, 2, 0.25),
+            (32, 2, 0.05),
+            (32, 2, 0.0),
+            (64, 1, REFINE_MARGIN),
+        ] {
             let mut run = |p: &[[f32; 3]]| type_template_at(&model.model, &d, p);
-            let (r, secs) = seconds(|| refine_coarse_to_fine(&mut run, mapping, coarse, levels, margin));
+            let (r, secs) =
+                seconds(|| refine_coarse_to_fine(&mut run, mapping, coarse, levels, margin));
             let mut ours = r.map;
             topology::keep_largest_components(&mut ours);
-            let differ = ours.data.iter().zip(&dense.data).filter(|(a, b)| a != b).count();
+            let differ = ours
+                .data
+                .iter()
+                .zip(&dense.data)
+                .filter(|(a, b)| a != b)
+                .count();
             let dx = topology::analyse(&ours, topology::DEFAULT_MIN_CONTACT_MM2).diagnosis;
             println!(
                 "             {coarse}^3 x{levels}, {margin:.2}: {:>7} ({:4.1} %) {secs:5.2} s {differ:>6}  {dense_dx}/{dx}",
@@ -191,18 +230,33 @@ fn vertex_push(base: &Option<serde_json::Value>, ceiling: f64, allocator: &str) 
     let r = cfg.latent_res;
     let z = Tensor::randn([1, cfg.z_s_dim, r, r, r], (Kind::Float, Device::Cpu)) * 0.1;
     // 20k points spread over the cube (mm), pushed by the flow stage itself.
-    let mapping = CubeMapping { center_mm: [0.0; 3], half_extent_mm: 80.0 };
-    let u = Vec::<f32>::try_from(Tensor::rand([20_000 * 3], (Kind::Float, Device::Cpu))).expect("points");
-    let points: Vec<[f64; 3]> = u.chunks_exact(3).map(|c| [c[0], c[1], c[2]].map(|x| (x as f64 * 2.0 - 1.0) * 80.0)).collect();
+    let mapping = CubeMapping {
+        center_mm: [0.0; 3],
+        half_extent_mm: 80.0,
+    };
+    let u = Vec::<f32>::try_from(Tensor::rand([20_000 * 3], (Kind::Float, Device::Cpu)))
+        .expect("points");
+    let points: Vec<[f64; 3]> = u
+        .chunks_exact(3)
+        .map(|c| [c[0], c[1], c[2]].map(|x| (x as f64 * 2.0 - 1.0) * 80.0))
+        .collect();
     let d_macs = macs(&layer_dims(cfg.z_s_dim, cfg.width, cfg.flow_mlp_layers, 3));
     let gflop = 2.0 * d_macs * 5.0 * points.len() as f64 / 1e9;
     push_points(&net, &mapping, &z, &points[..1000]); // warm-up
-    let times: Vec<f64> = (0..5).map(|_| seconds(|| push_points(&net, &mapping, &z, &points).len()).1).collect();
+    let times: Vec<f64> = (0..5)
+        .map(|_| seconds(|| push_points(&net, &mapping, &z, &points).len()).1)
+        .collect();
     let ours = median(times);
     let theirs = get(base, &["flow", "t_20k"]);
     let their_ceiling = get(base, &["peak", "linear65536x512x512_gflops"]);
-    println!("\n== vertex push: 20k points, 5 Euler steps, paper-preset flow network; {allocator} ==");
-    println!("ours {ours:.3} s ({:.0} GFLOP/s); baseline {theirs:.3} s; ratio {:.2}x (target >= 1.2x)", gflop / ours, theirs / ours);
+    println!(
+        "\n== vertex push: 20k points, 5 Euler steps, paper-preset flow network; {allocator} =="
+    );
+    println!(
+        "ours {ours:.3} s ({:.0} GFLOP/s); baseline {theirs:.3} s; ratio {:.2}x (target >= 1.2x)",
+        gflop / ours,
+        theirs / ours
+    );
     println!(
         "Linear(512,512) x 65536 ceiling: ours {ceiling:.0} GFLOP/s, baseline's {their_ceiling:.0}; push at {:.0} % of the baseline's ceiling (target >= 85 %), {:.0} % of ours",
         100.0 * gflop / ours / their_ceiling,
@@ -214,7 +268,8 @@ fn main() {
     let threads = std::thread::available_parallelism().map_or(2, |n| n.get());
     tch::set_num_threads(threads as i32);
     let root = env!("CARGO_MANIFEST_DIR");
-    let python = std::env::var("BENCH_PYTHON").unwrap_or_else(|_| format!("{root}/.venv-bench/bin/python"));
+    let python =
+        std::env::var("BENCH_PYTHON").unwrap_or_else(|_| format!("{root}/.venv-bench/bin/python"));
     println!("{threads} threads");
     if std::env::var("BENCH_SHIPPED_ONLY").is_ok() {
         chdmesh::torch_ops::keep_freed_memory();
@@ -224,7 +279,11 @@ fn main() {
     let ceiling = linear_ceiling();
     vertex_push(&base, ceiling, "glibc's default malloc settings");
     chdmesh::torch_ops::keep_freed_memory();
-    vertex_push(&base, ceiling, "freed memory kept (as the chdmesh binary runs)");
+    vertex_push(
+        &base,
+        ceiling,
+        "freed memory kept (as the chdmesh binary runs)",
+    );
     paper_template(&base);
     shipped_template(root);
 }

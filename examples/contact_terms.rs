@@ -23,8 +23,10 @@ fn main() -> chdmesh::Result<()> {
     for (i, s) in cohort.subjects.iter().enumerate() {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(i as u64);
         let (pts, occ) = sample_points(&s.samples, &cohort.mapping, n, &mut rng);
-        let p = Tensor::from_slice(&pts.iter().flatten().copied().collect::<Vec<f32>>()).view([1, n as i64, 3]);
-        let occ = Tensor::from_slice(&occ.iter().flatten().copied().collect::<Vec<f32>>()).view([1, n as i64, 7]);
+        let p = Tensor::from_slice(&pts.iter().flatten().copied().collect::<Vec<f32>>())
+            .view([1, n as i64, 3]);
+        let occ = Tensor::from_slice(&occ.iter().flatten().copied().collect::<Vec<f32>>())
+            .view([1, n as i64, 7]);
         let z = model.z_s.get(i as i64).unsqueeze(0);
         let d = Tensor::from_slice(&s.diagnosis.vector()).view([1, 6]);
         let (sep, touch, o) = tch::no_grad(|| {
@@ -32,7 +34,11 @@ fn main() -> chdmesh::Result<()> {
             let (sm, tm) = mask_tensors(&[&s.contacts]);
             let (a, b) = contact_terms(&model.model, &p_t, &d, &sm, &tm, h);
             let s0 = model.model.type_template(&p_t, &d);
-            (a.double_value(&[]), b.double_value(&[]), (s0 - occ).square().mean(Kind::Float).double_value(&[]))
+            (
+                a.double_value(&[]),
+                b.double_value(&[]),
+                (s0 - occ).square().mean(Kind::Float).double_value(&[]),
+            )
         });
         ts += sep;
         tt += touch;

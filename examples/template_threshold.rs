@@ -32,7 +32,11 @@ fn main() -> chdmesh::Result<()> {
                         best = c;
                     }
                 }
-                *l = if occ[best][v] < thr { 0 } else { best as u8 + 1 };
+                *l = if occ[best][v] < thr {
+                    0
+                } else {
+                    best as u8 + 1
+                };
             }
             row.push(analyse(&map, DEFAULT_MIN_CONTACT_MM2).diagnosis);
         }

@@ -108,7 +108,11 @@ impl FromStr for Structure {
         Structure::ALL
             .into_iter()
             .find(|x| x.name().eq_ignore_ascii_case(s.trim()))
-            .ok_or_else(|| Error::Parse(format!("unknown structure '{s}' (expected one of LV, RV, LA, RA, Myo, Ao, PA)")))
+            .ok_or_else(|| {
+                Error::Parse(format!(
+                    "unknown structure '{s}' (expected one of LV, RV, LA, RA, Myo, Ao, PA)"
+                ))
+            })
     }
 }
 
@@ -127,8 +131,11 @@ pub enum LabelConvention {
 }
 
 impl LabelConvention {
-    pub const ALL: [LabelConvention; 3] =
-        [LabelConvention::ImageChd, LabelConvention::Mmwhs, LabelConvention::MmwhsRaw];
+    pub const ALL: [LabelConvention; 3] = [
+        LabelConvention::ImageChd,
+        LabelConvention::Mmwhs,
+        LabelConvention::MmwhsRaw,
+    ];
 
     pub fn name(self) -> &'static str {
         match self {
@@ -169,7 +176,10 @@ impl LabelConvention {
         if value == 0 {
             return Some(0);
         }
-        Structure::ALL.into_iter().find(|&s| self.value_of(s) == value).map(Structure::label)
+        Structure::ALL
+            .into_iter()
+            .find(|&s| self.value_of(s) == value)
+            .map(Structure::label)
     }
 
     /// File value for an internal label (0..=7).
@@ -211,7 +221,14 @@ pub enum Defect {
 
 impl Defect {
     /// Order of the diagnosis vector: [ASD, VSD, DORV, PuA, ToF, TGA].
-    pub const ALL: [Defect; 6] = [Defect::ASD, Defect::VSD, Defect::DORV, Defect::PuA, Defect::ToF, Defect::TGA];
+    pub const ALL: [Defect; 6] = [
+        Defect::ASD,
+        Defect::VSD,
+        Defect::DORV,
+        Defect::PuA,
+        Defect::ToF,
+        Defect::TGA,
+    ];
     pub const COUNT: usize = 6;
 
     pub fn index(self) -> usize {
@@ -268,7 +285,9 @@ impl Diagnosis {
     pub fn from_weights(weights: [f32; Defect::COUNT]) -> Result<Diagnosis> {
         for (d, w) in Defect::ALL.iter().zip(weights) {
             if !(0.0..=1.0).contains(&w) {
-                return Err(Error::Parse(format!("diagnosis weight for {d} is {w}, outside [0, 1]")));
+                return Err(Error::Parse(format!(
+                    "diagnosis weight for {d} is {w}, outside [0, 1]"
+                )));
             }
         }
         Ok(Diagnosis(weights))
@@ -341,7 +360,9 @@ impl FromStr for Diagnosis {
     fn from_str(s: &str) -> Result<Self> {
         let s = s.trim();
         if s.is_empty() {
-            return Err(Error::Parse("empty CHD type (use Normal for no defect)".into()));
+            return Err(Error::Parse(
+                "empty CHD type (use Normal for no defect)".into(),
+            ));
         }
         if s.contains(',') {
             return parse_vector(s);
@@ -356,14 +377,18 @@ impl FromStr for Diagnosis {
             let (name, weight) = match term.split_once('=') {
                 Some((n, w)) => {
                     let w: f32 = w.trim().parse().map_err(|_| {
-                        Error::Parse(format!("CHD type '{s}': weight '{w}' of '{n}' is not a number"))
+                        Error::Parse(format!(
+                            "CHD type '{s}': weight '{w}' of '{n}' is not a number"
+                        ))
                     })?;
                     (n.trim(), w)
                 }
                 None => (term, 1.0),
             };
             if name.eq_ignore_ascii_case("normal") {
-                return Err(Error::Parse(format!("CHD type '{s}': Normal cannot be combined with defects")));
+                return Err(Error::Parse(format!(
+                    "CHD type '{s}': Normal cannot be combined with defects"
+                )));
             }
             let d = Defect::ALL
                 .into_iter()
@@ -378,7 +403,9 @@ impl FromStr for Diagnosis {
             }
             seen[d.index()] = true;
             if !(0.0..=1.0).contains(&weight) {
-                return Err(Error::Parse(format!("CHD type '{s}': weight {weight} of {d} is outside [0, 1]")));
+                return Err(Error::Parse(format!(
+                    "CHD type '{s}': weight {weight} of {d} is outside [0, 1]"
+                )));
             }
             v[d.index()] = weight;
         }
@@ -396,9 +423,11 @@ fn parse_vector(s: &str) -> Result<Diagnosis> {
     }
     let mut v = [0.0f32; Defect::COUNT];
     for (i, p) in parts.iter().enumerate() {
-        v[i] = p
-            .parse()
-            .map_err(|_| Error::Parse(format!("diagnosis vector '{s}': entry '{p}' is not a number")))?;
+        v[i] = p.parse().map_err(|_| {
+            Error::Parse(format!(
+                "diagnosis vector '{s}': entry '{p}' is not a number"
+            ))
+        })?;
     }
     Diagnosis::from_weights(v).map_err(|e| Error::Parse(format!("diagnosis vector '{s}': {e}")))
 }
@@ -416,12 +445,17 @@ pub struct CubeMapping {
 
 impl CubeMapping {
     pub fn new(center_mm: [f64; 3], half_extent_mm: f64) -> Result<CubeMapping> {
-        if !(half_extent_mm.is_finite() && half_extent_mm > 0.0) || center_mm.iter().any(|c| !c.is_finite()) {
+        if !(half_extent_mm.is_finite() && half_extent_mm > 0.0)
+            || center_mm.iter().any(|c| !c.is_finite())
+        {
             return Err(Error::Parse(format!(
                 "invalid cube mapping: centre {center_mm:?}, half extent {half_extent_mm} mm"
             )));
         }
-        Ok(CubeMapping { center_mm, half_extent_mm })
+        Ok(CubeMapping {
+            center_mm,
+            half_extent_mm,
+        })
     }
 
     pub fn to_cube(&self, mm: [f64; 3]) -> [f64; 3] {
@@ -455,8 +489,14 @@ mod tests {
             assert_eq!(c.to_internal(0), Some(0));
             assert_eq!(c.to_internal(8), None);
         }
-        assert_eq!(LabelConvention::Mmwhs.to_internal(3), Some(Structure::LV.label()));
-        assert_eq!(LabelConvention::MmwhsRaw.to_internal(205), Some(Structure::Myo.label()));
+        assert_eq!(
+            LabelConvention::Mmwhs.to_internal(3),
+            Some(Structure::LV.label())
+        );
+        assert_eq!(
+            LabelConvention::MmwhsRaw.to_internal(205),
+            Some(Structure::Myo.label())
+        );
     }
 
     #[test]

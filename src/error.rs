@@ -7,7 +7,10 @@ use std::path::{Path, PathBuf};
 pub enum Error {
     /// The operating system refused a read or write.
     #[error("{}: {source}", path.display())]
-    Io { path: PathBuf, source: std::io::Error },
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
     /// A file was read but its content is not acceptable.
     #[error("{}: {reason}", path.display())]
     Format { path: PathBuf, reason: String },
@@ -23,9 +26,15 @@ pub type Result<T, E = Error> = std::result::Result<T, E>;
 
 impl Error {
     pub fn io(path: &Path, source: std::io::Error) -> Error {
-        Error::Io { path: path.to_path_buf(), source }
+        Error::Io {
+            path: path.to_path_buf(),
+            source,
+        }
     }
     pub fn format(path: &Path, reason: impl Into<String>) -> Error {
-        Error::Format { path: path.to_path_buf(), reason: reason.into() }
+        Error::Format {
+            path: path.to_path_buf(),
+            reason: reason.into(),
+        }
     }
 }

@@ -12,7 +12,10 @@ use crate::error::{Error, Result};
 
 /// Runs `write` on a temporary file next to `path`, syncs it, then renames it
 /// over `path`; on any error the temporary file is removed and `path` is untouched.
-pub fn write_atomically(path: &Path, write: impl FnOnce(&mut File) -> io::Result<()>) -> Result<()> {
+pub fn write_atomically(
+    path: &Path,
+    write: impl FnOnce(&mut File) -> io::Result<()>,
+) -> Result<()> {
     let tmp = temp_path(path)?;
     let result = (|| {
         let mut file = File::create(&tmp)?;
@@ -36,9 +39,16 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
 /// within one file system).
 fn temp_path(path: &Path) -> Result<PathBuf> {
     static COUNTER: AtomicU64 = AtomicU64::new(0);
-    let name = path
-        .file_name()
-        .ok_or_else(|| Error::Invalid(format!("cannot write {}: the path has no file name", path.display())))?;
+    let name = path.file_name().ok_or_else(|| {
+        Error::Invalid(format!(
+            "cannot write {}: the path has no file name",
+            path.display()
+        ))
+    })?;
     let n = COUNTER.fetch_add(1, Ordering::Relaxed);
-    Ok(path.with_file_name(format!(".{}.tmp-{}-{n}", name.to_string_lossy(), std::process::id())))
+    Ok(path.with_file_name(format!(
+        ".{}.tmp-{}-{n}",
+        name.to_string_lossy(),
+        std::process::id()
+    )))
 }

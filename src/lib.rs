@@ -18,9 +18,9 @@
 //! - [`meshio`], [`svmp`]: VTK/STL files and the svMultiPhysics layout.
 
 pub mod anatomy;
-pub mod cohort;
 pub mod cgal;
 pub mod cli;
+pub mod cohort;
 pub mod error;
 pub mod fsutil;
 pub mod generate;

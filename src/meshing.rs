@@ -49,7 +49,10 @@ impl Default for MeshingOptions {
             target_edge_mm: 1.5,
             remesh_iterations: 5,
             tetrahedralize: true,
-            tet_options: TetOptions { quality_radius_edge: Some(1.414), ..TetOptions::default() },
+            tet_options: TetOptions {
+                quality_radius_edge: Some(1.414),
+                ..TetOptions::default()
+            },
         }
     }
 }
@@ -96,7 +99,10 @@ fn crop_around(map: &LabelMap, label: u8, margin: [usize; 3]) -> Option<Crop> {
     if lo[0] == usize::MAX {
         return None;
     }
-    let mut c = Crop { lo: [0; 3], dims: [0; 3] };
+    let mut c = Crop {
+        lo: [0; 3],
+        dims: [0; 3],
+    };
     for a in 0..3 {
         c.lo[a] = lo[a].saturating_sub(margin[a]);
         let end = (hi[a] + margin[a] + 1).min(map.dims[a]);
@@ -130,7 +136,10 @@ fn clean_mask(map: &LabelMap, label: u8, c: &Crop, affine: Matrix4<f64>) -> Labe
     }
     topology::keep_largest_components(&mut m);
     // Background components that do not reach the crop's border are cavities.
-    let inverted = LabelMap { data: m.data.iter().map(|&x| if x == 1 { 0 } else { 1 }).collect(), ..m.clone() };
+    let inverted = LabelMap {
+        data: m.data.iter().map(|&x| if x == 1 { 0 } else { 1 }).collect(),
+        ..m.clone()
+    };
     let cc = topology::components(&inverted);
     let mut touches_border = vec![false; cc.info.len() + 1];
     let [nx, ny, nz] = c.dims;
@@ -159,13 +168,17 @@ fn gaussian_blur(values: &mut [f32], dims: [usize; 3], sigma: [f64; 3]) {
             continue;
         }
         let radius = (3.0 * sigma[axis]).ceil() as isize;
-        let kernel: Vec<f32> = (-radius..=radius).map(|x| (-(x * x) as f64 / (2.0 * sigma[axis].powi(2))).exp() as f32).collect();
+        let kernel: Vec<f32> = (-radius..=radius)
+            .map(|x| (-(x * x) as f64 / (2.0 * sigma[axis].powi(2))).exp() as f32)
+            .collect();
         let sum: f32 = kernel.iter().sum();
         let kernel: Vec<f32> = kernel.iter().map(|w| w / sum).collect();
         let n = dims[axis] as isize;
         let stride = strides[axis];
         // Every line along `axis` starts at an index whose `axis` coordinate is 0.
-        let starts: Vec<usize> = (0..values.len()).filter(|&v| (v / stride) % dims[axis] == 0).collect();
+        let starts: Vec<usize> = (0..values.len())
+            .filter(|&v| (v / stride) % dims[axis] == 0)
+            .collect();
         let src = values.to_vec();
         let lines: Vec<(usize, Vec<f32>)> = starts
             .par_iter()
@@ -197,8 +210,13 @@ fn gaussian_blur(values: &mut [f32], dims: [usize; 3], sigma: [f64; 3]) {
 pub fn raw_surface(map: &LabelMap, s: Structure, smooth_mm: f64) -> Result<TriMesh> {
     let spacing = map.spacing();
     let margin = spacing.map(|h| ((3.0 * smooth_mm / h).ceil() as usize) + 2);
-    let crop = crop_around(map, s.label(), margin)
-        .ok_or_else(|| Error::Invalid(format!("the label map has no {} ({})", s.name(), s.long_name())))?;
+    let crop = crop_around(map, s.label(), margin).ok_or_else(|| {
+        Error::Invalid(format!(
+            "the label map has no {} ({})",
+            s.name(),
+            s.long_name()
+        ))
+    })?;
     let affine = crop_affine(map, &crop);
     let mask = clean_mask(map, s.label(), &crop, affine);
     let mut field: Vec<f32> = mask.data.iter().map(|&x| x as f32).collect();
@@ -247,9 +265,14 @@ pub fn remesh_checked(surface: &TriMesh, opts: &MeshingOptions, name: &str) -> R
 
 /// Surfaces (and volumes) of every structure present in the map.
 pub fn mesh_label_map(map: &LabelMap, opts: &MeshingOptions) -> Result<Vec<StructureMesh>> {
-    let present: Vec<Structure> = Structure::ALL.into_iter().filter(|s| map.data.contains(&s.label())).collect();
+    let present: Vec<Structure> = Structure::ALL
+        .into_iter()
+        .filter(|s| map.data.contains(&s.label()))
+        .collect();
     if present.is_empty() {
-        return Err(Error::Invalid("the label map holds no structure (all background)".into()));
+        return Err(Error::Invalid(
+            "the label map holds no structure (all background)".into(),
+        ));
     }
     let voxel_ml = map.voxel_volume() / 1000.0;
     present
@@ -262,16 +285,34 @@ pub fn mesh_label_map(map: &LabelMap, opts: &MeshingOptions) -> Result<Vec<Struc
             let surface = remesh_checked(&raw, opts, s.name())?;
             let remesh_s = clock.elapsed().as_secs_f64() - extract_s;
             let volume = if opts.tetrahedralize {
-                let t = tetgen::tetrahedralize(&surface.vertices, &surface.triangles, &opts.tet_options)
-                    .map_err(|e| Error::Invalid(format!("{}: {e}", s.name())))?;
+                let t = tetgen::tetrahedralize(
+                    &surface.vertices,
+                    &surface.triangles,
+                    &opts.tet_options,
+                )
+                .map_err(|e| Error::Invalid(format!("{}: {e}", s.name())))?;
                 let n = t.tets.len();
-                Some(TetMesh { vertices: t.vertices, tets: t.tets, regions: vec![s.label(); n] })
+                Some(TetMesh {
+                    vertices: t.vertices,
+                    tets: t.tets,
+                    regions: vec![s.label(); n],
+                })
             } else {
                 None
             };
             let tetrahedralize_s = clock.elapsed().as_secs_f64() - extract_s - remesh_s;
-            let timings = StageTimes { extract_s, remesh_s, tetrahedralize_s };
-            Ok(StructureMesh { structure: s, surface, volume, mask_volume_ml: map.count(s) as f64 * voxel_ml, timings })
+            let timings = StageTimes {
+                extract_s,
+                remesh_s,
+                tetrahedralize_s,
+            };
+            Ok(StructureMesh {
+                structure: s,
+                surface,
+                volume,
+                mask_volume_ml: map.count(s) as f64 * voxel_ml,
+                timings,
+            })
         })
         .collect()
 }
@@ -324,7 +365,11 @@ pub struct OutputOptions {
 /// Writes `surfaces.vtp` (all structures), `<structure>.vtp`, `volume.vtu`
 /// (every structure's tets, region = label), optionally `<structure>.stl` and
 /// `svmp/<structure>/` (mesh-complete layout). Returns the files written.
-pub fn write_outputs(dir: &std::path::Path, meshes: &[StructureMesh], out: &OutputOptions) -> Result<Vec<std::path::PathBuf>> {
+pub fn write_outputs(
+    dir: &std::path::Path,
+    meshes: &[StructureMesh],
+    out: &OutputOptions,
+) -> Result<Vec<std::path::PathBuf>> {
     use crate::meshio::{self, SurfaceArrays};
     std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
     let mut written = Vec::new();
@@ -344,7 +389,8 @@ pub fn write_outputs(dir: &std::path::Path, meshes: &[StructureMesh], out: &Outp
         }
         if let (true, Some(v)) = (out.svmp, &m.volume) {
             let f = dir.join("svmp").join(name);
-            std::fs::create_dir_all(f.parent().expect("has a parent")).map_err(|e| Error::io(&f, e))?;
+            std::fs::create_dir_all(f.parent().expect("has a parent"))
+                .map_err(|e| Error::io(&f, e))?;
             crate::svmp::write_mesh_complete(&f, v, &[(name.to_lowercase(), m.surface.clone())])?;
             written.push(f);
         }

@@ -741,4 +741,3 @@ pub fn write_preview(path: &Path, map: &LabelMap, title: &str) -> Result<()> {
     let bytes = encode_png(&render_preview(map, title))?;
     crate::fsutil::write_atomic(path, &bytes)
 }
-

@@ -142,7 +142,11 @@ impl Viewpoint {
             Viewpoint::Superior => ([1.0, 0.0, 0.0], [0.0, 1.0, 0.0]),
             Viewpoint::Inferior => ([-1.0, 0.0, 0.0], [0.0, 1.0, 0.0]),
         };
-        ViewBasis { right, up, toward_camera: cross(right, up) }
+        ViewBasis {
+            right,
+            up,
+            toward_camera: cross(right, up),
+        }
     }
 }
 
@@ -186,12 +190,22 @@ pub fn frame_for(meshes: &[&TriMesh]) -> Frame {
         }
     }
     if lo[0] > hi[0] {
-        return Frame { center_mm: [0.0; 3], half_extent_mm: 1.0 };
+        return Frame {
+            center_mm: [0.0; 3],
+            half_extent_mm: 1.0,
+        };
     }
     let center_mm = [0, 1, 2].map(|a| 0.5 * (lo[a] + hi[a]));
     let half = (0..3).map(|a| 0.5 * (hi[a] - lo[a])).fold(0.0, f64::max);
-    let half_extent_mm = if half > 0.0 { half * (1.0 + FRAME_MARGIN) } else { 1.0 };
-    Frame { center_mm, half_extent_mm }
+    let half_extent_mm = if half > 0.0 {
+        half * (1.0 + FRAME_MARGIN)
+    } else {
+        1.0
+    };
+    Frame {
+        center_mm,
+        half_extent_mm,
+    }
 }
 
 // ---------------------------------------------------------------------------
@@ -249,9 +263,8 @@ pub fn render(meshes: &[&TriMesh], view: Viewpoint, frame: &Frame, size_px: usiz
                 let sy = (half - dot(d, basis.up)) * px_per_mm;
                 let z = dot(d, l);
                 let lim = size_px as f64 + MAX_OFFSCREEN_PX;
-                let ok = [sx, sy, z].iter().all(|c| c.is_finite())
-                    && sx.abs() < lim
-                    && sy.abs() < lim;
+                let ok =
+                    [sx, sy, z].iter().all(|c| c.is_finite()) && sx.abs() < lim && sy.abs() < lim;
                 ok.then_some((sx, sy, z))
             })
             .collect();
@@ -283,7 +296,10 @@ pub fn render(meshes: &[&TriMesh], view: Viewpoint, frame: &Frame, size_px: usiz
                 }
             };
             let corners = [corner(p0, idx[0]), corner(p1, idx[1]), corner(p2, idx[2])];
-            let color = mesh.labels.get(t).map_or(UNKNOWN_LABEL, |&lab| label_color(lab));
+            let color = mesh
+                .labels
+                .get(t)
+                .map_or(UNKNOWN_LABEL, |&lab| label_color(lab));
             raster_triangle(&mut img, &mut zbuf, corners, color);
         }
     }
@@ -340,8 +356,14 @@ fn raster_triangle(img: &mut Image, zbuf: &mut [f64], corners: [Corner; 3], colo
     // can lie inside the triangle's bounding box, clipped to the image.
     let first = |lo: i64| ((lo - s / 2) as f64 / s as f64).ceil().max(0.0) as i64;
     let last = |hi: i64| (((hi - s / 2) as f64 / s as f64).floor() as i64).min(size - 1);
-    let (x0, x1) = (first(v0.x.min(v1.x).min(v2.x)), last(v0.x.max(v1.x).max(v2.x)));
-    let (y0, y1) = (first(v0.y.min(v1.y).min(v2.y)), last(v0.y.max(v1.y).max(v2.y)));
+    let (x0, x1) = (
+        first(v0.x.min(v1.x).min(v2.x)),
+        last(v0.x.max(v1.x).max(v2.x)),
+    );
+    let (y0, y1) = (
+        first(v0.y.min(v1.y).min(v2.y)),
+        last(v0.y.max(v1.y).max(v2.y)),
+    );
     if x0 > x1 || y0 > y1 {
         return;
     }
@@ -363,7 +385,11 @@ fn raster_triangle(img: &mut Image, zbuf: &mut [f64], corners: [Corner; 3], colo
             if w0 < bias[0] || w1 < bias[1] || w2 < bias[2] {
                 continue;
             }
-            let (b0, b1, b2) = (w0 as f64 * inv_area, w1 as f64 * inv_area, w2 as f64 * inv_area);
+            let (b0, b1, b2) = (
+                w0 as f64 * inv_area,
+                w1 as f64 * inv_area,
+                w2 as f64 * inv_area,
+            );
             let depth = b0 * v0.depth + b1 * v1.depth + b2 * v2.depth;
             let o = py as usize * img.width + px as usize;
             if depth > zbuf[o] {
@@ -388,7 +414,10 @@ pub struct Tile {
 
 impl Tile {
     pub fn new(image: Image, caption: impl Into<String>) -> Tile {
-        Tile { image, caption: caption.into() }
+        Tile {
+            image,
+            caption: caption.into(),
+        }
     }
 }
 
@@ -432,7 +461,11 @@ fn legend_entry_width(s: Structure) -> usize {
 
 /// Width of the legend line (all seven structures).
 fn legend_width() -> usize {
-    Structure::ALL.iter().map(|&s| legend_entry_width(s)).sum::<usize>() - LEGEND_ENTRY_GAP
+    Structure::ALL
+        .iter()
+        .map(|&s| legend_entry_width(s))
+        .sum::<usize>()
+        - LEGEND_ENTRY_GAP
 }
 
 /// The layout [`contact_sheet`] draws (row-major, `columns` per row).
@@ -441,11 +474,23 @@ pub fn sheet_layout(tiles: &[Tile], columns: usize, title: &str) -> SheetLayout 
     let rows = tiles.len().div_ceil(columns);
     let tile_w = tiles.iter().map(|t| t.image.width).max().unwrap_or(0);
     let tile_h = tiles.iter().map(|t| t.image.height).max().unwrap_or(0);
-    let caption_w = tiles.iter().map(|t| text_width(&t.caption)).max().unwrap_or(0);
+    let caption_w = tiles
+        .iter()
+        .map(|t| text_width(&t.caption))
+        .max()
+        .unwrap_or(0);
     let cell_width = tile_w.max(caption_w);
     let cell_height = tile_h + CAPTION_GAP + LINE_H;
-    let grid_w = if tiles.is_empty() { 0 } else { columns * cell_width + (columns - 1) * CELL_GAP };
-    let grid_h = if rows == 0 { 0 } else { rows * cell_height + (rows - 1) * CELL_GAP };
+    let grid_w = if tiles.is_empty() {
+        0
+    } else {
+        columns * cell_width + (columns - 1) * CELL_GAP
+    };
+    let grid_h = if rows == 0 {
+        0
+    } else {
+        rows * cell_height + (rows - 1) * CELL_GAP
+    };
     let content_w = grid_w.max(text_width(title)).max(legend_width());
 
     let title_origin = (SHEET_MARGIN, SHEET_MARGIN);
@@ -482,9 +527,17 @@ pub fn sheet_layout(tiles: &[Tile], columns: usize, title: &str) -> SheetLayout 
 pub fn contact_sheet(tiles: &[Tile], columns: usize, title: &str) -> Image {
     let layout = sheet_layout(tiles, columns, title);
     let mut img = Image::new(layout.width, layout.height, PAGE_BG);
-    draw_text(&mut img, title, layout.title_origin.0, layout.title_origin.1, TEXT);
-    for ((tile, &(tx, ty)), &(cx, cy)) in
-        tiles.iter().zip(&layout.tile_origins).zip(&layout.caption_origins)
+    draw_text(
+        &mut img,
+        title,
+        layout.title_origin.0,
+        layout.title_origin.1,
+        TEXT,
+    );
+    for ((tile, &(tx, ty)), &(cx, cy)) in tiles
+        .iter()
+        .zip(&layout.tile_origins)
+        .zip(&layout.caption_origins)
     {
         let (w, h) = (tile.image.width, tile.image.height);
         draw_frame(&mut img, tx, ty, w, h, TILE_FRAME);
@@ -536,7 +589,11 @@ fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
 }
 
 fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+    [
+        a[1] * b[2] - a[2] * b[1],
+        a[2] * b[0] - a[0] * b[2],
+        a[0] * b[1] - a[1] * b[0],
+    ]
 }
 
 fn normalize(a: [f64; 3]) -> Option<[f64; 3]> {

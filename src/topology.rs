@@ -37,7 +37,11 @@ pub fn contact_areas(map: &LabelMap) -> [[f64; NL]; NL] {
     let [nx, ny, nz] = map.dims;
     let col = |a: usize| map.affine.fixed_view::<3, 1>(0, a).into_owned();
     // Area of a face normal to index axis a: |col_b x col_c|.
-    let face_area = [col(1).cross(&col(2)).norm(), col(0).cross(&col(2)).norm(), col(0).cross(&col(1)).norm()];
+    let face_area = [
+        col(1).cross(&col(2)).norm(),
+        col(0).cross(&col(2)).norm(),
+        col(0).cross(&col(1)).norm(),
+    ];
     let strides = [1, nx, nx * ny];
     let counts = (0..nz)
         .into_par_iter()
@@ -76,7 +80,9 @@ pub fn contact_areas(map: &LabelMap) -> [[f64; NL]; NL] {
     let mut area = [[0.0; NL]; NL];
     for a in 0..NL {
         for b in a + 1..NL {
-            let s: f64 = (0..3).map(|ax| counts[ax][a][b] as f64 * face_area[ax]).sum();
+            let s: f64 = (0..3)
+                .map(|ax| counts[ax][a][b] as f64 * face_area[ax])
+                .sum();
             area[a][b] = s;
             area[b][a] = s;
         }
@@ -115,12 +121,24 @@ pub fn components(map: &LabelMap) -> Components {
                     stack.push(w);
                 }
             };
-            if i > 0 { visit(v - 1); }
-            if i + 1 < nx { visit(v + 1); }
-            if j > 0 { visit(v - nx); }
-            if j + 1 < ny { visit(v + nx); }
-            if k > 0 { visit(v - nx * ny); }
-            if k + 1 < nz { visit(v + nx * ny); }
+            if i > 0 {
+                visit(v - 1);
+            }
+            if i + 1 < nx {
+                visit(v + 1);
+            }
+            if j > 0 {
+                visit(v - nx);
+            }
+            if j + 1 < ny {
+                visit(v + nx);
+            }
+            if k > 0 {
+                visit(v - nx * ny);
+            }
+            if k + 1 < nz {
+                visit(v + nx * ny);
+            }
         }
         info[id as usize - 1].1 = size;
     }
@@ -130,7 +148,12 @@ pub fn components(map: &LabelMap) -> Components {
 impl Components {
     /// Component sizes of one label, largest first.
     pub fn sizes(&self, label: u8) -> Vec<usize> {
-        let mut s: Vec<usize> = self.info.iter().filter(|c| c.0 == label).map(|c| c.1).collect();
+        let mut s: Vec<usize> = self
+            .info
+            .iter()
+            .filter(|c| c.0 == label)
+            .map(|c| c.1)
+            .collect();
         s.sort_unstable_by(|a, b| b.cmp(a));
         s
     }
@@ -186,13 +209,18 @@ fn label_name(l: usize) -> String {
 pub fn analyse(map: &LabelMap, min_contact_mm2: f64) -> TopologyReport {
     let area = contact_areas(map);
     let cc = components(map);
-    let touches = |a: Structure, b: Structure| area[a.label() as usize][b.label() as usize] >= min_contact_mm2;
+    let touches = |a: Structure, b: Structure| {
+        area[a.label() as usize][b.label() as usize] >= min_contact_mm2
+    };
     let present = |s: Structure| map.data.contains(&s.label());
     let (diagnosis, aorta_from, pulmonary_from, notes) = diagnose_from_contacts(&touches, &present);
 
     let mut contact_mm2 = BTreeMap::new();
     for a in 0..NL {
-        let row = (0..NL).filter(|&b| b != a).map(|b| (label_name(b), area[a][b])).collect();
+        let row = (0..NL)
+            .filter(|&b| b != a)
+            .map(|b| (label_name(b), area[a][b]))
+            .collect();
         contact_mm2.insert(label_name(a), row);
     }
     let voxel_ml = map.voxel_volume() / 1000.0;
@@ -201,7 +229,14 @@ pub fn analyse(map: &LabelMap, min_contact_mm2: f64) -> TopologyReport {
         .map(|s| {
             let sizes = cc.sizes(s.label());
             let total: usize = sizes.iter().sum();
-            (s.name().to_string(), StructureComponents { count: sizes.len(), sizes, volume_ml: total as f64 * voxel_ml })
+            (
+                s.name().to_string(),
+                StructureComponents {
+                    count: sizes.len(),
+                    sizes,
+                    volume_ml: total as f64 * voxel_ml,
+                },
+            )
         })
         .collect();
     TopologyReport {
@@ -220,7 +255,10 @@ pub fn analyse(map: &LabelMap, min_contact_mm2: f64) -> TopologyReport {
 type Findings = (Diagnosis, Vec<Structure>, Vec<Structure>, Vec<String>);
 
 /// The diagnosis rules of the module header, on a contact predicate.
-fn diagnose_from_contacts(touches: &dyn Fn(Structure, Structure) -> bool, present: &dyn Fn(Structure) -> bool) -> Findings {
+fn diagnose_from_contacts(
+    touches: &dyn Fn(Structure, Structure) -> bool,
+    present: &dyn Fn(Structure) -> bool,
+) -> Findings {
     use Structure::*;
     let mut defects = Vec::new();
     let mut notes = Vec::new();
@@ -235,7 +273,12 @@ fn diagnose_from_contacts(touches: &dyn Fn(Structure, Structure) -> bool, presen
     if touches(LA, RA) {
         defects.push(Defect::ASD);
     }
-    let from = |artery: Structure| -> Vec<Structure> { [LV, RV].into_iter().filter(|&v| touches(artery, v)).collect() };
+    let from = |artery: Structure| -> Vec<Structure> {
+        [LV, RV]
+            .into_iter()
+            .filter(|&v| touches(artery, v))
+            .collect()
+    };
     let ao = from(Ao);
     let pa = from(PA);
     let (ao_lv, ao_rv) = (ao.contains(&LV), ao.contains(&RV));
@@ -270,10 +313,23 @@ pub fn summary(r: &TopologyReport) -> String {
     let mut s = String::new();
     let _ = writeln!(s, "diagnosis: {}", r.diagnosis);
     let names = |v: &[Structure]| {
-        if v.is_empty() { "none".to_string() } else { v.iter().map(|x| x.name()).collect::<Vec<_>>().join("+") }
+        if v.is_empty() {
+            "none".to_string()
+        } else {
+            v.iter().map(|x| x.name()).collect::<Vec<_>>().join("+")
+        }
     };
-    let _ = writeln!(s, "aorta from: {}; pulmonary artery from: {}", names(&r.aorta_from), names(&r.pulmonary_from));
-    let _ = writeln!(s, "blood-pool contacts (mm^2, >= {} counts):", r.min_contact_mm2);
+    let _ = writeln!(
+        s,
+        "aorta from: {}; pulmonary artery from: {}",
+        names(&r.aorta_from),
+        names(&r.pulmonary_from)
+    );
+    let _ = writeln!(
+        s,
+        "blood-pool contacts (mm^2, >= {} counts):",
+        r.min_contact_mm2
+    );
     for (i, a) in Structure::ALL.iter().enumerate() {
         for b in &Structure::ALL[i + 1..] {
             let v = r.contact_mm2[a.name()][b.name()];
@@ -285,7 +341,13 @@ pub fn summary(r: &TopologyReport) -> String {
     let _ = writeln!(s, "components:");
     for st in Structure::ALL {
         let c = &r.components[st.name()];
-        let _ = writeln!(s, "  {:<3} {} component(s), {:.1} mL", st.name(), c.count, c.volume_ml);
+        let _ = writeln!(
+            s,
+            "  {:<3} {} component(s), {:.1} mL",
+            st.name(),
+            c.count,
+            c.volume_ml
+        );
     }
     for n in &r.notes {
         let _ = writeln!(s, "note: {n}");
@@ -298,7 +360,11 @@ mod tests {
     use super::*;
 
     fn rules(pairs: &[(Structure, Structure)]) -> String {
-        let t = |a: Structure, b: Structure| pairs.iter().any(|&(x, y)| (x, y) == (a, b) || (y, x) == (a, b));
+        let t = |a: Structure, b: Structure| {
+            pairs
+                .iter()
+                .any(|&(x, y)| (x, y) == (a, b) || (y, x) == (a, b))
+        };
         diagnose_from_contacts(&t, &|_| true).0.to_string()
     }
 
@@ -308,11 +374,20 @@ mod tests {
         let base = [(LA, LV), (RA, RV)];
         let with = |extra: &[(Structure, Structure)]| [&base[..], extra].concat();
         assert_eq!(rules(&with(&[(Ao, LV), (PA, RV)])), "Normal");
-        assert_eq!(rules(&with(&[(Ao, LV), (PA, RV), (LV, RV), (LA, RA)])), "ASD+VSD");
-        assert_eq!(rules(&with(&[(Ao, LV), (Ao, RV), (PA, RV), (LV, RV)])), "VSD+ToF");
+        assert_eq!(
+            rules(&with(&[(Ao, LV), (PA, RV), (LV, RV), (LA, RA)])),
+            "ASD+VSD"
+        );
+        assert_eq!(
+            rules(&with(&[(Ao, LV), (Ao, RV), (PA, RV), (LV, RV)])),
+            "VSD+ToF"
+        );
         assert_eq!(rules(&with(&[(Ao, RV), (PA, LV)])), "TGA");
         assert_eq!(rules(&with(&[(Ao, RV), (PA, RV), (LV, RV)])), "VSD+DORV");
-        assert_eq!(rules(&with(&[(Ao, RV), (PA, RV), (PA, LV), (LV, RV)])), "VSD+DORV+TGA");
+        assert_eq!(
+            rules(&with(&[(Ao, RV), (PA, RV), (PA, LV), (LV, RV)])),
+            "VSD+DORV+TGA"
+        );
         assert_eq!(rules(&with(&[(Ao, LV), (LV, RV)])), "VSD+PuA");
     }
 

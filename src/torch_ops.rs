@@ -20,7 +20,12 @@ pub fn keep_freed_memory() {
 use torch_sys::C_tensor;
 
 extern "C" {
-    fn chdmesh_leaky_relu(x: *const C_tensor, slope: f64, err: *mut u8, cap: usize) -> *mut C_tensor;
+    fn chdmesh_leaky_relu(
+        x: *const C_tensor,
+        slope: f64,
+        err: *mut u8,
+        cap: usize,
+    ) -> *mut C_tensor;
 }
 
 /// `at::leaky_relu(x, slope)`: tch's `leaky_relu` is fixed at slope 0.01.
@@ -31,7 +36,10 @@ pub fn leaky_relu(x: &Tensor, slope: f64) -> Tensor {
     let out = unsafe { chdmesh_leaky_relu(x.as_ptr(), slope, err.as_mut_ptr(), err.len()) };
     if out.is_null() {
         let end = err.iter().position(|&b| b == 0).unwrap_or(err.len());
-        panic!("at::leaky_relu failed: {}", String::from_utf8_lossy(&err[..end]));
+        panic!(
+            "at::leaky_relu failed: {}",
+            String::from_utf8_lossy(&err[..end])
+        );
     }
     // SAFETY: non-null results are fresh tensors whose ownership passes to us.
     unsafe { Tensor::from_ptr(out) }

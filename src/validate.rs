@@ -26,7 +26,9 @@ impl std::str::FromStr for Engine {
         match s.to_ascii_lowercase().as_str() {
             "cgal" => Ok(Engine::Cgal),
             "tetgen" => Ok(Engine::Tetgen),
-            _ => Err(crate::Error::Parse(format!("unknown engine '{s}' (expected cgal or tetgen)"))),
+            _ => Err(crate::Error::Parse(format!(
+                "unknown engine '{s}' (expected cgal or tetgen)"
+            ))),
         }
     }
 }
@@ -53,7 +55,10 @@ impl Default for ValidateOptions {
             max_within: 0,
             max_between: None,
             tetrahedralize: false,
-            tet_options: TetOptions { quality_radius_edge: Some(1.414), ..TetOptions::default() },
+            tet_options: TetOptions {
+                quality_radius_edge: Some(1.414),
+                ..TetOptions::default()
+            },
             min_scaled_jacobian: None,
         }
     }
@@ -114,7 +119,16 @@ pub struct ValidationReport {
 
 /// Display name of a face label.
 pub fn label_name(label: u8) -> String {
-    Structure::from_label(label).map_or_else(|| if label == 0 { "surface".into() } else { format!("region{label}") }, |s| s.name().into())
+    Structure::from_label(label).map_or_else(
+        || {
+            if label == 0 {
+                "surface".into()
+            } else {
+                format!("region{label}")
+            }
+        },
+        |s| s.name().into(),
+    )
 }
 
 fn distinct_faces(pairs: &[(u32, u32)], side: impl Fn(&(u32, u32)) -> [Option<u32>; 2]) -> usize {
@@ -141,21 +155,22 @@ fn structure_report(label: u8, mesh: &TriMesh, opts: &ValidateOptions) -> Struct
             (0, 0)
         }
     };
-    let tetrahedralization = (opts.tetrahedralize || opts.min_scaled_jacobian.is_some()).then(|| {
-        let t = Instant::now();
-        let switches = opts.tet_options.switches().unwrap_or_default();
-        match tetgen::tetrahedralize(&mesh.vertices, &mesh.triangles, &opts.tet_options) {
-            Ok(tets) => Some(TetReport {
-                switches,
-                seconds: t.elapsed().as_secs_f64(),
-                quality: tetgen::quality_stats(&tets.vertices, &tets.tets),
-            }),
-            Err(e) => {
-                errors.push(format!("tetrahedralisation failed: {e}"));
-                None
+    let tetrahedralization =
+        (opts.tetrahedralize || opts.min_scaled_jacobian.is_some()).then(|| {
+            let t = Instant::now();
+            let switches = opts.tet_options.switches().unwrap_or_default();
+            match tetgen::tetrahedralize(&mesh.vertices, &mesh.triangles, &opts.tet_options) {
+                Ok(tets) => Some(TetReport {
+                    switches,
+                    seconds: t.elapsed().as_secs_f64(),
+                    quality: tetgen::quality_stats(&tets.vertices, &tets.tets),
+                }),
+                Err(e) => {
+                    errors.push(format!("tetrahedralisation failed: {e}"));
+                    None
+                }
             }
-        }
-    });
+        });
     StructureReport {
         label,
         name: label_name(label),
@@ -179,25 +194,44 @@ fn pair_report(a: (u8, &TriMesh), b: (u8, &TriMesh)) -> Result<PairReport> {
     let pairs = crate::cgal::intersecting_pairs_between(a.1, b.1)?;
     let fa = distinct_faces(&pairs, |&(x, _)| [Some(x), None]);
     let fb = distinct_faces(&pairs, |&(_, y)| [Some(y), None]);
-    Ok(PairReport { a: label_name(a.0), b: label_name(b.0), intersecting_pairs: pairs.len(), faces_involved: fa + fb })
+    Ok(PairReport {
+        a: label_name(a.0),
+        b: label_name(b.0),
+        intersecting_pairs: pairs.len(),
+        faces_involved: fa + fb,
+    })
 }
 
-fn gates(structures: &[StructureReport], between: &[PairReport], opts: &ValidateOptions) -> Vec<Gate> {
+fn gates(
+    structures: &[StructureReport],
+    between: &[PairReport],
+    opts: &ValidateOptions,
+) -> Vec<Gate> {
     let mut g = Vec::new();
     for s in structures {
         let topo_ok = s.closed && s.edge_manifold && s.consistently_oriented;
         g.push(Gate {
             name: format!("{}: closed, manifold, oriented", s.name),
             passed: topo_ok,
-            detail: format!("closed {}, edge-manifold {}, oriented {}", s.closed, s.edge_manifold, s.consistently_oriented),
+            detail: format!(
+                "closed {}, edge-manifold {}, oriented {}",
+                s.closed, s.edge_manifold, s.consistently_oriented
+            ),
         });
         g.push(Gate {
             name: format!("{}: intersections within <= {}", s.name, opts.max_within),
             passed: s.errors.is_empty() && s.intersecting_pairs <= opts.max_within,
-            detail: if s.errors.is_empty() { format!("{} pairs", s.intersecting_pairs) } else { s.errors.join("; ") },
+            detail: if s.errors.is_empty() {
+                format!("{} pairs", s.intersecting_pairs)
+            } else {
+                s.errors.join("; ")
+            },
         });
         if let Some(min) = opts.min_scaled_jacobian {
-            let got = s.tetrahedralization.as_ref().map(|t| t.quality.scaled_jacobian.min);
+            let got = s
+                .tetrahedralization
+                .as_ref()
+                .map(|t| t.quality.scaled_jacobian.min);
             g.push(Gate {
                 name: format!("{}: scaled Jacobian >= {min}", s.name),
                 passed: got.is_some_and(|v| v >= min),
@@ -218,18 +252,28 @@ fn gates(structures: &[StructureReport], between: &[PairReport], opts: &Validate
 }
 
 /// Validates a labelled surface (one closed surface per label).
-pub fn validate_surface(file: &str, mesh: &TriMesh, opts: &ValidateOptions) -> Result<ValidationReport> {
+pub fn validate_surface(
+    file: &str,
+    mesh: &TriMesh,
+    opts: &ValidateOptions,
+) -> Result<ValidationReport> {
     let t = Instant::now();
     let labels = mesh.label_set();
     let parts: Vec<(u8, TriMesh)> = labels.iter().map(|&l| (l, mesh.submesh(l))).collect();
     let structures: Vec<StructureReport> = {
         use rayon::prelude::*;
-        parts.par_iter().map(|(l, m)| structure_report(*l, m, opts)).collect()
+        parts
+            .par_iter()
+            .map(|(l, m)| structure_report(*l, m, opts))
+            .collect()
     };
     let mut between = Vec::new();
     for i in 0..parts.len() {
         for j in i + 1..parts.len() {
-            between.push(pair_report((parts[i].0, &parts[i].1), (parts[j].0, &parts[j].1))?);
+            between.push(pair_report(
+                (parts[i].0, &parts[i].1),
+                (parts[j].0, &parts[j].1),
+            )?);
         }
     }
     let gates = gates(&structures, &between, opts);
@@ -248,31 +292,86 @@ pub fn validate_surface(file: &str, mesh: &TriMesh, opts: &ValidateOptions) -> R
 pub fn table(r: &ValidationReport) -> String {
     use std::fmt::Write;
     let mut s = String::new();
-    let _ = writeln!(s, "{} ({} s, engine {:?})", r.file, format_args!("{:.2}", r.seconds), r.engine);
-    let _ = writeln!(s, "{:<8} {:>8} {:>8} {:>6} {:>8} {:>6} {:>5} {:>9} {:>8} {:>9} {:>8} {:>9}",
-        "struct", "verts", "faces", "closed", "manifold", "euler", "comp", "vol mL", "pairs", "faces-in", "tets", "min SJ");
+    let _ = writeln!(
+        s,
+        "{} ({} s, engine {:?})",
+        r.file,
+        format_args!("{:.2}", r.seconds),
+        r.engine
+    );
+    let _ = writeln!(
+        s,
+        "{:<8} {:>8} {:>8} {:>6} {:>8} {:>6} {:>5} {:>9} {:>8} {:>9} {:>8} {:>9}",
+        "struct",
+        "verts",
+        "faces",
+        "closed",
+        "manifold",
+        "euler",
+        "comp",
+        "vol mL",
+        "pairs",
+        "faces-in",
+        "tets",
+        "min SJ"
+    );
     for x in &r.structures {
-        let (tets, sj) = x.tetrahedralization.as_ref().map_or(("-".into(), "-".into()), |t| {
-            (t.quality.tets.to_string(), format!("{:.4}", t.quality.scaled_jacobian.min))
-        });
-        let _ = writeln!(s, "{:<8} {:>8} {:>8} {:>6} {:>8} {:>6} {:>5} {:>9.3} {:>8} {:>9} {:>8} {:>9}",
-            x.name, x.vertices, x.faces, x.closed, x.edge_manifold, x.euler_characteristic, x.components,
-            x.volume_ml, x.intersecting_pairs, x.faces_involved, tets, sj);
+        let (tets, sj) = x
+            .tetrahedralization
+            .as_ref()
+            .map_or(("-".into(), "-".into()), |t| {
+                (
+                    t.quality.tets.to_string(),
+                    format!("{:.4}", t.quality.scaled_jacobian.min),
+                )
+            });
+        let _ = writeln!(
+            s,
+            "{:<8} {:>8} {:>8} {:>6} {:>8} {:>6} {:>5} {:>9.3} {:>8} {:>9} {:>8} {:>9}",
+            x.name,
+            x.vertices,
+            x.faces,
+            x.closed,
+            x.edge_manifold,
+            x.euler_characteristic,
+            x.components,
+            x.volume_ml,
+            x.intersecting_pairs,
+            x.faces_involved,
+            tets,
+            sj
+        );
         for e in &x.errors {
             let _ = writeln!(s, "  error: {e}");
         }
     }
-    let crossing: Vec<&PairReport> = r.between.iter().filter(|p| p.intersecting_pairs > 0).collect();
+    let crossing: Vec<&PairReport> = r
+        .between
+        .iter()
+        .filter(|p| p.intersecting_pairs > 0)
+        .collect();
     if !crossing.is_empty() {
         let _ = writeln!(s, "between structures (face pairs / faces involved):");
         for p in crossing {
-            let _ = writeln!(s, "  {:>4}-{:<4} {:>7} / {}", p.a, p.b, p.intersecting_pairs, p.faces_involved);
+            let _ = writeln!(
+                s,
+                "  {:>4}-{:<4} {:>7} / {}",
+                p.a, p.b, p.intersecting_pairs, p.faces_involved
+            );
         }
     }
     for g in r.gates.iter().filter(|g| !g.passed) {
         let _ = writeln!(s, "FAILED {}: {}", g.name, g.detail);
     }
-    let _ = writeln!(s, "{}", if r.passed { "all gates passed" } else { "gate failed" });
+    let _ = writeln!(
+        s,
+        "{}",
+        if r.passed {
+            "all gates passed"
+        } else {
+            "gate failed"
+        }
+    );
     s
 }
 
@@ -286,10 +385,17 @@ pub fn boundary_surface(volume: &crate::mesh::TetMesh) -> TriMesh {
         for f in [[a, c, b], [a, b, d], [b, c, d], [a, d, c]] {
             let mut key = f;
             key.sort_unstable();
-            count.entry((region, key)).and_modify(|e| e.0 += 1).or_insert((1, f));
+            count
+                .entry((region, key))
+                .and_modify(|e| e.0 += 1)
+                .or_insert((1, f));
         }
     }
-    let mut faces: Vec<(u8, [u32; 3])> = count.into_iter().filter(|(_, v)| v.0 == 1).map(|((r, _), v)| (r, v.1)).collect();
+    let mut faces: Vec<(u8, [u32; 3])> = count
+        .into_iter()
+        .filter(|(_, v)| v.0 == 1)
+        .map(|((r, _), v)| (r, v.1))
+        .collect();
     faces.sort_unstable();
     let mut mesh = TriMesh {
         vertices: volume.vertices.clone(),

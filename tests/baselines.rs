@@ -20,7 +20,11 @@ fn linear(dims: &[(usize, usize)]) -> usize {
 #[test]
 fn baseline_presets_have_the_parts_the_paper_describes() {
     for base in ["small", "paper"] {
-        for (suffix, arch) in [("ndf", Architecture::Ndf), ("deepsdf", Architecture::Deepsdf), ("cdeepsdf", Architecture::Cdeepsdf)] {
+        for (suffix, arch) in [
+            ("ndf", Architecture::Ndf),
+            ("deepsdf", Architecture::Deepsdf),
+            ("cdeepsdf", Architecture::Cdeepsdf),
+        ] {
             let name = format!("{base}-{suffix}");
             assert!(PRESETS.contains(&name.as_str()), "{name} listed");
             let cfg = NetworkConfig::from_preset(&name).unwrap();
@@ -28,7 +32,10 @@ fn baseline_presets_have_the_parts_the_paper_describes() {
             assert_eq!(cfg.preset, name);
             // Same sizes as the base preset; the Lipschitz layers only where a template exists.
             let b = NetworkConfig::from_preset(base).unwrap();
-            assert_eq!((cfg.width, cfg.type_mlp_layers, cfg.z_s_dim, cfg.latent_res), (b.width, b.type_mlp_layers, b.z_s_dim, b.latent_res));
+            assert_eq!(
+                (cfg.width, cfg.type_mlp_layers, cfg.z_s_dim, cfg.latent_res),
+                (b.width, b.type_mlp_layers, b.z_s_dim, b.latent_res)
+            );
             assert_eq!(cfg.lipschitz, arch == Architecture::Ndf);
             let vs = nn::VarStore::new(Device::Cpu);
             let m = Sdf4chd::new(&vs.root(), &cfg).unwrap();
@@ -49,7 +56,16 @@ fn the_paper_deepsdf_is_eight_layers_of_512_with_the_input_again_at_layer_4() {
     let vs = nn::VarStore::new(Device::Cpu);
     let m = Sdf4chd::new(&vs.root(), &cfg).unwrap();
     let input = 39 + 27; // PE6(p), z_s(p)
-    let dims = [(input, 512), (512, 512), (512, 512), (512, 512), (512 + input, 512), (512, 512), (512, 512), (512, 7)];
+    let dims = [
+        (input, 512),
+        (512, 512),
+        (512, 512),
+        (512, 512),
+        (512 + input, 512),
+        (512, 512),
+        (512, 512),
+        (512, 7),
+    ];
     assert_eq!(m.type_decoder.layers.len(), 8);
     for (l, (i, o)) in m.type_decoder.layers.iter().zip(dims) {
         assert_eq!(l.ws.size(), [o as i64, i as i64]);
@@ -60,9 +76,27 @@ fn the_paper_deepsdf_is_eight_layers_of_512_with_the_input_again_at_layer_4() {
     let c = NetworkConfig::from_preset("paper-cdeepsdf").unwrap();
     let vs = nn::VarStore::new(Device::Cpu);
     let mc = Sdf4chd::new(&vs.root(), &c).unwrap();
-    let enc = linear(&[(6, 512), (512, 512), (512, 512), (512, 512), (512, 512), (512, 512), (512, 512), (512, 32)]);
+    let enc = linear(&[
+        (6, 512),
+        (512, 512),
+        (512, 512),
+        (512, 512),
+        (512, 512),
+        (512, 512),
+        (512, 512),
+        (512, 32),
+    ]);
     let cin = input + 32;
-    let cdims = [(cin, 512), (512, 512), (512, 512), (512, 512), (512 + cin, 512), (512, 512), (512, 512), (512, 7)];
+    let cdims = [
+        (cin, 512),
+        (512, 512),
+        (512, 512),
+        (512, 512),
+        (512 + cin, 512),
+        (512, 512),
+        (512, 512),
+        (512, 7),
+    ];
     assert_eq!(mc.parameter_count(), enc + linear(&cdims));
     // NDF: our decoder without the type input (39 -> ..), our flow, no encoder or correction.
     let n = NetworkConfig::from_preset("paper-ndf").unwrap();
@@ -73,9 +107,26 @@ fn the_paper_deepsdf_is_eight_layers_of_512_with_the_input_again_at_layer_4() {
     let ours = NetworkConfig::paper();
     let vs = nn::VarStore::new(Device::Cpu);
     let mo = Sdf4chd::new(&vs.root(), &ours).unwrap();
-    let corr = mo.correction.as_ref().unwrap().parameters().iter().map(|t| t.numel()).sum::<usize>();
-    let enc_ours = mo.type_encoder.as_ref().unwrap().parameters().iter().map(|t| t.numel()).sum::<usize>();
-    assert_eq!(mn.parameter_count(), mo.parameter_count() - corr - enc_ours - 32 * 512);
+    let corr = mo
+        .correction
+        .as_ref()
+        .unwrap()
+        .parameters()
+        .iter()
+        .map(|t| t.numel())
+        .sum::<usize>();
+    let enc_ours = mo
+        .type_encoder
+        .as_ref()
+        .unwrap()
+        .parameters()
+        .iter()
+        .map(|t| t.numel())
+        .sum::<usize>();
+    assert_eq!(
+        mn.parameter_count(),
+        mo.parameter_count() - corr - enc_ours - 32 * 512
+    );
 }
 
 fn small_model(preset: &str) -> (nn::VarStore, Sdf4chd) {
@@ -150,7 +201,18 @@ fn ndf_deforms_one_template_whatever_the_type() {
 }
 
 fn tiny_cohort(dir: &Path) {
-    phantom::write_cohort(dir, &CohortOptions { n: 14, types: vec![], seed: 1, size: 48, spacing_mm: 3.5 }, &|_, _| {}).unwrap();
+    phantom::write_cohort(
+        dir,
+        &CohortOptions {
+            n: 14,
+            types: vec![],
+            seed: 1,
+            size: 48,
+            spacing_mm: 3.5,
+        },
+        &|_, _| {},
+    )
+    .unwrap();
 }
 
 fn train_tiny(data: &Path, out: &Path, preset: &str) {
@@ -175,11 +237,17 @@ fn train_tiny(data: &Path, out: &Path, preset: &str) {
     assert_eq!(r.step, 6);
     assert!(r.losses.iter().all(|l| l.loss.is_finite()));
     // The baselines train with the paper's loss: no contact terms.
-    assert!(r.losses.iter().all(|l| l.separated.is_none() && l.touching.is_none()));
+    assert!(r
+        .losses
+        .iter()
+        .all(|l| l.separated.is_none() && l.touching.is_none()));
 }
 
 fn chdmesh(args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_chdmesh")).args(args).output().expect("run chdmesh")
+    Command::new(env!("CARGO_BIN_EXE_chdmesh"))
+        .args(args)
+        .output()
+        .expect("run chdmesh")
 }
 
 #[test]
@@ -195,41 +263,100 @@ fn baselines_train_evaluate_compare_and_sample_through_the_same_commands() {
     assert_eq!(loaded.config.network.architecture, Architecture::Cdeepsdf);
 
     // No template to mesh: a clear error naming the model.
-    let out = chdmesh(&["type-template", "--model", cdeep.to_str().unwrap(), "--type", "VSD", "-o", tmp.path().join("t.nii.gz").to_str().unwrap()]);
+    let out = chdmesh(&[
+        "type-template",
+        "--model",
+        cdeep.to_str().unwrap(),
+        "--type",
+        "VSD",
+        "-o",
+        tmp.path().join("t.nii.gz").to_str().unwrap(),
+    ]);
     assert_eq!(out.status.code(), Some(1));
     let err = String::from_utf8_lossy(&out.stderr);
-    assert!(err.contains("cdeepsdf") && err.contains("no type") && err.contains(cdeep.to_str().unwrap()), "{err}");
+    assert!(
+        err.contains("cdeepsdf")
+            && err.contains("no type")
+            && err.contains(cdeep.to_str().unwrap()),
+        "{err}"
+    );
 
     // compare: both models, one table with Dice and topology rows.
     let cmp = tmp.path().join("cmp");
     let out = chdmesh(&[
-        "compare", "--models", cdeep.to_str().unwrap(), ndf.to_str().unwrap(), "--data", data.to_str().unwrap(),
-        "--split", "train", "--max-subjects", "1", "--fit-iterations", "2", "--fit-points", "256", "-o", cmp.to_str().unwrap(),
+        "compare",
+        "--models",
+        cdeep.to_str().unwrap(),
+        ndf.to_str().unwrap(),
+        "--data",
+        data.to_str().unwrap(),
+        "--split",
+        "train",
+        "--max-subjects",
+        "1",
+        "--fit-iterations",
+        "2",
+        "--fit-points",
+        "256",
+        "-o",
+        cmp.to_str().unwrap(),
     ]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let md = std::fs::read_to_string(cmp.join("compare.md")).unwrap();
     for needle in [
-        "| cdeepsdf (n=1) | cdeepsdf |", "| ndf (n=1) | ndf |", "## Topology of the reconstructions", "| cdeepsdf | unseen |",
-        "## Defects kept in the reconstructions", "| ndf | unseen |",
+        "| cdeepsdf (n=1) | cdeepsdf |",
+        "| ndf (n=1) | ndf |",
+        "## Topology of the reconstructions",
+        "| cdeepsdf | unseen |",
+        "## Defects kept in the reconstructions",
+        "| ndf | unseen |",
     ] {
         assert!(md.contains(needle), "{needle} in\n{md}");
     }
-    let json: serde_json::Value = serde_json::from_slice(&std::fs::read(cmp.join("compare.json")).unwrap()).unwrap();
+    let json: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(cmp.join("compare.json")).unwrap()).unwrap();
     assert_eq!(json["models"].as_array().unwrap().len(), 2);
     assert_eq!(json["models"][0]["diagnosis"]["unseen"]["n"], 1);
     // Each unseen subject either has a defect or lacks it.
     let vsd = &json["models"][0]["defects"]["unseen"]["VSD"];
-    assert_eq!(vsd["present"].as_u64().unwrap() + vsd["absent"].as_u64().unwrap(), 1, "{vsd}");
+    assert_eq!(
+        vsd["present"].as_u64().unwrap() + vsd["absent"].as_u64().unwrap(),
+        1,
+        "{vsd}"
+    );
     assert!(cmp.join("ndf").join("eval.json").is_file());
 
     // --reuse: the same models and settings give the same table from the
     // stored evals; other fit settings are evaluated again.
     let compare = |iterations: &str| {
         let out = chdmesh(&[
-            "compare", "--models", cdeep.to_str().unwrap(), ndf.to_str().unwrap(), "--data", data.to_str().unwrap(),
-            "--split", "train", "--max-subjects", "1", "--fit-iterations", iterations, "--fit-points", "256", "-o", cmp.to_str().unwrap(), "--reuse",
+            "compare",
+            "--models",
+            cdeep.to_str().unwrap(),
+            ndf.to_str().unwrap(),
+            "--data",
+            data.to_str().unwrap(),
+            "--split",
+            "train",
+            "--max-subjects",
+            "1",
+            "--fit-iterations",
+            iterations,
+            "--fit-points",
+            "256",
+            "-o",
+            cmp.to_str().unwrap(),
+            "--reuse",
         ]);
-        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
         String::from_utf8_lossy(&out.stderr).into_owned()
     };
     let err = compare("2");
@@ -238,13 +365,30 @@ fn baselines_train_evaluate_compare_and_sample_through_the_same_commands() {
     assert_eq!(std::fs::read_to_string(cmp.join("compare.md")).unwrap(), md);
     let err = compare("3");
     assert_eq!(err.matches("evaluating again").count(), 2, "{err}");
-    let json: serde_json::Value = serde_json::from_slice(&std::fs::read(cmp.join("ndf").join("eval.json")).unwrap()).unwrap();
+    let json: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(cmp.join("ndf").join("eval.json")).unwrap()).unwrap();
     assert_eq!(json["fit"]["iterations"], 3);
 
     // sample: deterministic, one row per subject.
     let run = |dir: &Path| {
-        let out = chdmesh(&["sample", "--model", cdeep.to_str().unwrap(), "--types", "Normal,VSD", "--n", "2", "--size", "16", "-o", dir.to_str().unwrap()]);
-        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        let out = chdmesh(&[
+            "sample",
+            "--model",
+            cdeep.to_str().unwrap(),
+            "--types",
+            "Normal,VSD",
+            "--n",
+            "2",
+            "--size",
+            "16",
+            "-o",
+            dir.to_str().unwrap(),
+        ]);
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
         std::fs::read_to_string(dir.join("samples.csv")).unwrap()
     };
     let a = run(&tmp.path().join("s1"));
@@ -256,19 +400,44 @@ fn baselines_train_evaluate_compare_and_sample_through_the_same_commands() {
     // --largest-component: every structure of every written map is one piece.
     let dir = tmp.path().join("s-lcc");
     let out = chdmesh(&[
-        "sample", "--model", cdeep.to_str().unwrap(), "--types", "VSD", "--n", "2", "--size", "24", "--write-maps",
-        "--largest-component", "-o", dir.to_str().unwrap(),
+        "sample",
+        "--model",
+        cdeep.to_str().unwrap(),
+        "--types",
+        "VSD",
+        "--n",
+        "2",
+        "--size",
+        "24",
+        "--write-maps",
+        "--largest-component",
+        "-o",
+        dir.to_str().unwrap(),
     ]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    assert!(std::fs::read_to_string(dir.join("samples.md")).unwrap().contains("largest component per structure"));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(std::fs::read_to_string(dir.join("samples.md"))
+        .unwrap()
+        .contains("largest component per structure"));
     for i in 0..2 {
         let path = dir.join("VSD").join(format!("{i:04}.nii.gz"));
-        let map = chdmesh::labelmap::nifti::read_label_map(&path, chdmesh::anatomy::LabelConvention::ImageChd).unwrap();
+        let map = chdmesh::labelmap::nifti::read_label_map(
+            &path,
+            chdmesh::anatomy::LabelConvention::ImageChd,
+        )
+        .unwrap();
         let cc = chdmesh::topology::components(&map);
         let mut pieces = std::collections::HashMap::new();
         for &(label, _) in &cc.info {
             *pieces.entry(label).or_insert(0) += 1;
         }
-        assert!(pieces.values().all(|&n| n == 1), "{}: pieces per label {pieces:?}", path.display());
+        assert!(
+            pieces.values().all(|&n| n == 1),
+            "{}: pieces per label {pieces:?}",
+            path.display()
+        );
     }
 }

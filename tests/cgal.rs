@@ -21,7 +21,11 @@ use common::V;
 fn icosphere(subdivisions: u32, label: u8) -> TriMesh {
     let (vertices, triangles) = common::icosphere(subdivisions);
     let labels = vec![label; triangles.len()];
-    TriMesh { vertices, triangles, labels }
+    TriMesh {
+        vertices,
+        triangles,
+        labels,
+    }
 }
 
 fn shifted(m: &TriMesh, d: V) -> TriMesh {

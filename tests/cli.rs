@@ -11,14 +11,20 @@ use std::process::{Command, Output};
 const REAL_MAP: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/data/real/wh.nii.gz");
 
 fn chdmesh(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_chdmesh")).args(args).output().expect("run chdmesh")
+    Command::new(env!("CARGO_BIN_EXE_chdmesh"))
+        .args(args)
+        .output()
+        .expect("run chdmesh")
 }
 
 /// Asserts a failed run whose stderr contains every needle and no panic.
 #[track_caller]
 fn assert_clean_failure(out: &Output, needles: &[&str]) {
     let err = String::from_utf8_lossy(&out.stderr);
-    assert!(!out.status.success(), "expected failure, got success; stderr: {err}");
+    assert!(
+        !out.status.success(),
+        "expected failure, got success; stderr: {err}"
+    );
     assert!(!err.contains("panicked"), "panic: {err}");
     for n in needles {
         assert!(err.contains(n), "stderr lacks {n:?}: {err}");
@@ -60,10 +66,17 @@ fn bad_files_fail_cleanly_with_the_file_and_the_cause() {
     let complex = RawNifti::new([3, 3, 3], 32, vec![0; 27 * 8], false).write(d, "complex.nii");
     let rgb = RawNifti::new([3, 3, 3], 128, vec![0; 27 * 3], false).write(d, "rgb.nii");
 
-    let halves: Vec<u8> = (0..27).flat_map(|i| (i as f32 * 0.5).to_le_bytes()).collect();
+    let halves: Vec<u8> = (0..27)
+        .flat_map(|i| (i as f32 * 0.5).to_le_bytes())
+        .collect();
     let fractional = RawNifti::new([3, 3, 3], 16, halves, false).write(d, "fractional.nii");
 
-    let mut four_d = RawNifti::new([3, 3, 3], 2, [small_labels(), small_labels()].concat(), false);
+    let mut four_d = RawNifti::new(
+        [3, 3, 3],
+        2,
+        [small_labels(), small_labels()].concat(),
+        false,
+    );
     four_d.dim[0] = 4;
     four_d.dim[4] = 2;
     let four_d = four_d.write(d, "series.nii");
@@ -88,7 +101,10 @@ fn bad_files_fail_cleanly_with_the_file_and_the_cause() {
         assert_clean_failure(&chdmesh(&["info", f, "--json"]), needles);
     }
     // Integral floats, as some tools write, are accepted.
-    let whole: Vec<u8> = small_labels().iter().flat_map(|&v| (v as f32).to_le_bytes()).collect();
+    let whole: Vec<u8> = small_labels()
+        .iter()
+        .flat_map(|&v| (v as f32).to_le_bytes())
+        .collect();
     let whole = RawNifti::new([3, 3, 3], 16, whole, false).write(d, "whole.nii");
     assert!(chdmesh(&["info", whole.to_str().unwrap()]).status.success());
 }
@@ -99,7 +115,13 @@ fn unknown_type_names_are_rejected_with_the_cause() {
     let f = valid(dir.path(), "m.nii");
     let out = chdmesh(&["diagnose", f.to_str().unwrap(), "--expect", "ToF+XYZ"]);
     assert_clean_failure(&out, &["ToF+XYZ", "unknown defect 'XYZ'"]);
-    let out = chdmesh(&["phantom", "--out", dir.path().join("p").to_str().unwrap(), "--type", "ToF+XYZ"]);
+    let out = chdmesh(&[
+        "phantom",
+        "--out",
+        dir.path().join("p").to_str().unwrap(),
+        "--type",
+        "ToF+XYZ",
+    ]);
     assert_clean_failure(&out, &["ToF+XYZ", "unknown defect 'XYZ'"]);
     let out = chdmesh(&["diagnose", f.to_str().unwrap(), "--labels", "mmwhz"]);
     assert_clean_failure(&out, &["mmwhz", "unknown label convention"]);
@@ -116,10 +138,22 @@ fn generate_refuses_unknown_types_and_bad_sigmas_before_writing_anything() {
         args.extend_from_slice(extra);
         chdmesh(&args)
     };
-    assert_clean_failure(&run(&["--type", "VSD+Fontan"]), &["VSD+Fontan", "unknown defect 'Fontan'"]);
-    assert_clean_failure(&run(&["--type", "VSD", "--sigma", "-1"]), &["--sigma", "between 0 and 10", "-1"]);
-    assert_clean_failure(&run(&["--type", "VSD", "--sigma", "1e9"]), &["--sigma", "1000000000"]);
-    assert_clean_failure(&run(&["--type", "VSD", "--sigma", "NaN"]), &["--sigma", "NaN"]);
+    assert_clean_failure(
+        &run(&["--type", "VSD+Fontan"]),
+        &["VSD+Fontan", "unknown defect 'Fontan'"],
+    );
+    assert_clean_failure(
+        &run(&["--type", "VSD", "--sigma", "-1"]),
+        &["--sigma", "between 0 and 10", "-1"],
+    );
+    assert_clean_failure(
+        &run(&["--type", "VSD", "--sigma", "1e9"]),
+        &["--sigma", "1000000000"],
+    );
+    assert_clean_failure(
+        &run(&["--type", "VSD", "--sigma", "NaN"]),
+        &["--sigma", "NaN"],
+    );
     assert!(!out_dir.exists(), "a refused run wrote {out}");
 }
 
@@ -134,18 +168,45 @@ fn a_failed_command_leaves_existing_outputs_untouched() {
     let png = d.join("out.png");
     std::fs::write(&png, b"precious").unwrap();
     let b = bad.to_str().unwrap();
-    assert_clean_failure(&chdmesh(&["relabel", b, existing.to_str().unwrap(), "--from", "mmwhs", "--to", "imagechd"]), &["bad.nii.gz"]);
-    assert_clean_failure(&chdmesh(&["preview", b, "-o", png.to_str().unwrap()]), &["bad.nii.gz"]);
+    assert_clean_failure(
+        &chdmesh(&[
+            "relabel",
+            b,
+            existing.to_str().unwrap(),
+            "--from",
+            "mmwhs",
+            "--to",
+            "imagechd",
+        ]),
+        &["bad.nii.gz"],
+    );
+    assert_clean_failure(
+        &chdmesh(&["preview", b, "-o", png.to_str().unwrap()]),
+        &["bad.nii.gz"],
+    );
     assert_eq!(std::fs::read(&existing).unwrap(), b"precious");
     assert_eq!(std::fs::read(&png).unwrap(), b"precious");
-    let leftovers: Vec<_> = std::fs::read_dir(d).unwrap().map(|e| e.unwrap().file_name()).collect();
-    assert_eq!(leftovers.len(), 3, "temporary files left behind: {leftovers:?}");
+    let leftovers: Vec<_> = std::fs::read_dir(d)
+        .unwrap()
+        .map(|e| e.unwrap().file_name())
+        .collect();
+    assert_eq!(
+        leftovers.len(),
+        3,
+        "temporary files left behind: {leftovers:?}"
+    );
 }
 
 #[test]
 fn the_real_map_in_mmwhs_order_is_diagnosed_normal() {
-    let out = chdmesh(&["diagnose", REAL_MAP, "--labels", "mmwhs", "--json", "--expect", "Normal"]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let out = chdmesh(&[
+        "diagnose", REAL_MAP, "--labels", "mmwhs", "--json", "--expect", "Normal",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(v["diagnosis"], "Normal");
     assert_eq!(v["aorta_from"], serde_json::json!(["LV"]));
@@ -155,7 +216,10 @@ fn the_real_map_in_mmwhs_order_is_diagnosed_normal() {
     assert_eq!(v["contact_mm2"]["LA"]["RA"], 0.0);
     // Mitral contact: 2,267 faces; which axis they face sets their area, so check a range.
     let mitral = v["contact_mm2"]["LA"]["LV"].as_f64().unwrap();
-    assert!(mitral > 2267.0 * 0.238 && mitral < 2267.0 * 0.306, "{mitral}");
+    assert!(
+        mitral > 2267.0 * 0.238 && mitral < 2267.0 * 0.306,
+        "{mitral}"
+    );
     for s in ["LV", "RV", "LA", "RA", "Myo", "Ao", "PA"] {
         assert_eq!(v["components"][s]["count"], 1, "{s}");
     }
@@ -169,12 +233,28 @@ fn phantom_then_diagnose_cohort_agree() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("c");
     let o = out.to_str().unwrap();
-    let p = chdmesh(&["phantom", "--out", o, "--n", "14", "--size", "96", "--spacing", "1.7", "--seed", "5"]);
+    let p = chdmesh(&[
+        "phantom",
+        "--out",
+        o,
+        "--n",
+        "14",
+        "--size",
+        "96",
+        "--spacing",
+        "1.7",
+        "--seed",
+        "5",
+    ]);
     assert!(p.status.success(), "{}", String::from_utf8_lossy(&p.stderr));
     let d = chdmesh(&["diagnose", "--cohort", o]);
     assert!(d.status.success(), "{}", String::from_utf8_lossy(&d.stdout));
-    assert!(String::from_utf8_lossy(&d.stdout).contains("14 of 14 subjects diagnosed as their ground truth"));
+    assert!(String::from_utf8_lossy(&d.stdout)
+        .contains("14 of 14 subjects diagnosed as their ground truth"));
     let report = std::fs::read_to_string(out.join("diagnose_report.csv")).unwrap();
     assert_eq!(report.lines().count(), 15);
-    assert!(report.lines().skip(1).all(|l| l.split(',').nth(4) == Some("true")));
+    assert!(report
+        .lines()
+        .skip(1)
+        .all(|l| l.split(',').nth(4) == Some("true")));
 }

@@ -17,7 +17,10 @@ fn write_config(dir: &Path, out: &str, types: &[(&str, usize)], extra: &str) -> 
     for (t, n) in types {
         s.push_str(&format!("[[types]]\ntype = \"{t}\"\nn = {n}\n\n"));
     }
-    s.push_str(&format!("[template]\ncache = \"{}\"\n\n", dir.join("cache").display()));
+    s.push_str(&format!(
+        "[template]\ncache = \"{}\"\n\n",
+        dir.join("cache").display()
+    ));
     s.push_str(extra);
     let p = dir.join(format!("{out}.toml"));
     std::fs::write(&p, s).unwrap();
@@ -53,7 +56,11 @@ fn three_shards_merged_equal_one_run() {
     let single = cohort::run_sweep(&one, None, &quiet).unwrap();
     assert_eq!(single.generated, 5);
     assert_eq!(single.manifest.rows.len(), 5);
-    assert!(single.manifest.rows.iter().all(|r| r.passed), "{:?}", single.manifest.rows);
+    assert!(
+        single.manifest.rows.iter().all(|r| r.passed),
+        "{:?}",
+        single.manifest.rows
+    );
 
     for i in 0..3 {
         let r = cohort::run_sweep(&sharded, Some(Shard { index: i, count: 3 }), &quiet).unwrap();
@@ -61,13 +68,24 @@ fn three_shards_merged_equal_one_run() {
         assert!(r.contact_sheet.is_none(), "shards leave the sheet to merge");
     }
     // A merge with a shard missing is refused, naming what is there.
-    std::fs::rename(sharded.out.join("manifest.shard-1-of-3.json"), tmp.path().join("held.json")).unwrap();
+    std::fs::rename(
+        sharded.out.join("manifest.shard-1-of-3.json"),
+        tmp.path().join("held.json"),
+    )
+    .unwrap();
     let err = cohort::merge(&sharded).unwrap_err().to_string();
     assert!(err.contains("expected shards 0..3"), "{err}");
-    std::fs::rename(tmp.path().join("held.json"), sharded.out.join("manifest.shard-1-of-3.json")).unwrap();
+    std::fs::rename(
+        tmp.path().join("held.json"),
+        sharded.out.join("manifest.shard-1-of-3.json"),
+    )
+    .unwrap();
 
     let (merged, sheet) = cohort::merge(&sharded).unwrap();
-    assert_eq!(without_timings(merged.clone()), without_timings(single.manifest.clone()));
+    assert_eq!(
+        without_timings(merged.clone()),
+        without_timings(single.manifest.clone())
+    );
     let on_disk = manifest::read(&sharded.out.join("manifest.json")).unwrap();
     assert_eq!(on_disk, merged);
     // The same files: the subjects do not depend on threads or shards.
@@ -76,7 +94,11 @@ fn three_shards_merged_equal_one_run() {
         for f in ["surfaces.vtp", "volume.vtu", "labels.nii.gz"] {
             let a = std::fs::read(one.out.join(&r.subject).join(f)).unwrap();
             let b = std::fs::read(sharded.out.join(&r.subject).join(f)).unwrap();
-            assert!(a == b, "{}/{f} differs between the single run and the shards", r.subject);
+            assert!(
+                a == b,
+                "{}/{f} differs between the single run and the shards",
+                r.subject
+            );
         }
     }
     // The contact sheet: written by both, identical pixels.
@@ -87,13 +109,24 @@ fn three_shards_merged_equal_one_run() {
     // CSV: a header and one row per subject.
     let csv = std::fs::read_to_string(one.out.join("manifest.csv")).unwrap();
     assert_eq!(csv.lines().count(), 6);
-    assert!(csv.lines().nth(1).unwrap().starts_with("Normal_0000,Normal,0,true,"), "{csv}");
+    assert!(
+        csv.lines()
+            .nth(1)
+            .unwrap()
+            .starts_with("Normal_0000,Normal,0,true,"),
+        "{csv}"
+    );
 }
 
 #[test]
 fn sigkill_halfway_then_resume_finishes_every_subject_once() {
     let tmp = tempfile::tempdir().unwrap();
-    let cfg_path = write_config(tmp.path(), "killed", &[("Normal", 4), ("VSD", 4)], "[outputs]\ncontact_sheet = false\n");
+    let cfg_path = write_config(
+        tmp.path(),
+        "killed",
+        &[("Normal", 4), ("VSD", 4)],
+        "[outputs]\ncontact_sheet = false\n",
+    );
     let out = tmp.path().join("killed");
     let bin = env!("CARGO_BIN_EXE_chdmesh");
     let mut child = Command::new(bin)
@@ -105,11 +138,17 @@ fn sigkill_halfway_then_resume_finishes_every_subject_once() {
     // Kill once some subjects are finished (their record is the last file written).
     let start = Instant::now();
     let finished = |out: &Path| {
-        subject_dirs(out).iter().filter(|d| !d.starts_with(".tmp-") && out.join(d).join("record.json").is_file()).count()
+        subject_dirs(out)
+            .iter()
+            .filter(|d| !d.starts_with(".tmp-") && out.join(d).join("record.json").is_file())
+            .count()
     };
     while !(out.is_dir() && finished(&out) >= 3) {
         assert!(start.elapsed() < Duration::from_secs(600), "no progress");
-        assert!(child.try_wait().unwrap().is_none(), "the sweep ended before it could be killed");
+        assert!(
+            child.try_wait().unwrap().is_none(),
+            "the sweep ended before it could be killed"
+        );
         std::thread::sleep(Duration::from_millis(50));
     }
     child.kill().unwrap(); // SIGKILL
@@ -118,13 +157,32 @@ fn sigkill_halfway_then_resume_finishes_every_subject_once() {
     assert!(before < 8, "killed after the end");
     assert!(!out.join("manifest.json").exists());
 
-    let o = Command::new(bin).args(["cohort", cfg_path.to_str().unwrap(), "--threads", "2"]).output().unwrap();
+    let o = Command::new(bin)
+        .args(["cohort", cfg_path.to_str().unwrap(), "--threads", "2"])
+        .output()
+        .unwrap();
     let stdout = String::from_utf8_lossy(&o.stdout);
-    assert!(o.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&o.stderr));
-    assert!(stdout.contains(&format!("generated {} subjects ({before} already finished)", 8 - before)), "{stdout}");
+    assert!(
+        o.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    assert!(
+        stdout.contains(&format!(
+            "generated {} subjects ({before} already finished)",
+            8 - before
+        )),
+        "{stdout}"
+    );
     let names = subject_dirs(&out);
-    let expected: Vec<String> = (0..4).map(|i| format!("Normal_{i:04}")).chain((0..4).map(|i| format!("VSD_{i:04}"))).collect();
-    assert_eq!(names, expected, "every subject exactly once, no partial folders");
+    let expected: Vec<String> = (0..4)
+        .map(|i| format!("Normal_{i:04}"))
+        .chain((0..4).map(|i| format!("VSD_{i:04}")))
+        .collect();
+    assert_eq!(
+        names, expected,
+        "every subject exactly once, no partial folders"
+    );
     let hidden: Vec<String> = std::fs::read_dir(&out)
         .unwrap()
         .filter_map(|e| e.ok())
@@ -133,7 +191,10 @@ fn sigkill_halfway_then_resume_finishes_every_subject_once() {
         .collect();
     assert!(hidden.is_empty(), "partial files left: {hidden:?}");
     let m = manifest::read(&out.join("manifest.json")).unwrap();
-    assert_eq!(m.rows.iter().map(|r| r.subject.clone()).collect::<Vec<_>>(), expected);
+    assert_eq!(
+        m.rows.iter().map(|r| r.subject.clone()).collect::<Vec<_>>(),
+        expected
+    );
     assert!(m.rows.iter().all(|r| r.passed && !r.files.is_empty()));
     for r in &m.rows {
         for f in &r.files {
@@ -146,17 +207,34 @@ fn sigkill_halfway_then_resume_finishes_every_subject_once() {
 fn a_failed_gate_fails_subjects_not_the_sweep() {
     let tmp = tempfile::tempdir().unwrap();
     // Scaled Jacobians are at most 1: nobody passes, everybody is generated.
-    let cfg = write_config(tmp.path(), "gated", &[("Normal", 2)], "[outputs]\ncontact_sheet = false\n\n[gates]\nmin_scaled_jacobian = 1.5\n");
-    let o = Command::new(env!("CARGO_BIN_EXE_chdmesh")).args(["cohort", cfg.to_str().unwrap()]).output().unwrap();
+    let cfg = write_config(
+        tmp.path(),
+        "gated",
+        &[("Normal", 2)],
+        "[outputs]\ncontact_sheet = false\n\n[gates]\nmin_scaled_jacobian = 1.5\n",
+    );
+    let o = Command::new(env!("CARGO_BIN_EXE_chdmesh"))
+        .args(["cohort", cfg.to_str().unwrap()])
+        .output()
+        .unwrap();
     let stdout = String::from_utf8_lossy(&o.stdout);
     assert_eq!(o.status.code(), Some(2), "{stdout}");
     let m = manifest::read(&tmp.path().join("gated/manifest.json")).unwrap();
     assert_eq!(m.rows.len(), 2);
     for r in &m.rows {
         assert!(!r.passed);
-        assert!(r.failures.iter().any(|f| f.contains("scaled Jacobian")), "{:?}", r.failures);
+        assert!(
+            r.failures.iter().any(|f| f.contains("scaled Jacobian")),
+            "{:?}",
+            r.failures
+        );
         assert!(r.min_scaled_jacobian.unwrap() <= 1.0);
-        assert!(tmp.path().join("gated").join(&r.subject).join("volume.vtu").is_file());
+        assert!(tmp
+            .path()
+            .join("gated")
+            .join(&r.subject)
+            .join("volume.vtu")
+            .is_file());
     }
     assert!(stdout.contains("FAIL Normal_0000"), "{stdout}");
 }
@@ -179,9 +257,15 @@ fn bad_configs_are_clear_errors() {
     for bad in ["3/3", "1", "a/2", "0/0"] {
         assert!(bad.parse::<Shard>().is_err(), "{bad}");
     }
-    assert_eq!("2/3".parse::<Shard>().unwrap(), Shard { index: 2, count: 3 });
+    assert_eq!(
+        "2/3".parse::<Shard>().unwrap(),
+        Shard { index: 2, count: 3 }
+    );
     // A missing config names the file.
-    let o = Command::new(env!("CARGO_BIN_EXE_chdmesh")).args(["cohort", "/nonexistent/sweep.toml"]).output().unwrap();
+    let o = Command::new(env!("CARGO_BIN_EXE_chdmesh"))
+        .args(["cohort", "/nonexistent/sweep.toml"])
+        .output()
+        .unwrap();
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("/nonexistent/sweep.toml"));
 }
@@ -192,16 +276,42 @@ fn table4_is_the_share_of_intersected_faces_per_structure() {
     let row = |t: &str, lv: (usize, usize), pa: (usize, usize)| {
         let mut r = cohort::ManifestRow::failed("s", t, 0, "x");
         r.structures = vec![
-            StructureFaces { name: "LV".into(), faces: lv.0, intersected_faces: lv.1 },
-            StructureFaces { name: "PA".into(), faces: pa.0, intersected_faces: pa.1 },
+            StructureFaces {
+                name: "LV".into(),
+                faces: lv.0,
+                intersected_faces: lv.1,
+            },
+            StructureFaces {
+                name: "PA".into(),
+                faces: pa.0,
+                intersected_faces: pa.1,
+            },
         ];
         r
     };
-    let rows = [row("Normal", (1000, 0), (400, 4)), row("Normal", (1000, 10), (600, 0)), row("VSD", (2000, 0), (1000, 0))];
+    let rows = [
+        row("Normal", (1000, 0), (400, 4)),
+        row("Normal", (1000, 10), (600, 0)),
+        row("VSD", (2000, 0), (1000, 0)),
+    ];
     let t = intersected_faces_table(&rows);
-    let line = |label: &str| t.lines().find(|l| l.starts_with(&format!("| {label} |"))).unwrap().to_string();
+    let line = |label: &str| {
+        t.lines()
+            .find(|l| l.starts_with(&format!("| {label} |")))
+            .unwrap()
+            .to_string()
+    };
     // Normal: LV 10 of 2000 = 0.50 %, PA 4 of 1000 = 0.40 %; structures absent from the rows: "-".
-    assert_eq!(line("Normal"), "| Normal | 2 | 0.50 % | - | - | - | - | - | 0.40 % |");
-    assert_eq!(line("VSD"), "| VSD | 1 | 0.00 % | - | - | - | - | - | 0.00 % |");
-    assert_eq!(line("all"), "| all | 3 | 0.25 % | - | - | - | - | - | 0.20 % |");
+    assert_eq!(
+        line("Normal"),
+        "| Normal | 2 | 0.50 % | - | - | - | - | - | 0.40 % |"
+    );
+    assert_eq!(
+        line("VSD"),
+        "| VSD | 1 | 0.00 % | - | - | - | - | - | 0.00 % |"
+    );
+    assert_eq!(
+        line("all"),
+        "| all | 3 | 0.25 % | - | - | - | - | - | 0.20 % |"
+    );
 }

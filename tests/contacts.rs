@@ -6,7 +6,8 @@ use chdmesh::anatomy::Structure;
 use chdmesh::labelmap::LabelMap;
 use chdmesh::model::config::NetworkConfig;
 use chdmesh::model::contacts::{
-    contact_terms, mask_tensors, probe_offsets, subject_contacts, varying_pairs, CONTACT_PROBE_STRIDE, CONTACT_TOP_K,
+    contact_terms, mask_tensors, probe_offsets, subject_contacts, varying_pairs,
+    CONTACT_PROBE_STRIDE, CONTACT_TOP_K,
 };
 use chdmesh::model::network::Sdf4chd;
 use nalgebra::Matrix4;
@@ -16,7 +17,10 @@ use tch::{nn, Device, Kind, Tensor};
 /// myocardium between; PA touches RA over a single face; Ao is absent.
 fn layout() -> LabelMap {
     let mut map = LabelMap::new([10, 4, 4], Matrix4::new_scaling(3.0));
-    let mut put = |x: std::ops::Range<usize>, y: std::ops::Range<usize>, z: std::ops::Range<usize>, s: Structure| {
+    let mut put = |x: std::ops::Range<usize>,
+                   y: std::ops::Range<usize>,
+                   z: std::ops::Range<usize>,
+                   s: Structure| {
         for k in z.clone() {
             for j in y.clone() {
                 for i in x.clone() {
@@ -86,11 +90,18 @@ fn varying_pairs_are_those_a_diagnosis_switches() {
     }
     let (a, b) = (subject_contacts(&first), subject_contacts(&second));
     let (la, ra) = (Structure::LA.index(), Structure::RA.index());
-    assert_eq!(b.touching[la][ra], 1.0, "the relabelled septum makes LA-RA touch");
+    assert_eq!(
+        b.touching[la][ra], 1.0,
+        "the relabelled septum makes LA-RA touch"
+    );
     let v = varying_pairs([&a, &b]);
     for i in 0..7 {
         for j in 0..7 {
-            let expected = if (i, j) == (la, ra) || (i, j) == (ra, la) { 1.0 } else { 0.0 };
+            let expected = if (i, j) == (la, ra) || (i, j) == (ra, la) {
+                1.0
+            } else {
+                0.0
+            };
             assert_eq!(v[i][j], expected, "pair ({i}, {j})");
         }
     }
@@ -167,7 +178,10 @@ fn contact_terms_match_a_brute_force_evaluation() {
             let x = &pts[3 * i * CONTACT_PROBE_STRIDE as usize..][..3];
             let y: Vec<f32> = (0..3).map(|a| x[a] + offsets[3 * i + a]).collect();
             let eval = |q: &[f32]| -> Vec<f64> {
-                let t = model.type_template(&Tensor::from_slice(q).view([1, 1, 3]), &diag.get(bi).unsqueeze(0));
+                let t = model.type_template(
+                    &Tensor::from_slice(q).view([1, 1, 3]),
+                    &diag.get(bi).unsqueeze(0),
+                );
                 let v: Vec<f32> = Vec::try_from(t.view([-1])).unwrap();
                 v.iter().map(|&s| (s as f64).clamp(0.0, 1.0)).collect()
             };
@@ -176,7 +190,8 @@ fn contact_terms_match_a_brute_force_evaluation() {
         }
         for a in 0..7 {
             for c in 0..7 {
-                let products: Vec<f64> = (0..k as usize).map(|i| here[i][a] * there[i][c]).collect();
+                let products: Vec<f64> =
+                    (0..k as usize).map(|i| here[i][a] * there[i][c]).collect();
                 if masks.separated[a][c] == 1.0 {
                     sep_sum += products.iter().sum::<f64>();
                 }
@@ -193,15 +208,27 @@ fn contact_terms_match_a_brute_force_evaluation() {
     }
     let sep_expected = sep_sum / (b * k) as f64;
     let touch_expected = miss_sum / n_touch;
-    assert!(sep_expected > 0.0 && touch_expected > 0.0, "a vacuous comparison");
-    assert!((sep.double_value(&[]) - sep_expected).abs() < 1e-5 * sep_expected.max(1.0), "{} vs {sep_expected}", sep.double_value(&[]));
-    assert!((touch.double_value(&[]) - touch_expected).abs() < 1e-5, "{} vs {touch_expected}", touch.double_value(&[]));
+    assert!(
+        sep_expected > 0.0 && touch_expected > 0.0,
+        "a vacuous comparison"
+    );
+    assert!(
+        (sep.double_value(&[]) - sep_expected).abs() < 1e-5 * sep_expected.max(1.0),
+        "{} vs {sep_expected}",
+        sep.double_value(&[])
+    );
+    assert!(
+        (touch.double_value(&[]) - touch_expected).abs() < 1e-5,
+        "{} vs {touch_expected}",
+        touch.double_value(&[])
+    );
 }
 
 #[test]
 fn contact_terms_train_the_type_network_only() {
     let (vs, model) = tiny_model();
-    let p_t = (Tensor::rand([1, 30, 3], (Kind::Float, Device::Cpu)) * 1.6 - 0.8).set_requires_grad(true);
+    let p_t =
+        (Tensor::rand([1, 30, 3], (Kind::Float, Device::Cpu)) * 1.6 - 0.8).set_requires_grad(true);
     let diag = Tensor::zeros([1, 6], (Kind::Float, Device::Cpu));
     let (sep_m, touch_m) = mask_tensors(&[&subject_contacts(&layout())]);
     let (sep, touch) = contact_terms(&model, &p_t, &diag, &sep_m, &touch_m, 0.05);
@@ -215,7 +242,11 @@ fn contact_terms_train_the_type_network_only() {
         .filter(|(k, _)| k.starts_with("type.decoder"))
         .map(|(_, v)| {
             let g = v.grad();
-            if g.defined() { g.abs().sum(Kind::Float).double_value(&[]) } else { 0.0 }
+            if g.defined() {
+                g.abs().sum(Kind::Float).double_value(&[])
+            } else {
+                0.0
+            }
         })
         .sum();
     assert!(grads > 0.0);

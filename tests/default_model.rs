@@ -15,7 +15,10 @@ use chdmesh::topology;
 const MODEL: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/templates/default-model");
 
 fn chdmesh(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_chdmesh")).args(args).output().expect("run chdmesh")
+    Command::new(env!("CARGO_BIN_EXE_chdmesh"))
+        .args(args)
+        .output()
+        .expect("run chdmesh")
 }
 
 #[test]
@@ -24,8 +27,19 @@ fn interpolating_normal_to_tof_grows_the_ventricular_contact() {
     let out = tmp.path().join("interp");
     let cache = tmp.path().join("cache");
     let o = chdmesh(&[
-        "interpolate", "--model", MODEL, "--from-type", "Normal", "--to-type", "VSD+ToF", "--steps", "5",
-        "--out", out.to_str().unwrap(), "--cache", cache.to_str().unwrap(),
+        "interpolate",
+        "--model",
+        MODEL,
+        "--from-type",
+        "Normal",
+        "--to-type",
+        "VSD+ToF",
+        "--steps",
+        "5",
+        "--out",
+        out.to_str().unwrap(),
+        "--cache",
+        cache.to_str().unwrap(),
     ]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let lv = Structure::LV.label() as usize;
@@ -44,10 +58,20 @@ fn interpolating_normal_to_tof_grows_the_ventricular_contact() {
     // shipped model measures [0, 76.6, 334.4, 362.5, 448.4] (strictly
     // monotone); the previous one ended 4 faces (3 %) below its 4th step.
     let tolerance = 0.05 * areas.iter().cloned().fold(0.0, f64::max);
-    assert!(areas.windows(2).all(|w| w[1] >= w[0] - tolerance), "not monotone: {areas:?}");
-    assert!(areas[0] < topology::DEFAULT_MIN_CONTACT_MM2, "the Normal end has a VSD: {areas:?}");
-    assert!(areas[4] >= topology::DEFAULT_MIN_CONTACT_MM2, "the VSD+ToF end has no VSD: {areas:?}");
-    let json: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("interpolation.json")).unwrap()).unwrap();
+    assert!(
+        areas.windows(2).all(|w| w[1] >= w[0] - tolerance),
+        "not monotone: {areas:?}"
+    );
+    assert!(
+        areas[0] < topology::DEFAULT_MIN_CONTACT_MM2,
+        "the Normal end has a VSD: {areas:?}"
+    );
+    assert!(
+        areas[4] >= topology::DEFAULT_MIN_CONTACT_MM2,
+        "the VSD+ToF end has no VSD: {areas:?}"
+    );
+    let json: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("interpolation.json")).unwrap()).unwrap();
     assert_eq!(json.as_array().unwrap().len(), 5);
 }
 
@@ -63,11 +87,23 @@ fn fit_refuses_a_map_with_an_empty_structure() {
     }
     let f = tmp.path().join("no_pa.nii.gz");
     nifti::write_label_map(&f, &map, LabelConvention::ImageChd).unwrap();
-    let o = chdmesh(&["fit", "--model", MODEL, f.to_str().unwrap(), "--diagnosis", "Normal", "-o", tmp.path().join("fit").to_str().unwrap()]);
+    let o = chdmesh(&[
+        "fit",
+        "--model",
+        MODEL,
+        f.to_str().unwrap(),
+        "--diagnosis",
+        "Normal",
+        "-o",
+        tmp.path().join("fit").to_str().unwrap(),
+    ]);
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success() && !err.contains("panicked"), "{err}");
     assert!(err.contains("no_pa.nii.gz") && err.contains("PA"), "{err}");
-    assert!(!tmp.path().join("fit").exists(), "nothing written on a refused input");
+    assert!(
+        !tmp.path().join("fit").exists(),
+        "nothing written on a refused input"
+    );
 }
 
 /// Issue 4's check on the shipped model: the type template of every CHD
@@ -77,25 +113,56 @@ fn fit_refuses_a_map_with_an_empty_structure() {
 #[test]
 fn every_training_type_template_is_diagnosed_as_its_own_type() {
     let config: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(Path::new(MODEL).join("config.json")).unwrap()).unwrap();
-    let mut types: Vec<&str> = config["diagnoses"].as_array().unwrap().iter().map(|d| d.as_str().unwrap()).collect();
+        serde_json::from_slice(&std::fs::read(Path::new(MODEL).join("config.json")).unwrap())
+            .unwrap();
+    let mut types: Vec<&str> = config["diagnoses"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|d| d.as_str().unwrap())
+        .collect();
     types.sort();
     types.dedup();
-    assert!(types.len() >= 7, "the default cohort has 14 types in training: {types:?}");
+    assert!(
+        types.len() >= 7,
+        "the default cohort has 14 types in training: {types:?}"
+    );
     let tmp = tempfile::tempdir().unwrap();
     let mut wrong = Vec::new();
     for t in &types {
         let f = tmp.path().join(format!("{}.nii.gz", t.replace('+', "_")));
         let f = f.to_str().unwrap();
-        let o = chdmesh(&["type-template", "--model", MODEL, "--type", t, "-o", f, "--size", "128", "--largest-component"]);
-        assert!(o.status.success(), "{t}: {}", String::from_utf8_lossy(&o.stderr));
+        let o = chdmesh(&[
+            "type-template",
+            "--model",
+            MODEL,
+            "--type",
+            t,
+            "-o",
+            f,
+            "--size",
+            "128",
+            "--largest-component",
+        ]);
+        assert!(
+            o.status.success(),
+            "{t}: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
         let o = chdmesh(&["diagnose", f, "--json"]);
-        assert!(o.status.success(), "{t}: {}", String::from_utf8_lossy(&o.stderr));
+        assert!(
+            o.status.success(),
+            "{t}: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
         let got: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
         let got = got["diagnosis"].as_str().unwrap().to_string();
         if chdmesh(&["diagnose", f, "--expect", t]).status.code() != Some(0) {
             wrong.push(format!("{t} read as {got}"));
         }
     }
-    assert!(wrong.is_empty(), "type templates diagnosed as another type: {wrong:?}");
+    assert!(
+        wrong.is_empty(),
+        "type templates diagnosed as another type: {wrong:?}"
+    );
 }

@@ -17,7 +17,13 @@ fn fixture_model(dir: &Path) -> std::path::PathBuf {
     let data = dir.join("cohort");
     phantom::write_cohort(
         &data,
-        &CohortOptions { n: 14, types: vec![], seed: 1, size: 48, spacing_mm: 3.5 },
+        &CohortOptions {
+            n: 14,
+            types: vec![],
+            seed: 1,
+            size: 48,
+            spacing_mm: 3.5,
+        },
         &|_, _| {},
     )
     .unwrap();
@@ -48,7 +54,10 @@ fn options() -> TemplateOptions {
     TemplateOptions {
         coarse: 32,
         levels: 1,
-        meshing: MeshingOptions { target_edge_mm: 4.0, ..MeshingOptions::default() },
+        meshing: MeshingOptions {
+            target_edge_mm: 4.0,
+            ..MeshingOptions::default()
+        },
     }
 }
 
@@ -67,8 +76,15 @@ fn template_stage_flow_stage_and_records() {
     assert_eq!(t.structures.len(), Structure::COUNT);
     for s in &t.structures {
         let v = s.volume.as_ref().unwrap();
-        assert!(s.surface.is_closed() && s.surface.edge_manifold(), "{}", s.structure);
-        assert_eq!(&v.vertices[..s.surface.vertices.len()], &s.surface.vertices[..]);
+        assert!(
+            s.surface.is_closed() && s.surface.edge_manifold(),
+            "{}",
+            s.structure
+        );
+        assert_eq!(
+            &v.vertices[..s.surface.vertices.len()],
+            &s.surface.vertices[..]
+        );
         assert!(!v.tets.is_empty());
     }
     // Cached: the same meshes, read back.
@@ -77,18 +93,33 @@ fn template_stage_flow_stage_and_records() {
     for (a, b) in t.structures.iter().zip(&again.structures) {
         assert_eq!(a.surface.vertices, b.surface.vertices);
         assert_eq!(a.surface.triangles, b.surface.triangles);
-        assert_eq!(a.volume.as_ref().unwrap().tets, b.volume.as_ref().unwrap().tets);
+        assert_eq!(
+            a.volume.as_ref().unwrap().tets,
+            b.volume.as_ref().unwrap().tets
+        );
     }
     // A corrupt entry is not trusted: rebuilt, the same meshes, and cached again.
     std::fs::write(again.cache_dir.join("LV.vtu"), b"<VTKFile truncated").unwrap();
     let rebuilt = generate::type_template(&m, &fp, &d, &options(), &cache).unwrap();
     assert!(!rebuilt.from_cache, "a corrupt cache entry was read");
-    assert_eq!(rebuilt.structures[0].surface.vertices, t.structures[0].surface.vertices);
-    assert!(generate::type_template(&m, &fp, &d, &options(), &cache).unwrap().from_cache, "the rebuilt entry is cached");
+    assert_eq!(
+        rebuilt.structures[0].surface.vertices,
+        t.structures[0].surface.vertices
+    );
+    assert!(
+        generate::type_template(&m, &fp, &d, &options(), &cache)
+            .unwrap()
+            .from_cache,
+        "the rebuilt entry is cached"
+    );
     // Another option is another cache entry.
     let mut coarser = options();
     coarser.meshing.target_edge_mm = 5.0;
-    assert!(!generate::type_template(&m, &fp, &d, &coarser, &cache).unwrap().from_cache);
+    assert!(
+        !generate::type_template(&m, &fp, &d, &coarser, &cache)
+            .unwrap()
+            .from_cache
+    );
 
     // Flow stage: two codes, one connectivity; different positions.
     // Kept for the Python cross-checks (tests/python/test_generate.py).
@@ -98,20 +129,50 @@ fn template_stage_flow_stage_and_records() {
     let opts = GenerateOptions::default();
     let r0 = generate::generate_subject(&m, &fp, &t, &opts, 0, &out).unwrap();
     let r1 = generate::generate_subject(&m, &fp, &t, &opts, 1, &out).unwrap();
-    let a0 = generate::push_template(&m, &t, &flow::shape_code(&m, &opts.code, 0, 0).unwrap(), false).unwrap();
-    let a1 = generate::push_template(&m, &t, &flow::shape_code(&m, &opts.code, 0, 1).unwrap(), false).unwrap();
+    let a0 = generate::push_template(
+        &m,
+        &t,
+        &flow::shape_code(&m, &opts.code, 0, 0).unwrap(),
+        false,
+    )
+    .unwrap();
+    let a1 = generate::push_template(
+        &m,
+        &t,
+        &flow::shape_code(&m, &opts.code, 0, 1).unwrap(),
+        false,
+    )
+    .unwrap();
     for ((s0, s1), st) in a0.structures.iter().zip(&a1.structures).zip(&t.structures) {
         assert_eq!(s0.surface.triangles, st.surface.triangles);
         assert_eq!(s1.surface.triangles, st.surface.triangles);
-        assert_eq!(s0.volume.as_ref().unwrap().tets, st.volume.as_ref().unwrap().tets);
-        assert_ne!(s0.surface.vertices, s1.surface.vertices, "two codes, two shapes");
+        assert_eq!(
+            s0.volume.as_ref().unwrap().tets,
+            st.volume.as_ref().unwrap().tets
+        );
+        assert_ne!(
+            s0.surface.vertices, s1.surface.vertices,
+            "two codes, two shapes"
+        );
         // The surface is the volume's first vertices, after the push too.
         let v0 = s0.volume.as_ref().unwrap();
-        assert_eq!(&v0.vertices[..s0.surface.vertices.len()], &s0.surface.vertices[..]);
+        assert_eq!(
+            &v0.vertices[..s0.surface.vertices.len()],
+            &s0.surface.vertices[..]
+        );
     }
     // Deterministic: the same code index gives the same vertices.
-    let again0 = generate::push_template(&m, &t, &flow::shape_code(&m, &opts.code, 0, 0).unwrap(), false).unwrap();
-    assert_eq!(again0.structures[0].surface.vertices, a0.structures[0].surface.vertices);
+    let again0 = generate::push_template(
+        &m,
+        &t,
+        &flow::shape_code(&m, &opts.code, 0, 0).unwrap(),
+        false,
+    )
+    .unwrap();
+    assert_eq!(
+        again0.structures[0].surface.vertices,
+        a0.structures[0].surface.vertices
+    );
 
     // Records and files.
     for r in [&r0, &r1] {
@@ -125,15 +186,27 @@ fn template_stage_flow_stage_and_records() {
             assert_eq!(j.tets, s.tets);
             assert!(j.min <= j.mean && j.mean <= j.max);
         }
-        assert_eq!(r.inverted_tets, r.structures.iter().map(|s| s.jacobian.as_ref().unwrap().inverted).sum::<usize>());
-        let json: serde_json::Value = serde_json::from_slice(&std::fs::read(dir.join("record.json")).unwrap()).unwrap();
+        assert_eq!(
+            r.inverted_tets,
+            r.structures
+                .iter()
+                .map(|s| s.jacobian.as_ref().unwrap().inverted)
+                .sum::<usize>()
+        );
+        let json: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(dir.join("record.json")).unwrap()).unwrap();
         assert_eq!(json["subject"], r.subject);
     }
-    assert!(!out.read_dir().unwrap().any(|e| e.unwrap().file_name().to_string_lossy().starts_with(".tmp")));
+    assert!(!out.read_dir().unwrap().any(|e| e
+        .unwrap()
+        .file_name()
+        .to_string_lossy()
+        .starts_with(".tmp")));
 
     // The identity code keeps a template vertex near itself only if the flow
     // is small; here just check that a training subject's code is usable.
-    let code = flow::shape_code(&m, &CodeSource::Subject(m.config.subjects[0].clone()), 0, 0).unwrap();
+    let code =
+        flow::shape_code(&m, &CodeSource::Subject(m.config.subjects[0].clone()), 0, 0).unwrap();
     assert_eq!(code.size(), vec![1, 27, 4, 4, 4]);
     assert!(flow::shape_code(&m, &CodeSource::Subject("nobody".into()), 0, 0).is_err());
 }
@@ -142,12 +215,21 @@ fn template_stage_flow_stage_and_records() {
 fn jacobian_of_a_known_map() {
     use chdmesh::mesh::TetMesh;
     let tet = TetMesh {
-        vertices: vec![[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
+        vertices: vec![
+            [0.0, 0.0, 0.0],
+            [1.0, 0.0, 0.0],
+            [0.0, 1.0, 0.0],
+            [0.0, 0.0, 1.0],
+        ],
         tets: vec![[0, 1, 2, 3]],
         regions: vec![1],
     };
     // x -> diag(2, 3, 0.5) x has determinant 3; a mirror inverts.
-    let scaled: Vec<[f64; 3]> = tet.vertices.iter().map(|p| [2.0 * p[0], 3.0 * p[1], 0.5 * p[2]]).collect();
+    let scaled: Vec<[f64; 3]> = tet
+        .vertices
+        .iter()
+        .map(|p| [2.0 * p[0], 3.0 * p[1], 0.5 * p[2]])
+        .collect();
     let j = generate::jacobian_report(&tet, &scaled);
     assert!((j.min - 3.0).abs() < 1e-12 && j.inverted == 0);
     let mirrored: Vec<[f64; 3]> = tet.vertices.iter().map(|p| [-p[0], p[1], p[2]]).collect();
@@ -163,19 +245,35 @@ fn fitting_is_deterministic_and_codes_round_trip() {
     let model_dir = fixture_model(tmp.path());
     let m = checkpoint::load(&model_dir).unwrap();
     let map = chdmesh::labelmap::nifti::read_label_map(
-        &tmp.path().join("cohort/labels").join(format!("{}.nii.gz", m.config.subjects[0])),
+        &tmp.path()
+            .join("cohort/labels")
+            .join(format!("{}.nii.gz", m.config.subjects[0])),
         chdmesh::anatomy::LabelConvention::ImageChd,
     )
     .unwrap();
     let samples = chdmesh::model::samples::prepare(&map);
     let d: Diagnosis = m.config.diagnoses[0].parse().unwrap();
-    let opts = FitOptions { iterations: 40, points: 1024, code_res: 8, ..FitOptions::default() };
+    let opts = FitOptions {
+        iterations: 40,
+        points: 1024,
+        code_res: 8,
+        ..FitOptions::default()
+    };
     let a = fit::fit(&m, &samples, &d, &opts).unwrap();
     let b = fit::fit(&m, &samples, &d, &opts).unwrap();
     assert_eq!(a.losses, b.losses, "same seed, same fit");
     assert_eq!(a.z_s.size(), vec![1, 27, 8, 8, 8]);
     assert!(a.z_s.equal(&b.z_s) && a.z_ds.equal(&b.z_ds));
-    let other = fit::fit(&m, &samples, &d, &FitOptions { seed: 1, ..opts.clone() }).unwrap();
+    let other = fit::fit(
+        &m,
+        &samples,
+        &d,
+        &FitOptions {
+            seed: 1,
+            ..opts.clone()
+        },
+    )
+    .unwrap();
     assert_ne!(a.losses, other.losses);
     assert!(a.losses.iter().all(|l| l.is_finite()));
     let first: f64 = a.losses[..5].iter().sum();
@@ -197,10 +295,22 @@ fn fitting_is_deterministic_and_codes_round_trip() {
     assert!(rec.data.iter().any(|&l| l > 0));
     // ReduceLROnPlateau: patience 2, factor 0.5.
     let mut p = ReduceOnPlateau::new(1.0, 0.5, 2);
-    let lrs: Vec<f64> = [5.0, 4.0, 4.0, 4.0, 4.0, 3.0, 3.0, 3.0, 3.0].iter().map(|&l| p.step(l)).collect();
+    let lrs: Vec<f64> = [5.0, 4.0, 4.0, 4.0, 4.0, 3.0, 3.0, 3.0, 3.0]
+        .iter()
+        .map(|&l| p.step(l))
+        .collect();
     assert_eq!(lrs, vec![1.0, 1.0, 1.0, 1.0, 0.5, 0.5, 0.5, 0.5, 0.25]);
     // A bad option is an error, not a panic.
-    assert!(fit::fit(&m, &samples, &d, &FitOptions { iterations: 0, ..opts }).is_err());
+    assert!(fit::fit(
+        &m,
+        &samples,
+        &d,
+        &FitOptions {
+            iterations: 0,
+            ..opts
+        }
+    )
+    .is_err());
 }
 
 #[test]
@@ -238,8 +348,15 @@ fn vsd_analysis_finds_hits_and_misses() {
             for j in 0..8 {
                 for i in 0..8 {
                     let v = m.index(i, j, k);
-                    m.data[v] = if i < 4 { 1 } else if i == 4 { 5 } else { 2 };
-                    if hole && i == 4 && (3 + shift..5 + shift).contains(&j) && (3..5).contains(&k) {
+                    m.data[v] = if i < 4 {
+                        1
+                    } else if i == 4 {
+                        5
+                    } else {
+                        2
+                    };
+                    if hole && i == 4 && (3 + shift..5 + shift).contains(&j) && (3..5).contains(&k)
+                    {
                         m.data[v] = 1;
                     }
                 }
@@ -254,7 +371,11 @@ fn vsd_analysis_finds_hits_and_misses() {
     assert_eq!(region.iter().filter(|&&r| r).count(), 64);
     let same = vsd_analysis(&truth, &truth);
     assert_eq!(same.dice, 1.0);
-    assert!((same.truth_contact_mm2 - 16.0).abs() < 1e-9, "{}", same.truth_contact_mm2);
+    assert!(
+        (same.truth_contact_mm2 - 16.0).abs() < 1e-9,
+        "{}",
+        same.truth_contact_mm2
+    );
     assert!(!same.missed);
     // Shifted by one voxel: overlapping regions, Dice between 0 and 1, not missed.
     let shifted = vsd_analysis(&truth, &build(true, 1));
@@ -262,7 +383,10 @@ fn vsd_analysis_finds_hits_and_misses() {
     assert!(!shifted.missed);
     // Closed septum: missed, Dice 0.
     let closed = vsd_analysis(&truth, &build(false, 0));
-    assert_eq!((closed.dice, closed.contact_mm2, closed.missed), (0.0, 0.0, true));
+    assert_eq!(
+        (closed.dice, closed.contact_mm2, closed.missed),
+        (0.0, 0.0, true)
+    );
 }
 
 #[test]
@@ -276,7 +400,11 @@ fn evaluation_reports_seen_and_unseen_dice() {
     // type); fitting its training subjects exercises the same path.
     let opts = EvalOptions {
         split: "train".into(),
-        fit: FitOptions { iterations: 5, points: 512, ..FitOptions::default() },
+        fit: FitOptions {
+            iterations: 5,
+            points: 512,
+            ..FitOptions::default()
+        },
         grid_step: 2,
         max_subjects: Some(2),
         sets: eval::EvalSets::Both,
@@ -286,17 +414,31 @@ fn evaluation_reports_seen_and_unseen_dice() {
     assert_eq!(rows.iter().filter(|r| r.set == "seen").count(), 2);
     assert!(rows.iter().any(|r| r.set == "unseen"));
     for r in &rows {
-        assert!(r.with_correction.iter().chain(&r.without_correction).all(|d| (0.0..=1.0).contains(d)), "{r:?}");
+        assert!(
+            r.with_correction
+                .iter()
+                .chain(&r.without_correction)
+                .all(|d| (0.0..=1.0).contains(d)),
+            "{r:?}"
+        );
     }
     let s = eval::summary(&rows);
     let wh = &s["seen"]["WH"];
-    let mean = rows.iter().filter(|r| r.set == "seen").map(|r| r.with_correction[7]).sum::<f64>() / 2.0;
+    let mean = rows
+        .iter()
+        .filter(|r| r.set == "seen")
+        .map(|r| r.with_correction[7])
+        .sum::<f64>()
+        / 2.0;
     assert!((wh["mean"].as_f64().unwrap() - mean).abs() < 1e-12);
     assert!(s["unseen"]["LV"]["std"].as_f64().unwrap() >= 0.0);
     for r in &rows {
         assert_eq!(r.vsd.is_some(), r.diagnosis.contains("VSD"), "{r:?}");
     }
-    let n_vsd = rows.iter().filter(|r| r.set == "unseen" && r.vsd.is_some()).count();
+    let n_vsd = rows
+        .iter()
+        .filter(|r| r.set == "unseen" && r.vsd.is_some())
+        .count();
     if n_vsd > 0 {
         assert_eq!(s["vsd"]["unseen"]["n"].as_u64().unwrap() as usize, n_vsd);
     }
@@ -304,51 +446,107 @@ fn evaluation_reports_seen_and_unseen_dice() {
     // recomputed here, and the counts of the summary.
     for r in rows.iter().filter(|r| r.set == "seen") {
         let truth = chdmesh::labelmap::nifti::read_label_map(
-            &tmp.path().join("cohort").join("labels").join(format!("{}.nii.gz", r.subject)),
+            &tmp.path()
+                .join("cohort")
+                .join("labels")
+                .join(format!("{}.nii.gz", r.subject)),
             chdmesh::anatomy::LabelConvention::ImageChd,
         )
         .unwrap();
         let at_grid = eval::subsample(&truth, 2);
-        let expect = chdmesh::topology::analyse(&at_grid, chdmesh::topology::DEFAULT_MIN_CONTACT_MM2).diagnosis;
+        let expect =
+            chdmesh::topology::analyse(&at_grid, chdmesh::topology::DEFAULT_MIN_CONTACT_MM2)
+                .diagnosis;
         assert_eq!(r.truth_diagnosed, expect);
     }
     let c = eval::Consistency::of(&rows, "seen");
-    let direct = rows.iter().filter(|r| r.set == "seen" && r.diagnosed[0] == r.diagnosis).count();
+    let direct = rows
+        .iter()
+        .filter(|r| r.set == "seen" && r.diagnosed[0] == r.diagnosis)
+        .count();
     assert_eq!((c.n, c.with_correction), (2, direct));
-    assert_eq!(s["diagnosis"]["seen"]["consistent"].as_u64().unwrap() as usize, direct);
+    assert_eq!(
+        s["diagnosis"]["seen"]["consistent"].as_u64().unwrap() as usize,
+        direct
+    );
     let md = eval::markdown(&rows);
-    assert!(md.contains("| WH |") && md.contains("seen (n=2)") && md.contains("VSD analysis"), "{md}");
+    assert!(
+        md.contains("| WH |") && md.contains("seen (n=2)") && md.contains("VSD analysis"),
+        "{md}"
+    );
     assert!(md.contains("Diagnosis consistency"), "{md}");
-    let bad = EvalOptions { split: "nosuchsplit".into(), ..opts.clone() };
-    let e = eval::evaluate(&m, &tmp.path().join("cohort"), &bad, &|_| {}).unwrap_err().to_string();
-    assert!(e.contains("nosuchsplit") && e.contains("diagnosis.csv"), "{e}");
+    let bad = EvalOptions {
+        split: "nosuchsplit".into(),
+        ..opts.clone()
+    };
+    let e = eval::evaluate(&m, &tmp.path().join("cohort"), &bad, &|_| {})
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("nosuchsplit") && e.contains("diagnosis.csv"),
+        "{e}"
+    );
     // --largest-component scores each structure's largest component: the
     // same Dice as filtering the reconstruction by hand.
-    let lcc = EvalOptions { sets: eval::EvalSets::Seen, max_subjects: Some(1), largest_component: true, ..opts.clone() };
+    let lcc = EvalOptions {
+        sets: eval::EvalSets::Seen,
+        max_subjects: Some(1),
+        largest_component: true,
+        ..opts.clone()
+    };
     let row = &eval::evaluate(&m, &tmp.path().join("cohort"), &lcc, &|_| {}).unwrap()[0];
     let truth = chdmesh::labelmap::nifti::read_label_map(
-        &tmp.path().join("cohort").join("labels").join(format!("{}.nii.gz", row.subject)),
+        &tmp.path()
+            .join("cohort")
+            .join("labels")
+            .join(format!("{}.nii.gz", row.subject)),
         chdmesh::anatomy::LabelConvention::ImageChd,
     )
     .unwrap();
     let grid = eval::subsample(&truth, 2);
     let d: chdmesh::anatomy::Diagnosis = row.diagnosis.parse().unwrap();
-    let (_, mut s1) = chdmesh::model::fit::reconstruct_label_maps(&m, &d, &m.z_s.get(0).unsqueeze(0), &m.z_ds.get(0).unsqueeze(0), grid.dims, grid.affine);
+    let (_, mut s1) = chdmesh::model::fit::reconstruct_label_maps(
+        &m,
+        &d,
+        &m.z_s.get(0).unsqueeze(0),
+        &m.z_ds.get(0).unsqueeze(0),
+        grid.dims,
+        grid.affine,
+    );
     chdmesh::topology::keep_largest_components(&mut s1);
     assert_eq!(row.with_correction, eval::dice(&grid.data, &s1.data));
     // One set alone: the same rows of that set, none of the other.
-    for (sets, set) in [(eval::EvalSets::Seen, "seen"), (eval::EvalSets::Unseen, "unseen")] {
-        let only = eval::evaluate(&m, &tmp.path().join("cohort"), &EvalOptions { sets, ..opts.clone() }, &|_| {}).unwrap();
+    for (sets, set) in [
+        (eval::EvalSets::Seen, "seen"),
+        (eval::EvalSets::Unseen, "unseen"),
+    ] {
+        let only = eval::evaluate(
+            &m,
+            &tmp.path().join("cohort"),
+            &EvalOptions {
+                sets,
+                ..opts.clone()
+            },
+            &|_| {},
+        )
+        .unwrap();
         let expect: Vec<_> = rows.iter().filter(|r| r.set == set).collect();
         assert_eq!(only.len(), expect.len());
         for (a, b) in only.iter().zip(expect) {
-            assert_eq!((a.set.as_str(), &a.subject, a.with_correction), (set, &b.subject, b.with_correction));
+            assert_eq!(
+                (a.set.as_str(), &a.subject, a.with_correction),
+                (set, &b.subject, b.with_correction)
+            );
         }
     }
 }
 
 /// A reconstruction row with only the diagnoses set (Dice are not read).
-fn diagnosed_row(set: &str, diagnosis: &str, reconstruction: &str) -> chdmesh::model::eval::SubjectDice {
+fn diagnosed_row(
+    set: &str,
+    diagnosis: &str,
+    reconstruction: &str,
+) -> chdmesh::model::eval::SubjectDice {
     chdmesh::model::eval::SubjectDice {
         subject: format!("s-{diagnosis}-{reconstruction}"),
         diagnosis: diagnosis.into(),
@@ -367,11 +565,11 @@ fn defect_tallies_count_the_defects_a_reconstruction_keeps_loses_and_adds() {
     use chdmesh::anatomy::Defect;
     use chdmesh::model::eval;
     let rows = vec![
-        diagnosed_row("unseen", "VSD+PuA", "VSD"),          // PuA reconnected
-        diagnosed_row("unseen", "VSD+PuA", "VSD+PuA"),      // kept
-        diagnosed_row("unseen", "Normal", "ASD"),           // an ASD added
-        diagnosed_row("unseen", "ASD+VSD", "ASD+VSD+ToF"),  // ToF added
-        diagnosed_row("seen", "VSD", "Normal"),             // other set: not counted
+        diagnosed_row("unseen", "VSD+PuA", "VSD"), // PuA reconnected
+        diagnosed_row("unseen", "VSD+PuA", "VSD+PuA"), // kept
+        diagnosed_row("unseen", "Normal", "ASD"),  // an ASD added
+        diagnosed_row("unseen", "ASD+VSD", "ASD+VSD+ToF"), // ToF added
+        diagnosed_row("seen", "VSD", "Normal"),    // other set: not counted
     ];
     let t = eval::defect_tallies(&rows, "unseen").unwrap();
     let get = |d: Defect| *t.iter().find(|t| t.defect == d).unwrap();
@@ -384,8 +582,15 @@ fn defect_tallies_count_the_defects_a_reconstruction_keeps_loses_and_adds() {
     assert_eq!((asd.present, asd.kept, asd.absent, asd.added), (1, 1, 3, 1));
     assert_eq!(get(Defect::ToF).added, 1);
     let seen = eval::defect_tallies(&rows, "seen").unwrap();
-    assert_eq!(seen.iter().find(|t| t.defect == Defect::VSD).map(|t| (t.present, t.kept)), Some((1, 0)));
+    assert_eq!(
+        seen.iter()
+            .find(|t| t.defect == Defect::VSD)
+            .map(|t| (t.present, t.kept)),
+        Some((1, 0))
+    );
     // A diagnosis that does not parse names the subject.
-    let e = eval::defect_tallies(&[diagnosed_row("seen", "VSD", "VSD+XYZ")], "seen").unwrap_err().to_string();
+    let e = eval::defect_tallies(&[diagnosed_row("seen", "VSD", "VSD+XYZ")], "seen")
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("s-VSD-VSD+XYZ") && e.contains("XYZ"), "{e}");
 }

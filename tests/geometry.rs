@@ -16,18 +16,27 @@ use std::process::{Command, Output};
 const REAL_MAP: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/data/real/wh.nii.gz");
 
 fn chdmesh(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_chdmesh")).args(args).output().expect("run chdmesh")
+    Command::new(env!("CARGO_BIN_EXE_chdmesh"))
+        .args(args)
+        .output()
+        .expect("run chdmesh")
 }
 
 fn samples(name: &str) -> PathBuf {
-    let d = Path::new(env!("CARGO_MANIFEST_DIR")).join("target/geometry-samples").join(name);
+    let d = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("target/geometry-samples")
+        .join(name);
     let _ = std::fs::remove_dir_all(&d);
     std::fs::create_dir_all(d.parent().unwrap()).unwrap();
     d
 }
 
 fn text(o: &Output) -> String {
-    format!("{}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr))
+    format!(
+        "{}{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    )
 }
 
 fn sphere(d: [f64; 3], label: u8) -> TriMesh {
@@ -38,7 +47,11 @@ fn sphere(d: [f64; 3], label: u8) -> TriMesh {
         }
     }
     let labels = vec![label; triangles.len()];
-    TriMesh { vertices, triangles, labels }
+    TriMesh {
+        vertices,
+        triangles,
+        labels,
+    }
 }
 
 /// Two 642-vertex unit icospheres, the second offset by (0.7, 0.1, 0.05), as one structure.
@@ -49,23 +62,40 @@ fn overlapping_spheres() -> TriMesh {
 #[test]
 fn the_real_segmentation_meshes_into_valid_solver_files() {
     let out = samples("real");
-    let o = chdmesh(&["mesh", REAL_MAP, "--labels", "mmwhs", "--out", out.to_str().unwrap(), "--svmp"]);
+    let o = chdmesh(&[
+        "mesh",
+        REAL_MAP,
+        "--labels",
+        "mmwhs",
+        "--out",
+        out.to_str().unwrap(),
+        "--svmp",
+    ]);
     assert!(o.status.success(), "{}", text(&o));
-    let report: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("report.json")).unwrap()).unwrap();
+    let report: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("report.json")).unwrap()).unwrap();
     let v = &report["validation"];
     assert_eq!(v["passed"], true);
     let structures = v["structures"].as_array().unwrap();
     assert_eq!(structures.len(), 7);
     for s in structures {
         let name = s["name"].as_str().unwrap();
-        for key in ["closed", "edge_manifold", "consistently_oriented", "outward"] {
+        for key in [
+            "closed",
+            "edge_manifold",
+            "consistently_oriented",
+            "outward",
+        ] {
             assert_eq!(s[key], true, "{name}: {key}");
         }
         assert_eq!(s["intersecting_pairs"], 0, "{name}");
         assert_eq!(s["euler_characteristic"], 2, "{name}");
         let q = &s["tetrahedralization"]["quality"];
         assert_eq!(q["non_positive_volumes"], 0, "{name}");
-        assert!(q["scaled_jacobian"]["min"].as_f64().unwrap() > 0.0, "{name}");
+        assert!(
+            q["scaled_jacobian"]["min"].as_f64().unwrap() > 0.0,
+            "{name}"
+        );
     }
     // Surfaces lie in the label map's mm space: bounding boxes within one voxel of the voxels'.
     let map = read_label_map(Path::new(REAL_MAP), LabelConvention::Mmwhs).unwrap();
@@ -73,17 +103,36 @@ fn the_real_segmentation_meshes_into_valid_solver_files() {
     let tol = spacing.iter().cloned().fold(0.0, f64::max);
     for s in Structure::ALL {
         let (lo, hi) = voxel_box(&map, s);
-        let surface = meshio::read_surface(&out.join(format!("{}.vtp", s.name())), LabelConvention::ImageChd).unwrap();
+        let surface = meshio::read_surface(
+            &out.join(format!("{}.vtp", s.name())),
+            LabelConvention::ImageChd,
+        )
+        .unwrap();
         let (slo, shi) = mesh_box(&surface);
         for a in 0..3 {
-            assert!((slo[a] - lo[a]).abs() <= tol && (shi[a] - hi[a]).abs() <= tol,
-                "{s} axis {a}: surface [{:.2}, {:.2}] vs voxels [{:.2}, {:.2}]", slo[a], shi[a], lo[a], hi[a]);
+            assert!(
+                (slo[a] - lo[a]).abs() <= tol && (shi[a] - hi[a]).abs() <= tol,
+                "{s} axis {a}: surface [{:.2}, {:.2}] vs voxels [{:.2}, {:.2}]",
+                slo[a],
+                shi[a],
+                lo[a],
+                hi[a]
+            );
         }
         // Volume close to the voxel count's (smoothing and remeshing move it a little).
         let mask = map.count(s) as f64 * map.voxel_volume();
-        assert!((surface.signed_volume() / mask - 1.0).abs() < 0.01, "{s}: {} vs {mask}", surface.signed_volume());
+        assert!(
+            (surface.signed_volume() / mask - 1.0).abs() < 0.01,
+            "{s}: {} vs {mask}",
+            surface.signed_volume()
+        );
     }
-    for f in ["surfaces.vtp", "volume.vtu", "svmp/LV/mesh-complete.mesh.vtu", "svmp/LV/mesh-complete.exterior.vtp"] {
+    for f in [
+        "surfaces.vtp",
+        "volume.vtu",
+        "svmp/LV/mesh-complete.mesh.vtu",
+        "svmp/LV/mesh-complete.exterior.vtp",
+    ] {
         assert!(out.join(f).is_file(), "{f} missing");
     }
 }
@@ -97,7 +146,11 @@ fn voxel_box(map: &chdmesh::labelmap::LabelMap, s: Structure) -> ([f64; 3], [f64
         if l != s.label() {
             continue;
         }
-        let ijk = [(v % nx) as f64, ((v / nx) % ny) as f64, (v / (nx * ny)) as f64];
+        let ijk = [
+            (v % nx) as f64,
+            ((v / nx) % ny) as f64,
+            (v / (nx * ny)) as f64,
+        ];
         for corner in [-0.5, 0.5] {
             let w = map.world([ijk[0] + corner, ijk[1] + corner, ijk[2] + corner]);
             for a in 0..3 {
@@ -128,7 +181,13 @@ fn validate_counts_the_pairs_of_two_overlapping_spheres_with_both_engines() {
     let f = dir.join("two_spheres.vtp");
     meshio::write_vtp(&f, &overlapping_spheres(), &Default::default()).unwrap();
     for engine in ["cgal", "tetgen"] {
-        let o = chdmesh(&["validate", f.to_str().unwrap(), "--json", "--engine", engine]);
+        let o = chdmesh(&[
+            "validate",
+            f.to_str().unwrap(),
+            "--json",
+            "--engine",
+            engine,
+        ]);
         assert_eq!(o.status.code(), Some(2), "{}", text(&o));
         let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
         assert_eq!(v[0]["structures"][0]["intersecting_pairs"], 176, "{engine}");
@@ -142,9 +201,18 @@ fn validate_counts_the_pairs_of_two_overlapping_spheres_with_both_engines() {
     assert!(o.status.success(), "{}", text(&o));
     let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     assert_eq!(v[0]["between"][0]["intersecting_pairs"], 176);
-    let o = chdmesh(&["validate", g.to_str().unwrap(), "--max-intersections-between", "0"]);
+    let o = chdmesh(&[
+        "validate",
+        g.to_str().unwrap(),
+        "--max-intersections-between",
+        "0",
+    ]);
     assert_eq!(o.status.code(), Some(2), "{}", text(&o));
-    assert!(text(&o).contains("FAILED LV-RV: intersections between <= 0"), "{}", text(&o));
+    assert!(
+        text(&o).contains("FAILED LV-RV: intersections between <= 0"),
+        "{}",
+        text(&o)
+    );
 }
 
 #[test]
@@ -155,7 +223,10 @@ fn a_tetgen_crash_is_an_error_and_a_failed_gate_not_a_dead_process() {
     let o = chdmesh(&["validate", f.to_str().unwrap(), "--tetrahedralize"]);
     assert_eq!(o.status.code(), Some(2), "{}", text(&o));
     let t = text(&o);
-    assert!(t.contains("tetrahedralisation failed") && t.contains("tetgen"), "{t}");
+    assert!(
+        t.contains("tetrahedralisation failed") && t.contains("tetgen"),
+        "{t}"
+    );
     assert!(!t.contains("panicked"), "{t}");
 }
 
@@ -163,16 +234,32 @@ fn a_tetgen_crash_is_an_error_and_a_failed_gate_not_a_dead_process() {
 fn the_real_surface_passes_validate_with_tetrahedra() {
     let o = chdmesh(&[
         "validate",
-        concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/data/real/wh_template.vtp"),
-        "--labels", "mmwhs", "--tetrahedralize", "--min-scaled-jacobian", "0.01", "--json",
+        concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../shared/data/real/wh_template.vtp"
+        ),
+        "--labels",
+        "mmwhs",
+        "--tetrahedralize",
+        "--min-scaled-jacobian",
+        "0.01",
+        "--json",
     ]);
     assert!(o.status.success(), "{}", text(&o));
     let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
-    let between: u64 = v[0]["between"].as_array().unwrap().iter().map(|p| p["intersecting_pairs"].as_u64().unwrap()).sum();
+    let between: u64 = v[0]["between"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|p| p["intersecting_pairs"].as_u64().unwrap())
+        .sum();
     assert_eq!(between, 5124, "FACTS.md: 5,124 pairs between regions");
     for s in v[0]["structures"].as_array().unwrap() {
         assert_eq!(s["intersecting_pairs"], 0);
-        assert_eq!(s["tetrahedralization"]["quality"]["non_positive_volumes"], 0);
+        assert_eq!(
+            s["tetrahedralization"]["quality"]["non_positive_volumes"],
+            0
+        );
     }
 }
 
@@ -189,7 +276,11 @@ fn bad_surfaces_fail_cleanly() {
     let mut nan = good.clone();
     nan.vertices[3][1] = f64::NAN;
     meshio::write_stl(&p("nan.stl"), &nan).unwrap();
-    std::fs::write(p("none.stl"), [vec![0u8; 80], 0u32.to_le_bytes().to_vec()].concat()).unwrap();
+    std::fs::write(
+        p("none.stl"),
+        [vec![0u8; 80], 0u32.to_le_bytes().to_vec()].concat(),
+    )
+    .unwrap();
     for (f, needles) in [
         ("empty.vtp", vec!["empty.vtp", "empty"]),
         ("truncated.vtp", vec!["truncated.vtp"]),
@@ -219,7 +310,10 @@ fn bad_surfaces_fail_cleanly() {
         let o = chdmesh(&["validate", p(f).to_str().unwrap()]);
         let t = text(&o);
         assert_eq!(o.status.code(), Some(2), "{f}: {t}");
-        assert!(t.contains("FAILED LV: closed, manifold, oriented"), "{f}: {t}");
+        assert!(
+            t.contains("FAILED LV: closed, manifold, oriented"),
+            "{f}: {t}"
+        );
         assert!(!t.contains("panicked"), "{f}: {t}");
     }
 }

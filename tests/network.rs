@@ -52,10 +52,24 @@ fn presets_and_validation() {
         NetworkConfig::small()
     );
     // The Table 4 ablation: the small/paper networks with one displacement step of size 1.
-    for (name, base) in [("small-displacement", NetworkConfig::small()), ("paper-displacement", NetworkConfig::paper())] {
+    for (name, base) in [
+        ("small-displacement", NetworkConfig::small()),
+        ("paper-displacement", NetworkConfig::paper()),
+    ] {
         let d = NetworkConfig::from_preset(name).unwrap();
-        assert_eq!((d.euler_steps, d.step_size, d.preset.as_str()), (1, 1.0, name));
-        assert_eq!(NetworkConfig { preset: base.preset.clone(), euler_steps: 5, step_size: 0.2, ..d }, base);
+        assert_eq!(
+            (d.euler_steps, d.step_size, d.preset.as_str()),
+            (1, 1.0, name)
+        );
+        assert_eq!(
+            NetworkConfig {
+                preset: base.preset.clone(),
+                euler_steps: 5,
+                step_size: 0.2,
+                ..d
+            },
+            base
+        );
     }
     let err = NetworkConfig::from_preset("huge").unwrap_err().to_string();
     assert!(err.contains("paper") && err.contains("small"), "{err}");
@@ -428,7 +442,11 @@ fn paper_parameter_count_and_forward_shapes() {
     let raw0 = model
         .type_decoder
         .forward(&p_t, &model.type_encoder.as_ref().unwrap().forward(&d));
-    let ds = model.correction.as_ref().unwrap().forward(&p, &model.prepare_grid(&z_ds));
+    let ds = model
+        .correction
+        .as_ref()
+        .unwrap()
+        .forward(&p, &model.prepare_grid(&z_ds));
     assert_eq!(ds.size(), [2, 100, 1]);
     assert!(max_abs_diff(&s0, &output_activation(&raw0)) < 1e-6);
     assert!(max_abs_diff(&s1, &output_activation(&(&raw0 + &ds))) < 1e-6);

@@ -3,7 +3,9 @@
 
 use chdmesh::anatomy::{Defect, Diagnosis, Structure};
 use chdmesh::phantom::heart::{check_phantom_type, ConnectorKind, HeartParams};
-use chdmesh::phantom::{self, build_label_map, generate_subject, subject_rng, CohortOptions, SubjectPlan, Split};
+use chdmesh::phantom::{
+    self, build_label_map, generate_subject, subject_rng, CohortOptions, Split, SubjectPlan,
+};
 use chdmesh::topology::{analyse, DEFAULT_MIN_CONTACT_MM2};
 
 /// Every binary type the phantom can build (the 14 ImageCHD combinations among them).
@@ -21,7 +23,13 @@ fn buildable_types() -> Vec<Diagnosis> {
 }
 
 fn coarse() -> CohortOptions {
-    CohortOptions { n: 1, types: vec![], seed: 0, size: 80, spacing_mm: 2.0 }
+    CohortOptions {
+        n: 1,
+        types: vec![],
+        seed: 0,
+        size: 80,
+        spacing_mm: 2.0,
+    }
 }
 
 #[test]
@@ -36,7 +44,12 @@ fn diagnose_recovers_the_ground_truth_for_300_seeds_of_every_type() {
         .into_par_iter()
         .filter_map(|seed| {
             let d = types[seed as usize % types.len()];
-            let plan = SubjectPlan { name: format!("s{seed}"), index: 0, diagnosis: d, split: Split::Train };
+            let plan = SubjectPlan {
+                name: format!("s{seed}"),
+                index: 0,
+                diagnosis: d,
+                split: Split::Train,
+            };
             let opts = CohortOptions { seed, ..coarse() };
             let (_, map) = generate_subject(&plan, &opts).unwrap();
             let r = analyse(&map, DEFAULT_MIN_CONTACT_MM2);
@@ -46,22 +59,40 @@ fn diagnose_recovers_the_ground_truth_for_300_seeds_of_every_type() {
             }
             for s in Structure::ALL {
                 if r.components[s.name()].count != 1 {
-                    bad.push(format!("{} has {} components", s, r.components[s.name()].count));
+                    bad.push(format!(
+                        "{} has {} components",
+                        s,
+                        r.components[s.name()].count
+                    ));
                 }
             }
             (!bad.is_empty()).then(|| format!("seed {seed} {d}: {}", bad.join(", ")))
         })
         .collect();
-    assert!(failures.is_empty(), "{} failures:\n{}", failures.len(), failures.join("\n"));
+    assert!(
+        failures.is_empty(),
+        "{} failures:\n{}",
+        failures.len(),
+        failures.join("\n")
+    );
 }
 
 /// Contact area between two structures for a heart with one defect resized.
-fn contact_for_radius(d: &str, kind: ConnectorKind, radius: f64, pair: (Structure, Structure)) -> f64 {
+fn contact_for_radius(
+    d: &str,
+    kind: ConnectorKind,
+    radius: f64,
+    pair: (Structure, Structure),
+) -> f64 {
     let d: Diagnosis = d.parse().unwrap();
     let mut params = HeartParams::sample(&d, &mut subject_rng(7, 0)).unwrap();
     params.scale = 1.0;
     assert!(params.set_defect_radius(kind, radius));
-    let opts = CohortOptions { size: 128, spacing_mm: 1.25, ..coarse() };
+    let opts = CohortOptions {
+        size: 128,
+        spacing_mm: 1.25,
+        ..coarse()
+    };
     let map = build_label_map(&params, &opts).unwrap();
     let r = analyse(&map, DEFAULT_MIN_CONTACT_MM2);
     r.contact_mm2[pair.0.name()][pair.1.name()]
@@ -74,24 +105,47 @@ fn contact_area_grows_with_the_defect_size() {
         ("VSD", ConnectorKind::VentricularSeptalDefect, (LV, RV)),
         ("ASD", ConnectorKind::AtrialSeptalDefect, (LA, RA)),
     ] {
-        let areas: Vec<f64> = [3.0, 5.0, 7.0, 9.0].iter().map(|&r| contact_for_radius(d, kind, r, pair)).collect();
+        let areas: Vec<f64> = [3.0, 5.0, 7.0, 9.0]
+            .iter()
+            .map(|&r| contact_for_radius(d, kind, r, pair))
+            .collect();
         for w in areas.windows(2) {
-            assert!(w[1] > w[0] * 1.3, "{d}: contact areas {areas:?} do not grow with the radius");
+            assert!(
+                w[1] > w[0] * 1.3,
+                "{d}: contact areas {areas:?} do not grow with the radius"
+            );
         }
         // A disc of radius r has area pi r^2. Counting voxel faces on an
         // oblique, curved septum over-estimates it by up to sqrt(3) and the
         // oblique cut of the cylinder adds more, hence the wide bounds.
         let disc = std::f64::consts::PI * 49.0;
         let ratio = areas[2] / disc;
-        assert!((0.8..3.0).contains(&ratio), "{d}: {:.0} mm^2 for r = 7 mm (disc: {disc:.0})", areas[2]);
+        assert!(
+            (0.8..3.0).contains(&ratio),
+            "{d}: {:.0} mm^2 for r = 7 mm (disc: {disc:.0})",
+            areas[2]
+        );
     }
 }
 
 #[test]
 fn pulmonary_atresia_disconnects_the_pa_and_keeps_its_branches() {
     let d: Diagnosis = "VSD+PuA".parse().unwrap();
-    let plan = SubjectPlan { name: "p".into(), index: 3, diagnosis: d, split: Split::Train };
-    let (params, map) = generate_subject(&plan, &CohortOptions { size: 128, spacing_mm: 1.25, ..coarse() }).unwrap();
+    let plan = SubjectPlan {
+        name: "p".into(),
+        index: 3,
+        diagnosis: d,
+        split: Split::Train,
+    };
+    let (params, map) = generate_subject(
+        &plan,
+        &CohortOptions {
+            size: 128,
+            spacing_mm: 1.25,
+            ..coarse()
+        },
+    )
+    .unwrap();
     let gap = params.pua_gap_mm.unwrap();
     assert!((4.0..8.0).contains(&gap));
     let r = analyse(&map, DEFAULT_MIN_CONTACT_MM2);
@@ -99,7 +153,11 @@ fn pulmonary_atresia_disconnects_the_pa_and_keeps_its_branches() {
     assert_eq!(r.contact_mm2["PA"]["LV"], 0.0);
     assert_eq!(r.components["PA"].count, 1);
     // Trunk and both branches survive: the PA keeps a real volume.
-    assert!(r.components["PA"].volume_ml > 5.0, "{}", r.components["PA"].volume_ml);
+    assert!(
+        r.components["PA"].volume_ml > 5.0,
+        "{}",
+        r.components["PA"].volume_ml
+    );
 }
 
 #[test]
@@ -107,13 +165,28 @@ fn same_seed_gives_byte_identical_cohorts_and_another_seed_differs() {
     let dir = tempfile::tempdir().unwrap();
     let run = |name: &str, seed: u64| {
         let out = dir.path().join(name);
-        let opts = CohortOptions { n: 4, seed, size: 64, spacing_mm: 2.5, types: vec![] };
+        let opts = CohortOptions {
+            n: 4,
+            seed,
+            size: 64,
+            spacing_mm: 2.5,
+            types: vec![],
+        };
         phantom::write_cohort(&out, &opts, &|_, _| {}).unwrap();
         out
     };
     let (a, b, c) = (run("a", 11), run("b", 11), run("c", 12));
-    for f in ["diagnosis.csv", "subjects.json", "labels/phantom_0001.nii.gz", "labels/phantom_0004.nii.gz"] {
-        let (x, y, z) = (std::fs::read(a.join(f)).unwrap(), std::fs::read(b.join(f)).unwrap(), std::fs::read(c.join(f)).unwrap());
+    for f in [
+        "diagnosis.csv",
+        "subjects.json",
+        "labels/phantom_0001.nii.gz",
+        "labels/phantom_0004.nii.gz",
+    ] {
+        let (x, y, z) = (
+            std::fs::read(a.join(f)).unwrap(),
+            std::fs::read(b.join(f)).unwrap(),
+            std::fs::read(c.join(f)).unwrap(),
+        );
         assert_eq!(x, y, "{f} differs between two runs with the same seed");
         if f.ends_with(".nii.gz") {
             assert_ne!(x, z, "{f} is the same for another seed");
@@ -124,23 +197,40 @@ fn same_seed_gives_byte_identical_cohorts_and_another_seed_differs() {
 #[test]
 fn the_written_cohort_has_its_table_and_records() {
     let dir = tempfile::tempdir().unwrap();
-    let opts = CohortOptions { n: 14, seed: 3, size: 64, spacing_mm: 2.5, types: vec![] };
+    let opts = CohortOptions {
+        n: 14,
+        seed: 3,
+        size: 64,
+        spacing_mm: 2.5,
+        types: vec![],
+    };
     let plans = phantom::write_cohort(dir.path(), &opts, &|_, _| {}).unwrap();
     let csv = std::fs::read_to_string(dir.path().join("diagnosis.csv")).unwrap();
     let mut lines = csv.lines();
-    assert_eq!(lines.next().unwrap(), "subject,ASD,VSD,DORV,PuA,ToF,TGA,split");
+    assert_eq!(
+        lines.next().unwrap(),
+        "subject,ASD,VSD,DORV,PuA,ToF,TGA,split"
+    );
     let rows: Vec<&str> = lines.collect();
     assert_eq!(rows.len(), 14);
     for (row, plan) in rows.iter().zip(&plans) {
         let f: Vec<&str> = row.split(',').collect();
         assert_eq!(f[0], plan.name);
         for d in Defect::ALL {
-            assert_eq!(f[1 + d.index()], if plan.diagnosis.has(d) { "1" } else { "0" });
+            assert_eq!(
+                f[1 + d.index()],
+                if plan.diagnosis.has(d) { "1" } else { "0" }
+            );
         }
         assert!(["train", "validation", "test"].contains(&f[7]));
-        assert!(dir.path().join("labels").join(format!("{}.nii.gz", plan.name)).is_file());
+        assert!(dir
+            .path()
+            .join("labels")
+            .join(format!("{}.nii.gz", plan.name))
+            .is_file());
     }
-    let json: serde_json::Value = serde_json::from_slice(&std::fs::read(dir.path().join("subjects.json")).unwrap()).unwrap();
+    let json: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.path().join("subjects.json")).unwrap()).unwrap();
     let subjects = json["subjects"].as_array().unwrap();
     assert_eq!(subjects.len(), 14);
     assert!(subjects[0]["params"]["scale"].as_f64().unwrap() > 0.5);
@@ -154,11 +244,22 @@ fn a_normal_phantom_is_sized_like_the_real_heart() {
     let real = [49.0, 66.9, 97.5, 113.9, 87.6, 47.9, 67.4];
     let mut params = HeartParams::sample(&Diagnosis::NORMAL, &mut subject_rng(1, 0)).unwrap();
     params.scale = 1.0;
-    let map = build_label_map(&params, &CohortOptions { size: 128, spacing_mm: 1.25, ..coarse() }).unwrap();
+    let map = build_label_map(
+        &params,
+        &CohortOptions {
+            size: 128,
+            spacing_mm: 1.25,
+            ..coarse()
+        },
+    )
+    .unwrap();
     let ml = map.voxel_volume() / 1000.0;
     for (s, real_ml) in Structure::ALL.iter().zip(real) {
         let v = map.count(*s) as f64 * ml;
-        assert!(v > real_ml / 2.5 && v < real_ml * 2.5, "{s}: {v:.1} mL vs real {real_ml}");
+        assert!(
+            v > real_ml / 2.5 && v < real_ml * 2.5,
+            "{s}: {v:.1} mL vs real {real_ml}"
+        );
     }
 }
 
@@ -167,8 +268,21 @@ fn previews_of_every_cohort_type_show_a_heart() {
     let dir = tempfile::tempdir().unwrap();
     for (i, (t, _)) in phantom::IMAGECHD_COMPOSITION.iter().enumerate() {
         let d: Diagnosis = t.parse().unwrap();
-        let plan = SubjectPlan { name: format!("p{i}"), index: i, diagnosis: d, split: Split::Train };
-        let (_, map) = generate_subject(&plan, &CohortOptions { size: 96, spacing_mm: 1.7, ..coarse() }).unwrap();
+        let plan = SubjectPlan {
+            name: format!("p{i}"),
+            index: i,
+            diagnosis: d,
+            split: Split::Train,
+        };
+        let (_, map) = generate_subject(
+            &plan,
+            &CohortOptions {
+                size: 96,
+                spacing_mm: 1.7,
+                ..coarse()
+            },
+        )
+        .unwrap();
         let img = chdmesh::preview::render_preview(&map, t);
         // Every structure's colour shows, and the heart fills a real part of the picture.
         for s in Structure::ALL {
@@ -176,8 +290,15 @@ fn previews_of_every_cohort_type_show_a_heart() {
             let n = img.rgb.chunks(3).filter(|p| p == &c).count();
             assert!(n > 200, "{t}: {s} covers only {n} pixels");
         }
-        let fg = img.rgb.chunks(3).filter(|p| Structure::ALL.iter().any(|s| s.color() == **p)).count();
-        assert!(fg as f64 > 0.15 * (img.width * img.height) as f64 / 3.0, "{t}: heart covers {fg} pixels");
+        let fg = img
+            .rgb
+            .chunks(3)
+            .filter(|p| Structure::ALL.iter().any(|s| s.color() == **p))
+            .count();
+        assert!(
+            fg as f64 > 0.15 * (img.width * img.height) as f64 / 3.0,
+            "{t}: heart covers {fg} pixels"
+        );
         let file = dir.path().join(format!("{i}.png"));
         chdmesh::preview::write_preview(&file, &map, t).unwrap();
         assert!(std::fs::metadata(&file).unwrap().len() > 5000);

@@ -12,14 +12,23 @@ const REAL_MAP: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/data/real
 
 #[test]
 fn voxel_surfaces_of_the_real_map_rasterise_back_exactly() {
-    let map = nifti::read_label_map(std::path::Path::new(REAL_MAP), LabelConvention::ImageChd).unwrap();
+    let map =
+        nifti::read_label_map(std::path::Path::new(REAL_MAP), LabelConvention::ImageChd).unwrap();
     // Every structure's marching surface passes halfway between centres, so
     // parity at the centres must give the map back voxel for voxel (where
     // two structures' surfaces share faces, the first in order wins, which
     // is the only label such a centre can have).
-    let parts: Vec<TriMesh> = Structure::ALL.iter().map(|&s| mesh::extract_structure(&map, s)).collect();
+    let parts: Vec<TriMesh> = Structure::ALL
+        .iter()
+        .map(|&s| mesh::extract_structure(&map, s))
+        .collect();
     let back = rasterize(&TriMesh::merge(&parts), map.dims, map.affine).unwrap();
-    let differ = map.data.iter().zip(&back.data).filter(|(a, b)| a != b).count();
+    let differ = map
+        .data
+        .iter()
+        .zip(&back.data)
+        .filter(|(a, b)| a != b)
+        .count();
     assert_eq!(differ, 0, "{differ} voxels differ");
     assert!(map.data.iter().filter(|&&l| l > 0).count() > 100_000);
 }
@@ -27,8 +36,14 @@ fn voxel_surfaces_of_the_real_map_rasterise_back_exactly() {
 fn sphere(radius: f64, centre: [f64; 3], label: u8, inward: bool) -> TriMesh {
     let (v, t) = common::icosphere(5);
     TriMesh {
-        vertices: v.iter().map(|p| std::array::from_fn(|a| centre[a] + radius * p[a])).collect(),
-        triangles: t.iter().map(|f| if inward { [f[0], f[2], f[1]] } else { *f }).collect(),
+        vertices: v
+            .iter()
+            .map(|p| std::array::from_fn(|a| centre[a] + radius * p[a]))
+            .collect(),
+        triangles: t
+            .iter()
+            .map(|f| if inward { [f[0], f[2], f[1]] } else { *f })
+            .collect(),
         labels: vec![label; t.len()],
     }
 }

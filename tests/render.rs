@@ -21,9 +21,16 @@ use chdmesh::render::{
 /// An outward-wound icosphere of radius `r` around `c`, all faces `s`.
 fn icosphere(subdivisions: u32, c: [f64; 3], r: f64, s: Structure) -> TriMesh {
     let (v, f) = common::icosphere(subdivisions);
-    let vertices = v.into_iter().map(|p| [c[0] + r * p[0], c[1] + r * p[1], c[2] + r * p[2]]).collect();
+    let vertices = v
+        .into_iter()
+        .map(|p| [c[0] + r * p[0], c[1] + r * p[1], c[2] + r * p[2]])
+        .collect();
     let labels = vec![s.label(); f.len()];
-    TriMesh { vertices, triangles: f, labels }
+    TriMesh {
+        vertices,
+        triangles: f,
+        labels,
+    }
 }
 
 /// The same surface wound the other way (inside out).
@@ -89,7 +96,10 @@ fn sphere_covers_pi_r_squared_from_every_side() {
     let c = [5.0, -3.0, 7.0];
     let r = 20.0;
     let sphere = icosphere(4, c, r, Structure::LV);
-    let frame = Frame { center_mm: c, half_extent_mm: 25.0 };
+    let frame = Frame {
+        center_mm: c,
+        half_extent_mm: 25.0,
+    };
     let size = 256;
     let mmpp = frame.mm_per_px(size);
     let expected = PI * r * r / (mmpp * mmpp);
@@ -104,7 +114,10 @@ fn sphere_covers_pi_r_squared_from_every_side() {
         );
         // Centred on the frame centre, whichever the view.
         let (cx, cy) = centroid(&fg);
-        assert!((cx - 128.0).abs() < 0.5 && (cy - 128.0).abs() < 0.5, "{view:?}: centroid {cx},{cy}");
+        assert!(
+            (cx - 128.0).abs() < 0.5 && (cy - 128.0).abs() < 0.5,
+            "{view:?}: centroid {cx},{cy}"
+        );
         // Every pixel is the structure colour, somewhere between ambient and full.
         for &(x, y) in &fg {
             let (s, k) = classify(img.pixel(x, y));
@@ -119,7 +132,10 @@ fn shading_is_lambert_under_a_headlight() {
     let c = [0.0, 0.0, 0.0];
     let r = 20.0;
     let sphere = icosphere(4, c, r, Structure::Myo);
-    let frame = Frame { center_mm: c, half_extent_mm: 25.0 };
+    let frame = Frame {
+        center_mm: c,
+        half_extent_mm: 25.0,
+    };
     let size = 256;
     let img = render(&[&sphere], Viewpoint::Anterior, &frame, size);
     let full = Structure::Myo.color();
@@ -140,7 +156,10 @@ fn shading_is_lambert_under_a_headlight() {
         let want = AMBIENT + DIFFUSE * (1.0 - rho * rho).sqrt();
         let (s, k) = classify(img.pixel(x, 128));
         assert_eq!(s, Structure::Myo);
-        assert!((k - want).abs() < 0.03, "at {frac} r: brightness {k}, expected {want}");
+        assert!(
+            (k - want).abs() < 0.03,
+            "at {frac} r: brightness {k}, expected {want}"
+        );
     }
     // Near the silhouette: clearly darker than the centre.
     let edge_x = (128.0 + 0.97 * r / mmpp).floor() as usize;
@@ -149,7 +168,10 @@ fn shading_is_lambert_under_a_headlight() {
     let (_, k_edge) = classify(edge);
     assert!(k_edge < 0.65, "silhouette brightness {k_edge}");
     for i in 0..3 {
-        assert!(edge[i] < centre[i], "silhouette {edge:?} not darker than centre {centre:?}");
+        assert!(
+            edge[i] < centre[i],
+            "silhouette {edge:?} not darker than centre {centre:?}"
+        );
     }
 }
 
@@ -171,9 +193,17 @@ fn shared_edges_are_filled_exactly_once() {
     // A 20 x 20 px square facing the camera, split along a diagonal that
     // passes exactly through pixel centres: the top-left rule must give each
     // of those samples to exactly one of the two triangles.
-    let frame = Frame { center_mm: [0.0; 3], half_extent_mm: 32.0 };
+    let frame = Frame {
+        center_mm: [0.0; 3],
+        half_extent_mm: 32.0,
+    };
     let size = 64; // 1 mm per px
-    let vertices = vec![[10.0, 0.0, 10.0], [-10.0, 0.0, 10.0], [-10.0, 0.0, -10.0], [10.0, 0.0, -10.0]];
+    let vertices = vec![
+        [10.0, 0.0, 10.0],
+        [-10.0, 0.0, 10.0],
+        [-10.0, 0.0, -10.0],
+        [10.0, 0.0, -10.0],
+    ];
     let tri = |t: [u32; 3], s: Structure| TriMesh {
         vertices: vertices.clone(),
         triangles: vec![t],
@@ -185,11 +215,17 @@ fn shared_edges_are_filled_exactly_once() {
     let nb = foreground(&render(&[&b], Viewpoint::Anterior, &frame, size)).len();
     let mut counts = [na, nb];
     counts.sort();
-    assert_eq!(counts, [190, 210], "diagonal samples double-counted or dropped");
+    assert_eq!(
+        counts,
+        [190, 210],
+        "diagonal samples double-counted or dropped"
+    );
     let both = render(&[&a, &b], Viewpoint::Anterior, &frame, size);
     let fg = foreground(&both);
     assert_eq!(fg.len(), 400);
-    assert!(fg.iter().all(|&(x, y)| (22..42).contains(&x) && (22..42).contains(&y)));
+    assert!(fg
+        .iter()
+        .all(|&(x, y)| (22..42).contains(&x) && (22..42).contains(&y)));
     // Full brightness: the square faces the camera.
     let full = [Structure::LV.color(), Structure::RV.color()];
     assert!(fg.iter().all(|&(x, y)| full.contains(&both.pixel(x, y))));
@@ -204,10 +240,17 @@ fn the_nearer_surface_hides_the_farther_one() {
     // LV anterior (+y) and a little to the patient's right, RV posterior.
     let front = icosphere(4, [5.0, 10.0, 0.0], 15.0, Structure::LV);
     let back = icosphere(4, [-5.0, -10.0, 0.0], 15.0, Structure::RV);
-    let frame = Frame { center_mm: [0.0; 3], half_extent_mm: 30.0 };
+    let frame = Frame {
+        center_mm: [0.0; 3],
+        half_extent_mm: 30.0,
+    };
     let size = 240;
     let ant = render(&[&front, &back], Viewpoint::Anterior, &frame, size);
-    assert_eq!(ant, render(&[&back, &front], Viewpoint::Anterior, &frame, size), "draw order matters");
+    assert_eq!(
+        ant,
+        render(&[&back, &front], Viewpoint::Anterior, &frame, size),
+        "draw order matters"
+    );
     let post = render(&[&front, &back], Viewpoint::Posterior, &frame, size);
 
     // Where both project (x = 0): the front one from the front, the back one from behind.
@@ -234,12 +277,18 @@ fn the_nearer_surface_hides_the_farther_one() {
             }
         }
     }
-    assert!(overlap > 5000, "the spheres should overlap in projection ({overlap})");
+    assert!(
+        overlap > 5000,
+        "the spheres should overlap in projection ({overlap})"
+    );
 }
 
 #[test]
 fn orientation_follows_the_display_conventions() {
-    let frame = Frame { center_mm: [0.0; 3], half_extent_mm: 40.0 };
+    let frame = Frame {
+        center_mm: [0.0; 3],
+        half_extent_mm: 40.0,
+    };
     let size = 160;
     let at = |p: [f64; 3], view: Viewpoint| {
         let m = icosphere(2, p, 10.0, Structure::Ao);
@@ -301,14 +350,22 @@ fn frame_holds_all_meshes_with_a_margin() {
     assert!((f.half_extent_mm - 15.75).abs() < 1e-12);
     assert!((f.mm_per_px(100) - 0.315).abs() < 1e-12);
     let empty = frame_for(&[]);
-    assert_eq!(empty, Frame { center_mm: [0.0; 3], half_extent_mm: 1.0 });
+    assert_eq!(
+        empty,
+        Frame {
+            center_mm: [0.0; 3],
+            half_extent_mm: 1.0
+        }
+    );
 
     // A sphere rendered in its own frame fits inside the tile, with margin.
     let s = icosphere(3, [10.0, -20.0, 30.0], 12.0, Structure::PA);
     let frame = frame_for(&[&s]);
     let img = render(&[&s], Viewpoint::Anterior, &frame, 100);
     let fg = foreground(&img);
-    assert!(fg.iter().all(|&(x, y)| (1..99).contains(&x) && (1..99).contains(&y)));
+    assert!(fg
+        .iter()
+        .all(|&(x, y)| (1..99).contains(&x) && (1..99).contains(&y)));
     assert!(fg.iter().any(|&(x, _)| x < 5) && fg.iter().any(|&(x, _)| x > 94));
 }
 
@@ -370,14 +427,24 @@ fn contact_sheet_lays_tiles_out_in_a_grid() {
         let (x, y) = layout.tile_origins[i];
         // Row-major: tile 3 starts the second row under tile 0.
         assert_eq!(x, layout.tile_origins[i % 3].0);
-        assert_eq!(y, layout.tile_origins[0].1 + (i / 3) * (layout.cell_height + CELL_GAP));
+        assert_eq!(
+            y,
+            layout.tile_origins[0].1 + (i / 3) * (layout.cell_height + CELL_GAP)
+        );
         for (dx, dy) in [(0, 0), (149, 119), (75, 60)] {
-            assert_eq!(sheet.pixel(x + dx, y + dy), tile.image.pixel(dx, dy), "tile {i}");
+            assert_eq!(
+                sheet.pixel(x + dx, y + dy),
+                tile.image.pixel(dx, dy),
+                "tile {i}"
+            );
         }
         // The caption sits under its tile, inside the cell.
         let (cx, cy) = layout.caption_origins[i];
         assert!(cy >= y + 120);
-        assert!(has_text(&sheet, cx, cy, text_width(&tile.caption), 16), "caption {i}");
+        assert!(
+            has_text(&sheet, cx, cy, text_width(&tile.caption), 16),
+            "caption {i}"
+        );
         assert!(!has_text(&sheet, x, y, 150, 120));
     }
     // Title on top, legend with every structure colour at the bottom.
@@ -386,7 +453,8 @@ fn contact_sheet_lays_tiles_out_in_a_grid() {
     let (lx, ly) = layout.legend_origin;
     assert!(ly > layout.caption_origins[4].1);
     for s in Structure::ALL {
-        let found = (ly..ly + 16).any(|y| (lx..sheet.width).any(|x| sheet.pixel(x, y) == s.color()));
+        let found =
+            (ly..ly + 16).any(|y| (lx..sheet.width).any(|x| sheet.pixel(x, y) == s.color()));
         assert!(found, "legend lacks {}", s.name());
     }
     assert!(has_text(&sheet, lx, ly, sheet.width - lx, 16));
@@ -402,7 +470,10 @@ fn strips_and_column_counts() {
     assert_eq!((strip.columns, strip.rows), (5, 1));
     assert_eq!(grid.height - strip.height, grid.cell_height + CELL_GAP);
     assert_eq!(strip.width - grid.width, 2 * (grid.cell_width + CELL_GAP));
-    assert!(strip.tile_origins.iter().all(|o| o.1 == strip.tile_origins[0].1));
+    assert!(strip
+        .tile_origins
+        .iter()
+        .all(|o| o.1 == strip.tile_origins[0].1));
     // More columns than tiles: a strip; none: one column.
     assert_eq!(contact_sheet(&t, 99, "x"), contact_sheet(&t, 5, "x"));
     let single = sheet_layout(&t, 0, "x");

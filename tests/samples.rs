@@ -7,8 +7,8 @@ use chdmesh::anatomy::{CubeMapping, Diagnosis, LabelConvention, Structure};
 use chdmesh::labelmap::nifti::{read_label_map, write_label_map};
 use chdmesh::labelmap::LabelMap;
 use chdmesh::model::samples::{
-    cache_path, occupancy_targets_at, prepare, prepare_cached, sample_points, sample_points_mixed, signed_distance,
-    signed_distances, SubjectSamples, CHANNELS,
+    cache_path, occupancy_targets_at, prepare, prepare_cached, sample_points, sample_points_mixed,
+    signed_distance, signed_distances, SubjectSamples, CHANNELS,
 };
 use chdmesh::phantom::{generate_subject, CohortOptions, Split, SubjectPlan};
 use nalgebra::{Matrix4, Vector4};
@@ -226,7 +226,13 @@ fn sdf_at(s: &SubjectSamples, c: usize, p: [f64; 3]) -> f64 {
 }
 
 /// Share of `points` farther than `mm` from every structure's surface.
-fn far_share(s: &SubjectSamples, map: &LabelMap, mapping: &CubeMapping, points: &[[f32; 3]], mm: f64) -> f64 {
+fn far_share(
+    s: &SubjectSamples,
+    map: &LabelMap,
+    mapping: &CubeMapping,
+    points: &[[f32; 3]],
+    mm: f64,
+) -> f64 {
     let inv = map.affine.try_inverse().unwrap();
     let far = points
         .iter()
@@ -247,14 +253,20 @@ fn a_uniform_share_reaches_the_far_background_the_reference_weights_never_draw()
     let n = 8192;
     let draw = |k| sample_points_mixed(&s, &mapping, n, k, &mut ChaCha8Rng::seed_from_u64(5));
     // No uniform share is exactly the reference's scheme, draw for draw.
-    assert_eq!(draw(0), sample_points(&s, &mapping, n, &mut ChaCha8Rng::seed_from_u64(5)));
+    assert_eq!(
+        draw(0),
+        sample_points(&s, &mapping, n, &mut ChaCha8Rng::seed_from_u64(5))
+    );
     let (base, _) = draw(0);
     let (mixed, targets) = draw(n / 8);
     assert_eq!(mixed.len(), n);
     // Voxels farther than 25 mm from every surface: the uniform eighth
     // brings a share of them in proportion to their volume, the
     // exponential weights about none.
-    let (b, m) = (far_share(&s, &map, &mapping, &base, 25.0), far_share(&s, &map, &mapping, &mixed, 25.0));
+    let (b, m) = (
+        far_share(&s, &map, &mapping, &base, 25.0),
+        far_share(&s, &map, &mapping, &mixed, 25.0),
+    );
     let tail = far_share(&s, &map, &mapping, &mixed[n - n / 8..], 25.0);
     eprintln!("points > 25 mm from any surface: reference {:.2} %, with a uniform eighth {:.2} % (of that eighth {:.1} %)", 100.0 * b, 100.0 * m, 100.0 * tail);
     assert!(b < 0.002, "the reference weights drew {b} far points");
@@ -664,7 +676,10 @@ fn junction_set_is_boundary_voxels_near_two_blood_pools() {
     use chdmesh::model::samples::{JUNCTION_MM, SEPARATION_MM};
     let map = random_blobs(5);
     let s = prepare(&map);
-    let fields: Vec<Vec<f32>> = Structure::ALL.iter().map(|&st| brute_force(&map, st)).collect();
+    let fields: Vec<Vec<f32>> = Structure::ALL
+        .iter()
+        .map(|&st| brute_force(&map, st))
+        .collect();
     let mut expected = Vec::new();
     let mut expected_separation = Vec::new();
     for v in 0..map.len() {
@@ -699,7 +714,10 @@ fn separation_share_samples_a_pulmonary_atresia_gap() {
     let in_gap = s
         .separation
         .iter()
-        .filter(|&&v| s.sdf[rv][v as usize].abs() <= SEPARATION_MM && s.sdf[pa][v as usize].abs() <= SEPARATION_MM)
+        .filter(|&&v| {
+            s.sdf[rv][v as usize].abs() <= SEPARATION_MM
+                && s.sdf[pa][v as usize].abs() <= SEPARATION_MM
+        })
         .count();
     let rv_pa_junction = s
         .junction
@@ -713,23 +731,44 @@ fn separation_share_samples_a_pulmonary_atresia_gap() {
     let n = 4096;
     let (p, _) = sample_points(&s, &mapping, n, &mut ChaCha8Rng::seed_from_u64(2));
     let inv = map.affine.try_inverse().unwrap();
-    let pools: Vec<usize> = Structure::ALL.iter().filter(|s| s.is_blood_pool()).map(|s| s.index()).collect();
+    let pools: Vec<usize> = Structure::ALL
+        .iter()
+        .filter(|s| s.is_blood_pool())
+        .map(|s| s.index())
+        .collect();
     let close = p[n / 4..n / 4 + n / 8]
         .iter()
         .filter(|q| {
             let mm = mapping.to_mm(q.map(|x| x as f64));
             let ijk = inv * Vector4::new(mm[0], mm[1], mm[2], 1.0);
-            let near = pools.iter().filter(|&&c| sdf_at(&s, c, [ijk[0], ijk[1], ijk[2]]).abs() <= SEPARATION_MM as f64 + 2.5 * 1.6);
+            let near = pools.iter().filter(|&&c| {
+                sdf_at(&s, c, [ijk[0], ijk[1], ijk[2]]).abs() <= SEPARATION_MM as f64 + 2.5 * 1.6
+            });
             near.count() >= 2
         })
         .count();
-    assert!(close as f64 >= 0.9 * (n / 8) as f64, "{close} of {} separation points near two pools", n / 8);
+    assert!(
+        close as f64 >= 0.9 * (n / 8) as f64,
+        "{close} of {} separation points near two pools",
+        n / 8
+    );
 }
 
 /// One phantom of `diagnosis` on a 96^3 grid of 1.6 mm voxels.
 fn phantom_96(diagnosis: &str) -> LabelMap {
-    let plan = SubjectPlan { name: "t".into(), index: 0, diagnosis: diagnosis.parse().unwrap(), split: Split::Train };
-    let opts = CohortOptions { n: 1, types: vec![], seed: 0, size: 96, spacing_mm: 1.6 };
+    let plan = SubjectPlan {
+        name: "t".into(),
+        index: 0,
+        diagnosis: diagnosis.parse().unwrap(),
+        split: Split::Train,
+    };
+    let opts = CohortOptions {
+        n: 1,
+        types: vec![],
+        seed: 0,
+        size: 96,
+        spacing_mm: 1.6,
+    };
     generate_subject(&plan, &opts).unwrap().1
 }
 
@@ -740,7 +779,12 @@ fn junction_quarter_lands_where_two_pools_meet() {
     let map = phantom_96("VSD");
     let s = prepare(&map);
     let share = s.junction.len() as f64 / s.near.len() as f64;
-    eprintln!("VSD 96^3: {} junction of {} boundary voxels ({:.1}%)", s.junction.len(), s.near.len(), 100.0 * share);
+    eprintln!(
+        "VSD 96^3: {} junction of {} boundary voxels ({:.1}%)",
+        s.junction.len(),
+        s.near.len(),
+        100.0 * share
+    );
     assert!(share > 0.005 && share < 0.5, "junction share {share}");
     // Every LV voxel with an RV face neighbour (the defect) is a junction voxel.
     let [nx, _, _] = map.dims;
@@ -748,9 +792,13 @@ fn junction_quarter_lands_where_two_pools_meet() {
     let rv = Structure::RV.label();
     let mut contacts = 0;
     for v in 0..map.len() - 1 {
-        if map.data[v] == lv && map.data[v + 1] == rv || map.data[v] == rv && map.data[v + 1] == lv {
+        if map.data[v] == lv && map.data[v + 1] == rv || map.data[v] == rv && map.data[v + 1] == lv
+        {
             contacts += 1;
-            assert!(s.junction.binary_search(&(v as u32)).is_ok(), "contact voxel {v} (nx {nx})");
+            assert!(
+                s.junction.binary_search(&(v as u32)).is_ok(),
+                "contact voxel {v} (nx {nx})"
+            );
         }
     }
     assert!(contacts > 0, "the VSD phantom has an LV-RV contact along x");
@@ -761,7 +809,11 @@ fn junction_quarter_lands_where_two_pools_meet() {
     // The first quarter comes from junction voxels: within a jittered voxel
     // of two blood pools.
     let inv = map.affine.try_inverse().unwrap();
-    let pools: Vec<usize> = Structure::ALL.iter().filter(|s| s.is_blood_pool()).map(|s| s.index()).collect();
+    let pools: Vec<usize> = Structure::ALL
+        .iter()
+        .filter(|s| s.is_blood_pool())
+        .map(|s| s.index())
+        .collect();
     let mut close = 0;
     for q in &p[..n / 4] {
         let mm = mapping.to_mm(q.map(|x| x as f64));
@@ -772,5 +824,9 @@ fn junction_quarter_lands_where_two_pools_meet() {
             .count();
         close += usize::from(near_pools >= 2);
     }
-    assert!(close as f64 >= 0.9 * (n / 4) as f64, "{close} of {} junction points near two pools", n / 4);
+    assert!(
+        close as f64 >= 0.9 * (n / 4) as f64,
+        "{close} of {} junction points near two pools",
+        n / 4
+    );
 }

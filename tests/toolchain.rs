@@ -9,6 +9,9 @@ fn tch_matmul_runs_on_the_pinned_libtorch() {
     assert_eq!(v, vec![5.0, 11.0, 11.0, 25.0]);
     let r = Tensor::randn([64, 64], (Kind::Float, Device::Cpu));
     let eye = Tensor::eye(64, (Kind::Float, Device::Cpu));
-    let diff: f64 = (r.matmul(&eye) - &r).abs().sum(Kind::Double).double_value(&[]);
+    let diff: f64 = (r.matmul(&eye) - &r)
+        .abs()
+        .sum(Kind::Double)
+        .double_value(&[]);
     assert!(diff < 1e-3, "identity product differs by {diff}");
 }

@@ -91,8 +91,10 @@ fn loss_decreases() {
 
 /// The named tensors of `files` in a model directory, sorted by name.
 fn tensors(dir: &Path, files: &[&str]) -> Vec<(String, Tensor)> {
-    let mut v: Vec<(String, Tensor)> =
-        files.iter().flat_map(|f| Tensor::read_safetensors(dir.join(f)).unwrap()).collect();
+    let mut v: Vec<(String, Tensor)> = files
+        .iter()
+        .flat_map(|f| Tensor::read_safetensors(dir.join(f)).unwrap())
+        .collect();
     v.sort_by(|a, b| a.0.cmp(&b.0));
     v
 }
@@ -176,16 +178,26 @@ fn fine_tuning_starts_from_the_parent_and_records_its_recipe() {
     o.train.joint_after = 0;
     let r = train::train(&o).unwrap();
     assert_eq!(r.step, 1);
-    let (vp, vc) = (tensors(&parent, &[WEIGHTS_FILE]), tensors(&child, &[WEIGHTS_FILE]));
+    let (vp, vc) = (
+        tensors(&parent, &[WEIGHTS_FILE]),
+        tensors(&child, &[WEIGHTS_FILE]),
+    );
     assert_eq!(vp.len(), vc.len());
     assert!(vc.iter().any(|(k, _)| k == "codes.z_s"));
     for ((kp, tp), (kc, tc)) in vp.iter().zip(&vc) {
         assert_eq!(kp, kc);
         let diff = (tp - tc).abs().max().double_value(&[]);
-        assert!(diff < 1e-8, "{kp} moved by {diff}: not started from the parent");
+        assert!(
+            diff < 1e-8,
+            "{kp} moved by {diff}: not started from the parent"
+        );
     }
     let log = std::fs::read_to_string(child.join(checkpoint::LOG_FILE)).unwrap();
-    assert_eq!(log.lines().filter(|l| l.contains(",pretrain,")).count(), 0, "fine-tuning pretrained again");
+    assert_eq!(
+        log.lines().filter(|l| l.contains(",pretrain,")).count(),
+        0,
+        "fine-tuning pretrained again"
+    );
     let c = checkpoint::read_config(&child).unwrap();
     let lineage = c.init_from.expect("the parent is recorded");
     let pc = checkpoint::read_config(&parent).unwrap();
@@ -219,7 +231,13 @@ fn fine_tuning_starts_from_the_parent_and_records_its_recipe() {
     let other = tmp.path().join("other");
     phantom::write_cohort(
         &other,
-        &CohortOptions { n: 14, types: vec![], seed: 2, size: 48, spacing_mm: 3.5 },
+        &CohortOptions {
+            n: 14,
+            types: vec![],
+            seed: 2,
+            size: 48,
+            spacing_mm: 3.5,
+        },
         &|_, _| {},
     )
     .unwrap();
@@ -400,8 +418,15 @@ fn padding_oversamples_rare_types_to_pad_num() {
     assert_eq!(list.len(), 8 + 3 + 2);
     assert!(list[8..11].iter().all(|&i| i == 2));
     assert!(list[11..].iter().all(|&i| i == 4 || i == 7));
-    assert_eq!(list, train::padded_subject_list(3, &diags, 4), "deterministic");
-    assert_eq!(train::padded_subject_list(3, &diags, 1), (0..8).collect::<Vec<_>>());
+    assert_eq!(
+        list,
+        train::padded_subject_list(3, &diags, 4),
+        "deterministic"
+    );
+    assert_eq!(
+        train::padded_subject_list(3, &diags, 1),
+        (0..8).collect::<Vec<_>>()
+    );
     // Batches are distinct list entries, mapped to subjects.
     let batch = train::batch_indices(0, 7, &list, 4);
     assert_eq!(batch.len(), 4);

@@ -73,20 +73,24 @@ fn summary(m: &cohort::Manifest, out: &std::path::Path) -> ExitCode {
 pub fn run_cohort(a: CohortArgs) -> Result<ExitCode> {
     if let Some(CohortSub::Merge { config, out }) = a.merge {
         let cfg = load(&config, out)?;
-        let (m, sheet) = cohort::merge(&cfg).with_context(|| format!("merging the shards of {}", config.display()))?;
+        let (m, sheet) = cohort::merge(&cfg)
+            .with_context(|| format!("merging the shards of {}", config.display()))?;
         if let Some(p) = sheet {
             println!("contact sheet: {}", p.display());
         }
         return Ok(summary(&m, &cfg.out));
     }
-    let config = a.run.config.context("name a sweep config: chdmesh cohort SWEEP.toml (or chdmesh cohort merge SWEEP.toml)")?;
+    let config = a.run.config.context(
+        "name a sweep config: chdmesh cohort SWEEP.toml (or chdmesh cohort merge SWEEP.toml)",
+    )?;
     let mut cfg = load(&config, a.run.out)?;
     if let Some(t) = a.run.threads {
         cfg.threads = t;
     }
     let shard: Option<Shard> = a.run.shard.as_deref().map(str::parse).transpose()?;
     let progress = super::progress_printer("cohort");
-    let r = cohort::run_sweep(&cfg, shard, &progress).with_context(|| format!("sweep {}", config.display()))?;
+    let r = cohort::run_sweep(&cfg, shard, &progress)
+        .with_context(|| format!("sweep {}", config.display()))?;
     let n = r.generated.max(1) as f64;
     println!(
         "generated {} subjects ({} already finished) with {} workers x {} torch threads: templates {:.1} s, subjects {:.1} s ({:.1} subjects/min)",

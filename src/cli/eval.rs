@@ -104,21 +104,32 @@ fn eval_key(model: &Path, s: &EvalSettings) -> Result<serde_json::Value> {
 /// A previous evaluation of `model` under `s` from `path`, if its key
 /// matches; `None` (it is redone) when absent or made otherwise.
 fn reuse_eval(path: &Path, model: &Path, s: &EvalSettings) -> Result<Option<Evaluated>> {
-    let Ok(bytes) = std::fs::read(path) else { return Ok(None) };
+    let Ok(bytes) = std::fs::read(path) else {
+        return Ok(None);
+    };
     let Ok(json) = serde_json::from_slice::<serde_json::Value>(&bytes) else {
         eprintln!("compare: {} is not JSON; evaluating again", path.display());
         return Ok(None);
     };
     let key = eval_key(model, s)?;
-    let same = key.as_object().is_some_and(|k| k.iter().all(|(name, v)| json.get(name) == Some(v)));
+    let same = key
+        .as_object()
+        .is_some_and(|k| k.iter().all(|(name, v)| json.get(name) == Some(v)));
     if !same {
-        eprintln!("compare: {} was made from another model or settings; evaluating again", path.display());
+        eprintln!(
+            "compare: {} was made from another model or settings; evaluating again",
+            path.display()
+        );
         return Ok(None);
     }
     let rows: Vec<SubjectDice> = serde_json::from_value(json["subjects"].clone())
         .map_err(|e| crate::Error::format(path, format!("subjects: {e}")))?;
     let c = checkpoint::read_config(model)?;
-    eprintln!("compare: reusing {} ({} subjects)", path.display(), rows.len());
+    eprintln!(
+        "compare: reusing {} ({} subjects)",
+        path.display(),
+        rows.len()
+    );
     Ok(Some(Evaluated {
         name: model_name(model),
         preset: c.preset.clone(),
@@ -130,7 +141,10 @@ fn reuse_eval(path: &Path, model: &Path, s: &EvalSettings) -> Result<Option<Eval
 }
 
 fn model_name(model: &Path) -> String {
-    model.file_name().map_or_else(|| model.display().to_string(), |n| n.to_string_lossy().into_owned())
+    model.file_name().map_or_else(
+        || model.display().to_string(),
+        |n| n.to_string_lossy().into_owned(),
+    )
 }
 
 fn evaluate_model(model: &Path, s: &EvalSettings) -> Result<Evaluated> {
@@ -190,9 +204,15 @@ fn evaluate_model(model: &Path, s: &EvalSettings) -> Result<Evaluated> {
 /// Writes `json` and, beside it, the per-subject CSV and the Markdown table.
 fn write_eval(path: &Path, e: &Evaluated) -> Result<String> {
     crate::fsutil::write_atomic(path, &serde_json::to_vec_pretty(&e.json)?)?;
-    let mut csv = format!("subject,diagnosis,set,correction,{},diagnosed,truth_diagnosed\n", eval::dice_names().join(","));
+    let mut csv = format!(
+        "subject,diagnosis,set,correction,{},diagnosed,truth_diagnosed\n",
+        eval::dice_names().join(",")
+    );
     for r in &e.rows {
-        for (k, (corr, d)) in [("yes", &r.with_correction), ("no", &r.without_correction)].into_iter().enumerate() {
+        for (k, (corr, d)) in [("yes", &r.with_correction), ("no", &r.without_correction)]
+            .into_iter()
+            .enumerate()
+        {
             let v: Vec<String> = d.iter().map(|x| format!("{x:.5}")).collect();
             csv.push_str(&format!(
                 "{},{},{},{corr},{},{},{}\n",
@@ -219,7 +239,12 @@ pub fn run_eval(a: EvalArgs) -> Result<ExitCode> {
     }
     let e = evaluate_model(&a.model, &a.settings)?;
     print!("{}", write_eval(&a.json, &e)?);
-    println!("{} subjects in {:.0} s; wrote {} (.csv, .md)", e.rows.len(), clock.elapsed().as_secs_f64(), a.json.display());
+    println!(
+        "{} subjects in {:.0} s; wrote {} (.csv, .md)",
+        e.rows.len(),
+        clock.elapsed().as_secs_f64(),
+        a.json.display()
+    );
     Ok(ExitCode::SUCCESS)
 }
 
@@ -234,17 +259,36 @@ fn compare_markdown(models: &[Evaluated], tallies: &[SetTallies], s: &EvalSettin
         r = s.code_res
     );
     for set in ["seen", "unseen"] {
-        md.push_str(&format!("## Dice, {set}\n\n| model | architecture | {} |\n|---|---|{}\n", names.join(" | "), "---|".repeat(names.len())));
+        md.push_str(&format!(
+            "## Dice, {set}\n\n| model | architecture | {} |\n|---|---|{}\n",
+            names.join(" | "),
+            "---|".repeat(names.len())
+        ));
         for e in models {
             let sel: Vec<&SubjectDice> = e.rows.iter().filter(|r| r.set == set).collect();
             if sel.is_empty() {
                 continue;
             }
-            let corrections: &[bool] = if e.has_correction { &[false, true] } else { &[true] };
+            let corrections: &[bool] = if e.has_correction {
+                &[false, true]
+            } else {
+                &[true]
+            };
             for &with in corrections {
-                let label = if e.has_correction && with { format!("{}+Corr", e.name) } else { e.name.clone() };
-                let cells: Vec<String> = (0..names.len()).map(|c| eval::dice_cell(&sel, c, with)).collect();
-                md.push_str(&format!("| {label} (n={}) | {} | {} |\n", sel.len(), e.architecture, cells.join(" | ")));
+                let label = if e.has_correction && with {
+                    format!("{}+Corr", e.name)
+                } else {
+                    e.name.clone()
+                };
+                let cells: Vec<String> = (0..names.len())
+                    .map(|c| eval::dice_cell(&sel, c, with))
+                    .collect();
+                md.push_str(&format!(
+                    "| {label} (n={}) | {} | {} |\n",
+                    sel.len(),
+                    e.architecture,
+                    cells.join(" | ")
+                ));
             }
         }
         md.push('\n');
@@ -261,10 +305,15 @@ fn compare_markdown(models: &[Evaluated], tallies: &[SetTallies], s: &EvalSettin
                 continue;
             }
             let pct = |k: usize| format!("{k}/{} ({:.0} %)", c.n, 100.0 * k as f64 / c.n as f64);
-            let (nv, dice, missed) = eval::vsd_counts(&e.rows, set, true).map_or(("0".into(), "-".into(), "-".into()), |(n, d, m)| {
-                (n.to_string(), format!("{d:.3}"), m.to_string())
-            });
-            let without = if e.has_correction { pct(c.without_correction) } else { "-".into() };
+            let (nv, dice, missed) = eval::vsd_counts(&e.rows, set, true)
+                .map_or(("0".into(), "-".into(), "-".into()), |(n, d, m)| {
+                    (n.to_string(), format!("{d:.3}"), m.to_string())
+                });
+            let without = if e.has_correction {
+                pct(c.without_correction)
+            } else {
+                "-".into()
+            };
             md.push_str(&format!(
                 "| {} | {set} | {} | {without} | {nv} | {missed} | {dice} | {} |\n",
                 e.name,
@@ -281,7 +330,10 @@ fn compare_markdown(models: &[Evaluated], tallies: &[SetTallies], s: &EvalSettin
 type SetTallies = [(&'static str, Vec<eval::DefectTally>); 2];
 
 fn set_tallies(e: &Evaluated) -> Result<SetTallies> {
-    Ok([("seen", eval::defect_tallies(&e.rows, "seen")?), ("unseen", eval::defect_tallies(&e.rows, "unseen")?)])
+    Ok([
+        ("seen", eval::defect_tallies(&e.rows, "seen")?),
+        ("unseen", eval::defect_tallies(&e.rows, "unseen")?),
+    ])
 }
 
 /// Per defect, reconstructions (with correction) that keep it among the
@@ -290,7 +342,11 @@ fn defects_markdown(models: &[Evaluated], tallies: &[SetTallies]) -> String {
     let names: Vec<&str> = Defect::ALL.iter().map(|d| d.name()).collect();
     let mut md = String::from("\n## Defects kept in the reconstructions\n\n");
     md.push_str("Per defect: reconstructions that keep it / subjects that have it; `+k`: reconstructions that show it in a subject without it.\n\n");
-    md.push_str(&format!("| model | set | {} |\n|---|---|{}\n", names.join(" | "), "---|".repeat(names.len())));
+    md.push_str(&format!(
+        "| model | set | {} |\n|---|---|{}\n",
+        names.join(" | "),
+        "---|".repeat(names.len())
+    ));
     for (e, sets) in models.iter().zip(tallies) {
         for (set, t) in sets {
             if t.iter().all(|t| t.present + t.absent == 0) {
@@ -298,7 +354,13 @@ fn defects_markdown(models: &[Evaluated], tallies: &[SetTallies]) -> String {
             }
             let cells: Vec<String> = t
                 .iter()
-                .map(|t| if t.present == 0 { format!("- (+{})", t.added) } else { format!("{}/{} (+{})", t.kept, t.present, t.added) })
+                .map(|t| {
+                    if t.present == 0 {
+                        format!("- (+{})", t.added)
+                    } else {
+                        format!("{}/{} (+{})", t.kept, t.present, t.added)
+                    }
+                })
                 .collect();
             md.push_str(&format!("| {} | {set} | {} |\n", e.name, cells.join(" | ")));
         }
@@ -330,7 +392,10 @@ pub fn run_compare(a: CompareArgs) -> Result<ExitCode> {
     for m in &a.models {
         let name = model_name(m);
         if !names.insert(name.clone()) {
-            bail!("two models named '{name}': the per-model folders under {} would collide", a.out.display());
+            bail!(
+                "two models named '{name}': the per-model folders under {} would collide",
+                a.out.display()
+            );
         }
     }
     std::fs::create_dir_all(&a.out).map_err(|e| crate::Error::io(&a.out, e))?;
@@ -338,7 +403,11 @@ pub fn run_compare(a: CompareArgs) -> Result<ExitCode> {
     for m in &a.models {
         let dir = a.out.join(model_name(m));
         let path = dir.join("eval.json");
-        let reused = if a.reuse { reuse_eval(&path, m, &a.settings)? } else { None };
+        let reused = if a.reuse {
+            reuse_eval(&path, m, &a.settings)?
+        } else {
+            None
+        };
         let e = match reused {
             Some(e) => e,
             None => {
@@ -367,9 +436,17 @@ pub fn run_compare(a: CompareArgs) -> Result<ExitCode> {
             "defects": defects_json(sets),
         })).collect::<Vec<_>>(),
     });
-    crate::fsutil::write_atomic(&a.out.join("compare.json"), &serde_json::to_vec_pretty(&json)?)?;
+    crate::fsutil::write_atomic(
+        &a.out.join("compare.json"),
+        &serde_json::to_vec_pretty(&json)?,
+    )?;
     crate::fsutil::write_atomic(&a.out.join("compare.md"), md.as_bytes())?;
     print!("{md}");
-    println!("{} models in {:.0} s; wrote {}/compare.md, compare.json", done.len(), clock.elapsed().as_secs_f64(), a.out.display());
+    println!(
+        "{} models in {:.0} s; wrote {}/compare.md, compare.json",
+        done.len(),
+        clock.elapsed().as_secs_f64(),
+        a.out.display()
+    );
     Ok(ExitCode::SUCCESS)
 }

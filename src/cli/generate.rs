@@ -9,7 +9,9 @@ use std::time::Instant;
 
 use crate::anatomy::Diagnosis;
 use crate::cohort::{manifest, sheet, ManifestRow};
-use crate::generate::{self, flow, CodeSource, GenerateOptions, SubjectRecord, TemplateOptions, TypeTemplate};
+use crate::generate::{
+    self, flow, CodeSource, GenerateOptions, SubjectRecord, TemplateOptions, TypeTemplate,
+};
 use crate::meshing::{self, MeshingOptions, OutputOptions};
 use crate::model::checkpoint::{self, LoadedModel};
 
@@ -36,7 +38,11 @@ pub struct TemplateArgs {
 impl TemplateArgs {
     fn options(&self) -> Result<TemplateOptions> {
         if !(4..=256).contains(&self.coarse) || self.levels > 3 {
-            bail!("--coarse must be 4..=256 and --levels at most 3 (got {} and {})", self.coarse, self.levels);
+            bail!(
+                "--coarse must be 4..=256 and --levels at most 3 (got {} and {})",
+                self.coarse,
+                self.levels
+            );
         }
         if !(self.target_edge.is_finite() && self.target_edge > 0.0) {
             bail!("--target-edge must be positive (got {})", self.target_edge);
@@ -44,12 +50,17 @@ impl TemplateArgs {
         Ok(TemplateOptions {
             coarse: self.coarse,
             levels: self.levels,
-            meshing: MeshingOptions { target_edge_mm: self.target_edge, ..MeshingOptions::default() },
+            meshing: MeshingOptions {
+                target_edge_mm: self.target_edge,
+                ..MeshingOptions::default()
+            },
         })
     }
 
     fn cache_root(&self) -> PathBuf {
-        self.cache.clone().unwrap_or_else(generate::template::default_cache_root)
+        self.cache
+            .clone()
+            .unwrap_or_else(generate::template::default_cache_root)
     }
 
     fn load(&self) -> Result<(LoadedModel, String)> {
@@ -63,7 +74,11 @@ impl TemplateArgs {
         let tt = generate::type_template(m, fp, d, &self.options()?, &self.cache_root())
             .with_context(|| format!("template stage for {d} (model {})", self.model.display()))?;
         let verts: usize = tt.structures.iter().map(|s| s.surface.vertices.len()).sum();
-        let tets: usize = tt.structures.iter().map(|s| s.volume.as_ref().map_or(0, |v| v.tets.len())).sum();
+        let tets: usize = tt
+            .structures
+            .iter()
+            .map(|s| s.volume.as_ref().map_or(0, |v| v.tets.len()))
+            .sum();
         eprintln!(
             "template {d}: {verts} surface vertices, {tets} tets ({}, {:.1} s)",
             if tt.from_cache { "cached" } else { "built" },
@@ -126,7 +141,10 @@ impl SubjectArgs {
             code,
             seed,
             raster_spacing_mm: self.raster_spacing,
-            outputs: OutputOptions { stl: self.stl, svmp: self.svmp },
+            outputs: OutputOptions {
+                stl: self.stl,
+                svmp: self.svmp,
+            },
             reject_inverted: self.reject_inverted,
             retetrahedralize: self.retetrahedralize,
             ..GenerateOptions::default()
@@ -192,9 +210,19 @@ pub fn run_template(a: TemplateCmdArgs) -> Result<ExitCode> {
     let (m, fp) = a.template.load()?;
     let tt = a.template.template(&m, &fp, &d)?;
     let written = meshing::write_outputs(&a.out, &tt.structures, &OutputOptions::default())?;
-    crate::labelmap::nifti::write_label_map(&a.out.join("template.nii.gz"), &tt.label_map, crate::anatomy::LabelConvention::ImageChd)?;
-    let merged = crate::mesh::TriMesh::merge(&tt.structures.iter().map(|s| s.surface.clone()).collect::<Vec<_>>());
-    let report = crate::validate::validate_surface(&format!("template {d}"), &merged, &Default::default())?;
+    crate::labelmap::nifti::write_label_map(
+        &a.out.join("template.nii.gz"),
+        &tt.label_map,
+        crate::anatomy::LabelConvention::ImageChd,
+    )?;
+    let merged = crate::mesh::TriMesh::merge(
+        &tt.structures
+            .iter()
+            .map(|s| s.surface.clone())
+            .collect::<Vec<_>>(),
+    );
+    let report =
+        crate::validate::validate_surface(&format!("template {d}"), &merged, &Default::default())?;
     let topo = crate::topology::analyse(&tt.label_map, crate::topology::DEFAULT_MIN_CONTACT_MM2);
     let json = serde_json::json!({
         "model": a.template.model.display().to_string(),
@@ -204,7 +232,10 @@ pub fn run_template(a: TemplateCmdArgs) -> Result<ExitCode> {
         "cache": tt.cache_dir.display().to_string(),
         "validation": report,
     });
-    crate::fsutil::write_atomic(&a.out.join("report.json"), &serde_json::to_vec_pretty(&json)?)?;
+    crate::fsutil::write_atomic(
+        &a.out.join("report.json"),
+        &serde_json::to_vec_pretty(&json)?,
+    )?;
     print!("{}", crate::validate::table(&report));
     println!(
         "template {d} (its label map is diagnosed {}): wrote {} files to {} (report.json, template.nii.gz)",
@@ -212,7 +243,11 @@ pub fn run_template(a: TemplateCmdArgs) -> Result<ExitCode> {
         written.len() + 2,
         a.out.display()
     );
-    Ok(if report.passed { ExitCode::SUCCESS } else { ExitCode::from(2) })
+    Ok(if report.passed {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(2)
+    })
 }
 
 /// Manifest rows of records, judged by the default gates (those of `validate`).
@@ -227,13 +262,23 @@ fn rows(records: &[SubjectRecord]) -> Vec<ManifestRow> {
 
 /// Writes `<name>.json` (all records) and `<name>.csv` (one manifest row each).
 fn write_summary(out: &Path, records: &[SubjectRecord], name: &str) -> Result<()> {
-    crate::fsutil::write_atomic(&out.join(format!("{name}.json")), &serde_json::to_vec_pretty(records)?)?;
-    crate::fsutil::write_atomic(&out.join(format!("{name}.csv")), manifest::csv(&rows(records)).as_bytes())?;
+    crate::fsutil::write_atomic(
+        &out.join(format!("{name}.json")),
+        &serde_json::to_vec_pretty(records)?,
+    )?;
+    crate::fsutil::write_atomic(
+        &out.join(format!("{name}.csv")),
+        manifest::csv(&rows(records)).as_bytes(),
+    )?;
     Ok(())
 }
 
 pub fn run_generate(a: GenerateArgs) -> Result<ExitCode> {
-    let types: Vec<Diagnosis> = a.types.iter().map(|t| t.parse()).collect::<crate::Result<_>>()?;
+    let types: Vec<Diagnosis> = a
+        .types
+        .iter()
+        .map(|t| t.parse())
+        .collect::<crate::Result<_>>()?;
     if a.n == 0 {
         bail!("--n must be at least 1");
     }
@@ -262,7 +307,11 @@ pub fn run_generate(a: GenerateArgs) -> Result<ExitCode> {
         records.len() - failed,
         a.out.display()
     );
-    Ok(if failed == 0 { ExitCode::SUCCESS } else { ExitCode::from(2) })
+    Ok(if failed == 0 {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(2)
+    })
 }
 
 pub fn run_interpolate(a: InterpolateArgs) -> Result<ExitCode> {
@@ -289,18 +338,44 @@ pub fn run_interpolate(a: InterpolateArgs) -> Result<ExitCode> {
             _ => unreachable!("checked above"),
         };
         let tt = a.template.template(&m, &fp, &d)?;
-        let r = generate::generate_subject_with_code(&m, &fp, &tt, &opts, &code, k, &format!("step_{k:02}"), &a.out)?;
-        println!("step {k} (t = {t:.2}, type {d}): {}", generate::record_line(&r));
+        let r = generate::generate_subject_with_code(
+            &m,
+            &fp,
+            &tt,
+            &opts,
+            &code,
+            k,
+            &format!("step_{k:02}"),
+            &a.out,
+        )?;
+        println!(
+            "step {k} (t = {t:.2}, type {d}): {}",
+            generate::record_line(&r)
+        );
         records.push(r);
     }
     write_summary(&a.out, &records, "interpolation")?;
     if !a.no_strip {
-        let entries: Vec<(String, String)> = records.iter().map(|r| (r.subject.clone(), r.requested.clone())).collect();
+        let entries: Vec<(String, String)> = records
+            .iter()
+            .map(|r| (r.subject.clone(), r.requested.clone()))
+            .collect();
         let title = format!("interpolation, {} steps, anterior view", records.len());
-        let p = sheet::write_sheet(&a.out, &entries, &m.config.mapping, entries.len(), &title, "strip.png")?;
+        let p = sheet::write_sheet(
+            &a.out,
+            &entries,
+            &m.config.mapping,
+            entries.len(),
+            &title,
+            "strip.png",
+        )?;
         println!("strip: {}", p.display());
     }
-    println!("{} steps written to {} (interpolation.{{csv,json}})", records.len(), a.out.display());
+    println!(
+        "{} steps written to {} (interpolation.{{csv,json}})",
+        records.len(),
+        a.out.display()
+    );
     Ok(ExitCode::SUCCESS)
 }
 
@@ -339,13 +414,28 @@ pub fn run_fit(a: FitArgs) -> Result<ExitCode> {
     let d: Diagnosis = a.diagnosis.parse()?;
     let conv: crate::anatomy::LabelConvention = a.labels.parse()?;
     let map = nifti::read_label_map(&a.file, conv)?;
-    if let Some(s) = crate::anatomy::Structure::ALL.iter().find(|s| map.count(**s) == 0) {
-        bail!("{}: structure {} ({}) is empty: fitting needs all seven structures", a.file.display(), s.name(), s.long_name());
+    if let Some(s) = crate::anatomy::Structure::ALL
+        .iter()
+        .find(|s| map.count(**s) == 0)
+    {
+        bail!(
+            "{}: structure {} ({}) is empty: fitting needs all seven structures",
+            a.file.display(),
+            s.name(),
+            s.long_name()
+        );
     }
     let m = checkpoint::load(&a.model)?;
     let samples = crate::model::samples::prepare(&map);
-    let opts = fit::FitOptions { iterations: a.iterations, lr: a.lr, points: a.points, code_res: a.code_res, seed: a.seed };
-    let r = fit::fit(&m, &samples, &d, &opts).with_context(|| format!("fitting {}", a.file.display()))?;
+    let opts = fit::FitOptions {
+        iterations: a.iterations,
+        lr: a.lr,
+        points: a.points,
+        code_res: a.code_res,
+        seed: a.seed,
+    };
+    let r = fit::fit(&m, &samples, &d, &opts)
+        .with_context(|| format!("fitting {}", a.file.display()))?;
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
     fit::save_codes(&a.out.join("codes.safetensors"), &r.z_s, &r.z_ds)?;
     let mut log = String::from("iteration,lr,loss\n");
@@ -354,8 +444,15 @@ pub fn run_fit(a: FitArgs) -> Result<ExitCode> {
     }
     crate::fsutil::write_atomic(&a.out.join("fit_log.csv"), log.as_bytes())?;
     let (s0, s1) = fit::reconstruct_label_maps(&m, &d, &r.z_s, &r.z_ds, map.dims, map.affine);
-    for (name, rec) in [("reconstruction.nii.gz", &s1), ("reconstruction_s0.nii.gz", &s0)] {
-        nifti::write_label_map(&a.out.join(name), rec, crate::anatomy::LabelConvention::ImageChd)?;
+    for (name, rec) in [
+        ("reconstruction.nii.gz", &s1),
+        ("reconstruction_s0.nii.gz", &s0),
+    ] {
+        nifti::write_label_map(
+            &a.out.join(name),
+            rec,
+            crate::anatomy::LabelConvention::ImageChd,
+        )?;
     }
     println!(
         "fitted {} ({d}) in {:.1} s: loss {:.5} -> {:.5}; wrote {}/codes.safetensors, fit_log.csv, reconstruction.nii.gz, reconstruction_s0.nii.gz",

@@ -10,17 +10,21 @@ use std::time::Instant;
 
 use crate::anatomy::{Diagnosis, LabelConvention};
 use crate::labelmap::{nifti, resample, LabelMap};
+use crate::model::train::read_diagnosis_table;
 use crate::phantom::{self, CohortOptions};
 use crate::{meshing, meshio, preview, topology, validate};
-use crate::model::train::read_diagnosis_table;
 
 mod cohort;
 mod eval;
-mod sample;
 mod generate;
+mod sample;
 
 #[derive(Parser)]
-#[command(name = "chdmesh", version, about = "Simulation-ready whole-heart meshes with congenital heart defects (SDF4CHD)")]
+#[command(
+    name = "chdmesh",
+    version,
+    about = "Simulation-ready whole-heart meshes with congenital heart defects (SDF4CHD)"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -375,10 +379,18 @@ pub fn progress_printer(what: &'static str) -> impl Fn(usize, usize) + Sync {
             return;
         }
         let el = start.elapsed().as_secs_f64();
-        let eta = if done > 0 { el / done as f64 * (total - done) as f64 } else { 0.0 };
+        let eta = if done > 0 {
+            el / done as f64 * (total - done) as f64
+        } else {
+            0.0
+        };
         let line = format!("{what}: {done}/{total}  {el:.0} s elapsed, ETA {eta:.0} s");
         let mut e = std::io::stderr().lock();
-        let _ = if tty { write!(e, "\r{line}   ") } else { writeln!(e, "{line}") };
+        let _ = if tty {
+            write!(e, "\r{line}   ")
+        } else {
+            writeln!(e, "{line}")
+        };
         if tty && done == total {
             let _ = writeln!(e);
         }
@@ -387,10 +399,24 @@ pub fn progress_printer(what: &'static str) -> impl Fn(usize, usize) + Sync {
 
 fn run_phantom(a: PhantomArgs) -> Result<ExitCode> {
     if a.size < 16 || a.spacing.is_nan() || a.spacing <= 0.0 {
-        bail!("--size must be at least 16 and --spacing positive (got {} and {})", a.size, a.spacing);
+        bail!(
+            "--size must be at least 16 and --spacing positive (got {} and {})",
+            a.size,
+            a.spacing
+        );
     }
-    let types = a.types.iter().map(|t| t.parse()).collect::<crate::Result<Vec<Diagnosis>>>()?;
-    let opts = CohortOptions { n: a.n, types, seed: a.seed, size: a.size, spacing_mm: a.spacing };
+    let types = a
+        .types
+        .iter()
+        .map(|t| t.parse())
+        .collect::<crate::Result<Vec<Diagnosis>>>()?;
+    let opts = CohortOptions {
+        n: a.n,
+        types,
+        seed: a.seed,
+        size: a.size,
+        spacing_mm: a.spacing,
+    };
     let t = Instant::now();
     let plans = phantom::write_cohort(&a.out, &opts, &progress_printer("phantom"))?;
     let secs = t.elapsed().as_secs_f64();
@@ -410,7 +436,9 @@ fn run_diagnose(a: DiagnoseArgs) -> Result<ExitCode> {
     if let Some(dir) = &a.cohort {
         return diagnose_cohort(dir, a.min_contact_mm2);
     }
-    let Some(file) = &a.file else { bail!("diagnose needs a label map (or --cohort DIR)") };
+    let Some(file) = &a.file else {
+        bail!("diagnose needs a label map (or --cohort DIR)")
+    };
     let expect: Option<Diagnosis> = a.expect.as_deref().map(str::parse).transpose()?;
     let map = a.labels.read(file)?;
     let report = topology::analyse(&map, a.min_contact_mm2);
@@ -422,7 +450,11 @@ fn run_diagnose(a: DiagnoseArgs) -> Result<ExitCode> {
             #[serde(flatten)]
             report: &'a topology::TopologyReport,
         }
-        let out = Out { file: file.display().to_string(), labels: a.labels.convention()?.to_string(), report: &report };
+        let out = Out {
+            file: file.display().to_string(),
+            labels: a.labels.convention()?.to_string(),
+            report: &report,
+        };
         println!("{}", serde_json::to_string_pretty(&out)?);
     } else {
         println!("{}", file.display());
@@ -430,7 +462,12 @@ fn run_diagnose(a: DiagnoseArgs) -> Result<ExitCode> {
     }
     if let Some(e) = expect {
         if e.to_string() != report.diagnosis {
-            eprintln!("chdmesh: {}: diagnosis {} differs from the expected {}", file.display(), report.diagnosis, e);
+            eprintln!(
+                "chdmesh: {}: diagnosis {} differs from the expected {}",
+                file.display(),
+                report.diagnosis,
+                e
+            );
             return Ok(ExitCode::from(2));
         }
     }
@@ -448,16 +485,23 @@ fn diagnose_cohort(dir: &Path, min_contact_mm2: f64) -> Result<ExitCode> {
             let file = dir.join("labels").join(format!("{s}.nii.gz"));
             let map = nifti::read_label_map(&file, LabelConvention::ImageChd)?;
             let r = topology::analyse(&map, min_contact_mm2);
-            show(done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1, rows.len());
+            show(
+                done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1,
+                rows.len(),
+            );
             Ok((s.clone(), d.to_string(), split.clone(), r))
         })
         .collect::<Result<_>>()?;
-    let mut csv = String::from("subject,split,truth,diagnosed,match,LV_RV_mm2,LA_RA_mm2,aorta_from,pulmonary_from\n");
+    let mut csv = String::from(
+        "subject,split,truth,diagnosed,match,LV_RV_mm2,LA_RA_mm2,aorta_from,pulmonary_from\n",
+    );
     let mut mismatches = 0;
     for (s, truth, split, r) in &results {
         let ok = *truth == r.diagnosis;
         mismatches += usize::from(!ok);
-        let join = |v: &[crate::anatomy::Structure]| v.iter().map(|x| x.name()).collect::<Vec<_>>().join("+");
+        let join = |v: &[crate::anatomy::Structure]| {
+            v.iter().map(|x| x.name()).collect::<Vec<_>>().join("+")
+        };
         csv.push_str(&format!(
             "{s},{split},{truth},{},{},{:.1},{:.1},{},{}\n",
             r.diagnosis,
@@ -473,7 +517,10 @@ fn diagnose_cohort(dir: &Path, min_contact_mm2: f64) -> Result<ExitCode> {
         .iter()
         .map(|(s, truth, split, r)| serde_json::json!({"subject": s, "split": split, "truth": truth, "report": r}))
         .collect();
-    crate::fsutil::write_atomic(&dir.join("diagnose_report.json"), &serde_json::to_vec_pretty(&json)?)?;
+    crate::fsutil::write_atomic(
+        &dir.join("diagnose_report.json"),
+        &serde_json::to_vec_pretty(&json)?,
+    )?;
     println!("{:<14} {:>5} {:>8}", "type", "n", "correct");
     let mut types: Vec<&String> = results.iter().map(|r| &r.1).collect();
     types.sort();
@@ -489,7 +536,11 @@ fn diagnose_cohort(dir: &Path, min_contact_mm2: f64) -> Result<ExitCode> {
         results.len(),
         dir.join("diagnose_report.csv").display()
     );
-    Ok(if mismatches == 0 { ExitCode::SUCCESS } else { ExitCode::from(2) })
+    Ok(if mismatches == 0 {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(2)
+    })
 }
 
 fn run_preview(a: PreviewArgs) -> Result<ExitCode> {
@@ -498,7 +549,10 @@ fn run_preview(a: PreviewArgs) -> Result<ExitCode> {
         Some(t) => t,
         None => {
             let d = topology::analyse(&map, topology::DEFAULT_MIN_CONTACT_MM2).diagnosis;
-            let name = a.file.file_name().map_or(String::new(), |n| n.to_string_lossy().into_owned());
+            let name = a
+                .file
+                .file_name()
+                .map_or(String::new(), |n| n.to_string_lossy().into_owned());
             format!("{name}  diagnosis: {d}")
         }
     };
@@ -515,7 +569,9 @@ fn run_info(a: InfoArgs) -> Result<ExitCode> {
     for s in crate::anatomy::Structure::ALL {
         count_map.insert(s.name().into(), counts[s.label() as usize].into());
     }
-    let affine: Vec<Vec<f64>> = (0..4).map(|r| (0..4).map(|c| map.affine[(r, c)]).collect()).collect();
+    let affine: Vec<Vec<f64>> = (0..4)
+        .map(|r| (0..4).map(|c| map.affine[(r, c)]).collect())
+        .collect();
     let v = serde_json::json!({
         "file": a.file.display().to_string(),
         "labels": a.labels.convention()?.to_string(),
@@ -530,7 +586,10 @@ fn run_info(a: InfoArgs) -> Result<ExitCode> {
         println!("{}", a.file.display());
         println!("  dims {:?}, spacing {:.4?} mm", map.dims, map.spacing());
         for r in &affine {
-            println!("  [{:>10.4} {:>10.4} {:>10.4} {:>10.4}]", r[0], r[1], r[2], r[3]);
+            println!(
+                "  [{:>10.4} {:>10.4} {:>10.4} {:>10.4}]",
+                r[0], r[1], r[2], r[3]
+            );
         }
         for (k, n) in count_map {
             println!("  {k:<10} {n}");
@@ -556,7 +615,12 @@ fn run_resample(a: ResampleArgs) -> Result<ExitCode> {
     let map = nifti::read_label_map(&a.input, conv)?;
     let out = resample::resample_isotropic(&map, a.spacing);
     nifti::write_label_map(&a.output, &out, conv)?;
-    println!("wrote {} ({:?} at {} mm)", a.output.display(), out.dims, a.spacing);
+    println!(
+        "wrote {} ({:?} at {} mm)",
+        a.output.display(),
+        out.dims,
+        a.spacing
+    );
     Ok(ExitCode::SUCCESS)
 }
 
@@ -573,7 +637,9 @@ fn validate_options(a: &ValidateArgs) -> Result<validate::ValidateOptions> {
 
 /// A file's surface: a surface file as it is, a volume's boundary per region.
 fn read_for_validation(path: &Path, conv: LabelConvention) -> Result<crate::mesh::TriMesh> {
-    let is_vtu = path.extension().is_some_and(|e| e.eq_ignore_ascii_case("vtu"));
+    let is_vtu = path
+        .extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("vtu"));
     if is_vtu {
         if let Ok(v) = meshio::read_volume(path) {
             return Ok(validate::boundary_surface(&v));
@@ -600,12 +666,22 @@ fn run_validate(a: ValidateArgs) -> Result<ExitCode> {
     if a.json {
         println!("{}", serde_json::to_string_pretty(&reports)?);
     }
-    Ok(if reports.iter().all(|r| r.passed) { ExitCode::SUCCESS } else { ExitCode::from(2) })
+    Ok(if reports.iter().all(|r| r.passed) {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(2)
+    })
 }
 
 fn run_mesh(a: MeshArgs) -> Result<ExitCode> {
-    if !(a.target_edge.is_finite() && a.target_edge > 0.0) || !(a.smooth_mm.is_finite() && a.smooth_mm >= 0.0) {
-        bail!("--target-edge must be positive and --smooth-mm non-negative (got {} and {})", a.target_edge, a.smooth_mm);
+    if !(a.target_edge.is_finite() && a.target_edge > 0.0)
+        || !(a.smooth_mm.is_finite() && a.smooth_mm >= 0.0)
+    {
+        bail!(
+            "--target-edge must be positive and --smooth-mm non-negative (got {} and {})",
+            a.target_edge,
+            a.smooth_mm
+        );
     }
     let t = Instant::now();
     let map = a.labels.read(&a.file)?;
@@ -616,11 +692,26 @@ fn run_mesh(a: MeshArgs) -> Result<ExitCode> {
         tetrahedralize: !a.no_volume,
         ..meshing::MeshingOptions::default()
     };
-    let meshes = meshing::mesh_label_map(&map, &opts).with_context(|| format!("meshing {}", a.file.display()))?;
-    let written = meshing::write_outputs(&a.out, &meshes, &meshing::OutputOptions { stl: a.stl, svmp: a.svmp })?;
+    let meshes = meshing::mesh_label_map(&map, &opts)
+        .with_context(|| format!("meshing {}", a.file.display()))?;
+    let written = meshing::write_outputs(
+        &a.out,
+        &meshes,
+        &meshing::OutputOptions {
+            stl: a.stl,
+            svmp: a.svmp,
+        },
+    )?;
     let surfaces: Vec<crate::mesh::TriMesh> = meshes.iter().map(|m| m.surface.clone()).collect();
-    let vopts = validate::ValidateOptions { tetrahedralize: !a.no_volume, ..validate::ValidateOptions::default() };
-    let report = validate::validate_surface(&a.out.join("surfaces.vtp").display().to_string(), &crate::mesh::TriMesh::merge(&surfaces), &vopts)?;
+    let vopts = validate::ValidateOptions {
+        tetrahedralize: !a.no_volume,
+        ..validate::ValidateOptions::default()
+    };
+    let report = validate::validate_surface(
+        &a.out.join("surfaces.vtp").display().to_string(),
+        &crate::mesh::TriMesh::merge(&surfaces),
+        &vopts,
+    )?;
     let volumes: Vec<serde_json::Value> = meshes
         .iter()
         .map(|m| {
@@ -645,10 +736,22 @@ fn run_mesh(a: MeshArgs) -> Result<ExitCode> {
         "files": written.iter().map(|p| p.display().to_string()).collect::<Vec<_>>(),
         "seconds": t.elapsed().as_secs_f64(),
     });
-    crate::fsutil::write_atomic(&a.out.join("report.json"), &serde_json::to_vec_pretty(&json)?)?;
+    crate::fsutil::write_atomic(
+        &a.out.join("report.json"),
+        &serde_json::to_vec_pretty(&json)?,
+    )?;
     print!("{}", validate::table(&report));
-    println!("wrote {} files to {} in {:.1} s (report.json)", written.len() + 1, a.out.display(), t.elapsed().as_secs_f64());
-    Ok(if report.passed { ExitCode::SUCCESS } else { ExitCode::from(2) })
+    println!(
+        "wrote {} files to {} in {:.1} s (report.json)",
+        written.len() + 1,
+        a.out.display(),
+        t.elapsed().as_secs_f64()
+    );
+    Ok(if report.passed {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(2)
+    })
 }
 
 fn run_train(a: TrainArgs) -> Result<ExitCode> {
@@ -713,13 +816,20 @@ fn run_type_template(a: TypeTemplateArgs) -> Result<ExitCode> {
     }
     let diagnosis: Diagnosis = a.type_.parse()?;
     let m = checkpoint::load(&a.model)?;
-    m.model.require_template().map_err(|e| crate::Error::format(&a.model, e.to_string()))?;
-    let mut map = template::type_template_label_map(&m.model, &m.config.mapping, &diagnosis, a.size);
+    m.model
+        .require_template()
+        .map_err(|e| crate::Error::format(&a.model, e.to_string()))?;
+    let mut map =
+        template::type_template_label_map(&m.model, &m.config.mapping, &diagnosis, a.size);
     if a.largest_component {
         crate::topology::keep_largest_components(&mut map);
     }
     nifti::write_label_map(&a.output, &map, LabelConvention::ImageChd)?;
-    println!("wrote {} ({}^3, type template of {diagnosis})", a.output.display(), a.size);
+    println!(
+        "wrote {} ({}^3, type template of {diagnosis})",
+        a.output.display(),
+        a.size
+    );
     if let Some(png) = &a.preview {
         preview::write_preview(png, &map, &format!("type template: {diagnosis}"))?;
         println!("wrote {}", png.display());

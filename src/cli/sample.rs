@@ -56,9 +56,16 @@ pub fn run_sample(a: SampleArgs) -> Result<ExitCode> {
     let code = match a.code.parse::<CodeSource>()? {
         CodeSource::TrainingStats { .. } => CodeSource::TrainingStats { sigma: a.sigma },
         CodeSource::Prior { .. } => CodeSource::Prior { sigma: a.sigma },
-        _ => bail!("--code must be training-stats or prior for sampling (got {})", a.code),
+        _ => bail!(
+            "--code must be training-stats or prior for sampling (got {})",
+            a.code
+        ),
     };
-    let types: Vec<Diagnosis> = a.types.iter().map(|t| t.parse()).collect::<crate::Result<_>>()?;
+    let types: Vec<Diagnosis> = a
+        .types
+        .iter()
+        .map(|t| t.parse())
+        .collect::<crate::Result<_>>()?;
     let m = checkpoint::load(&a.model)?;
     std::fs::create_dir_all(&a.out).map_err(|e| crate::Error::io(&a.out, e))?;
     let clock = Instant::now();
@@ -88,15 +95,30 @@ pub fn run_sample(a: SampleArgs) -> Result<ExitCode> {
             if a.write_maps {
                 let dir = a.out.join(d.to_string().replace('+', "_"));
                 std::fs::create_dir_all(&dir).map_err(|e| crate::Error::io(&dir, e))?;
-                nifti::write_label_map(&dir.join(format!("{i:04}.nii.gz")), &map, LabelConvention::ImageChd)?;
+                nifti::write_label_map(
+                    &dir.join(format!("{i:04}.nii.gz")),
+                    &map,
+                    LabelConvention::ImageChd,
+                )?;
             }
-            eprintln!("sample: {d} {i}: diagnosed {diagnosed} ({:.0} s)", clock.elapsed().as_secs_f64());
+            eprintln!(
+                "sample: {d} {i}: diagnosed {diagnosed} ({:.0} s)",
+                clock.elapsed().as_secs_f64()
+            );
         }
-        md.push_str(&format!("| {d} | {} | {ok} | {:.0} % |\n", a.n, 100.0 * ok as f64 / a.n.max(1) as f64));
+        md.push_str(&format!(
+            "| {d} | {} | {ok} | {:.0} % |\n",
+            a.n,
+            100.0 * ok as f64 / a.n.max(1) as f64
+        ));
     }
     crate::fsutil::write_atomic(&a.out.join("samples.csv"), csv.as_bytes())?;
     crate::fsutil::write_atomic(&a.out.join("samples.md"), md.as_bytes())?;
     print!("{md}");
-    println!("wrote {}/samples.csv, samples.md in {:.0} s", a.out.display(), clock.elapsed().as_secs_f64());
+    println!(
+        "wrote {}/samples.csv, samples.md in {:.0} s",
+        a.out.display(),
+        clock.elapsed().as_secs_f64()
+    );
     Ok(ExitCode::SUCCESS)
 }

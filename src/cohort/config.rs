@@ -96,7 +96,12 @@ pub struct TemplateSettings {
 impl Default for TemplateSettings {
     fn default() -> Self {
         let t = TemplateOptions::default();
-        TemplateSettings { coarse: t.coarse, levels: t.levels, target_edge_mm: t.meshing.target_edge_mm, cache: None }
+        TemplateSettings {
+            coarse: t.coarse,
+            levels: t.levels,
+            target_edge_mm: t.meshing.target_edge_mm,
+            cache: None,
+        }
     }
 }
 
@@ -130,17 +135,26 @@ impl SweepConfig {
     /// Reads and checks `path`; relative paths become relative to its folder.
     pub fn load(path: &Path) -> Result<SweepConfig> {
         let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
-        let mut cfg: SweepConfig = toml::from_str(&text).map_err(|e| Error::format(path, e.to_string()))?;
+        let mut cfg: SweepConfig =
+            toml::from_str(&text).map_err(|e| Error::format(path, e.to_string()))?;
         let base = path.parent().unwrap_or(Path::new("."));
         // `base/./x` -> `base/x`, so printed paths stay readable.
         let resolve = |p: &Path| -> PathBuf {
-            let joined = if p.is_absolute() { p.to_path_buf() } else { base.join(p) };
-            joined.components().filter(|c| !matches!(c, std::path::Component::CurDir)).collect()
+            let joined = if p.is_absolute() {
+                p.to_path_buf()
+            } else {
+                base.join(p)
+            };
+            joined
+                .components()
+                .filter(|c| !matches!(c, std::path::Component::CurDir))
+                .collect()
         };
         cfg.model = resolve(&cfg.model);
         cfg.out = resolve(&cfg.out);
         cfg.template.cache = cfg.template.cache.as_deref().map(resolve);
-        cfg.check().map_err(|e| Error::format(path, e.to_string()))?;
+        cfg.check()
+            .map_err(|e| Error::format(path, e.to_string()))?;
         Ok(cfg)
     }
 
@@ -153,7 +167,10 @@ impl SweepConfig {
         for t in &self.types {
             let d: Diagnosis = t.type_.parse()?;
             if t.n == 0 {
-                return Err(Error::Invalid(format!("type {}: n must be at least 1", t.type_)));
+                return Err(Error::Invalid(format!(
+                    "type {}: n must be at least 1",
+                    t.type_
+                )));
             }
             if seen.contains(&d) {
                 return Err(Error::Invalid(format!("type {d} is listed twice")));
@@ -163,11 +180,19 @@ impl SweepConfig {
         crate::generate::flow::check_sigma(self.sigma)?;
         self.code.parse::<CodeSource>()?;
         let o = &self.outputs;
-        if !(o.raster_spacing_mm.is_finite() && o.raster_spacing_mm > 0.0) || o.contact_sheet_columns == 0 {
-            return Err(Error::Invalid("outputs: raster_spacing_mm must be positive and contact_sheet_columns at least 1".into()));
+        if !(o.raster_spacing_mm.is_finite() && o.raster_spacing_mm > 0.0)
+            || o.contact_sheet_columns == 0
+        {
+            return Err(Error::Invalid(
+                "outputs: raster_spacing_mm must be positive and contact_sheet_columns at least 1"
+                    .into(),
+            ));
         }
         let t = &self.template;
-        if !(4..=256).contains(&t.coarse) || t.levels > 3 || !(t.target_edge_mm.is_finite() && t.target_edge_mm > 0.0) {
+        if !(4..=256).contains(&t.coarse)
+            || t.levels > 3
+            || !(t.target_edge_mm.is_finite() && t.target_edge_mm > 0.0)
+        {
             return Err(Error::Invalid(format!(
                 "template: coarse must be 4..=256, levels at most 3 and target_edge_mm positive (got {}, {}, {})",
                 t.coarse, t.levels, t.target_edge_mm
@@ -177,14 +202,20 @@ impl SweepConfig {
     }
 
     pub fn diagnoses(&self) -> Vec<Diagnosis> {
-        self.types.iter().map(|t| t.type_.parse().expect("checked at load")).collect()
+        self.types
+            .iter()
+            .map(|t| t.type_.parse().expect("checked at load"))
+            .collect()
     }
 
     pub fn template_options(&self) -> TemplateOptions {
         TemplateOptions {
             coarse: self.template.coarse,
             levels: self.template.levels,
-            meshing: MeshingOptions { target_edge_mm: self.template.target_edge_mm, ..MeshingOptions::default() },
+            meshing: MeshingOptions {
+                target_edge_mm: self.template.target_edge_mm,
+                ..MeshingOptions::default()
+            },
         }
     }
 
@@ -203,7 +234,10 @@ impl SweepConfig {
             code: self.code_source(),
             seed: self.seed,
             raster_spacing_mm: self.outputs.raster_spacing_mm,
-            outputs: OutputOptions { stl: self.outputs.stl, svmp: self.outputs.svmp },
+            outputs: OutputOptions {
+                stl: self.outputs.stl,
+                svmp: self.outputs.svmp,
+            },
             retetrahedralize: self.outputs.retetrahedralize,
             run_key: self.run_key(model_fingerprint),
             ..GenerateOptions::default()

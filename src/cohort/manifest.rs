@@ -56,22 +56,33 @@ pub struct StructureFaces {
 }
 
 fn field<'a>(v: &'a Value, key: &str) -> Result<&'a Value> {
-    v.get(key).ok_or_else(|| Error::Invalid(format!("record has no '{key}'")))
+    v.get(key)
+        .ok_or_else(|| Error::Invalid(format!("record has no '{key}'")))
 }
 
 fn uint(v: &Value, key: &str) -> Result<usize> {
-    field(v, key)?.as_u64().map(|x| x as usize).ok_or_else(|| Error::Invalid(format!("record: '{key}' is not a count")))
+    field(v, key)?
+        .as_u64()
+        .map(|x| x as usize)
+        .ok_or_else(|| Error::Invalid(format!("record: '{key}' is not a count")))
 }
 
 fn text(v: &Value, key: &str) -> Result<String> {
-    field(v, key)?.as_str().map(str::to_string).ok_or_else(|| Error::Invalid(format!("record: '{key}' is not text")))
+    field(v, key)?
+        .as_str()
+        .map(str::to_string)
+        .ok_or_else(|| Error::Invalid(format!("record: '{key}' is not text")))
 }
 
 /// Smallest value of `path` over the record's structures (nulls skipped).
 fn min_over_structures(structures: &[Value], path: &[&str]) -> Option<f64> {
     structures
         .iter()
-        .filter_map(|s| path.iter().try_fold(s, |v, k| v.get(*k)).and_then(Value::as_f64))
+        .filter_map(|s| {
+            path.iter()
+                .try_fold(s, |v, k| v.get(*k))
+                .and_then(Value::as_f64)
+        })
         .reduce(f64::min)
 }
 
@@ -91,7 +102,10 @@ impl ManifestRow {
                 name: text(s, "name")?,
                 faces: uint(s, "faces")?,
                 // Records older than this field: unknown, counted as none.
-                intersected_faces: s.get("intersected_faces").and_then(Value::as_u64).unwrap_or(0) as usize,
+                intersected_faces: s
+                    .get("intersected_faces")
+                    .and_then(Value::as_u64)
+                    .unwrap_or(0) as usize,
             });
             max_within = max_within.max(uint(s, "intersecting_pairs")?);
             vertices += uint(s, "vertices")?;
@@ -100,12 +114,24 @@ impl ManifestRow {
         }
         let max_between = field(record, "between")?
             .as_array()
-            .map(|ps| ps.iter().filter_map(|p| p.get("intersecting_pairs").and_then(Value::as_u64)).max().unwrap_or(0))
+            .map(|ps| {
+                ps.iter()
+                    .filter_map(|p| p.get("intersecting_pairs").and_then(Value::as_u64))
+                    .max()
+                    .unwrap_or(0)
+            })
             .unwrap_or(0) as usize;
-        let timings = record.get("timings").and_then(|t| serde_json::from_value(t.clone()).ok());
+        let timings = record
+            .get("timings")
+            .and_then(|t| serde_json::from_value(t.clone()).ok());
         let files = field(record, "files")?
             .as_array()
-            .map(|fs| fs.iter().filter_map(Value::as_str).map(|f| format!("{subject}/{f}")).collect())
+            .map(|fs| {
+                fs.iter()
+                    .filter_map(Value::as_str)
+                    .map(|f| format!("{subject}/{f}"))
+                    .collect()
+            })
             .unwrap_or_default();
         let mut row = ManifestRow {
             type_: text(record, "requested")?,
@@ -113,12 +139,17 @@ impl ManifestRow {
             passed: false,
             failures: Vec::new(),
             diagnosed: text(record, "diagnosed")?,
-            diagnosis_matches: field(record, "diagnosis_matches")?.as_bool().unwrap_or(false),
+            diagnosis_matches: field(record, "diagnosis_matches")?
+                .as_bool()
+                .unwrap_or(false),
             max_pairs_within: max_within,
             max_pairs_between: max_between,
             inverted_tets: uint(record, "inverted_tets")?,
             min_flow_jacobian: min_over_structures(structures, &["jacobian", "min"]),
-            min_scaled_jacobian: min_over_structures(structures, &["quality", "scaled_jacobian", "min"]),
+            min_scaled_jacobian: min_over_structures(
+                structures,
+                &["quality", "scaled_jacobian", "min"],
+            ),
             surface_vertices: vertices,
             tets,
             structures: per_structure,
@@ -127,7 +158,8 @@ impl ManifestRow {
             subject,
         };
         if !closed {
-            row.failures.push("a surface is not a closed, consistently oriented 2-manifold".into());
+            row.failures
+                .push("a surface is not a closed, consistently oriented 2-manifold".into());
         }
         row.apply_gates(gates);
         Ok(row)
@@ -164,8 +196,14 @@ impl ManifestRow {
                 self.max_pairs_within, g.max_intersecting_pairs_within
             ));
         }
-        if let Some(max) = g.max_intersecting_pairs_between.filter(|&m| self.max_pairs_between > m) {
-            fail(format!("{} intersecting face pairs between two structures (gate {max})", self.max_pairs_between));
+        if let Some(max) = g
+            .max_intersecting_pairs_between
+            .filter(|&m| self.max_pairs_between > m)
+        {
+            fail(format!(
+                "{} intersecting face pairs between two structures (gate {max})",
+                self.max_pairs_between
+            ));
         }
         if let Some(min) = g.min_scaled_jacobian {
             match self.min_scaled_jacobian {
@@ -174,10 +212,16 @@ impl ManifestRow {
             }
         }
         if let Some(max) = g.max_inverted_tets.filter(|&m| self.inverted_tets > m) {
-            fail(format!("{} inverted pushed tets (gate {max})", self.inverted_tets));
+            fail(format!(
+                "{} inverted pushed tets (gate {max})",
+                self.inverted_tets
+            ));
         }
         if g.require_diagnosis && !self.diagnosis_matches {
-            fail(format!("diagnosed {} instead of {}", self.diagnosed, self.type_));
+            fail(format!(
+                "diagnosed {} instead of {}",
+                self.diagnosed, self.type_
+            ));
         }
         self.passed = self.failures.is_empty();
     }
@@ -283,7 +327,10 @@ pub fn type_table(rows: &[ManifestRow]) -> String {
         let n = rs.len();
         let count = |f: &dyn Fn(&ManifestRow) -> bool| rs.iter().filter(|r| f(r)).count();
         let max_pairs = rs.iter().map(|r| r.max_pairs_within).max().unwrap_or(0);
-        let min_j = rs.iter().filter_map(|r| r.min_flow_jacobian).fold(f64::INFINITY, f64::min);
+        let min_j = rs
+            .iter()
+            .filter_map(|r| r.min_flow_jacobian)
+            .fold(f64::INFINITY, f64::min);
         s.push_str(&format!(
             "{t:<16} {n:>4} {:>7} {:>9.0}% {:>9} {max_pairs:>15} {min_j:>9.3}\n",
             count(&|r| r.passed),
@@ -298,8 +345,15 @@ pub fn type_table(rows: &[ManifestRow]) -> String {
 /// surface faces that intersect another face of the same structure, over
 /// every subject of the sweep (and per type). Markdown.
 pub fn intersected_faces_table(rows: &[ManifestRow]) -> String {
-    let names: Vec<String> = crate::anatomy::Structure::ALL.iter().map(|s| s.name().to_string()).collect();
-    let mut out = format!("| type | n | {} |\n|---|---|{}\n", names.join(" | "), "---|".repeat(names.len()));
+    let names: Vec<String> = crate::anatomy::Structure::ALL
+        .iter()
+        .map(|s| s.name().to_string())
+        .collect();
+    let mut out = format!(
+        "| type | n | {} |\n|---|---|{}\n",
+        names.join(" | "),
+        "---|".repeat(names.len())
+    );
     let mut types: Vec<&str> = Vec::new();
     for r in rows {
         if !types.contains(&r.type_.as_str()) {
@@ -313,8 +367,14 @@ pub fn intersected_faces_table(rows: &[ManifestRow]) -> String {
                 let (f, i) = rs
                     .iter()
                     .flat_map(|r| r.structures.iter().filter(|s| &s.name == n))
-                    .fold((0usize, 0usize), |(f, i), s| (f + s.faces, i + s.intersected_faces));
-                if f == 0 { "-".to_string() } else { format!("{:.2} %", 100.0 * i as f64 / f as f64) }
+                    .fold((0usize, 0usize), |(f, i), s| {
+                        (f + s.faces, i + s.intersected_faces)
+                    });
+                if f == 0 {
+                    "-".to_string()
+                } else {
+                    format!("{:.2} %", 100.0 * i as f64 / f as f64)
+                }
             })
             .collect();
         format!("| {label} | {} | {} |\n", rs.len(), cells.join(" | "))

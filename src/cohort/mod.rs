@@ -52,7 +52,12 @@ pub fn plan(cfg: &SweepConfig) -> Vec<Planned> {
     let mut out = Vec::new();
     for (t, d) in cfg.types.iter().zip(cfg.diagnoses()) {
         for index in t.first..t.first + t.n {
-            out.push(Planned { position: out.len(), diagnosis: d, index, name: subject_name(&d, index) });
+            out.push(Planned {
+                position: out.len(),
+                diagnosis: d,
+                index,
+                name: subject_name(&d, index),
+            });
         }
     }
     out
@@ -69,9 +74,16 @@ impl std::str::FromStr for Shard {
     type Err = Error;
     /// `I/N` with `0 <= I < N`.
     fn from_str(s: &str) -> Result<Shard> {
-        let bad = || Error::Parse(format!("shard '{s}': expected I/N with 0 <= I < N (0-based, as $SLURM_ARRAY_TASK_ID)"));
+        let bad = || {
+            Error::Parse(format!(
+                "shard '{s}': expected I/N with 0 <= I < N (0-based, as $SLURM_ARRAY_TASK_ID)"
+            ))
+        };
         let (i, n) = s.split_once('/').ok_or_else(bad)?;
-        let (index, count): (usize, usize) = (i.trim().parse().map_err(|_| bad())?, n.trim().parse().map_err(|_| bad())?);
+        let (index, count): (usize, usize) = (
+            i.trim().parse().map_err(|_| bad())?,
+            n.trim().parse().map_err(|_| bad())?,
+        );
         if count == 0 || index >= count {
             return Err(bad());
         }
@@ -157,12 +169,22 @@ type Templates = Vec<(Diagnosis, std::result::Result<TypeTemplate, String>)>;
 /// The template stage for `types` (each once, in first-appearance order;
 /// cached across runs). A type whose template fails keeps its error, which
 /// fails only that type's subjects.
-fn build_templates(cfg: &SweepConfig, model: &LoadedModel, fingerprint: &str, types: &[Diagnosis]) -> Templates {
-    let cache = cfg.template.cache.clone().unwrap_or_else(template::default_cache_root);
+fn build_templates(
+    cfg: &SweepConfig,
+    model: &LoadedModel,
+    fingerprint: &str,
+    types: &[Diagnosis],
+) -> Templates {
+    let cache = cfg
+        .template
+        .cache
+        .clone()
+        .unwrap_or_else(template::default_cache_root);
     let mut templates: Templates = Vec::new();
     for d in types {
         if !templates.iter().any(|(t, _)| t == d) {
-            let t = generate::type_template(model, fingerprint, d, &cfg.template_options(), &cache).map_err(|e| e.to_string());
+            let t = generate::type_template(model, fingerprint, d, &cfg.template_options(), &cache)
+                .map_err(|e| e.to_string());
             templates.push((*d, t));
         }
     }
@@ -171,14 +193,21 @@ fn build_templates(cfg: &SweepConfig, model: &LoadedModel, fingerprint: &str, ty
 
 /// Runs the sweep (or one shard of it); see the module docs. `progress` is
 /// called with (done, total) as subjects finish.
-pub fn run_sweep(cfg: &SweepConfig, shard: Option<Shard>, progress: &(dyn Fn(usize, usize) + Sync)) -> Result<SweepReport> {
+pub fn run_sweep(
+    cfg: &SweepConfig,
+    shard: Option<Shard>,
+    progress: &(dyn Fn(usize, usize) + Sync),
+) -> Result<SweepReport> {
     let model = checkpoint::load(&cfg.model)?;
     let fingerprint = template::model_fingerprint(&cfg.model)?;
     let opts = cfg.generate_options(&fingerprint);
     std::fs::create_dir_all(&cfg.out).map_err(|e| Error::io(&cfg.out, e))?;
 
     let all = plan(cfg);
-    let mine: Vec<&Planned> = all.iter().filter(|p| shard.is_none_or(|s| s.takes(p.position))).collect();
+    let mine: Vec<&Planned> = all
+        .iter()
+        .filter(|p| shard.is_none_or(|s| s.takes(p.position)))
+        .collect();
     let mut rows: Vec<Option<ManifestRow>> = vec![None; mine.len()];
     let mut todo = Vec::new();
     for (k, p) in mine.iter().enumerate() {
@@ -212,10 +241,16 @@ pub fn run_sweep(cfg: &SweepConfig, shard: Option<Shard>, progress: &(dyn Fn(usi
                 |worker_model, &k| {
                     tch::set_num_threads(torch_threads as i32);
                     let p = mine[k];
-                    let t = templates.iter().find(|(d, _)| *d == p.diagnosis).map(|(_, t)| t.as_ref()).expect("built above");
+                    let t = templates
+                        .iter()
+                        .find(|(d, _)| *d == p.diagnosis)
+                        .map(|(_, t)| t.as_ref())
+                        .expect("built above");
                     let row = match worker_model {
                         Ok(m) => run_subject(m, &fingerprint, t, &opts, cfg, p),
-                        Err(e) => ManifestRow::failed(&p.name, &p.diagnosis.to_string(), p.index, e),
+                        Err(e) => {
+                            ManifestRow::failed(&p.name, &p.diagnosis.to_string(), p.index, e)
+                        }
                     };
                     progress(done.fetch_add(1, Ordering::SeqCst) + 1, total);
                     (k, row)
@@ -234,15 +269,32 @@ pub fn run_sweep(cfg: &SweepConfig, shard: Option<Shard>, progress: &(dyn Fn(usi
         model_fingerprint: fingerprint,
         shard: shard.map(|s| (s.index, s.count)),
         planned: total,
-        rows: rows.into_iter().map(|r| r.expect("every subject has a row")).collect(),
+        rows: rows
+            .into_iter()
+            .map(|r| r.expect("every subject has a row"))
+            .collect(),
     };
     let stem = shard.map_or_else(|| "manifest".to_string(), |s| s.manifest_stem());
     manifest::write(&cfg.out, &stem, &manifest)?;
     let contact_sheet = match shard {
-        None if cfg.outputs.contact_sheet => Some(sheet::write_contact_sheet(&cfg.out, &model.config.mapping, &manifest, cfg.outputs.contact_sheet_columns)?),
+        None if cfg.outputs.contact_sheet => Some(sheet::write_contact_sheet(
+            &cfg.out,
+            &model.config.mapping,
+            &manifest,
+            cfg.outputs.contact_sheet_columns,
+        )?),
         _ => None,
     };
-    Ok(SweepReport { manifest, generated, resumed, template_s, subjects_s, workers, torch_threads, contact_sheet })
+    Ok(SweepReport {
+        manifest,
+        generated,
+        resumed,
+        template_s,
+        subjects_s,
+        workers,
+        torch_threads,
+        contact_sheet,
+    })
 }
 
 /// Joins the shard manifests in the sweep's output folder into
@@ -261,13 +313,22 @@ pub fn merge(cfg: &SweepConfig) -> Result<(Manifest, Option<PathBuf>)> {
         }
     }
     if shards.is_empty() {
-        return Err(Error::Invalid(format!("{}: no manifest.shard-*.json to merge", cfg.out.display())));
+        return Err(Error::Invalid(format!(
+            "{}: no manifest.shard-*.json to merge",
+            cfg.out.display()
+        )));
     }
     shards.sort_by_key(|(_, m)| m.shard);
     let count = shards[0].1.shard.map_or(0, |s| s.1);
-    let have: Vec<usize> = shards.iter().filter_map(|(_, m)| m.shard.filter(|s| s.1 == count).map(|s| s.0)).collect();
+    let have: Vec<usize> = shards
+        .iter()
+        .filter_map(|(_, m)| m.shard.filter(|s| s.1 == count).map(|s| s.0))
+        .collect();
     if have != (0..count).collect::<Vec<_>>() || shards.len() != count {
-        let names: Vec<String> = shards.iter().map(|(p, _)| p.display().to_string()).collect();
+        let names: Vec<String> = shards
+            .iter()
+            .map(|(p, _)| p.display().to_string())
+            .collect();
         return Err(Error::Invalid(format!(
             "{}: expected shards 0..{count} of {count}, one each; found {}",
             cfg.out.display(),
@@ -276,23 +337,35 @@ pub fn merge(cfg: &SweepConfig) -> Result<(Manifest, Option<PathBuf>)> {
     }
     let key = &shards[0].1.run_key;
     if let Some((p, _)) = shards.iter().find(|(_, m)| &m.run_key != key) {
-        return Err(Error::format(p, "a shard of a different sweep (run key differs): run every shard with the same config"));
+        return Err(Error::format(
+            p,
+            "a shard of a different sweep (run key differs): run every shard with the same config",
+        ));
     }
     let all = plan(cfg);
     let mut rows: Vec<Option<ManifestRow>> = vec![None; all.len()];
     for (path, m) in &shards {
         for r in &m.rows {
-            let p = all
-                .iter()
-                .find(|p| p.name == r.subject)
-                .ok_or_else(|| Error::format(path, format!("subject {} is not in this sweep's plan", r.subject)))?;
+            let p = all.iter().find(|p| p.name == r.subject).ok_or_else(|| {
+                Error::format(
+                    path,
+                    format!("subject {} is not in this sweep's plan", r.subject),
+                )
+            })?;
             if rows[p.position].replace(r.clone()).is_some() {
-                return Err(Error::format(path, format!("subject {} is in two shards", r.subject)));
+                return Err(Error::format(
+                    path,
+                    format!("subject {} is in two shards", r.subject),
+                ));
             }
         }
     }
     if let Some(p) = all.iter().find(|p| rows[p.position].is_none()) {
-        return Err(Error::Invalid(format!("{}: no shard has subject {}", cfg.out.display(), p.name)));
+        return Err(Error::Invalid(format!(
+            "{}: no shard has subject {}",
+            cfg.out.display(),
+            p.name
+        )));
     }
     let first = &shards[0].1;
     let merged = Manifest {
@@ -306,7 +379,12 @@ pub fn merge(cfg: &SweepConfig) -> Result<(Manifest, Option<PathBuf>)> {
     manifest::write(&cfg.out, "manifest", &merged)?;
     let sheet = if cfg.outputs.contact_sheet {
         let model = checkpoint::load(&cfg.model)?;
-        Some(sheet::write_contact_sheet(&cfg.out, &model.config.mapping, &merged, cfg.outputs.contact_sheet_columns)?)
+        Some(sheet::write_contact_sheet(
+            &cfg.out,
+            &model.config.mapping,
+            &merged,
+            cfg.outputs.contact_sheet_columns,
+        )?)
     } else {
         None
     };

@@ -20,8 +20,14 @@ pub const TILE_PX: usize = 160;
 /// marked "(no mesh)" when it has none (a failed subject).
 fn tile(dir: &Path, frame: &Frame, caption: &str) -> Tile {
     match meshio::read_surface(&dir.join("surfaces.vtp"), LabelConvention::ImageChd) {
-        Ok(mesh) => Tile::new(render::render(&[&mesh], Viewpoint::Anterior, frame, TILE_PX), caption),
-        Err(_) => Tile::new(Image::new(TILE_PX, TILE_PX, render::TILE_BG), format!("{caption} (no mesh)")),
+        Ok(mesh) => Tile::new(
+            render::render(&[&mesh], Viewpoint::Anterior, frame, TILE_PX),
+            caption,
+        ),
+        Err(_) => Tile::new(
+            Image::new(TILE_PX, TILE_PX, render::TILE_BG),
+            format!("{caption} (no mesh)"),
+        ),
     }
 }
 
@@ -35,21 +41,46 @@ pub fn write_sheet(
     title: &str,
     file: &str,
 ) -> Result<PathBuf> {
-    let frame = Frame { center_mm: mapping.center_mm, half_extent_mm: mapping.half_extent_mm };
-    let tiles: Vec<Tile> = entries.iter().map(|(s, c)| tile(&out.join(s), &frame, c)).collect();
+    let frame = Frame {
+        center_mm: mapping.center_mm,
+        half_extent_mm: mapping.half_extent_mm,
+    };
+    let tiles: Vec<Tile> = entries
+        .iter()
+        .map(|(s, c)| tile(&out.join(s), &frame, c))
+        .collect();
     let path = out.join(file);
     render::write_png(&path, &render::contact_sheet(&tiles, columns.max(1), title))?;
     Ok(path)
 }
 
 /// The sweep's `contact-sheet.png`: captions "type #index" (and FAIL).
-pub fn write_contact_sheet(out: &Path, mapping: &CubeMapping, m: &Manifest, columns: usize) -> Result<PathBuf> {
+pub fn write_contact_sheet(
+    out: &Path,
+    mapping: &CubeMapping,
+    m: &Manifest,
+    columns: usize,
+) -> Result<PathBuf> {
     let entries: Vec<(String, String)> = m
         .rows
         .iter()
-        .map(|r| (r.subject.clone(), format!("{} #{}{}", r.type_, r.index, if r.passed { "" } else { " FAIL" })))
+        .map(|r| {
+            (
+                r.subject.clone(),
+                format!(
+                    "{} #{}{}",
+                    r.type_,
+                    r.index,
+                    if r.passed { "" } else { " FAIL" }
+                ),
+            )
+        })
         .collect();
     let fp = &m.model_fingerprint;
-    let title = format!("{} subjects, anterior view, model {}", m.rows.len(), &fp[..12.min(fp.len())]);
+    let title = format!(
+        "{} subjects, anterior view, model {}",
+        m.rows.len(),
+        &fp[..12.min(fp.len())]
+    );
     write_sheet(out, &entries, mapping, columns, &title, "contact-sheet.png")
 }

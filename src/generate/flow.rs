@@ -104,19 +104,36 @@ pub fn subject_rng(seed: u64, index: usize) -> ChaCha8Rng {
 }
 
 /// The shape code `[1, C, R, R, R]` of subject `index` (see the module docs).
-pub fn shape_code(model: &LoadedModel, source: &CodeSource, seed: u64, index: usize) -> Result<Tensor> {
+pub fn shape_code(
+    model: &LoadedModel,
+    source: &CodeSource,
+    seed: u64,
+    index: usize,
+) -> Result<Tensor> {
     let z = &model.z_s;
     let shape = z.size();
-    let per: Vec<i64> = std::iter::once(1).chain(shape[1..].iter().copied()).collect();
+    let per: Vec<i64> = std::iter::once(1)
+        .chain(shape[1..].iter().copied())
+        .collect();
     let numel: usize = shape[1..].iter().product::<i64>() as usize;
     let normal = |rng: &mut ChaCha8Rng| -> Vec<f32> {
-        (0..numel).map(|_| <StandardNormal as Distribution<f64>>::sample(&StandardNormal, rng) as f32).collect()
+        (0..numel)
+            .map(|_| <StandardNormal as Distribution<f64>>::sample(&StandardNormal, rng) as f32)
+            .collect()
     };
     match source {
         CodeSource::Subject(name) => {
-            let i = model.config.subjects.iter().position(|s| s == name).ok_or_else(|| {
-                Error::Invalid(format!("the model has no training subject '{name}' (it has {})", model.config.subjects.len()))
-            })?;
+            let i = model
+                .config
+                .subjects
+                .iter()
+                .position(|s| s == name)
+                .ok_or_else(|| {
+                    Error::Invalid(format!(
+                        "the model has no training subject '{name}' (it has {})",
+                        model.config.subjects.len()
+                    ))
+                })?;
             Ok(z.get(i as i64).unsqueeze(0).detach().copy())
         }
         CodeSource::File(path) => Ok(crate::model::fit::load_codes(path, shape[1])?.0),
@@ -132,7 +149,10 @@ pub fn shape_code(model: &LoadedModel, source: &CodeSource, seed: u64, index: us
             }
             let (mean, std) = tch::no_grad(|| {
                 let flat = z.detach().view([shape[0], -1]);
-                (flat.mean_dim(0, false, Kind::Float), flat.std_dim(0, false, false))
+                (
+                    flat.mean_dim(0, false, Kind::Float),
+                    flat.std_dim(0, false, false),
+                )
             });
             let e = Tensor::from_slice(&normal(&mut subject_rng(seed, index)));
             Ok((mean + std * e * *sigma).view(per.as_slice()))
@@ -142,13 +162,25 @@ pub fn shape_code(model: &LoadedModel, source: &CodeSource, seed: u64, index: us
 
 /// Pushes points (mm) from type space to patient space with the shape code
 /// `z_s` `[1, C, R, R, R]` (see the module docs).
-pub fn push_points(model: &Sdf4chd, mapping: &CubeMapping, z_s: &Tensor, points_mm: &[[f64; 3]]) -> Vec<[f64; 3]> {
+pub fn push_points(
+    model: &Sdf4chd,
+    mapping: &CubeMapping,
+    z_s: &Tensor,
+    points_mm: &[[f64; 3]],
+) -> Vec<[f64; 3]> {
     let mut out = Vec::with_capacity(points_mm.len());
     tch::no_grad(|| {
         for chunk in points_mm.chunks(FLOW_BATCH) {
-            let flat: Vec<f32> = chunk.iter().flat_map(|p| mapping.to_cube(*p).map(|x| x as f32)).collect();
+            let flat: Vec<f32> = chunk
+                .iter()
+                .flat_map(|p| mapping.to_cube(*p).map(|x| x as f32))
+                .collect();
             let p = Tensor::from_slice(&flat).view([1, chunk.len() as i64, 3]);
-            let q = model.flow(&p, z_s, false).to_kind(Kind::Double).contiguous().view([-1]);
+            let q = model
+                .flow(&p, z_s, false)
+                .to_kind(Kind::Double)
+                .contiguous()
+                .view([-1]);
             let mut v = vec![0f64; chunk.len() * 3];
             q.copy_data(&mut v, chunk.len() * 3);
             out.extend(v.chunks_exact(3).map(|c| mapping.to_mm([c[0], c[1], c[2]])));

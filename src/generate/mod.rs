@@ -108,7 +108,13 @@ pub fn jacobian_report(template: &TetMesh, pushed: &[[f64; 3]]) -> JacobianRepor
         inverted += usize::from(!(j > 0.0));
     }
     let n = template.tets.len();
-    JacobianReport { tets: n, inverted, min, mean: if n > 0 { sum / n as f64 } else { f64::NAN }, max }
+    JacobianReport {
+        tets: n,
+        inverted,
+        min,
+        mean: if n > 0 { sum / n as f64 } else { f64::NAN },
+        max,
+    }
 }
 
 #[derive(Clone, Debug, Serialize)]
@@ -178,11 +184,19 @@ pub struct Anatomy {
 }
 
 /// Pushes a template through the flow of `code` (steps 2-3 of the module docs).
-pub fn push_template(model: &LoadedModel, template: &TypeTemplate, code: &tch::Tensor, retetrahedralize: bool) -> Result<Anatomy> {
+pub fn push_template(
+    model: &LoadedModel,
+    template: &TypeTemplate,
+    code: &tch::Tensor,
+    retetrahedralize: bool,
+) -> Result<Anatomy> {
     let mut all = Vec::new();
     let mut offsets = Vec::new();
     for s in &template.structures {
-        let v = s.volume.as_ref().ok_or_else(|| Error::Invalid("the template has no volume mesh".into()))?;
+        let v = s
+            .volume
+            .as_ref()
+            .ok_or_else(|| Error::Invalid("the template has no volume mesh".into()))?;
         offsets.push(all.len());
         all.extend_from_slice(&v.vertices);
     }
@@ -198,13 +212,28 @@ pub fn push_template(model: &LoadedModel, template: &TypeTemplate, code: &tch::T
             labels: s.surface.labels.clone(),
         };
         let (volume, jac) = if retetrahedralize {
-            let t = tetgen::tetrahedralize(&surface.vertices, &surface.triangles, &Default::default())
-                .map_err(|e| Error::Invalid(format!("{}: {e}", s.structure.name())))?;
+            let t =
+                tetgen::tetrahedralize(&surface.vertices, &surface.triangles, &Default::default())
+                    .map_err(|e| Error::Invalid(format!("{}: {e}", s.structure.name())))?;
             let n = t.tets.len();
-            (TetMesh { vertices: t.vertices, tets: t.tets, regions: vec![s.structure.label(); n] }, None)
+            (
+                TetMesh {
+                    vertices: t.vertices,
+                    tets: t.tets,
+                    regions: vec![s.structure.label(); n],
+                },
+                None,
+            )
         } else {
             let jac = jacobian_report(tv, moved);
-            (TetMesh { vertices: moved.to_vec(), tets: tv.tets.clone(), regions: tv.regions.clone() }, Some(jac))
+            (
+                TetMesh {
+                    vertices: moved.to_vec(),
+                    tets: tv.tets.clone(),
+                    regions: tv.regions.clone(),
+                },
+                Some(jac),
+            )
         };
         structures.push(StructureMesh {
             structure: s.structure,
@@ -215,13 +244,21 @@ pub fn push_template(model: &LoadedModel, template: &TypeTemplate, code: &tch::T
         });
         jacobians.push(jac);
     }
-    Ok(Anatomy { structures, jacobians })
+    Ok(Anatomy {
+        structures,
+        jacobians,
+    })
 }
 
 /// The label map of an anatomy (step 5): its surfaces rasterised on an
 /// isotropic grid around them.
 pub fn anatomy_label_map(structures: &[StructureMesh], spacing_mm: f64) -> Result<LabelMap> {
-    let merged = TriMesh::merge(&structures.iter().map(|s| s.surface.clone()).collect::<Vec<_>>());
+    let merged = TriMesh::merge(
+        &structures
+            .iter()
+            .map(|s| s.surface.clone())
+            .collect::<Vec<_>>(),
+    );
     let (dims, affine) = rasterize::grid_around(&merged, spacing_mm, 3.0 * spacing_mm)?;
     rasterize(&merged, dims, affine)
 }
@@ -236,7 +273,16 @@ pub fn generate_subject(
     out: &Path,
 ) -> Result<SubjectRecord> {
     let code = flow::shape_code(model, &opts.code, opts.seed, index)?;
-    generate_subject_with_code(model, fingerprint, template, opts, &code, index, &subject_name(&template.diagnosis, index), out)
+    generate_subject_with_code(
+        model,
+        fingerprint,
+        template,
+        opts,
+        &code,
+        index,
+        &subject_name(&template.diagnosis, index),
+        out,
+    )
 }
 
 /// [`generate_subject`] with a given shape code `[1, C, R, R, R]`, written
@@ -259,7 +305,13 @@ pub fn generate_subject_with_code(
     times.flow_s = clock.elapsed().as_secs_f64();
 
     let t = Instant::now();
-    let merged = TriMesh::merge(&anatomy.structures.iter().map(|s| s.surface.clone()).collect::<Vec<_>>());
+    let merged = TriMesh::merge(
+        &anatomy
+            .structures
+            .iter()
+            .map(|s| s.surface.clone())
+            .collect::<Vec<_>>(),
+    );
     let report = validate::validate_surface(&name, &merged, &opts.validate)?;
     times.validate_s = t.elapsed().as_secs_f64();
 
@@ -272,10 +324,20 @@ pub fn generate_subject_with_code(
     let requested = template.diagnosis.to_string();
     let diagnosis_matches = template.diagnosis.is_binary() && topo.diagnosis == requested;
 
-    let mut failures: Vec<String> = report.gates.iter().filter(|g| !g.passed).map(|g| format!("{}: {}", g.name, g.detail)).collect();
+    let mut failures: Vec<String> = report
+        .gates
+        .iter()
+        .filter(|g| !g.passed)
+        .map(|g| format!("{}: {}", g.name, g.detail))
+        .collect();
     let mut structures = Vec::new();
     let mut inverted = 0;
-    for ((s, jac), sr) in anatomy.structures.iter().zip(&anatomy.jacobians).zip(&report.structures) {
+    for ((s, jac), sr) in anatomy
+        .structures
+        .iter()
+        .zip(&anatomy.jacobians)
+        .zip(&report.structures)
+    {
         let v = s.volume.as_ref().expect("pushed volumes exist");
         if let Some(j) = jac {
             inverted += j.inverted;
@@ -331,7 +393,12 @@ pub fn generate_subject_with_code(
         files,
         run_key: opts.run_key.clone(),
     };
-    crate::fsutil::write_atomic(&tmp.join("record.json"), serde_json::to_string_pretty(&record).expect("serialisable").as_bytes())?;
+    crate::fsutil::write_atomic(
+        &tmp.join("record.json"),
+        serde_json::to_string_pretty(&record)
+            .expect("serialisable")
+            .as_bytes(),
+    )?;
     if final_dir.exists() {
         std::fs::remove_dir_all(&final_dir).map_err(|e| Error::io(&final_dir, e))?;
     }

@@ -46,7 +46,10 @@ impl Default for TemplateOptions {
         TemplateOptions {
             coarse: 32,
             levels: 2,
-            meshing: MeshingOptions { target_edge_mm: 2.0, ..MeshingOptions::default() },
+            meshing: MeshingOptions {
+                target_edge_mm: 2.0,
+                ..MeshingOptions::default()
+            },
         }
     }
 }
@@ -137,13 +140,27 @@ pub fn type_template(
         // An entry that does not read back whole is not trusted: it is
         // removed and rebuilt (the rename below needs the name free).
         Err(e) if dir.exists() => {
-            eprintln!("template cache entry {} unreadable ({e}); rebuilding it", dir.display());
+            eprintln!(
+                "template cache entry {} unreadable ({e}); rebuilding it",
+                dir.display()
+            );
             std::fs::remove_dir_all(&dir).map_err(|e| Error::io(&dir, e))?;
         }
         Err(_) => {}
     }
-    let label_map = type_template_refined(&model.model, &model.config.mapping, diagnosis, opts.coarse, opts.levels).map;
-    let missing: Vec<&str> = Structure::ALL.iter().filter(|s| label_map.count(**s) == 0).map(|s| s.name()).collect();
+    let label_map = type_template_refined(
+        &model.model,
+        &model.config.mapping,
+        diagnosis,
+        opts.coarse,
+        opts.levels,
+    )
+    .map;
+    let missing: Vec<&str> = Structure::ALL
+        .iter()
+        .filter(|s| label_map.count(**s) == 0)
+        .map(|s| s.name())
+        .collect();
     if !missing.is_empty() {
         return Err(Error::Invalid(format!(
             "the type template of {diagnosis} has no {} (occupancy below 0.5 everywhere): the model cannot mesh this type",
@@ -155,21 +172,41 @@ pub fn type_template(
     if opts.meshing.tetrahedralize {
         write_cache(&dir, &label_map, &structures, diagnosis, opts)?;
     }
-    Ok(TypeTemplate { diagnosis: diagnosis.clone(), label_map, structures, cache_dir: dir, from_cache: false })
+    Ok(TypeTemplate {
+        diagnosis: diagnosis.clone(),
+        label_map,
+        structures,
+        cache_dir: dir,
+        from_cache: false,
+    })
 }
 
-fn write_cache(dir: &Path, map: &LabelMap, structures: &[StructureMesh], d: &Diagnosis, opts: &TemplateOptions) -> Result<()> {
+fn write_cache(
+    dir: &Path,
+    map: &LabelMap,
+    structures: &[StructureMesh],
+    d: &Diagnosis,
+    opts: &TemplateOptions,
+) -> Result<()> {
     // Written into a temporary folder, renamed into place at the end: a
     // killed run never leaves a half-written template behind.
     let parent = dir.parent().expect("cache dir has a parent");
     std::fs::create_dir_all(parent).map_err(|e| Error::io(parent, e))?;
-    let tmp = parent.join(format!(".tmp-{}-{}", std::process::id(), dir.file_name().unwrap().to_string_lossy()));
+    let tmp = parent.join(format!(
+        ".tmp-{}-{}",
+        std::process::id(),
+        dir.file_name().unwrap().to_string_lossy()
+    ));
     let _ = std::fs::remove_dir_all(&tmp);
     std::fs::create_dir_all(&tmp).map_err(|e| Error::io(&tmp, e))?;
     nifti::write_label_map(&tmp.join("template.nii.gz"), map, LabelConvention::ImageChd)?;
     for s in structures {
         let name = s.structure.name();
-        meshio::write_vtp(&tmp.join(format!("{name}.vtp")), &s.surface, &Default::default())?;
+        meshio::write_vtp(
+            &tmp.join(format!("{name}.vtp")),
+            &s.surface,
+            &Default::default(),
+        )?;
         let v = s.volume.as_ref().expect("tetrahedralised");
         meshio::write_vtu(&tmp.join(format!("{name}.vtu")), v)?;
     }
@@ -185,7 +222,10 @@ fn write_cache(dir: &Path, map: &LabelMap, structures: &[StructureMesh], d: &Dia
             "timings": s.timings,
         })).collect::<Vec<_>>(),
     });
-    crate::fsutil::write_atomic(&tmp.join("template.json"), serde_json::to_string_pretty(&meta).unwrap().as_bytes())?;
+    crate::fsutil::write_atomic(
+        &tmp.join("template.json"),
+        serde_json::to_string_pretty(&meta).unwrap().as_bytes(),
+    )?;
     match std::fs::rename(&tmp, dir) {
         Ok(()) => Ok(()),
         // Another process cached the same template first: keep theirs.
@@ -204,11 +244,20 @@ fn read_cached(dir: &Path, diagnosis: &Diagnosis) -> Result<TypeTemplate> {
     let label_map = nifti::read_label_map(&dir.join("template.nii.gz"), LabelConvention::ImageChd)?;
     let mut structures = Vec::new();
     for s in Structure::ALL {
-        let surface: TriMesh = meshio::read_surface(&dir.join(format!("{}.vtp", s.name())), LabelConvention::ImageChd)?;
+        let surface: TriMesh = meshio::read_surface(
+            &dir.join(format!("{}.vtp", s.name())),
+            LabelConvention::ImageChd,
+        )?;
         let volume: TetMesh = meshio::read_volume(&dir.join(format!("{}.vtu", s.name())))?;
         let n = surface.vertices.len();
         if volume.vertices.len() < n || volume.vertices[..n] != surface.vertices[..] {
-            return Err(Error::format(dir, format!("cached {} volume does not start with its surface's vertices", s.name())));
+            return Err(Error::format(
+                dir,
+                format!(
+                    "cached {} volume does not start with its surface's vertices",
+                    s.name()
+                ),
+            ));
         }
         structures.push(StructureMesh {
             structure: s,
@@ -218,5 +267,11 @@ fn read_cached(dir: &Path, diagnosis: &Diagnosis) -> Result<TypeTemplate> {
             timings: StageTimes::default(),
         });
     }
-    Ok(TypeTemplate { diagnosis: diagnosis.clone(), label_map, structures, cache_dir: dir.to_path_buf(), from_cache: true })
+    Ok(TypeTemplate {
+        diagnosis: diagnosis.clone(),
+        label_map,
+        structures,
+        cache_dir: dir.to_path_buf(),
+        from_cache: true,
+    })
 }

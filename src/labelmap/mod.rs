@@ -22,7 +22,11 @@ pub struct LabelMap {
 impl LabelMap {
     /// An all-background map.
     pub fn new(dims: [usize; 3], affine: Matrix4<f64>) -> LabelMap {
-        LabelMap { dims, data: vec![0; dims[0] * dims[1] * dims[2]], affine }
+        LabelMap {
+            dims,
+            data: vec![0; dims[0] * dims[1] * dims[2]],
+            affine,
+        }
     }
 
     /// An axis-aligned isotropic grid: voxel (i,j,k) centre at origin + spacing*(i,j,k).

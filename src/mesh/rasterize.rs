@@ -26,7 +26,10 @@ use crate::mesh::TriMesh;
 
 /// Offsets of the ray rows (index units), irrational so that they avoid
 /// vertices and edges of meshes built on any rational grid.
-const ROW_SHIFT: [f64; 2] = [1.0e-6 * std::f64::consts::SQRT_2, 1.0e-6 * 1.732_050_807_568_877_2];
+const ROW_SHIFT: [f64; 2] = [
+    1.0e-6 * std::f64::consts::SQRT_2,
+    1.0e-6 * 1.732_050_807_568_877_2,
+];
 
 /// Inside mask (1 inside) of one closed surface on the grid `dims` with
 /// voxel -> mm `affine`: see the module docs.
@@ -55,8 +58,14 @@ pub fn inside_mask(mesh: &TriMesh, dims: [usize; 3], affine: &Matrix4<f64>) -> R
             continue;
         }
         // One row beyond each side: the shift can move a row past an integer bound.
-        let (j0, j1) = ((j0 - 1.0).max(0.0) as usize, (j1 + 1.0).min(ny as f64 - 1.0) as usize);
-        let (k0, k1) = ((k0 - 1.0).max(0.0) as usize, (k1 + 1.0).min(nz as f64 - 1.0) as usize);
+        let (j0, j1) = (
+            (j0 - 1.0).max(0.0) as usize,
+            (j1 + 1.0).min(ny as f64 - 1.0) as usize,
+        );
+        let (k0, k1) = (
+            (k0 - 1.0).max(0.0) as usize,
+            (k1 + 1.0).min(nz as f64 - 1.0) as usize,
+        );
         for k in k0..=k1 {
             for j in j0..=j1 {
                 let (y, z) = (j as f64 + ROW_SHIFT[0], k as f64 + ROW_SHIFT[1]);
@@ -129,12 +138,18 @@ pub fn rasterize(mesh: &TriMesh, dims: [usize; 3], affine: Matrix4<f64>) -> Resu
 
 /// An isotropic grid with `spacing_mm` voxels covering the mesh's bounding
 /// box plus `margin_mm` on every side: dims and voxel -> mm affine.
-pub fn grid_around(mesh: &TriMesh, spacing_mm: f64, margin_mm: f64) -> Result<([usize; 3], Matrix4<f64>)> {
+pub fn grid_around(
+    mesh: &TriMesh,
+    spacing_mm: f64,
+    margin_mm: f64,
+) -> Result<([usize; 3], Matrix4<f64>)> {
     if mesh.vertices.is_empty() {
         return Err(Error::Invalid("rasterize: the mesh has no vertices".into()));
     }
     if !(spacing_mm.is_finite() && spacing_mm > 0.0) {
-        return Err(Error::Invalid(format!("rasterize: spacing must be positive (got {spacing_mm})")));
+        return Err(Error::Invalid(format!(
+            "rasterize: spacing must be positive (got {spacing_mm})"
+        )));
     }
     let mut lo = [f64::INFINITY; 3];
     let mut hi = [f64::NEG_INFINITY; 3];

@@ -142,7 +142,10 @@ pub struct NetworkConfig {
 }
 
 fn unknown_preset(name: &str) -> Error {
-    Error::Parse(format!("unknown network preset '{name}' (presets: {})", PRESETS.join(", ")))
+    Error::Parse(format!(
+        "unknown network preset '{name}' (presets: {})",
+        PRESETS.join(", ")
+    ))
 }
 
 impl NetworkConfig {
@@ -203,7 +206,12 @@ impl NetworkConfig {
     /// `base` with the flow replaced by one predicted displacement (see the
     /// module docs).
     pub fn displacement(base: NetworkConfig) -> NetworkConfig {
-        NetworkConfig { preset: format!("{}-displacement", base.preset), euler_steps: 1, step_size: 1.0, ..base }
+        NetworkConfig {
+            preset: format!("{}-displacement", base.preset),
+            euler_steps: 1,
+            step_size: 1.0,
+            ..base
+        }
     }
 
     /// `base` turned into one of the paper's baselines: NDF keeps every

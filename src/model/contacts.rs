@@ -70,11 +70,18 @@ pub fn subject_contacts(map: &LabelMap) -> ContactMasks {
         touching: [[0.0; C]; C],
     };
     for a in Structure::ALL.into_iter().filter(|s| s.is_blood_pool()) {
-        for b in Structure::ALL.into_iter().filter(|s| s.is_blood_pool() && *s != a) {
+        for b in Structure::ALL
+            .into_iter()
+            .filter(|s| s.is_blood_pool() && *s != a)
+        {
             let mm2 = area[a.label() as usize][b.label() as usize];
             let (i, j) = (a.index(), b.index());
             m.separated[i][j] = if mm2 == 0.0 { 1.0 } else { 0.0 };
-            m.touching[i][j] = if mm2 >= DEFAULT_MIN_CONTACT_MM2 { 1.0 } else { 0.0 };
+            m.touching[i][j] = if mm2 >= DEFAULT_MIN_CONTACT_MM2 {
+                1.0
+            } else {
+                0.0
+            };
         }
     }
     m
@@ -98,7 +105,11 @@ pub fn varying_pairs<'a>(masks: impl IntoIterator<Item = &'a ContactMasks>) -> [
     let mut out = [[0.0; C]; C];
     for i in 0..C {
         for j in 0..C {
-            out[i][j] = if ever_sep[i][j] && ever_touch[i][j] { 1.0 } else { 0.0 };
+            out[i][j] = if ever_sep[i][j] && ever_touch[i][j] {
+                1.0
+            } else {
+                0.0
+            };
         }
     }
     out
@@ -107,7 +118,10 @@ pub fn varying_pairs<'a>(masks: impl IntoIterator<Item = &'a ContactMasks>) -> [
 /// `[B, 7, 7]` tensors (separated, touching) of a batch's subjects.
 pub fn mask_tensors(masks: &[&ContactMasks]) -> (Tensor, Tensor) {
     let stack = |f: fn(&ContactMasks) -> &[[f32; C]; C]| {
-        let v: Vec<f32> = masks.iter().flat_map(|m| f(m).iter().flatten().copied()).collect();
+        let v: Vec<f32> = masks
+            .iter()
+            .flat_map(|m| f(m).iter().flatten().copied())
+            .collect();
         Tensor::from_slice(&v).view([masks.len() as i64, C as i64, C as i64])
     };
     (stack(|m| &m.separated), stack(|m| &m.touching))
@@ -151,7 +165,10 @@ pub fn contact_terms(
         .sum_dim_intlist(&[2i64, 3][..], false, Kind::Float)
         .mean(Kind::Float);
     let top = CONTACT_TOP_K.min(k);
-    let best: Tensor = pairs.topk(top, 1, true, false).0.mean_dim(&[1i64][..], false, Kind::Float);
+    let best: Tensor = pairs
+        .topk(top, 1, true, false)
+        .0
+        .mean_dim(&[1i64][..], false, Kind::Float);
     let miss = (-best + 1.0).square() * touching;
     let n_touch = touching.sum(Kind::Float).clamp_min(1.0);
     let touch = miss.sum(Kind::Float) / n_touch;

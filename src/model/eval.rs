@@ -42,7 +42,11 @@ use crate::topology;
 
 /// Column names of a Dice row: the seven structures, then WH.
 pub fn dice_names() -> Vec<&'static str> {
-    Structure::ALL.iter().map(|s| s.name()).chain(std::iter::once("WH")).collect()
+    Structure::ALL
+        .iter()
+        .map(|s| s.name())
+        .chain(std::iter::once("WH"))
+        .collect()
 }
 
 /// Dice per structure (ImageCHD order) and whole heart, see the module docs.
@@ -67,7 +71,13 @@ pub fn dice(truth: &[u8], pred: &[u8]) -> [f64; Structure::COUNT + 1] {
             inter[wh] += 1;
         }
     }
-    std::array::from_fn(|c| if a[c] + b[c] == 0 { 1.0 } else { 2.0 * inter[c] as f64 / (a[c] + b[c]) as f64 })
+    std::array::from_fn(|c| {
+        if a[c] + b[c] == 0 {
+            1.0
+        } else {
+            2.0 * inter[c] as f64 / (a[c] + b[c]) as f64
+        }
+    })
 }
 
 /// Every `step`-th voxel of a map per axis, with the matching affine.
@@ -171,7 +181,11 @@ fn region_dice(a: &[bool], b: &[bool]) -> f64 {
         nb += y as u64;
         inter += (x && y) as u64;
     }
-    if na + nb == 0 { 1.0 } else { 2.0 * inter as f64 / (na + nb) as f64 }
+    if na + nb == 0 {
+        1.0
+    } else {
+        2.0 * inter as f64 / (na + nb) as f64
+    }
 }
 
 /// One reconstruction of a VSD subject against its ground truth.
@@ -185,7 +199,10 @@ pub struct VsdResult {
 
 /// [`VsdResult`] of `pred` against `truth` (same grid).
 pub fn vsd_analysis(truth: &LabelMap, pred: &LabelMap) -> VsdResult {
-    let (lv, rv) = (Structure::LV.label() as usize, Structure::RV.label() as usize);
+    let (lv, rv) = (
+        Structure::LV.label() as usize,
+        Structure::RV.label() as usize,
+    );
     let truth_contact_mm2 = topology::contact_areas(truth)[lv][rv];
     let contact_mm2 = topology::contact_areas(pred)[lv][rv];
     let threshold = topology::DEFAULT_MIN_CONTACT_MM2;
@@ -227,7 +244,8 @@ fn evaluate_one(
 ) -> SubjectDice {
     let t = std::time::Instant::now();
     let grid = subsample(truth, step);
-    let (mut s0, mut s1) = fit::reconstruct_label_maps(model, d, &codes.0, &codes.1, grid.dims, grid.affine);
+    let (mut s0, mut s1) =
+        fit::reconstruct_label_maps(model, d, &codes.0, &codes.1, grid.dims, grid.affine);
     if largest_component {
         topology::keep_largest_components(&mut s0);
         topology::keep_largest_components(&mut s1);
@@ -239,7 +257,9 @@ fn evaluate_one(
         set: set.to_string(),
         with_correction: dice(&grid.data, &s1.data),
         without_correction: dice(&grid.data, &s0.data),
-        vsd: d.has(Defect::VSD).then(|| [vsd_analysis(&grid, &s1), vsd_analysis(&grid, &s0)]),
+        vsd: d
+            .has(Defect::VSD)
+            .then(|| [vsd_analysis(&grid, &s1), vsd_analysis(&grid, &s0)]),
         diagnosed: [diagnose(&s1), diagnose(&s0)],
         truth_diagnosed: diagnose(&grid),
         seconds: t.elapsed().as_secs_f64(),
@@ -247,7 +267,10 @@ fn evaluate_one(
 }
 
 fn read_subject(data: &Path, name: &str) -> Result<LabelMap> {
-    nifti::read_label_map(&data.join("labels").join(format!("{name}.nii.gz")), LabelConvention::ImageChd)
+    nifti::read_label_map(
+        &data.join("labels").join(format!("{name}.nii.gz")),
+        LabelConvention::ImageChd,
+    )
 }
 
 /// Seen subjects (the model's training subjects found in `data`) and the
@@ -261,19 +284,39 @@ pub fn evaluate(
     let table = read_diagnosis_table(&data.join("diagnosis.csv"))?;
     let limit = opts.max_subjects.unwrap_or(usize::MAX);
     let mut rows = Vec::new();
-    let seen_limit = if opts.sets == EvalSets::Unseen { 0 } else { limit };
+    let seen_limit = if opts.sets == EvalSets::Unseen {
+        0
+    } else {
+        limit
+    };
     for (i, name) in model.config.subjects.iter().enumerate().take(seen_limit) {
         let d: Diagnosis = model.config.diagnoses[i].parse()?;
         let truth = read_subject(data, name)?;
-        let codes = (model.z_s.get(i as i64).unsqueeze(0), model.z_ds.get(i as i64).unsqueeze(0));
-        let r = evaluate_one(model, name, &d, "seen", codes, &truth, opts.grid_step, opts.largest_component);
+        let codes = (
+            model.z_s.get(i as i64).unsqueeze(0),
+            model.z_ds.get(i as i64).unsqueeze(0),
+        );
+        let r = evaluate_one(
+            model,
+            name,
+            &d,
+            "seen",
+            codes,
+            &truth,
+            opts.grid_step,
+            opts.largest_component,
+        );
         progress(&r);
         rows.push(r);
     }
     if opts.sets == EvalSets::Seen {
         return Ok(rows);
     }
-    let unseen: Vec<_> = table.iter().filter(|(_, _, s)| *s == opts.split).take(limit).collect();
+    let unseen: Vec<_> = table
+        .iter()
+        .filter(|(_, _, s)| *s == opts.split)
+        .take(limit)
+        .collect();
     if unseen.is_empty() {
         return Err(Error::Invalid(format!(
             "no subjects of split '{}' in {}",
@@ -285,7 +328,16 @@ pub fn evaluate(
         let t = std::time::Instant::now();
         let truth = read_subject(data, name)?;
         let r = fit::fit(model, &samples::prepare(&truth), d, &opts.fit)?;
-        let mut row = evaluate_one(model, name, d, "unseen", (r.z_s, r.z_ds), &truth, opts.grid_step, opts.largest_component);
+        let mut row = evaluate_one(
+            model,
+            name,
+            d,
+            "unseen",
+            (r.z_s, r.z_ds),
+            &truth,
+            opts.grid_step,
+            opts.largest_component,
+        );
         row.seconds = t.elapsed().as_secs_f64(); // the fit included
         progress(&row);
         rows.push(row);
@@ -309,18 +361,31 @@ pub fn summary(rows: &[SubjectDice]) -> serde_json::Value {
             let v: Vec<f64> = rows
                 .iter()
                 .filter(|r| r.set == set)
-                .map(|r| if with { r.with_correction[c] } else { r.without_correction[c] })
+                .map(|r| {
+                    if with {
+                        r.with_correction[c]
+                    } else {
+                        r.without_correction[c]
+                    }
+                })
                 .collect();
             if v.is_empty() {
                 continue;
             }
             let (mean, std) = mean_std(&v);
-            m.insert(name.to_string(), serde_json::json!({ "mean": mean, "std": std, "n": v.len() }));
+            m.insert(
+                name.to_string(),
+                serde_json::json!({ "mean": mean, "std": std, "n": v.len() }),
+            );
         }
         serde_json::Value::Object(m)
     };
     let vsd = |set: &str, with: usize| {
-        let v: Vec<&VsdResult> = rows.iter().filter(|r| r.set == set).filter_map(|r| r.vsd.as_ref().map(|x| &x[with])).collect();
+        let v: Vec<&VsdResult> = rows
+            .iter()
+            .filter(|r| r.set == set)
+            .filter_map(|r| r.vsd.as_ref().map(|x| &x[with]))
+            .collect();
         if v.is_empty() {
             return serde_json::Value::Null;
         }
@@ -390,10 +455,19 @@ pub struct DefectTally {
 /// [`DefectTally`] of every defect, in [`Defect::ALL`] order.
 pub fn defect_tallies(rows: &[SubjectDice], set: &str) -> Result<Vec<DefectTally>> {
     let parse = |s: &str, r: &SubjectDice| {
-        s.parse::<Diagnosis>().map_err(|e| Error::Parse(format!("subject {}: diagnosis '{s}': {e}", r.subject)))
+        s.parse::<Diagnosis>()
+            .map_err(|e| Error::Parse(format!("subject {}: diagnosis '{s}': {e}", r.subject)))
     };
-    let mut out: Vec<DefectTally> =
-        Defect::ALL.iter().map(|&defect| DefectTally { defect, present: 0, kept: 0, absent: 0, added: 0 }).collect();
+    let mut out: Vec<DefectTally> = Defect::ALL
+        .iter()
+        .map(|&defect| DefectTally {
+            defect,
+            present: 0,
+            kept: 0,
+            absent: 0,
+            added: 0,
+        })
+        .collect();
     for r in rows.iter().filter(|r| r.set == set) {
         let (truth, recon) = (parse(&r.diagnosis, r)?, parse(&r.diagnosed[0], r)?);
         for t in &mut out {
@@ -414,15 +488,32 @@ pub fn defect_tallies(rows: &[SubjectDice], set: &str) -> Result<Vec<DefectTally
 
 /// `mean ± std` of column `c` (0..7 structures, 7 WH) over `rows`.
 pub fn dice_cell(rows: &[&SubjectDice], c: usize, with_correction: bool) -> String {
-    let v: Vec<f64> = rows.iter().map(|r| if with_correction { r.with_correction[c] } else { r.without_correction[c] }).collect();
+    let v: Vec<f64> = rows
+        .iter()
+        .map(|r| {
+            if with_correction {
+                r.with_correction[c]
+            } else {
+                r.without_correction[c]
+            }
+        })
+        .collect();
     let (m, sd) = mean_std(&v);
     format!("{m:.3} ± {sd:.3}")
 }
 
 /// The VSD analysis of a set: (subjects, mean defect Dice, missed).
-pub fn vsd_counts(rows: &[SubjectDice], set: &str, with_correction: bool) -> Option<(usize, f64, usize)> {
+pub fn vsd_counts(
+    rows: &[SubjectDice],
+    set: &str,
+    with_correction: bool,
+) -> Option<(usize, f64, usize)> {
     let k = if with_correction { 0 } else { 1 };
-    let v: Vec<&VsdResult> = rows.iter().filter(|r| r.set == set).filter_map(|r| r.vsd.as_ref().map(|x| &x[k])).collect();
+    let v: Vec<&VsdResult> = rows
+        .iter()
+        .filter(|r| r.set == set)
+        .filter_map(|r| r.vsd.as_ref().map(|x| &x[k]))
+        .collect();
     if v.is_empty() {
         return None;
     }
@@ -434,7 +525,11 @@ pub fn vsd_counts(rows: &[SubjectDice], set: &str, with_correction: bool) -> Opt
 /// correction, columns the structures and WH, `mean ± std`.
 pub fn markdown(rows: &[SubjectDice]) -> String {
     let names = dice_names();
-    let mut s = format!("| set | correction | {} |\n|---|---|{}\n", names.join(" | "), "---|".repeat(names.len()));
+    let mut s = format!(
+        "| set | correction | {} |\n|---|---|{}\n",
+        names.join(" | "),
+        "---|".repeat(names.len())
+    );
     for set in ["seen", "unseen"] {
         for with in [true, false] {
             let sel: Vec<&SubjectDice> = rows.iter().filter(|r| r.set == set).collect();
@@ -442,28 +537,46 @@ pub fn markdown(rows: &[SubjectDice]) -> String {
                 continue;
             }
             let cells: Vec<String> = (0..names.len()).map(|c| dice_cell(&sel, c, with)).collect();
-            s.push_str(&format!("| {set} (n={}) | {} | {} |\n", sel.len(), if with { "yes" } else { "no" }, cells.join(" | ")));
+            s.push_str(&format!(
+                "| {set} (n={}) | {} | {} |\n",
+                sel.len(),
+                if with { "yes" } else { "no" },
+                cells.join(" | ")
+            ));
         }
     }
     s.push_str("\nVSD analysis (defect region = within one voxel of the LV-RV interface):\n\n");
     s.push_str("| set | correction | VSD subjects | defect Dice | missed defects |\n|---|---|---|---|---|\n");
     for set in ["seen", "unseen"] {
         for (k, with) in [(0, "yes"), (1, "no")] {
-            let v: Vec<&VsdResult> = rows.iter().filter(|r| r.set == set).filter_map(|r| r.vsd.as_ref().map(|x| &x[k])).collect();
+            let v: Vec<&VsdResult> = rows
+                .iter()
+                .filter(|r| r.set == set)
+                .filter_map(|r| r.vsd.as_ref().map(|x| &x[k]))
+                .collect();
             if v.is_empty() {
                 continue;
             }
             let (m, sd) = mean_std(&v.iter().map(|x| x.dice).collect::<Vec<_>>());
-            s.push_str(&format!("| {set} | {with} | {} | {m:.3} ± {sd:.3} | {} |\n", v.len(), v.iter().filter(|x| x.missed).count()));
+            s.push_str(&format!(
+                "| {set} | {with} | {} | {m:.3} ± {sd:.3} | {} |\n",
+                v.len(),
+                v.iter().filter(|x| x.missed).count()
+            ));
         }
     }
-    s.push_str("\nDiagnosis consistency (`diagnose` on each reconstruction = the subject's diagnosis; ");
+    s.push_str(
+        "\nDiagnosis consistency (`diagnose` on each reconstruction = the subject's diagnosis; ",
+    );
     s.push_str("the last column is the ground truth at the same grid):\n\n");
     s.push_str("| set | subjects | with correction | without correction | ground truth |\n|---|---|---|---|---|\n");
     for set in ["seen", "unseen"] {
         let c = Consistency::of(rows, set);
         if c.n > 0 {
-            s.push_str(&format!("| {set} | {} | {} | {} | {} |\n", c.n, c.with_correction, c.without_correction, c.truth));
+            s.push_str(&format!(
+                "| {set} | {} | {} | {} | {} |\n",
+                c.n, c.with_correction, c.without_correction, c.truth
+            ));
         }
     }
     s

@@ -20,9 +20,9 @@ use tch::{Kind, Tensor};
 
 use crate::anatomy::{Defect, Diagnosis};
 use crate::error::{Error, Result};
+use crate::labelmap::LabelMap;
 use crate::model::checkpoint::{LoadedModel, CODES_PATH};
 use crate::model::samples::{sample_points_mixed, SubjectSamples, CHANNELS};
-use crate::labelmap::LabelMap;
 use crate::model::template::occupancy_label;
 use crate::model::train::{step_rng, Adam};
 
@@ -38,7 +38,13 @@ pub struct FitOptions {
 
 impl Default for FitOptions {
     fn default() -> Self {
-        FitOptions { iterations: 260, lr: 0.01, points: 32_768, code_res: 4, seed: 0 }
+        FitOptions {
+            iterations: 260,
+            lr: 0.01,
+            points: 32_768,
+            code_res: 4,
+            seed: 0,
+        }
     }
 }
 
@@ -64,7 +70,13 @@ pub struct ReduceOnPlateau {
 
 impl ReduceOnPlateau {
     pub fn new(lr: f64, factor: f64, patience: usize) -> ReduceOnPlateau {
-        ReduceOnPlateau { lr, factor, patience, best: f64::INFINITY, bad: 0 }
+        ReduceOnPlateau {
+            lr,
+            factor,
+            patience,
+            best: f64::INFINITY,
+            bad: 0,
+        }
     }
 
     /// Records a loss; returns the learning rate for the next step.
@@ -84,7 +96,14 @@ impl ReduceOnPlateau {
 }
 
 /// The fitting loss (see the module docs) and its value.
-fn fit_loss(model: &LoadedModel, p: &Tensor, occ: &Tensor, diag: &Tensor, z_s: &Tensor, z_ds: &Tensor) -> Tensor {
+fn fit_loss(
+    model: &LoadedModel,
+    p: &Tensor,
+    occ: &Tensor,
+    diag: &Tensor,
+    z_s: &Tensor,
+    z_ds: &Tensor,
+) -> Tensor {
     let (s0, s1) = model.model.forward(p, diag, z_s, z_ds);
     let mse0 = (&s0 - occ).square().mean(Kind::Float);
     let weighted = ((&s1 - occ).square() * (occ + 1.0)).mean(Kind::Float);
@@ -93,7 +112,12 @@ fn fit_loss(model: &LoadedModel, p: &Tensor, occ: &Tensor, diag: &Tensor, z_s: &
 }
 
 /// Fits the codes of one subject (see the module docs).
-pub fn fit(model: &LoadedModel, samples: &SubjectSamples, diagnosis: &Diagnosis, opts: &FitOptions) -> Result<FitResult> {
+pub fn fit(
+    model: &LoadedModel,
+    samples: &SubjectSamples,
+    diagnosis: &Diagnosis,
+    opts: &FitOptions,
+) -> Result<FitResult> {
     if samples.is_empty() {
         return Err(Error::Invalid("cannot fit an empty label map".into()));
     }
@@ -112,9 +136,14 @@ pub fn fit(model: &LoadedModel, samples: &SubjectSamples, diagnosis: &Diagnosis,
     let mut rng: ChaCha8Rng = step_rng(opts.seed, "fit-codes", 0, 0);
     let mut init = || {
         let v: Vec<f32> = (0..(c * r * r * r) as usize)
-            .map(|_| (<StandardNormal as Distribution<f64>>::sample(&StandardNormal, &mut rng) * 0.01) as f32)
+            .map(|_| {
+                (<StandardNormal as Distribution<f64>>::sample(&StandardNormal, &mut rng) * 0.01)
+                    as f32
+            })
             .collect();
-        Tensor::from_slice(&v).view([1, c, r, r, r]).set_requires_grad(true)
+        Tensor::from_slice(&v)
+            .view([1, c, r, r, r])
+            .set_requires_grad(true)
     };
     let z_s = init();
     let z_ds = init();
@@ -130,14 +159,22 @@ pub fn fit(model: &LoadedModel, samples: &SubjectSamples, diagnosis: &Diagnosis,
     for it in 0..opts.iterations {
         // Sampled as the model was trained (its uniform share included).
         let uniform = model.config.train.uniform_points(opts.points);
-        let (pts, occ) = sample_points_mixed(samples, &model.config.mapping, opts.points, uniform, &mut step_rng(opts.seed, "fit-points", it, 0));
+        let (pts, occ) = sample_points_mixed(
+            samples,
+            &model.config.mapping,
+            opts.points,
+            uniform,
+            &mut step_rng(opts.seed, "fit-points", it, 0),
+        );
         let n = pts.len() as i64;
         let p = Tensor::from_slice(&pts.concat()).view([1, n, 3]);
         let o = Tensor::from_slice(&occ.concat()).view([1, n, CHANNELS as i64]);
         let loss = fit_loss(model, &p, &o, &diag, &z_s, &z_ds);
         let value = loss.double_value(&[]);
         if !value.is_finite() {
-            return Err(Error::Invalid(format!("fitting diverged at iteration {it}: loss {value}")));
+            return Err(Error::Invalid(format!(
+                "fitting diverged at iteration {it}: loss {value}"
+            )));
         }
         adam.zero_grad();
         loss.backward();
@@ -146,7 +183,12 @@ pub fn fit(model: &LoadedModel, samples: &SubjectSamples, diagnosis: &Diagnosis,
         lrs.push(lr);
         lr = plateau.step(value);
     }
-    Ok(FitResult { z_s: z_s.detach(), z_ds: z_ds.detach(), losses, learning_rates: lrs })
+    Ok(FitResult {
+        z_s: z_s.detach(),
+        z_ds: z_ds.detach(),
+        losses,
+        learning_rates: lrs,
+    })
 }
 
 /// The reconstruction's occupancies at mm points, one forward pass for
@@ -164,12 +206,17 @@ pub fn occupancy_pair_at(
         let t = t.to_kind(Kind::Float).contiguous().view([-1]);
         let mut v = vec![0f32; n * CHANNELS];
         t.copy_data(&mut v, n * CHANNELS);
-        v.chunks_exact(CHANNELS).map(|r| <[f32; CHANNELS]>::try_from(r).expect("7 channels")).collect()
+        v.chunks_exact(CHANNELS)
+            .map(|r| <[f32; CHANNELS]>::try_from(r).expect("7 channels"))
+            .collect()
     };
     let mut out = Vec::with_capacity(points_mm.len());
     tch::no_grad(|| {
         for chunk in points_mm.chunks(BATCH) {
-            let flat: Vec<f32> = chunk.iter().flat_map(|q| model.config.mapping.to_cube(*q).map(|x| x as f32)).collect();
+            let flat: Vec<f32> = chunk
+                .iter()
+                .flat_map(|q| model.config.mapping.to_cube(*q).map(|x| x as f32))
+                .collect();
             let p = Tensor::from_slice(&flat).view([1, chunk.len() as i64, 3]);
             let (s0, s1) = model.model.forward(&p, &diag, z_s, z_ds);
             out.extend(rows(s0, chunk.len()).into_iter().zip(rows(s1, chunk.len())));
@@ -192,9 +239,18 @@ pub fn reconstruct_label_maps(
     let mut s0 = LabelMap::new(dims, affine);
     let mut s1 = LabelMap::new(dims, affine);
     let points: Vec<[f64; 3]> = (0..s0.data.len())
-        .map(|v| s0.world([(v % dims[0]) as f64, ((v / dims[0]) % dims[1]) as f64, (v / (dims[0] * dims[1])) as f64]))
+        .map(|v| {
+            s0.world([
+                (v % dims[0]) as f64,
+                ((v / dims[0]) % dims[1]) as f64,
+                (v / (dims[0] * dims[1])) as f64,
+            ])
+        })
         .collect();
-    for (v, (r0, r1)) in occupancy_pair_at(model, diagnosis, z_s, z_ds, &points).into_iter().enumerate() {
+    for (v, (r0, r1)) in occupancy_pair_at(model, diagnosis, z_s, z_ds, &points)
+        .into_iter()
+        .enumerate()
+    {
         s0.data[v] = occupancy_label(&r0);
         s1.data[v] = occupancy_label(&r1);
     }
@@ -204,7 +260,8 @@ pub fn reconstruct_label_maps(
 /// Writes fitted codes (`z_s`, `z_ds`) as safetensors, atomically.
 pub fn save_codes(path: &std::path::Path, z_s: &Tensor, z_ds: &Tensor) -> Result<()> {
     let tmp = path.with_extension("safetensors.tmp");
-    Tensor::write_safetensors(&[("z_s", z_s), ("z_ds", z_ds)], &tmp).map_err(|e| Error::format(&tmp, e.to_string()))?;
+    Tensor::write_safetensors(&[("z_s", z_s), ("z_ds", z_ds)], &tmp)
+        .map_err(|e| Error::format(&tmp, e.to_string()))?;
     std::fs::rename(&tmp, path).map_err(|e| Error::io(path, e))
 }
 
@@ -216,10 +273,28 @@ pub fn load_codes(path: &std::path::Path, channels: i64) -> Result<(Tensor, Tens
             .iter()
             .find(|(k, _)| k == name)
             .map(|(_, t)| t.shallow_clone())
-            .ok_or_else(|| Error::format(path, format!("no '{name}' tensor (not a code file written by chdmesh fit?)")))?;
+            .ok_or_else(|| {
+                Error::format(
+                    path,
+                    format!("no '{name}' tensor (not a code file written by chdmesh fit?)"),
+                )
+            })?;
         let s = t.size();
-        if s.len() != 5 || s[0] != 1 || s[1] != channels || s[2] < 2 || s[2] != s[3] || s[3] != s[4] || t.kind() != Kind::Float {
-            return Err(Error::format(path, format!("'{name}' has shape {s:?} ({:?}); expected [1, {channels}, R, R, R] float", t.kind())));
+        if s.len() != 5
+            || s[0] != 1
+            || s[1] != channels
+            || s[2] < 2
+            || s[2] != s[3]
+            || s[3] != s[4]
+            || t.kind() != Kind::Float
+        {
+            return Err(Error::format(
+                path,
+                format!(
+                    "'{name}' has shape {s:?} ({:?}); expected [1, {channels}, R, R, R] float",
+                    t.kind()
+                ),
+            ));
         }
         Ok(t)
     };

@@ -1,12 +1,12 @@
 //! The SDF4CHD model: training samples from label maps, the networks
 //! (libtorch through tch), training, checkpoints, type templates.
 
+pub mod checkpoint;
 pub mod config;
 pub mod contacts;
 pub mod eval;
 pub mod fit;
 pub mod network;
 pub mod samples;
-pub mod checkpoint;
 pub mod template;
 pub mod train;

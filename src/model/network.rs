@@ -350,7 +350,12 @@ impl TypeDecoder {
 
     /// The decoder on `cat[PE(p), z_t (per shape, when given), features
     /// (per point `[B, N, F]`, when given)]`.
-    pub fn forward_with(&self, p: &Tensor, z_t: Option<&Tensor>, features: Option<&Tensor>) -> Tensor {
+    pub fn forward_with(
+        &self,
+        p: &Tensor,
+        z_t: Option<&Tensor>,
+        features: Option<&Tensor>,
+    ) -> Tensor {
         let (b, n) = (p.size()[0], p.size()[1]);
         let mut parts = vec![positional_encoding(p, self.pe_freqs)];
         if let Some(z_t) = z_t {
@@ -461,7 +466,9 @@ impl Sdf4chd {
         let s = root.set_group(SHAPE_GROUP) / SHAPE_PATH;
         Ok(Sdf4chd {
             cfg: cfg.clone(),
-            type_encoder: arch.has_type_input().then(|| TypeEncoder::new(&(&t / "encoder"), cfg)),
+            type_encoder: arch
+                .has_type_input()
+                .then(|| TypeEncoder::new(&(&t / "encoder"), cfg)),
             type_decoder: TypeDecoder::new(&(&t / "decoder"), cfg),
             flow_net: arch
                 .has_flow()
@@ -561,9 +568,11 @@ impl Sdf4chd {
         let z_t = self.type_code(diagnosis);
         let s0 = if self.cfg.architecture.decodes_shape() {
             let shape = sample_grid(&self.prepare_grid(z_s), p);
-            self.type_decoder.forward_with(p, z_t.as_ref(), Some(&shape))
+            self.type_decoder
+                .forward_with(p, z_t.as_ref(), Some(&shape))
         } else {
-            self.type_decoder.forward_with(&flowed.tanh(), z_t.as_ref(), None)
+            self.type_decoder
+                .forward_with(&flowed.tanh(), z_t.as_ref(), None)
         };
         let s1 = match &self.correction {
             Some(c) => &s0 + c.forward(p, &self.prepare_grid(z_ds)),
@@ -577,8 +586,16 @@ impl Sdf4chd {
     /// whatever the diagnosis). Panics for the DeepSDFs, which have none
     /// (callers check [`require_template`](Self::require_template)).
     pub fn type_template(&self, p: &Tensor, diagnosis: &Tensor) -> Tensor {
-        assert!(self.cfg.has_template(), "{}", self.require_template().unwrap_err());
-        output_activation(&self.type_decoder.forward_with(p, self.type_code(diagnosis).as_ref(), None))
+        assert!(
+            self.cfg.has_template(),
+            "{}",
+            self.require_template().unwrap_err()
+        );
+        output_activation(&self.type_decoder.forward_with(
+            p,
+            self.type_code(diagnosis).as_ref(),
+            None,
+        ))
     }
 
     /// `prod_i softplus(c_i)` over the type decoder's layers (see
@@ -589,14 +606,22 @@ impl Sdf4chd {
 
     /// The type encoder's and decoder's variables (shared with the VarStore).
     pub fn type_parameters(&self) -> Vec<Tensor> {
-        let mut v: Vec<Tensor> = self.type_encoder.iter().flat_map(|e| e.parameters()).collect();
+        let mut v: Vec<Tensor> = self
+            .type_encoder
+            .iter()
+            .flat_map(|e| e.parameters())
+            .collect();
         v.extend(self.type_decoder.parameters());
         v
     }
 
     /// The flow's and correction's variables (shared with the VarStore).
     pub fn shape_parameters(&self) -> Vec<Tensor> {
-        self.flow_net.iter().chain(self.correction.iter()).flat_map(|m| m.parameters()).collect()
+        self.flow_net
+            .iter()
+            .chain(self.correction.iter())
+            .flat_map(|m| m.parameters())
+            .collect()
     }
 
     /// Number of scalar parameters of the network (latent codes excluded).

@@ -591,7 +591,8 @@ impl SubjectSamples {
                     }
                     if count > 0 {
                         part.near.push((v as u32, count as f32));
-                        let within = |mm: f32| pools.iter().filter(|&&c| sdf[c][v].abs() <= mm).count();
+                        let within =
+                            |mm: f32| pools.iter().filter(|&&c| sdf[c][v].abs() <= mm).count();
                         if within(JUNCTION_MM) >= 2 {
                             part.junction.push(v as u32);
                         } else if within(SEPARATION_MM) >= 2 {
@@ -778,10 +779,20 @@ pub fn sample_points_mixed(
         return (Vec::new(), Vec::new());
     }
     let total_near = s.near_cum.last().copied().unwrap_or(0);
-    let share = |set: &[u32], n_set: usize| if set.is_empty() || total_near == 0 { 0 } else { n_set };
+    let share = |set: &[u32], n_set: usize| {
+        if set.is_empty() || total_near == 0 {
+            0
+        } else {
+            n_set
+        }
+    };
     let n_junction = share(&s.junction, n / 4);
     let n_separation = share(&s.separation, n / 8);
-    let n_near = if total_near == 0 { 0 } else { n - n / 4 - n_junction - n_separation };
+    let n_near = if total_near == 0 {
+        0
+    } else {
+        n - n / 4 - n_junction - n_separation
+    };
     let mut voxels = Vec::with_capacity(n);
     for _ in 0..n_junction {
         voxels.push(s.junction[rng.gen_range(0..s.junction.len())] as usize);

@@ -18,17 +18,29 @@ pub const TEMPLATE_BATCH: usize = 32_768;
 
 /// `act(T_dec(T_enc(diagnosis), p))` at cube points `p` (`[x, y, z]` in
 /// [-1, 1]^3): seven channels per point. Batched, without gradients.
-pub fn type_template_at(model: &Sdf4chd, diagnosis: &Diagnosis, cube_points: &[[f32; 3]]) -> Vec<[f32; CHANNELS]> {
+pub fn type_template_at(
+    model: &Sdf4chd,
+    diagnosis: &Diagnosis,
+    cube_points: &[[f32; 3]],
+) -> Vec<[f32; CHANNELS]> {
     let diag = Tensor::from_slice(&diagnosis.vector()).view([1, Defect::COUNT as i64]);
     let mut out = Vec::with_capacity(cube_points.len());
     tch::no_grad(|| {
         for chunk in cube_points.chunks(TEMPLATE_BATCH) {
             let flat: Vec<f32> = chunk.iter().flatten().copied().collect();
             let p = Tensor::from_slice(&flat).view([1, chunk.len() as i64, 3]);
-            let occ = model.type_template(&p, &diag).to_kind(Kind::Float).contiguous().view([-1]);
+            let occ = model
+                .type_template(&p, &diag)
+                .to_kind(Kind::Float)
+                .contiguous()
+                .view([-1]);
             let mut values = vec![0f32; chunk.len() * CHANNELS];
             occ.copy_data(&mut values, chunk.len() * CHANNELS);
-            out.extend(values.chunks_exact(CHANNELS).map(|row| <[f32; CHANNELS]>::try_from(row).expect("7 channels")));
+            out.extend(
+                values
+                    .chunks_exact(CHANNELS)
+                    .map(|row| <[f32; CHANNELS]>::try_from(row).expect("7 channels")),
+            );
         }
     });
     out
@@ -36,7 +48,12 @@ pub fn type_template_at(model: &Sdf4chd, diagnosis: &Diagnosis, cube_points: &[[
 
 /// The cube point of voxel `v` of a grid (`dims`, voxel -> mm `affine`,
 /// x fastest).
-fn voxel_cube_point(v: usize, dims: [usize; 3], affine: &Matrix4<f64>, mapping: &CubeMapping) -> [f32; 3] {
+fn voxel_cube_point(
+    v: usize,
+    dims: [usize; 3],
+    affine: &Matrix4<f64>,
+    mapping: &CubeMapping,
+) -> [f32; 3] {
     let [nx, ny, _] = dims;
     let (i, j, k) = (v % nx, (v / nx) % ny, v / (nx * ny));
     let w = affine * Vector4::new(i as f64, j as f64, k as f64, 1.0);
@@ -55,7 +72,9 @@ pub fn type_template_grid(
     mapping: &CubeMapping,
 ) -> [Vec<f32>; CHANNELS] {
     let n = dims[0] * dims[1] * dims[2];
-    let points: Vec<[f32; 3]> = (0..n).map(|v| voxel_cube_point(v, dims, affine, mapping)).collect();
+    let points: Vec<[f32; 3]> = (0..n)
+        .map(|v| voxel_cube_point(v, dims, affine, mapping))
+        .collect();
     let occ = type_template_at(model, diagnosis, &points);
     std::array::from_fn(|c| occ.iter().map(|row| row[c]).collect())
 }
@@ -119,7 +138,13 @@ pub fn type_template_refined(
     coarse: usize,
     levels: usize,
 ) -> Refined {
-    refine_coarse_to_fine(&mut |p| type_template_at(model, diagnosis, p), mapping, coarse, levels, REFINE_MARGIN)
+    refine_coarse_to_fine(
+        &mut |p| type_template_at(model, diagnosis, p),
+        mapping,
+        coarse,
+        levels,
+        REFINE_MARGIN,
+    )
 }
 
 /// Coarse-to-fine evaluation of an occupancy field (`evaluate`: cube points
@@ -143,7 +168,9 @@ pub fn refine_coarse_to_fine(
 ) -> Refined {
     let (dims, affine) = cube_grid(mapping, coarse);
     let n = dims[0] * dims[1] * dims[2];
-    let points: Vec<[f32; 3]> = (0..n).map(|v| voxel_cube_point(v, dims, &affine, mapping)).collect();
+    let points: Vec<[f32; 3]> = (0..n)
+        .map(|v| voxel_cube_point(v, dims, &affine, mapping))
+        .collect();
     let rows = evaluate(&points);
     let mut map = LabelMap::new(dims, affine);
     let mut certain = vec![false; n];
@@ -168,8 +195,18 @@ fn inherits(coarse: &LabelMap, certain: &[bool], i: usize, j: usize, k: usize) -
     let (pi, pj, pk) = (i / 2, j / 2, k / 2);
     let label = coarse.data[coarse.index(pi, pj, pk)];
     // Towards the child: +1 for an odd index, -1 for an even one, clamped.
-    let step = |p: usize, odd: bool, n: usize| if odd { (p + 1).min(n - 1) } else { p.saturating_sub(1) };
-    let (qi, qj, qk) = (step(pi, i % 2 == 1, nx), step(pj, j % 2 == 1, ny), step(pk, k % 2 == 1, nz));
+    let step = |p: usize, odd: bool, n: usize| {
+        if odd {
+            (p + 1).min(n - 1)
+        } else {
+            p.saturating_sub(1)
+        }
+    };
+    let (qi, qj, qk) = (
+        step(pi, i % 2 == 1, nx),
+        step(pj, j % 2 == 1, ny),
+        step(pk, k % 2 == 1, nz),
+    );
     for c in [pk, qk] {
         for b in [pj, qj] {
             for a in [pi, qi] {
@@ -203,7 +240,10 @@ fn refine_once(
             todo.push(v);
         }
     }
-    let points: Vec<[f32; 3]> = todo.iter().map(|&v| voxel_cube_point(v, dims, &affine, mapping)).collect();
+    let points: Vec<[f32; 3]> = todo
+        .iter()
+        .map(|&v| voxel_cube_point(v, dims, &affine, mapping))
+        .collect();
     for (v, row) in todo.iter().zip(evaluate(&points)) {
         fine.data[*v] = occupancy_label(&row);
         fine_certain[*v] = decision_margin(&row) >= margin;
@@ -225,7 +265,11 @@ pub fn cube_grid(mapping: &CubeMapping, size: usize) -> ([usize; 3], Matrix4<f64
 
 /// Occupancy channels to labels, as the reference's Dice: see
 /// [`occupancy_label`].
-pub fn occupancy_to_labels(channels: &[Vec<f32>; CHANNELS], dims: [usize; 3], affine: Matrix4<f64>) -> LabelMap {
+pub fn occupancy_to_labels(
+    channels: &[Vec<f32>; CHANNELS],
+    dims: [usize; 3],
+    affine: Matrix4<f64>,
+) -> LabelMap {
     let mut map = LabelMap::new(dims, affine);
     for (v, label) in map.data.iter_mut().enumerate() {
         *label = occupancy_label(&std::array::from_fn(|c| channels[c][v]));

@@ -90,7 +90,9 @@ use crate::anatomy::{CubeMapping, Defect, Diagnosis, LabelConvention, Structure}
 use crate::labelmap::{nifti, LabelMap};
 use crate::model::checkpoint::{self, ModelConfig, TouchingPairs, TrainSettings, CODES_PATH};
 use crate::model::config::{Architecture, NetworkConfig};
-use crate::model::contacts::{self, mask_tensors, subject_contacts, ContactMasks, CONTACT_PROBE_MM};
+use crate::model::contacts::{
+    self, mask_tensors, subject_contacts, ContactMasks, CONTACT_PROBE_MM,
+};
 use crate::model::network::{Sdf4chd, SHAPE_PATH, TYPE_PATH};
 use crate::model::samples::{prepare_cached, sample_points_mixed, SubjectSamples, CHANNELS};
 use crate::{Error, Result};
@@ -249,7 +251,11 @@ impl TrainOptions {
                 lipschitz_weight: W_LIP,
                 separated_weight: contact[0],
                 touching_weight: contact[1],
-                touching_pairs: if contact[1] > 0.0 { TouchingPairs::Varying } else { TouchingPairs::All },
+                touching_pairs: if contact[1] > 0.0 {
+                    TouchingPairs::Varying
+                } else {
+                    TouchingPairs::All
+                },
                 uniform_fraction: 0.0,
             },
             checkpoint_every: 500,
@@ -273,11 +279,19 @@ impl TrainOptions {
             ));
         }
         if !(self.train.lipschitz_weight.is_finite() && self.train.lipschitz_weight >= 0.0) {
-            return bad(format!("Lipschitz weight must be non-negative (got {})", self.train.lipschitz_weight));
+            return bad(format!(
+                "Lipschitz weight must be non-negative (got {})",
+                self.train.lipschitz_weight
+            ));
         }
-        for (what, w) in [("separated", self.train.separated_weight), ("touching", self.train.touching_weight)] {
+        for (what, w) in [
+            ("separated", self.train.separated_weight),
+            ("touching", self.train.touching_weight),
+        ] {
             if !(w.is_finite() && w >= 0.0) {
-                return bad(format!("{what}-contact weight must be non-negative (got {w})"));
+                return bad(format!(
+                    "{what}-contact weight must be non-negative (got {w})"
+                ));
             }
         }
         if !(0.0..=0.25).contains(&self.train.uniform_fraction) {
@@ -287,7 +301,10 @@ impl TrainOptions {
             ));
         }
         if !(self.train.lr.is_finite() && self.train.lr > 0.0) {
-            return bad(format!("learning rate must be positive (got {})", self.train.lr));
+            return bad(format!(
+                "learning rate must be positive (got {})",
+                self.train.lr
+            ));
         }
         if self.train.alter_period == 0 || self.checkpoint_every == 0 {
             return bad("alter_period and checkpoint_every must be positive".into());
@@ -676,7 +693,11 @@ fn batch_tensors(
 /// vector) with fewer than `pad_per_type` subjects, its subjects again,
 /// drawn with replacement, until it has `pad_per_type` entries. Types in
 /// first-appearance order; deterministic under `seed`.
-pub fn padded_subject_list(seed: u64, diags: &[[f32; Defect::COUNT]], pad_per_type: usize) -> Vec<usize> {
+pub fn padded_subject_list(
+    seed: u64,
+    diags: &[[f32; Defect::COUNT]],
+    pad_per_type: usize,
+) -> Vec<usize> {
     let mut types: Vec<([f32; Defect::COUNT], Vec<usize>)> = Vec::new();
     for (i, d) in diags.iter().enumerate() {
         match types.iter_mut().find(|(t, _)| t == d) {
@@ -752,7 +773,8 @@ pub fn training_loss(
     let v = |t: &Tensor| t.double_value(&[]);
     let wanted = |c: &&ContactBatch| model.cfg.has_template() && c.weights.iter().any(|&w| w > 0.0);
     let contact_terms = contact.filter(wanted).map(|c| {
-        let (sep, touch) = contacts::contact_terms(model, &flowed.tanh(), diag, &c.separated, &c.touching, c.h);
+        let (sep, touch) =
+            contacts::contact_terms(model, &flowed.tanh(), diag, &c.separated, &c.touching, c.h);
         total = &total + &sep * c.weights[0] + &touch * c.weights[1];
         (v(&sep), v(&touch))
     });
@@ -781,7 +803,8 @@ pub struct TrainReport {
     pub seconds_per_step: f64,
 }
 
-pub const LOG_HEADER: &str = "step,phase,lr,loss,occ_s1,occ_s0,code_reg,lip,separated,touching,seconds\n";
+pub const LOG_HEADER: &str =
+    "step,phase,lr,loss,occ_s1,occ_s0,code_reg,lip,separated,touching,seconds\n";
 
 fn diag_tensor(diags: &[[f32; Defect::COUNT]]) -> Tensor {
     let flat: Vec<f32> = diags.iter().flatten().copied().collect();
@@ -825,11 +848,19 @@ impl Progress {
 
 /// Refuses to continue or fine-tune a model (config at `at`) that was
 /// trained on other data or with another network than this run's.
-fn check_same_run_inputs(c: &ModelConfig, this: &ModelConfig, at: &Path, opts: &TrainOptions) -> Result<()> {
+fn check_same_run_inputs(
+    c: &ModelConfig,
+    this: &ModelConfig,
+    at: &Path,
+    opts: &TrainOptions,
+) -> Result<()> {
     if c.data_fingerprint != this.data_fingerprint || c.subjects != this.subjects {
         return Err(Error::format(
             at,
-            format!("the model was trained on other data than {}", opts.data.display()),
+            format!(
+                "the model was trained on other data than {}",
+                opts.data.display()
+            ),
         ));
     }
     if c.network != opts.network {
@@ -905,7 +936,11 @@ pub fn train(opts: &TrainOptions) -> Result<TrainReport> {
             let c = checkpoint::read_config(dir)?;
             check_same_run_inputs(&c, &config, &dir.join(checkpoint::CONFIG_FILE), opts)?;
             config.init_from = Some(checkpoint::InitFrom::of(dir, &c));
-            if resumable { None } else { Some(checkpoint::load(dir)?) }
+            if resumable {
+                None
+            } else {
+                Some(checkpoint::load(dir)?)
+            }
         }
         None => None,
     };
@@ -968,10 +1003,21 @@ pub fn train(opts: &TrainOptions) -> Result<TrainReport> {
         )
     } else if let Some(p) = parent {
         if opts.progress {
-            eprintln!("train: fine-tuning from {}", opts.init_from.as_ref().unwrap().display());
+            eprintln!(
+                "train: fine-tuning from {}",
+                opts.init_from.as_ref().unwrap().display()
+            );
         }
         let adam = Adam::new(p.vs.variables());
-        (p.vs, p.model, p.z_s, p.z_ds, adam, String::from(LOG_HEADER), 0)
+        (
+            p.vs,
+            p.model,
+            p.z_s,
+            p.z_ds,
+            adam,
+            String::from(LOG_HEADER),
+            0,
+        )
     } else {
         if opts.resume && opts.progress {
             eprintln!(
@@ -1002,7 +1048,10 @@ pub fn train(opts: &TrainOptions) -> Result<TrainReport> {
         let adam = Adam::new(vs.variables());
         (vs, model, z_s, z_ds, adam, log, 0)
     };
-    let end = opts.stop_after.unwrap_or(opts.train.steps).min(opts.train.steps);
+    let end = opts
+        .stop_after
+        .unwrap_or(opts.train.steps)
+        .min(opts.train.steps);
     let diags: Vec<[f32; Defect::COUNT]> = cohort
         .subjects
         .iter()
@@ -1056,7 +1105,8 @@ pub fn train(opts: &TrainOptions) -> Result<TrainReport> {
         adam.set_trainable(phase.groups());
         let zs_b = z_s.index_select(0, &it);
         let zds_b = z_ds.index_select(0, &it);
-        let (separated, mut touching) = mask_tensors(&chosen.iter().map(|s| &s.contacts).collect::<Vec<_>>());
+        let (separated, mut touching) =
+            mask_tensors(&chosen.iter().map(|s| &s.contacts).collect::<Vec<_>>());
         if let Some(keep) = &touching_kept {
             touching *= keep;
         }
@@ -1066,8 +1116,16 @@ pub fn train(opts: &TrainOptions) -> Result<TrainReport> {
             touching,
             h: CONTACT_PROBE_MM / cohort.mapping.half_extent_mm,
         };
-        let (total, terms) =
-            training_loss(&model, &p, &occ, &diag, &zs_b, &zds_b, opts.train.lipschitz_weight, Some(&contact));
+        let (total, terms) = training_loss(
+            &model,
+            &p,
+            &occ,
+            &diag,
+            &zs_b,
+            &zds_b,
+            opts.train.lipschitz_weight,
+            Some(&contact),
+        );
         if !terms.loss.is_finite() {
             return Err(Error::Invalid(format!(
                 "training diverged at step {step}: loss {}",

@@ -39,7 +39,12 @@ pub enum Split {
     /// outlet root that overrides the septum.
     MidSeptum,
     /// `below` where the local coordinate `axis` is < `at`, `above` otherwise.
-    Plane { axis: usize, at: f64, below: Structure, above: Structure },
+    Plane {
+        axis: usize,
+        at: f64,
+        below: Structure,
+        above: Structure,
+    },
 }
 
 /// What a connector is, anatomically.
@@ -124,15 +129,23 @@ enum Outlets {
 /// Checks that a type can be built as a phantom whose contacts identify it.
 pub fn check_phantom_type(d: &Diagnosis) -> Result<()> {
     if !d.is_binary() {
-        return Err(Error::Invalid(format!("phantoms need a binary CHD type, got '{d}'")));
+        return Err(Error::Invalid(format!(
+            "phantoms need a binary CHD type, got '{d}'"
+        )));
     }
     let has = |x| d.has(x);
-    let fail = |why: &str| Err(Error::Invalid(format!("cannot build a phantom of type '{d}': {why}")));
+    let fail = |why: &str| {
+        Err(Error::Invalid(format!(
+            "cannot build a phantom of type '{d}': {why}"
+        )))
+    };
     if has(Defect::ToF) && (has(Defect::TGA) || has(Defect::DORV)) {
         return fail("ToF excludes TGA and DORV (different great-artery arrangements)");
     }
     if (has(Defect::ToF) || has(Defect::DORV)) && !has(Defect::VSD) {
-        return fail("ToF and DORV always carry a VSD (the LV has no other outlet); write e.g. VSD+ToF");
+        return fail(
+            "ToF and DORV always carry a VSD (the LV has no other outlet); write e.g. VSD+ToF",
+        );
     }
     if has(Defect::TGA) && has(Defect::PuA) {
         return fail("with an atretic pulmonary artery the arterial relation of TGA cannot be told from contacts");
@@ -169,7 +182,11 @@ impl Draw<'_> {
         V3::new(self.jit(sd), self.jit(sd), self.jit(sd))
     }
     fn scale3(&mut self, v: V3, lo: f64, hi: f64) -> V3 {
-        V3::new(v.x * self.u(lo, hi), v.y * self.u(lo, hi), v.z * self.u(lo, hi))
+        V3::new(
+            v.x * self.u(lo, hi),
+            v.y * self.u(lo, hi),
+            v.z * self.u(lo, hi),
+        )
     }
 }
 
@@ -187,12 +204,25 @@ impl HeartParams {
         let rotation_deg = [r.jit(5.0), r.jit(5.0), r.jit(5.0)];
         let lv = Ellipsoid::new(V3::zeros(), r.scale3(V3::new(38.0, 20.0, 20.0), 0.9, 1.1));
         let lv_wall_mm = r.u(8.0, 12.0);
-        let rv_wall_mm = if d.has(Defect::ToF) { r.u(6.0, 9.0) } else { r.u(3.0, 5.0) };
-        let rv = Ellipsoid::new(V3::new(-2.0, 22.0, 2.0) + r.jit3(1.5), r.scale3(V3::new(36.0, 26.0, 30.0), 0.92, 1.08));
+        let rv_wall_mm = if d.has(Defect::ToF) {
+            r.u(6.0, 9.0)
+        } else {
+            r.u(3.0, 5.0)
+        };
+        let rv = Ellipsoid::new(
+            V3::new(-2.0, 22.0, 2.0) + r.jit3(1.5),
+            r.scale3(V3::new(36.0, 26.0, 30.0), 0.92, 1.08),
+        );
         let base_level = 0.47 * lv.semi_axes.x;
         let gap_mm = 3.0;
-        let la = Ellipsoid::new(V3::new(40.0, 1.0, -20.0) + r.jit3(1.5), r.scale3(V3::new(24.0, 31.0, 26.0), 0.9, 1.1));
-        let ra = Ellipsoid::new(V3::new(39.0, 50.0, -19.0) + r.jit3(1.5), r.scale3(V3::new(27.0, 23.0, 30.0), 0.9, 1.1));
+        let la = Ellipsoid::new(
+            V3::new(40.0, 1.0, -20.0) + r.jit3(1.5),
+            r.scale3(V3::new(24.0, 31.0, 26.0), 0.9, 1.1),
+        );
+        let ra = Ellipsoid::new(
+            V3::new(39.0, 50.0, -19.0) + r.jit3(1.5),
+            r.scale3(V3::new(27.0, 23.0, 30.0), 0.9, 1.1),
+        );
         let atrial_septum_s = 25.0;
 
         let valve_split = base_level + gap_mm / 2.0;
@@ -200,13 +230,31 @@ impl HeartParams {
         let mut connectors = vec![
             Connector {
                 kind: ConnectorKind::MitralValve,
-                tube: cylinder(V3::new(vlo, -4.0, -10.0), V3::new(vhi, -4.0, -10.0), 11.0 * r.u(0.9, 1.1)),
-                split: Split::Plane { axis: 0, at: valve_split, below: Structure::LV, above: Structure::LA },
+                tube: cylinder(
+                    V3::new(vlo, -4.0, -10.0),
+                    V3::new(vhi, -4.0, -10.0),
+                    11.0 * r.u(0.9, 1.1),
+                ),
+                split: Split::Plane {
+                    axis: 0,
+                    at: valve_split,
+                    below: Structure::LV,
+                    above: Structure::LA,
+                },
             },
             Connector {
                 kind: ConnectorKind::TricuspidValve,
-                tube: cylinder(V3::new(vlo, 40.0, -8.0), V3::new(vhi, 40.0, -8.0), 10.5 * r.u(0.9, 1.1)),
-                split: Split::Plane { axis: 0, at: valve_split, below: Structure::RV, above: Structure::RA },
+                tube: cylinder(
+                    V3::new(vlo, 40.0, -8.0),
+                    V3::new(vhi, 40.0, -8.0),
+                    10.5 * r.u(0.9, 1.1),
+                ),
+                split: Split::Plane {
+                    axis: 0,
+                    at: valve_split,
+                    below: Structure::RV,
+                    above: Structure::RA,
+                },
             },
         ];
 
@@ -221,31 +269,81 @@ impl HeartParams {
         let r_branch = 8.5 * r.u(0.85, 1.15);
         let r_inf = 10.0 * stenosis.unwrap_or(1.0).max(0.6);
         let infundibulum = Tube::new(
-            vec![V3::new(4.0, 30.0, 14.0), V3::new(14.0, 22.0, 26.0), V3::new(24.0, 10.0, 31.0)],
+            vec![
+                V3::new(4.0, 30.0, 14.0),
+                V3::new(14.0, 22.0, 26.0),
+                V3::new(24.0, 10.0, 31.0),
+            ],
             vec![r_inf.max(9.0), r_inf, r_inf * stenosis.map_or(1.0, |_| 0.9)],
         );
         let root = |kind: ConnectorKind, st: (f64, f64), rad: f64, split: Split| Connector {
             kind,
-            tube: cylinder(V3::new(base_level - 10.0, st.0, st.1), V3::new(valve_split, st.0, st.1), rad),
+            tube: cylinder(
+                V3::new(base_level - 10.0, st.0, st.1),
+                V3::new(valve_split, st.0, st.1),
+                rad,
+            ),
             split,
         };
         // (aortic root connector or None if the aorta leaves the infundibulum,
         //  pulmonary root connector or None likewise)
         let (ao_root, pa_root) = match arrangement {
-            Outlets::Normal => (Some(root(ConnectorKind::AorticRoot, posterior, r_ao, root_split(true, false))), None),
-            Outlets::OverridingAorta => (Some(root(ConnectorKind::AorticRoot, crest, r_ao, root_split(true, true))), None),
-            Outlets::DoubleOutlet => (Some(root(ConnectorKind::AorticRoot, rv_right, r_ao, root_split(false, true))), None),
-            Outlets::Transposed => (None, Some(root(ConnectorKind::PulmonaryRoot, posterior, r_pa, root_split(true, false)))),
-            Outlets::DoubleOutletTransposed => {
-                (None, Some(root(ConnectorKind::PulmonaryRoot, crest, r_pa, root_split(true, true))))
-            }
+            Outlets::Normal => (
+                Some(root(
+                    ConnectorKind::AorticRoot,
+                    posterior,
+                    r_ao,
+                    root_split(true, false),
+                )),
+                None,
+            ),
+            Outlets::OverridingAorta => (
+                Some(root(
+                    ConnectorKind::AorticRoot,
+                    crest,
+                    r_ao,
+                    root_split(true, true),
+                )),
+                None,
+            ),
+            Outlets::DoubleOutlet => (
+                Some(root(
+                    ConnectorKind::AorticRoot,
+                    rv_right,
+                    r_ao,
+                    root_split(false, true),
+                )),
+                None,
+            ),
+            Outlets::Transposed => (
+                None,
+                Some(root(
+                    ConnectorKind::PulmonaryRoot,
+                    posterior,
+                    r_pa,
+                    root_split(true, false),
+                )),
+            ),
+            Outlets::DoubleOutletTransposed => (
+                None,
+                Some(root(
+                    ConnectorKind::PulmonaryRoot,
+                    crest,
+                    r_pa,
+                    root_split(true, true),
+                )),
+            ),
         };
         let inf_end = infundibulum.end();
         let inf_dir = infundibulum.end_direction();
         let up = V3::new(1.0, 0.0, 0.0);
         // A vessel leaves its valve collinear with its root, so the two share a full disc.
-        let (ao_valve, ao_dir) = ao_root.as_ref().map_or((inf_end, inf_dir), |c| (c.tube.end(), up));
-        let (pa_valve, pa_dir) = pa_root.as_ref().map_or((inf_end, inf_dir), |c| (c.tube.end(), up));
+        let (ao_valve, ao_dir) = ao_root
+            .as_ref()
+            .map_or((inf_end, inf_dir), |c| (c.tube.end(), up));
+        let (pa_valve, pa_dir) = pa_root
+            .as_ref()
+            .map_or((inf_end, inf_dir), |c| (c.tube.end(), up));
         let pua_gap_mm = d.has(Defect::PuA).then(|| r.u(4.0, 8.0));
         let pa_start = pa_valve + pa_dir * pua_gap_mm.unwrap_or(0.0);
 
@@ -253,27 +351,54 @@ impl HeartParams {
         let aorta_from_infundibulum = ao_root.is_none();
         let aorta_path: Vec<V3> = if aorta_from_infundibulum {
             // Transposed: anterior aorta rising parallel to the PA, arching over it.
-            vec![jw(12.0, 14.0, 56.0, &mut r), jw(8.0, -12.0, 72.0, &mut r), jw(2.0, -44.0, 64.0, &mut r), jw(0.0, -52.0, 22.0, &mut r)]
+            vec![
+                jw(12.0, 14.0, 56.0, &mut r),
+                jw(8.0, -12.0, 72.0, &mut r),
+                jw(2.0, -44.0, 64.0, &mut r),
+                jw(0.0, -52.0, 22.0, &mut r),
+            ]
         } else {
-            vec![jw(40.0, 2.0, 43.0, &mut r), jw(45.0, -3.0, 62.0, &mut r), jw(30.0, -30.0, 72.0, &mut r), jw(15.0, -52.0, 62.0, &mut r), jw(12.0, -56.0, 22.0, &mut r)]
+            vec![
+                jw(40.0, 2.0, 43.0, &mut r),
+                jw(45.0, -3.0, 62.0, &mut r),
+                jw(30.0, -30.0, 72.0, &mut r),
+                jw(15.0, -52.0, 62.0, &mut r),
+                jw(12.0, -56.0, 22.0, &mut r),
+            ]
         };
         let mut ao_pts = vec![ao_valve, ao_valve + ao_dir * 6.0];
         ao_pts.extend(aorta_path);
         let n_ao = ao_pts.len();
-        let ao_radii: Vec<f64> = (0..n_ao).map(|i| r_ao * (1.05 - 0.25 * i as f64 / (n_ao - 1) as f64)).collect();
+        let ao_radii: Vec<f64> = (0..n_ao)
+            .map(|i| r_ao * (1.05 - 0.25 * i as f64 / (n_ao - 1) as f64))
+            .collect();
         let aorta = Tube::new(ao_pts, ao_radii);
 
         let (bif, lpa, rpa) = if pa_root.is_some() {
-            (jw(14.0, -6.0, 44.0, &mut r), [w(-8.0, -20.0, 50.0), w(-32.0, -36.0, 44.0)], [w(30.0, -20.0, 42.0), w(52.0, -26.0, 40.0)])
+            (
+                jw(14.0, -6.0, 44.0, &mut r),
+                [w(-8.0, -20.0, 50.0), w(-32.0, -36.0, 44.0)],
+                [w(30.0, -20.0, 42.0), w(52.0, -26.0, 40.0)],
+            )
         } else {
-            (jw(0.6, 1.2, 56.7, &mut r), [w(-20.0, -12.0, 60.0), w(-42.0, -32.0, 50.0)], [w(22.0, -14.0, 52.0), w(50.0, -24.0, 46.0)])
+            (
+                jw(0.6, 1.2, 56.7, &mut r),
+                [w(-20.0, -12.0, 60.0), w(-42.0, -32.0, 50.0)],
+                [w(22.0, -14.0, 52.0), w(50.0, -24.0, 46.0)],
+            )
         };
         let r_trunk0 = r_pa * stenosis.unwrap_or(1.0);
-        let trunk = Tube::new(vec![pa_start, pa_start + pa_dir * 6.0, bif], vec![r_trunk0, r_trunk0, r_pa]);
+        let trunk = Tube::new(
+            vec![pa_start, pa_start + pa_dir * 6.0, bif],
+            vec![r_trunk0, r_trunk0, r_pa],
+        );
         let trunk_dir = (bif - (pa_start + pa_dir * 6.0)).normalize();
         let branch_start = bif - trunk_dir * (0.6 * r_pa);
         let branch = |pts: [V3; 2], r: &mut Draw| {
-            Tube::new(vec![branch_start, pts[0] + r.jit3(2.0), pts[1] + r.jit3(2.0)], vec![r_branch, r_branch, r_branch * 0.9])
+            Tube::new(
+                vec![branch_start, pts[0] + r.jit3(2.0), pts[1] + r.jit3(2.0)],
+                vec![r_branch, r_branch, r_branch * 0.9],
+            )
         };
         let pulmonary = vec![trunk, branch(lpa, &mut r), branch(rpa, &mut r)];
 
@@ -285,16 +410,33 @@ impl HeartParams {
             ((40.0, -38.0, 4.0), (52.0, -50.0, -2.0)),
         ]
         .iter()
-        .map(|&(a, b)| cylinder(w(a.0, a.1, a.2) + r.jit3(1.0), w(b.0, b.1, b.2) + r.jit3(2.0), r_pv))
+        .map(|&(a, b)| {
+            cylinder(
+                w(a.0, a.1, a.2) + r.jit3(1.0),
+                w(b.0, b.1, b.2) + r.jit3(2.0),
+                r_pv,
+            )
+        })
         .collect();
         let venae_cavae = vec![
-            cylinder(w(66.0, -4.0, 24.0), w(68.0, -8.0, 72.0) + r.jit3(2.0), 9.0 * r.u(0.85, 1.15)),
-            cylinder(w(62.0, -2.0, -4.0), w(60.0, -8.0, -36.0) + r.jit3(2.0), 10.0 * r.u(0.85, 1.15)),
+            cylinder(
+                w(66.0, -4.0, 24.0),
+                w(68.0, -8.0, 72.0) + r.jit3(2.0),
+                9.0 * r.u(0.85, 1.15),
+            ),
+            cylinder(
+                w(62.0, -2.0, -4.0),
+                w(60.0, -8.0, -36.0) + r.jit3(2.0),
+                10.0 * r.u(0.85, 1.15),
+            ),
         ];
 
         let mut vsd_radius_mm = None;
         let mut asd_radius_mm = None;
-        let vsd_inherent = matches!(arrangement, Outlets::OverridingAorta | Outlets::DoubleOutletTransposed);
+        let vsd_inherent = matches!(
+            arrangement,
+            Outlets::OverridingAorta | Outlets::DoubleOutletTransposed
+        );
         if d.has(Defect::VSD) && !vsd_inherent {
             let rad = r.u(4.0, 8.0);
             let (l, t) = (r.u(-6.0, 10.0), r.u(-8.0, 6.0));
@@ -312,7 +454,12 @@ impl HeartParams {
             connectors.push(Connector {
                 kind: ConnectorKind::AtrialSeptalDefect,
                 tube: cylinder(V3::new(l, 14.0, t), V3::new(l, 36.0, t), rad),
-                split: Split::Plane { axis: 1, at: atrial_septum_s, below: Structure::LA, above: Structure::RA },
+                split: Split::Plane {
+                    axis: 1,
+                    at: atrial_septum_s,
+                    below: Structure::LA,
+                    above: Structure::RA,
+                },
             });
         }
         connectors.extend(ao_root);
@@ -374,11 +521,18 @@ impl HeartParams {
         }
         if aorta_from_infundibulum {
             pairs.push((RV, Ao));
-        } else if !self.connectors.iter().any(|c| c.kind == ConnectorKind::PulmonaryRoot) && self.pua_gap_mm.is_none() {
+        } else if !self
+            .connectors
+            .iter()
+            .any(|c| c.kind == ConnectorKind::PulmonaryRoot)
+            && self.pua_gap_mm.is_none()
+        {
             pairs.push((RV, PA));
         }
-        let mut norm: Vec<(Structure, Structure)> =
-            pairs.into_iter().map(|(a, b)| if a <= b { (a, b) } else { (b, a) }).collect();
+        let mut norm: Vec<(Structure, Structure)> = pairs
+            .into_iter()
+            .map(|(a, b)| if a <= b { (a, b) } else { (b, a) })
+            .collect();
         norm.sort();
         norm.dedup();
         norm
@@ -387,7 +541,9 @@ impl HeartParams {
     /// Resizes a septal defect (for studies of defect size); returns false
     /// when the heart has no such defect.
     pub fn set_defect_radius(&mut self, kind: ConnectorKind, radius_mm: f64) -> bool {
-        let Some(c) = self.connectors.iter_mut().find(|c| c.kind == kind) else { return false };
+        let Some(c) = self.connectors.iter_mut().find(|c| c.kind == kind) else {
+            return false;
+        };
         c.tube = cylinder(c.tube.start(), c.tube.end(), radius_mm);
         match kind {
             ConnectorKind::VentricularSeptalDefect => self.vsd_radius_mm = Some(radius_mm),
@@ -408,8 +564,25 @@ impl HeartParams {
             if c.tube.contains(p) {
                 let s = match c.split {
                     Split::Single(s) => s,
-                    Split::MidSeptum => if self.mid_septum().contains(p) { LV } else { RV },
-                    Split::Plane { axis, at, below, above } => if p[axis] < at { below } else { above },
+                    Split::MidSeptum => {
+                        if self.mid_septum().contains(p) {
+                            LV
+                        } else {
+                            RV
+                        }
+                    }
+                    Split::Plane {
+                        axis,
+                        at,
+                        below,
+                        above,
+                    } => {
+                        if p[axis] < at {
+                            below
+                        } else {
+                            above
+                        }
+                    }
                 };
                 return s.label();
             }
@@ -419,7 +592,9 @@ impl HeartParams {
         if below_base && self.lv.contains(p) {
             return LV.label();
         }
-        if (below_base && self.rv.contains(p) && !lv_epi.contains(p)) || self.infundibulum.contains(p) {
+        if (below_base && self.rv.contains(p) && !lv_epi.contains(p))
+            || self.infundibulum.contains(p)
+        {
             return RV.label();
         }
         if self.aorta.contains(p) {
@@ -484,21 +659,26 @@ impl HeartParams {
         let origin = dims.map(|n| -spacing_mm * (n as f64 - 1.0) / 2.0);
         let mut map = LabelMap::isotropic(dims, spacing_mm, origin);
         let m = self.local_to_world();
-        let inv = m.try_inverse().expect("rotation times positive scale is invertible");
+        let inv = m
+            .try_inverse()
+            .expect("rotation times positive scale is invertible");
         let center = self.world_center(&m);
         let slice = dims[0] * dims[1];
-        map.data.par_chunks_mut(slice).enumerate().for_each(|(k, out)| {
-            for j in 0..dims[1] {
-                for i in 0..dims[0] {
-                    let world = V3::new(
-                        origin[0] + spacing_mm * i as f64,
-                        origin[1] + spacing_mm * j as f64,
-                        origin[2] + spacing_mm * k as f64,
-                    );
-                    out[i + dims[0] * j] = self.classify(&(inv * (world + center)));
+        map.data
+            .par_chunks_mut(slice)
+            .enumerate()
+            .for_each(|(k, out)| {
+                for j in 0..dims[1] {
+                    for i in 0..dims[0] {
+                        let world = V3::new(
+                            origin[0] + spacing_mm * i as f64,
+                            origin[1] + spacing_mm * j as f64,
+                            origin[2] + spacing_mm * k as f64,
+                        );
+                        out[i + dims[0] * j] = self.classify(&(inv * (world + center)));
+                    }
                 }
-            }
-        });
+            });
         map
     }
 }

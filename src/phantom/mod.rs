@@ -38,7 +38,11 @@ pub const IMAGECHD_COMPOSITION: [(&str, usize); 14] = [
     ("ASD+VSD+DORV", 1),
 ];
 /// ImageCHD split sizes (train, validation, test) among its 110 assigned subjects.
-pub const IMAGECHD_SPLITS: [(Split, usize); 3] = [(Split::Train, 68), (Split::Validation, 8), (Split::Test, 34)];
+pub const IMAGECHD_SPLITS: [(Split, usize); 3] = [
+    (Split::Train, 68),
+    (Split::Validation, 8),
+    (Split::Test, 34),
+];
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "lowercase")]
@@ -71,7 +75,13 @@ pub struct CohortOptions {
 
 impl Default for CohortOptions {
     fn default() -> Self {
-        CohortOptions { n: 111, types: Vec::new(), seed: 0, size: 128, spacing_mm: 1.25 }
+        CohortOptions {
+            n: 111,
+            types: Vec::new(),
+            seed: 0,
+            size: 128,
+            spacing_mm: 1.25,
+        }
     }
 }
 
@@ -89,18 +99,32 @@ pub struct SubjectPlan {
 fn apportion(n: usize, weights: &[usize]) -> Vec<usize> {
     let total: usize = weights.iter().sum();
     let floor_min = if n >= weights.len() { 1 } else { 0 };
-    let quota: Vec<f64> = weights.iter().map(|&w| n as f64 * w as f64 / total as f64).collect();
-    let mut out: Vec<usize> = quota.iter().map(|q| (q.floor() as usize).max(floor_min)).collect();
+    let quota: Vec<f64> = weights
+        .iter()
+        .map(|&w| n as f64 * w as f64 / total as f64)
+        .collect();
+    let mut out: Vec<usize> = quota
+        .iter()
+        .map(|q| (q.floor() as usize).max(floor_min))
+        .collect();
     // Hand out what is left by largest remainder, or take back from the largest.
     let mut order: Vec<usize> = (0..weights.len()).collect();
-    order.sort_by(|&a, &b| (quota[b] - quota[b].floor()).total_cmp(&(quota[a] - quota[a].floor())).then(a.cmp(&b)));
+    order.sort_by(|&a, &b| {
+        (quota[b] - quota[b].floor())
+            .total_cmp(&(quota[a] - quota[a].floor()))
+            .then(a.cmp(&b))
+    });
     let mut k = 0;
     while out.iter().sum::<usize>() < n {
         out[order[k % order.len()]] += 1;
         k += 1;
     }
     while out.iter().sum::<usize>() > n {
-        let (i, _) = out.iter().enumerate().max_by(|a, b| a.1.cmp(b.1).then(b.0.cmp(&a.0))).unwrap();
+        let (i, _) = out
+            .iter()
+            .enumerate()
+            .max_by(|a, b| a.1.cmp(b.1).then(b.0.cmp(&a.0)))
+            .unwrap();
         out[i] -= 1;
     }
     out
@@ -108,7 +132,10 @@ fn apportion(n: usize, weights: &[usize]) -> Vec<usize> {
 
 /// The ImageCHD mix as (type, weight) pairs.
 pub fn imagechd_mix() -> Vec<(Diagnosis, usize)> {
-    IMAGECHD_COMPOSITION.iter().map(|(t, n)| (t.parse().expect("composition types parse"), *n)).collect()
+    IMAGECHD_COMPOSITION
+        .iter()
+        .map(|(t, n)| (t.parse().expect("composition types parse"), *n))
+        .collect()
 }
 
 /// The default cohort: the ImageCHD mix scaled to `n` subjects.
@@ -122,7 +149,9 @@ pub fn plan_cohort(n: usize) -> Result<Vec<SubjectPlan>> {
 /// test cases and every type keeps a training subject).
 pub fn plan_mix(mix: &[(Diagnosis, usize)], n: usize) -> Result<Vec<SubjectPlan>> {
     if n == 0 {
-        return Err(Error::Invalid("a cohort needs at least one subject (--n)".into()));
+        return Err(Error::Invalid(
+            "a cohort needs at least one subject (--n)".into(),
+        ));
     }
     for (d, _) in mix {
         heart::check_phantom_type(d)?;
@@ -133,7 +162,11 @@ pub fn plan_mix(mix: &[(Diagnosis, usize)], n: usize) -> Result<Vec<SubjectPlan>
     let mut plans = Vec::new();
     for ((diagnosis, _), count) in mix.iter().zip(counts) {
         let share = |w: usize| (count * w) as f64 / split_total as f64;
-        let test = if count >= 2 { (share(split_weights[2]).round() as usize).max(1) } else { 0 };
+        let test = if count >= 2 {
+            (share(split_weights[2]).round() as usize).max(1)
+        } else {
+            0
+        };
         let val = (share(split_weights[1]).round() as usize).min(count.saturating_sub(test + 1));
         for m in 0..count {
             let split = if m < count - test - val {
@@ -144,7 +177,12 @@ pub fn plan_mix(mix: &[(Diagnosis, usize)], n: usize) -> Result<Vec<SubjectPlan>
                 Split::Test
             };
             let index = plans.len();
-            plans.push(SubjectPlan { name: format!("phantom_{:04}", index + 1), index, diagnosis: *diagnosis, split });
+            plans.push(SubjectPlan {
+                name: format!("phantom_{:04}", index + 1),
+                index,
+                diagnosis: *diagnosis,
+                split,
+            });
         }
     }
     Ok(plans)
@@ -176,12 +214,24 @@ fn separate_unintended_contacts(map: &mut LabelMap, allowed: &BTreeSet<(u8, u8)>
                     continue;
                 }
                 let mut neighbours = [None; 6];
-                if i > 0 { neighbours[0] = Some(v - 1); }
-                if i + 1 < nx { neighbours[1] = Some(v + 1); }
-                if j > 0 { neighbours[2] = Some(v - nx); }
-                if j + 1 < ny { neighbours[3] = Some(v + nx); }
-                if k > 0 { neighbours[4] = Some(v - nx * ny); }
-                if k + 1 < nz { neighbours[5] = Some(v + nx * ny); }
+                if i > 0 {
+                    neighbours[0] = Some(v - 1);
+                }
+                if i + 1 < nx {
+                    neighbours[1] = Some(v + 1);
+                }
+                if j > 0 {
+                    neighbours[2] = Some(v - nx);
+                }
+                if j + 1 < ny {
+                    neighbours[3] = Some(v + nx);
+                }
+                if k > 0 {
+                    neighbours[4] = Some(v - nx * ny);
+                }
+                if k + 1 < nz {
+                    neighbours[5] = Some(v + nx * ny);
+                }
                 let loses = neighbours.iter().flatten().any(|&w| {
                     let b = src[w];
                     !ok(a, b) && priority(b) > priority(a)
@@ -208,7 +258,10 @@ pub const MIN_POOL_GAP_MM: f32 = 4.0;
 /// septum) and background elsewhere. Pairs the design connects (valves,
 /// roots, defects) are left alone.
 fn widen_unintended_gaps(map: &mut LabelMap, allowed: &BTreeSet<(u8, u8)>) {
-    let pools: Vec<Structure> = Structure::ALL.into_iter().filter(|s| s.is_blood_pool()).collect();
+    let pools: Vec<Structure> = Structure::ALL
+        .into_iter()
+        .filter(|s| s.is_blood_pool())
+        .collect();
     let mut by_priority = pools.clone();
     by_priority.sort_by_key(|s| std::cmp::Reverse(separation_priority(s.label())));
     for s in by_priority {
@@ -228,7 +281,11 @@ fn widen_unintended_gaps(map: &mut LabelMap, allowed: &BTreeSet<(u8, u8)>) {
         let ventricles = [Structure::LV.label(), Structure::RV.label()];
         for (v, l) in map.data.iter_mut().enumerate() {
             if losers.contains(l) && d[v] <= MIN_POOL_GAP_MM {
-                *l = if ventricles.contains(l) && ventricles.contains(&s.label()) { Structure::Myo.label() } else { 0 };
+                *l = if ventricles.contains(l) && ventricles.contains(&s.label()) {
+                    Structure::Myo.label()
+                } else {
+                    0
+                };
             }
         }
     }
@@ -244,20 +301,30 @@ fn separation_priority(l: u8) -> u8 {
 pub fn build_label_map(params: &HeartParams, opts: &CohortOptions) -> Result<LabelMap> {
     let dims = [opts.size; 3];
     let mut map = params.rasterize(dims, opts.spacing_mm);
-    let allowed: BTreeSet<(u8, u8)> = params.contacts.iter().map(|(a, b)| (a.label(), b.label())).collect();
+    let allowed: BTreeSet<(u8, u8)> = params
+        .contacts
+        .iter()
+        .map(|(a, b)| (a.label(), b.label()))
+        .collect();
     widen_unintended_gaps(&mut map, &allowed);
     separate_unintended_contacts(&mut map, &allowed);
     topology::keep_largest_components(&mut map);
     for s in Structure::ALL {
         if map.count(s) == 0 {
-            return Err(Error::Invalid(format!("phantom lost its {} (grid too coarse?)", s.name())));
+            return Err(Error::Invalid(format!(
+                "phantom lost its {} (grid too coarse?)",
+                s.name()
+            )));
         }
     }
     Ok(map)
 }
 
 /// Samples and builds one subject.
-pub fn generate_subject(plan: &SubjectPlan, opts: &CohortOptions) -> Result<(HeartParams, LabelMap)> {
+pub fn generate_subject(
+    plan: &SubjectPlan,
+    opts: &CohortOptions,
+) -> Result<(HeartParams, LabelMap)> {
     let mut rng = subject_rng(opts.seed, plan.index);
     let params = HeartParams::sample(&plan.diagnosis, &mut rng)?;
     let map = build_label_map(&params, opts)?;
@@ -287,7 +354,6 @@ struct CohortRecord<'a> {
     subjects: Vec<SubjectRecord<'a>>,
 }
 
-
 /// The diagnosis table: one row per subject, 0/1 flags in vector order, split.
 pub fn diagnosis_csv(plans: &[SubjectPlan]) -> String {
     let mut s = String::from("subject");
@@ -310,12 +376,19 @@ pub fn diagnosis_csv(plans: &[SubjectPlan]) -> String {
 
 /// Generates the cohort into `out`: `labels/<subject>.nii.gz`,
 /// `diagnosis.csv` and `subjects.json`. Subjects run in parallel.
-pub fn write_cohort(out: &Path, opts: &CohortOptions, progress: &(dyn Fn(usize, usize) + Sync)) -> Result<Vec<SubjectPlan>> {
+pub fn write_cohort(
+    out: &Path,
+    opts: &CohortOptions,
+    progress: &(dyn Fn(usize, usize) + Sync),
+) -> Result<Vec<SubjectPlan>> {
     use rayon::prelude::*;
     let plans = if opts.types.is_empty() {
         plan_cohort(opts.n)?
     } else {
-        plan_mix(&opts.types.iter().map(|d| (*d, 1)).collect::<Vec<_>>(), opts.n)?
+        plan_mix(
+            &opts.types.iter().map(|d| (*d, 1)).collect::<Vec<_>>(),
+            opts.n,
+        )?
     };
     let labels_dir = out.join("labels");
     std::fs::create_dir_all(&labels_dir).map_err(|e| Error::io(&labels_dir, e))?;
@@ -353,7 +426,8 @@ pub fn write_cohort(out: &Path, opts: &CohortOptions, progress: &(dyn Fn(usize, 
             })
             .collect(),
     };
-    let json = serde_json::to_vec_pretty(&record).map_err(|e| Error::Invalid(format!("serialising subjects.json: {e}")))?;
+    let json = serde_json::to_vec_pretty(&record)
+        .map_err(|e| Error::Invalid(format!("serialising subjects.json: {e}")))?;
     crate::fsutil::write_atomic(&out.join("subjects.json"), &json)?;
     crate::fsutil::write_atomic(&out.join("diagnosis.csv"), diagnosis_csv(&plans).as_bytes())?;
     Ok(plans)
@@ -372,10 +446,19 @@ mod tests {
             assert_eq!(plans.iter().filter(|p| p.diagnosis == d).count(), n, "{t}");
         }
         let count = |s| plans.iter().filter(|p| p.split == s).count();
-        let (tr, va, te) = (count(Split::Train), count(Split::Validation), count(Split::Test));
+        let (tr, va, te) = (
+            count(Split::Train),
+            count(Split::Validation),
+            count(Split::Test),
+        );
         assert_eq!(tr + va + te, 111);
         // ImageCHD: 68 / 8 / 34 of 110.
-        assert!((tr as i64 - 68).abs() <= 3 && (va as i64 - 8).abs() <= 2 && (te as i64 - 34).abs() <= 2, "{tr}/{va}/{te}");
+        assert!(
+            (tr as i64 - 68).abs() <= 3
+                && (va as i64 - 8).abs() <= 2
+                && (te as i64 - 34).abs() <= 2,
+            "{tr}/{va}/{te}"
+        );
     }
 
     #[test]

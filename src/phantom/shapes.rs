@@ -27,7 +27,10 @@ impl Ellipsoid {
 
     /// The same ellipsoid grown by `t` mm on every semi-axis (a wall's outer surface).
     pub fn grown(&self, t: f64) -> Ellipsoid {
-        Ellipsoid { center: self.center, semi_axes: self.semi_axes.add_scalar(t) }
+        Ellipsoid {
+            center: self.center,
+            semi_axes: self.semi_axes.add_scalar(t),
+        }
     }
 
     pub fn bounds(&self) -> (V3, V3) {
@@ -48,8 +51,15 @@ pub struct Tube {
 
 impl Tube {
     pub fn new(points: Vec<V3>, radii: Vec<f64>) -> Tube {
-        assert!(points.len() >= 2 && points.len() == radii.len(), "a tube needs >= 2 points, one radius each");
-        let mut t = Tube { points, radii, bounds: None };
+        assert!(
+            points.len() >= 2 && points.len() == radii.len(),
+            "a tube needs >= 2 points, one radius each"
+        );
+        let mut t = Tube {
+            points,
+            radii,
+            bounds: None,
+        };
         t.bounds = Some(t.compute_bounds());
         t
     }
