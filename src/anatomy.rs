@@ -553,3 +553,38 @@ mod tests {
         assert!(CubeMapping::new([0.0; 3], 0.0).is_err());
     }
 }
+
+/// Serde of a [`Diagnosis`] as its type string (`VSD+ToF`), for records and
+/// reports that people read (`#[serde(with = "crate::anatomy::diagnosis_text")]`);
+/// the derived form is the 6-vector.
+pub mod diagnosis_text {
+    use serde::{Deserialize, Deserializer, Serializer};
+
+    use super::Diagnosis;
+
+    pub fn serialize<S: Serializer>(d: &Diagnosis, s: S) -> Result<S::Ok, S::Error> {
+        s.collect_str(d)
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Diagnosis, D::Error> {
+        let text = String::deserialize(d)?;
+        text.parse().map_err(serde::de::Error::custom)
+    }
+}
+
+/// [`diagnosis_text`] for a pair (with and without correction).
+pub mod diagnosis_pair_text {
+    use serde::{Deserialize, Deserializer, Serialize, Serializer};
+
+    use super::Diagnosis;
+
+    pub fn serialize<S: Serializer>(d: &[Diagnosis; 2], s: S) -> Result<S::Ok, S::Error> {
+        [d[0].to_string(), d[1].to_string()].serialize(s)
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<[Diagnosis; 2], D::Error> {
+        let [a, b] = <[String; 2]>::deserialize(d)?;
+        let parse = |t: String| t.parse::<Diagnosis>().map_err(serde::de::Error::custom);
+        Ok([parse(a)?, parse(b)?])
+    }
+}

@@ -4,7 +4,8 @@
 //!
 //! Pipeline (each a module):
 //! - [`anatomy`]: conventions (structures, label orders, CHD types, mm <-> cube).
-//! - [`labelmap`]: NIfTI label maps, resampling, relabelling.
+//! - [`labelmap`]: NIfTI label maps, distance transforms, resampling, relabelling.
+//! - [`dataset`]: the cohort folder (label maps + diagnosis table, splits, cube mapping).
 //! - [`phantom`]: the synthetic CHD phantom cohort (the embedded default data).
 //! - [`topology`]: the topology checker (`diagnose`): contacts, components, diagnosis.
 //! - [`preview`]: pictures for people (slices); [`render`]: rendered surfaces, contact sheets.
@@ -20,10 +21,12 @@
 pub mod anatomy;
 pub mod cgal;
 pub mod cli;
+pub mod dataset;
 pub mod cohort;
 pub mod error;
 pub mod fsutil;
 pub mod generate;
+pub mod json;
 pub mod labelmap;
 pub mod mesh;
 pub mod meshing;
@@ -32,6 +35,7 @@ pub mod model;
 pub mod phantom;
 pub mod preview;
 pub mod render;
+pub mod rng;
 pub mod svmp;
 pub mod tetgen;
 pub mod topology;

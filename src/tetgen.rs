@@ -456,15 +456,18 @@ pub fn tet_quality(p: [[f64; 3]; 4]) -> TetQuality {
 
 /// Minimum, mean and maximum of one metric (NaN when there are no
 /// tetrahedra; serialised as `null`).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, serde::Deserialize)]
 pub struct Range {
+    #[serde(deserialize_with = "crate::json::f64_or_null")]
     pub min: f64,
+    #[serde(deserialize_with = "crate::json::f64_or_null")]
     pub mean: f64,
+    #[serde(deserialize_with = "crate::json::f64_or_null")]
     pub max: f64,
 }
 
 /// Quality summary of a tetrahedral mesh.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, serde::Deserialize)]
 pub struct QualityStats {
     pub tets: usize,
     pub signed_volume: Range,

@@ -188,7 +188,8 @@ pub struct StructureComponents {
 /// Everything `diagnose` reports.
 #[derive(Clone, Debug, Serialize)]
 pub struct TopologyReport {
-    pub diagnosis: String,
+    #[serde(with = "crate::anatomy::diagnosis_text")]
+    pub diagnosis: Diagnosis,
     pub diagnosis_vector: [f32; Defect::COUNT],
     pub min_contact_mm2: f64,
     /// Ventricles each great artery touches.
@@ -199,6 +200,13 @@ pub struct TopologyReport {
     /// Contact areas (mm^2) between every two of background and the structures.
     pub contact_mm2: BTreeMap<String, BTreeMap<String, f64>>,
     pub components: BTreeMap<String, StructureComponents>,
+}
+
+impl TopologyReport {
+    /// The contact area (mm^2) between two structures.
+    pub fn contact(&self, a: Structure, b: Structure) -> f64 {
+        self.contact_mm2[a.name()][b.name()]
+    }
 }
 
 fn label_name(l: usize) -> String {
@@ -240,7 +248,7 @@ pub fn analyse(map: &LabelMap, min_contact_mm2: f64) -> TopologyReport {
         })
         .collect();
     TopologyReport {
-        diagnosis: diagnosis.to_string(),
+        diagnosis,
         diagnosis_vector: diagnosis.vector(),
         min_contact_mm2,
         overriding_aorta: aorta_from.len() == 2,

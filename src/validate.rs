@@ -91,7 +91,7 @@ pub struct StructureReport {
     pub errors: Vec<String>,
 }
 
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, Serialize, serde::Deserialize)]
 pub struct PairReport {
     pub a: String,
     pub b: String,

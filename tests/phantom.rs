@@ -3,9 +3,9 @@
 
 use chdmesh::anatomy::{Defect, Diagnosis, Structure};
 use chdmesh::phantom::heart::{check_phantom_type, ConnectorKind, HeartParams};
-use chdmesh::phantom::{
-    self, build_label_map, generate_subject, subject_rng, CohortOptions, Split, SubjectPlan,
-};
+use chdmesh::dataset::Split;
+use chdmesh::phantom::{self, build_label_map, generate_subject, CohortOptions, SubjectPlan};
+use chdmesh::rng::phantom_rng;
 use chdmesh::topology::{analyse, DEFAULT_MIN_CONTACT_MM2};
 
 /// Every binary type the phantom can build (the 14 ImageCHD combinations among them).
@@ -85,7 +85,7 @@ fn contact_for_radius(
     pair: (Structure, Structure),
 ) -> f64 {
     let d: Diagnosis = d.parse().unwrap();
-    let mut params = HeartParams::sample(&d, &mut subject_rng(7, 0)).unwrap();
+    let mut params = HeartParams::sample(&d, &mut phantom_rng(7, 0)).unwrap();
     params.scale = 1.0;
     assert!(params.set_defect_radius(kind, radius));
     let opts = CohortOptions {
@@ -242,7 +242,7 @@ fn a_normal_phantom_is_sized_like_the_real_heart() {
     // Real heart (data/real/FACTS.md), mL: LV 49.0, RV 66.9, LA 97.5, RA 113.9, Myo 87.6, Ao 47.9, PA 67.4.
     // At the reference scale each phantom chamber is within a factor 2.5 of it.
     let real = [49.0, 66.9, 97.5, 113.9, 87.6, 47.9, 67.4];
-    let mut params = HeartParams::sample(&Diagnosis::NORMAL, &mut subject_rng(1, 0)).unwrap();
+    let mut params = HeartParams::sample(&Diagnosis::NORMAL, &mut phantom_rng(1, 0)).unwrap();
     params.scale = 1.0;
     let map = build_label_map(
         &params,

@@ -6,9 +6,10 @@ use std::time::Instant;
 use chdmesh::anatomy::{CubeMapping, Diagnosis, LabelConvention, Structure};
 use chdmesh::labelmap::nifti::{read_label_map, write_label_map};
 use chdmesh::labelmap::LabelMap;
+use chdmesh::labelmap::distance::{signed_distance, signed_distances};
 use chdmesh::model::samples::{
     cache_path, occupancy_targets_at, prepare, prepare_cached, sample_points, sample_points_mixed,
-    signed_distance, signed_distances, SubjectSamples, CHANNELS,
+    SubjectSamples, CHANNELS,
 };
 use chdmesh::phantom::{generate_subject, CohortOptions, Split, SubjectPlan};
 use nalgebra::{Matrix4, Vector4};

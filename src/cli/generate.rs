@@ -63,15 +63,13 @@ impl TemplateArgs {
             .unwrap_or_else(generate::template::default_cache_root)
     }
 
-    fn load(&self) -> Result<(LoadedModel, String)> {
-        let m = checkpoint::load(&self.model)?;
-        let fp = generate::template::model_fingerprint(&self.model)?;
-        Ok((m, fp))
+    fn load(&self) -> Result<LoadedModel> {
+        Ok(checkpoint::load(&self.model)?)
     }
 
-    fn template(&self, m: &LoadedModel, fp: &str, d: &Diagnosis) -> Result<TypeTemplate> {
+    fn template(&self, m: &LoadedModel, d: &Diagnosis) -> Result<TypeTemplate> {
         let t = Instant::now();
-        let tt = generate::type_template(m, fp, d, &self.options()?, &self.cache_root())
+        let tt = generate::type_template(m, d, &self.options()?, &self.cache_root())
             .with_context(|| format!("template stage for {d} (model {})", self.model.display()))?;
         let verts: usize = tt.structures.iter().map(|s| s.surface.vertices.len()).sum();
         let tets: usize = tt
@@ -207,8 +205,8 @@ pub struct InterpolateArgs {
 
 pub fn run_template(a: TemplateCmdArgs) -> Result<ExitCode> {
     let d: Diagnosis = a.type_.parse()?;
-    let (m, fp) = a.template.load()?;
-    let tt = a.template.template(&m, &fp, &d)?;
+    let m = a.template.load()?;
+    let tt = a.template.template(&m, &d)?;
     let written = meshing::write_outputs(&a.out, &tt.structures, &OutputOptions::default())?;
     crate::labelmap::nifti::write_label_map(
         &a.out.join("template.nii.gz"),
@@ -226,7 +224,7 @@ pub fn run_template(a: TemplateCmdArgs) -> Result<ExitCode> {
     let topo = crate::topology::analyse(&tt.label_map, crate::topology::DEFAULT_MIN_CONTACT_MM2);
     let json = serde_json::json!({
         "model": a.template.model.display().to_string(),
-        "model_fingerprint": fp,
+        "model_fingerprint": m.fingerprint,
         "type": d.to_string(),
         "diagnosis_of_template": topo.diagnosis,
         "cache": tt.cache_dir.display().to_string(),
@@ -283,14 +281,14 @@ pub fn run_generate(a: GenerateArgs) -> Result<ExitCode> {
         bail!("--n must be at least 1");
     }
     let opts = a.subject.options(a.seed)?;
-    let (m, fp) = a.template.load()?;
+    let m = a.template.load()?;
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
     let clock = Instant::now();
     let mut records = Vec::new();
     for d in &types {
-        let tt = a.template.template(&m, &fp, d)?;
+        let tt = a.template.template(&m, d)?;
         for i in a.first..a.first + a.n {
-            let r = generate::generate_subject(&m, &fp, &tt, &opts, i, &a.out)
+            let r = generate::generate_subject(&m, &tt, &opts, i, &a.out)
                 .with_context(|| format!("subject {}", generate::subject_name(d, i)))?;
             println!("{}", generate::record_line(&r));
             records.push(r);
@@ -323,7 +321,7 @@ pub fn run_interpolate(a: InterpolateArgs) -> Result<ExitCode> {
     }
     let from: Diagnosis = a.from_type.parse()?;
     let opts = a.subject.options(a.seed)?;
-    let (m, fp) = a.template.load()?;
+    let m = a.template.load()?;
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
     let code_a = flow::shape_code(&m, &opts.code, a.seed, a.from_code)?;
     let mut records = Vec::new();
@@ -337,17 +335,14 @@ pub fn run_interpolate(a: InterpolateArgs) -> Result<ExitCode> {
             }
             _ => unreachable!("checked above"),
         };
-        let tt = a.template.template(&m, &fp, &d)?;
-        let r = generate::generate_subject_with_code(
-            &m,
-            &fp,
-            &tt,
-            &opts,
-            &code,
-            k,
-            &format!("step_{k:02}"),
-            &a.out,
-        )?;
+        let tt = a.template.template(&m, &d)?;
+        let subject = generate::Subject {
+            template: &tt,
+            code: &code,
+            index: k,
+            name: &format!("step_{k:02}"),
+        };
+        let r = generate::generate_subject_with_code(&m, &opts, &subject, &a.out)?;
         println!(
             "step {k} (t = {t:.2}, type {d}): {}",
             generate::record_line(&r)
@@ -358,7 +353,7 @@ pub fn run_interpolate(a: InterpolateArgs) -> Result<ExitCode> {
     if !a.no_strip {
         let entries: Vec<(String, String)> = records
             .iter()
-            .map(|r| (r.subject.clone(), r.requested.clone()))
+            .map(|r| (r.subject.clone(), r.requested.to_string()))
             .collect();
         let title = format!("interpolation, {} steps, anterior view", records.len());
         let p = sheet::write_sheet(

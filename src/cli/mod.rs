@@ -9,8 +9,9 @@ use std::process::ExitCode;
 use std::time::Instant;
 
 use crate::anatomy::{Diagnosis, LabelConvention};
+use crate::dataset::{self, CohortDir};
 use crate::labelmap::{nifti, resample, LabelMap};
-use crate::model::train::read_diagnosis_table;
+use crate::model::settings;
 use crate::phantom::{self, CohortOptions};
 use crate::{meshing, meshio, preview, topology, validate};
 
@@ -81,15 +82,12 @@ struct LabelsArg {
     /// Label convention of the input file: imagechd (1 LV 2 RV 3 LA 4 RA 5 Myo 6 Ao 7 PA),
     /// mmwhs (1 Myo 2 LA 3 LV 4 RA 5 RV 6 Ao 7 PA) or mmwhs-raw (205/420/500/550/600/820/850).
     #[arg(long, default_value = "imagechd")]
-    labels: String,
+    labels: LabelConvention,
 }
 
 impl LabelsArg {
-    fn convention(&self) -> Result<LabelConvention> {
-        Ok(self.labels.parse()?)
-    }
     fn read(&self, path: &Path) -> Result<LabelMap> {
-        Ok(nifti::read_label_map(path, self.convention()?)?)
+        Ok(nifti::read_label_map(path, self.labels)?)
     }
 }
 
@@ -104,7 +102,7 @@ struct PhantomArgs {
     /// Generate these CHD types instead of the ImageCHD mix, in equal shares
     /// (repeatable: --type Normal --type VSD+ToF).
     #[arg(long = "type", value_name = "TYPE")]
-    types: Vec<String>,
+    types: Vec<Diagnosis>,
     /// Cohort seed: the same seed gives byte-identical files.
     #[arg(long, default_value_t = 0)]
     seed: u64,
@@ -130,7 +128,7 @@ struct DiagnoseArgs {
     min_contact_mm2: f64,
     /// Exit non-zero unless the diagnosis equals this type (e.g. VSD+PuA).
     #[arg(long)]
-    expect: Option<String>,
+    expect: Option<Diagnosis>,
     /// Diagnose a whole phantom cohort folder against its diagnosis.csv;
     /// writes diagnose_report.csv and diagnose_report.json into it.
     #[arg(long, conflicts_with = "file")]
@@ -164,9 +162,9 @@ struct RelabelArgs {
     input: PathBuf,
     output: PathBuf,
     #[arg(long)]
-    from: String,
+    from: LabelConvention,
     #[arg(long)]
-    to: String,
+    to: LabelConvention,
 }
 
 #[derive(Args)]
@@ -179,7 +177,7 @@ struct ValidateArgs {
     labels: LabelsArg,
     /// Library that finds the intersecting face pairs.
     #[arg(long, default_value = "cgal")]
-    engine: String,
+    engine: validate::Engine,
     /// Tetrahedralise each structure with TetGen (-pq1.414Y) and report tet quality.
     #[arg(long)]
     tetrahedralize: bool,
@@ -261,10 +259,10 @@ struct TrainArgs {
     alter_period: usize,
     /// Oversample every CHD type to at least this many entries of the list
     /// batches are drawn from (the reference's pad_num; 1 = uniform over subjects).
-    #[arg(long, default_value_t = crate::model::train::PAD_PER_TYPE)]
+    #[arg(long, default_value_t = settings::PAD_PER_TYPE)]
     pad_per_type: usize,
     /// Weight of the type decoder's Lipschitz-bound term (the reference's 1e-8).
-    #[arg(long, default_value_t = crate::model::train::W_LIP)]
+    #[arg(long, default_value_t = settings::W_LIP)]
     lipschitz_weight: f64,
     /// Weight of the type-space term keeping pools that never touch in a
     /// subject apart in its type template (default: small presets 20, paper 0).
@@ -277,8 +275,8 @@ struct TrainArgs {
     /// Pools the touching term covers: all touching pairs, or only those
     /// separated in some other subject (default: small presets varying,
     /// paper all).
-    #[arg(long, value_enum)]
-    touching_pairs: Option<crate::model::checkpoint::TouchingPairs>,
+    #[arg(long)]
+    touching_pairs: Option<settings::TouchingPairs>,
     /// Share of each subject's points drawn uniformly over its grid (taken from the
     /// whole-grid quarter, at most 0.25; default 0, the reference's sampling): teaches
     /// the model that voxels far from every surface are empty (no detached islands).
@@ -316,7 +314,7 @@ struct TypeTemplateArgs {
     model: PathBuf,
     /// CHD type, e.g. Normal, VSD+PuA, or a 6-vector 0,1,0,0.5,0,0.
     #[arg(long = "type", value_name = "TYPE")]
-    type_: String,
+    type_: Diagnosis,
     /// Output label map (.nii.gz, ImageCHD labels, mm affine).
     #[arg(long, short)]
     output: PathBuf,
@@ -343,8 +341,21 @@ struct ResampleArgs {
     spacing: f64,
 }
 
+/// Parses the command line and runs the command. A usage error is an
+/// error like any other (exit status 1; 2 is kept for a failed gate).
 pub fn run() -> Result<ExitCode> {
-    let cli = Cli::parse();
+    let cli = match Cli::try_parse() {
+        Ok(cli) => cli,
+        Err(e) if !e.use_stderr() => {
+            // --help and --version.
+            e.print()?;
+            return Ok(ExitCode::SUCCESS);
+        }
+        Err(e) => {
+            e.print()?;
+            return Ok(ExitCode::from(1));
+        }
+    };
     match cli.command {
         Command::Phantom(a) => run_phantom(a),
         Command::Diagnose(a) => run_diagnose(a),
@@ -405,14 +416,9 @@ fn run_phantom(a: PhantomArgs) -> Result<ExitCode> {
             a.spacing
         );
     }
-    let types = a
-        .types
-        .iter()
-        .map(|t| t.parse())
-        .collect::<crate::Result<Vec<Diagnosis>>>()?;
     let opts = CohortOptions {
         n: a.n,
-        types,
+        types: a.types,
         seed: a.seed,
         size: a.size,
         spacing_mm: a.spacing,
@@ -439,7 +445,6 @@ fn run_diagnose(a: DiagnoseArgs) -> Result<ExitCode> {
     let Some(file) = &a.file else {
         bail!("diagnose needs a label map (or --cohort DIR)")
     };
-    let expect: Option<Diagnosis> = a.expect.as_deref().map(str::parse).transpose()?;
     let map = a.labels.read(file)?;
     let report = topology::analyse(&map, a.min_contact_mm2);
     if a.json {
@@ -452,7 +457,7 @@ fn run_diagnose(a: DiagnoseArgs) -> Result<ExitCode> {
         }
         let out = Out {
             file: file.display().to_string(),
-            labels: a.labels.convention()?.to_string(),
+            labels: a.labels.labels.to_string(),
             report: &report,
         };
         println!("{}", serde_json::to_string_pretty(&out)?);
@@ -460,8 +465,8 @@ fn run_diagnose(a: DiagnoseArgs) -> Result<ExitCode> {
         println!("{}", file.display());
         print!("{}", topology::summary(&report));
     }
-    if let Some(e) = expect {
-        if e.to_string() != report.diagnosis {
+    if let Some(e) = a.expect {
+        if e != report.diagnosis {
             eprintln!(
                 "chdmesh: {}: diagnosis {} differs from the expected {}",
                 file.display(),
@@ -475,66 +480,23 @@ fn run_diagnose(a: DiagnoseArgs) -> Result<ExitCode> {
 }
 
 fn diagnose_cohort(dir: &Path, min_contact_mm2: f64) -> Result<ExitCode> {
-    use rayon::prelude::*;
-    let rows = read_diagnosis_table(&dir.join("diagnosis.csv"))?;
-    let show = progress_printer("diagnose");
-    let done = std::sync::atomic::AtomicUsize::new(0);
-    let results: Vec<(String, String, String, topology::TopologyReport)> = rows
-        .par_iter()
-        .map(|(s, d, split)| {
-            let file = dir.join("labels").join(format!("{s}.nii.gz"));
-            let map = nifti::read_label_map(&file, LabelConvention::ImageChd)?;
-            let r = topology::analyse(&map, min_contact_mm2);
-            show(
-                done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1,
-                rows.len(),
-            );
-            Ok((s.clone(), d.to_string(), split.clone(), r))
-        })
-        .collect::<Result<_>>()?;
-    let mut csv = String::from(
-        "subject,split,truth,diagnosed,match,LV_RV_mm2,LA_RA_mm2,aorta_from,pulmonary_from\n",
-    );
-    let mut mismatches = 0;
-    for (s, truth, split, r) in &results {
-        let ok = *truth == r.diagnosis;
-        mismatches += usize::from(!ok);
-        let join = |v: &[crate::anatomy::Structure]| {
-            v.iter().map(|x| x.name()).collect::<Vec<_>>().join("+")
-        };
-        csv.push_str(&format!(
-            "{s},{split},{truth},{},{},{:.1},{:.1},{},{}\n",
-            r.diagnosis,
-            ok,
-            r.contact_mm2["LV"]["RV"],
-            r.contact_mm2["LA"]["RA"],
-            join(&r.aorta_from),
-            join(&r.pulmonary_from)
-        ));
-    }
-    crate::fsutil::write_atomic(&dir.join("diagnose_report.csv"), csv.as_bytes())?;
-    let json: Vec<serde_json::Value> = results
-        .iter()
-        .map(|(s, truth, split, r)| serde_json::json!({"subject": s, "split": split, "truth": truth, "report": r}))
-        .collect();
-    crate::fsutil::write_atomic(
-        &dir.join("diagnose_report.json"),
-        &serde_json::to_vec_pretty(&json)?,
-    )?;
+    let folder = CohortDir::new(dir);
+    let rows = dataset::diagnose_cohort(&folder, min_contact_mm2, &progress_printer("diagnose"))?;
     println!("{:<14} {:>5} {:>8}", "type", "n", "correct");
-    let mut types: Vec<&String> = results.iter().map(|r| &r.1).collect();
+    let mut types: Vec<String> = rows.iter().map(|r| r.truth.to_string()).collect();
     types.sort();
     types.dedup();
     for t in types {
-        let of: Vec<_> = results.iter().filter(|r| &r.1 == t).collect();
-        let good = of.iter().filter(|r| r.1 == r.3.diagnosis).count();
+        let of: Vec<_> = rows.iter().filter(|r| r.truth.to_string() == t).collect();
+        let good = of.iter().filter(|r| r.matches()).count();
         println!("{:<14} {:>5} {:>8}", t, of.len(), good);
     }
+    let mismatches = rows.iter().filter(|r| !r.matches()).count();
     println!(
         "{} of {} subjects diagnosed as their ground truth; report: {}",
-        results.len() - mismatches,
-        results.len(),
-        dir.join("diagnose_report.csv").display()
+        rows.len() - mismatches,
+        rows.len(),
+        folder.root().join(dataset::DIAGNOSE_REPORT_CSV).display()
     );
     Ok(if mismatches == 0 {
         ExitCode::SUCCESS
@@ -574,7 +536,7 @@ fn run_info(a: InfoArgs) -> Result<ExitCode> {
         .collect();
     let v = serde_json::json!({
         "file": a.file.display().to_string(),
-        "labels": a.labels.convention()?.to_string(),
+        "labels": a.labels.labels.to_string(),
         "dims": map.dims,
         "spacing": map.spacing(),
         "affine": affine,
@@ -599,11 +561,9 @@ fn run_info(a: InfoArgs) -> Result<ExitCode> {
 }
 
 fn run_relabel(a: RelabelArgs) -> Result<ExitCode> {
-    let from: LabelConvention = a.from.parse()?;
-    let to: LabelConvention = a.to.parse()?;
-    let map = nifti::read_label_map(&a.input, from)?;
-    nifti::write_label_map(&a.output, &map, to)?;
-    println!("wrote {} ({} -> {})", a.output.display(), from, to);
+    let map = nifti::read_label_map(&a.input, a.from)?;
+    nifti::write_label_map(&a.output, &map, a.to)?;
+    println!("wrote {} ({} -> {})", a.output.display(), a.from, a.to);
     Ok(ExitCode::SUCCESS)
 }
 
@@ -611,10 +571,9 @@ fn run_resample(a: ResampleArgs) -> Result<ExitCode> {
     if a.spacing.is_nan() || a.spacing <= 0.0 {
         bail!("--spacing must be positive (got {})", a.spacing);
     }
-    let conv = a.labels.convention()?;
-    let map = nifti::read_label_map(&a.input, conv)?;
+    let map = a.labels.read(&a.input)?;
     let out = resample::resample_isotropic(&map, a.spacing);
-    nifti::write_label_map(&a.output, &out, conv)?;
+    nifti::write_label_map(&a.output, &out, a.labels.labels)?;
     println!(
         "wrote {} ({:?} at {} mm)",
         a.output.display(),
@@ -626,7 +585,7 @@ fn run_resample(a: ResampleArgs) -> Result<ExitCode> {
 
 fn validate_options(a: &ValidateArgs) -> Result<validate::ValidateOptions> {
     Ok(validate::ValidateOptions {
-        engine: a.engine.parse()?,
+        engine: a.engine,
         max_within: a.max_intersections_within,
         max_between: a.max_intersections_between,
         tetrahedralize: a.tetrahedralize,
@@ -650,10 +609,9 @@ fn read_for_validation(path: &Path, conv: LabelConvention) -> Result<crate::mesh
 
 fn run_validate(a: ValidateArgs) -> Result<ExitCode> {
     let opts = validate_options(&a)?;
-    let conv = a.labels.convention()?;
     let mut reports = Vec::new();
     for f in &a.files {
-        let mesh = read_for_validation(f, conv)?;
+        let mesh = read_for_validation(f, a.labels.labels)?;
         if mesh.triangles.is_empty() {
             bail!("{}: the file holds no triangles", f.display());
         }
@@ -728,7 +686,7 @@ fn run_mesh(a: MeshArgs) -> Result<ExitCode> {
         .collect();
     let json = serde_json::json!({
         "input": a.file.display().to_string(),
-        "labels": a.labels.convention()?.to_string(),
+        "labels": a.labels.labels.to_string(),
         "smooth_mm": a.smooth_mm,
         "target_edge_mm": a.target_edge,
         "structures": volumes,
@@ -814,7 +772,7 @@ fn run_type_template(a: TypeTemplateArgs) -> Result<ExitCode> {
     if !(8..=512).contains(&a.size) {
         bail!("--size must be between 8 and 512 (got {})", a.size);
     }
-    let diagnosis: Diagnosis = a.type_.parse()?;
+    let diagnosis = a.type_;
     let m = checkpoint::load(&a.model)?;
     m.model
         .require_template()

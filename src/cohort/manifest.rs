@@ -1,21 +1,20 @@
 //! Manifest rows (one per subject, from its `record.json`), the sweep's
 //! gates applied to them, and the CSV/JSON manifest files.
 //!
-//! A row is always built from the record's JSON, whether the subject was
-//! generated in this run or found finished by a resumed one, so both give
-//! the same row. Timings are the only fields that differ between two runs
+//! A row is always built from the subject's record as `record.json` holds
+//! it, whether the subject was generated in this run or found finished by a
+//! resumed one, so both give the same row. Timings are the only fields that differ between two runs
 //! of the same sweep; they come last in the CSV and sit under `timings` in
 //! the JSON.
 
 use std::path::Path;
 
 use serde::{Deserialize, Serialize};
-use serde_json::Value;
 
 use super::config::Gates;
 use crate::error::{Error, Result};
 use crate::fsutil::write_atomic;
-use crate::generate::SubjectTimes;
+use crate::generate::{StructureRecord, SubjectRecord, SubjectTimes};
 
 #[derive(Serialize, Deserialize, Clone, Debug, PartialEq)]
 pub struct ManifestRow {
@@ -55,114 +54,65 @@ pub struct StructureFaces {
     pub intersected_faces: usize,
 }
 
-fn field<'a>(v: &'a Value, key: &str) -> Result<&'a Value> {
-    v.get(key)
-        .ok_or_else(|| Error::Invalid(format!("record has no '{key}'")))
-}
-
-fn uint(v: &Value, key: &str) -> Result<usize> {
-    field(v, key)?
-        .as_u64()
-        .map(|x| x as usize)
-        .ok_or_else(|| Error::Invalid(format!("record: '{key}' is not a count")))
-}
-
-fn text(v: &Value, key: &str) -> Result<String> {
-    field(v, key)?
-        .as_str()
-        .map(str::to_string)
-        .ok_or_else(|| Error::Invalid(format!("record: '{key}' is not text")))
-}
-
-/// Smallest value of `path` over the record's structures (nulls skipped).
-fn min_over_structures(structures: &[Value], path: &[&str]) -> Option<f64> {
-    structures
+/// Smallest finite value of `of` over the record's structures (a value
+/// JSON cannot hold, such as the NaN of a structure without tets, is
+/// skipped).
+fn min_over_structures(r: &SubjectRecord, of: impl Fn(&StructureRecord) -> Option<f64>) -> Option<f64> {
+    r.structures
         .iter()
-        .filter_map(|s| {
-            path.iter()
-                .try_fold(s, |v, k| v.get(*k))
-                .and_then(Value::as_f64)
-        })
+        .filter_map(of)
+        .filter(|x| x.is_finite())
         .reduce(f64::min)
 }
 
 impl ManifestRow {
-    /// The row of a subject from its `record.json` value, judged by `gates`.
-    pub fn from_record(record: &Value, gates: &Gates) -> Result<ManifestRow> {
-        let subject = text(record, "subject")?;
-        let structures = field(record, "structures")?
-            .as_array()
-            .ok_or_else(|| Error::Invalid("record: 'structures' is not a list".into()))?;
-        let mut max_within = 0;
-        let (mut vertices, mut tets) = (0, 0);
-        let mut closed = true;
-        let mut per_structure = Vec::new();
-        for s in structures {
-            per_structure.push(StructureFaces {
-                name: text(s, "name")?,
-                faces: uint(s, "faces")?,
-                // Records older than this field: unknown, counted as none.
-                intersected_faces: s
-                    .get("intersected_faces")
-                    .and_then(Value::as_u64)
-                    .unwrap_or(0) as usize,
-            });
-            max_within = max_within.max(uint(s, "intersecting_pairs")?);
-            vertices += uint(s, "vertices")?;
-            tets += uint(s, "tets")?;
-            closed &= field(s, "closed_manifold")?.as_bool().unwrap_or(false);
-        }
-        let max_between = field(record, "between")?
-            .as_array()
-            .map(|ps| {
-                ps.iter()
-                    .filter_map(|p| p.get("intersecting_pairs").and_then(Value::as_u64))
-                    .max()
-                    .unwrap_or(0)
-            })
-            .unwrap_or(0) as usize;
-        let timings = record
-            .get("timings")
-            .and_then(|t| serde_json::from_value(t.clone()).ok());
-        let files = field(record, "files")?
-            .as_array()
-            .map(|fs| {
-                fs.iter()
-                    .filter_map(Value::as_str)
-                    .map(|f| format!("{subject}/{f}"))
-                    .collect()
-            })
-            .unwrap_or_default();
+    /// The row of a subject from its record, judged by `gates`.
+    pub fn from_record(record: &SubjectRecord, gates: &Gates) -> ManifestRow {
+        let structures = &record.structures;
+        let closed = structures.iter().all(|s| s.closed_manifold);
         let mut row = ManifestRow {
-            type_: text(record, "requested")?,
-            index: uint(record, "index")?,
+            subject: record.subject.clone(),
+            type_: record.requested.to_string(),
+            index: record.index,
             passed: false,
             failures: Vec::new(),
-            diagnosed: text(record, "diagnosed")?,
-            diagnosis_matches: field(record, "diagnosis_matches")?
-                .as_bool()
-                .unwrap_or(false),
-            max_pairs_within: max_within,
-            max_pairs_between: max_between,
-            inverted_tets: uint(record, "inverted_tets")?,
-            min_flow_jacobian: min_over_structures(structures, &["jacobian", "min"]),
-            min_scaled_jacobian: min_over_structures(
-                structures,
-                &["quality", "scaled_jacobian", "min"],
-            ),
-            surface_vertices: vertices,
-            tets,
-            structures: per_structure,
-            files,
-            timings,
-            subject,
+            diagnosed: record.diagnosed.to_string(),
+            diagnosis_matches: record.diagnosis_matches,
+            max_pairs_within: structures.iter().map(|s| s.intersecting_pairs).max().unwrap_or(0),
+            max_pairs_between: record
+                .between
+                .iter()
+                .map(|p| p.intersecting_pairs)
+                .max()
+                .unwrap_or(0),
+            inverted_tets: record.inverted_tets,
+            min_flow_jacobian: min_over_structures(record, |s| s.jacobian.as_ref().map(|j| j.min)),
+            min_scaled_jacobian: min_over_structures(record, |s| {
+                s.quality.as_ref().map(|q| q.scaled_jacobian.min)
+            }),
+            surface_vertices: structures.iter().map(|s| s.vertices).sum(),
+            tets: structures.iter().map(|s| s.tets).sum(),
+            structures: structures
+                .iter()
+                .map(|s| StructureFaces {
+                    name: s.name.clone(),
+                    faces: s.faces,
+                    intersected_faces: s.intersected_faces,
+                })
+                .collect(),
+            files: record
+                .files
+                .iter()
+                .map(|f| format!("{}/{f}", record.subject))
+                .collect(),
+            timings: Some(record.timings.clone()),
         };
         if !closed {
             row.failures
                 .push("a surface is not a closed, consistently oriented 2-manifold".into());
         }
         row.apply_gates(gates);
-        Ok(row)
+        row
     }
 
     /// The row of a subject whose generation failed with `error`.

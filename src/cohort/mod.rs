@@ -4,7 +4,7 @@
 //! - **Plan**: the config's types in order, code indices `first..first+n`
 //!   each; position `p` in that list is the subject's place in every
 //!   manifest. A subject's code depends on (seed, index) only
-//!   ([`crate::generate::flow::subject_rng`]), so what it looks like does
+//!   ([`crate::rng::code_rng`]), so what it looks like does
 //!   not depend on threads, shards or restarts.
 //! - **Shards**: `--shard I/N` (0-based, `I < N`, as a SLURM array's
 //!   `$SLURM_ARRAY_TASK_ID`) takes the positions `p` with `p % N == I`, so
@@ -32,7 +32,7 @@ use rayon::prelude::*;
 
 use crate::anatomy::Diagnosis;
 use crate::error::{Error, Result};
-use crate::generate::{self, subject_name, template, TypeTemplate};
+use crate::generate::{self, subject_name, template, SubjectRecord, TypeTemplate};
 use crate::model::checkpoint::{self, LoadedModel};
 
 pub use config::SweepConfig;
@@ -117,10 +117,10 @@ pub struct SweepReport {
 }
 
 /// The record of a finished subject of this sweep, if `dir` holds one.
-fn finished_record(dir: &Path, run_key: &str) -> Option<serde_json::Value> {
+fn finished_record(dir: &Path, run_key: &str) -> Option<SubjectRecord> {
     let bytes = std::fs::read(dir.join("record.json")).ok()?;
-    let v: serde_json::Value = serde_json::from_slice(&bytes).ok()?;
-    (v.get("run_key").and_then(|k| k.as_str()) == Some(run_key)).then_some(v)
+    let record: SubjectRecord = serde_json::from_slice(&bytes).ok()?;
+    (record.run_key == run_key).then_some(record)
 }
 
 /// Subjects generated at once and torch threads each, for `todo` subjects.
@@ -140,7 +140,6 @@ fn panic_text(p: Box<dyn std::any::Any + Send>) -> String {
 /// One subject, never failing the sweep: errors and panics become failed rows.
 fn run_subject(
     model: &LoadedModel,
-    fingerprint: &str,
     template: std::result::Result<&TypeTemplate, &String>,
     opts: &generate::GenerateOptions,
     cfg: &SweepConfig,
@@ -152,15 +151,14 @@ fn run_subject(
         Err(e) => return failed(format!("template stage: {e}")),
     };
     let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-        generate::generate_subject(model, fingerprint, template, opts, p.index, &cfg.out)
+        generate::generate_subject(model, template, opts, p.index, &cfg.out)
     }));
     let record = match result {
         Ok(Ok(r)) => r,
         Ok(Err(e)) => return failed(e.to_string()),
         Err(panic) => return failed(format!("panic: {}", panic_text(panic))),
     };
-    let value = serde_json::to_value(&record).expect("serialisable");
-    ManifestRow::from_record(&value, &cfg.gates).unwrap_or_else(|e| failed(e.to_string()))
+    ManifestRow::from_record(&record, &cfg.gates)
 }
 
 /// Each type's template, or the error of its template stage.
@@ -172,7 +170,6 @@ type Templates = Vec<(Diagnosis, std::result::Result<TypeTemplate, String>)>;
 fn build_templates(
     cfg: &SweepConfig,
     model: &LoadedModel,
-    fingerprint: &str,
     types: &[Diagnosis],
 ) -> Templates {
     let cache = cfg
@@ -183,7 +180,7 @@ fn build_templates(
     let mut templates: Templates = Vec::new();
     for d in types {
         if !templates.iter().any(|(t, _)| t == d) {
-            let t = generate::type_template(model, fingerprint, d, &cfg.template_options(), &cache)
+            let t = generate::type_template(model, d, &cfg.template_options(), &cache)
                 .map_err(|e| e.to_string());
             templates.push((*d, t));
         }
@@ -199,8 +196,7 @@ pub fn run_sweep(
     progress: &(dyn Fn(usize, usize) + Sync),
 ) -> Result<SweepReport> {
     let model = checkpoint::load(&cfg.model)?;
-    let fingerprint = template::model_fingerprint(&cfg.model)?;
-    let opts = cfg.generate_options(&fingerprint);
+    let opts = cfg.generate_options(&model.fingerprint);
     std::fs::create_dir_all(&cfg.out).map_err(|e| Error::io(&cfg.out, e))?;
 
     let all = plan(cfg);
@@ -212,7 +208,7 @@ pub fn run_sweep(
     let mut todo = Vec::new();
     for (k, p) in mine.iter().enumerate() {
         match finished_record(&cfg.out.join(&p.name), &opts.run_key) {
-            Some(v) => rows[k] = Some(ManifestRow::from_record(&v, &cfg.gates)?),
+            Some(record) => rows[k] = Some(ManifestRow::from_record(&record, &cfg.gates)),
             None => todo.push(k),
         }
     }
@@ -220,7 +216,7 @@ pub fn run_sweep(
 
     let clock = Instant::now();
     let types: Vec<Diagnosis> = todo.iter().map(|&k| mine[k].diagnosis).collect();
-    let templates = build_templates(cfg, &model, &fingerprint, &types);
+    let templates = build_templates(cfg, &model, &types);
     let template_s = clock.elapsed().as_secs_f64();
 
     let (workers, torch_threads) = thread_split(cfg.threads, todo.len());
@@ -247,7 +243,7 @@ pub fn run_sweep(
                         .map(|(_, t)| t.as_ref())
                         .expect("built above");
                     let row = match worker_model {
-                        Ok(m) => run_subject(m, &fingerprint, t, &opts, cfg, p),
+                        Ok(m) => run_subject(m, t, &opts, cfg, p),
                         Err(e) => {
                             ManifestRow::failed(&p.name, &p.diagnosis.to_string(), p.index, e)
                         }
@@ -266,7 +262,7 @@ pub fn run_sweep(
     let manifest = Manifest {
         run_key: opts.run_key.clone(),
         model: cfg.model.display().to_string(),
-        model_fingerprint: fingerprint,
+        model_fingerprint: model.fingerprint.clone(),
         shard: shard.map(|s| (s.index, s.count)),
         planned: total,
         rows: rows

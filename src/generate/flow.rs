@@ -18,10 +18,8 @@
 //! - a training subject's own code (`subject:<name>`), or a code fitted to
 //!   a label map by `chdmesh fit` (`file:<codes.safetensors>`).
 
-use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
-use sha2::{Digest, Sha256};
 use tch::{Kind, Tensor};
 
 use crate::anatomy::CubeMapping;
@@ -93,15 +91,6 @@ impl std::str::FromStr for CodeSource {
     }
 }
 
-/// A ChaCha8 stream for subject `index` of a run with `seed`: independent
-/// of how many subjects run, in which order or on which shard.
-pub fn subject_rng(seed: u64, index: usize) -> ChaCha8Rng {
-    let mut h = Sha256::new();
-    h.update(b"chdmesh-code");
-    h.update(seed.to_le_bytes());
-    h.update((index as u64).to_le_bytes());
-    ChaCha8Rng::from_seed(h.finalize().into())
-}
 
 /// The shape code `[1, C, R, R, R]` of subject `index` (see the module docs).
 pub fn shape_code(
@@ -138,7 +127,7 @@ pub fn shape_code(
         }
         CodeSource::File(path) => Ok(crate::model::fit::load_codes(path, shape[1])?.0),
         CodeSource::Prior { sigma } => {
-            let e = normal(&mut subject_rng(seed, index));
+            let e = normal(&mut crate::rng::code_rng(seed, index));
             Ok(Tensor::from_slice(&e).view(per.as_slice()) * *sigma)
         }
         CodeSource::TrainingStats { sigma } => {
@@ -154,7 +143,7 @@ pub fn shape_code(
                     flat.std_dim(0, false, false),
                 )
             });
-            let e = Tensor::from_slice(&normal(&mut subject_rng(seed, index)));
+            let e = Tensor::from_slice(&normal(&mut crate::rng::code_rng(seed, index)));
             Ok((mean + std * e * *sigma).view(per.as_slice()))
         }
     }

@@ -34,7 +34,7 @@ pub mod template;
 use std::path::Path;
 use std::time::Instant;
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::anatomy::{Diagnosis, LabelConvention};
 use crate::error::{Error, Result};
@@ -84,13 +84,16 @@ impl Default for GenerateOptions {
 }
 
 /// Jacobian determinants of the pushed tets relative to the template's.
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct JacobianReport {
     pub tets: usize,
     /// Tets whose determinant is <= 0.
     pub inverted: usize,
+    #[serde(deserialize_with = "crate::json::f64_or_null")]
     pub min: f64,
+    #[serde(deserialize_with = "crate::json::f64_or_null")]
     pub mean: f64,
+    #[serde(deserialize_with = "crate::json::f64_or_null")]
     pub max: f64,
 }
 
@@ -117,22 +120,25 @@ pub fn jacobian_report(template: &TetMesh, pushed: &[[f64; 3]]) -> JacobianRepor
     }
 }
 
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct StructureRecord {
     pub name: String,
     pub vertices: usize,
     pub faces: usize,
     pub tets: usize,
     pub intersecting_pairs: usize,
-    /// Faces of this structure in at least one intersecting pair within it.
+    /// Faces of this structure in at least one intersecting pair within it
+    /// (records older than this field: unknown, read as none).
+    #[serde(default)]
     pub intersected_faces: usize,
     pub closed_manifold: bool,
+    #[serde(deserialize_with = "crate::json::f64_or_null")]
     pub volume_ml: f64,
     pub jacobian: Option<JacobianReport>,
     pub quality: Option<QualityStats>,
 }
 
-#[derive(Clone, Debug, Default, PartialEq, Serialize, serde::Deserialize)]
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct SubjectTimes {
     pub flow_s: f64,
     pub validate_s: f64,
@@ -142,11 +148,12 @@ pub struct SubjectTimes {
     pub total_s: f64,
 }
 
-/// The per-subject JSON record.
-#[derive(Clone, Debug, Serialize)]
+/// The per-subject JSON record (`record.json`).
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct SubjectRecord {
     pub subject: String,
-    pub requested: String,
+    #[serde(with = "crate::anatomy::diagnosis_text")]
+    pub requested: Diagnosis,
     pub diagnosis_vector: [f32; 6],
     pub model_fingerprint: String,
     pub code_source: String,
@@ -157,13 +164,16 @@ pub struct SubjectRecord {
     /// Pushed tets with a non-positive Jacobian, all structures.
     pub inverted_tets: usize,
     /// The diagnosis the topology checker gives the rasterised label map.
-    pub diagnosed: String,
+    #[serde(with = "crate::anatomy::diagnosis_text")]
+    pub diagnosed: Diagnosis,
     pub diagnosis_matches: bool,
     pub passed: bool,
     pub failures: Vec<String>,
+    #[serde(default)]
     pub timings: SubjectTimes,
     pub files: Vec<String>,
     /// [`GenerateOptions::run_key`].
+    #[serde(default)]
     pub run_key: String,
 }
 
@@ -266,42 +276,43 @@ pub fn anatomy_label_map(structures: &[StructureMesh], spacing_mm: f64) -> Resul
 /// Generates, validates and writes one subject (see the module docs).
 pub fn generate_subject(
     model: &LoadedModel,
-    fingerprint: &str,
     template: &TypeTemplate,
     opts: &GenerateOptions,
     index: usize,
     out: &Path,
 ) -> Result<SubjectRecord> {
     let code = flow::shape_code(model, &opts.code, opts.seed, index)?;
-    generate_subject_with_code(
-        model,
-        fingerprint,
+    let subject = Subject {
         template,
-        opts,
-        &code,
+        code: &code,
         index,
-        &subject_name(&template.diagnosis, index),
-        out,
-    )
+        name: &subject_name(&template.diagnosis, index),
+    };
+    generate_subject_with_code(model, opts, &subject, out)
 }
 
-/// [`generate_subject`] with a given shape code `[1, C, R, R, R]`, written
-/// to `<out>/<name>/` (`index` is recorded).
-#[allow(clippy::too_many_arguments)]
+/// One subject to generate: a template, the shape code `[1, C, R, R, R]`
+/// that pushes it, the index recorded and the folder name.
+pub struct Subject<'a> {
+    pub template: &'a TypeTemplate,
+    pub code: &'a tch::Tensor,
+    pub index: usize,
+    pub name: &'a str,
+}
+
+/// [`generate_subject`] with a given shape code, written to
+/// `<out>/<subject.name>/`.
 pub fn generate_subject_with_code(
     model: &LoadedModel,
-    fingerprint: &str,
-    template: &TypeTemplate,
     opts: &GenerateOptions,
-    code: &tch::Tensor,
-    index: usize,
-    name: &str,
+    subject: &Subject,
     out: &Path,
 ) -> Result<SubjectRecord> {
     let clock = Instant::now();
     let mut times = SubjectTimes::default();
-    let name = name.to_string();
-    let anatomy = push_template(model, template, code, opts.retetrahedralize)?;
+    let name = subject.name.to_string();
+    let template = subject.template;
+    let anatomy = push_template(model, template, subject.code, opts.retetrahedralize)?;
     times.flow_s = clock.elapsed().as_secs_f64();
 
     let t = Instant::now();
@@ -321,8 +332,8 @@ pub fn generate_subject_with_code(
     let t = Instant::now();
     let topo = topology::analyse(&map, topology::DEFAULT_MIN_CONTACT_MM2);
     times.diagnose_s = t.elapsed().as_secs_f64();
-    let requested = template.diagnosis.to_string();
-    let diagnosis_matches = template.diagnosis.is_binary() && topo.diagnosis == requested;
+    let diagnosis_matches =
+        template.diagnosis.is_binary() && topo.diagnosis == template.diagnosis;
 
     let mut failures: Vec<String> = report
         .gates
@@ -330,6 +341,39 @@ pub fn generate_subject_with_code(
         .filter(|g| !g.passed)
         .map(|g| format!("{}: {}", g.name, g.detail))
         .collect();
+    let (structures, inverted) = structure_records(&anatomy, &report);
+    if opts.reject_inverted && inverted > 0 {
+        failures.push(format!("{inverted} inverted tets (--reject-inverted)"));
+    }
+    let mut record = SubjectRecord {
+        subject: name.clone(),
+        requested: template.diagnosis,
+        diagnosis_vector: template.diagnosis.vector(),
+        model_fingerprint: model.fingerprint.clone(),
+        code_source: opts.code.describe(),
+        seed: opts.seed,
+        index: subject.index,
+        structures,
+        between: report.between.clone(),
+        inverted_tets: inverted,
+        diagnosed: topo.diagnosis,
+        diagnosis_matches,
+        passed: failures.is_empty(),
+        failures,
+        timings: times,
+        files: Vec::new(),
+        run_key: opts.run_key.clone(),
+    };
+    write_subject(&out.join(&name), &anatomy, &map, &opts.outputs, &mut record, clock)?;
+    Ok(record)
+}
+
+/// The per-structure records of an anatomy and its pushed tets with a
+/// non-positive Jacobian (all structures).
+fn structure_records(
+    anatomy: &Anatomy,
+    report: &validate::ValidationReport,
+) -> (Vec<StructureRecord>, usize) {
     let mut structures = Vec::new();
     let mut inverted = 0;
     for ((s, jac), sr) in anatomy
@@ -355,55 +399,45 @@ pub fn generate_subject_with_code(
             quality: Some(tetgen::quality_stats(&v.vertices, &v.tets)),
         });
     }
-    if opts.reject_inverted && inverted > 0 {
-        failures.push(format!("{inverted} inverted tets (--reject-inverted)"));
-    }
+    (structures, inverted)
+}
 
+/// Writes a subject's files into `final_dir` (a temporary sibling renamed
+/// into place, so the folder is complete or absent), completing `record`
+/// with the file list and the write and total times.
+fn write_subject(
+    final_dir: &Path,
+    anatomy: &Anatomy,
+    map: &LabelMap,
+    outputs: &OutputOptions,
+    record: &mut SubjectRecord,
+    clock: Instant,
+) -> Result<()> {
     let t = Instant::now();
-    let final_dir = out.join(&name);
-    let tmp = out.join(format!(".tmp-{name}"));
+    let name = final_dir.file_name().expect("a subject folder").to_string_lossy();
+    let tmp = final_dir.with_file_name(format!(".tmp-{name}"));
     let _ = std::fs::remove_dir_all(&tmp);
-    let written = write_outputs(&tmp, &anatomy.structures, &opts.outputs)?;
-    nifti::write_label_map(&tmp.join("labels.nii.gz"), &map, LabelConvention::ImageChd)?;
-    let mut files: Vec<String> = written
+    let written = write_outputs(&tmp, &anatomy.structures, outputs)?;
+    nifti::write_label_map(&tmp.join("labels.nii.gz"), map, LabelConvention::ImageChd)?;
+    record.files = written
         .iter()
         .filter_map(|p| p.strip_prefix(&tmp).ok())
         .map(|p| p.display().to_string())
         .collect();
-    files.push("labels.nii.gz".into());
-    files.push("record.json".into());
-    times.write_s = t.elapsed().as_secs_f64();
-    times.total_s = clock.elapsed().as_secs_f64();
-    let record = SubjectRecord {
-        subject: name.clone(),
-        requested,
-        diagnosis_vector: template.diagnosis.vector(),
-        model_fingerprint: fingerprint.to_string(),
-        code_source: opts.code.describe(),
-        seed: opts.seed,
-        index,
-        structures,
-        between: report.between.clone(),
-        inverted_tets: inverted,
-        diagnosed: topo.diagnosis.clone(),
-        diagnosis_matches,
-        passed: failures.is_empty(),
-        failures,
-        timings: times,
-        files,
-        run_key: opts.run_key.clone(),
-    };
+    record.files.push("labels.nii.gz".into());
+    record.files.push("record.json".into());
+    record.timings.write_s = t.elapsed().as_secs_f64();
+    record.timings.total_s = clock.elapsed().as_secs_f64();
     crate::fsutil::write_atomic(
         &tmp.join("record.json"),
-        serde_json::to_string_pretty(&record)
+        serde_json::to_string_pretty(record)
             .expect("serialisable")
             .as_bytes(),
     )?;
     if final_dir.exists() {
-        std::fs::remove_dir_all(&final_dir).map_err(|e| Error::io(&final_dir, e))?;
+        std::fs::remove_dir_all(final_dir).map_err(|e| Error::io(final_dir, e))?;
     }
-    std::fs::rename(&tmp, &final_dir).map_err(|e| Error::io(&final_dir, e))?;
-    Ok(record)
+    std::fs::rename(&tmp, final_dir).map_err(|e| Error::io(final_dir, e))
 }
 
 /// Summary line of a record, for the terminal.

@@ -25,7 +25,7 @@ use crate::labelmap::{nifti, LabelMap};
 use crate::mesh::{TetMesh, TriMesh};
 use crate::meshing::{mesh_label_map, MeshingOptions, StageTimes, StructureMesh};
 use crate::meshio;
-use crate::model::checkpoint::{LoadedModel, CONFIG_FILE, WEIGHTS_FILE};
+use crate::model::checkpoint::LoadedModel;
 use crate::model::template::type_template_refined;
 
 /// Bumped whenever what the cache holds, or how it is made, changes.
@@ -96,18 +96,6 @@ pub struct TypeTemplate {
     pub from_cache: bool,
 }
 
-/// SHA-256 (hex) of a model directory's weights and config: what identifies
-/// a trained model in caches and records.
-pub fn model_fingerprint(dir: &Path) -> Result<String> {
-    let mut h = Sha256::new();
-    for name in [WEIGHTS_FILE, CONFIG_FILE] {
-        let p = dir.join(name);
-        let bytes = std::fs::read(&p).map_err(|e| Error::io(&p, e))?;
-        h.update((bytes.len() as u64).to_le_bytes());
-        h.update(&bytes);
-    }
-    Ok(hex(&h.finalize()))
-}
 
 fn hex(bytes: &[u8]) -> String {
     bytes.iter().map(|b| format!("{b:02x}")).collect()
@@ -128,13 +116,12 @@ fn cache_key(fingerprint: &str, diagnosis: &Diagnosis, opts: &TemplateOptions) -
 /// `<cache_root>/<key>/` when present and intact, else built and cached.
 pub fn type_template(
     model: &LoadedModel,
-    fingerprint: &str,
     diagnosis: &Diagnosis,
     opts: &TemplateOptions,
     cache_root: &Path,
 ) -> Result<TypeTemplate> {
     model.model.require_template()?;
-    let dir = cache_root.join(cache_key(fingerprint, diagnosis, opts));
+    let dir = cache_root.join(cache_key(&model.fingerprint, diagnosis, opts));
     match read_cached(&dir, diagnosis) {
         Ok(t) => return Ok(t),
         // An entry that does not read back whole is not trusted: it is

@@ -3,6 +3,7 @@
 //! NIfTI's RAS+ world frame). Data are stored x fastest (NIfTI order):
 //! `index = i + nx * (j + ny * k)`.
 
+pub mod distance;
 pub mod nifti;
 pub mod resample;
 

@@ -34,6 +34,7 @@ use std::fs;
 use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
+use sha2::{Digest, Sha256};
 use tch::nn::{self, VarStore};
 use tch::{Device, Kind, Tensor};
 
@@ -41,6 +42,7 @@ use crate::anatomy::{CubeMapping, Defect, Structure};
 use crate::fsutil::write_atomic;
 use crate::model::config::{NetworkConfig, PRESETS};
 use crate::model::network::Sdf4chd;
+use crate::model::settings::TrainSettings;
 use crate::{Error, Result};
 
 pub const WEIGHTS_FILE: &str = "weights.safetensors";
@@ -55,73 +57,6 @@ pub const CODES_PATH: &str = "codes";
 pub const CODES_GROUP: usize = 2;
 /// The tch version the crate is pinned to (Cargo.toml).
 pub const TCH_VERSION: &str = "0.27.0";
-
-/// Training hyper-parameters, stored so that a resumed run can check it
-/// continues the same run. See [`crate::model::train::TrainOptions`].
-#[derive(Serialize, Deserialize, Clone, Debug, PartialEq)]
-pub struct TrainSettings {
-    pub steps: usize,
-    pub batch: usize,
-    pub points: usize,
-    pub lr: f64,
-    pub pretrain_steps: usize,
-    pub alter_period: usize,
-    pub joint_after: usize,
-    pub seed: u64,
-    /// Every CHD type (and Normal) appears at least this many times in the
-    /// list batches are drawn from (the reference's `pad_num`); 1 = no padding.
-    #[serde(default = "no_padding")]
-    pub pad_per_type: usize,
-    /// Weight of the type decoder's Lipschitz-bound term (the reference's 1e-8).
-    #[serde(default = "reference_lipschitz_weight")]
-    pub lipschitz_weight: f64,
-    /// Weights of the type-space contact terms (separated pools, touching
-    /// pools; see `model::contacts`). Models written before they existed
-    /// trained without them (0).
-    #[serde(default)]
-    pub separated_weight: f64,
-    #[serde(default)]
-    pub touching_weight: f64,
-    /// The pairs the touching term covers. Models written before the
-    /// choice existed covered all (`all`).
-    #[serde(default)]
-    pub touching_pairs: TouchingPairs,
-    /// Share of each subject's points drawn uniformly over its grid, taken
-    /// from the whole-grid quarter (`model::samples::sample_points_mixed`);
-    /// 0 (models written before it existed) is the reference's sampling.
-    #[serde(default)]
-    pub uniform_fraction: f64,
-}
-
-impl TrainSettings {
-    /// Uniformly drawn points among `n` (see `uniform_fraction`).
-    pub fn uniform_points(&self, n: usize) -> usize {
-        (self.uniform_fraction * n as f64).round() as usize
-    }
-}
-
-/// Which of a subject's touching pools the touching term asks to meet in
-/// its type template (see `model::contacts`).
-#[derive(Serialize, Deserialize, Clone, Copy, Debug, PartialEq, Eq, Default, clap::ValueEnum)]
-#[serde(rename_all = "kebab-case")]
-pub enum TouchingPairs {
-    /// Every touching pair.
-    #[default]
-    All,
-    /// Only pairs that are separated in some other training subject: the
-    /// contacts a diagnosis switches (LA-RA, LV-RV, the outflow tracts).
-    Varying,
-}
-
-/// Models written before the weight was a setting used the reference's.
-fn reference_lipschitz_weight() -> f64 {
-    crate::model::train::W_LIP
-}
-
-/// Models written before type padding existed drew subjects uniformly.
-fn no_padding() -> usize {
-    1
-}
 
 /// `config.json` of a model directory.
 #[derive(Serialize, Deserialize, Clone, Debug, PartialEq)]
@@ -210,6 +145,8 @@ pub struct LoadedModel {
     pub optimizer: Option<HashMap<String, Tensor>>,
     /// The training log saved with the checkpoint (empty when absent).
     pub log: String,
+    /// [`fingerprint`] of the directory it was loaded from.
+    pub fingerprint: String,
 }
 
 /// Builds a fresh VarStore (CPU) with the network and zero code tensors for
@@ -404,6 +341,44 @@ pub fn load(dir: &Path) -> Result<LoadedModel> {
     }
     let found = read_named(&wpath)?;
     let expected = vs.variables();
+    check_weights(&wpath, &config, &found, &expected)?;
+    let mut names: Vec<&String> = expected.keys().collect();
+    names.sort();
+    tch::no_grad(|| -> Result<()> {
+        for name in &names {
+            let mut var = expected[*name].shallow_clone();
+            var.f_copy_(&found[*name]).map_err(|e| tch_err(&wpath, e))?;
+        }
+        Ok(())
+    })?;
+    let opath = dir.join(OPTIMIZER_FILE);
+    let optimizer = if opath.is_file() {
+        Some(read_moments(&opath, &expected)?)
+    } else {
+        None
+    };
+    let log = fs::read_to_string(dir.join(LOG_FILE)).unwrap_or_default();
+    Ok(LoadedModel {
+        vs,
+        model,
+        z_s,
+        z_ds,
+        config,
+        optimizer,
+        log,
+        fingerprint: fingerprint(dir)?,
+    })
+}
+
+/// Every network variable is in the weights file, with its shape and as
+/// Float, and the file has nothing else; a mismatch names the presets the
+/// weights would fit.
+fn check_weights(
+    wpath: &Path,
+    config: &ModelConfig,
+    found: &HashMap<String, Tensor>,
+    expected: &HashMap<String, Tensor>,
+) -> Result<()> {
     let found_shapes: BTreeMap<String, Vec<i64>> =
         found.iter().map(|(k, t)| (k.clone(), t.size())).collect();
     let mut names: Vec<&String> = expected.keys().collect();
@@ -415,7 +390,7 @@ pub fn load(dir: &Path) -> Result<LoadedModel> {
             ps => format!("they match preset '{}'", ps.join("' / '")),
         };
         Error::format(
-            &wpath,
+            wpath,
             format!(
                 "{what}: the weights do not fit {CONFIG_FILE}'s network (preset '{}'); {hint}",
                 config.preset
@@ -436,7 +411,7 @@ pub fn load(dir: &Path) -> Result<LoadedModel> {
         }
         if src.kind() != Kind::Float {
             return Err(Error::format(
-                &wpath,
+                wpath,
                 format!("variable '{name}' is {:?}, expected Float", src.kind()),
             ));
         }
@@ -444,47 +419,45 @@ pub fn load(dir: &Path) -> Result<LoadedModel> {
     if let Some(extra) = found.keys().find(|k| !expected.contains_key(*k)) {
         return Err(mismatch(format!("unexpected variable '{extra}'")));
     }
-    tch::no_grad(|| -> Result<()> {
-        for name in &names {
-            let mut var = expected[*name].shallow_clone();
-            var.f_copy_(&found[*name]).map_err(|e| tch_err(&wpath, e))?;
-        }
-        Ok(())
-    })?;
-    let opath = dir.join(OPTIMIZER_FILE);
-    let optimizer = if opath.is_file() {
-        let moments = read_named(&opath)?;
-        for name in &names {
-            for prefix in ["m", "v"] {
-                let key = format!("{prefix}.{name}");
-                match moments.get(&key) {
-                    Some(t) if t.size() == expected[*name].size() && t.kind() == Kind::Float => {}
-                    Some(t) => {
-                        return Err(Error::format(
-                            &opath,
-                            format!(
-                                "'{key}' has shape {:?}, expected {:?}",
-                                t.size(),
-                                expected[*name].size()
-                            ),
-                        ))
-                    }
-                    None => return Err(Error::format(&opath, format!("'{key}' is missing"))),
+    Ok(())
+}
+
+/// The Adam moments of `opath`, each checked against its variable.
+fn read_moments(opath: &Path, expected: &HashMap<String, Tensor>) -> Result<HashMap<String, Tensor>> {
+    let moments = read_named(opath)?;
+    let mut names: Vec<&String> = expected.keys().collect();
+    names.sort();
+    for name in &names {
+        for prefix in ["m", "v"] {
+            let key = format!("{prefix}.{name}");
+            match moments.get(&key) {
+                Some(t) if t.size() == expected[*name].size() && t.kind() == Kind::Float => {}
+                Some(t) => {
+                    return Err(Error::format(
+                        opath,
+                        format!(
+                            "'{key}' has shape {:?}, expected {:?}",
+                            t.size(),
+                            expected[*name].size()
+                        ),
+                    ))
                 }
+                None => return Err(Error::format(opath, format!("'{key}' is missing"))),
             }
         }
-        Some(moments)
-    } else {
-        None
-    };
-    let log = fs::read_to_string(dir.join(LOG_FILE)).unwrap_or_default();
-    Ok(LoadedModel {
-        vs,
-        model,
-        z_s,
-        z_ds,
-        config,
-        optimizer,
-        log,
-    })
+    }
+    Ok(moments)
+}
+
+/// The identity of a model directory's weights and config: SHA-256 (hex)
+/// over each file's length (u64, little endian) and bytes.
+pub fn fingerprint(dir: &Path) -> Result<String> {
+    let mut h = Sha256::new();
+    for name in [WEIGHTS_FILE, CONFIG_FILE] {
+        let p = dir.join(name);
+        let bytes = fs::read(&p).map_err(|e| Error::io(&p, e))?;
+        h.update((bytes.len() as u64).to_le_bytes());
+        h.update(&bytes);
+    }
+    Ok(h.finalize().iter().map(|b| format!("{b:02x}")).collect())
 }

@@ -31,14 +31,21 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
-use crate::anatomy::{Defect, Diagnosis, LabelConvention, Structure};
+use crate::anatomy::{Defect, Diagnosis, Structure};
+use crate::dataset::{CohortDir, Split};
 use crate::error::{Error, Result};
-use crate::labelmap::{nifti, LabelMap};
+use crate::labelmap::LabelMap;
 use crate::model::checkpoint::LoadedModel;
 use crate::model::fit::{self, FitOptions};
 use crate::model::samples;
-use crate::model::train::read_diagnosis_table;
 use crate::topology;
+
+/// Index of the whole heart in a Dice row (after the seven structures).
+pub const WHOLE_HEART: usize = Structure::COUNT;
+
+/// A Dice row: the seven structures in [`Structure::ALL`] order, then the
+/// whole heart ([`WHOLE_HEART`]).
+pub type DiceRow = [f64; Structure::COUNT + 1];
 
 /// Column names of a Dice row: the seven structures, then WH.
 pub fn dice_names() -> Vec<&'static str> {
@@ -50,12 +57,12 @@ pub fn dice_names() -> Vec<&'static str> {
 }
 
 /// Dice per structure (ImageCHD order) and whole heart, see the module docs.
-pub fn dice(truth: &[u8], pred: &[u8]) -> [f64; Structure::COUNT + 1] {
+pub fn dice(truth: &[u8], pred: &[u8]) -> DiceRow {
     let mut inter = [0u64; Structure::COUNT + 1];
     let mut a = [0u64; Structure::COUNT + 1];
     let mut b = [0u64; Structure::COUNT + 1];
     for (&t, &p) in truth.iter().zip(pred) {
-        let wh = Structure::COUNT;
+        let wh = WHOLE_HEART;
         if t > 0 {
             a[t as usize - 1] += 1;
             a[wh] += 1;
@@ -105,7 +112,7 @@ pub fn subsample(map: &LabelMap, step: usize) -> LabelMap {
 #[derive(Clone, Debug)]
 pub struct EvalOptions {
     /// Split of `diagnosis.csv` whose subjects are fitted (unseen).
-    pub split: String,
+    pub split: Split,
     pub fit: FitOptions,
     pub grid_step: usize,
     /// At most this many of each set (seen first in code order, unseen in
@@ -121,13 +128,52 @@ pub struct EvalOptions {
 
 /// Which subjects an evaluation covers: seen alone is the quick check of a
 /// trained model (no fitting).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum EvalSets {
     #[default]
     Both,
     Seen,
     Unseen,
+}
+
+impl std::str::FromStr for EvalSets {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<EvalSets> {
+        match s {
+            "both" => Ok(EvalSets::Both),
+            "seen" => Ok(EvalSets::Seen),
+            "unseen" => Ok(EvalSets::Unseen),
+            _ => Err(Error::Parse(format!(
+                "unknown sets '{s}' (expected both, seen or unseen)"
+            ))),
+        }
+    }
+}
+
+/// Whether a subject was a training subject (its code learnt) or fitted.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum SubjectSet {
+    Seen,
+    Unseen,
+}
+
+impl SubjectSet {
+    pub const ALL: [SubjectSet; 2] = [SubjectSet::Seen, SubjectSet::Unseen];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            SubjectSet::Seen => "seen",
+            SubjectSet::Unseen => "unseen",
+        }
+    }
+}
+
+impl std::fmt::Display for SubjectSet {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
 }
 
 /// The defect region of a label map (see the module docs): voxels within
@@ -217,17 +263,19 @@ pub fn vsd_analysis(truth: &LabelMap, pred: &LabelMap) -> VsdResult {
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct SubjectDice {
     pub subject: String,
-    pub diagnosis: String,
-    /// "seen" or "unseen".
-    pub set: String,
-    pub with_correction: [f64; Structure::COUNT + 1],
-    pub without_correction: [f64; Structure::COUNT + 1],
+    #[serde(with = "crate::anatomy::diagnosis_text")]
+    pub diagnosis: Diagnosis,
+    pub set: SubjectSet,
+    pub with_correction: DiceRow,
+    pub without_correction: DiceRow,
     /// VSD analysis with and without correction (VSD subjects only).
     pub vsd: Option<[VsdResult; 2]>,
     /// `diagnose` on the reconstruction with and without correction.
-    pub diagnosed: [String; 2],
+    #[serde(with = "crate::anatomy::diagnosis_pair_text")]
+    pub diagnosed: [Diagnosis; 2],
     /// `diagnose` on the ground truth at the evaluation grid.
-    pub truth_diagnosed: String,
+    #[serde(with = "crate::anatomy::diagnosis_text")]
+    pub truth_diagnosed: Diagnosis,
     /// Wall time of the subject (fit included for unseen ones).
     pub seconds: f64,
 }
@@ -236,7 +284,7 @@ fn evaluate_one(
     model: &LoadedModel,
     name: &str,
     d: &Diagnosis,
-    set: &'static str,
+    set: SubjectSet,
     codes: (tch::Tensor, tch::Tensor),
     truth: &LabelMap,
     step: usize,
@@ -253,8 +301,8 @@ fn evaluate_one(
     let diagnose = |m: &LabelMap| topology::analyse(m, topology::DEFAULT_MIN_CONTACT_MM2).diagnosis;
     SubjectDice {
         subject: name.to_string(),
-        diagnosis: d.to_string(),
-        set: set.to_string(),
+        diagnosis: *d,
+        set,
         with_correction: dice(&grid.data, &s1.data),
         without_correction: dice(&grid.data, &s0.data),
         vsd: d
@@ -266,13 +314,6 @@ fn evaluate_one(
     }
 }
 
-fn read_subject(data: &Path, name: &str) -> Result<LabelMap> {
-    nifti::read_label_map(
-        &data.join("labels").join(format!("{name}.nii.gz")),
-        LabelConvention::ImageChd,
-    )
-}
-
 /// Seen subjects (the model's training subjects found in `data`) and the
 /// fitted subjects of `opts.split`; `progress` is called after each.
 pub fn evaluate(
@@ -281,7 +322,8 @@ pub fn evaluate(
     opts: &EvalOptions,
     progress: &dyn Fn(&SubjectDice),
 ) -> Result<Vec<SubjectDice>> {
-    let table = read_diagnosis_table(&data.join("diagnosis.csv"))?;
+    let folder = CohortDir::new(data);
+    let table = folder.read_table()?;
     let limit = opts.max_subjects.unwrap_or(usize::MAX);
     let mut rows = Vec::new();
     let seen_limit = if opts.sets == EvalSets::Unseen {
@@ -291,7 +333,7 @@ pub fn evaluate(
     };
     for (i, name) in model.config.subjects.iter().enumerate().take(seen_limit) {
         let d: Diagnosis = model.config.diagnoses[i].parse()?;
-        let truth = read_subject(data, name)?;
+        let truth = folder.read_subject(name)?;
         let codes = (
             model.z_s.get(i as i64).unsqueeze(0),
             model.z_ds.get(i as i64).unsqueeze(0),
@@ -300,7 +342,7 @@ pub fn evaluate(
             model,
             name,
             &d,
-            "seen",
+            SubjectSet::Seen,
             codes,
             &truth,
             opts.grid_step,
@@ -314,25 +356,26 @@ pub fn evaluate(
     }
     let unseen: Vec<_> = table
         .iter()
-        .filter(|(_, _, s)| *s == opts.split)
+        .filter(|r| r.split == Some(opts.split))
         .take(limit)
         .collect();
     if unseen.is_empty() {
         return Err(Error::Invalid(format!(
             "no subjects of split '{}' in {}",
             opts.split,
-            data.join("diagnosis.csv").display()
+            folder.table_path().display()
         )));
     }
-    for (name, d, _) in unseen {
+    for row in unseen {
+        let (name, d) = (&row.subject, &row.diagnosis);
         let t = std::time::Instant::now();
-        let truth = read_subject(data, name)?;
+        let truth = folder.read_subject(name)?;
         let r = fit::fit(model, &samples::prepare(&truth), d, &opts.fit)?;
         let mut row = evaluate_one(
             model,
             name,
             d,
-            "unseen",
+            SubjectSet::Unseen,
             (r.z_s, r.z_ds),
             &truth,
             opts.grid_step,
@@ -355,7 +398,7 @@ fn mean_std(v: &[f64]) -> (f64, f64) {
 /// `{"seen": {"WH": {"mean", "std"}, "LV": ..}, "unseen": {..}}` with the
 /// correction, and the same under `"without_correction"`.
 pub fn summary(rows: &[SubjectDice]) -> serde_json::Value {
-    let block = |set: &str, with: bool| {
+    let block = |set: SubjectSet, with: bool| {
         let mut m = serde_json::Map::new();
         for (c, name) in dice_names().into_iter().enumerate() {
             let v: Vec<f64> = rows
@@ -380,7 +423,7 @@ pub fn summary(rows: &[SubjectDice]) -> serde_json::Value {
         }
         serde_json::Value::Object(m)
     };
-    let vsd = |set: &str, with: usize| {
+    let vsd = |set: SubjectSet, with: usize| {
         let v: Vec<&VsdResult> = rows
             .iter()
             .filter(|r| r.set == set)
@@ -392,7 +435,7 @@ pub fn summary(rows: &[SubjectDice]) -> serde_json::Value {
         let (mean, std) = mean_std(&v.iter().map(|x| x.dice).collect::<Vec<_>>());
         serde_json::json!({ "dice": { "mean": mean, "std": std }, "n": v.len(), "missed": v.iter().filter(|x| x.missed).count() })
     };
-    let consistency = |set: &str| {
+    let consistency = |set: SubjectSet| {
         let c = Consistency::of(rows, set);
         if c.n == 0 {
             return serde_json::Value::Null;
@@ -405,14 +448,14 @@ pub fn summary(rows: &[SubjectDice]) -> serde_json::Value {
         })
     };
     serde_json::json!({
-        "seen": block("seen", true),
-        "unseen": block("unseen", true),
-        "without_correction": { "seen": block("seen", false), "unseen": block("unseen", false) },
+        "seen": block(SubjectSet::Seen, true),
+        "unseen": block(SubjectSet::Unseen, true),
+        "without_correction": { "seen": block(SubjectSet::Seen, false), "unseen": block(SubjectSet::Unseen, false) },
         "vsd": {
-            "seen": vsd("seen", 0), "unseen": vsd("unseen", 0),
-            "without_correction": { "seen": vsd("seen", 1), "unseen": vsd("unseen", 1) },
+            "seen": vsd(SubjectSet::Seen, 0), "unseen": vsd(SubjectSet::Unseen, 0),
+            "without_correction": { "seen": vsd(SubjectSet::Seen, 1), "unseen": vsd(SubjectSet::Unseen, 1) },
         },
-        "diagnosis": { "seen": consistency("seen"), "unseen": consistency("unseen") },
+        "diagnosis": { "seen": consistency(SubjectSet::Seen), "unseen": consistency(SubjectSet::Unseen) },
     })
 }
 
@@ -427,7 +470,7 @@ pub struct Consistency {
 }
 
 impl Consistency {
-    pub fn of(rows: &[SubjectDice], set: &str) -> Consistency {
+    pub fn of(rows: &[SubjectDice], set: SubjectSet) -> Consistency {
         let mut c = Consistency::default();
         for r in rows.iter().filter(|r| r.set == set) {
             c.n += 1;
@@ -453,11 +496,7 @@ pub struct DefectTally {
 }
 
 /// [`DefectTally`] of every defect, in [`Defect::ALL`] order.
-pub fn defect_tallies(rows: &[SubjectDice], set: &str) -> Result<Vec<DefectTally>> {
-    let parse = |s: &str, r: &SubjectDice| {
-        s.parse::<Diagnosis>()
-            .map_err(|e| Error::Parse(format!("subject {}: diagnosis '{s}': {e}", r.subject)))
-    };
+pub fn defect_tallies(rows: &[SubjectDice], set: SubjectSet) -> Vec<DefectTally> {
     let mut out: Vec<DefectTally> = Defect::ALL
         .iter()
         .map(|&defect| DefectTally {
@@ -469,7 +508,7 @@ pub fn defect_tallies(rows: &[SubjectDice], set: &str) -> Result<Vec<DefectTally
         })
         .collect();
     for r in rows.iter().filter(|r| r.set == set) {
-        let (truth, recon) = (parse(&r.diagnosis, r)?, parse(&r.diagnosed[0], r)?);
+        let (truth, recon) = (r.diagnosis, r.diagnosed[0]);
         for t in &mut out {
             match (truth.has(t.defect), recon.has(t.defect)) {
                 (true, kept) => {
@@ -483,10 +522,10 @@ pub fn defect_tallies(rows: &[SubjectDice], set: &str) -> Result<Vec<DefectTally
             }
         }
     }
-    Ok(out)
+    out
 }
 
-/// `mean ± std` of column `c` (0..7 structures, 7 WH) over `rows`.
+/// `mean ± std` of column `c` of a [`DiceRow`] over `rows`.
 pub fn dice_cell(rows: &[&SubjectDice], c: usize, with_correction: bool) -> String {
     let v: Vec<f64> = rows
         .iter()
@@ -505,7 +544,7 @@ pub fn dice_cell(rows: &[&SubjectDice], c: usize, with_correction: bool) -> Stri
 /// The VSD analysis of a set: (subjects, mean defect Dice, missed).
 pub fn vsd_counts(
     rows: &[SubjectDice],
-    set: &str,
+    set: SubjectSet,
     with_correction: bool,
 ) -> Option<(usize, f64, usize)> {
     let k = if with_correction { 0 } else { 1 };
@@ -530,7 +569,7 @@ pub fn markdown(rows: &[SubjectDice]) -> String {
         names.join(" | "),
         "---|".repeat(names.len())
     );
-    for set in ["seen", "unseen"] {
+    for set in SubjectSet::ALL {
         for with in [true, false] {
             let sel: Vec<&SubjectDice> = rows.iter().filter(|r| r.set == set).collect();
             if sel.is_empty() {
@@ -547,7 +586,7 @@ pub fn markdown(rows: &[SubjectDice]) -> String {
     }
     s.push_str("\nVSD analysis (defect region = within one voxel of the LV-RV interface):\n\n");
     s.push_str("| set | correction | VSD subjects | defect Dice | missed defects |\n|---|---|---|---|---|\n");
-    for set in ["seen", "unseen"] {
+    for set in SubjectSet::ALL {
         for (k, with) in [(0, "yes"), (1, "no")] {
             let v: Vec<&VsdResult> = rows
                 .iter()
@@ -570,7 +609,7 @@ pub fn markdown(rows: &[SubjectDice]) -> String {
     );
     s.push_str("the last column is the ground truth at the same grid):\n\n");
     s.push_str("| set | subjects | with correction | without correction | ground truth |\n|---|---|---|---|---|\n");
-    for set in ["seen", "unseen"] {
+    for set in SubjectSet::ALL {
         let c = Consistency::of(rows, set);
         if c.n > 0 {
             s.push_str(&format!(

@@ -24,7 +24,8 @@ use crate::labelmap::LabelMap;
 use crate::model::checkpoint::{LoadedModel, CODES_PATH};
 use crate::model::samples::{sample_points_mixed, SubjectSamples, CHANNELS};
 use crate::model::template::occupancy_label;
-use crate::model::train::{step_rng, Adam};
+use crate::model::optim::Adam;
+use crate::rng::step_rng;
 
 #[derive(Clone, Debug)]
 pub struct FitOptions {

@@ -40,7 +40,8 @@
 //!    type-space contact terms of [`crate::model::contacts`] (not in the
 //!    reference): separated pools must not come within a voxel of each
 //!    other in the type template, touching pools must meet somewhere; their
-//!    weights default to [`W_SEPARATED_SMALL`], [`W_TOUCHING_SMALL`] for
+//!    weights default to [`W_SEPARATED_SMALL`](crate::model::settings::W_SEPARATED_SMALL),
+//!    [`W_TOUCHING_SMALL`](crate::model::settings::W_TOUCHING_SMALL) for
 //!    the small presets and to 0 for the paper presets. Phases in steps (the
 //!    reference counts epochs): steps `[0, joint_after)` alternate
 //!    `alter_period` steps shape-only (flow, correction, codes) with
@@ -78,107 +79,30 @@ use std::io::{IsTerminal, Write};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use nalgebra::Vector4;
-use rand::{Rng, SeedableRng};
-use rand_chacha::ChaCha8Rng;
+use rand::Rng;
 use rand_distr::StandardNormal;
 use rayon::prelude::*;
 use sha2::{Digest, Sha256};
 use tch::{Kind, Tensor};
 
 use crate::anatomy::{CubeMapping, Defect, Diagnosis, LabelConvention, Structure};
+use crate::dataset::{cohort_mapping, foreground_box, CohortDir, Split};
 use crate::labelmap::{nifti, LabelMap};
-use crate::model::checkpoint::{self, ModelConfig, TouchingPairs, TrainSettings, CODES_PATH};
-use crate::model::config::{Architecture, NetworkConfig};
+use crate::model::checkpoint::{self, LoadedModel, ModelConfig};
+use crate::model::config::NetworkConfig;
 use crate::model::contacts::{
     self, mask_tensors, subject_contacts, ContactMasks, CONTACT_PROBE_MM,
 };
-use crate::model::network::{Sdf4chd, SHAPE_PATH, TYPE_PATH};
+use crate::model::network::Sdf4chd;
+use crate::model::optim::{group_of, Adam};
+use crate::model::settings::{
+    learning_rate, Phase, TouchingPairs, TrainSettings, CODE_INIT_STD, W_CODE, W_OCC,
+};
+use crate::rng::step_rng;
 use crate::model::samples::{prepare_cached, sample_points_mixed, SubjectSamples, CHANNELS};
 use crate::{Error, Result};
 
-/// Adam's betas (the reference's).
-pub const BETAS: (f64, f64) = (0.5, 0.999);
-pub const ADAM_EPS: f64 = 1e-8;
-/// Loss weights (the reference's; the Lipschitz one is the default of
-/// [`TrainSettings::lipschitz_weight`]).
-pub const W_OCC: f64 = 2.0;
-pub const W_CODE: f64 = 0.01;
-pub const W_LIP: f64 = 1e-8;
-/// Default weights of the contact terms ([`crate::model::contacts`]) for
-/// the small presets: separated pools, touching pools (over the varying
-/// pairs only, [`TouchingPairs::Varying`]). The separated term is a mean
-/// over all probes of what only a few leaking probes contribute (about
-/// 2e-4 once trained), so its weight is large: measured on the default
-/// cohort with the touching term over all pairs at 0.02, a separated
-/// weight of 2 left a spurious ASD (LA-RA leak) in the templates of the
-/// types without one (10 of 14 templates right), 20 removed the leaks but
-/// also the ASD of most ASD types (8 of 14). Restricting the touching term
-/// to the varying pairs and raising it gave the ASD back (fine-tuning the
-/// 20 model 600 steps at 0.2: all 7 ASD templates right, no leak); 0.1
-/// puts it at about the occupancy terms' size. The paper presets keep the
-/// reference's loss (0, 0).
-pub const W_SEPARATED_SMALL: f64 = 20.0;
-pub const W_TOUCHING_SMALL: f64 = 0.1;
-/// Margin added to the cohort box's half side.
-pub const MAPPING_MARGIN: f64 = 0.05;
-/// Final learning rate as a fraction of the base.
-pub const LR_FLOOR: f64 = 0.1;
-/// The reference's `pad_num`: rare types are oversampled to this many
-/// entries of the list batches are drawn from.
-pub const PAD_PER_TYPE: usize = 10;
-/// Standard deviation of the initial latent codes.
-pub const CODE_INIT_STD: f64 = 0.01;
-
 static INIT_LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
-
-/// Reads a cohort's `diagnosis.csv`: `(subject, diagnosis, split)` rows.
-/// Columns `subject`, the six defects (0/1 or weights in [0, 1]) and
-/// optionally `split`, in any order.
-pub fn read_diagnosis_table(path: &Path) -> Result<Vec<(String, Diagnosis, String)>> {
-    let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
-    let mut lines = text.lines();
-    let header: Vec<&str> = lines
-        .next()
-        .unwrap_or("")
-        .split(',')
-        .map(str::trim)
-        .collect();
-    let col = |name: &str| header.iter().position(|h| *h == name);
-    let subject = col("subject").ok_or_else(|| Error::format(path, "no 'subject' column"))?;
-    let split = col("split");
-    let defect_cols: Vec<(Defect, usize)> = Defect::ALL
-        .iter()
-        .map(|d| {
-            col(d.name())
-                .map(|c| (*d, c))
-                .ok_or_else(|| Error::format(path, format!("no '{d}' column")))
-        })
-        .collect::<Result<_>>()?;
-    let mut rows = Vec::new();
-    for (n, line) in lines.enumerate().filter(|(_, l)| !l.trim().is_empty()) {
-        let f: Vec<&str> = line.split(',').map(str::trim).collect();
-        let get = |c: usize| {
-            f.get(c)
-                .copied()
-                .ok_or_else(|| Error::format(path, format!("line {} is short", n + 2)))
-        };
-        let mut v = [0.0f32; Defect::COUNT];
-        for (d, c) in &defect_cols {
-            v[d.index()] = get(*c)?
-                .parse()
-                .map_err(|_| Error::format(path, format!("line {}: {} is not 0/1", n + 2, d)))?;
-        }
-        let diag = Diagnosis::from_weights(v)
-            .map_err(|e| Error::format(path, format!("line {}: {e}", n + 2)))?;
-        rows.push((
-            get(subject)?.to_string(),
-            diag,
-            split.map_or(Ok(""), get)?.to_string(),
-        ));
-    }
-    Ok(rows)
-}
 
 /// Everything a training run needs. [`TrainOptions::new`] fills the
 /// per-preset defaults.
@@ -223,41 +147,11 @@ impl TrainOptions {
     /// steps.
     pub fn new(data: &Path, out: &Path, preset: &str) -> Result<TrainOptions> {
         let network = NetworkConfig::from_preset(preset)?;
-        let (steps, points, lr, mut contact) = if network.width == NetworkConfig::paper().width {
-            (36_000, 16_384, 1e-4, [0.0, 0.0])
-        } else {
-            (5000, 4096, 5e-4, [W_SEPARATED_SMALL, W_TOUCHING_SMALL])
-        };
-        if network.architecture != Architecture::Sdf4chd {
-            // The baselines train with the paper's loss: the contact term
-            // shapes type templates, which they do not have (NDF's single
-            // template cannot follow per-type contacts).
-            contact = [0.0, 0.0];
-        }
         Ok(TrainOptions {
             data: data.to_path_buf(),
             out: out.to_path_buf(),
+            train: TrainSettings::defaults_for(&network),
             network,
-            train: TrainSettings {
-                seed: 0,
-                steps,
-                batch: 4,
-                points,
-                lr,
-                pretrain_steps: 500,
-                alter_period: 100,
-                joint_after: steps / 2,
-                pad_per_type: PAD_PER_TYPE,
-                lipschitz_weight: W_LIP,
-                separated_weight: contact[0],
-                touching_weight: contact[1],
-                touching_pairs: if contact[1] > 0.0 {
-                    TouchingPairs::Varying
-                } else {
-                    TouchingPairs::All
-                },
-                uniform_fraction: 0.0,
-            },
             checkpoint_every: 500,
             resume: false,
             init_from: None,
@@ -271,222 +165,10 @@ impl TrainOptions {
 
     fn validate(&self) -> Result<()> {
         self.network.validate()?;
-        let bad = |m: String| Err(Error::Invalid(m));
-        if self.train.steps == 0 || self.train.batch == 0 || self.train.points < 4 {
-            return bad(format!(
-                "steps and batch must be positive and points at least 4 (got {}, {}, {})",
-                self.train.steps, self.train.batch, self.train.points
-            ));
+        self.train.validate()?;
+        if self.checkpoint_every == 0 {
+            return Err(Error::Invalid("checkpoint_every must be positive".into()));
         }
-        if !(self.train.lipschitz_weight.is_finite() && self.train.lipschitz_weight >= 0.0) {
-            return bad(format!(
-                "Lipschitz weight must be non-negative (got {})",
-                self.train.lipschitz_weight
-            ));
-        }
-        for (what, w) in [
-            ("separated", self.train.separated_weight),
-            ("touching", self.train.touching_weight),
-        ] {
-            if !(w.is_finite() && w >= 0.0) {
-                return bad(format!(
-                    "{what}-contact weight must be non-negative (got {w})"
-                ));
-            }
-        }
-        if !(0.0..=0.25).contains(&self.train.uniform_fraction) {
-            return bad(format!(
-                "the uniform share of the points must lie in [0, 0.25], the whole-grid quarter it is taken from (got {})",
-                self.train.uniform_fraction
-            ));
-        }
-        if !(self.train.lr.is_finite() && self.train.lr > 0.0) {
-            return bad(format!(
-                "learning rate must be positive (got {})",
-                self.train.lr
-            ));
-        }
-        if self.train.alter_period == 0 || self.checkpoint_every == 0 {
-            return bad("alter_period and checkpoint_every must be positive".into());
-        }
-        Ok(())
-    }
-}
-
-/// Training phase of a step.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Phase {
-    Shape,
-    Type,
-    Joint,
-}
-
-impl Phase {
-    pub fn of(step: usize, alter_period: usize, joint_after: usize) -> Phase {
-        if step >= joint_after {
-            Phase::Joint
-        } else if (step / alter_period).is_multiple_of(2) {
-            Phase::Shape
-        } else {
-            Phase::Type
-        }
-    }
-    pub fn name(self) -> &'static str {
-        match self {
-            Phase::Shape => "shape",
-            Phase::Type => "type",
-            Phase::Joint => "joint",
-        }
-    }
-    /// Which of the groups (type, shape, codes) train.
-    pub fn groups(self) -> [bool; 3] {
-        match self {
-            Phase::Shape => [false, true, true],
-            Phase::Type => [true, false, false],
-            Phase::Joint => [true, true, true],
-        }
-    }
-}
-
-/// The learning rate of step `step` of `steps` (cosine to `LR_FLOOR lr`).
-pub fn learning_rate(lr: f64, step: usize, steps: usize) -> f64 {
-    let t = step as f64 / steps.max(1) as f64;
-    lr * (LR_FLOOR + (1.0 - LR_FLOOR) * 0.5 * (1.0 + (std::f64::consts::PI * t).cos()))
-}
-
-/// Optimiser group of a VarStore variable name.
-pub fn group_of(name: &str) -> Option<usize> {
-    if name.starts_with(&format!("{TYPE_PATH}.")) {
-        Some(0)
-    } else if name.starts_with(&format!("{SHAPE_PATH}.")) {
-        Some(1)
-    } else if name.starts_with(&format!("{CODES_PATH}.")) {
-        Some(2)
-    } else {
-        None
-    }
-}
-
-struct AdamParam {
-    name: String,
-    group: usize,
-    param: Tensor,
-    m: Tensor,
-    v: Tensor,
-}
-
-/// Adam over named tensors in three groups, with inspectable state.
-/// Update (PyTorch's): `m = b1 m + (1-b1) g`, `v = b2 v + (1-b2) g^2`,
-/// `p -= lr / (1 - b1^t) * m / (sqrt(v) / sqrt(1 - b2^t) + eps)`, `t` the
-/// group's step count. Parameters without a gradient are skipped.
-pub struct Adam {
-    params: Vec<AdamParam>,
-    pub steps: [u64; 3],
-}
-
-impl Adam {
-    /// Adam over `vars` (name, tensor), sorted by name; variables outside
-    /// the three groups are ignored.
-    pub fn new(vars: impl IntoIterator<Item = (String, Tensor)>) -> Adam {
-        let mut params: Vec<AdamParam> = vars
-            .into_iter()
-            .filter_map(|(name, param)| {
-                let group = group_of(&name)?;
-                let m = param.zeros_like();
-                let v = param.zeros_like();
-                Some(AdamParam {
-                    name,
-                    group,
-                    param,
-                    m,
-                    v,
-                })
-            })
-            .collect();
-        params.sort_by(|a, b| a.name.cmp(&b.name));
-        Adam {
-            params,
-            steps: [0; 3],
-        }
-    }
-
-    /// Switches gradient tracking on for the variables of the groups marked
-    /// in `active` and off for the others, so that a phase's backward pass
-    /// skips what it does not train (e.g. the flow's weights in a type-only
-    /// step). The trained groups' gradients are unchanged.
-    pub fn set_trainable(&mut self, active: [bool; 3]) {
-        for p in &mut self.params {
-            if p.param.requires_grad() != active[p.group] {
-                let _ = p.param.set_requires_grad(active[p.group]);
-            }
-        }
-    }
-
-    pub fn zero_grad(&mut self) {
-        for p in &mut self.params {
-            p.param.zero_grad();
-        }
-    }
-
-    /// One step of the groups marked in `active`, at learning rate `lr`.
-    pub fn step(&mut self, active: [bool; 3], lr: f64) {
-        let (b1, b2) = BETAS;
-        for (g, on) in active.iter().enumerate() {
-            if *on {
-                self.steps[g] += 1;
-            }
-        }
-        tch::no_grad(|| {
-            for p in &mut self.params {
-                if !active[p.group] {
-                    continue;
-                }
-                let grad = p.param.grad();
-                if !grad.defined() {
-                    continue;
-                }
-                let t = self.steps[p.group] as i32;
-                let bc1 = 1.0 - b1.powi(t);
-                let bc2 = 1.0 - b2.powi(t);
-                p.m.copy_(&(&p.m * b1 + &grad * (1.0 - b1)));
-                p.v.copy_(&(&p.v * b2 + &grad * &grad * (1.0 - b2)));
-                let denom = p.v.sqrt() / bc2.sqrt() + ADAM_EPS;
-                let update = &p.m / denom * (lr / bc1);
-                p.param.copy_(&(&p.param - update));
-            }
-        });
-    }
-
-    /// The moments as named tensors (`m.<var>`, `v.<var>`).
-    pub fn state(&self) -> Vec<(String, Tensor)> {
-        let mut out = Vec::with_capacity(2 * self.params.len());
-        for p in &self.params {
-            out.push((format!("m.{}", p.name), p.m.shallow_clone()));
-            out.push((format!("v.{}", p.name), p.v.shallow_clone()));
-        }
-        out
-    }
-
-    /// Restores moments saved by [`state`](Self::state).
-    pub fn restore(
-        &mut self,
-        moments: &std::collections::HashMap<String, Tensor>,
-        steps: [u64; 3],
-    ) -> Result<()> {
-        tch::no_grad(|| -> Result<()> {
-            for p in &mut self.params {
-                for (prefix, dst) in [("m", &mut p.m), ("v", &mut p.v)] {
-                    let key = format!("{prefix}.{}", p.name);
-                    let src = moments.get(&key).ok_or_else(|| {
-                        Error::Invalid(format!("optimizer state: '{key}' is missing"))
-                    })?;
-                    dst.f_copy_(src)
-                        .map_err(|e| Error::Invalid(format!("optimizer state '{key}': {e}")))?;
-                }
-            }
-            Ok(())
-        })?;
-        self.steps = steps;
         Ok(())
     }
 }
@@ -499,54 +181,6 @@ pub struct Subject {
     pub samples: SubjectSamples,
     /// Its blood-pool contacts (the contact term's targets).
     pub contacts: ContactMasks,
-}
-
-/// World bounding box (min, max) of the labelled voxel centres of `map`;
-/// `None` for an all-background map.
-pub fn foreground_box(map: &LabelMap) -> Option<([f64; 3], [f64; 3])> {
-    let [nx, ny, nz] = map.dims;
-    let (mut lo, mut hi) = ([usize::MAX; 3], [0usize; 3]);
-    for k in 0..nz {
-        for j in 0..ny {
-            for i in 0..nx {
-                if map.data[i + nx * (j + ny * k)] != 0 {
-                    for (a, x) in [i, j, k].into_iter().enumerate() {
-                        lo[a] = lo[a].min(x);
-                        hi[a] = hi[a].max(x);
-                    }
-                }
-            }
-        }
-    }
-    if lo[0] == usize::MAX {
-        return None;
-    }
-    let (mut wmin, mut wmax) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
-    for corner in 0..8 {
-        let ijk: Vec<f64> = (0..3)
-            .map(|a| if (corner >> a) & 1 == 1 { hi[a] } else { lo[a] } as f64)
-            .collect();
-        let w = map.affine * Vector4::new(ijk[0], ijk[1], ijk[2], 1.0);
-        for a in 0..3 {
-            wmin[a] = wmin[a].min(w[a]);
-            wmax[a] = wmax[a].max(w[a]);
-        }
-    }
-    Some((wmin, wmax))
-}
-
-/// The cohort's cube mapping from per-subject boxes (see the module docs).
-pub fn cohort_mapping(boxes: &[([f64; 3], [f64; 3])]) -> Result<CubeMapping> {
-    let (mut lo, mut hi) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
-    for (a, b) in boxes {
-        for ax in 0..3 {
-            lo[ax] = lo[ax].min(a[ax]);
-            hi[ax] = hi[ax].max(b[ax]);
-        }
-    }
-    let centre = [0, 1, 2].map(|a| 0.5 * (lo[a] + hi[a]));
-    let side = (0..3).map(|a| hi[a] - lo[a]).fold(0.0, f64::max);
-    CubeMapping::new(centre, 0.5 * side * (1.0 + MAPPING_MARGIN))
 }
 
 fn sha256_hex(bytes: &[u8]) -> String {
@@ -565,23 +199,13 @@ pub struct Cohort {
 
 /// Reads the training subjects of a cohort folder (see the module docs).
 pub fn load_cohort(data: &Path, cache: &Path, progress: bool) -> Result<Cohort> {
-    let table = data.join("diagnosis.csv");
-    let mut rows: Vec<(String, Diagnosis)> = read_diagnosis_table(&table)?
-        .into_iter()
-        .filter(|(_, _, split)| split == "train")
-        .map(|(s, d, _)| (s, d))
-        .collect();
-    if rows.is_empty() {
-        return Err(Error::Invalid(format!(
-            "no training subjects in {}",
-            table.display()
-        )));
-    }
-    rows.sort_by(|a, b| a.0.cmp(&b.0));
-    if let Some(w) = rows.windows(2).find(|w| w[0].0 == w[1].0) {
+    let folder = CohortDir::new(data);
+    let mut rows = folder.rows_of(Split::Train)?;
+    rows.sort_by(|a, b| a.subject.cmp(&b.subject));
+    if let Some(w) = rows.windows(2).find(|w| w[0].subject == w[1].subject) {
         return Err(Error::format(
-            &table,
-            format!("subject '{}' is listed twice", w[0].0),
+            &folder.table_path(),
+            format!("subject '{}' is listed twice", w[0].subject),
         ));
     }
     let mut subjects = Vec::with_capacity(rows.len());
@@ -589,36 +213,22 @@ pub fn load_cohort(data: &Path, cache: &Path, progress: bool) -> Result<Cohort> 
     let mut lines = String::new();
     let start = Instant::now();
     let total = rows.len();
-    for (i, (name, diagnosis)) in rows.into_iter().enumerate() {
-        let file = data.join("labels").join(format!("{name}.nii.gz"));
-        let map = nifti::read_label_map(&file, LabelConvention::ImageChd)?;
-        let counts = map.label_counts();
-        if let Some(s) = Structure::ALL
-            .iter()
-            .find(|s| counts[s.label() as usize] == 0)
-        {
-            return Err(Error::format(
-                &file,
-                format!(
-                    "structure {} ({}, label {}) is missing: training needs all seven",
-                    s.name(),
-                    s.long_name(),
-                    s.label()
-                ),
-            ));
-        }
+    for (i, row) in rows.into_iter().enumerate() {
+        let file = folder.label_path(&row.subject);
+        let map = read_training_map(&file)?;
         let bytes = std::fs::read(&file).map_err(|e| Error::io(&file, e))?;
         lines.push_str(&format!(
-            "{name}\t{}\t{:?}\n",
+            "{}\t{}\t{:?}\n",
+            row.subject,
             sha256_hex(&bytes),
-            diagnosis.vector()
+            row.diagnosis.vector()
         ));
         boxes.push(foreground_box(&map).expect("all structures present"));
         let mut samples = prepare_cached(&file, &map, cache)?;
         samples.drop_distance_fields();
         subjects.push(Subject {
-            name,
-            diagnosis,
+            name: row.subject,
+            diagnosis: row.diagnosis,
             file,
             samples,
             contacts: subject_contacts(&map),
@@ -639,15 +249,25 @@ pub fn load_cohort(data: &Path, cache: &Path, progress: bool) -> Result<Cohort> 
     })
 }
 
-/// Deterministic rng for (seed, domain, step, slot).
-pub fn step_rng(seed: u64, domain: &str, step: usize, slot: usize) -> ChaCha8Rng {
-    let mut h = Sha256::new();
-    h.update(b"chdmesh-train");
-    h.update(seed.to_le_bytes());
-    h.update(domain.as_bytes());
-    h.update((step as u64).to_le_bytes());
-    h.update((slot as u64).to_le_bytes());
-    ChaCha8Rng::from_seed(h.finalize().into())
+/// A training subject's label map: all seven structures must be there.
+fn read_training_map(file: &Path) -> Result<LabelMap> {
+    let map = nifti::read_label_map(file, LabelConvention::ImageChd)?;
+    let counts = map.label_counts();
+    if let Some(s) = Structure::ALL
+        .iter()
+        .find(|s| counts[s.label() as usize] == 0)
+    {
+        return Err(Error::format(
+            file,
+            format!(
+                "structure {} ({}, label {}) is missing: training needs all seven",
+                s.name(),
+                s.long_name(),
+                s.label()
+            ),
+        ));
+    }
+    Ok(map)
 }
 
 /// Points `[B, N, 3]` and targets `[B, N, 7]` of the given subjects.
@@ -878,6 +498,63 @@ fn check_same_run_inputs(
 /// Runs (or resumes, or fine-tunes) a training run; see the module docs.
 pub fn train(opts: &TrainOptions) -> Result<TrainReport> {
     opts.validate()?;
+    let has_model = check_output(opts)?;
+    let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
+    tch::set_num_threads(threads as i32);
+    let cache = opts
+        .cache
+        .clone()
+        .unwrap_or_else(|| opts.data.join(".cache"));
+    let cohort = load_cohort(&opts.data, &cache, opts.progress)?;
+    let mut config = new_config(opts, &cohort);
+    let start = Start::choose(opts, has_model, &mut config)?;
+    let resumed = matches!(start, Start::Resume);
+    let mut state = start.state(opts, &config, &cohort)?;
+    let start_step = state.step;
+    let end = opts
+        .stop_after
+        .unwrap_or(opts.train.steps)
+        .min(opts.train.steps);
+    let run = RunData::new(opts, &cohort);
+    let progress = Progress {
+        tty: std::io::stderr().is_terminal(),
+        every: ((end.saturating_sub(start_step)) / 50).max(1),
+        start: Instant::now(),
+        first: start_step,
+        end,
+        enabled: opts.progress,
+    };
+    let mut losses = Vec::new();
+    let run_start = Instant::now();
+    for step in start_step..end {
+        let terms = main_step(opts, &cohort, &run, &mut state, step)?;
+        losses.push(terms);
+        let done = step + 1;
+        progress.show(done, terms.loss);
+        if done.is_multiple_of(opts.checkpoint_every) || done == end {
+            state.save(opts, done, &mut config)?;
+        }
+    }
+    if start_step >= end && !opts.out.join(checkpoint::CONFIG_FILE).is_file() {
+        // Nothing left to do: make sure the directory exists and is current.
+        state.save(opts, start_step, &mut config)?;
+    }
+    let ran = end.saturating_sub(start_step);
+    Ok(TrainReport {
+        step: end.max(start_step),
+        resumed_from: resumed.then_some(start_step),
+        losses,
+        seconds_per_step: if ran > 0 {
+            run_start.elapsed().as_secs_f64() / ran as f64
+        } else {
+            0.0
+        },
+    })
+}
+
+/// Whether `opts.out` holds a model; refuses a model without `resume` and
+/// a folder that holds something else.
+fn check_output(opts: &TrainOptions) -> Result<bool> {
     let has_model = opts.out.join(checkpoint::CONFIG_FILE).is_file();
     if has_model && !opts.resume {
         return Err(Error::Invalid(format!(
@@ -895,17 +572,13 @@ pub fn train(opts: &TrainOptions) -> Result<TrainReport> {
             checkpoint::CONFIG_FILE
         )));
     }
-    let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
-    tch::set_num_threads(threads as i32);
-    let cache = opts
-        .cache
-        .clone()
-        .unwrap_or_else(|| opts.data.join(".cache"));
-    let cohort = load_cohort(&opts.data, &cache, opts.progress)?;
-    let n = cohort.subjects.len();
-    let settings = opts.train.clone();
+    Ok(has_model)
+}
+
+/// The config of this run (before any step).
+fn new_config(opts: &TrainOptions, cohort: &Cohort) -> ModelConfig {
     let (structures, diagnosis_order) = ModelConfig::orders();
-    let mut config = ModelConfig {
+    ModelConfig {
         format_version: checkpoint::FORMAT_VERSION,
         preset: opts.network.preset.clone(),
         network: opts.network.clone(),
@@ -919,7 +592,7 @@ pub fn train(opts: &TrainOptions) -> Result<TrainReport> {
             .iter()
             .map(|s| s.diagnosis.to_string())
             .collect(),
-        train: settings.clone(),
+        train: opts.train.clone(),
         command_line: opts.command_line.clone(),
         seed: opts.train.seed,
         crate_version: env!("CARGO_PKG_VERSION").to_string(),
@@ -927,250 +600,314 @@ pub fn train(opts: &TrainOptions) -> Result<TrainReport> {
         step: 0,
         adam_steps: [0; 3],
         init_from: None,
-    };
-    let resumable = opts.resume && has_model;
-    // A fine-tune's parent: checked and recorded always, its weights loaded
-    // only when the run starts (a resumed fine-tune has its own).
-    let parent = match &opts.init_from {
-        Some(dir) => {
+    }
+}
+
+/// Where a run's weights, codes and moments come from.
+enum Start {
+    /// A fresh initialisation and pretraining.
+    Fresh,
+    /// The checkpoint in `opts.out`, moments included.
+    Resume,
+    /// The parent model of `--init-from` (its weights and codes, fresh Adam).
+    FineTune(Box<LoadedModel>),
+}
+
+impl Start {
+    /// Chooses the start; a fine-tune's parent is checked and recorded in
+    /// `config` always, its weights loaded only when the run starts (a
+    /// resumed fine-tune has its own).
+    fn choose(opts: &TrainOptions, has_model: bool, config: &mut ModelConfig) -> Result<Start> {
+        let resumable = opts.resume && has_model;
+        if let Some(dir) = &opts.init_from {
             let c = checkpoint::read_config(dir)?;
-            check_same_run_inputs(&c, &config, &dir.join(checkpoint::CONFIG_FILE), opts)?;
+            check_same_run_inputs(&c, config, &dir.join(checkpoint::CONFIG_FILE), opts)?;
             config.init_from = Some(checkpoint::InitFrom::of(dir, &c));
-            if resumable {
-                None
-            } else {
-                Some(checkpoint::load(dir)?)
+            if !resumable {
+                return Ok(Start::FineTune(Box::new(checkpoint::load(dir)?)));
             }
         }
-        None => None,
-    };
-    let (vs, model, z_s, z_ds, mut adam, mut log, start_step) = if resumable {
-        let loaded = checkpoint::load(&opts.out)?;
-        let c = &loaded.config;
-        let at = opts.out.join(checkpoint::CONFIG_FILE);
-        check_same_run_inputs(c, &config, &at, opts)?;
-        if c.init_from != config.init_from {
-            return Err(Error::format(
-                &at,
-                "the checkpoint was initialised from another model than --init-from names",
-            ));
-        }
-        if c.train != settings {
-            return Err(Error::format(
-                &at,
-                format!(
-                    "the checkpoint's training settings {:?} differ from the requested {:?}",
-                    c.train, settings
-                ),
-            ));
-        }
-        let moments = loaded.optimizer.as_ref().ok_or_else(|| {
-            Error::format(
-                &opts.out,
-                format!(
-                    "{} is missing: cannot resume exactly",
-                    checkpoint::OPTIMIZER_FILE
-                ),
-            )
-        })?;
-        let mut adam = Adam::new(loaded.vs.variables());
-        adam.restore(moments, c.adam_steps)?;
-        let step = c.step;
-        let mut log = String::from(LOG_HEADER);
-        for line in loaded.log.lines().skip(1) {
-            let keep = line.split(',').nth(1) == Some("pretrain")
-                || line
-                    .split(',')
-                    .next()
-                    .and_then(|s| s.parse::<usize>().ok())
-                    .is_some_and(|s| s < step);
-            if keep {
-                log.push_str(line);
-                log.push('\n');
+        if resumable {
+            Ok(Start::Resume)
+        } else {
+            if opts.resume && opts.progress {
+                eprintln!(
+                    "train: no checkpoint in {}, starting afresh",
+                    opts.out.display()
+                );
             }
+            Ok(Start::Fresh)
         }
-        if opts.progress {
-            eprintln!("train: resuming {} at step {step}", opts.out.display());
-        }
-        (
-            loaded.vs,
-            loaded.model,
-            loaded.z_s,
-            loaded.z_ds,
-            adam,
-            log,
-            step,
-        )
-    } else if let Some(p) = parent {
-        if opts.progress {
-            eprintln!(
-                "train: fine-tuning from {}",
-                opts.init_from.as_ref().unwrap().display()
-            );
-        }
-        let adam = Adam::new(p.vs.variables());
-        (
-            p.vs,
-            p.model,
-            p.z_s,
-            p.z_ds,
-            adam,
-            String::from(LOG_HEADER),
-            0,
-        )
-    } else {
-        if opts.resume && opts.progress {
-            eprintln!(
-                "train: no checkpoint in {}, starting afresh",
-                opts.out.display()
-            );
-        }
-        let (vs, model, z_s, z_ds) = {
-            // torch's generator is global: hold the lock while it draws the
-            // initial weights, so that concurrent runs in one process
-            // (tests) cannot interleave their draws.
-            let _guard = INIT_LOCK.lock().unwrap_or_else(|e| e.into_inner());
-            tch::manual_seed(opts.train.seed as i64);
-            checkpoint::build(&opts.network, n)?
-        };
-        tch::no_grad(|| {
-            for (slot, z) in [&z_s, &z_ds].into_iter().enumerate() {
-                let mut rng = step_rng(opts.train.seed, "codes", 0, slot);
-                let v: Vec<f32> = (0..z.numel())
-                    .map(|_| (rng.sample::<f64, _>(StandardNormal) * CODE_INIT_STD) as f32)
-                    .collect();
-                z.shallow_clone()
-                    .copy_(&Tensor::from_slice(&v).view(z.size().as_slice()));
+    }
+
+    fn state(self, opts: &TrainOptions, config: &ModelConfig, cohort: &Cohort) -> Result<State> {
+        match self {
+            Start::Resume => resume_state(opts, config),
+            Start::FineTune(parent) => {
+                if opts.progress {
+                    let from = opts.init_from.as_ref().expect("a fine-tune has a parent");
+                    eprintln!("train: fine-tuning from {}", from.display());
+                }
+                let p = *parent;
+                Ok(State {
+                    adam: Adam::new(p.vs.variables()),
+                    vs: p.vs,
+                    model: p.model,
+                    z_s: p.z_s,
+                    z_ds: p.z_ds,
+                    log: String::from(LOG_HEADER),
+                    step: 0,
+                })
             }
-        });
-        let mut log = String::from(LOG_HEADER);
-        pretrain(&model, &vs, &cohort, opts, &mut log);
-        let adam = Adam::new(vs.variables());
-        (vs, model, z_s, z_ds, adam, log, 0)
-    };
-    let end = opts
-        .stop_after
-        .unwrap_or(opts.train.steps)
-        .min(opts.train.steps);
-    let diags: Vec<[f32; Defect::COUNT]> = cohort
-        .subjects
-        .iter()
-        .map(|s| s.diagnosis.vector())
-        .collect();
-    let draw_list = padded_subject_list(opts.train.seed, &diags, opts.train.pad_per_type);
-    let progress = Progress {
-        tty: std::io::stderr().is_terminal(),
-        every: ((end.saturating_sub(start_step)) / 50).max(1),
-        start: Instant::now(),
-        first: start_step,
-        end,
-        enabled: opts.progress,
-    };
-    let touching_kept = match opts.train.touching_pairs {
-        TouchingPairs::All => None,
-        TouchingPairs::Varying => {
-            let keep = contacts::varying_pairs(cohort.subjects.iter().map(|s| &s.contacts));
-            let v: Vec<f32> = keep.iter().flatten().copied().collect();
-            Some(Tensor::from_slice(&v).view([1, Structure::COUNT as i64, Structure::COUNT as i64]))
+            Start::Fresh => fresh_state(opts, cohort),
         }
-    };
-    let mut losses = Vec::new();
-    let run_start = Instant::now();
-    let save = |step: usize, adam: &Adam, log: &str, config: &mut ModelConfig| -> Result<()> {
+    }
+}
+
+/// What the steps change: weights, codes, moments, the log and the step.
+struct State {
+    vs: tch::nn::VarStore,
+    model: Sdf4chd,
+    z_s: Tensor,
+    z_ds: Tensor,
+    adam: Adam,
+    log: String,
+    step: usize,
+}
+
+impl State {
+    /// Writes the checkpoint of `step` (and the extra log copy).
+    fn save(&self, opts: &TrainOptions, step: usize, config: &mut ModelConfig) -> Result<()> {
         config.step = step;
-        config.adam_steps = adam.steps;
-        checkpoint::save(&opts.out, &vs, config, &adam.state(), log)?;
+        config.adam_steps = self.adam.steps;
+        checkpoint::save(&opts.out, &self.vs, config, &self.adam.state(), &self.log)?;
         if let Some(extra) = &opts.log {
-            crate::fsutil::write_atomic(extra, log.as_bytes())?;
+            crate::fsutil::write_atomic(extra, self.log.as_bytes())?;
         }
         Ok(())
-    };
-    for step in start_step..end {
-        let t0 = Instant::now();
-        let phase = Phase::of(step, opts.train.alter_period, opts.train.joint_after);
-        let lr = learning_rate(opts.train.lr, step, opts.train.steps);
-        let idx = batch_indices(opts.train.seed, step, &draw_list, opts.train.batch);
-        let chosen: Vec<&Subject> = idx.iter().map(|&i| &cohort.subjects[i]).collect();
-        let (p, occ) = batch_tensors(
-            &chosen,
-            &cohort.mapping,
-            opts.train.points,
-            opts.train.uniform_points(opts.train.points),
-            opts.train.seed,
-            "points",
-            step,
-        );
-        let diag = diag_tensor(&idx.iter().map(|&i| diags[i]).collect::<Vec<_>>());
-        let it = Tensor::from_slice(&idx.iter().map(|&i| i as i64).collect::<Vec<_>>());
-        adam.set_trainable(phase.groups());
-        let zs_b = z_s.index_select(0, &it);
-        let zds_b = z_ds.index_select(0, &it);
-        let (separated, mut touching) =
-            mask_tensors(&chosen.iter().map(|s| &s.contacts).collect::<Vec<_>>());
-        if let Some(keep) = &touching_kept {
-            touching *= keep;
-        }
-        let contact = ContactBatch {
-            weights: [opts.train.separated_weight, opts.train.touching_weight],
-            separated,
-            touching,
-            h: CONTACT_PROBE_MM / cohort.mapping.half_extent_mm,
-        };
-        let (total, terms) = training_loss(
-            &model,
-            &p,
-            &occ,
-            &diag,
-            &zs_b,
-            &zds_b,
-            opts.train.lipschitz_weight,
-            Some(&contact),
-        );
-        if !terms.loss.is_finite() {
-            return Err(Error::Invalid(format!(
-                "training diverged at step {step}: loss {}",
-                terms.loss
-            )));
-        }
-        adam.zero_grad();
-        total.backward();
-        adam.step(phase.groups(), lr);
-        let secs = t0.elapsed().as_secs_f64();
-        log.push_str(&format!(
-            "{step},{},{lr:e},{:e},{:e},{:e},{:e},{:e},{},{},{secs:.4}\n",
-            phase.name(),
-            terms.loss,
-            terms.occ_s1,
-            terms.occ_s0,
-            terms.code_reg,
-            terms.lip,
-            optional(terms.separated),
-            optional(terms.touching)
+    }
+}
+
+/// The checkpoint in `opts.out`, checked to continue this very run.
+fn resume_state(opts: &TrainOptions, config: &ModelConfig) -> Result<State> {
+    let loaded = checkpoint::load(&opts.out)?;
+    let c = &loaded.config;
+    let at = opts.out.join(checkpoint::CONFIG_FILE);
+    check_same_run_inputs(c, config, &at, opts)?;
+    if c.init_from != config.init_from {
+        return Err(Error::format(
+            &at,
+            "the checkpoint was initialised from another model than --init-from names",
         ));
-        losses.push(terms);
-        let done = step + 1;
-        progress.show(done, terms.loss);
-        if done.is_multiple_of(opts.checkpoint_every) || done == end {
-            save(done, &adam, &log, &mut config)?;
-        }
     }
-    if start_step >= end {
-        // Nothing left to do: make sure the directory exists and is current.
-        if !opts.out.join(checkpoint::CONFIG_FILE).is_file() {
-            save(start_step, &adam, &log, &mut config)?;
-        }
+    if c.train != opts.train {
+        return Err(Error::format(
+            &at,
+            format!(
+                "the checkpoint's training settings {:?} differ from the requested {:?}",
+                c.train, opts.train
+            ),
+        ));
     }
-    let ran = end.saturating_sub(start_step);
-    Ok(TrainReport {
-        step: end.max(start_step),
-        resumed_from: resumable.then_some(start_step),
-        losses,
-        seconds_per_step: if ran > 0 {
-            run_start.elapsed().as_secs_f64() / ran as f64
-        } else {
-            0.0
-        },
+    let moments = loaded.optimizer.as_ref().ok_or_else(|| {
+        Error::format(
+            &opts.out,
+            format!(
+                "{} is missing: cannot resume exactly",
+                checkpoint::OPTIMIZER_FILE
+            ),
+        )
+    })?;
+    let mut adam = Adam::new(loaded.vs.variables());
+    adam.restore(moments, c.adam_steps)?;
+    let step = c.step;
+    let log = log_before(&loaded.log, step);
+    if opts.progress {
+        eprintln!("train: resuming {} at step {step}", opts.out.display());
+    }
+    Ok(State {
+        vs: loaded.vs,
+        model: loaded.model,
+        z_s: loaded.z_s,
+        z_ds: loaded.z_ds,
+        adam,
+        log,
+        step,
     })
+}
+
+/// The pretraining rows and the main-step rows before `step` of a log.
+fn log_before(saved: &str, step: usize) -> String {
+    let mut log = String::from(LOG_HEADER);
+    for line in saved.lines().skip(1) {
+        let keep = line.split(',').nth(1) == Some("pretrain")
+            || line
+                .split(',')
+                .next()
+                .and_then(|s| s.parse::<usize>().ok())
+                .is_some_and(|s| s < step);
+        if keep {
+            log.push_str(line);
+            log.push('\n');
+        }
+    }
+    log
+}
+
+/// A fresh initialisation (seeded), then the type network's pretraining.
+fn fresh_state(opts: &TrainOptions, cohort: &Cohort) -> Result<State> {
+    let (vs, model, z_s, z_ds) = {
+        // torch's generator is global: hold the lock while it draws the
+        // initial weights, so that concurrent runs in one process
+        // (tests) cannot interleave their draws.
+        let _guard = INIT_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+        tch::manual_seed(opts.train.seed as i64);
+        checkpoint::build(&opts.network, cohort.subjects.len())?
+    };
+    tch::no_grad(|| {
+        for (slot, z) in [&z_s, &z_ds].into_iter().enumerate() {
+            let mut rng = step_rng(opts.train.seed, "codes", 0, slot);
+            let v: Vec<f32> = (0..z.numel())
+                .map(|_| (rng.sample::<f64, _>(StandardNormal) * CODE_INIT_STD) as f32)
+                .collect();
+            z.shallow_clone()
+                .copy_(&Tensor::from_slice(&v).view(z.size().as_slice()));
+        }
+    });
+    let mut log = String::from(LOG_HEADER);
+    pretrain(&model, &vs, cohort, opts, &mut log);
+    let adam = Adam::new(vs.variables());
+    Ok(State {
+        vs,
+        model,
+        z_s,
+        z_ds,
+        adam,
+        log,
+        step: 0,
+    })
+}
+
+/// What every main step reads: the subjects' diagnosis vectors, the padded
+/// list batches are drawn from, and the touching pairs kept.
+struct RunData {
+    diags: Vec<[f32; Defect::COUNT]>,
+    draw_list: Vec<usize>,
+    touching_kept: Option<Tensor>,
+}
+
+impl RunData {
+    fn new(opts: &TrainOptions, cohort: &Cohort) -> RunData {
+        let diags: Vec<[f32; Defect::COUNT]> = cohort
+            .subjects
+            .iter()
+            .map(|s| s.diagnosis.vector())
+            .collect();
+        let draw_list = padded_subject_list(opts.train.seed, &diags, opts.train.pad_per_type);
+        let touching_kept = match opts.train.touching_pairs {
+            TouchingPairs::All => None,
+            TouchingPairs::Varying => {
+                let keep = contacts::varying_pairs(cohort.subjects.iter().map(|s| &s.contacts));
+                let v: Vec<f32> = keep.iter().flatten().copied().collect();
+                let n = Structure::COUNT as i64;
+                Some(Tensor::from_slice(&v).view([1, n, n]))
+            }
+        };
+        RunData {
+            diags,
+            draw_list,
+            touching_kept,
+        }
+    }
+}
+
+/// Main step `step`: draws its batch, computes the loss, steps Adam and
+/// appends the log row.
+fn main_step(
+    opts: &TrainOptions,
+    cohort: &Cohort,
+    run: &RunData,
+    state: &mut State,
+    step: usize,
+) -> Result<StepLoss> {
+    let t0 = Instant::now();
+    let settings = &opts.train;
+    let phase = Phase::of(step, settings.alter_period, settings.joint_after);
+    let lr = learning_rate(settings.lr, step, settings.steps);
+    let idx = batch_indices(settings.seed, step, &run.draw_list, settings.batch);
+    let chosen: Vec<&Subject> = idx.iter().map(|&i| &cohort.subjects[i]).collect();
+    let (p, occ) = batch_tensors(
+        &chosen,
+        &cohort.mapping,
+        settings.points,
+        settings.uniform_points(settings.points),
+        settings.seed,
+        "points",
+        step,
+    );
+    let diag = diag_tensor(&idx.iter().map(|&i| run.diags[i]).collect::<Vec<_>>());
+    let it = Tensor::from_slice(&idx.iter().map(|&i| i as i64).collect::<Vec<_>>());
+    state.adam.set_trainable(phase.groups());
+    let zs_b = state.z_s.index_select(0, &it);
+    let zds_b = state.z_ds.index_select(0, &it);
+    let contact = contact_batch(settings, cohort, run, &chosen);
+    let (total, terms) = training_loss(
+        &state.model,
+        &p,
+        &occ,
+        &diag,
+        &zs_b,
+        &zds_b,
+        settings.lipschitz_weight,
+        Some(&contact),
+    );
+    if !terms.loss.is_finite() {
+        return Err(Error::Invalid(format!(
+            "training diverged at step {step}: loss {}",
+            terms.loss
+        )));
+    }
+    state.adam.zero_grad();
+    total.backward();
+    state.adam.step(phase.groups(), lr);
+    let secs = t0.elapsed().as_secs_f64();
+    state.log.push_str(&log_row(step, phase, lr, &terms, secs));
+    Ok(terms)
+}
+
+/// The contact-term inputs of a batch.
+fn contact_batch(
+    settings: &TrainSettings,
+    cohort: &Cohort,
+    run: &RunData,
+    chosen: &[&Subject],
+) -> ContactBatch {
+    let (separated, mut touching) =
+        mask_tensors(&chosen.iter().map(|s| &s.contacts).collect::<Vec<_>>());
+    if let Some(keep) = &run.touching_kept {
+        touching *= keep;
+    }
+    ContactBatch {
+        weights: [settings.separated_weight, settings.touching_weight],
+        separated,
+        touching,
+        h: CONTACT_PROBE_MM / cohort.mapping.half_extent_mm,
+    }
+}
+
+/// One main-step row of `train_log.csv` ([`LOG_HEADER`]).
+fn log_row(step: usize, phase: Phase, lr: f64, terms: &StepLoss, secs: f64) -> String {
+    format!(
+        "{step},{},{lr:e},{:e},{:e},{:e},{:e},{:e},{},{},{secs:.4}\n",
+        phase.name(),
+        terms.loss,
+        terms.occ_s1,
+        terms.occ_s0,
+        terms.code_reg,
+        terms.lip,
+        optional(terms.separated),
+        optional(terms.touching)
+    )
 }
 
 /// A log field: the value, or empty when it was not computed.

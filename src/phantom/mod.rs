@@ -8,13 +8,12 @@
 pub mod heart;
 pub mod shapes;
 
-use rand::SeedableRng;
-use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 use std::collections::BTreeSet;
 use std::path::Path;
 
-use crate::anatomy::{Defect, Diagnosis, LabelConvention, Structure};
+use crate::anatomy::{Diagnosis, LabelConvention, Structure};
+use crate::dataset::{self, Split};
 use crate::error::{Error, Result};
 use crate::labelmap::{nifti, LabelMap};
 use crate::topology;
@@ -43,24 +42,6 @@ pub const IMAGECHD_SPLITS: [(Split, usize); 3] = [
     (Split::Validation, 8),
     (Split::Test, 34),
 ];
-
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
-#[serde(rename_all = "lowercase")]
-pub enum Split {
-    Train,
-    Validation,
-    Test,
-}
-
-impl Split {
-    pub fn name(self) -> &'static str {
-        match self {
-            Split::Train => "train",
-            Split::Validation => "validation",
-            Split::Test => "test",
-        }
-    }
-}
 
 /// Grid and cohort options.
 #[derive(Clone, Debug)]
@@ -188,12 +169,6 @@ pub fn plan_mix(mix: &[(Diagnosis, usize)], n: usize) -> Result<Vec<SubjectPlan>
     Ok(plans)
 }
 
-/// Per-subject random stream from the cohort seed and the subject index.
-pub fn subject_rng(seed: u64, index: usize) -> ChaCha8Rng {
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    rng.set_stream(index as u64 + 1);
-    rng
-}
 
 /// Removes every contact the design did not intend: where two structures
 /// that must not touch are face neighbours, the voxel of the lower-priority
@@ -277,7 +252,7 @@ fn widen_unintended_gaps(map: &mut LabelMap, allowed: &BTreeSet<(u8, u8)>) {
         if losers.is_empty() || map.count(s) == 0 {
             continue;
         }
-        let d = crate::model::samples::signed_distance(map, s);
+        let d = crate::labelmap::distance::signed_distance(map, s);
         let ventricles = [Structure::LV.label(), Structure::RV.label()];
         for (v, l) in map.data.iter_mut().enumerate() {
             if losers.contains(l) && d[v] <= MIN_POOL_GAP_MM {
@@ -325,7 +300,7 @@ pub fn generate_subject(
     plan: &SubjectPlan,
     opts: &CohortOptions,
 ) -> Result<(HeartParams, LabelMap)> {
-    let mut rng = subject_rng(opts.seed, plan.index);
+    let mut rng = crate::rng::phantom_rng(opts.seed, plan.index);
     let params = HeartParams::sample(&plan.diagnosis, &mut rng)?;
     let map = build_label_map(&params, opts)?;
     Ok((params, map))
@@ -354,24 +329,9 @@ struct CohortRecord<'a> {
     subjects: Vec<SubjectRecord<'a>>,
 }
 
-/// The diagnosis table: one row per subject, 0/1 flags in vector order, split.
+/// The diagnosis table of the planned subjects ([`crate::dataset`]).
 pub fn diagnosis_csv(plans: &[SubjectPlan]) -> String {
-    let mut s = String::from("subject");
-    for d in Defect::ALL {
-        s.push(',');
-        s.push_str(d.name());
-    }
-    s.push_str(",split\n");
-    for p in plans {
-        s.push_str(&p.name);
-        for d in Defect::ALL {
-            s.push_str(if p.diagnosis.has(d) { ",1" } else { ",0" });
-        }
-        s.push(',');
-        s.push_str(p.split.name());
-        s.push('\n');
-    }
-    s
+    dataset::diagnosis_csv(plans.iter().map(|p| (p.name.as_str(), &p.diagnosis, p.split)))
 }
 
 /// Generates the cohort into `out`: `labels/<subject>.nii.gz`,
@@ -390,14 +350,15 @@ pub fn write_cohort(
             opts.n,
         )?
     };
-    let labels_dir = out.join("labels");
+    let folder = dataset::CohortDir::new(out);
+    let labels_dir = folder.labels_dir();
     std::fs::create_dir_all(&labels_dir).map_err(|e| Error::io(&labels_dir, e))?;
     let done = std::sync::atomic::AtomicUsize::new(0);
     let params: Vec<HeartParams> = plans
         .par_iter()
         .map(|plan| {
             let (params, map) = generate_subject(plan, opts)?;
-            let file = labels_dir.join(format!("{}.nii.gz", plan.name));
+            let file = folder.label_path(&plan.name);
             nifti::write_label_map(&file, &map, LabelConvention::ImageChd)?;
             let n = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
             progress(n, plans.len());
@@ -429,7 +390,10 @@ pub fn write_cohort(
     let json = serde_json::to_vec_pretty(&record)
         .map_err(|e| Error::Invalid(format!("serialising subjects.json: {e}")))?;
     crate::fsutil::write_atomic(&out.join("subjects.json"), &json)?;
-    crate::fsutil::write_atomic(&out.join("diagnosis.csv"), diagnosis_csv(&plans).as_bytes())?;
+    crate::fsutil::write_atomic(
+        &folder.table_path(),
+        diagnosis_csv(&plans).as_bytes(),
+    )?;
     Ok(plans)
 }
 
