@@ -253,9 +253,8 @@ fn rows(records: &[SubjectRecord]) -> Vec<ManifestRow> {
     let gates = crate::cohort::config::Gates::default();
     records
         .iter()
-        .map(|r| ManifestRow::from_record(&serde_json::to_value(r).expect("serialisable"), &gates))
-        .collect::<crate::Result<_>>()
-        .expect("a fresh record has every field")
+        .map(|r| ManifestRow::from_record(r, &gates))
+        .collect()
 }
 
 /// Writes `<name>.json` (all records) and `<name>.csv` (one manifest row each).
@@ -382,10 +381,10 @@ pub struct FitArgs {
     /// Label map of the anatomy to fit (all seven structures).
     pub file: PathBuf,
     #[arg(long, default_value = "imagechd")]
-    pub labels: String,
+    pub labels: crate::anatomy::LabelConvention,
     /// Its CHD type, e.g. VSD+PuA.
     #[arg(long)]
-    pub diagnosis: String,
+    pub diagnosis: Diagnosis,
     /// Output folder: codes.safetensors, fit_log.csv, reconstruction.nii.gz (+ s0 without correction).
     #[arg(long, short)]
     pub out: PathBuf,
@@ -403,25 +402,10 @@ pub struct FitArgs {
 }
 
 pub fn run_fit(a: FitArgs) -> Result<ExitCode> {
-    use crate::labelmap::nifti;
     use crate::model::fit;
     let clock = Instant::now();
-    let d: Diagnosis = a.diagnosis.parse()?;
-    let conv: crate::anatomy::LabelConvention = a.labels.parse()?;
-    let map = nifti::read_label_map(&a.file, conv)?;
-    if let Some(s) = crate::anatomy::Structure::ALL
-        .iter()
-        .find(|s| map.count(**s) == 0)
-    {
-        bail!(
-            "{}: structure {} ({}) is empty: fitting needs all seven structures",
-            a.file.display(),
-            s.name(),
-            s.long_name()
-        );
-    }
+    let map = crate::labelmap::nifti::read_label_map(&a.file, a.labels)?;
     let m = checkpoint::load(&a.model)?;
-    let samples = crate::model::samples::prepare(&map);
     let opts = fit::FitOptions {
         iterations: a.iterations,
         lr: a.lr,
@@ -429,33 +413,17 @@ pub fn run_fit(a: FitArgs) -> Result<ExitCode> {
         code_res: a.code_res,
         seed: a.seed,
     };
-    let r = fit::fit(&m, &samples, &d, &opts)
+    let r = fit::fit_to_folder(&m, &map, &a.diagnosis, &opts, &a.out)
         .with_context(|| format!("fitting {}", a.file.display()))?;
-    std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
-    fit::save_codes(&a.out.join("codes.safetensors"), &r.z_s, &r.z_ds)?;
-    let mut log = String::from("iteration,lr,loss\n");
-    for (i, (l, lr)) in r.losses.iter().zip(&r.learning_rates).enumerate() {
-        log.push_str(&format!("{i},{lr:e},{l:e}\n"));
-    }
-    crate::fsutil::write_atomic(&a.out.join("fit_log.csv"), log.as_bytes())?;
-    let (s0, s1) = fit::reconstruct_label_maps(&m, &d, &r.z_s, &r.z_ds, map.dims, map.affine);
-    for (name, rec) in [
-        ("reconstruction.nii.gz", &s1),
-        ("reconstruction_s0.nii.gz", &s0),
-    ] {
-        nifti::write_label_map(
-            &a.out.join(name),
-            rec,
-            crate::anatomy::LabelConvention::ImageChd,
-        )?;
-    }
     println!(
-        "fitted {} ({d}) in {:.1} s: loss {:.5} -> {:.5}; wrote {}/codes.safetensors, fit_log.csv, reconstruction.nii.gz, reconstruction_s0.nii.gz",
+        "fitted {} ({}) in {:.1} s: loss {:.5} -> {:.5}; wrote {}/{}",
         a.file.display(),
+        a.diagnosis,
         clock.elapsed().as_secs_f64(),
         r.losses.first().copied().unwrap_or(f64::NAN),
         r.losses.last().copied().unwrap_or(f64::NAN),
-        a.out.display()
+        a.out.display(),
+        fit::FOLDER_FILES.join(", ")
     );
     Ok(ExitCode::SUCCESS)
 }

@@ -188,6 +188,56 @@ fn build_templates(
     templates
 }
 
+/// The subjects of a run still to do, on `workers` threads.
+struct Work<'a> {
+    cfg: &'a SweepConfig,
+    opts: &'a generate::GenerateOptions,
+    templates: &'a Templates,
+    workers: usize,
+    torch_threads: usize,
+}
+
+impl Work<'_> {
+    /// The rows of `subjects`, in their order; `progress` gets the count done.
+    fn run(&self, subjects: &[&Planned], progress: &(dyn Fn(usize) + Sync)) -> Result<Vec<ManifestRow>> {
+        let workers = self.workers;
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(workers)
+            .build()
+            .map_err(|e| Error::Invalid(format!("cannot start {workers} worker threads: {e}")))?;
+        let done = AtomicUsize::new(0);
+        Ok(pool.install(|| {
+            // Tensors are not Sync: each worker loads its own copy of the
+            // (small) model; map_init reuses it for the subjects of its split.
+            subjects
+                .par_iter()
+                .map_init(
+                    || checkpoint::load(&self.cfg.model).map_err(|e| e.to_string()),
+                    |worker_model, p| {
+                        tch::set_num_threads(self.torch_threads as i32);
+                        let row = self.row(worker_model, p);
+                        progress(done.fetch_add(1, Ordering::SeqCst) + 1);
+                        row
+                    },
+                )
+                .collect()
+        }))
+    }
+
+    fn row(&self, worker_model: &std::result::Result<LoadedModel, String>, p: &Planned) -> ManifestRow {
+        let t = self
+            .templates
+            .iter()
+            .find(|(d, _)| *d == p.diagnosis)
+            .map(|(_, t)| t.as_ref())
+            .expect("built above");
+        match worker_model {
+            Ok(m) => run_subject(m, t, self.opts, self.cfg, p),
+            Err(e) => ManifestRow::failed(&p.name, &p.diagnosis.to_string(), p.index, e),
+        }
+    }
+}
+
 /// Runs the sweep (or one shard of it); see the module docs. `progress` is
 /// called with (done, total) as subjects finish.
 pub fn run_sweep(
@@ -220,40 +270,19 @@ pub fn run_sweep(
     let template_s = clock.elapsed().as_secs_f64();
 
     let (workers, torch_threads) = thread_split(cfg.threads, todo.len());
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(workers)
-        .build()
-        .map_err(|e| Error::Invalid(format!("cannot start {workers} worker threads: {e}")))?;
-    let done = AtomicUsize::new(resumed);
     let total = mine.len();
     progress(resumed, total);
     let clock = Instant::now();
-    let fresh: Vec<(usize, ManifestRow)> = pool.install(|| {
-        // Tensors are not Sync: each worker loads its own copy of the
-        // (small) model; map_init reuses it for the subjects of its split.
-        todo.par_iter()
-            .map_init(
-                || checkpoint::load(&cfg.model).map_err(|e| e.to_string()),
-                |worker_model, &k| {
-                    tch::set_num_threads(torch_threads as i32);
-                    let p = mine[k];
-                    let t = templates
-                        .iter()
-                        .find(|(d, _)| *d == p.diagnosis)
-                        .map(|(_, t)| t.as_ref())
-                        .expect("built above");
-                    let row = match worker_model {
-                        Ok(m) => run_subject(m, t, &opts, cfg, p),
-                        Err(e) => {
-                            ManifestRow::failed(&p.name, &p.diagnosis.to_string(), p.index, e)
-                        }
-                    };
-                    progress(done.fetch_add(1, Ordering::SeqCst) + 1, total);
-                    (k, row)
-                },
-            )
-            .collect()
-    });
+    let work = Work {
+        cfg,
+        opts: &opts,
+        templates: &templates,
+        workers,
+        torch_threads,
+    };
+    let picked: Vec<&Planned> = todo.iter().map(|&k| mine[k]).collect();
+    let fresh_rows = work.run(&picked, &|done| progress(resumed + done, total))?;
+    let fresh: Vec<(usize, ManifestRow)> = todo.iter().copied().zip(fresh_rows).collect();
     let subjects_s = clock.elapsed().as_secs_f64();
     let generated = fresh.len();
     for (k, row) in fresh {
@@ -298,10 +327,47 @@ pub fn run_sweep(
 /// of this sweep (same run key), and together they must hold every planned
 /// subject exactly once. Writes the contact sheet as a single run would.
 pub fn merge(cfg: &SweepConfig) -> Result<(Manifest, Option<PathBuf>)> {
+    let shards = read_shards(&cfg.out)?;
+    let key = &shards[0].1.run_key;
+    if let Some((p, _)) = shards.iter().find(|(_, m)| &m.run_key != key) {
+        return Err(Error::format(
+            p,
+            "a shard of a different sweep (run key differs): run every shard with the same config",
+        ));
+    }
+    let all = plan(cfg);
+    let rows = merged_rows(cfg, &all, &shards)?;
+    let first = &shards[0].1;
+    let merged = Manifest {
+        run_key: key.clone(),
+        model: first.model.clone(),
+        model_fingerprint: first.model_fingerprint.clone(),
+        shard: None,
+        planned: all.len(),
+        rows,
+    };
+    manifest::write(&cfg.out, "manifest", &merged)?;
+    let sheet = if cfg.outputs.contact_sheet {
+        let model = checkpoint::load(&cfg.model)?;
+        Some(sheet::write_contact_sheet(
+            &cfg.out,
+            &model.config.mapping,
+            &merged,
+            cfg.outputs.contact_sheet_columns,
+        )?)
+    } else {
+        None
+    };
+    Ok((merged, sheet))
+}
+
+/// The shard manifests of `out`, in shard order: every shard `0..N` of one
+/// count `N`, once each.
+fn read_shards(out: &Path) -> Result<Vec<(PathBuf, Manifest)>> {
     let mut shards: Vec<(PathBuf, Manifest)> = Vec::new();
-    let entries = std::fs::read_dir(&cfg.out).map_err(|e| Error::io(&cfg.out, e))?;
+    let entries = std::fs::read_dir(out).map_err(|e| Error::io(out, e))?;
     for e in entries {
-        let path = e.map_err(|e| Error::io(&cfg.out, e))?.path();
+        let path = e.map_err(|e| Error::io(out, e))?.path();
         let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("");
         if name.starts_with("manifest.shard-") && name.ends_with(".json") {
             let m = manifest::read(&path)?;
@@ -311,7 +377,7 @@ pub fn merge(cfg: &SweepConfig) -> Result<(Manifest, Option<PathBuf>)> {
     if shards.is_empty() {
         return Err(Error::Invalid(format!(
             "{}: no manifest.shard-*.json to merge",
-            cfg.out.display()
+            out.display()
         )));
     }
     shards.sort_by_key(|(_, m)| m.shard);
@@ -327,20 +393,21 @@ pub fn merge(cfg: &SweepConfig) -> Result<(Manifest, Option<PathBuf>)> {
             .collect();
         return Err(Error::Invalid(format!(
             "{}: expected shards 0..{count} of {count}, one each; found {}",
-            cfg.out.display(),
+            out.display(),
             names.join(", ")
         )));
     }
-    let key = &shards[0].1.run_key;
-    if let Some((p, _)) = shards.iter().find(|(_, m)| &m.run_key != key) {
-        return Err(Error::format(
-            p,
-            "a shard of a different sweep (run key differs): run every shard with the same config",
-        ));
-    }
-    let all = plan(cfg);
+    Ok(shards)
+}
+
+/// The shards' rows in plan order: every planned subject exactly once.
+fn merged_rows(
+    cfg: &SweepConfig,
+    all: &[Planned],
+    shards: &[(PathBuf, Manifest)],
+) -> Result<Vec<ManifestRow>> {
     let mut rows: Vec<Option<ManifestRow>> = vec![None; all.len()];
-    for (path, m) in &shards {
+    for (path, m) in shards {
         for r in &m.rows {
             let p = all.iter().find(|p| p.name == r.subject).ok_or_else(|| {
                 Error::format(
@@ -363,26 +430,5 @@ pub fn merge(cfg: &SweepConfig) -> Result<(Manifest, Option<PathBuf>)> {
             p.name
         )));
     }
-    let first = &shards[0].1;
-    let merged = Manifest {
-        run_key: key.clone(),
-        model: first.model.clone(),
-        model_fingerprint: first.model_fingerprint.clone(),
-        shard: None,
-        planned: all.len(),
-        rows: rows.into_iter().map(|r| r.expect("checked")).collect(),
-    };
-    manifest::write(&cfg.out, "manifest", &merged)?;
-    let sheet = if cfg.outputs.contact_sheet {
-        let model = checkpoint::load(&cfg.model)?;
-        Some(sheet::write_contact_sheet(
-            &cfg.out,
-            &model.config.mapping,
-            &merged,
-            cfg.outputs.contact_sheet_columns,
-        )?)
-    } else {
-        None
-    };
-    Ok((merged, sheet))
+    Ok(rows.into_iter().map(|r| r.expect("checked")).collect())
 }

@@ -6,9 +6,13 @@
 //! Euclidean distance (mm, per-axis spacing) from the centre of `v` to the
 //! nearest voxel centre of `A`, over the voxels of the grid only; where the
 //! other class does not occur at all (an absent structure, or one filling
-//! the grid) the distance is the grid's diagonal length in mm. The sign
-//! convention and why it differs from Maurer's are in
-//! [`crate::model::samples`], the main user.
+//! the grid) the distance is the grid's diagonal length in mm. Negative
+//! inside, positive outside, and symmetric: the complement's field is
+//! exactly the negation, and the zero level of the trilinearly interpolated
+//! field lies halfway between neighbouring inside and outside centres,
+//! where the boundary of a voxelised shape is (Maurer's map puts 0 on the
+//! inside contour voxels instead, half a voxel inward). Training samples
+//! are its main user.
 //!
 //! **Transform**: Felzenszwalb & Huttenlocher's separable squared-distance
 //! transform (lower envelope of parabolas), one pass per axis with that

@@ -301,3 +301,45 @@ pub fn load_codes(path: &std::path::Path, channels: i64) -> Result<(Tensor, Tens
     };
     Ok((get("z_s")?, get("z_ds")?))
 }
+
+/// What [`fit_to_folder`] writes, in order.
+pub const FOLDER_FILES: [&str; 4] = [
+    "codes.safetensors",
+    "fit_log.csv",
+    "reconstruction.nii.gz",
+    "reconstruction_s0.nii.gz",
+];
+
+/// `chdmesh fit`: fits the codes of `map` (all seven structures needed)
+/// and writes [`FOLDER_FILES`] into `out`: the codes, the per-iteration
+/// log, and the reconstructions with and without correction on the map's
+/// grid (ImageCHD labels).
+pub fn fit_to_folder(
+    model: &LoadedModel,
+    map: &LabelMap,
+    diagnosis: &Diagnosis,
+    opts: &FitOptions,
+    out: &std::path::Path,
+) -> Result<FitResult> {
+    use crate::anatomy::{LabelConvention, Structure};
+    use crate::labelmap::nifti;
+    if let Some(s) = Structure::ALL.iter().find(|s| map.count(**s) == 0) {
+        return Err(Error::Invalid(format!(
+            "structure {} ({}) is empty: fitting needs all seven structures",
+            s.name(),
+            s.long_name()
+        )));
+    }
+    let r = fit(model, &crate::model::samples::prepare(map), diagnosis, opts)?;
+    std::fs::create_dir_all(out).map_err(|e| Error::io(out, e))?;
+    save_codes(&out.join(FOLDER_FILES[0]), &r.z_s, &r.z_ds)?;
+    let mut log = String::from("iteration,lr,loss\n");
+    for (i, (l, lr)) in r.losses.iter().zip(&r.learning_rates).enumerate() {
+        log.push_str(&format!("{i},{lr:e},{l:e}\n"));
+    }
+    crate::fsutil::write_atomic(&out.join(FOLDER_FILES[1]), log.as_bytes())?;
+    let (s0, s1) = reconstruct_label_maps(model, diagnosis, &r.z_s, &r.z_ds, map.dims, map.affine);
+    nifti::write_label_map(&out.join(FOLDER_FILES[2]), &s1, LabelConvention::ImageChd)?;
+    nifti::write_label_map(&out.join(FOLDER_FILES[3]), &s0, LabelConvention::ImageChd)?;
+    Ok(r)
+}

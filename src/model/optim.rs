@@ -1,6 +1,6 @@
 //! Adam over named tensors in three groups (type, shape, codes), with
 //! state that can be saved and restored, so that a resumed run matches the
-//! uninterrupted one (see [`crate::model::train`], item 6).
+//! uninterrupted one (the training module's documentation, item 6).
 
 use std::collections::HashMap;
 

@@ -228,130 +228,29 @@ impl SubjectSamples {
         let spacing: [f64; 3] = std::array::from_fn(|a| affine.fixed_view::<3, 1>(0, a).norm());
         let h_max = spacing.iter().copied().fold(0.0, f64::max);
         let near_limit = (h_max * (1.0 + 1e-6)) as f32;
-
-        // One pass per z slab (deterministic order whatever the schedule):
-        // inside bits, boundary voxels, and per channel the sum and max of |sdf|.
+        // One pass per z slab (deterministic order whatever the schedule).
         let slab = (dims[0] * dims[1]).max(1);
         let mut inside = vec![0u8; n];
-        let pools: Vec<usize> = Structure::ALL
-            .iter()
-            .filter(|s| s.is_blood_pool())
-            .map(|s| s.index())
-            .collect();
-        struct Part {
-            near: Vec<(u32, f32)>,
-            junction: Vec<u32>,
-            separation: Vec<u32>,
-            sum: [f64; CHANNELS],
-            max: [f32; CHANNELS],
-        }
-        let parts: Vec<Part> = inside
+        let parts: Vec<SlabScan> = inside
             .par_chunks_mut(slab)
             .enumerate()
-            .map(|(k, bits)| {
-                let mut part = Part {
-                    near: Vec::new(),
-                    junction: Vec::new(),
-                    separation: Vec::new(),
-                    sum: [0.0; CHANNELS],
-                    max: [0.0; CHANNELS],
-                };
-                for (o, b) in bits.iter_mut().enumerate() {
-                    let v = k * slab + o;
-                    let mut count = 0u8;
-                    for (c, channel) in sdf.iter().enumerate() {
-                        let x = channel[v];
-                        let d = x.abs();
-                        *b |= u8::from(x < 0.0) << c;
-                        count += u8::from(d <= near_limit);
-                        part.sum[c] += d as f64;
-                        part.max[c] = part.max[c].max(d);
-                    }
-                    if count > 0 {
-                        part.near.push((v as u32, count as f32));
-                        let within =
-                            |mm: f32| pools.iter().filter(|&&c| sdf[c][v].abs() <= mm).count();
-                        if within(JUNCTION_MM) >= 2 {
-                            part.junction.push(v as u32);
-                        } else if within(SEPARATION_MM) >= 2 {
-                            part.separation.push(v as u32);
-                        }
-                    }
-                }
-                part
-            })
+            .map(|(k, bits)| SlabScan::of(&sdf, k * slab, bits, near_limit))
             .collect();
-        let mut near = Vec::new();
-        let mut near_weight = Vec::new();
-        let mut near_cum = Vec::new();
-        let mut junction = Vec::new();
-        let mut separation = Vec::new();
-        let mut acc = 0u64;
-        let mut mean = [0.0f64; CHANNELS];
-        let mut max = [0.0f64; CHANNELS];
-        for p in &parts {
-            junction.extend_from_slice(&p.junction);
-            separation.extend_from_slice(&p.separation);
-            for &(v, w) in &p.near {
-                near.push(v);
-                near_weight.push(w);
-                acc += w as u64;
-                near_cum.push(acc);
-            }
-            for c in 0..CHANNELS {
-                mean[c] += p.sum[c];
-                max[c] = max[c].max(p.max[c] as f64);
-            }
-        }
+        let tables = BoundaryTables::merge(&parts);
         drop(parts);
-
-        let (far_prob, far_alias) = if n == 0 {
-            (Vec::new(), Vec::new())
-        } else {
-            // |sdf| >= the smallest spacing > 0; the guard is for degenerate affines.
-            let mean = mean.map(|m| (m / n as f64).max(f64::MIN_POSITIVE));
-            let ratio: [f64; CHANNELS] = std::array::from_fn(|c| max[c] / mean[c]);
-            let top = ratio.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-            let offset: [f64; CHANNELS] = std::array::from_fn(|c| FAR_FACTOR * (ratio[c] - top));
-            let gain: [f64; CHANNELS] = std::array::from_fn(|c| FAR_FACTOR / mean[c]);
-            let mut w = vec![0.0f64; n];
-            let totals: Vec<f64> = w
-                .par_chunks_mut(slab)
-                .enumerate()
-                .map(|(k, out)| {
-                    let mut total = 0.0;
-                    for (o, x) in out.iter_mut().enumerate() {
-                        let v = k * slab + o;
-                        let mut sum = 0.0;
-                        for c in 0..CHANNELS {
-                            let e = offset[c] - gain[c] * sdf[c][v].abs() as f64;
-                            // Terms below e^-80 weigh < 1e-34 against a total
-                            // >= e^-20: below the table's f32 resolution, as
-                            // is the error of the f32 exponential.
-                            if e > -80.0 {
-                                sum += (e as f32).exp() as f64;
-                            }
-                        }
-                        *x = sum;
-                        total += sum;
-                    }
-                    total
-                })
-                .collect();
-            alias_table(&w, totals.iter().sum())
-        };
+        let (far_prob, far_alias) = far_table(&sdf, n, slab, &tables);
         SubjectSamples {
             dims,
             affine,
             sdf,
             inside,
-            near,
-            near_weight,
-            junction,
-            separation,
+            near: tables.near,
+            near_weight: tables.near_weight,
+            junction: tables.junction,
+            separation: tables.separation,
             far_prob,
             far_alias,
-            near_cum,
+            near_cum: tables.near_cum,
         }
     }
 
@@ -420,6 +319,138 @@ impl SubjectSamples {
         }
         acc.map(|x| x.clamp(0.0, 1.0) as f32)
     }
+}
+
+/// What one z slab of a subject contributes to its sampling tables (and,
+/// written into `bits`, the slab's inside bits).
+struct SlabScan {
+    near: Vec<(u32, f32)>,
+    junction: Vec<u32>,
+    separation: Vec<u32>,
+    sum: [f64; CHANNELS],
+    max: [f32; CHANNELS],
+}
+
+impl SlabScan {
+    /// Scans voxels `first..first + bits.len()`: inside bits, boundary
+    /// voxels and their weights, junction and separation voxels, and per
+    /// channel the sum and max of |sdf|.
+    fn of(sdf: &[Vec<f32>], first: usize, bits: &mut [u8], near_limit: f32) -> SlabScan {
+        let pools: Vec<usize> = Structure::ALL
+            .iter()
+            .filter(|s| s.is_blood_pool())
+            .map(|s| s.index())
+            .collect();
+        let mut part = SlabScan {
+            near: Vec::new(),
+            junction: Vec::new(),
+            separation: Vec::new(),
+            sum: [0.0; CHANNELS],
+            max: [0.0; CHANNELS],
+        };
+        for (o, b) in bits.iter_mut().enumerate() {
+            let v = first + o;
+            let mut count = 0u8;
+            for (c, channel) in sdf.iter().enumerate() {
+                let x = channel[v];
+                let d = x.abs();
+                *b |= u8::from(x < 0.0) << c;
+                count += u8::from(d <= near_limit);
+                part.sum[c] += d as f64;
+                part.max[c] = part.max[c].max(d);
+            }
+            if count > 0 {
+                part.near.push((v as u32, count as f32));
+                let within = |mm: f32| pools.iter().filter(|&&c| sdf[c][v].abs() <= mm).count();
+                if within(JUNCTION_MM) >= 2 {
+                    part.junction.push(v as u32);
+                } else if within(SEPARATION_MM) >= 2 {
+                    part.separation.push(v as u32);
+                }
+            }
+        }
+        part
+    }
+}
+
+/// The boundary tables of a subject and the per-channel |sdf| sums and
+/// maxima, joined from its slabs in order.
+struct BoundaryTables {
+    near: Vec<u32>,
+    near_weight: Vec<f32>,
+    near_cum: Vec<u64>,
+    junction: Vec<u32>,
+    separation: Vec<u32>,
+    sum: [f64; CHANNELS],
+    max: [f64; CHANNELS],
+}
+
+impl BoundaryTables {
+    fn merge(parts: &[SlabScan]) -> BoundaryTables {
+        let mut t = BoundaryTables {
+            near: Vec::new(),
+            near_weight: Vec::new(),
+            near_cum: Vec::new(),
+            junction: Vec::new(),
+            separation: Vec::new(),
+            sum: [0.0; CHANNELS],
+            max: [0.0; CHANNELS],
+        };
+        let mut acc = 0u64;
+        for p in parts {
+            t.junction.extend_from_slice(&p.junction);
+            t.separation.extend_from_slice(&p.separation);
+            for &(v, w) in &p.near {
+                t.near.push(v);
+                t.near_weight.push(w);
+                acc += w as u64;
+                t.near_cum.push(acc);
+            }
+            for c in 0..CHANNELS {
+                t.sum[c] += p.sum[c];
+                t.max[c] = t.max[c].max(p.max[c] as f64);
+            }
+        }
+        t
+    }
+}
+
+/// The whole-grid quarter's alias table (see [`SubjectSamples::far_prob`]).
+fn far_table(sdf: &[Vec<f32>], n: usize, slab: usize, t: &BoundaryTables) -> (Vec<f32>, Vec<u32>) {
+    if n == 0 {
+        return (Vec::new(), Vec::new());
+    }
+    // |sdf| >= the smallest spacing > 0; the guard is for degenerate affines.
+    let mean = t.sum.map(|m| (m / n as f64).max(f64::MIN_POSITIVE));
+    let ratio: [f64; CHANNELS] = std::array::from_fn(|c| t.max[c] / mean[c]);
+    let top = ratio.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    let offset: [f64; CHANNELS] = std::array::from_fn(|c| FAR_FACTOR * (ratio[c] - top));
+    let gain: [f64; CHANNELS] = std::array::from_fn(|c| FAR_FACTOR / mean[c]);
+    let mut w = vec![0.0f64; n];
+    let totals: Vec<f64> = w
+        .par_chunks_mut(slab)
+        .enumerate()
+        .map(|(k, out)| {
+            let mut total = 0.0;
+            for (o, x) in out.iter_mut().enumerate() {
+                let v = k * slab + o;
+                let mut sum = 0.0;
+                for c in 0..CHANNELS {
+                    let e = offset[c] - gain[c] * sdf[c][v].abs() as f64;
+                    // Terms below e^-80 weigh < 1e-34 against a total
+                    // >= e^-20: below the table's f32 resolution, as is
+                    // the error of the f32 exponential.
+                    if e > -80.0 {
+                        sum += (e as f32).exp() as f64;
+                    }
+                }
+                *x = sum;
+                total += sum;
+            }
+            total
+        })
+        .collect();
+    alias_table(&w, totals.iter().sum())
 }
 
 /// Draws `n` training points (see the module docs): `n/4` around junction

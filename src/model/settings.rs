@@ -1,7 +1,7 @@
 //! Training settings: the hyper-parameters stored with a model (so that a
 //! resumed run can check it continues the same run), their per-preset
 //! defaults, the loss weights and the schedule (phases, learning rate).
-//! What each one does is in [`crate::model::train`].
+//! What each one does is in the training module's documentation.
 
 use std::fmt;
 use std::str::FromStr;
@@ -41,7 +41,7 @@ pub const CODE_INIT_STD: f64 = 0.01;
 
 
 /// Training hyper-parameters, stored so that a resumed run can check it
-/// continues the same run. See [`crate::model::train::TrainOptions`].
+/// continues the same run (the run's paths and switches are `train::TrainOptions`).
 #[derive(Serialize, Deserialize, Clone, Debug, PartialEq)]
 pub struct TrainSettings {
     pub steps: usize,
