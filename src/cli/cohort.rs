@@ -24,7 +24,7 @@ pub struct RunArgs {
     /// Run shard I of N only (0-based, e.g. --shard $SLURM_ARRAY_TASK_ID/$SLURM_ARRAY_TASK_COUNT);
     /// join the shards with `chdmesh cohort merge`.
     #[arg(long)]
-    pub shard: Option<String>,
+    pub shard: Option<Shard>,
     /// Subjects generated at once (overrides the config's `threads`; 0 = one per core).
     #[arg(long)]
     pub threads: Option<usize>,
@@ -87,7 +87,7 @@ pub fn run_cohort(a: CohortArgs) -> Result<ExitCode> {
     if let Some(t) = a.run.threads {
         cfg.threads = t;
     }
-    let shard: Option<Shard> = a.run.shard.as_deref().map(str::parse).transpose()?;
+    let shard = a.run.shard;
     let progress = super::progress_printer("cohort");
     let r = cohort::run_sweep(&cfg, shard, &progress)
         .with_context(|| format!("sweep {}", config.display()))?;

@@ -92,7 +92,7 @@ pub struct TemplateCmdArgs {
     pub template: TemplateArgs,
     /// CHD type, e.g. Normal, VSD+ToF, or a 6-vector 0,1,0,0.5,0,0.
     #[arg(long = "type", value_name = "TYPE")]
-    pub type_: String,
+    pub type_: Diagnosis,
     /// Write the template's meshes, label map and validation report here.
     #[arg(long, short)]
     pub out: PathBuf,
@@ -105,7 +105,7 @@ pub struct SubjectArgs {
     /// prior (N(0, sigma^2)), subject:NAME (a training subject's code) or
     /// file:CODES.safetensors (written by `chdmesh fit`).
     #[arg(long, default_value = "training-stats")]
-    pub code: String,
+    pub code: CodeSource,
     /// Spread of sampled codes (training-stats: around the mean; prior: the std).
     #[arg(long, default_value_t = 1.0, allow_negative_numbers = true)]
     pub sigma: f64,
@@ -130,7 +130,7 @@ pub struct SubjectArgs {
 impl SubjectArgs {
     pub fn options(&self, seed: u64) -> Result<GenerateOptions> {
         flow::check_sigma(self.sigma).map_err(|e| anyhow::anyhow!("--{e}"))?;
-        let code = match self.code.parse::<CodeSource>()? {
+        let code = match self.code.clone() {
             CodeSource::TrainingStats { .. } => CodeSource::TrainingStats { sigma: self.sigma },
             CodeSource::Prior { .. } => CodeSource::Prior { sigma: self.sigma },
             c => c,
@@ -156,7 +156,7 @@ pub struct GenerateArgs {
     pub template: TemplateArgs,
     /// CHD type (repeatable: --type Normal --type VSD+ToF); N subjects of each.
     #[arg(long = "type", value_name = "TYPE", required = true)]
-    pub types: Vec<String>,
+    pub types: Vec<Diagnosis>,
     /// Subjects per type.
     #[arg(long, default_value_t = 1)]
     pub n: usize,
@@ -179,10 +179,10 @@ pub struct InterpolateArgs {
     pub template: TemplateArgs,
     /// Start type (type interpolation) or the fixed type (code interpolation).
     #[arg(long = "from-type", value_name = "TYPE")]
-    pub from_type: String,
+    pub from_type: Diagnosis,
     /// End type: interpolate the diagnosis vector with a fixed shape code.
     #[arg(long = "to-type", value_name = "TYPE")]
-    pub to_type: Option<String>,
+    pub to_type: Option<Diagnosis>,
     /// Code index of the start (and, for type interpolation, the fixed) shape code.
     #[arg(long, default_value_t = 0)]
     pub from_code: usize,
@@ -204,7 +204,7 @@ pub struct InterpolateArgs {
 }
 
 pub fn run_template(a: TemplateCmdArgs) -> Result<ExitCode> {
-    let d: Diagnosis = a.type_.parse()?;
+    let d = a.type_;
     let m = a.template.load()?;
     let tt = a.template.template(&m, &d)?;
     let written = meshing::write_outputs(&a.out, &tt.structures, &OutputOptions::default())?;
@@ -271,11 +271,7 @@ fn write_summary(out: &Path, records: &[SubjectRecord], name: &str) -> Result<()
 }
 
 pub fn run_generate(a: GenerateArgs) -> Result<ExitCode> {
-    let types: Vec<Diagnosis> = a
-        .types
-        .iter()
-        .map(|t| t.parse())
-        .collect::<crate::Result<_>>()?;
+    let types = &a.types;
     if a.n == 0 {
         bail!("--n must be at least 1");
     }
@@ -284,7 +280,7 @@ pub fn run_generate(a: GenerateArgs) -> Result<ExitCode> {
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
     let clock = Instant::now();
     let mut records = Vec::new();
-    for d in &types {
+    for d in types {
         let tt = a.template.template(&m, d)?;
         for i in a.first..a.first + a.n {
             let r = generate::generate_subject(&m, &tt, &opts, i, &a.out)
@@ -318,7 +314,7 @@ pub fn run_interpolate(a: InterpolateArgs) -> Result<ExitCode> {
     if a.to_type.is_some() == a.to_code.is_some() {
         bail!("give exactly one of --to-type (type interpolation, fixed code) and --to-code (code interpolation, fixed type)");
     }
-    let from: Diagnosis = a.from_type.parse()?;
+    let from = a.from_type;
     let opts = a.subject.options(a.seed)?;
     let m = a.template.load()?;
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
@@ -327,7 +323,7 @@ pub fn run_interpolate(a: InterpolateArgs) -> Result<ExitCode> {
     for k in 0..a.steps {
         let t = k as f32 / (a.steps - 1) as f32;
         let (d, code) = match (&a.to_type, a.to_code) {
-            (Some(to), _) => (from.lerp(&to.parse()?, t), code_a.shallow_clone()),
+            (Some(to), _) => (from.lerp(to, t), code_a.shallow_clone()),
             (None, Some(j)) => {
                 let code_b = flow::shape_code(&m, &opts.code, a.seed, j)?;
                 (from.clone(), &code_a * (1.0 - t as f64) + code_b * t as f64)

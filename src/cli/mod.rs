@@ -712,52 +712,48 @@ fn run_mesh(a: MeshArgs) -> Result<ExitCode> {
     })
 }
 
+impl TrainArgs {
+    /// The run's options: the preset's defaults, then every option given.
+    fn options(self) -> Result<crate::model::train::TrainOptions> {
+        let mut o = crate::model::train::TrainOptions::new(&self.data, &self.out, &self.preset)?;
+        let t = &mut o.train;
+        if let Some(s) = self.steps {
+            t.steps = s;
+            t.joint_after = s / 2;
+        }
+        t.joint_after = self.joint_after.unwrap_or(t.joint_after);
+        t.points = self.points.unwrap_or(t.points);
+        t.lr = self.lr.unwrap_or(t.lr);
+        t.seed = self.seed;
+        t.batch = self.batch;
+        t.pretrain_steps = self.pretrain_steps;
+        t.alter_period = self.alter_period;
+        t.pad_per_type = self.pad_per_type;
+        t.lipschitz_weight = self.lipschitz_weight;
+        t.separated_weight = self.separated_weight.unwrap_or(t.separated_weight);
+        t.touching_weight = self.touching_weight.unwrap_or(t.touching_weight);
+        t.touching_pairs = self.touching_pairs.unwrap_or(t.touching_pairs);
+        t.uniform_fraction = self.uniform_fraction.unwrap_or(t.uniform_fraction);
+        o.checkpoint_every = self.checkpoint_every;
+        o.resume = self.resume;
+        o.init_from = self.init_from;
+        o.stop_after = self.stop_after;
+        o.log = self.log;
+        o.cache = self.cache;
+        Ok(o)
+    }
+}
+
 fn run_train(a: TrainArgs) -> Result<ExitCode> {
     use crate::model::train;
-    let mut o = train::TrainOptions::new(&a.data, &a.out, &a.preset)?;
-    if let Some(s) = a.steps {
-        o.train.steps = s;
-        o.train.joint_after = s / 2;
-    }
-    if let Some(j) = a.joint_after {
-        o.train.joint_after = j;
-    }
-    if let Some(p) = a.points {
-        o.train.points = p;
-    }
-    if let Some(lr) = a.lr {
-        o.train.lr = lr;
-    }
-    o.train.seed = a.seed;
-    o.train.batch = a.batch;
-    o.train.pretrain_steps = a.pretrain_steps;
-    o.train.alter_period = a.alter_period;
-    o.train.pad_per_type = a.pad_per_type;
-    o.train.lipschitz_weight = a.lipschitz_weight;
-    if let Some(w) = a.separated_weight {
-        o.train.separated_weight = w;
-    }
-    if let Some(w) = a.touching_weight {
-        o.train.touching_weight = w;
-    }
-    if let Some(p) = a.touching_pairs {
-        o.train.touching_pairs = p;
-    }
-    if let Some(f) = a.uniform_fraction {
-        o.train.uniform_fraction = f;
-    }
-    o.checkpoint_every = a.checkpoint_every;
-    o.resume = a.resume;
-    o.init_from = a.init_from;
-    o.stop_after = a.stop_after;
-    o.log = a.log;
-    o.cache = a.cache;
+    let out = a.out.clone();
+    let o = a.options()?;
     let t = Instant::now();
     let r = train::train(&o)?;
     let last = r.losses.last().map_or(f64::NAN, |l| l.loss);
     println!(
         "trained {} to step {} of {} ({} this run, {:.3} s/step, last loss {last:.5}) in {:.0} s",
-        a.out.display(),
+        out.display(),
         r.step,
         o.train.steps,
         r.losses.len(),

@@ -299,17 +299,7 @@ pub fn run_sweep(
             .map(|r| r.expect("every subject has a row"))
             .collect(),
     };
-    let stem = shard.map_or_else(|| "manifest".to_string(), |s| s.manifest_stem());
-    manifest::write(&cfg.out, &stem, &manifest)?;
-    let contact_sheet = match shard {
-        None if cfg.outputs.contact_sheet => Some(sheet::write_contact_sheet(
-            &cfg.out,
-            &model.config.mapping,
-            &manifest,
-            cfg.outputs.contact_sheet_columns,
-        )?),
-        _ => None,
-    };
+    let contact_sheet = write_manifest(cfg, shard, &model, &manifest)?;
     Ok(SweepReport {
         manifest,
         generated,
@@ -319,6 +309,27 @@ pub fn run_sweep(
         workers,
         torch_threads,
         contact_sheet,
+    })
+}
+
+/// Writes the run's manifest (a shard's under its own name) and, for a
+/// whole run, the contact sheet.
+fn write_manifest(
+    cfg: &SweepConfig,
+    shard: Option<Shard>,
+    model: &LoadedModel,
+    manifest: &Manifest,
+) -> Result<Option<PathBuf>> {
+    let stem = shard.map_or_else(|| "manifest".to_string(), |s| s.manifest_stem());
+    manifest::write(&cfg.out, &stem, manifest)?;
+    Ok(match shard {
+        None if cfg.outputs.contact_sheet => Some(sheet::write_contact_sheet(
+            &cfg.out,
+            &model.config.mapping,
+            manifest,
+            cfg.outputs.contact_sheet_columns,
+        )?),
+        _ => None,
     })
 }
 
