@@ -588,3 +588,25 @@ pub mod diagnosis_pair_text {
         Ok([parse(a)?, parse(b)?])
     }
 }
+
+/// [`diagnosis_text`] for an optional diagnosis, `""` standing for none.
+pub mod optional_diagnosis_text {
+    use serde::{Deserialize, Deserializer, Serializer};
+
+    use super::Diagnosis;
+
+    pub fn serialize<S: Serializer>(d: &Option<Diagnosis>, s: S) -> Result<S::Ok, S::Error> {
+        match d {
+            Some(d) => s.collect_str(d),
+            None => s.serialize_str(""),
+        }
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Option<Diagnosis>, D::Error> {
+        let text = String::deserialize(d)?;
+        if text.is_empty() {
+            return Ok(None);
+        }
+        text.parse().map(Some).map_err(serde::de::Error::custom)
+    }
+}

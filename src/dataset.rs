@@ -177,7 +177,11 @@ struct TableColumns {
 impl TableColumns {
     fn row(&self, line: &str) -> std::result::Result<CohortRow, String> {
         let f: Vec<&str> = line.split(',').map(str::trim).collect();
-        let get = |c: usize| f.get(c).copied().ok_or_else(|| "the line is short".to_string());
+        let get = |c: usize| {
+            f.get(c)
+                .copied()
+                .ok_or_else(|| "the line is short".to_string())
+        };
         let mut v = [0.0f32; Defect::COUNT];
         for (d, c) in &self.defects {
             v[d.index()] = get(*c)?.parse().map_err(|_| format!("{d} is not 0/1"))?;
@@ -196,7 +200,9 @@ impl TableColumns {
 }
 
 /// The diagnosis table of `rows`: 0/1 flags in vector order, then the split.
-pub fn diagnosis_csv<'a>(rows: impl IntoIterator<Item = (&'a str, &'a Diagnosis, Split)>) -> String {
+pub fn diagnosis_csv<'a>(
+    rows: impl IntoIterator<Item = (&'a str, &'a Diagnosis, Split)>,
+) -> String {
     let mut s = String::from("subject");
     for d in Defect::ALL {
         s.push(',');

@@ -224,10 +224,10 @@ pub fn analyse(map: &LabelMap, min_contact_mm2: f64) -> TopologyReport {
     let (diagnosis, aorta_from, pulmonary_from, notes) = diagnose_from_contacts(&touches, &present);
 
     let mut contact_mm2 = BTreeMap::new();
-    for a in 0..NL {
+    for (a, areas) in area.iter().enumerate() {
         let row = (0..NL)
             .filter(|&b| b != a)
-            .map(|b| (label_name(b), area[a][b]))
+            .map(|b| (label_name(b), areas[b]))
             .collect();
         contact_mm2.insert(label_name(a), row);
     }

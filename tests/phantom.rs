@@ -2,8 +2,8 @@
 //! contacts that follow defect size, determinism, and pictures.
 
 use chdmesh::anatomy::{Defect, Diagnosis, Structure};
-use chdmesh::phantom::heart::{check_phantom_type, ConnectorKind, HeartParams};
 use chdmesh::dataset::Split;
+use chdmesh::phantom::heart::{check_phantom_type, ConnectorKind, HeartParams};
 use chdmesh::phantom::{self, build_label_map, generate_subject, CohortOptions, SubjectPlan};
 use chdmesh::rng::phantom_rng;
 use chdmesh::topology::{analyse, DEFAULT_MIN_CONTACT_MM2};

@@ -4,9 +4,9 @@
 use std::time::Instant;
 
 use chdmesh::anatomy::{CubeMapping, Diagnosis, LabelConvention, Structure};
+use chdmesh::labelmap::distance::{signed_distance, signed_distances};
 use chdmesh::labelmap::nifti::{read_label_map, write_label_map};
 use chdmesh::labelmap::LabelMap;
-use chdmesh::labelmap::distance::{signed_distance, signed_distances};
 use chdmesh::model::samples::{
     cache_path, occupancy_targets_at, prepare, prepare_cached, sample_points, sample_points_mixed,
     SubjectSamples, CHANNELS,

@@ -226,7 +226,7 @@ pub fn run_template(a: TemplateCmdArgs) -> Result<ExitCode> {
         "model": a.template.model.display().to_string(),
         "model_fingerprint": m.fingerprint,
         "type": d.to_string(),
-        "diagnosis_of_template": topo.diagnosis,
+        "diagnosis_of_template": topo.diagnosis.to_string(),
         "cache": tt.cache_dir.display().to_string(),
         "validation": report,
     });
@@ -326,7 +326,7 @@ pub fn run_interpolate(a: InterpolateArgs) -> Result<ExitCode> {
             (Some(to), _) => (from.lerp(to, t), code_a.shallow_clone()),
             (None, Some(j)) => {
                 let code_b = flow::shape_code(&m, &opts.code, a.seed, j)?;
-                (from.clone(), &code_a * (1.0 - t as f64) + code_b * t as f64)
+                (from, &code_a * (1.0 - t as f64) + code_b * t as f64)
             }
             _ => unreachable!("checked above"),
         };

@@ -235,7 +235,8 @@ struct TrainArgs {
     out: PathBuf,
     /// Network preset: small (CPU-sized), paper (the reference's sizes), or small-displacement /
     /// paper-displacement (the Table 4 ablation: one predicted displacement instead of the flow).
-    #[arg(long, default_value = "small")]
+    #[arg(long, default_value = "small",
+          value_parser = clap::builder::PossibleValuesParser::new(crate::model::config::PRESETS))]
     preset: String,
     /// Total training steps (default: small 5000, paper 36000).
     #[arg(long)]
@@ -632,9 +633,9 @@ fn run_validate(a: ValidateArgs) -> Result<ExitCode> {
 }
 
 fn run_mesh(a: MeshArgs) -> Result<ExitCode> {
-    if !(a.target_edge.is_finite() && a.target_edge > 0.0)
-        || !(a.smooth_mm.is_finite() && a.smooth_mm >= 0.0)
-    {
+    let edge_ok = a.target_edge.is_finite() && a.target_edge > 0.0;
+    let smooth_ok = a.smooth_mm.is_finite() && a.smooth_mm >= 0.0;
+    if !edge_ok || !smooth_ok {
         bail!(
             "--target-edge must be positive and --smooth-mm non-negative (got {} and {})",
             a.target_edge,

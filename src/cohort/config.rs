@@ -48,8 +48,8 @@ pub struct SweepConfig {
 #[derive(Deserialize, Serialize, Clone, Debug, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct TypeCount {
-    #[serde(rename = "type")]
-    pub type_: String,
+    #[serde(rename = "type", with = "crate::anatomy::diagnosis_text")]
+    pub type_: Diagnosis,
     pub n: usize,
     #[serde(default)]
     pub first: usize,
@@ -165,7 +165,7 @@ impl SweepConfig {
         }
         let mut seen = Vec::new();
         for t in &self.types {
-            let d: Diagnosis = t.type_.parse()?;
+            let d = t.type_;
             if t.n == 0 {
                 return Err(Error::Invalid(format!(
                     "type {}: n must be at least 1",
@@ -202,10 +202,7 @@ impl SweepConfig {
     }
 
     pub fn diagnoses(&self) -> Vec<Diagnosis> {
-        self.types
-            .iter()
-            .map(|t| t.type_.parse().expect("checked at load"))
-            .collect()
+        self.types.iter().map(|t| t.type_).collect()
     }
 
     pub fn template_options(&self) -> TemplateOptions {

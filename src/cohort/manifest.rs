@@ -12,6 +12,7 @@ use std::path::Path;
 use serde::{Deserialize, Serialize};
 
 use super::config::Gates;
+use crate::anatomy::Diagnosis;
 use crate::error::{Error, Result};
 use crate::fsutil::write_atomic;
 use crate::generate::{StructureRecord, SubjectRecord, SubjectTimes};
@@ -20,13 +21,15 @@ use crate::generate::{StructureRecord, SubjectRecord, SubjectTimes};
 pub struct ManifestRow {
     pub subject: String,
     /// Requested type.
-    #[serde(rename = "type")]
-    pub type_: String,
+    #[serde(rename = "type", with = "crate::anatomy::diagnosis_text")]
+    pub type_: Diagnosis,
     pub index: usize,
     pub passed: bool,
     /// Why the subject failed (gates, or the error that stopped it).
     pub failures: Vec<String>,
-    pub diagnosed: String,
+    /// `None` when the subject failed before it was diagnosed (`""` in the files).
+    #[serde(with = "crate::anatomy::optional_diagnosis_text")]
+    pub diagnosed: Option<Diagnosis>,
     pub diagnosis_matches: bool,
     /// Largest count of intersecting face pairs within one structure.
     pub max_pairs_within: usize,
@@ -57,7 +60,10 @@ pub struct StructureFaces {
 /// Smallest finite value of `of` over the record's structures (a value
 /// JSON cannot hold, such as the NaN of a structure without tets, is
 /// skipped).
-fn min_over_structures(r: &SubjectRecord, of: impl Fn(&StructureRecord) -> Option<f64>) -> Option<f64> {
+fn min_over_structures(
+    r: &SubjectRecord,
+    of: impl Fn(&StructureRecord) -> Option<f64>,
+) -> Option<f64> {
     r.structures
         .iter()
         .filter_map(of)
@@ -72,13 +78,17 @@ impl ManifestRow {
         let closed = structures.iter().all(|s| s.closed_manifold);
         let mut row = ManifestRow {
             subject: record.subject.clone(),
-            type_: record.requested.to_string(),
+            type_: record.requested,
             index: record.index,
             passed: false,
             failures: Vec::new(),
-            diagnosed: record.diagnosed.to_string(),
+            diagnosed: Some(record.diagnosed),
             diagnosis_matches: record.diagnosis_matches,
-            max_pairs_within: structures.iter().map(|s| s.intersecting_pairs).max().unwrap_or(0),
+            max_pairs_within: structures
+                .iter()
+                .map(|s| s.intersecting_pairs)
+                .max()
+                .unwrap_or(0),
             max_pairs_between: record
                 .between
                 .iter()
@@ -116,14 +126,14 @@ impl ManifestRow {
     }
 
     /// The row of a subject whose generation failed with `error`.
-    pub fn failed(subject: &str, type_: &str, index: usize, error: &str) -> ManifestRow {
+    pub fn failed(subject: &str, type_: &Diagnosis, index: usize, error: &str) -> ManifestRow {
         ManifestRow {
             subject: subject.to_string(),
-            type_: type_.to_string(),
+            type_: *type_,
             index,
             passed: false,
             failures: vec![format!("error: {error}")],
-            diagnosed: String::new(),
+            diagnosed: None,
             diagnosis_matches: false,
             max_pairs_within: 0,
             max_pairs_between: 0,
@@ -170,7 +180,8 @@ impl ManifestRow {
         if g.require_diagnosis && !self.diagnosis_matches {
             fail(format!(
                 "diagnosed {} instead of {}",
-                self.diagnosed, self.type_
+                diagnosed_text(self.diagnosed),
+                self.type_
             ));
         }
         self.passed = self.failures.is_empty();
@@ -226,7 +237,7 @@ pub fn csv(rows: &[ManifestRow]) -> String {
             r.index,
             r.passed,
             r.failures.join("; ").replace('"', "'"),
-            r.diagnosed,
+            diagnosed_text(r.diagnosed),
             r.diagnosis_matches,
             r.max_pairs_within,
             r.max_pairs_between,
@@ -258,22 +269,34 @@ pub fn read(path: &Path) -> Result<Manifest> {
     serde_json::from_slice(&bytes).map_err(|e| Error::format(path, e.to_string()))
 }
 
+/// A row's diagnosis as the files write it (empty when it has none).
+fn diagnosed_text(d: Option<Diagnosis>) -> String {
+    d.map_or_else(String::new, |d| d.to_string())
+}
+
+/// The rows' types in first-appearance order.
+fn types_in_order(rows: &[ManifestRow]) -> Vec<Diagnosis> {
+    let mut types: Vec<Diagnosis> = Vec::new();
+    for r in rows {
+        if !types.contains(&r.type_) {
+            types.push(r.type_);
+        }
+    }
+    types
+}
+
 /// Per type: subjects, passed, diagnosed as requested, subjects with an
 /// inverted tet, the largest within-structure pair count, the smallest
 /// flow Jacobian. Types in first-appearance order.
 pub fn type_table(rows: &[ManifestRow]) -> String {
-    let mut types: Vec<&str> = Vec::new();
-    for r in rows {
-        if !types.contains(&r.type_.as_str()) {
-            types.push(&r.type_);
-        }
-    }
+    let types = types_in_order(rows);
     let mut s = format!(
         "{:<16} {:>4} {:>7} {:>10} {:>9} {:>15} {:>9}\n",
         "type", "n", "passed", "diagnosed", "inverted", "max pairs/str.", "min J"
     );
     for t in types {
         let rs: Vec<&ManifestRow> = rows.iter().filter(|r| r.type_ == t).collect();
+        let t = t.to_string();
         let n = rs.len();
         let count = |f: &dyn Fn(&ManifestRow) -> bool| rs.iter().filter(|r| f(r)).count();
         let max_pairs = rs.iter().map(|r| r.max_pairs_within).max().unwrap_or(0);
@@ -304,12 +327,7 @@ pub fn intersected_faces_table(rows: &[ManifestRow]) -> String {
         names.join(" | "),
         "---|".repeat(names.len())
     );
-    let mut types: Vec<&str> = Vec::new();
-    for r in rows {
-        if !types.contains(&r.type_.as_str()) {
-            types.push(&r.type_);
-        }
-    }
+    let types = types_in_order(rows);
     let line = |label: &str, rs: &[&ManifestRow]| {
         let cells: Vec<String> = names
             .iter()
@@ -331,7 +349,7 @@ pub fn intersected_faces_table(rows: &[ManifestRow]) -> String {
     };
     for t in &types {
         let rs: Vec<&ManifestRow> = rows.iter().filter(|r| r.type_ == *t).collect();
-        out.push_str(&line(t, &rs));
+        out.push_str(&line(&t.to_string(), &rs));
     }
     let all: Vec<&ManifestRow> = rows.iter().collect();
     out.push_str(&line("all", &all));

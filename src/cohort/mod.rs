@@ -145,7 +145,7 @@ fn run_subject(
     cfg: &SweepConfig,
     p: &Planned,
 ) -> ManifestRow {
-    let failed = |e: String| ManifestRow::failed(&p.name, &p.diagnosis.to_string(), p.index, &e);
+    let failed = |e: String| ManifestRow::failed(&p.name, &p.diagnosis, p.index, &e);
     let template = match template {
         Ok(t) => t,
         Err(e) => return failed(format!("template stage: {e}")),
@@ -167,11 +167,7 @@ type Templates = Vec<(Diagnosis, std::result::Result<TypeTemplate, String>)>;
 /// The template stage for `types` (each once, in first-appearance order;
 /// cached across runs). A type whose template fails keeps its error, which
 /// fails only that type's subjects.
-fn build_templates(
-    cfg: &SweepConfig,
-    model: &LoadedModel,
-    types: &[Diagnosis],
-) -> Templates {
+fn build_templates(cfg: &SweepConfig, model: &LoadedModel, types: &[Diagnosis]) -> Templates {
     let cache = cfg
         .template
         .cache
@@ -199,7 +195,11 @@ struct Work<'a> {
 
 impl Work<'_> {
     /// The rows of `subjects`, in their order; `progress` gets the count done.
-    fn run(&self, subjects: &[&Planned], progress: &(dyn Fn(usize) + Sync)) -> Result<Vec<ManifestRow>> {
+    fn run(
+        &self,
+        subjects: &[&Planned],
+        progress: &(dyn Fn(usize) + Sync),
+    ) -> Result<Vec<ManifestRow>> {
         let workers = self.workers;
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(workers)
@@ -224,7 +224,11 @@ impl Work<'_> {
         }))
     }
 
-    fn row(&self, worker_model: &std::result::Result<LoadedModel, String>, p: &Planned) -> ManifestRow {
+    fn row(
+        &self,
+        worker_model: &std::result::Result<LoadedModel, String>,
+        p: &Planned,
+    ) -> ManifestRow {
         let t = self
             .templates
             .iter()
@@ -233,7 +237,7 @@ impl Work<'_> {
             .expect("built above");
         match worker_model {
             Ok(m) => run_subject(m, t, self.opts, self.cfg, p),
-            Err(e) => ManifestRow::failed(&p.name, &p.diagnosis.to_string(), p.index, e),
+            Err(e) => ManifestRow::failed(&p.name, &p.diagnosis, p.index, e),
         }
     }
 }

@@ -91,7 +91,6 @@ impl std::str::FromStr for CodeSource {
     }
 }
 
-
 /// The shape code `[1, C, R, R, R]` of subject `index` (see the module docs).
 pub fn shape_code(
     model: &LoadedModel,

@@ -17,8 +17,8 @@ use tch::Tensor;
 
 use crate::anatomy::{Diagnosis, LabelConvention};
 use crate::error::{Error, Result};
-use crate::labelmap::nifti;
 use crate::generate::flow::{shape_code, CodeSource};
+use crate::labelmap::nifti;
 use crate::labelmap::LabelMap;
 use crate::model::checkpoint::LoadedModel;
 use crate::model::fit::reconstruct_label_maps;

@@ -108,7 +108,9 @@ pub fn jacobian_report(template: &TetMesh, pushed: &[[f64; 3]]) -> JacobianRepor
         min = min.min(j);
         max = max.max(j);
         sum += j;
-        inverted += usize::from(!(j > 0.0));
+        // NaN (a degenerate template tet) counts as inverted.
+        let positive = j > 0.0;
+        inverted += usize::from(!positive);
     }
     let n = template.tets.len();
     JacobianReport {
@@ -332,8 +334,7 @@ pub fn generate_subject_with_code(
     let t = Instant::now();
     let topo = topology::analyse(&map, topology::DEFAULT_MIN_CONTACT_MM2);
     times.diagnose_s = t.elapsed().as_secs_f64();
-    let diagnosis_matches =
-        template.diagnosis.is_binary() && topo.diagnosis == template.diagnosis;
+    let diagnosis_matches = template.diagnosis.is_binary() && topo.diagnosis == template.diagnosis;
 
     let mut failures: Vec<String> = report
         .gates
@@ -364,7 +365,14 @@ pub fn generate_subject_with_code(
         files: Vec::new(),
         run_key: opts.run_key.clone(),
     };
-    write_subject(&out.join(&name), &anatomy, &map, &opts.outputs, &mut record, clock)?;
+    write_subject(
+        &out.join(&name),
+        &anatomy,
+        &map,
+        &opts.outputs,
+        &mut record,
+        clock,
+    )?;
     Ok(record)
 }
 
@@ -414,7 +422,10 @@ fn write_subject(
     clock: Instant,
 ) -> Result<()> {
     let t = Instant::now();
-    let name = final_dir.file_name().expect("a subject folder").to_string_lossy();
+    let name = final_dir
+        .file_name()
+        .expect("a subject folder")
+        .to_string_lossy();
     let tmp = final_dir.with_file_name(format!(".tmp-{name}"));
     let _ = std::fs::remove_dir_all(&tmp);
     let written = write_outputs(&tmp, &anatomy.structures, outputs)?;

@@ -96,7 +96,6 @@ pub struct TypeTemplate {
     pub from_cache: bool,
 }
 
-
 fn hex(bytes: &[u8]) -> String {
     bytes.iter().map(|b| format!("{b:02x}")).collect()
 }
@@ -160,7 +159,7 @@ pub fn type_template(
         write_cache(&dir, &label_map, &structures, diagnosis, opts)?;
     }
     Ok(TypeTemplate {
-        diagnosis: diagnosis.clone(),
+        diagnosis: *diagnosis,
         label_map,
         structures,
         cache_dir: dir,
@@ -255,7 +254,7 @@ fn read_cached(dir: &Path, diagnosis: &Diagnosis) -> Result<TypeTemplate> {
         });
     }
     Ok(TypeTemplate {
-        diagnosis: diagnosis.clone(),
+        diagnosis: *diagnosis,
         label_map,
         structures,
         cache_dir: dir.to_path_buf(),

@@ -423,7 +423,10 @@ fn check_weights(
 }
 
 /// The Adam moments of `opath`, each checked against its variable.
-fn read_moments(opath: &Path, expected: &HashMap<String, Tensor>) -> Result<HashMap<String, Tensor>> {
+fn read_moments(
+    opath: &Path,
+    expected: &HashMap<String, Tensor>,
+) -> Result<HashMap<String, Tensor>> {
     let moments = read_named(opath)?;
     let mut names: Vec<&String> = expected.keys().collect();
     names.sort();

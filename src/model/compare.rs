@@ -342,7 +342,11 @@ pub fn compare(
     for m in models {
         let dir = out.join(model_name(m));
         let path = dir.join("eval.json");
-        let reused = if reuse { reuse_eval(&path, m, s)? } else { None };
+        let reused = if reuse {
+            reuse_eval(&path, m, s)?
+        } else {
+            None
+        };
         let e = match reused {
             Some(e) => e,
             None => {
@@ -356,7 +360,10 @@ pub fn compare(
     }
     let tallies: Vec<SetTallies> = done.iter().map(set_tallies).collect();
     let md = compare_markdown(&done, &tallies, s);
-    write_atomic(&out.join("compare.json"), &serde_json::to_vec_pretty(&compare_json(&done, &tallies, s))?)?;
+    write_atomic(
+        &out.join("compare.json"),
+        &serde_json::to_vec_pretty(&compare_json(&done, &tallies, s))?,
+    )?;
     write_atomic(&out.join("compare.md"), md.as_bytes())?;
     Ok((md, done))
 }

@@ -280,21 +280,31 @@ pub struct SubjectDice {
     pub seconds: f64,
 }
 
-fn evaluate_one(
-    model: &LoadedModel,
-    name: &str,
-    d: &Diagnosis,
+/// One subject to score: its name, diagnosis, set and codes (z_s, z_ds).
+struct Scored<'a> {
+    name: &'a str,
+    diagnosis: &'a Diagnosis,
     set: SubjectSet,
     codes: (tch::Tensor, tch::Tensor),
+}
+
+fn evaluate_one(
+    model: &LoadedModel,
+    subject: Scored,
     truth: &LabelMap,
-    step: usize,
-    largest_component: bool,
+    opts: &EvalOptions,
 ) -> SubjectDice {
+    let Scored {
+        name,
+        diagnosis: d,
+        set,
+        codes,
+    } = subject;
     let t = std::time::Instant::now();
-    let grid = subsample(truth, step);
+    let grid = subsample(truth, opts.grid_step);
     let (mut s0, mut s1) =
         fit::reconstruct_label_maps(model, d, &codes.0, &codes.1, grid.dims, grid.affine);
-    if largest_component {
+    if opts.largest_component {
         topology::keep_largest_components(&mut s0);
         topology::keep_largest_components(&mut s1);
     }
@@ -338,16 +348,13 @@ pub fn evaluate(
             model.z_s.get(i as i64).unsqueeze(0),
             model.z_ds.get(i as i64).unsqueeze(0),
         );
-        let r = evaluate_one(
-            model,
+        let subject = Scored {
             name,
-            &d,
-            SubjectSet::Seen,
+            diagnosis: &d,
+            set: SubjectSet::Seen,
             codes,
-            &truth,
-            opts.grid_step,
-            opts.largest_component,
-        );
+        };
+        let r = evaluate_one(model, subject, &truth, opts);
         progress(&r);
         rows.push(r);
     }
@@ -371,16 +378,13 @@ pub fn evaluate(
         let t = std::time::Instant::now();
         let truth = folder.read_subject(name)?;
         let r = fit::fit(model, &samples::prepare(&truth), d, &opts.fit)?;
-        let mut row = evaluate_one(
-            model,
+        let subject = Scored {
             name,
-            d,
-            SubjectSet::Unseen,
-            (r.z_s, r.z_ds),
-            &truth,
-            opts.grid_step,
-            opts.largest_component,
-        );
+            diagnosis: d,
+            set: SubjectSet::Unseen,
+            codes: (r.z_s, r.z_ds),
+        };
+        let mut row = evaluate_one(model, subject, &truth, opts);
         row.seconds = t.elapsed().as_secs_f64(); // the fit included
         progress(&row);
         rows.push(row);

@@ -22,9 +22,9 @@ use crate::anatomy::{Defect, Diagnosis};
 use crate::error::{Error, Result};
 use crate::labelmap::LabelMap;
 use crate::model::checkpoint::{LoadedModel, CODES_PATH};
+use crate::model::optim::Adam;
 use crate::model::samples::{sample_points_mixed, SubjectSamples, CHANNELS};
 use crate::model::template::occupancy_label;
-use crate::model::optim::Adam;
 use crate::rng::step_rng;
 
 #[derive(Clone, Debug)]
@@ -122,7 +122,8 @@ pub fn fit(
     if samples.is_empty() {
         return Err(Error::Invalid("cannot fit an empty label map".into()));
     }
-    if opts.iterations == 0 || opts.points < 4 || opts.code_res < 2 || !(opts.lr > 0.0) {
+    let lr_positive = opts.lr > 0.0;
+    if opts.iterations == 0 || opts.points < 4 || opts.code_res < 2 || !lr_positive {
         return Err(Error::Invalid(format!(
             "fit: iterations must be positive, points at least 4, code resolution at least 2 and lr positive (got {}, {}, {}, {})",
             opts.iterations, opts.points, opts.code_res, opts.lr

@@ -128,11 +128,7 @@ impl Adam {
     }
 
     /// Restores moments saved by [`state`](Self::state).
-    pub fn restore(
-        &mut self,
-        moments: &HashMap<String, Tensor>,
-        steps: [u64; 3],
-    ) -> Result<()> {
+    pub fn restore(&mut self, moments: &HashMap<String, Tensor>, steps: [u64; 3]) -> Result<()> {
         tch::no_grad(|| -> Result<()> {
             for p in &mut self.params {
                 for (prefix, dst) in [("m", &mut p.m), ("v", &mut p.v)] {
@@ -150,4 +146,3 @@ impl Adam {
         Ok(())
     }
 }
-

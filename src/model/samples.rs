@@ -125,7 +125,6 @@ const CACHE_MAGIC: &[u8; 8] = b"CHDMSDF\0";
 /// column-major); then the payload, then its checksum (u64).
 const CACHE_HEADER_LEN: usize = 8 + 4 + 4 + 3 * 8 + 16 * 8;
 
-
 // ---------------------------------------------------------------------------
 // Per-subject sample sets.
 

@@ -39,7 +39,6 @@ pub const PAD_PER_TYPE: usize = 10;
 /// Standard deviation of the initial latent codes.
 pub const CODE_INIT_STD: f64 = 0.01;
 
-
 /// Training hyper-parameters, stored so that a resumed run can check it
 /// continues the same run (the run's paths and switches are `train::TrainOptions`).
 #[derive(Serialize, Deserialize, Clone, Debug, PartialEq)]
@@ -106,7 +105,6 @@ fn reference_lipschitz_weight() -> f64 {
 fn no_padding() -> usize {
     1
 }
-
 
 impl TrainSettings {
     /// Defaults for a network: small (and its variants): 5000 steps, 4096
@@ -257,4 +255,3 @@ pub fn learning_rate(lr: f64, step: usize, steps: usize) -> f64 {
     let t = step as f64 / steps.max(1) as f64;
     lr * (LR_FLOOR + (1.0 - LR_FLOOR) * 0.5 * (1.0 + (std::f64::consts::PI * t).cos()))
 }
-

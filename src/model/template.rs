@@ -147,6 +147,9 @@ pub fn type_template_refined(
     )
 }
 
+/// The network's occupancy of a batch of cube points (7 channels each).
+pub type OccupancyFn<'a> = dyn FnMut(&[[f32; 3]]) -> Vec<[f32; CHANNELS]> + 'a;
+
 /// Coarse-to-fine evaluation of an occupancy field (`evaluate`: cube points
 /// -> seven channels) on a `coarse * 2^levels` grid over the cube. The
 /// coarse grid is evaluated everywhere. At each finer level a voxel sits
@@ -160,7 +163,7 @@ pub fn type_template_refined(
 /// a coarse label. Features that leave no trace on the coarse grid are
 /// missed, as in any such scheme.
 pub fn refine_coarse_to_fine(
-    evaluate: &mut dyn FnMut(&[[f32; 3]]) -> Vec<[f32; CHANNELS]>,
+    evaluate: &mut OccupancyFn,
     mapping: &CubeMapping,
     coarse: usize,
     levels: usize,
@@ -221,7 +224,7 @@ fn inherits(coarse: &LabelMap, certain: &[bool], i: usize, j: usize, k: usize) -
 }
 
 fn refine_once(
-    evaluate: &mut dyn FnMut(&[[f32; 3]]) -> Vec<[f32; CHANNELS]>,
+    evaluate: &mut OccupancyFn,
     mapping: &CubeMapping,
     coarse: &LabelMap,
     certain: &[bool],

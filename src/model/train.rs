@@ -95,11 +95,11 @@ use crate::model::contacts::{
 };
 use crate::model::network::Sdf4chd;
 use crate::model::optim::{group_of, Adam};
+use crate::model::samples::{prepare_cached, sample_points_mixed, SubjectSamples, CHANNELS};
 use crate::model::settings::{
     learning_rate, Phase, TouchingPairs, TrainSettings, CODE_INIT_STD, W_CODE, W_OCC,
 };
 use crate::rng::step_rng;
-use crate::model::samples::{prepare_cached, sample_points_mixed, SubjectSamples, CHANNELS};
 use crate::{Error, Result};
 
 static INIT_LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
@@ -270,6 +270,9 @@ fn read_training_map(file: &Path) -> Result<LabelMap> {
     Ok(map)
 }
 
+/// A subject's sampled points and their occupancy targets.
+type SampledPoints = (Vec<[f32; 3]>, Vec<[f32; CHANNELS]>);
+
 /// Points `[B, N, 3]` and targets `[B, N, 7]` of the given subjects.
 fn batch_tensors(
     subjects: &[&Subject],
@@ -280,7 +283,7 @@ fn batch_tensors(
     domain: &str,
     step: usize,
 ) -> (Tensor, Tensor) {
-    let parts: Vec<(Vec<[f32; 3]>, Vec<[f32; CHANNELS]>)> = subjects
+    let parts: Vec<SampledPoints> = subjects
         .par_iter()
         .enumerate()
         .map(|(slot, s)| {
@@ -371,18 +374,31 @@ pub struct ContactBatch {
     pub h: f64,
 }
 
+/// A batch's network inputs and targets: points `[B, N, 3]`, occupancy
+/// targets `[B, N, 7]`, diagnosis vectors `[B, 6]` and the batch's codes.
+pub struct Batch<'a> {
+    pub p: &'a Tensor,
+    pub occ: &'a Tensor,
+    pub diag: &'a Tensor,
+    pub z_s: &'a Tensor,
+    pub z_ds: &'a Tensor,
+}
+
 /// The training loss for a batch (see the module docs); returns the total
 /// (a graph) and the terms.
 pub fn training_loss(
     model: &Sdf4chd,
-    p: &Tensor,
-    occ: &Tensor,
-    diag: &Tensor,
-    z_s: &Tensor,
-    z_ds: &Tensor,
+    batch: &Batch,
     w_lip: f64,
     contact: Option<&ContactBatch>,
 ) -> (Tensor, StepLoss) {
+    let Batch {
+        p,
+        occ,
+        diag,
+        z_s,
+        z_ds,
+    } = *batch;
     let flowed = model.flow(p, z_s, true);
     let (s0, s1) = model.forward_flowed(p, &flowed, diag, z_s, z_ds);
     let occ_s1 = (&s1 - occ).square().mean(Kind::Float);
@@ -851,13 +867,16 @@ fn main_step(
     let zs_b = state.z_s.index_select(0, &it);
     let zds_b = state.z_ds.index_select(0, &it);
     let contact = contact_batch(settings, cohort, run, &chosen);
+    let batch = Batch {
+        p: &p,
+        occ: &occ,
+        diag: &diag,
+        z_s: &zs_b,
+        z_ds: &zds_b,
+    };
     let (total, terms) = training_loss(
         &state.model,
-        &p,
-        &occ,
-        &diag,
-        &zs_b,
-        &zds_b,
+        &batch,
         settings.lipschitz_weight,
         Some(&contact),
     );

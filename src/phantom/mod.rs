@@ -169,7 +169,6 @@ pub fn plan_mix(mix: &[(Diagnosis, usize)], n: usize) -> Result<Vec<SubjectPlan>
     Ok(plans)
 }
 
-
 /// Removes every contact the design did not intend: where two structures
 /// that must not touch are face neighbours, the voxel of the lower-priority
 /// one becomes background. Vessels and chambers drawn as overlapping
@@ -331,7 +330,11 @@ struct CohortRecord<'a> {
 
 /// The diagnosis table of the planned subjects ([`crate::dataset`]).
 pub fn diagnosis_csv(plans: &[SubjectPlan]) -> String {
-    dataset::diagnosis_csv(plans.iter().map(|p| (p.name.as_str(), &p.diagnosis, p.split)))
+    dataset::diagnosis_csv(
+        plans
+            .iter()
+            .map(|p| (p.name.as_str(), &p.diagnosis, p.split)),
+    )
 }
 
 /// Generates the cohort into `out`: `labels/<subject>.nii.gz`,
@@ -390,10 +393,7 @@ pub fn write_cohort(
     let json = serde_json::to_vec_pretty(&record)
         .map_err(|e| Error::Invalid(format!("serialising subjects.json: {e}")))?;
     crate::fsutil::write_atomic(&out.join("subjects.json"), &json)?;
-    crate::fsutil::write_atomic(
-        &folder.table_path(),
-        diagnosis_csv(&plans).as_bytes(),
-    )?;
+    crate::fsutil::write_atomic(&folder.table_path(), diagnosis_csv(&plans).as_bytes())?;
     Ok(plans)
 }
 
