@@ -3,13 +3,12 @@
 //! same training, evaluation and sampling commands as SDF4CHD.
 
 use std::path::Path;
-use std::process::Command;
 
+use crate::util::{chdmesh, tiny_cohort, torch_rng};
 use chdmesh::model::checkpoint;
 use chdmesh::model::config::{Architecture, NetworkConfig, PRESETS};
 use chdmesh::model::network::{instance_norm, output_activation, sample_grid, Sdf4chd};
 use chdmesh::model::train::{self, TrainOptions};
-use chdmesh::phantom::{self, CohortOptions};
 use tch::{nn, Device, Kind, Tensor};
 
 /// Parameters of linear layers with biases.
@@ -19,6 +18,7 @@ fn linear(dims: &[(usize, usize)]) -> usize {
 
 #[test]
 fn baseline_presets_have_the_parts_the_paper_describes() {
+    let _rng = torch_rng();
     for base in ["small", "paper"] {
         for (suffix, arch) in [
             ("ndf", Architecture::Ndf),
@@ -51,6 +51,7 @@ fn baseline_presets_have_the_parts_the_paper_describes() {
 
 #[test]
 fn the_paper_deepsdf_is_eight_layers_of_512_with_the_input_again_at_layer_4() {
+    let _rng = torch_rng();
     let cfg = NetworkConfig::from_preset("paper-deepsdf").unwrap();
     assert_eq!(cfg.decoder_skip_layer(), Some(4));
     let vs = nn::VarStore::new(Device::Cpu);
@@ -158,6 +159,7 @@ fn max_diff(a: &Tensor, b: &Tensor) -> f64 {
 
 #[test]
 fn deepsdf_decodes_the_point_and_its_code_directly() {
+    let _rng = torch_rng();
     let (p, d, z_s, z_ds) = inputs();
     let (_vs, m) = small_model("small-deepsdf");
     let (s0, s1) = m.forward(&p, &d, &z_s, &z_ds);
@@ -175,6 +177,7 @@ fn deepsdf_decodes_the_point_and_its_code_directly() {
 
 #[test]
 fn conditional_deepsdf_reads_the_diagnosis() {
+    let _rng = torch_rng();
     let (p, d, z_s, z_ds) = inputs();
     let (_vs, m) = small_model("small-cdeepsdf");
     let (s0, s1) = m.forward(&p, &d, &z_s, &z_ds);
@@ -189,6 +192,7 @@ fn conditional_deepsdf_reads_the_diagnosis() {
 
 #[test]
 fn ndf_deforms_one_template_whatever_the_type() {
+    let _rng = torch_rng();
     let (p, d, z_s, z_ds) = inputs();
     let (_vs, m) = small_model("small-ndf");
     let (s0, s1) = m.forward(&p, &d, &z_s, &z_ds);
@@ -200,22 +204,8 @@ fn ndf_deforms_one_template_whatever_the_type() {
     assert!(m.type_template(&p, &d).equal(&m.type_template(&p, &other)));
 }
 
-fn tiny_cohort(dir: &Path) {
-    phantom::write_cohort(
-        dir,
-        &CohortOptions {
-            n: 14,
-            types: vec![],
-            seed: 1,
-            size: 48,
-            spacing_mm: 3.5,
-        },
-        &|_, _| {},
-    )
-    .unwrap();
-}
-
 fn train_tiny(data: &Path, out: &Path, preset: &str) {
+    let _rng = torch_rng();
     let mut o = TrainOptions::new(data, out, preset).unwrap();
     o.network = NetworkConfig {
         preset: format!("tiny-{preset}"),
@@ -243,13 +233,6 @@ fn train_tiny(data: &Path, out: &Path, preset: &str) {
         .all(|l| l.separated.is_none() && l.touching.is_none()));
 }
 
-fn chdmesh(args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_chdmesh"))
-        .args(args)
-        .output()
-        .expect("run chdmesh")
-}
-
 #[test]
 fn baselines_train_evaluate_compare_and_sample_through_the_same_commands() {
     let tmp = tempfile::tempdir().unwrap();
@@ -259,7 +242,10 @@ fn baselines_train_evaluate_compare_and_sample_through_the_same_commands() {
     let ndf = tmp.path().join("ndf");
     train_tiny(&data, &cdeep, "small-cdeepsdf");
     train_tiny(&data, &ndf, "small-ndf");
-    let loaded = checkpoint::load(&cdeep).unwrap();
+    let loaded = {
+        let _rng = torch_rng();
+        checkpoint::load(&cdeep).unwrap()
+    };
     assert_eq!(loaded.config.network.architecture, Architecture::Cdeepsdf);
 
     // No template to mesh: a clear error naming the model.

@@ -11,15 +11,13 @@ use chdmesh::mesh::{extract_level_set, extract_structure, TriMesh};
 use chdmesh::Error;
 use nalgebra::Matrix4;
 use std::f64::consts::PI;
-use std::path::Path;
 use std::time::Instant;
 
-mod common;
-use common::V;
+use crate::util::{self, real_data, V, WH_MAP};
 
 /// Unit icosphere (3 subdivisions -> 642 vertices), labelled `label`.
 fn icosphere(subdivisions: u32, label: u8) -> TriMesh {
-    let (vertices, triangles) = common::icosphere(subdivisions);
+    let (vertices, triangles) = util::icosphere(subdivisions);
     let labels = vec![label; triangles.len()];
     TriMesh {
         vertices,
@@ -196,7 +194,9 @@ fn remeshing_a_marching_sphere_keeps_it_closed_and_its_volume() {
 
 #[test]
 fn remeshing_the_real_lv_keeps_it_closed_and_its_volume() {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/real/wh.nii.gz");
+    let Some(path) = real_data(WH_MAP) else {
+        return;
+    };
     let t0 = Instant::now();
     let map = read_label_map(&path, LabelConvention::Mmwhs).unwrap();
     let lv = extract_structure(&map, Structure::LV);

@@ -2,20 +2,10 @@
 //! and the cause, a non-zero exit and no panic; nothing already written is
 //! lost; the real map is diagnosed Normal.
 
-mod common;
-use common::RawNifti;
-
 use std::path::Path;
-use std::process::{Command, Output};
+use std::process::Output;
 
-const REAL_MAP: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/data/real/wh.nii.gz");
-
-fn chdmesh(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_chdmesh"))
-        .args(args)
-        .output()
-        .expect("run chdmesh")
-}
+use crate::util::{chdmesh, real_arg, RawNifti, WH_MAP};
 
 /// Asserts a failed run whose stderr contains every needle and no panic.
 #[track_caller]
@@ -199,8 +189,11 @@ fn a_failed_command_leaves_existing_outputs_untouched() {
 
 #[test]
 fn the_real_map_in_mmwhs_order_is_diagnosed_normal() {
+    let Some(real) = real_arg(WH_MAP) else {
+        return;
+    };
     let out = chdmesh(&[
-        "diagnose", REAL_MAP, "--labels", "mmwhs", "--json", "--expect", "Normal",
+        "diagnose", &real, "--labels", "mmwhs", "--json", "--expect", "Normal",
     ]);
     assert!(
         out.status.success(),
@@ -224,7 +217,7 @@ fn the_real_map_in_mmwhs_order_is_diagnosed_normal() {
         assert_eq!(v["components"][s]["count"], 1, "{s}");
     }
     // Read in the wrong order, the same file is no longer a normal heart.
-    let wrong = chdmesh(&["diagnose", REAL_MAP, "--expect", "Normal"]);
+    let wrong = chdmesh(&["diagnose", &real, "--expect", "Normal"]);
     assert_eq!(wrong.status.code(), Some(2));
 }
 

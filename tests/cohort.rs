@@ -8,9 +8,8 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
+use crate::util::{chdmesh, torch_rng, BIN, DEFAULT_MODEL as MODEL};
 use chdmesh::cohort::{self, manifest, Shard, SweepConfig};
-
-const MODEL: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/templates/default-model");
 
 fn write_config(dir: &Path, out: &str, types: &[(&str, usize)], extra: &str) -> PathBuf {
     let mut s = format!("model = \"{MODEL}\"\nout = \"{out}\"\nseed = 3\n\n");
@@ -48,6 +47,8 @@ fn subject_dirs(out: &Path) -> Vec<String> {
 
 #[test]
 fn three_shards_merged_equal_one_run() {
+    // The sweep runs in this process, and loading the model builds networks.
+    let _rng = torch_rng();
     let tmp = tempfile::tempdir().unwrap();
     let types = [("Normal", 3), ("VSD+ToF", 2)];
     let one = SweepConfig::load(&write_config(tmp.path(), "one", &types, "")).unwrap();
@@ -128,8 +129,7 @@ fn sigkill_halfway_then_resume_finishes_every_subject_once() {
         "[outputs]\ncontact_sheet = false\n",
     );
     let out = tmp.path().join("killed");
-    let bin = env!("CARGO_BIN_EXE_chdmesh");
-    let mut child = Command::new(bin)
+    let mut child = Command::new(BIN)
         .args(["cohort", cfg_path.to_str().unwrap(), "--threads", "1"])
         .stdout(Stdio::null())
         .stderr(Stdio::null())
@@ -157,10 +157,7 @@ fn sigkill_halfway_then_resume_finishes_every_subject_once() {
     assert!(before < 8, "killed after the end");
     assert!(!out.join("manifest.json").exists());
 
-    let o = Command::new(bin)
-        .args(["cohort", cfg_path.to_str().unwrap(), "--threads", "2"])
-        .output()
-        .unwrap();
+    let o = chdmesh(&["cohort", cfg_path.to_str().unwrap(), "--threads", "2"]);
     let stdout = String::from_utf8_lossy(&o.stdout);
     assert!(
         o.status.success(),
@@ -213,10 +210,7 @@ fn a_failed_gate_fails_subjects_not_the_sweep() {
         &[("Normal", 2)],
         "[outputs]\ncontact_sheet = false\n\n[gates]\nmin_scaled_jacobian = 1.5\n",
     );
-    let o = Command::new(env!("CARGO_BIN_EXE_chdmesh"))
-        .args(["cohort", cfg.to_str().unwrap()])
-        .output()
-        .unwrap();
+    let o = chdmesh(&["cohort", cfg.to_str().unwrap()]);
     let stdout = String::from_utf8_lossy(&o.stdout);
     assert_eq!(o.status.code(), Some(2), "{stdout}");
     let m = manifest::read(&tmp.path().join("gated/manifest.json")).unwrap();
@@ -262,10 +256,7 @@ fn bad_configs_are_clear_errors() {
         Shard { index: 2, count: 3 }
     );
     // A missing config names the file.
-    let o = Command::new(env!("CARGO_BIN_EXE_chdmesh"))
-        .args(["cohort", "/nonexistent/sweep.toml"])
-        .output()
-        .unwrap();
+    let o = chdmesh(&["cohort", "/nonexistent/sweep.toml"]);
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("/nonexistent/sweep.toml"));
 }

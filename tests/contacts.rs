@@ -13,6 +13,8 @@ use chdmesh::model::network::Sdf4chd;
 use nalgebra::Matrix4;
 use tch::{nn, Device, Kind, Tensor};
 
+use crate::util::torch_rng;
+
 /// 3 mm voxels (9 mm^2 faces): LV | RV touch over 4 faces; LA and RA have
 /// myocardium between; PA touches RA over a single face; Ao is absent.
 fn layout() -> LabelMap {
@@ -152,6 +154,7 @@ fn tiny_model() -> (nn::VarStore, Sdf4chd) {
 
 #[test]
 fn contact_terms_match_a_brute_force_evaluation() {
+    let _rng = torch_rng();
     let (_vs, model) = tiny_model();
     let (b, n) = (2i64, 40i64);
     tch::manual_seed(5);
@@ -226,6 +229,7 @@ fn contact_terms_match_a_brute_force_evaluation() {
 
 #[test]
 fn contact_terms_train_the_type_network_only() {
+    let _rng = torch_rng();
     let (vs, model) = tiny_model();
     let p_t =
         (Tensor::rand([1, 30, 3], (Kind::Float, Device::Cpu)) * 1.6 - 0.8).set_requires_grad(true);

@@ -6,20 +6,11 @@
 //! map with an empty structure with a clear error.
 
 use std::path::Path;
-use std::process::{Command, Output};
 
+use crate::util::{chdmesh, real_data, DEFAULT_MODEL as MODEL, WH_MAP};
 use chdmesh::anatomy::{LabelConvention, Structure};
 use chdmesh::labelmap::nifti;
 use chdmesh::topology;
-
-const MODEL: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/templates/default-model");
-
-fn chdmesh(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_chdmesh"))
-        .args(args)
-        .output()
-        .expect("run chdmesh")
-}
 
 #[test]
 fn interpolating_normal_to_tof_grows_the_ventricular_contact() {
@@ -77,8 +68,10 @@ fn interpolating_normal_to_tof_grows_the_ventricular_contact() {
 
 #[test]
 fn fit_refuses_a_map_with_an_empty_structure() {
+    let Some(real) = real_data(WH_MAP) else {
+        return;
+    };
     let tmp = tempfile::tempdir().unwrap();
-    let real = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/real/wh.nii.gz");
     let mut map = nifti::read_label_map(&real, LabelConvention::ImageChd).unwrap();
     for l in map.data.iter_mut() {
         if *l == Structure::PA.label() {

@@ -3,52 +3,10 @@
 
 use std::path::Path;
 
+use crate::util::tiny_model;
 use chdmesh::anatomy::{Diagnosis, Structure};
 use chdmesh::generate::{self, flow, CodeSource, GenerateOptions, TemplateOptions};
 use chdmesh::meshing::MeshingOptions;
-use chdmesh::model::checkpoint;
-use chdmesh::model::config::NetworkConfig;
-use chdmesh::model::train::{self, TrainOptions};
-use chdmesh::phantom::{self, CohortOptions};
-
-/// A tiny model whose type network was pretrained long enough on a Normal
-/// phantom to produce all seven structures.
-fn fixture_model(dir: &Path) -> std::path::PathBuf {
-    let data = dir.join("cohort");
-    phantom::write_cohort(
-        &data,
-        &CohortOptions {
-            n: 14,
-            types: vec![],
-            seed: 1,
-            size: 48,
-            spacing_mm: 3.5,
-        },
-        &|_, _| {},
-    )
-    .unwrap();
-    let out = dir.join("model");
-    let mut o = TrainOptions::new(&data, &out, "small").unwrap();
-    o.network = NetworkConfig {
-        preset: "tiny".into(),
-        width: 48,
-        type_mlp_layers: 2,
-        flow_mlp_layers: 2,
-        correction_mlp_layers: 2,
-        ..NetworkConfig::small()
-    };
-    o.train.steps = 30;
-    o.train.points = 1024;
-    o.train.lr = 2e-3;
-    o.train.pretrain_steps = 400;
-    o.train.alter_period = 5;
-    o.train.joint_after = 15;
-    o.checkpoint_every = 30;
-    o.progress = false;
-    o.command_line = vec!["test".into()];
-    train::train(&o).unwrap();
-    out
-}
 
 fn options() -> TemplateOptions {
     TemplateOptions {
@@ -64,9 +22,9 @@ fn options() -> TemplateOptions {
 #[test]
 fn template_stage_flow_stage_and_records() {
     let tmp = tempfile::tempdir().unwrap();
-    let model_dir = fixture_model(tmp.path());
-    let m = checkpoint::load(&model_dir).unwrap();
-    let fp = generate::template::model_fingerprint(&model_dir).unwrap();
+    let model = tiny_model();
+    let m = model.load();
+    let fp = generate::template::model_fingerprint(&model.dir).unwrap();
     let cache = tmp.path().join("cache");
     let d: Diagnosis = "Normal".parse().unwrap();
 
@@ -242,11 +200,12 @@ fn jacobian_of_a_known_map() {
 fn fitting_is_deterministic_and_codes_round_trip() {
     use chdmesh::model::fit::{self, FitOptions, ReduceOnPlateau};
     let tmp = tempfile::tempdir().unwrap();
-    let model_dir = fixture_model(tmp.path());
-    let m = checkpoint::load(&model_dir).unwrap();
+    let model = tiny_model();
+    let m = model.load();
     let map = chdmesh::labelmap::nifti::read_label_map(
-        &tmp.path()
-            .join("cohort/labels")
+        &model
+            .cohort
+            .join("labels")
             .join(format!("{}.nii.gz", m.config.subjects[0])),
         chdmesh::anatomy::LabelConvention::ImageChd,
     )
@@ -393,9 +352,8 @@ fn vsd_analysis_finds_hits_and_misses() {
 fn evaluation_reports_seen_and_unseen_dice() {
     use chdmesh::model::eval::{self, EvalOptions};
     use chdmesh::model::fit::FitOptions;
-    let tmp = tempfile::tempdir().unwrap();
-    let model_dir = fixture_model(tmp.path());
-    let m = checkpoint::load(&model_dir).unwrap();
+    let model = tiny_model();
+    let m = model.load();
     // The 14-subject fixture cohort has no test split (one subject per
     // type); fitting its training subjects exercises the same path.
     let opts = EvalOptions {
@@ -410,7 +368,7 @@ fn evaluation_reports_seen_and_unseen_dice() {
         sets: eval::EvalSets::Both,
         largest_component: false,
     };
-    let rows = eval::evaluate(&m, &tmp.path().join("cohort"), &opts, &|_| {}).unwrap();
+    let rows = eval::evaluate(&m, &model.cohort, &opts, &|_| {}).unwrap();
     assert_eq!(rows.iter().filter(|r| r.set == "seen").count(), 2);
     assert!(rows.iter().any(|r| r.set == "unseen"));
     for r in &rows {
@@ -446,8 +404,8 @@ fn evaluation_reports_seen_and_unseen_dice() {
     // recomputed here, and the counts of the summary.
     for r in rows.iter().filter(|r| r.set == "seen") {
         let truth = chdmesh::labelmap::nifti::read_label_map(
-            &tmp.path()
-                .join("cohort")
+            &model
+                .cohort
                 .join("labels")
                 .join(format!("{}.nii.gz", r.subject)),
             chdmesh::anatomy::LabelConvention::ImageChd,
@@ -479,7 +437,7 @@ fn evaluation_reports_seen_and_unseen_dice() {
         split: "nosuchsplit".into(),
         ..opts.clone()
     };
-    let e = eval::evaluate(&m, &tmp.path().join("cohort"), &bad, &|_| {})
+    let e = eval::evaluate(&m, &model.cohort, &bad, &|_| {})
         .unwrap_err()
         .to_string();
     assert!(
@@ -494,10 +452,10 @@ fn evaluation_reports_seen_and_unseen_dice() {
         largest_component: true,
         ..opts.clone()
     };
-    let row = &eval::evaluate(&m, &tmp.path().join("cohort"), &lcc, &|_| {}).unwrap()[0];
+    let row = &eval::evaluate(&m, &model.cohort, &lcc, &|_| {}).unwrap()[0];
     let truth = chdmesh::labelmap::nifti::read_label_map(
-        &tmp.path()
-            .join("cohort")
+        &model
+            .cohort
             .join("labels")
             .join(format!("{}.nii.gz", row.subject)),
         chdmesh::anatomy::LabelConvention::ImageChd,
@@ -522,7 +480,7 @@ fn evaluation_reports_seen_and_unseen_dice() {
     ] {
         let only = eval::evaluate(
             &m,
-            &tmp.path().join("cohort"),
+            &model.cohort,
             &EvalOptions {
                 sets,
                 ..opts.clone()

@@ -4,23 +4,12 @@
 //! pymeshlab cross-checks (tests/python/test_geometry.py) go to
 //! target/geometry-samples/.
 
-mod common;
-
+use crate::util::{self, chdmesh, real_arg, real_map, WH_MAP, WH_TEMPLATE};
 use chdmesh::anatomy::{LabelConvention, Structure};
-use chdmesh::labelmap::nifti::read_label_map;
 use chdmesh::mesh::TriMesh;
 use chdmesh::meshio;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
-
-const REAL_MAP: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/data/real/wh.nii.gz");
-
-fn chdmesh(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_chdmesh"))
-        .args(args)
-        .output()
-        .expect("run chdmesh")
-}
+use std::process::Output;
 
 fn samples(name: &str) -> PathBuf {
     let d = Path::new(env!("CARGO_MANIFEST_DIR"))
@@ -40,7 +29,7 @@ fn text(o: &Output) -> String {
 }
 
 fn sphere(d: [f64; 3], label: u8) -> TriMesh {
-    let (mut vertices, triangles) = common::icosphere(3);
+    let (mut vertices, triangles) = util::icosphere(3);
     for p in &mut vertices {
         for a in 0..3 {
             p[a] += d[a];
@@ -61,10 +50,13 @@ fn overlapping_spheres() -> TriMesh {
 
 #[test]
 fn the_real_segmentation_meshes_into_valid_solver_files() {
+    let Some(real) = real_arg(WH_MAP) else {
+        return;
+    };
     let out = samples("real");
     let o = chdmesh(&[
         "mesh",
-        REAL_MAP,
+        &real,
         "--labels",
         "mmwhs",
         "--out",
@@ -98,11 +90,11 @@ fn the_real_segmentation_meshes_into_valid_solver_files() {
         );
     }
     // Surfaces lie in the label map's mm space: bounding boxes within one voxel of the voxels'.
-    let map = read_label_map(Path::new(REAL_MAP), LabelConvention::Mmwhs).unwrap();
+    let map = real_map().unwrap();
     let spacing = map.spacing();
     let tol = spacing.iter().cloned().fold(0.0, f64::max);
     for s in Structure::ALL {
-        let (lo, hi) = voxel_box(&map, s);
+        let (lo, hi) = voxel_box(map, s);
         let surface = meshio::read_surface(
             &out.join(format!("{}.vtp", s.name())),
             LabelConvention::ImageChd,
@@ -232,12 +224,12 @@ fn a_tetgen_crash_is_an_error_and_a_failed_gate_not_a_dead_process() {
 
 #[test]
 fn the_real_surface_passes_validate_with_tetrahedra() {
+    let Some(template) = real_arg(WH_TEMPLATE) else {
+        return;
+    };
     let o = chdmesh(&[
         "validate",
-        concat!(
-            env!("CARGO_MANIFEST_DIR"),
-            "/../shared/data/real/wh_template.vtp"
-        ),
+        &template,
         "--labels",
         "mmwhs",
         "--tetrahedralize",

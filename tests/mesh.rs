@@ -3,7 +3,6 @@
 //! reflected grids; torus; two spheres), Taubin smoothing, and the real map.
 
 use std::f64::consts::PI;
-use std::path::Path;
 use std::time::Instant;
 
 use chdmesh::anatomy::{LabelConvention, Structure};
@@ -14,7 +13,7 @@ use chdmesh::mesh::{
 };
 use nalgebra::{Matrix4, Vector4};
 
-const REAL_MAP: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/data/real/wh.nii.gz");
+use crate::util::{real_data, WH_MAP};
 
 // ---------------------------------------------------------------------------
 // Helpers
@@ -469,12 +468,11 @@ fn taubin_smoothing_keeps_volume_and_reduces_staircase() {
 
 #[test]
 fn real_map_surfaces() {
-    if !Path::new(REAL_MAP).exists() {
-        eprintln!("skipping: {REAL_MAP} not found");
+    let Some(real) = real_data(WH_MAP) else {
         return;
-    }
+    };
     let t0 = Instant::now();
-    let map = nifti::read_label_map(Path::new(REAL_MAP), LabelConvention::Mmwhs).unwrap();
+    let map = nifti::read_label_map(&real, LabelConvention::Mmwhs).unwrap();
     let t_read = t0.elapsed();
     // FACTS.md, skimage marching cubes (mL).
     let facts = [

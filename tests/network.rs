@@ -6,16 +6,9 @@ use chdmesh::model::network::{
     instance_norm, leaky_relu, output_activation, parameter_count, positional_encoding,
     sample_grid, LipLinear, Sdf4chd, SHAPE_PATH, TYPE_PATH,
 };
-use std::sync::{Mutex, MutexGuard};
 use tch::{nn, Device, Kind, Tensor};
 
-/// libtorch's default generator is global and the tests run on parallel
-/// threads: every test holds this lock so that seeded runs are reproducible.
-static RNG: Mutex<()> = Mutex::new(());
-
-fn rng_lock() -> MutexGuard<'static, ()> {
-    RNG.lock().unwrap_or_else(|e| e.into_inner())
-}
+use crate::util::torch_rng;
 
 fn vec_f64(t: &Tensor) -> Vec<f64> {
     Vec::<f64>::try_from(t.to_kind(Kind::Double).flatten(0, -1)).unwrap()
@@ -42,7 +35,7 @@ fn mlp_params(in_dim: usize, w: usize, hidden: usize, out: usize) -> usize {
 
 #[test]
 fn presets_and_validation() {
-    let _rng = rng_lock();
+    let _rng = torch_rng();
     assert_eq!(
         NetworkConfig::from_preset("paper").unwrap(),
         NetworkConfig::paper()
@@ -149,7 +142,7 @@ fn presets_and_validation() {
 
 #[test]
 fn positional_encoding_sizes_values_and_positivity() {
-    let _rng = rng_lock();
+    let _rng = torch_rng();
     let x = Tensor::rand([5, 7, 3], (Kind::Float, Device::Cpu)) * 2.0 - 1.0;
     assert_eq!(positional_encoding(&x, 6).size(), [5, 7, 39]);
     assert_eq!(positional_encoding(&x, 4).size(), [5, 7, 27]);
@@ -213,7 +206,7 @@ fn trilinear(g: &[f64], dims: [usize; 4], p: [f64; 3]) -> Vec<f64> {
 
 #[test]
 fn grid_sampling_matches_hand_trilinear() {
-    let _rng = rng_lock();
+    let _rng = torch_rng();
     tch::manual_seed(3);
     // Unequal axis lengths so that any axis mix-up shows.
     let dims = [2usize, 3, 4, 5];
@@ -261,7 +254,7 @@ fn grid_sampling_matches_hand_trilinear() {
 
 #[test]
 fn grid_sampling_axis_order() {
-    let _rng = rng_lock();
+    let _rng = torch_rng();
     // A grid that varies only along W (its last axis) = its node index.
     let w = Tensor::arange(4, (Kind::Float, Device::Cpu))
         .view([1, 1, 1, 1, 4])
@@ -295,7 +288,7 @@ fn grid_sampling_axis_order() {
 
 #[test]
 fn instance_norm_per_channel() {
-    let _rng = rng_lock();
+    let _rng = torch_rng();
     let z = Tensor::randn([2, 3, 4, 4, 4], (Kind::Float, Device::Cpu)) * 5.0 + 2.0;
     let n = instance_norm(&z);
     let mean = n.mean_dim(&[2i64, 3, 4][..], false, Kind::Float);
@@ -306,7 +299,7 @@ fn instance_norm_per_channel() {
 
 #[test]
 fn lip_linear_bound_and_loose_equivalence() {
-    let _rng = rng_lock();
+    let _rng = torch_rng();
     tch::manual_seed(11);
     let vs = nn::VarStore::new(Device::Cpu);
     let layer = LipLinear::new(&(vs.root() / "lip"), 16, 8, true);
@@ -348,7 +341,7 @@ fn lip_linear_bound_and_loose_equivalence() {
 
 #[test]
 fn inverse_flow_undoes_forward_flow_to_euler_error() {
-    let _rng = rng_lock();
+    let _rng = torch_rng();
     tch::manual_seed(5);
     let vs = nn::VarStore::new(Device::Cpu);
     let model = Sdf4chd::new(&vs.root(), &test_config()).unwrap();
@@ -382,7 +375,7 @@ fn inverse_flow_undoes_forward_flow_to_euler_error() {
 
 #[test]
 fn output_activation_values() {
-    let _rng = rng_lock();
+    let _rng = torch_rng();
     let x = Tensor::from_slice(&[-2.0f32, -0.5, 0.0, 0.25, 1.0, 0.99 / 0.95, 2.0, 10.0]);
     let got = vec_f64(&output_activation(&x));
     let want = [-0.1, -0.025, 0.0, 0.25, 1.0, 0.99 / 0.95, 1.09, 1.49];
@@ -393,7 +386,7 @@ fn output_activation_values() {
 
 #[test]
 fn paper_parameter_count_and_forward_shapes() {
-    let _rng = rng_lock();
+    let _rng = torch_rng();
     tch::manual_seed(1);
     let vs = nn::VarStore::new(Device::Cpu);
     let model = Sdf4chd::new(&vs.root(), &NetworkConfig::paper()).unwrap();
@@ -454,7 +447,7 @@ fn paper_parameter_count_and_forward_shapes() {
 
 #[test]
 fn initialisation_and_variable_names() {
-    let _rng = rng_lock();
+    let _rng = torch_rng();
     tch::manual_seed(9);
     let vs = nn::VarStore::new(Device::Cpu);
     let _model = Sdf4chd::new(&vs.root(), &NetworkConfig::paper()).unwrap();
@@ -503,7 +496,7 @@ fn initialisation_and_variable_names() {
 
 #[test]
 fn small_preset_count_and_timing() {
-    let _rng = rng_lock();
+    let _rng = torch_rng();
     tch::manual_seed(2);
     let cfg = NetworkConfig::small();
     let vs = nn::VarStore::new(Device::Cpu);
@@ -559,7 +552,7 @@ fn small_preset_count_and_timing() {
 
 #[test]
 fn deterministic_with_manual_seed() {
-    let _rng = rng_lock();
+    let _rng = torch_rng();
     let run = || {
         tch::manual_seed(42);
         let vs = nn::VarStore::new(Device::Cpu);
@@ -578,7 +571,7 @@ fn deterministic_with_manual_seed() {
 
 #[test]
 fn lipschitz_off_is_plain_and_bound_is_zero() {
-    let _rng = rng_lock();
+    let _rng = torch_rng();
     let cfg = NetworkConfig {
         lipschitz: false,
         instance_norm: false,
@@ -595,7 +588,7 @@ fn lipschitz_off_is_plain_and_bound_is_zero() {
 
 #[test]
 fn leaky_relu_any_slope() {
-    let _rng = rng_lock();
+    let _rng = torch_rng();
     let x = Tensor::randn([1000], (Kind::Float, Device::Cpu)).set_requires_grad(true);
     for slope in [0.01, 0.02, 0.2] {
         let y = leaky_relu(&x, slope);

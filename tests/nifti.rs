@@ -3,17 +3,13 @@
 
 use std::fs;
 use std::path::Path;
-use std::sync::OnceLock;
 
-mod common;
-use common::*;
+use crate::util::*;
 
 use chdmesh::anatomy::{LabelConvention, Structure};
 use chdmesh::labelmap::nifti::{self, AffineSource, Datatype};
 use chdmesh::labelmap::{resample, LabelMap};
 use nalgebra::{Matrix3, Matrix4, Vector4};
-
-const REAL_MAP: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/data/real/wh.nii.gz");
 
 // ---------------------------------------------------------------------------
 // Helpers
@@ -955,14 +951,11 @@ fn isotropic_resampling_handles_permuted_flipped_and_rotated_affines() {
 // ---------------------------------------------------------------------------
 // The real map
 
-fn real_map() -> &'static LabelMap {
-    static MAP: OnceLock<LabelMap> = OnceLock::new();
-    MAP.get_or_init(|| nifti::read_label_map(Path::new(REAL_MAP), LabelConvention::Mmwhs).unwrap())
-}
-
 #[test]
 fn real_map_matches_the_measured_facts() {
-    let map = real_map();
+    let Some(map) = real_map() else {
+        return;
+    };
     assert_eq!(map.dims, [512, 512, 248]);
     let mut expected = [0usize; 8];
     expected[0] = 61_453_339;
@@ -987,7 +980,7 @@ fn real_map_matches_the_measured_facts() {
     assert!(approx(&map.affine, &affine, 1e-4), "{}", map.affine);
     assert!((map.voxel_volume() - 0.1490115).abs() < 1e-6);
 
-    let hdr = nifti::read_header(Path::new(REAL_MAP)).unwrap();
+    let hdr = nifti::read_header(&real_data(WH_MAP).unwrap()).unwrap();
     assert!(hdr.gzipped && !hdr.big_endian);
     assert_eq!(hdr.datatype, Datatype::Int16);
     assert_eq!((hdr.qform_code, hdr.sform_code, hdr.xyzt_units), (1, 0, 2));
@@ -998,7 +991,9 @@ fn real_map_matches_the_measured_facts() {
 
 #[test]
 fn real_map_round_trips_through_another_convention() {
-    let map = real_map();
+    let Some(map) = real_map() else {
+        return;
+    };
     let dir = tempdir();
     let path = dir.path().join("wh-imagechd.nii.gz");
     nifti::write_label_map(&path, map, LabelConvention::ImageChd).unwrap();
@@ -1012,7 +1007,7 @@ fn real_map_round_trips_through_another_convention() {
         "qform reproduces the original"
     );
     // Read as the wrong convention, the file is refused with a pointer to the right one.
-    let err = nifti::read_label_map(Path::new(REAL_MAP), LabelConvention::MmwhsRaw)
+    let err = nifti::read_label_map(&real_data(WH_MAP).unwrap(), LabelConvention::MmwhsRaw)
         .unwrap_err()
         .to_string();
     assert!(
@@ -1023,7 +1018,9 @@ fn real_map_round_trips_through_another_convention() {
 
 #[test]
 fn real_map_resampled_to_1mm_keeps_every_volume_within_5_percent() {
-    let map = real_map();
+    let Some(map) = real_map() else {
+        return;
+    };
     let out = resample::resample_isotropic(map, 1.0);
     assert_eq!(out.spacing(), [1.0, 1.0, 1.0]);
     let before = map.label_counts();

@@ -336,16 +336,12 @@ fn mean_uv(p: &Panel, s: Structure) -> (f64, f64) {
 
 #[test]
 fn real_heart_renders_in_anatomical_orientation() {
-    let path = Path::new(concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/../shared/data/real/wh.nii.gz"
-    ));
-    let map =
-        chdmesh::labelmap::nifti::read_label_map(path, chdmesh::anatomy::LabelConvention::Mmwhs)
-            .unwrap();
-    let view = plan_view(&map);
+    let Some(map) = crate::util::real_map() else {
+        return;
+    };
+    let view = plan_view(map);
     assert_eq!(view.foreground_voxels, 3_558_373);
-    let panels = sample_panels(&map, &view);
+    let panels = sample_panels(map, &view);
     let largest = panels.iter().map(|p| p.width.max(p.height)).max().unwrap();
     assert!((300..=400).contains(&largest), "{largest} px");
 
@@ -379,7 +375,7 @@ fn real_heart_renders_in_anatomical_orientation() {
 
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("wh.png");
-    write_preview(&out, &map, "wh.nii.gz  Normal").unwrap();
+    write_preview(&out, map, "wh.nii.gz  Normal").unwrap();
     let (info, buf) = decode(&out);
     let img = Image {
         width: info.width as usize,

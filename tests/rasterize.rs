@@ -1,19 +1,18 @@
 //! Surfaces back to label maps: exact on the voxel surfaces of a real
 //! segmentation, and the right volume and shells for analytic shapes.
 
-mod common;
-
+use crate::util::{self, real_data, WH_MAP};
 use chdmesh::anatomy::{LabelConvention, Structure};
 use chdmesh::labelmap::{nifti, LabelMap};
 use chdmesh::mesh::{self, rasterize, TriMesh};
 use nalgebra::Matrix4;
 
-const REAL_MAP: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/data/real/wh.nii.gz");
-
 #[test]
 fn voxel_surfaces_of_the_real_map_rasterise_back_exactly() {
-    let map =
-        nifti::read_label_map(std::path::Path::new(REAL_MAP), LabelConvention::ImageChd).unwrap();
+    let Some(real) = real_data(WH_MAP) else {
+        return;
+    };
+    let map = nifti::read_label_map(&real, LabelConvention::ImageChd).unwrap();
     // Every structure's marching surface passes halfway between centres, so
     // parity at the centres must give the map back voxel for voxel (where
     // two structures' surfaces share faces, the first in order wins, which
@@ -34,7 +33,7 @@ fn voxel_surfaces_of_the_real_map_rasterise_back_exactly() {
 }
 
 fn sphere(radius: f64, centre: [f64; 3], label: u8, inward: bool) -> TriMesh {
-    let (v, t) = common::icosphere(5);
+    let (v, t) = util::icosphere(5);
     TriMesh {
         vertices: v
             .iter()

@@ -2,7 +2,7 @@
 //! area, shading follows Lambert, occlusion and orientation follow the
 //! conventions, output is deterministic, and sheets are laid out as stated.
 
-mod common;
+use crate::util;
 
 use std::f64::consts::PI;
 
@@ -20,7 +20,7 @@ use chdmesh::render::{
 
 /// An outward-wound icosphere of radius `r` around `c`, all faces `s`.
 fn icosphere(subdivisions: u32, c: [f64; 3], r: f64, s: Structure) -> TriMesh {
-    let (v, f) = common::icosphere(subdivisions);
+    let (v, f) = util::icosphere(subdivisions);
     let vertices = v
         .into_iter()
         .map(|p| [c[0] + r * p[0], c[1] + r * p[1], c[2] + r * p[2]])

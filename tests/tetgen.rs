@@ -9,8 +9,7 @@ use chdmesh::Error;
 use std::collections::{BTreeSet, HashMap};
 use std::time::Instant;
 
-mod common;
-use common::{cross, dot, icosphere, sub, two_spheres, V};
+use crate::util::{cross, dot, icosphere, sub, two_spheres, V};
 
 /// Half a radius along x, plus a symmetry-breaking nudge (see `two_spheres`).
 const SHIFT: V = [0.5, 0.01, 0.001];

@@ -1,8 +1,11 @@
 //! Proves the libtorch toolchain: tch links, runs and computes.
 use tch::{Device, Kind, Tensor};
 
+use crate::util::torch_rng;
+
 #[test]
 fn tch_matmul_runs_on_the_pinned_libtorch() {
+    let _rng = torch_rng();
     let a = Tensor::from_slice(&[1.0f32, 2.0, 3.0, 4.0]).reshape([2, 2]);
     let b = a.matmul(&a.transpose(0, 1));
     let v: Vec<f32> = b.reshape([-1]).try_into().unwrap();

@@ -2,6 +2,7 @@
 
 use std::path::Path;
 
+use crate::util::{tiny_cohort, torch_rng};
 use chdmesh::anatomy::{Diagnosis, LabelConvention, Structure};
 use chdmesh::labelmap::nifti;
 use chdmesh::model::checkpoint::{self, CONFIG_FILE, WEIGHTS_FILE};
@@ -13,18 +14,7 @@ use chdmesh::phantom::{self, CohortOptions};
 use tch::Tensor;
 
 fn cohort(dir: &Path) {
-    phantom::write_cohort(
-        dir,
-        &CohortOptions {
-            n: 14,
-            types: vec![],
-            seed: 1,
-            size: 48,
-            spacing_mm: 3.5,
-        },
-        &|_, _| {},
-    )
-    .unwrap();
+    tiny_cohort(dir);
     let rows = train::read_diagnosis_table(&dir.join("diagnosis.csv")).unwrap();
     assert!(
         rows.iter().any(|r| r.2 == "train"),
@@ -67,6 +57,7 @@ fn err_text<T>(r: chdmesh::Result<T>) -> String {
 
 #[test]
 fn loss_decreases() {
+    let _rng = torch_rng();
     let tmp = tempfile::tempdir().unwrap();
     let data = tmp.path().join("cohort");
     cohort(&data);
@@ -106,6 +97,7 @@ fn variables(dir: &Path) -> Vec<(String, Tensor)> {
 
 #[test]
 fn resume_reproduces_the_uninterrupted_run() {
+    let _rng = torch_rng();
     let tmp = tempfile::tempdir().unwrap();
     let data = tmp.path().join("cohort");
     cohort(&data);
@@ -163,6 +155,7 @@ fn resume_reproduces_the_uninterrupted_run() {
 
 #[test]
 fn fine_tuning_starts_from_the_parent_and_records_its_recipe() {
+    let _rng = torch_rng();
     let tmp = tempfile::tempdir().unwrap();
     let data = tmp.path().join("cohort");
     cohort(&data);
@@ -252,6 +245,7 @@ fn fine_tuning_starts_from_the_parent_and_records_its_recipe() {
 
 #[test]
 fn bad_model_directories_are_errors() {
+    let _rng = torch_rng();
     let tmp = tempfile::tempdir().unwrap();
     let data = tmp.path().join("cohort");
     cohort(&data);
@@ -304,6 +298,7 @@ fn bad_model_directories_are_errors() {
 
 #[test]
 fn bad_training_data_are_errors() {
+    let _rng = torch_rng();
     let tmp = tempfile::tempdir().unwrap();
     // Empty folder: no diagnosis.csv.
     let empty = tmp.path().join("empty");
@@ -348,6 +343,7 @@ fn bad_training_data_are_errors() {
 
 #[test]
 fn type_template_is_a_label_map() {
+    let _rng = torch_rng();
     let tmp = tempfile::tempdir().unwrap();
     let data = tmp.path().join("cohort");
     cohort(&data);

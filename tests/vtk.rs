@@ -9,21 +9,11 @@ use std::collections::HashSet;
 use std::fs;
 use std::path::{Path, PathBuf};
 
+use crate::util::{real_data, WH_TEMPLATE};
 use chdmesh::anatomy::LabelConvention;
 use chdmesh::mesh::{TetMesh, TriMesh};
 use chdmesh::meshio::{read_surface, read_volume, write_stl, write_vtp, write_vtu, SurfaceArrays};
 use chdmesh::svmp::write_mesh_complete;
-
-const TEMPLATE: &str = "/work/shared/data/real/wh_template.vtp";
-
-fn template_path() -> PathBuf {
-    let local = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/real/wh_template.vtp");
-    if local.is_file() {
-        local
-    } else {
-        PathBuf::from(TEMPLATE)
-    }
-}
 
 /// An n x n x n grid of unit cubes (edge `h` mm, offset so coordinates are
 /// not round numbers), each split into 6 Kuhn tets along its main diagonal
@@ -258,7 +248,9 @@ fn stl_round_trip() {
 
 #[test]
 fn real_template() {
-    let path = template_path();
+    let Some(path) = real_data(WH_TEMPLATE) else {
+        return;
+    };
     let t0 = std::time::Instant::now();
     let m = read_surface(&path, LabelConvention::Mmwhs).unwrap();
     eprintln!("read {} in {:?}", path.display(), t0.elapsed());
@@ -646,6 +638,9 @@ fn mesh_complete_names_parent_tets() {
 /// Deterministic sample files for tests/python/test_vtk_pyvista.py.
 #[test]
 fn samples_for_pyvista() {
+    let Some(template_file) = real_data(WH_TEMPLATE) else {
+        return;
+    };
     let out = Path::new(env!("CARGO_MANIFEST_DIR"))
         .join("target")
         .join("vtk-samples");
@@ -658,7 +653,7 @@ fn samples_for_pyvista() {
         &SurfaceArrays::default(),
     )
     .unwrap();
-    let template = read_surface(&template_path(), LabelConvention::Mmwhs).unwrap();
+    let template = read_surface(&template_file, LabelConvention::Mmwhs).unwrap();
     write_vtp(
         &out.join("template.vtp"),
         &template,

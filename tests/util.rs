@@ -1,10 +1,200 @@
-//! Shared test helpers: NIfTI-1 files assembled field by field, so tests can
-//! break any part of them.
-#![allow(dead_code)]
+//! What the test modules share: the `chdmesh` binary runner, the real data
+//! (one skip policy), a tiny cohort and a tiny model trained once per
+//! process, the lock on libtorch's global generator, NIfTI-1 files assembled
+//! field by field (so tests can break any part of them) and icospheres.
 
 use std::collections::HashMap;
 use std::fs;
 use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+use std::sync::{Mutex, MutexGuard, OnceLock};
+
+use chdmesh::anatomy::LabelConvention;
+use chdmesh::labelmap::{nifti, LabelMap};
+use chdmesh::model::checkpoint::{self, LoadedModel};
+use chdmesh::model::config::NetworkConfig;
+use chdmesh::model::train::{self, TrainOptions};
+use chdmesh::phantom::{self, CohortOptions};
+
+// ---------------------------------------------------------------------------
+// The binary
+
+/// The `chdmesh` binary that Cargo built for these tests.
+pub const BIN: &str = env!("CARGO_BIN_EXE_chdmesh");
+
+/// The shipped model (`templates/default-model`).
+pub const DEFAULT_MODEL: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/templates/default-model");
+
+/// Runs `chdmesh args...` to completion and captures its output.
+pub fn chdmesh(args: &[&str]) -> Output {
+    Command::new(BIN).args(args).output().expect("run chdmesh")
+}
+
+// ---------------------------------------------------------------------------
+// The real data
+
+/// Set to `1` to skip the tests that need the real data when it is absent.
+pub const SKIP_REAL_DATA: &str = "CHDMESH_SKIP_REAL_DATA";
+
+/// The real segmentation (MMWHS labels) and the real template surface.
+pub const WH_MAP: &str = "wh.nii.gz";
+pub const WH_TEMPLATE: &str = "wh_template.vtp";
+
+/// `name` in the workplace's real data, `../shared/data/real/` beside the
+/// checkout (where CI places its clone too).
+///
+/// The one skip policy: the data is part of the workplace, so a missing file
+/// fails the test, naming the path, unless `CHDMESH_SKIP_REAL_DATA=1`; then
+/// this says so on stderr and gives `None`, and the test returns early:
+/// `let Some(path) = real_data(WH_MAP) else { return };`.
+#[track_caller]
+pub fn real_data(name: &str) -> Option<PathBuf> {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../shared/data/real")
+        .join(name);
+    if path.is_file() {
+        return Some(path);
+    }
+    if std::env::var(SKIP_REAL_DATA).as_deref() == Ok("1") {
+        eprintln!(
+            "skipping: {} not found ({SKIP_REAL_DATA}=1)",
+            path.display()
+        );
+        return None;
+    }
+    panic!(
+        "{} not found: the real data is part of the workplace (set {SKIP_REAL_DATA}=1 to skip the tests that need it)",
+        path.display()
+    );
+}
+
+/// [`real_data`] as a command-line argument.
+#[track_caller]
+pub fn real_arg(name: &str) -> Option<String> {
+    real_data(name).map(|p| p.to_str().expect("a UTF-8 path").to_string())
+}
+
+/// The real map read with the MMWHS convention, once per process.
+#[track_caller]
+pub fn real_map() -> Option<&'static LabelMap> {
+    static MAP: OnceLock<LabelMap> = OnceLock::new();
+    let path = real_data(WH_MAP)?;
+    Some(MAP.get_or_init(|| nifti::read_label_map(&path, LabelConvention::Mmwhs).unwrap()))
+}
+
+// ---------------------------------------------------------------------------
+// libtorch's generator
+
+/// libtorch's default generator is global and every test runs on a thread of
+/// one process: a test that seeds it or draws from it (directly, or through
+/// `Sdf4chd::new`, `checkpoint::load` or `train::train`, which build a
+/// network) holds this lock, so that seeded runs are reproducible.
+///
+/// Not reentrant: take it after [`tiny_model`], which takes it to train.
+pub fn torch_rng() -> MutexGuard<'static, ()> {
+    static RNG: Mutex<()> = Mutex::new(());
+    RNG.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+// ---------------------------------------------------------------------------
+// A tiny cohort and a tiny model
+
+/// Writes the 14-subject phantom cohort (48^3 voxels of 3.5 mm, seed 1) the
+/// training tests use.
+pub fn tiny_cohort(dir: &Path) {
+    phantom::write_cohort(
+        dir,
+        &CohortOptions {
+            n: 14,
+            types: vec![],
+            seed: 1,
+            size: 48,
+            spacing_mm: 3.5,
+        },
+        &|_, _| {},
+    )
+    .unwrap();
+}
+
+/// A tiny model and the cohort it was trained on.
+pub struct TinyModel {
+    /// The model directory (read it, do not write into it).
+    pub dir: PathBuf,
+    /// The cohort folder ([`tiny_cohort`]).
+    pub cohort: PathBuf,
+}
+
+/// A tiny model whose type network was pretrained long enough on a Normal
+/// phantom to produce all seven structures, trained once per process into a
+/// temporary folder that is removed at exit. Shared: tests must not write
+/// into it.
+pub fn tiny_model() -> &'static TinyModel {
+    static MODEL: OnceLock<TinyModel> = OnceLock::new();
+    MODEL.get_or_init(|| {
+        let root = tempfile::Builder::new()
+            .prefix("chdmesh-tiny-model-")
+            .tempdir()
+            .unwrap()
+            .keep();
+        remove_at_exit(&root);
+        let m = TinyModel {
+            dir: root.join("model"),
+            cohort: root.join("cohort"),
+        };
+        tiny_cohort(&m.cohort);
+        let mut o = TrainOptions::new(&m.cohort, &m.dir, "small").unwrap();
+        o.network = NetworkConfig {
+            preset: "tiny".into(),
+            width: 48,
+            type_mlp_layers: 2,
+            flow_mlp_layers: 2,
+            correction_mlp_layers: 2,
+            ..NetworkConfig::small()
+        };
+        o.train.steps = 30;
+        o.train.points = 1024;
+        o.train.lr = 2e-3;
+        o.train.pretrain_steps = 400;
+        o.train.alter_period = 5;
+        o.train.joint_after = 15;
+        o.checkpoint_every = 30;
+        o.progress = false;
+        o.command_line = vec!["test".into()];
+        let _rng = torch_rng();
+        train::train(&o).unwrap();
+        m
+    })
+}
+
+impl TinyModel {
+    /// The model, loaded under [`torch_rng`] (loading builds a network).
+    pub fn load(&self) -> LoadedModel {
+        let _rng = torch_rng();
+        checkpoint::load(&self.dir).unwrap()
+    }
+}
+
+/// Removes `dir` when the test process exits (statics are never dropped).
+fn remove_at_exit(dir: &Path) {
+    static DIRS: Mutex<Vec<PathBuf>> = Mutex::new(Vec::new());
+    extern "C" fn remove_all() {
+        if let Ok(dirs) = DIRS.lock() {
+            for d in dirs.iter() {
+                let _ = fs::remove_dir_all(d);
+            }
+        }
+    }
+    let mut dirs = DIRS.lock().unwrap_or_else(|e| e.into_inner());
+    if dirs.is_empty() {
+        // SAFETY: `remove_all` is a plain `extern "C"` function that does not
+        // unwind.
+        unsafe { libc::atexit(remove_all) };
+    }
+    dirs.push(dir.to_path_buf());
+}
+
+// ---------------------------------------------------------------------------
+// NIfTI-1 files
 
 /// A NIfTI-1 file assembled field by field, so tests can break any part.
 #[derive(Clone)]

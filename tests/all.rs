@@ -1,0 +1,28 @@
+//! The one integration-test binary (`autotests = false` in Cargo.toml): each
+//! file of `tests/` is a module of it, so the crate, libtorch, CGAL and TetGen
+//! are linked once. A test is named `<file>::<test>`, e.g.
+//! `cargo test --release --test all generate::`.
+
+mod util;
+
+mod baselines;
+mod cgal;
+mod cli;
+mod cohort;
+mod contacts;
+mod default_model;
+mod generate;
+mod geometry;
+mod mesh;
+mod network;
+mod nifti;
+mod phantom;
+mod preview;
+mod rasterize;
+mod render;
+mod samples;
+mod template_refine;
+mod tetgen;
+mod toolchain;
+mod train;
+mod vtk;
