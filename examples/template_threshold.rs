@@ -38,7 +38,7 @@ fn main() -> chdmesh::Result<()> {
                     best as u8 + 1
                 };
             }
-            row.push(analyse(&map, DEFAULT_MIN_CONTACT_MM2).diagnosis);
+            row.push(analyse(&map, DEFAULT_MIN_CONTACT_MM2).diagnosis.to_string());
         }
         println!("{}", row.join("\t"));
     }

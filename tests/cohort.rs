@@ -265,7 +265,7 @@ fn bad_configs_are_clear_errors() {
 fn table4_is_the_share_of_intersected_faces_per_structure() {
     use chdmesh::cohort::manifest::{intersected_faces_table, StructureFaces};
     let row = |t: &str, lv: (usize, usize), pa: (usize, usize)| {
-        let mut r = cohort::ManifestRow::failed("s", t, 0, "x");
+        let mut r = cohort::ManifestRow::failed("s", &t.parse().unwrap(), 0, "x");
         r.structures = vec![
             StructureFaces {
                 name: "LV".into(),

@@ -24,12 +24,13 @@ fn template_stage_flow_stage_and_records() {
     let tmp = tempfile::tempdir().unwrap();
     let model = tiny_model();
     let m = model.load();
-    let fp = generate::template::model_fingerprint(&model.dir).unwrap();
+    let fp = chdmesh::model::checkpoint::fingerprint(&model.dir).unwrap();
+    assert_eq!(m.fingerprint, fp, "a loaded model carries its directory's fingerprint");
     let cache = tmp.path().join("cache");
     let d: Diagnosis = "Normal".parse().unwrap();
 
     // Template stage: every structure, volumes that start with the surface.
-    let t = generate::type_template(&m, &fp, &d, &options(), &cache).unwrap();
+    let t = generate::type_template(&m, &d, &options(), &cache).unwrap();
     assert!(!t.from_cache);
     assert_eq!(t.structures.len(), Structure::COUNT);
     for s in &t.structures {
@@ -46,7 +47,7 @@ fn template_stage_flow_stage_and_records() {
         assert!(!v.tets.is_empty());
     }
     // Cached: the same meshes, read back.
-    let again = generate::type_template(&m, &fp, &d, &options(), &cache).unwrap();
+    let again = generate::type_template(&m, &d, &options(), &cache).unwrap();
     assert!(again.from_cache);
     for (a, b) in t.structures.iter().zip(&again.structures) {
         assert_eq!(a.surface.vertices, b.surface.vertices);
@@ -58,14 +59,14 @@ fn template_stage_flow_stage_and_records() {
     }
     // A corrupt entry is not trusted: rebuilt, the same meshes, and cached again.
     std::fs::write(again.cache_dir.join("LV.vtu"), b"<VTKFile truncated").unwrap();
-    let rebuilt = generate::type_template(&m, &fp, &d, &options(), &cache).unwrap();
+    let rebuilt = generate::type_template(&m, &d, &options(), &cache).unwrap();
     assert!(!rebuilt.from_cache, "a corrupt cache entry was read");
     assert_eq!(
         rebuilt.structures[0].surface.vertices,
         t.structures[0].surface.vertices
     );
     assert!(
-        generate::type_template(&m, &fp, &d, &options(), &cache)
+        generate::type_template(&m, &d, &options(), &cache)
             .unwrap()
             .from_cache,
         "the rebuilt entry is cached"
@@ -74,7 +75,7 @@ fn template_stage_flow_stage_and_records() {
     let mut coarser = options();
     coarser.meshing.target_edge_mm = 5.0;
     assert!(
-        !generate::type_template(&m, &fp, &d, &coarser, &cache)
+        !generate::type_template(&m, &d, &coarser, &cache)
             .unwrap()
             .from_cache
     );
@@ -85,8 +86,8 @@ fn template_stage_flow_stage_and_records() {
     let _ = std::fs::remove_dir_all(&out);
     std::fs::create_dir_all(&out).unwrap();
     let opts = GenerateOptions::default();
-    let r0 = generate::generate_subject(&m, &fp, &t, &opts, 0, &out).unwrap();
-    let r1 = generate::generate_subject(&m, &fp, &t, &opts, 1, &out).unwrap();
+    let r0 = generate::generate_subject(&m, &t, &opts, 0, &out).unwrap();
+    let r1 = generate::generate_subject(&m, &t, &opts, 1, &out).unwrap();
     let a0 = generate::push_template(
         &m,
         &t,
@@ -350,14 +351,15 @@ fn vsd_analysis_finds_hits_and_misses() {
 
 #[test]
 fn evaluation_reports_seen_and_unseen_dice() {
-    use chdmesh::model::eval::{self, EvalOptions};
+    use chdmesh::dataset::Split;
+    use chdmesh::model::eval::{self, EvalOptions, SubjectSet};
     use chdmesh::model::fit::FitOptions;
     let model = tiny_model();
     let m = model.load();
     // The 14-subject fixture cohort has no test split (one subject per
     // type); fitting its training subjects exercises the same path.
     let opts = EvalOptions {
-        split: "train".into(),
+        split: Split::Train,
         fit: FitOptions {
             iterations: 5,
             points: 512,
@@ -369,8 +371,8 @@ fn evaluation_reports_seen_and_unseen_dice() {
         largest_component: false,
     };
     let rows = eval::evaluate(&m, &model.cohort, &opts, &|_| {}).unwrap();
-    assert_eq!(rows.iter().filter(|r| r.set == "seen").count(), 2);
-    assert!(rows.iter().any(|r| r.set == "unseen"));
+    assert_eq!(rows.iter().filter(|r| r.set == SubjectSet::Seen).count(), 2);
+    assert!(rows.iter().any(|r| r.set == SubjectSet::Unseen));
     for r in &rows {
         assert!(
             r.with_correction
@@ -384,25 +386,25 @@ fn evaluation_reports_seen_and_unseen_dice() {
     let wh = &s["seen"]["WH"];
     let mean = rows
         .iter()
-        .filter(|r| r.set == "seen")
+        .filter(|r| r.set == SubjectSet::Seen)
         .map(|r| r.with_correction[7])
         .sum::<f64>()
         / 2.0;
     assert!((wh["mean"].as_f64().unwrap() - mean).abs() < 1e-12);
     assert!(s["unseen"]["LV"]["std"].as_f64().unwrap() >= 0.0);
     for r in &rows {
-        assert_eq!(r.vsd.is_some(), r.diagnosis.contains("VSD"), "{r:?}");
+        assert_eq!(r.vsd.is_some(), r.diagnosis.has(chdmesh::anatomy::Defect::VSD), "{r:?}");
     }
     let n_vsd = rows
         .iter()
-        .filter(|r| r.set == "unseen" && r.vsd.is_some())
+        .filter(|r| r.set == SubjectSet::Unseen && r.vsd.is_some())
         .count();
     if n_vsd > 0 {
         assert_eq!(s["vsd"]["unseen"]["n"].as_u64().unwrap() as usize, n_vsd);
     }
     // Diagnosis consistency: the truth's diagnosis at the evaluation grid,
     // recomputed here, and the counts of the summary.
-    for r in rows.iter().filter(|r| r.set == "seen") {
+    for r in rows.iter().filter(|r| r.set == SubjectSet::Seen) {
         let truth = chdmesh::labelmap::nifti::read_label_map(
             &model
                 .cohort
@@ -417,10 +419,10 @@ fn evaluation_reports_seen_and_unseen_dice() {
                 .diagnosis;
         assert_eq!(r.truth_diagnosed, expect);
     }
-    let c = eval::Consistency::of(&rows, "seen");
+    let c = eval::Consistency::of(&rows, SubjectSet::Seen);
     let direct = rows
         .iter()
-        .filter(|r| r.set == "seen" && r.diagnosed[0] == r.diagnosis)
+        .filter(|r| r.set == SubjectSet::Seen && r.diagnosed[0] == r.diagnosis)
         .count();
     assert_eq!((c.n, c.with_correction), (2, direct));
     assert_eq!(
@@ -433,17 +435,18 @@ fn evaluation_reports_seen_and_unseen_dice() {
         "{md}"
     );
     assert!(md.contains("Diagnosis consistency"), "{md}");
+    // A split without subjects is an error naming it and the table; an
+    // unknown split name does not parse.
     let bad = EvalOptions {
-        split: "nosuchsplit".into(),
+        split: Split::Test,
         ..opts.clone()
     };
     let e = eval::evaluate(&m, &model.cohort, &bad, &|_| {})
         .unwrap_err()
         .to_string();
-    assert!(
-        e.contains("nosuchsplit") && e.contains("diagnosis.csv"),
-        "{e}"
-    );
+    assert!(e.contains("'test'") && e.contains("diagnosis.csv"), "{e}");
+    let e = "nosuchsplit".parse::<Split>().unwrap_err().to_string();
+    assert!(e.contains("nosuchsplit"), "{e}");
     // --largest-component scores each structure's largest component: the
     // same Dice as filtering the reconstruction by hand.
     let lcc = EvalOptions {
@@ -462,7 +465,7 @@ fn evaluation_reports_seen_and_unseen_dice() {
     )
     .unwrap();
     let grid = eval::subsample(&truth, 2);
-    let d: chdmesh::anatomy::Diagnosis = row.diagnosis.parse().unwrap();
+    let d = row.diagnosis;
     let (_, mut s1) = chdmesh::model::fit::reconstruct_label_maps(
         &m,
         &d,
@@ -475,8 +478,8 @@ fn evaluation_reports_seen_and_unseen_dice() {
     assert_eq!(row.with_correction, eval::dice(&grid.data, &s1.data));
     // One set alone: the same rows of that set, none of the other.
     for (sets, set) in [
-        (eval::EvalSets::Seen, "seen"),
-        (eval::EvalSets::Unseen, "unseen"),
+        (eval::EvalSets::Seen, SubjectSet::Seen),
+        (eval::EvalSets::Unseen, SubjectSet::Unseen),
     ] {
         let only = eval::evaluate(
             &m,
@@ -492,7 +495,7 @@ fn evaluation_reports_seen_and_unseen_dice() {
         assert_eq!(only.len(), expect.len());
         for (a, b) in only.iter().zip(expect) {
             assert_eq!(
-                (a.set.as_str(), &a.subject, a.with_correction),
+                (a.set, &a.subject, a.with_correction),
                 (set, &b.subject, b.with_correction)
             );
         }
@@ -505,15 +508,20 @@ fn diagnosed_row(
     diagnosis: &str,
     reconstruction: &str,
 ) -> chdmesh::model::eval::SubjectDice {
+    use chdmesh::model::eval::SubjectSet;
     chdmesh::model::eval::SubjectDice {
         subject: format!("s-{diagnosis}-{reconstruction}"),
-        diagnosis: diagnosis.into(),
-        set: set.into(),
+        diagnosis: diagnosis.parse().unwrap(),
+        set: if set == "seen" {
+            SubjectSet::Seen
+        } else {
+            SubjectSet::Unseen
+        },
         with_correction: [0.0; Structure::COUNT + 1],
         without_correction: [0.0; Structure::COUNT + 1],
         vsd: None,
-        diagnosed: [reconstruction.into(), "Normal".into()],
-        truth_diagnosed: diagnosis.into(),
+        diagnosed: [reconstruction.parse().unwrap(), Diagnosis::NORMAL],
+        truth_diagnosed: diagnosis.parse().unwrap(),
         seconds: 0.0,
     }
 }
@@ -521,7 +529,7 @@ fn diagnosed_row(
 #[test]
 fn defect_tallies_count_the_defects_a_reconstruction_keeps_loses_and_adds() {
     use chdmesh::anatomy::Defect;
-    use chdmesh::model::eval;
+    use chdmesh::model::eval::{self, SubjectSet};
     let rows = vec![
         diagnosed_row("unseen", "VSD+PuA", "VSD"), // PuA reconnected
         diagnosed_row("unseen", "VSD+PuA", "VSD+PuA"), // kept
@@ -529,7 +537,7 @@ fn defect_tallies_count_the_defects_a_reconstruction_keeps_loses_and_adds() {
         diagnosed_row("unseen", "ASD+VSD", "ASD+VSD+ToF"), // ToF added
         diagnosed_row("seen", "VSD", "Normal"),    // other set: not counted
     ];
-    let t = eval::defect_tallies(&rows, "unseen").unwrap();
+    let t = eval::defect_tallies(&rows, SubjectSet::Unseen);
     let get = |d: Defect| *t.iter().find(|t| t.defect == d).unwrap();
     assert_eq!(t.len(), Defect::COUNT);
     let pua = get(Defect::PuA);
@@ -539,16 +547,23 @@ fn defect_tallies_count_the_defects_a_reconstruction_keeps_loses_and_adds() {
     let asd = get(Defect::ASD);
     assert_eq!((asd.present, asd.kept, asd.absent, asd.added), (1, 1, 3, 1));
     assert_eq!(get(Defect::ToF).added, 1);
-    let seen = eval::defect_tallies(&rows, "seen").unwrap();
+    let seen = eval::defect_tallies(&rows, SubjectSet::Seen);
     assert_eq!(
         seen.iter()
             .find(|t| t.defect == Defect::VSD)
             .map(|t| (t.present, t.kept)),
         Some((1, 0))
     );
-    // A diagnosis that does not parse names the subject.
-    let e = eval::defect_tallies(&[diagnosed_row("seen", "VSD", "VSD+XYZ")], "seen")
+    // Rows read back from an eval JSON: the diagnoses as type strings; one
+    // that does not parse is an error naming it.
+    let json = serde_json::to_value(&rows[0]).unwrap();
+    assert_eq!(json["diagnosed"][0], "VSD");
+    let back: eval::SubjectDice = serde_json::from_value(json.clone()).unwrap();
+    assert_eq!(back.diagnosed, rows[0].diagnosed);
+    let mut bad = json;
+    bad["diagnosed"][0] = "VSD+XYZ".into();
+    let e = serde_json::from_value::<eval::SubjectDice>(bad)
         .unwrap_err()
         .to_string();
-    assert!(e.contains("s-VSD-VSD+XYZ") && e.contains("XYZ"), "{e}");
+    assert!(e.contains("XYZ"), "{e}");
 }

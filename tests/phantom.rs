@@ -54,7 +54,7 @@ fn diagnose_recovers_the_ground_truth_for_300_seeds_of_every_type() {
             let (_, map) = generate_subject(&plan, &opts).unwrap();
             let r = analyse(&map, DEFAULT_MIN_CONTACT_MM2);
             let mut bad = Vec::new();
-            if r.diagnosis != d.to_string() {
+            if r.diagnosis != d {
                 bad.push(format!("diagnosed {}", r.diagnosis));
             }
             for s in Structure::ALL {

@@ -11,7 +11,8 @@ use chdmesh::model::samples::{
     cache_path, occupancy_targets_at, prepare, prepare_cached, sample_points, sample_points_mixed,
     SubjectSamples, CHANNELS,
 };
-use chdmesh::phantom::{generate_subject, CohortOptions, Split, SubjectPlan};
+use chdmesh::dataset::Split;
+use chdmesh::phantom::{generate_subject, CohortOptions, SubjectPlan};
 use nalgebra::{Matrix4, Vector4};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;

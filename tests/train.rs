@@ -9,15 +9,17 @@ use chdmesh::model::checkpoint::{self, CONFIG_FILE, WEIGHTS_FILE};
 use chdmesh::model::config::NetworkConfig;
 use chdmesh::model::samples::CHANNELS;
 use chdmesh::model::template;
-use chdmesh::model::train::{self, Phase, TrainOptions};
+use chdmesh::dataset::{read_diagnosis_table, Split};
+use chdmesh::model::settings::{learning_rate, Phase, LR_FLOOR};
+use chdmesh::model::train::{self, TrainOptions};
 use chdmesh::phantom::{self, CohortOptions};
 use tch::Tensor;
 
 fn cohort(dir: &Path) {
     tiny_cohort(dir);
-    let rows = train::read_diagnosis_table(&dir.join("diagnosis.csv")).unwrap();
+    let rows = read_diagnosis_table(&dir.join("diagnosis.csv")).unwrap();
     assert!(
-        rows.iter().any(|r| r.2 == "train"),
+        rows.iter().any(|r| r.split == Some(Split::Train)),
         "the cohort has no training subjects"
     );
 }
@@ -396,9 +398,9 @@ fn phases_and_schedule() {
     let p: Vec<Phase> = (0..8).map(|s| Phase::of(s, 2, 6)).collect();
     use Phase::*;
     assert_eq!(p, [Shape, Shape, Type, Type, Shape, Shape, Joint, Joint]);
-    assert_eq!(train::learning_rate(1.0, 0, 100), 1.0);
-    assert!((train::learning_rate(1.0, 100, 100) - train::LR_FLOOR).abs() < 1e-12);
-    assert!(train::learning_rate(1.0, 60, 100) < train::learning_rate(1.0, 40, 100));
+    assert_eq!(learning_rate(1.0, 0, 100), 1.0);
+    assert!((learning_rate(1.0, 100, 100) - LR_FLOOR).abs() < 1e-12);
+    assert!(learning_rate(1.0, 60, 100) < learning_rate(1.0, 40, 100));
 }
 
 #[test]
