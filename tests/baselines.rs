@@ -269,29 +269,37 @@ fn baselines_train_evaluate_compare_and_sample_through_the_same_commands() {
 
     // compare: both models, one table with Dice and topology rows.
     let cmp = tmp.path().join("cmp");
-    let out = chdmesh(&[
-        "compare",
-        "--models",
-        cdeep.to_str().unwrap(),
-        ndf.to_str().unwrap(),
-        "--data",
-        data.to_str().unwrap(),
-        "--split",
-        "train",
-        "--max-subjects",
-        "1",
-        "--fit-iterations",
-        "2",
-        "--fit-points",
-        "256",
-        "-o",
-        cmp.to_str().unwrap(),
-    ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let compare = |iterations: &str, reuse: bool| {
+        let mut args = vec![
+            "compare",
+            "--models",
+            cdeep.to_str().unwrap(),
+            ndf.to_str().unwrap(),
+            "--data",
+            data.to_str().unwrap(),
+            "--split",
+            "train",
+            "--max-subjects",
+            "1",
+            "--fit-iterations",
+            iterations,
+            "--fit-points",
+            "256",
+            "-o",
+            cmp.to_str().unwrap(),
+        ];
+        if reuse {
+            args.push("--reuse");
+        }
+        let out = chdmesh(&args);
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        String::from_utf8_lossy(&out.stderr).into_owned()
+    };
+    compare("2", false);
     let md = std::fs::read_to_string(cmp.join("compare.md")).unwrap();
     for needle in [
         "| cdeepsdf (n=1) | cdeepsdf |",
@@ -318,38 +326,11 @@ fn baselines_train_evaluate_compare_and_sample_through_the_same_commands() {
 
     // --reuse: the same models and settings give the same table from the
     // stored evals; other fit settings are evaluated again.
-    let compare = |iterations: &str| {
-        let out = chdmesh(&[
-            "compare",
-            "--models",
-            cdeep.to_str().unwrap(),
-            ndf.to_str().unwrap(),
-            "--data",
-            data.to_str().unwrap(),
-            "--split",
-            "train",
-            "--max-subjects",
-            "1",
-            "--fit-iterations",
-            iterations,
-            "--fit-points",
-            "256",
-            "-o",
-            cmp.to_str().unwrap(),
-            "--reuse",
-        ]);
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-        String::from_utf8_lossy(&out.stderr).into_owned()
-    };
-    let err = compare("2");
+    let err = compare("2", true);
     assert_eq!(err.matches("compare: reusing").count(), 2, "{err}");
     assert!(!err.contains("eval "), "a model was evaluated again: {err}");
     assert_eq!(std::fs::read_to_string(cmp.join("compare.md")).unwrap(), md);
-    let err = compare("3");
+    let err = compare("3", true);
     assert_eq!(err.matches("evaluating again").count(), 2, "{err}");
     let json: serde_json::Value =
         serde_json::from_slice(&std::fs::read(cmp.join("ndf").join("eval.json")).unwrap()).unwrap();
