@@ -1,0 +1,82 @@
+//! STL files: binary writing, binary or ASCII reading.
+
+use std::collections::HashMap;
+use std::io::{BufWriter, Write};
+use std::path::Path;
+
+use super::{check_indices, read_all};
+use crate::error::{Error, Result};
+use crate::fsutil::write_atomically;
+use crate::mesh::TriMesh;
+
+/// Writes a binary STL (coordinates rounded to f32, normals from the
+/// triangles; labels are not stored: write one structure per file).
+pub fn write_stl(path: &Path, mesh: &TriMesh) -> Result<()> {
+    check_indices(
+        path,
+        mesh.vertices.len(),
+        mesh.triangles.iter().flatten().copied(),
+    )?;
+    let tris: Vec<stl_io::Triangle> = mesh
+        .triangles
+        .iter()
+        .map(|t| {
+            let [a, b, c] = t.map(|i| mesh.vertices[i as usize]);
+            let u = [b[0] - a[0], b[1] - a[1], b[2] - a[2]];
+            let v = [c[0] - a[0], c[1] - a[1], c[2] - a[2]];
+            let n = [
+                u[1] * v[2] - u[2] * v[1],
+                u[2] * v[0] - u[0] * v[2],
+                u[0] * v[1] - u[1] * v[0],
+            ];
+            let len = (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]).sqrt();
+            let n = if len > 0.0 {
+                n.map(|x| x / len)
+            } else {
+                [0.0; 3]
+            };
+            stl_io::Triangle {
+                normal: stl_io::Vector::new(n.map(|x| x as f32)),
+                vertices: [a, b, c].map(|p| stl_io::Vector::new(p.map(|x| x as f32))),
+            }
+        })
+        .collect();
+    write_atomically(path, |f| {
+        let mut w = BufWriter::new(f);
+        stl_io::write_stl(&mut w, tris.iter())?;
+        w.flush()
+    })
+}
+
+pub(super) fn read_stl(path: &Path) -> Result<TriMesh> {
+    let bytes = read_all(path)?;
+    let mut cursor = std::io::Cursor::new(&bytes[..]);
+    let reader = stl_io::create_stl_reader(&mut cursor)
+        .map_err(|e| Error::format(path, format!("not a valid STL file: {e}")))?;
+    let mut index: HashMap<[u32; 3], u32> = HashMap::new();
+    let mut mesh = TriMesh::default();
+    for (f, tri) in reader.enumerate() {
+        let tri = tri.map_err(|e| Error::format(path, format!("STL triangle {f}: {e}")))?;
+        let mut t = [0u32; 3];
+        for (k, v) in tri.vertices.iter().enumerate() {
+            if v.0.iter().any(|x| !x.is_finite()) {
+                return Err(Error::format(
+                    path,
+                    format!("STL triangle {f} has a non-finite coordinate {:?}", v.0),
+                ));
+            }
+            let key = v.0.map(|x| (x + 0.0).to_bits());
+            let next = mesh.vertices.len() as u32;
+            t[k] = *index.entry(key).or_insert_with(|| {
+                mesh.vertices.push(v.0.map(f64::from));
+                next
+            });
+        }
+        mesh.triangles.push(t);
+        mesh.labels.push(0);
+    }
+    if mesh.triangles.is_empty() {
+        return Err(Error::format(path, "no triangles"));
+    }
+    Ok(mesh)
+}
