@@ -1,7 +1,9 @@
 //! Atomic file writing: every file the tool writes goes to a temporary name
 //! in the same folder and is renamed over the target only when complete, so
 //! an interrupted or failed run never leaves a half-written file and never
-//! destroys an existing one.
+//! destroys an existing one. Folders written as a whole (svMultiPhysics
+//! folders, model directories, subjects, cached templates) go the same way
+//! through [`write_dir_atomically`].
 
 use std::fs::{self, File};
 use std::io;
@@ -33,6 +35,93 @@ pub fn write_atomically(
 /// [`write_atomically`] for a byte buffer.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     write_atomically(path, |f| io::Write::write_all(f, bytes))
+}
+
+/// What [`write_dir_atomically`] does with a destination folder that exists
+/// when the new content is complete.
+#[derive(Clone, Copy)]
+pub enum ExistingDir<'a> {
+    /// An empty folder is replaced; a non-empty one is an error, so nothing
+    /// is ever overwritten.
+    RefuseNonEmpty,
+    /// The folder is replaced. `check`, when given, runs on the existing
+    /// folder first and may refuse (its error is returned). The old folder is
+    /// moved aside, the new one renamed into place, then the old one removed
+    /// (it is put back if the rename fails).
+    Replace {
+        check: Option<&'a dyn Fn(&Path) -> Result<()>>,
+    },
+    /// Renamed into place; if that fails while `complete(dir)` holds, another
+    /// writer won a race: theirs is kept, ours dropped, and it is no error.
+    KeepIfComplete(&'a dyn Fn(&Path) -> bool),
+}
+
+/// Writes the folder `dir` as a whole: creates its parent, runs `write` on a
+/// fresh temporary sibling folder (`.<name>.tmp-<pid>-<n>`), then moves the
+/// result into place as `existing` says. On any error the temporary folder
+/// is removed and `dir` is left as it was.
+pub fn write_dir_atomically<T>(
+    dir: &Path,
+    existing: ExistingDir<'_>,
+    write: impl FnOnce(&Path) -> Result<T>,
+) -> Result<T> {
+    let tmp = temp_path(dir)?;
+    if let Some(parent) = tmp.parent().filter(|p| !p.as_os_str().is_empty()) {
+        fs::create_dir_all(parent).map_err(|e| Error::io(parent, e))?;
+    }
+    if tmp.exists() {
+        fs::remove_dir_all(&tmp).map_err(|e| Error::io(&tmp, e))?;
+    }
+    let result = fs::create_dir(&tmp)
+        .map_err(|e| Error::io(&tmp, e))
+        .and_then(|()| write(&tmp))
+        .and_then(|value| place_dir(&tmp, dir, existing).map(|()| value));
+    if result.is_err() && tmp.exists() {
+        let _ = fs::remove_dir_all(&tmp);
+    }
+    result
+}
+
+/// Moves the complete folder `tmp` to `dir` (see [`ExistingDir`]).
+fn place_dir(tmp: &Path, dir: &Path, existing: ExistingDir<'_>) -> Result<()> {
+    match existing {
+        ExistingDir::RefuseNonEmpty => {
+            if dir.exists() {
+                let mut entries = fs::read_dir(dir).map_err(|e| Error::io(dir, e))?;
+                if entries.next().is_some() {
+                    return Err(Error::Invalid(format!(
+                        "cannot write {}: the folder exists and is not empty (it is never overwritten)",
+                        dir.display()
+                    )));
+                }
+                fs::remove_dir(dir).map_err(|e| Error::io(dir, e))?;
+            }
+            fs::rename(tmp, dir).map_err(|e| Error::io(dir, e))
+        }
+        ExistingDir::Replace { check } => {
+            if !dir.exists() {
+                return fs::rename(tmp, dir).map_err(|e| Error::io(dir, e));
+            }
+            if let Some(check) = check {
+                check(dir)?;
+            }
+            let old = temp_path(dir)?;
+            fs::rename(dir, &old).map_err(|e| Error::io(dir, e))?;
+            if let Err(e) = fs::rename(tmp, dir) {
+                let _ = fs::rename(&old, dir);
+                return Err(Error::io(dir, e));
+            }
+            fs::remove_dir_all(&old).map_err(|e| Error::io(&old, e))
+        }
+        ExistingDir::KeepIfComplete(complete) => match fs::rename(tmp, dir) {
+            Ok(()) => Ok(()),
+            Err(_) if complete(dir) => {
+                let _ = fs::remove_dir_all(tmp);
+                Ok(())
+            }
+            Err(e) => Err(Error::io(dir, e)),
+        },
+    }
 }
 
 /// `.<name>.tmp-<pid>-<n>` in the same directory (rename is atomic only

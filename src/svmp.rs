@@ -24,17 +24,18 @@
 //! file's `ModelFaceID` is the 1-based index of the surface in the list given
 //! (so it can be split back); face files and walls keep the label.
 //!
-//! The folder is written as a whole: everything goes into the sibling
-//! `<dir>.tmp-<pid>`, which is renamed to `dir` at the end. If `dir` already
-//! exists it must be an empty directory (it is replaced); a non-empty one is
-//! an error, so nothing is ever overwritten. On error the temporary folder is
-//! removed and `dir` is untouched.
+//! The folder is written as a whole ([`crate::fsutil::write_dir_atomically`]):
+//! everything goes into a temporary sibling folder, which is renamed to `dir`
+//! at the end. If `dir` already exists it must be an empty directory (it is
+//! replaced); a non-empty one is an error, so nothing is ever overwritten. On
+//! error the temporary folder is removed and `dir` is untouched.
 
 use std::collections::HashMap;
 use std::fs;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use crate::error::{Error, Result};
+use crate::fsutil::{write_dir_atomically, ExistingDir};
 use crate::mesh::{TetMesh, TriMesh};
 use crate::meshio::{write_vtp, write_vtu, SurfaceArrays};
 
@@ -57,6 +58,22 @@ struct MappedFaces {
     face_ids: Vec<i32>,
 }
 
+/// The volume nodes at one exact coordinate.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum NodeAt {
+    /// Exactly one node (0-based id).
+    One(u32),
+    /// Several nodes repeat the coordinate: a surface vertex there is ambiguous.
+    Repeated,
+}
+
+/// Lookups into the volume: nodes by exact coordinates, tet faces by nodes.
+struct VolumeIndex {
+    node_at: HashMap<[u64; 3], NodeAt>,
+    /// Tet faces (sorted node triples) -> the lowest tet id that has them.
+    parent_of: HashMap<[u32; 3], u32>,
+}
+
 fn key(v: &[f64; 3]) -> [u64; 3] {
     v.map(|x| (x + 0.0).to_bits())
 }
@@ -64,6 +81,10 @@ fn key(v: &[f64; 3]) -> [u64; 3] {
 fn sorted3(mut t: [u32; 3]) -> [u32; 3] {
     t.sort_unstable();
     t
+}
+
+fn invalid(dir: &Path, reason: String) -> Error {
+    Error::Invalid(format!("cannot write {}: {reason}", dir.display()))
 }
 
 /// Writes an svMultiPhysics mesh-complete folder (see the module docs).
@@ -74,7 +95,21 @@ pub fn write_mesh_complete(
     volume: &TetMesh,
     surfaces: &[(String, TriMesh)],
 ) -> Result<()> {
-    let bad = |reason: String| Error::Invalid(format!("cannot write {}: {reason}", dir.display()));
+    check_inputs(dir, volume, surfaces)?;
+    let index = VolumeIndex::new(volume);
+    let mapped = surfaces
+        .iter()
+        .enumerate()
+        .map(|(s, (name, mesh))| index.map_surface(dir, s, name, mesh))
+        .collect::<Result<Vec<_>>>()?;
+    write_dir_atomically(dir, ExistingDir::RefuseNonEmpty, |tmp| {
+        write_folder(tmp, volume, surfaces, &mapped)
+    })
+}
+
+/// The volume is non-empty and consistent; surface names are plain and unique.
+fn check_inputs(dir: &Path, volume: &TetMesh, surfaces: &[(String, TriMesh)]) -> Result<()> {
+    let bad = |reason: String| invalid(dir, reason);
     let nv = volume.vertices.len();
     if volume.tets.is_empty() {
         return Err(bad("the volume has no tets".into()));
@@ -105,33 +140,38 @@ pub fn write_mesh_complete(
             return Err(bad(format!("surface name '{name}' is used twice")));
         }
     }
+    Ok(())
+}
 
-    // Volume nodes by exact coordinates; u32::MAX marks a repeated coordinate.
-    let mut node_of: HashMap<[u64; 3], u32> = HashMap::with_capacity(nv);
-    for (i, v) in volume.vertices.iter().enumerate() {
-        node_of
-            .entry(key(v))
-            .and_modify(|n| *n = u32::MAX)
-            .or_insert(i as u32);
-    }
-    // Tet faces (sorted node triples) -> the lowest tet id that has them.
-    let mut parent_of: HashMap<[u32; 3], u32> = HashMap::with_capacity(volume.tets.len() * 3);
-    for (t, tet) in volume.tets.iter().enumerate() {
-        for skip in 0..4 {
-            let mut f = [0u32; 3];
-            let mut k = 0;
-            for (j, &n) in tet.iter().enumerate() {
-                if j != skip {
-                    f[k] = n;
-                    k += 1;
-                }
-            }
-            parent_of.entry(sorted3(f)).or_insert(t as u32);
+impl VolumeIndex {
+    fn new(volume: &TetMesh) -> VolumeIndex {
+        let mut node_at: HashMap<[u64; 3], NodeAt> = HashMap::with_capacity(volume.vertices.len());
+        for (i, v) in volume.vertices.iter().enumerate() {
+            node_at
+                .entry(key(v))
+                .and_modify(|n| *n = NodeAt::Repeated)
+                .or_insert(NodeAt::One(i as u32));
         }
+        let mut parent_of: HashMap<[u32; 3], u32> = HashMap::with_capacity(volume.tets.len() * 3);
+        for (t, tet) in volume.tets.iter().enumerate() {
+            for skip in 0..4 {
+                let mut f = [0u32; 3];
+                let mut k = 0;
+                for (j, &n) in tet.iter().enumerate() {
+                    if j != skip {
+                        f[k] = n;
+                        k += 1;
+                    }
+                }
+                parent_of.entry(sorted3(f)).or_insert(t as u32);
+            }
+        }
+        VolumeIndex { node_at, parent_of }
     }
 
-    let mut mapped = Vec::with_capacity(surfaces.len());
-    for (s, (name, mesh)) in surfaces.iter().enumerate() {
+    /// Maps surface `s` (`name`, `mesh`) onto volume nodes and parent tets.
+    fn map_surface(&self, dir: &Path, s: usize, name: &str, mesh: &TriMesh) -> Result<MappedFaces> {
+        let bad = |reason: String| invalid(dir, reason);
         if mesh.labels.len() != mesh.triangles.len() {
             return Err(bad(format!(
                 "surface {name}: {} labels for {} triangles",
@@ -139,12 +179,11 @@ pub fn write_mesh_complete(
                 mesh.triangles.len()
             )));
         }
-        // Volume node of each surface vertex: Some(Some(n)), Some(None) when
-        // the coordinates repeat in the volume, None when not a volume node.
-        let local_to_node: Vec<Option<Option<u32>>> = mesh
+        // The volume node(s) at each surface vertex; None when not a volume node.
+        let local_to_node: Vec<Option<NodeAt>> = mesh
             .vertices
             .iter()
-            .map(|v| node_of.get(&key(v)).map(|&n| (n != u32::MAX).then_some(n)))
+            .map(|v| self.node_at.get(&key(v)).copied())
             .collect();
         let mut m = MappedFaces {
             nodes: Vec::new(),
@@ -162,8 +201,8 @@ pub fn write_mesh_complete(
                     ))
                 })?;
                 nodes[k] = match local_to_node[i as usize] {
-                    Some(Some(n)) => n,
-                    Some(None) => {
+                    Some(NodeAt::One(n)) => n,
+                    Some(NodeAt::Repeated) => {
                         return Err(bad(format!(
                             "surface {name}: vertex {i} at {v:?} matches several volume nodes (repeated coordinates)"
                         )))
@@ -171,7 +210,7 @@ pub fn write_mesh_complete(
                     None => return Err(bad(format!("surface {name}: vertex {i} at {v:?} is not a volume node"))),
                 };
             }
-            let parent = parent_of.get(&sorted3(nodes)).ok_or_else(|| {
+            let parent = self.parent_of.get(&sorted3(nodes)).ok_or_else(|| {
                 bad(format!("surface {name}: triangle {f} (volume nodes {nodes:?}) is not a face of any tet"))
             })?;
             m.nodes.push(nodes);
@@ -181,67 +220,39 @@ pub fn write_mesh_complete(
         if m.nodes.is_empty() {
             return Err(bad(format!("surface {name} has no triangles")));
         }
-        mapped.push(m);
+        Ok(m)
     }
-
-    // Write everything into a sibling temporary folder, then rename.
-    let tmp = temp_dir(dir)?;
-    if tmp.exists() {
-        fs::remove_dir_all(&tmp).map_err(|e| Error::io(&tmp, e))?;
-    }
-    let result = (|| -> Result<()> {
-        fs::create_dir_all(tmp.join(SURFACES_DIR)).map_err(|e| Error::io(&tmp, e))?;
-        write_vtu(&tmp.join(VOLUME_FILE), volume)?;
-        for ((name, _), m) in surfaces.iter().zip(&mapped) {
-            write_faces(
-                &tmp.join(SURFACES_DIR).join(format!("{name}.vtp")),
-                volume,
-                &[m],
-                false,
-            )?;
-        }
-        let all: Vec<&MappedFaces> = mapped.iter().collect();
-        write_faces(&tmp.join(EXTERIOR_FILE), volume, &all, true)?;
-        let mut walls: Vec<&MappedFaces> = surfaces
-            .iter()
-            .zip(&mapped)
-            .filter(|((name, _), _)| !name.starts_with("cap"))
-            .map(|(_, m)| m)
-            .collect();
-        if walls.is_empty() {
-            walls = all;
-        }
-        write_faces(&tmp.join(WALLS_FILE), volume, &walls, false)?;
-        if dir.exists() {
-            let mut entries = fs::read_dir(dir).map_err(|e| Error::io(dir, e))?;
-            if entries.next().is_some() {
-                return Err(bad(
-                    "the folder exists and is not empty (it is never overwritten)".into(),
-                ));
-            }
-            fs::remove_dir(dir).map_err(|e| Error::io(dir, e))?;
-        }
-        fs::rename(&tmp, dir).map_err(|e| Error::io(dir, e))
-    })();
-    if result.is_err() {
-        let _ = fs::remove_dir_all(&tmp);
-    }
-    result
 }
 
-/// `<dir>.tmp-<pid>` next to `dir`.
-fn temp_dir(dir: &Path) -> Result<PathBuf> {
-    let name = dir.file_name().ok_or_else(|| {
-        Error::Invalid(format!(
-            "cannot write {}: the path has no folder name",
-            dir.display()
-        ))
-    })?;
-    Ok(dir.with_file_name(format!(
-        "{}.tmp-{}",
-        name.to_string_lossy(),
-        std::process::id()
-    )))
+/// The folder's files, written into `tmp`.
+fn write_folder(
+    tmp: &Path,
+    volume: &TetMesh,
+    surfaces: &[(String, TriMesh)],
+    mapped: &[MappedFaces],
+) -> Result<()> {
+    fs::create_dir_all(tmp.join(SURFACES_DIR)).map_err(|e| Error::io(tmp, e))?;
+    write_vtu(&tmp.join(VOLUME_FILE), volume)?;
+    for ((name, _), m) in surfaces.iter().zip(mapped) {
+        write_faces(
+            &tmp.join(SURFACES_DIR).join(format!("{name}.vtp")),
+            volume,
+            &[m],
+            false,
+        )?;
+    }
+    let all: Vec<&MappedFaces> = mapped.iter().collect();
+    write_faces(&tmp.join(EXTERIOR_FILE), volume, &all, true)?;
+    let mut walls: Vec<&MappedFaces> = surfaces
+        .iter()
+        .zip(mapped)
+        .filter(|((name, _), _)| !name.starts_with("cap"))
+        .map(|(_, m)| m)
+        .collect();
+    if walls.is_empty() {
+        walls = all;
+    }
+    write_faces(&tmp.join(WALLS_FILE), volume, &walls, false)
 }
 
 /// One face file from the mapped faces of one or more surfaces: vertices are
