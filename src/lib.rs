@@ -8,7 +8,7 @@
 //! - [`phantom`]: the synthetic CHD phantom cohort (the embedded default data).
 //! - [`topology`]: the topology checker (`diagnose`): contacts, components, diagnosis.
 //! - [`preview`]: pictures for people (slices); [`render`]: rendered surfaces, contact sheets.
-//! - [`mesh`]: triangle and tet meshes, invariants, extraction, smoothing.
+//! - [`mesh`]: triangle and tet meshes, invariants, extraction, smoothing; [`geom`]: vector maths.
 //! - [`cgal`], [`tetgen`]: the C++ libraries behind cxx bridges.
 //! - [`meshing`]: label map -> remeshed surfaces -> volumes (`chdmesh mesh`).
 //! - [`model`]: the SDF4CHD networks, training, checkpoints, type templates.
@@ -24,6 +24,7 @@ pub mod cohort;
 pub mod error;
 pub mod fsutil;
 pub mod generate;
+pub mod geom;
 pub mod labelmap;
 pub mod mesh;
 pub mod meshing;

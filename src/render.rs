@@ -34,6 +34,7 @@ use std::path::Path;
 
 use crate::anatomy::Structure;
 use crate::error::Result;
+use crate::geom::{add, cross, dot, normalize, sub};
 use crate::mesh::TriMesh;
 use crate::preview::{draw_text, encode_png, text_width, Image};
 
@@ -570,33 +571,4 @@ fn draw_frame(img: &mut Image, x: usize, y: usize, w: usize, h: usize, c: [u8; 3
 /// name `path`.
 pub fn write_png(path: &Path, img: &Image) -> Result<()> {
     crate::fsutil::write_atomic(path, &encode_png(img)?)
-}
-
-// ---------------------------------------------------------------------------
-// Small vector helpers
-// ---------------------------------------------------------------------------
-
-fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
-}
-
-fn add(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [a[0] + b[0], a[1] + b[1], a[2] + b[2]]
-}
-
-fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
-    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-}
-
-fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [
-        a[1] * b[2] - a[2] * b[1],
-        a[2] * b[0] - a[0] * b[2],
-        a[0] * b[1] - a[1] * b[0],
-    ]
-}
-
-fn normalize(a: [f64; 3]) -> Option<[f64; 3]> {
-    let n = dot(a, a).sqrt();
-    (n > 0.0 && n.is_finite()).then(|| [a[0] / n, a[1] / n, a[2] / n])
 }

@@ -52,6 +52,7 @@
 //!   `-p...Y` the signed volume from [`tet_quality`] is positive.
 
 use crate::error::{Error, Result};
+use crate::geom::{cross, dot, norm2, sub};
 use serde::Serialize;
 
 #[cxx::bridge(namespace = "chdmesh")]
@@ -338,23 +339,6 @@ pub struct TetQuality {
     /// Smallest of the six dihedral angles, in degrees: 70.53 for a regular
     /// tetrahedron, near 0 for slivers and needles.
     pub min_dihedral_deg: f64,
-}
-
-fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
-}
-fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
-    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-}
-fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [
-        a[1] * b[2] - a[2] * b[1],
-        a[2] * b[0] - a[0] * b[2],
-        a[0] * b[1] - a[1] * b[0],
-    ]
-}
-fn norm2(a: [f64; 3]) -> f64 {
-    dot(a, a)
 }
 
 /// Quality of the tetrahedron with corners `p` (VTK order).

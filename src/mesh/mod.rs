@@ -34,6 +34,8 @@ pub use smooth::taubin_smooth;
 
 use serde::Serialize;
 
+use crate::geom::{cross, dot, norm, sub};
+
 /// A triangle surface. Vertices are in world mm; `labels[f]` is the internal
 /// structure label (1..=7, 0 for "none") of face `f`.
 #[derive(Clone, Debug, Default, PartialEq)]
@@ -403,24 +405,4 @@ impl UnionFind {
         self.parent[rb] = ra as u32;
         self.size[ra] += self.size[rb];
     }
-}
-
-fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
-}
-
-fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [
-        a[1] * b[2] - a[2] * b[1],
-        a[2] * b[0] - a[0] * b[2],
-        a[0] * b[1] - a[1] * b[0],
-    ]
-}
-
-fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
-    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-}
-
-fn norm(a: [f64; 3]) -> f64 {
-    dot(a, a).sqrt()
 }

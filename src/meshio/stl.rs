@@ -7,6 +7,7 @@ use std::path::Path;
 use super::{check_indices, read_all};
 use crate::error::{Error, Result};
 use crate::fsutil::write_atomically;
+use crate::geom::{cross, norm, sub};
 use crate::mesh::TriMesh;
 
 /// Writes a binary STL (coordinates rounded to f32, normals from the
@@ -22,14 +23,8 @@ pub fn write_stl(path: &Path, mesh: &TriMesh) -> Result<()> {
         .iter()
         .map(|t| {
             let [a, b, c] = t.map(|i| mesh.vertices[i as usize]);
-            let u = [b[0] - a[0], b[1] - a[1], b[2] - a[2]];
-            let v = [c[0] - a[0], c[1] - a[1], c[2] - a[2]];
-            let n = [
-                u[1] * v[2] - u[2] * v[1],
-                u[2] * v[0] - u[0] * v[2],
-                u[0] * v[1] - u[1] * v[0],
-            ];
-            let len = (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]).sqrt();
+            let n = cross(sub(b, a), sub(c, a));
+            let len = norm(n);
             let n = if len > 0.0 {
                 n.map(|x| x / len)
             } else {
