@@ -7,7 +7,8 @@
 //! - [`labelmap`]: NIfTI label maps, resampling, relabelling.
 //! - [`phantom`]: the synthetic CHD phantom cohort (the embedded default data).
 //! - [`topology`]: the topology checker (`diagnose`): contacts, components, diagnosis.
-//! - [`preview`]: pictures for people (slices); [`render`]: rendered surfaces, contact sheets.
+//! - [`preview`]: pictures for people (slices); [`render`]: rendered surfaces, contact sheets;
+//!   [`picture`]: the image, font and PNG helpers they share.
 //! - [`mesh`]: triangle and tet meshes, invariants, extraction, smoothing; [`geom`]: vector maths.
 //! - [`cgal`], [`tetgen`]: the C++ libraries behind cxx bridges.
 //! - [`meshing`]: label map -> remeshed surfaces -> volumes (`chdmesh mesh`).
@@ -31,6 +32,7 @@ pub mod meshing;
 pub mod meshio;
 pub mod model;
 pub mod phantom;
+pub mod picture;
 pub mod preview;
 pub mod render;
 pub mod svmp;

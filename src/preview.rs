@@ -28,7 +28,7 @@
 //!   legend of all seven structures in [`Structure::ALL`] order (names of
 //!   structures absent from the map are dimmed) and a scale bar.
 //!
-//! Text uses an embedded 5x7 bitmap font (with descenders) drawn at 2x. The
+//! Text uses the embedded 5x7 bitmap font of [`crate::picture`], drawn at 2x. The
 //! output is deterministic: the same map and title give identical PNG bytes.
 
 use std::path::Path;
@@ -37,84 +37,23 @@ use nalgebra::{Matrix4, Vector4};
 use rayon::prelude::*;
 
 use crate::anatomy::Structure;
-use crate::error::{Error, Result};
+use crate::error::Result;
 use crate::labelmap::LabelMap;
+/// The picture type of [`render_preview`] (defined in [`crate::picture`]).
+pub use crate::picture::Image;
+use crate::picture::{
+    draw_char, draw_text, text_width, write_png, FONT_SCALE, GLYPH_W, LETTER, LINE_H, PAGE_BG,
+    PANEL_BG, PANEL_FRAME, TEXT, TEXT_DIM, UNKNOWN_LABEL,
+};
 
 /// Margin (mm) added on every side of the foreground bounding box.
 pub const MARGIN_MM: f64 = 10.0;
 /// Pixels spanned by the largest field-of-view extent.
 pub const PANEL_TARGET_PX: f64 = 360.0;
 
-pub const PAGE_BG: [u8; 3] = [32, 32, 32];
-pub const PANEL_BG: [u8; 3] = [0, 0, 0];
-pub const PANEL_FRAME: [u8; 3] = [96, 96, 96];
-pub const TEXT: [u8; 3] = [235, 235, 235];
-const TEXT_DIM: [u8; 3] = [150, 150, 150];
-const LETTER: [u8; 3] = [255, 255, 110];
-pub const UNKNOWN_LABEL: [u8; 3] = [128, 128, 128];
-
-/// Integer scale of the bitmap font.
-const FONT_SCALE: usize = 2;
-const GLYPH_W: usize = 5;
-const GLYPH_H: usize = 8;
-/// Horizontal advance of one character (pixels).
-const CHAR_W: usize = (GLYPH_W + 1) * FONT_SCALE;
-/// Height of a text line's glyph cell (pixels).
-const LINE_H: usize = GLYPH_H * FONT_SCALE;
 const PAGE_MARGIN: usize = 16;
 const PANEL_GAP: usize = 24;
 const SWATCH: usize = 16;
-
-/// An RGB8 raster, rows top to bottom, `rgb.len() == 3 * width * height`.
-#[derive(Clone, Debug, PartialEq, Eq)]
-pub struct Image {
-    pub width: usize,
-    pub height: usize,
-    pub rgb: Vec<u8>,
-}
-
-impl Image {
-    /// An image filled with one colour.
-    pub fn new(width: usize, height: usize, fill: [u8; 3]) -> Image {
-        let mut rgb = Vec::with_capacity(3 * width * height);
-        for _ in 0..width * height {
-            rgb.extend_from_slice(&fill);
-        }
-        Image { width, height, rgb }
-    }
-
-    /// The colour at (x, y).
-    pub fn pixel(&self, x: usize, y: usize) -> [u8; 3] {
-        let o = 3 * (y * self.width + x);
-        [self.rgb[o], self.rgb[o + 1], self.rgb[o + 2]]
-    }
-
-    /// Sets (x, y); pixels outside the image are ignored.
-    pub fn set(&mut self, x: usize, y: usize, c: [u8; 3]) {
-        if x < self.width && y < self.height {
-            let o = 3 * (y * self.width + x);
-            self.rgb[o..o + 3].copy_from_slice(&c);
-        }
-    }
-
-    /// Fills a rectangle, clipped to the image.
-    pub fn fill_rect(&mut self, x: usize, y: usize, w: usize, h: usize, c: [u8; 3]) {
-        for yy in y..(y + h).min(self.height) {
-            for xx in x..(x + w).min(self.width) {
-                self.set(xx, yy, c);
-            }
-        }
-    }
-
-    /// A 1-px rectangle outline around (x, y, w, h), drawn just outside it.
-    fn frame(&mut self, x: usize, y: usize, w: usize, h: usize, c: [u8; 3]) {
-        let (x0, y0) = (x.saturating_sub(1), y.saturating_sub(1));
-        self.fill_rect(x0, y0, w + 2, 1, c);
-        self.fill_rect(x0, y + h, w + 2, 1, c);
-        self.fill_rect(x0, y0, 1, h + 2, c);
-        self.fill_rect(x + w, y0, 1, h + 2, c);
-    }
-}
 
 /// The darker shade used for a structure's 1-px outline.
 pub fn outline_color(s: Structure) -> [u8; 3] {
@@ -434,134 +373,6 @@ fn draw_edge_letters(img: &mut Image, panel: &Panel, x0: usize, y0: usize) {
 }
 
 // ---------------------------------------------------------------------------
-// Text
-// ---------------------------------------------------------------------------
-
-/// Rows of a 5-wide glyph, top to bottom, bit 4 the leftmost column; rows 0-6
-/// are the body, row 7 the descender. Unknown characters show as '?'.
-fn glyph(c: char) -> [u8; GLYPH_H] {
-    let g: [u8; GLYPH_H] = match c {
-        'A' => [0x0E, 0x11, 0x11, 0x11, 0x1F, 0x11, 0x11, 0],
-        'B' => [0x1E, 0x11, 0x11, 0x1E, 0x11, 0x11, 0x1E, 0],
-        'C' => [0x0E, 0x11, 0x10, 0x10, 0x10, 0x11, 0x0E, 0],
-        'D' => [0x1C, 0x12, 0x11, 0x11, 0x11, 0x12, 0x1C, 0],
-        'E' => [0x1F, 0x10, 0x10, 0x1E, 0x10, 0x10, 0x1F, 0],
-        'F' => [0x1F, 0x10, 0x10, 0x1E, 0x10, 0x10, 0x10, 0],
-        'G' => [0x0E, 0x11, 0x10, 0x17, 0x11, 0x11, 0x0F, 0],
-        'H' => [0x11, 0x11, 0x11, 0x1F, 0x11, 0x11, 0x11, 0],
-        'I' => [0x0E, 0x04, 0x04, 0x04, 0x04, 0x04, 0x0E, 0],
-        'J' => [0x07, 0x02, 0x02, 0x02, 0x02, 0x12, 0x0C, 0],
-        'K' => [0x11, 0x12, 0x14, 0x18, 0x14, 0x12, 0x11, 0],
-        'L' => [0x10, 0x10, 0x10, 0x10, 0x10, 0x10, 0x1F, 0],
-        'M' => [0x11, 0x1B, 0x15, 0x15, 0x11, 0x11, 0x11, 0],
-        'N' => [0x11, 0x11, 0x19, 0x15, 0x13, 0x11, 0x11, 0],
-        'O' => [0x0E, 0x11, 0x11, 0x11, 0x11, 0x11, 0x0E, 0],
-        'P' => [0x1E, 0x11, 0x11, 0x1E, 0x10, 0x10, 0x10, 0],
-        'Q' => [0x0E, 0x11, 0x11, 0x11, 0x15, 0x12, 0x0D, 0],
-        'R' => [0x1E, 0x11, 0x11, 0x1E, 0x14, 0x12, 0x11, 0],
-        'S' => [0x0F, 0x10, 0x10, 0x0E, 0x01, 0x01, 0x1E, 0],
-        'T' => [0x1F, 0x04, 0x04, 0x04, 0x04, 0x04, 0x04, 0],
-        'U' => [0x11, 0x11, 0x11, 0x11, 0x11, 0x11, 0x0E, 0],
-        'V' => [0x11, 0x11, 0x11, 0x11, 0x11, 0x0A, 0x04, 0],
-        'W' => [0x11, 0x11, 0x11, 0x15, 0x15, 0x15, 0x0A, 0],
-        'X' => [0x11, 0x11, 0x0A, 0x04, 0x0A, 0x11, 0x11, 0],
-        'Y' => [0x11, 0x11, 0x11, 0x0A, 0x04, 0x04, 0x04, 0],
-        'Z' => [0x1F, 0x01, 0x02, 0x04, 0x08, 0x10, 0x1F, 0],
-        'a' => [0x00, 0x00, 0x0E, 0x01, 0x0F, 0x11, 0x0F, 0],
-        'b' => [0x10, 0x10, 0x16, 0x19, 0x11, 0x11, 0x1E, 0],
-        'c' => [0x00, 0x00, 0x0E, 0x10, 0x10, 0x11, 0x0E, 0],
-        'd' => [0x01, 0x01, 0x0D, 0x13, 0x11, 0x11, 0x0F, 0],
-        'e' => [0x00, 0x00, 0x0E, 0x11, 0x1F, 0x10, 0x0E, 0],
-        'f' => [0x06, 0x09, 0x08, 0x1C, 0x08, 0x08, 0x08, 0],
-        'g' => [0x00, 0x00, 0x0F, 0x11, 0x11, 0x0F, 0x01, 0x0E],
-        'h' => [0x10, 0x10, 0x16, 0x19, 0x11, 0x11, 0x11, 0],
-        'i' => [0x04, 0x00, 0x0C, 0x04, 0x04, 0x04, 0x0E, 0],
-        'j' => [0x02, 0x00, 0x06, 0x02, 0x02, 0x02, 0x12, 0x0C],
-        'k' => [0x10, 0x10, 0x12, 0x14, 0x18, 0x14, 0x12, 0],
-        'l' => [0x0C, 0x04, 0x04, 0x04, 0x04, 0x04, 0x0E, 0],
-        'm' => [0x00, 0x00, 0x1A, 0x15, 0x15, 0x11, 0x11, 0],
-        'n' => [0x00, 0x00, 0x16, 0x19, 0x11, 0x11, 0x11, 0],
-        'o' => [0x00, 0x00, 0x0E, 0x11, 0x11, 0x11, 0x0E, 0],
-        'p' => [0x00, 0x00, 0x1E, 0x11, 0x11, 0x1E, 0x10, 0x10],
-        'q' => [0x00, 0x00, 0x0F, 0x11, 0x11, 0x0F, 0x01, 0x01],
-        'r' => [0x00, 0x00, 0x16, 0x19, 0x10, 0x10, 0x10, 0],
-        's' => [0x00, 0x00, 0x0F, 0x10, 0x0E, 0x01, 0x1E, 0],
-        't' => [0x08, 0x08, 0x1C, 0x08, 0x08, 0x09, 0x06, 0],
-        'u' => [0x00, 0x00, 0x11, 0x11, 0x11, 0x13, 0x0D, 0],
-        'v' => [0x00, 0x00, 0x11, 0x11, 0x11, 0x0A, 0x04, 0],
-        'w' => [0x00, 0x00, 0x11, 0x11, 0x15, 0x15, 0x0A, 0],
-        'x' => [0x00, 0x00, 0x11, 0x0A, 0x04, 0x0A, 0x11, 0],
-        'y' => [0x00, 0x00, 0x11, 0x11, 0x11, 0x0F, 0x01, 0x0E],
-        'z' => [0x00, 0x00, 0x1F, 0x02, 0x04, 0x08, 0x1F, 0],
-        '0' => [0x0E, 0x11, 0x13, 0x15, 0x19, 0x11, 0x0E, 0],
-        '1' => [0x04, 0x0C, 0x04, 0x04, 0x04, 0x04, 0x0E, 0],
-        '2' => [0x0E, 0x11, 0x01, 0x02, 0x04, 0x08, 0x1F, 0],
-        '3' => [0x1F, 0x02, 0x04, 0x02, 0x01, 0x11, 0x0E, 0],
-        '4' => [0x02, 0x06, 0x0A, 0x12, 0x1F, 0x02, 0x02, 0],
-        '5' => [0x1F, 0x10, 0x1E, 0x01, 0x01, 0x11, 0x0E, 0],
-        '6' => [0x06, 0x08, 0x10, 0x1E, 0x11, 0x11, 0x0E, 0],
-        '7' => [0x1F, 0x01, 0x02, 0x04, 0x08, 0x08, 0x08, 0],
-        '8' => [0x0E, 0x11, 0x11, 0x0E, 0x11, 0x11, 0x0E, 0],
-        '9' => [0x0E, 0x11, 0x11, 0x0F, 0x01, 0x02, 0x0C, 0],
-        ' ' => [0; GLYPH_H],
-        '+' => [0x00, 0x04, 0x04, 0x1F, 0x04, 0x04, 0x00, 0],
-        '-' => [0x00, 0x00, 0x00, 0x1F, 0x00, 0x00, 0x00, 0],
-        '=' => [0x00, 0x00, 0x1F, 0x00, 0x1F, 0x00, 0x00, 0],
-        '.' => [0x00, 0x00, 0x00, 0x00, 0x00, 0x0C, 0x0C, 0],
-        ',' => [0x00, 0x00, 0x00, 0x00, 0x00, 0x0C, 0x04, 0x08],
-        ':' => [0x00, 0x0C, 0x0C, 0x00, 0x0C, 0x0C, 0x00, 0],
-        ';' => [0x00, 0x0C, 0x0C, 0x00, 0x0C, 0x04, 0x08, 0],
-        '(' => [0x02, 0x04, 0x08, 0x08, 0x08, 0x04, 0x02, 0],
-        ')' => [0x08, 0x04, 0x02, 0x02, 0x02, 0x04, 0x08, 0],
-        '[' => [0x0E, 0x08, 0x08, 0x08, 0x08, 0x08, 0x0E, 0],
-        ']' => [0x0E, 0x02, 0x02, 0x02, 0x02, 0x02, 0x0E, 0],
-        '/' => [0x00, 0x01, 0x02, 0x04, 0x08, 0x10, 0x00, 0],
-        '_' => [0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x1F],
-        '%' => [0x18, 0x19, 0x02, 0x04, 0x08, 0x13, 0x03, 0],
-        '\'' => [0x0C, 0x04, 0x08, 0x00, 0x00, 0x00, 0x00, 0],
-        '"' => [0x0A, 0x0A, 0x00, 0x00, 0x00, 0x00, 0x00, 0],
-        '!' => [0x04, 0x04, 0x04, 0x04, 0x04, 0x00, 0x04, 0],
-        '#' => [0x0A, 0x0A, 0x1F, 0x0A, 0x1F, 0x0A, 0x0A, 0],
-        '*' => [0x00, 0x04, 0x15, 0x0E, 0x15, 0x04, 0x00, 0],
-        '<' => [0x02, 0x04, 0x08, 0x10, 0x08, 0x04, 0x02, 0],
-        '>' => [0x08, 0x04, 0x02, 0x01, 0x02, 0x04, 0x08, 0],
-        '~' => [0x00, 0x00, 0x08, 0x15, 0x02, 0x00, 0x00, 0],
-        '&' => [0x0C, 0x12, 0x14, 0x08, 0x15, 0x12, 0x0D, 0],
-        '@' => [0x0E, 0x11, 0x17, 0x15, 0x17, 0x10, 0x0F, 0],
-        _ => [0x0E, 0x11, 0x01, 0x02, 0x04, 0x00, 0x04, 0],
-    };
-    g
-}
-
-/// Width in pixels of a line of text.
-pub fn text_width(s: &str) -> usize {
-    (s.chars().count() * CHAR_W).saturating_sub(FONT_SCALE)
-}
-
-fn draw_char(img: &mut Image, c: char, x: usize, y: usize, color: [u8; 3]) {
-    for (r, bits) in glyph(c).iter().enumerate() {
-        for col in 0..GLYPH_W {
-            if bits >> (GLYPH_W - 1 - col) & 1 == 1 {
-                img.fill_rect(
-                    x + col * FONT_SCALE,
-                    y + r * FONT_SCALE,
-                    FONT_SCALE,
-                    FONT_SCALE,
-                    color,
-                );
-            }
-        }
-    }
-}
-
-/// Draws a line of text with its glyph cell's top-left corner at (x, y).
-pub fn draw_text(img: &mut Image, s: &str, x: usize, y: usize, color: [u8; 3]) {
-    for (n, c) in s.chars().enumerate() {
-        draw_char(img, c, x + n * CHAR_W, y, color);
-    }
-}
-
-// ---------------------------------------------------------------------------
 // Legend and scale bar
 // ---------------------------------------------------------------------------
 
@@ -710,34 +521,11 @@ pub fn render_preview(map: &LabelMap, title: &str) -> Image {
 }
 
 // ---------------------------------------------------------------------------
-// Encoding and writing
+// Writing
 // ---------------------------------------------------------------------------
-
-/// Encodes an image as an RGB8 PNG (deterministic: no time stamps).
-pub fn encode_png(img: &Image) -> Result<Vec<u8>> {
-    let err = |e: png::EncodingError| Error::Invalid(format!("PNG encoding failed: {e}"));
-    let (w, h) = (u32::try_from(img.width), u32::try_from(img.height));
-    let (Ok(w), Ok(h)) = (w, h) else {
-        return Err(Error::Invalid(format!(
-            "image {}x{} is too large for PNG",
-            img.width, img.height
-        )));
-    };
-    let mut out = Vec::new();
-    {
-        let mut enc = png::Encoder::new(&mut out, w, h);
-        enc.set_color(png::ColorType::Rgb);
-        enc.set_depth(png::BitDepth::Eight);
-        let mut writer = enc.write_header().map_err(err)?;
-        writer.write_image_data(&img.rgb).map_err(err)?;
-        writer.finish().map_err(err)?;
-    }
-    Ok(out)
-}
 
 /// Renders the preview and writes it as a PNG to `path`, atomically (a
 /// temporary file in the same directory, then a rename). Errors name `path`.
 pub fn write_preview(path: &Path, map: &LabelMap, title: &str) -> Result<()> {
-    let bytes = encode_png(&render_preview(map, title))?;
-    crate::fsutil::write_atomic(path, &bytes)
+    write_png(path, &render_preview(map, title))
 }

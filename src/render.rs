@@ -30,21 +30,20 @@
 //! Everything is single-threaded and a pure function of its inputs: the same
 //! meshes, view, frame and size give identical pixels (and PNG bytes).
 
-use std::path::Path;
-
 use crate::anatomy::Structure;
-use crate::error::Result;
 use crate::geom::{add, cross, dot, normalize, sub};
 use crate::mesh::TriMesh;
-use crate::preview::{draw_text, encode_png, text_width, Image};
+use crate::picture::{draw_text, text_width, Image, PANEL_BG, PANEL_FRAME};
 
 /// Background of a rendered tile (the preview's panel colour).
-pub const TILE_BG: [u8; 3] = crate::preview::PANEL_BG;
+pub const TILE_BG: [u8; 3] = PANEL_BG;
+/// Writes an image as a PNG, atomically (see [`crate::picture::write_png`]).
+pub use crate::picture::write_png;
 /// Page background of a contact sheet, title/caption/legend text, and the
 /// colour of faces whose label is not one of [`Structure::ALL`]: the preview's.
-pub use crate::preview::{PAGE_BG, TEXT, UNKNOWN_LABEL};
+pub use crate::picture::{PAGE_BG, TEXT, UNKNOWN_LABEL};
 /// Frame drawn 1 px outside each tile, so black tiles stand out on the page.
-const TILE_FRAME: [u8; 3] = crate::preview::PANEL_FRAME;
+const TILE_FRAME: [u8; 3] = PANEL_FRAME;
 
 /// Ambient term of the shading: surfaces seen edge-on keep this brightness.
 pub const AMBIENT: f64 = 0.35;
@@ -541,7 +540,7 @@ pub fn contact_sheet(tiles: &[Tile], columns: usize, title: &str) -> Image {
         .zip(&layout.caption_origins)
     {
         let (w, h) = (tile.image.width, tile.image.height);
-        draw_frame(&mut img, tx, ty, w, h, TILE_FRAME);
+        img.frame(tx, ty, w, h, TILE_FRAME);
         for y in 0..h {
             let src = &tile.image.rgb[3 * y * w..3 * (y + 1) * w];
             let o = 3 * ((ty + y) * img.width + tx);
@@ -556,19 +555,4 @@ pub fn contact_sheet(tiles: &[Tile], columns: usize, title: &str) -> Image {
         x += legend_entry_width(s);
     }
     img
-}
-
-/// A 1-px outline just outside (x, y, w, h), clipped to the image.
-fn draw_frame(img: &mut Image, x: usize, y: usize, w: usize, h: usize, c: [u8; 3]) {
-    let (x0, y0) = (x.saturating_sub(1), y.saturating_sub(1));
-    img.fill_rect(x0, y0, w + 2, 1, c);
-    img.fill_rect(x0, y + h, w + 2, 1, c);
-    img.fill_rect(x0, y0, 1, h + 2, c);
-    img.fill_rect(x + w, y0, 1, h + 2, c);
-}
-
-/// Writes `img` as a PNG, atomically (temporary file, then rename); errors
-/// name `path`.
-pub fn write_png(path: &Path, img: &Image) -> Result<()> {
-    crate::fsutil::write_atomic(path, &encode_png(img)?)
 }

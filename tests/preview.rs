@@ -5,9 +5,9 @@ use std::path::Path;
 
 use chdmesh::anatomy::Structure;
 use chdmesh::labelmap::LabelMap;
+use chdmesh::picture::{encode_png, Image};
 use chdmesh::preview::{
-    encode_png, outline_color, plan_view, render_preview, sample_panels, write_preview, Image,
-    Panel, Plane,
+    outline_color, plan_view, render_preview, sample_panels, write_preview, Panel, Plane,
 };
 use nalgebra::Matrix4;
 

@@ -8,7 +8,7 @@ use std::f64::consts::PI;
 
 use chdmesh::anatomy::Structure;
 use chdmesh::mesh::TriMesh;
-use chdmesh::preview::{encode_png, text_width, Image};
+use chdmesh::picture::{encode_png, text_width, Image};
 use chdmesh::render::{
     contact_sheet, frame_for, render, sheet_layout, write_png, Frame, Tile, Viewpoint, AMBIENT,
     CELL_GAP, DIFFUSE, PAGE_BG, SHEET_MARGIN, TEXT, TILE_BG,
