@@ -351,9 +351,7 @@ pub fn tet_quality(p: [[f64; 3]; 4]) -> TetQuality {
     let e23 = sub(p[3], p[2]);
     let jacobian = dot(cross(e01, e02), e03);
     let signed_volume = jacobian / 6.0;
-
-    // Squared edge lengths, and the products of the three edges at each
-    // corner (verdict's tet_scaled_jacobian).
+    // Squared edge lengths.
     let l = [
         norm2(e01),
         norm2(e02),
@@ -362,6 +360,17 @@ pub fn tet_quality(p: [[f64; 3]; 4]) -> TetQuality {
         norm2(e13),
         norm2(e23),
     ];
+    TetQuality {
+        signed_volume,
+        scaled_jacobian: scaled_jacobian(&l, jacobian),
+        radius_edge_ratio: radius_edge_ratio([e01, e02, e03], &l, jacobian),
+        min_dihedral_deg: min_dihedral_deg(&p),
+    }
+}
+
+/// Verdict's tet_scaled_jacobian from the squared edge lengths `l` (01, 02,
+/// 03, 12, 13, 23): the products of the three edges at each corner.
+fn scaled_jacobian(l: &[f64; 6], jacobian: f64) -> f64 {
     let corner = [
         l[0] * l[1] * l[2], // p0: 01, 02, 03
         l[0] * l[3] * l[4], // p1: 01, 12, 13
@@ -374,16 +383,19 @@ pub fn tet_quality(p: [[f64; 3]; 4]) -> TetQuality {
         .fold(0.0, f64::max)
         .sqrt()
         .max(jacobian.abs());
-    let scaled_jacobian = if max_product > f64::MIN_POSITIVE {
+    if max_product > f64::MIN_POSITIVE {
         std::f64::consts::SQRT_2 * jacobian / max_product
     } else {
         0.0
-    };
+    }
+}
 
-    // Circumcentre relative to p0: (|a|^2 (b x c) + |b|^2 (c x a) + |c|^2 (a x b)) / (2 a.(b x c)).
+/// Circumradius over shortest edge, from the edges `[a, b, c]` at p0 and the
+/// squared edge lengths `l`. The circumcentre relative to p0 is
+/// (|a|^2 (b x c) + |b|^2 (c x a) + |c|^2 (a x b)) / (2 a.(b x c)).
+fn radius_edge_ratio([a, b, c]: [[f64; 3]; 3], l: &[f64; 6], jacobian: f64) -> f64 {
     let shortest = l.iter().copied().fold(f64::INFINITY, f64::min).sqrt();
-    let radius_edge_ratio = if jacobian != 0.0 && shortest > 0.0 {
-        let (a, b, c) = (e01, e02, e03);
+    if jacobian != 0.0 && shortest > 0.0 {
         let (bc, ca, ab) = (cross(b, c), cross(c, a), cross(a, b));
         let (na, nb, nc) = (norm2(a), norm2(b), norm2(c));
         let centre = [
@@ -394,11 +406,13 @@ pub fn tet_quality(p: [[f64; 3]; 4]) -> TetQuality {
         norm2(centre).sqrt() / shortest
     } else {
         f64::INFINITY
-    };
+    }
+}
 
-    // Dihedral angle at edge (i, j): the angle between the other two
-    // corners k, l seen along the edge, i.e. between their components
-    // perpendicular to it.
+/// Smallest of the six dihedral angles, in degrees. The angle at edge (i, j)
+/// is the angle between the other two corners k, l seen along the edge, i.e.
+/// between their components perpendicular to it.
+fn min_dihedral_deg(p: &[[f64; 3]; 4]) -> f64 {
     let edges = [
         (0, 1, 2, 3),
         (0, 2, 1, 3),
@@ -429,13 +443,7 @@ pub fn tet_quality(p: [[f64; 3]; 4]) -> TetQuality {
         };
         min_dihedral = min_dihedral.min(angle);
     }
-
-    TetQuality {
-        signed_volume,
-        scaled_jacobian,
-        radius_edge_ratio,
-        min_dihedral_deg: min_dihedral,
-    }
+    min_dihedral
 }
 
 /// Minimum, mean and maximum of one metric (NaN when there are no

@@ -315,6 +315,23 @@ pub fn table(r: &ValidationReport) -> String {
         "tets",
         "min SJ"
     );
+    structure_rows(&mut s, r);
+    failures(&mut s, r);
+    let _ = writeln!(
+        s,
+        "{}",
+        if r.passed {
+            "all gates passed"
+        } else {
+            "gate failed"
+        }
+    );
+    s
+}
+
+/// One row of [`table`] per structure, with its errors.
+fn structure_rows(s: &mut String, r: &ValidationReport) {
+    use std::fmt::Write;
     for x in &r.structures {
         let (tets, sj) = x
             .tetrahedralization
@@ -345,6 +362,11 @@ pub fn table(r: &ValidationReport) -> String {
             let _ = writeln!(s, "  error: {e}");
         }
     }
+}
+
+/// Crossings between structures and failed gates, for [`table`].
+fn failures(s: &mut String, r: &ValidationReport) {
+    use std::fmt::Write;
     let crossing: Vec<&PairReport> = r
         .between
         .iter()
@@ -363,16 +385,6 @@ pub fn table(r: &ValidationReport) -> String {
     for g in r.gates.iter().filter(|g| !g.passed) {
         let _ = writeln!(s, "FAILED {}: {}", g.name, g.detail);
     }
-    let _ = writeln!(
-        s,
-        "{}",
-        if r.passed {
-            "all gates passed"
-        } else {
-            "gate failed"
-        }
-    );
-    s
 }
 
 /// The boundary of a tet mesh, per region: faces used by exactly one tet of

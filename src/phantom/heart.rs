@@ -190,16 +190,37 @@ impl Draw<'_> {
     }
 }
 
-impl HeartParams {
-    /// Samples a heart of type `d` (see [`check_phantom_type`]).
-    pub fn sample(d: &Diagnosis, rng: &mut ChaCha8Rng) -> Result<HeartParams> {
-        check_phantom_type(d)?;
-        let mut r = Draw(rng);
-        let frame = base_frame();
-        // World-direction offset (mm, relative to the LV centre) -> local design frame.
-        let w = |x: f64, y: f64, z: f64| frame.transpose() * V3::new(x, y, z);
-        let arrangement = outlets(d);
+/// World-direction offsets (mm, relative to the LV centre) in the local
+/// design frame.
+struct World(Matrix3<f64>);
 
+impl World {
+    fn at(&self, x: f64, y: f64, z: f64) -> V3 {
+        self.0.transpose() * V3::new(x, y, z)
+    }
+    /// [`World::at`] plus a 2 mm jitter.
+    fn jittered(&self, x: f64, y: f64, z: f64, r: &mut Draw) -> V3 {
+        self.at(x, y, z) + r.jit3(2.0)
+    }
+}
+
+/// The four chambers, their walls and the planes between them.
+struct Chambers {
+    scale: f64,
+    rotation_deg: [f64; 3],
+    lv: Ellipsoid,
+    lv_wall_mm: f64,
+    rv: Ellipsoid,
+    rv_wall_mm: f64,
+    base_level: f64,
+    gap_mm: f64,
+    la: Ellipsoid,
+    ra: Ellipsoid,
+    atrial_septum_s: f64,
+}
+
+impl Chambers {
+    fn sample(d: &Diagnosis, r: &mut Draw) -> Chambers {
         let scale = r.u(0.72, 1.08);
         let rotation_deg = [r.jit(5.0), r.jit(5.0), r.jit(5.0)];
         let lv = Ellipsoid::new(V3::zeros(), r.scale3(V3::new(38.0, 20.0, 20.0), 0.9, 1.1));
@@ -223,46 +244,79 @@ impl HeartParams {
             V3::new(39.0, 50.0, -19.0) + r.jit3(1.5),
             r.scale3(V3::new(27.0, 23.0, 30.0), 0.9, 1.1),
         );
-        let atrial_septum_s = 25.0;
+        Chambers {
+            scale,
+            rotation_deg,
+            lv,
+            lv_wall_mm,
+            rv,
+            rv_wall_mm,
+            base_level,
+            gap_mm,
+            la,
+            ra,
+            atrial_septum_s: 25.0,
+        }
+    }
 
-        let valve_split = base_level + gap_mm / 2.0;
-        let (vlo, vhi) = (base_level - 4.0, base_level + gap_mm + 3.0);
-        let mut connectors = vec![
-            Connector {
-                kind: ConnectorKind::MitralValve,
-                tube: cylinder(
-                    V3::new(vlo, -4.0, -10.0),
-                    V3::new(vhi, -4.0, -10.0),
-                    11.0 * r.u(0.9, 1.1),
-                ),
-                split: Split::Plane {
-                    axis: 0,
-                    at: valve_split,
-                    below: Structure::LV,
-                    above: Structure::LA,
-                },
-            },
-            Connector {
-                kind: ConnectorKind::TricuspidValve,
-                tube: cylinder(
-                    V3::new(vlo, 40.0, -8.0),
-                    V3::new(vhi, 40.0, -8.0),
-                    10.5 * r.u(0.9, 1.1),
-                ),
-                split: Split::Plane {
-                    axis: 0,
-                    at: valve_split,
-                    below: Structure::RV,
-                    above: Structure::RA,
-                },
-            },
-        ];
+    /// Local L where valve connectors switch from ventricle to atrium.
+    fn valve_split(&self) -> f64 {
+        self.base_level + self.gap_mm / 2.0
+    }
+}
 
-        // Outlet positions in the local (S, T) plane: posterior (the normal
-        // aortic valve), septal crest (overriding), right-anterior on the RV.
-        let posterior = (10.0, 8.0);
-        let crest = (21.0, 6.0);
-        let rv_right = (30.0, 16.0);
+/// The mitral and tricuspid valves.
+fn valves(r: &mut Draw, ch: &Chambers) -> Vec<Connector> {
+    let valve_split = ch.valve_split();
+    let (vlo, vhi) = (ch.base_level - 4.0, ch.base_level + ch.gap_mm + 3.0);
+    vec![
+        Connector {
+            kind: ConnectorKind::MitralValve,
+            tube: cylinder(
+                V3::new(vlo, -4.0, -10.0),
+                V3::new(vhi, -4.0, -10.0),
+                11.0 * r.u(0.9, 1.1),
+            ),
+            split: Split::Plane {
+                axis: 0,
+                at: valve_split,
+                below: Structure::LV,
+                above: Structure::LA,
+            },
+        },
+        Connector {
+            kind: ConnectorKind::TricuspidValve,
+            tube: cylinder(
+                V3::new(vlo, 40.0, -8.0),
+                V3::new(vhi, 40.0, -8.0),
+                10.5 * r.u(0.9, 1.1),
+            ),
+            split: Split::Plane {
+                axis: 0,
+                at: valve_split,
+                below: Structure::RV,
+                above: Structure::RA,
+            },
+        },
+    ]
+}
+
+/// The ventricular outflow: artery radii, the RV infundibulum and the
+/// outlet roots below the arterial valves.
+struct Outflow {
+    stenosis: Option<f64>,
+    r_ao: f64,
+    r_pa: f64,
+    r_branch: f64,
+    infundibulum: Tube,
+    /// The aortic root connector, `None` when the aorta leaves the infundibulum.
+    ao_root: Option<Connector>,
+    /// The pulmonary root connector, `None` likewise.
+    pa_root: Option<Connector>,
+}
+
+impl Outflow {
+    fn sample(d: &Diagnosis, arrangement: Outlets, r: &mut Draw, ch: &Chambers) -> Outflow {
         let stenosis = d.has(Defect::ToF).then(|| r.u(0.45, 0.65));
         let r_ao = 11.0 * r.u(0.88, 1.12) * if d.has(Defect::ToF) { 1.12 } else { 1.0 };
         let r_pa = 12.5 * r.u(0.88, 1.12) * if d.has(Defect::PuA) { 0.75 } else { 1.0 };
@@ -276,163 +330,194 @@ impl HeartParams {
             ],
             vec![r_inf.max(9.0), r_inf, r_inf * stenosis.map_or(1.0, |_| 0.9)],
         );
-        let root = |kind: ConnectorKind, st: (f64, f64), rad: f64, split: Split| Connector {
-            kind,
-            tube: cylinder(
-                V3::new(base_level - 10.0, st.0, st.1),
-                V3::new(valve_split, st.0, st.1),
-                rad,
-            ),
-            split,
-        };
-        // (aortic root connector or None if the aorta leaves the infundibulum,
-        //  pulmonary root connector or None likewise)
-        let (ao_root, pa_root) = match arrangement {
-            Outlets::Normal => (
-                Some(root(
-                    ConnectorKind::AorticRoot,
-                    posterior,
-                    r_ao,
-                    root_split(true, false),
-                )),
-                None,
-            ),
-            Outlets::OverridingAorta => (
-                Some(root(
-                    ConnectorKind::AorticRoot,
-                    crest,
-                    r_ao,
-                    root_split(true, true),
-                )),
-                None,
-            ),
-            Outlets::DoubleOutlet => (
-                Some(root(
-                    ConnectorKind::AorticRoot,
-                    rv_right,
-                    r_ao,
-                    root_split(false, true),
-                )),
-                None,
-            ),
-            Outlets::Transposed => (
-                None,
-                Some(root(
-                    ConnectorKind::PulmonaryRoot,
-                    posterior,
-                    r_pa,
-                    root_split(true, false),
-                )),
-            ),
-            Outlets::DoubleOutletTransposed => (
-                None,
-                Some(root(
-                    ConnectorKind::PulmonaryRoot,
-                    crest,
-                    r_pa,
-                    root_split(true, true),
-                )),
-            ),
-        };
-        let inf_end = infundibulum.end();
-        let inf_dir = infundibulum.end_direction();
-        let up = V3::new(1.0, 0.0, 0.0);
-        // A vessel leaves its valve collinear with its root, so the two share a full disc.
-        let (ao_valve, ao_dir) = ao_root
-            .as_ref()
-            .map_or((inf_end, inf_dir), |c| (c.tube.end(), up));
-        let (pa_valve, pa_dir) = pa_root
-            .as_ref()
-            .map_or((inf_end, inf_dir), |c| (c.tube.end(), up));
-        let pua_gap_mm = d.has(Defect::PuA).then(|| r.u(4.0, 8.0));
-        let pa_start = pa_valve + pa_dir * pua_gap_mm.unwrap_or(0.0);
+        let (ao_root, pa_root) = outlet_roots(arrangement, ch, r_ao, r_pa);
+        Outflow {
+            stenosis,
+            r_ao,
+            r_pa,
+            r_branch,
+            infundibulum,
+            ao_root,
+            pa_root,
+        }
+    }
+}
 
-        let jw = |x: f64, y: f64, z: f64, r: &mut Draw| w(x, y, z) + r.jit3(2.0);
-        let aorta_from_infundibulum = ao_root.is_none();
-        let aorta_path: Vec<V3> = if aorta_from_infundibulum {
-            // Transposed: anterior aorta rising parallel to the PA, arching over it.
-            vec![
-                jw(12.0, 14.0, 56.0, &mut r),
-                jw(8.0, -12.0, 72.0, &mut r),
-                jw(2.0, -44.0, 64.0, &mut r),
-                jw(0.0, -52.0, 22.0, &mut r),
-            ]
-        } else {
-            vec![
-                jw(40.0, 2.0, 43.0, &mut r),
-                jw(45.0, -3.0, 62.0, &mut r),
-                jw(30.0, -30.0, 72.0, &mut r),
-                jw(15.0, -52.0, 62.0, &mut r),
-                jw(12.0, -56.0, 22.0, &mut r),
-            ]
-        };
-        let mut ao_pts = vec![ao_valve, ao_valve + ao_dir * 6.0];
-        ao_pts.extend(aorta_path);
-        let n_ao = ao_pts.len();
-        let ao_radii: Vec<f64> = (0..n_ao)
-            .map(|i| r_ao * (1.05 - 0.25 * i as f64 / (n_ao - 1) as f64))
-            .collect();
-        let aorta = Tube::new(ao_pts, ao_radii);
+/// The (aortic, pulmonary) root connectors of an outlet arrangement.
+fn outlet_roots(
+    arrangement: Outlets,
+    ch: &Chambers,
+    r_ao: f64,
+    r_pa: f64,
+) -> (Option<Connector>, Option<Connector>) {
+    // Outlet positions in the local (S, T) plane: posterior (the normal
+    // aortic valve), septal crest (overriding), right-anterior on the RV.
+    let posterior = (10.0, 8.0);
+    let crest = (21.0, 6.0);
+    let rv_right = (30.0, 16.0);
+    let valve_split = ch.valve_split();
+    let root = |kind: ConnectorKind, st: (f64, f64), rad: f64, split: Split| Connector {
+        kind,
+        tube: cylinder(
+            V3::new(ch.base_level - 10.0, st.0, st.1),
+            V3::new(valve_split, st.0, st.1),
+            rad,
+        ),
+        split,
+    };
+    let aortic = |st, lv, rv| {
+        Some(root(
+            ConnectorKind::AorticRoot,
+            st,
+            r_ao,
+            root_split(lv, rv),
+        ))
+    };
+    let pulmonary = |st, lv, rv| {
+        Some(root(
+            ConnectorKind::PulmonaryRoot,
+            st,
+            r_pa,
+            root_split(lv, rv),
+        ))
+    };
+    match arrangement {
+        Outlets::Normal => (aortic(posterior, true, false), None),
+        Outlets::OverridingAorta => (aortic(crest, true, true), None),
+        Outlets::DoubleOutlet => (aortic(rv_right, false, true), None),
+        Outlets::Transposed => (None, pulmonary(posterior, true, false)),
+        Outlets::DoubleOutletTransposed => (None, pulmonary(crest, true, true)),
+    }
+}
 
-        let (bif, lpa, rpa) = if pa_root.is_some() {
-            (
-                jw(14.0, -6.0, 44.0, &mut r),
-                [w(-8.0, -20.0, 50.0), w(-32.0, -36.0, 44.0)],
-                [w(30.0, -20.0, 42.0), w(52.0, -26.0, 40.0)],
-            )
-        } else {
-            (
-                jw(0.6, 1.2, 56.7, &mut r),
-                [w(-20.0, -12.0, 60.0), w(-42.0, -32.0, 50.0)],
-                [w(22.0, -14.0, 52.0), w(50.0, -24.0, 46.0)],
-            )
-        };
-        let r_trunk0 = r_pa * stenosis.unwrap_or(1.0);
-        let trunk = Tube::new(
-            vec![pa_start, pa_start + pa_dir * 6.0, bif],
-            vec![r_trunk0, r_trunk0, r_pa],
-        );
-        let trunk_dir = (bif - (pa_start + pa_dir * 6.0)).normalize();
-        let branch_start = bif - trunk_dir * (0.6 * r_pa);
-        let branch = |pts: [V3; 2], r: &mut Draw| {
-            Tube::new(
-                vec![branch_start, pts[0] + r.jit3(2.0), pts[1] + r.jit3(2.0)],
-                vec![r_branch, r_branch, r_branch * 0.9],
-            )
-        };
-        let pulmonary = vec![trunk, branch(lpa, &mut r), branch(rpa, &mut r)];
+/// Where a great artery leaves its valve, and in which direction: collinear
+/// with its root, so the two share a full disc; from the infundibulum's end
+/// when it has no root.
+fn artery_start(root: Option<&Connector>, infundibulum: &Tube) -> (V3, V3) {
+    let up = V3::new(1.0, 0.0, 0.0);
+    root.map_or((infundibulum.end(), infundibulum.end_direction()), |c| {
+        (c.tube.end(), up)
+    })
+}
 
-        let r_pv = 6.0 * r.u(0.85, 1.15);
-        let pulmonary_veins = [
-            ((14.0, -36.0, 20.0), (-4.0, -46.0, 28.0)),
-            ((14.0, -36.0, 4.0), (-4.0, -46.0, -2.0)),
-            ((40.0, -38.0, 20.0), (52.0, -50.0, 28.0)),
-            ((40.0, -38.0, 4.0), (52.0, -50.0, -2.0)),
+/// The aorta from its valve: arching over the PA (transposed, from the
+/// infundibulum) or from the normal posterior position.
+fn aorta(r: &mut Draw, world: &World, out: &Outflow) -> Tube {
+    let (ao_valve, ao_dir) = artery_start(out.ao_root.as_ref(), &out.infundibulum);
+    let aorta_path: Vec<V3> = if out.ao_root.is_none() {
+        // Transposed: anterior aorta rising parallel to the PA, arching over it.
+        vec![
+            world.jittered(12.0, 14.0, 56.0, r),
+            world.jittered(8.0, -12.0, 72.0, r),
+            world.jittered(2.0, -44.0, 64.0, r),
+            world.jittered(0.0, -52.0, 22.0, r),
         ]
-        .iter()
-        .map(|&(a, b)| {
-            cylinder(
-                w(a.0, a.1, a.2) + r.jit3(1.0),
-                w(b.0, b.1, b.2) + r.jit3(2.0),
-                r_pv,
-            )
-        })
+    } else {
+        vec![
+            world.jittered(40.0, 2.0, 43.0, r),
+            world.jittered(45.0, -3.0, 62.0, r),
+            world.jittered(30.0, -30.0, 72.0, r),
+            world.jittered(15.0, -52.0, 62.0, r),
+            world.jittered(12.0, -56.0, 22.0, r),
+        ]
+    };
+    let mut ao_pts = vec![ao_valve, ao_valve + ao_dir * 6.0];
+    ao_pts.extend(aorta_path);
+    let n_ao = ao_pts.len();
+    let ao_radii: Vec<f64> = (0..n_ao)
+        .map(|i| out.r_ao * (1.05 - 0.25 * i as f64 / (n_ao - 1) as f64))
         .collect();
-        let venae_cavae = vec![
-            cylinder(
-                w(66.0, -4.0, 24.0),
-                w(68.0, -8.0, 72.0) + r.jit3(2.0),
-                9.0 * r.u(0.85, 1.15),
-            ),
-            cylinder(
-                w(62.0, -2.0, -4.0),
-                w(60.0, -8.0, -36.0) + r.jit3(2.0),
-                10.0 * r.u(0.85, 1.15),
-            ),
-        ];
+    Tube::new(ao_pts, ao_radii)
+}
 
-        let mut vsd_radius_mm = None;
-        let mut asd_radius_mm = None;
+/// The pulmonary trunk from `pa_start` along `pa_dir`, and its two branches.
+fn pulmonary_arteries(
+    r: &mut Draw,
+    world: &World,
+    out: &Outflow,
+    pa_start: V3,
+    pa_dir: V3,
+) -> Vec<Tube> {
+    let w = |x: f64, y: f64, z: f64| world.at(x, y, z);
+    let r_pa = out.r_pa;
+    let (bif, lpa, rpa) = if out.pa_root.is_some() {
+        (
+            world.jittered(14.0, -6.0, 44.0, r),
+            [w(-8.0, -20.0, 50.0), w(-32.0, -36.0, 44.0)],
+            [w(30.0, -20.0, 42.0), w(52.0, -26.0, 40.0)],
+        )
+    } else {
+        (
+            world.jittered(0.6, 1.2, 56.7, r),
+            [w(-20.0, -12.0, 60.0), w(-42.0, -32.0, 50.0)],
+            [w(22.0, -14.0, 52.0), w(50.0, -24.0, 46.0)],
+        )
+    };
+    let r_trunk0 = r_pa * out.stenosis.unwrap_or(1.0);
+    let trunk = Tube::new(
+        vec![pa_start, pa_start + pa_dir * 6.0, bif],
+        vec![r_trunk0, r_trunk0, r_pa],
+    );
+    let trunk_dir = (bif - (pa_start + pa_dir * 6.0)).normalize();
+    let branch_start = bif - trunk_dir * (0.6 * r_pa);
+    let r_branch = out.r_branch;
+    let branch = |pts: [V3; 2], r: &mut Draw| {
+        Tube::new(
+            vec![branch_start, pts[0] + r.jit3(2.0), pts[1] + r.jit3(2.0)],
+            vec![r_branch, r_branch, r_branch * 0.9],
+        )
+    };
+    vec![trunk, branch(lpa, r), branch(rpa, r)]
+}
+
+/// The four pulmonary veins and the two venae cavae.
+fn veins(r: &mut Draw, world: &World) -> (Vec<Tube>, Vec<Tube>) {
+    let w = |x: f64, y: f64, z: f64| world.at(x, y, z);
+    let r_pv = 6.0 * r.u(0.85, 1.15);
+    let pulmonary_veins = [
+        ((14.0, -36.0, 20.0), (-4.0, -46.0, 28.0)),
+        ((14.0, -36.0, 4.0), (-4.0, -46.0, -2.0)),
+        ((40.0, -38.0, 20.0), (52.0, -50.0, 28.0)),
+        ((40.0, -38.0, 4.0), (52.0, -50.0, -2.0)),
+    ]
+    .iter()
+    .map(|&(a, b)| {
+        cylinder(
+            w(a.0, a.1, a.2) + r.jit3(1.0),
+            w(b.0, b.1, b.2) + r.jit3(2.0),
+            r_pv,
+        )
+    })
+    .collect();
+    let venae_cavae = vec![
+        cylinder(
+            w(66.0, -4.0, 24.0),
+            w(68.0, -8.0, 72.0) + r.jit3(2.0),
+            9.0 * r.u(0.85, 1.15),
+        ),
+        cylinder(
+            w(62.0, -2.0, -4.0),
+            w(60.0, -8.0, -36.0) + r.jit3(2.0),
+            10.0 * r.u(0.85, 1.15),
+        ),
+    ];
+    (pulmonary_veins, venae_cavae)
+}
+
+/// Septal defects of the type: their connectors, and the VSD and ASD radii.
+struct SeptalDefects {
+    connectors: Vec<Connector>,
+    vsd_radius_mm: Option<f64>,
+    asd_radius_mm: Option<f64>,
+}
+
+impl SeptalDefects {
+    fn sample(d: &Diagnosis, arrangement: Outlets, r: &mut Draw, ch: &Chambers) -> SeptalDefects {
+        let mut out = SeptalDefects {
+            connectors: Vec::new(),
+            vsd_radius_mm: None,
+            asd_radius_mm: None,
+        };
         let vsd_inherent = matches!(
             arrangement,
             Outlets::OverridingAorta | Outlets::DoubleOutletTransposed
@@ -440,8 +525,8 @@ impl HeartParams {
         if d.has(Defect::VSD) && !vsd_inherent {
             let rad = r.u(4.0, 8.0);
             let (l, t) = (r.u(-6.0, 10.0), r.u(-8.0, 6.0));
-            vsd_radius_mm = Some(rad);
-            connectors.push(Connector {
+            out.vsd_radius_mm = Some(rad);
+            out.connectors.push(Connector {
                 kind: ConnectorKind::VentricularSeptalDefect,
                 tube: cylinder(V3::new(l, 8.0, t), V3::new(l, 36.0, t), rad),
                 split: Split::MidSeptum,
@@ -450,44 +535,70 @@ impl HeartParams {
         if d.has(Defect::ASD) {
             let rad = r.u(4.0, 9.0);
             let (l, t) = (40.0 + r.jit(2.0), -16.0 + r.jit(2.0));
-            asd_radius_mm = Some(rad);
-            connectors.push(Connector {
+            out.asd_radius_mm = Some(rad);
+            out.connectors.push(Connector {
                 kind: ConnectorKind::AtrialSeptalDefect,
                 tube: cylinder(V3::new(l, 14.0, t), V3::new(l, 36.0, t), rad),
                 split: Split::Plane {
                     axis: 1,
-                    at: atrial_septum_s,
+                    at: ch.atrial_septum_s,
                     below: Structure::LA,
                     above: Structure::RA,
                 },
             });
         }
-        connectors.extend(ao_root);
-        connectors.extend(pa_root);
+        out
+    }
+}
+
+impl HeartParams {
+    /// Samples a heart of type `d` (see [`check_phantom_type`]). The draws
+    /// from `rng` come in a fixed order: chambers, valves, outflow, great
+    /// arteries, veins, septal defects.
+    pub fn sample(d: &Diagnosis, rng: &mut ChaCha8Rng) -> Result<HeartParams> {
+        check_phantom_type(d)?;
+        let mut r = Draw(rng);
+        let world = World(base_frame());
+        let arrangement = outlets(d);
+
+        let ch = Chambers::sample(d, &mut r);
+        let mut connectors = valves(&mut r, &ch);
+        let out = Outflow::sample(d, arrangement, &mut r, &ch);
+        let (pa_valve, pa_dir) = artery_start(out.pa_root.as_ref(), &out.infundibulum);
+        let pua_gap_mm = d.has(Defect::PuA).then(|| r.u(4.0, 8.0));
+        let pa_start = pa_valve + pa_dir * pua_gap_mm.unwrap_or(0.0);
+        let aorta_from_infundibulum = out.ao_root.is_none();
+        let aorta = aorta(&mut r, &world, &out);
+        let pulmonary = pulmonary_arteries(&mut r, &world, &out, pa_start, pa_dir);
+        let (pulmonary_veins, venae_cavae) = veins(&mut r, &world);
+        let defects = SeptalDefects::sample(d, arrangement, &mut r, &ch);
+        connectors.extend(defects.connectors);
+        connectors.extend(out.ao_root);
+        connectors.extend(out.pa_root);
 
         let mut params = HeartParams {
             diagnosis: d.to_string(),
-            scale,
-            rotation_deg,
-            lv,
-            lv_wall_mm,
-            rv,
-            rv_wall_mm,
-            base_level,
-            gap_mm,
-            la,
-            ra,
-            atrial_septum_s,
+            scale: ch.scale,
+            rotation_deg: ch.rotation_deg,
+            lv: ch.lv,
+            lv_wall_mm: ch.lv_wall_mm,
+            rv: ch.rv,
+            rv_wall_mm: ch.rv_wall_mm,
+            base_level: ch.base_level,
+            gap_mm: ch.gap_mm,
+            la: ch.la,
+            ra: ch.ra,
+            atrial_septum_s: ch.atrial_septum_s,
             connectors,
-            infundibulum,
+            infundibulum: out.infundibulum,
             aorta,
             pulmonary,
             pulmonary_veins,
             venae_cavae,
-            vsd_radius_mm,
-            asd_radius_mm,
+            vsd_radius_mm: defects.vsd_radius_mm,
+            asd_radius_mm: defects.asd_radius_mm,
             pua_gap_mm,
-            pulmonary_stenosis: stenosis,
+            pulmonary_stenosis: out.stenosis,
             contacts: Vec::new(),
         };
         params.contacts = params.designed_contacts(aorta_from_infundibulum);
