@@ -46,26 +46,32 @@ pub enum ExistingDir<'a> {
     RefuseNonEmpty,
     /// The folder is replaced. `check`, when given, runs on the existing
     /// folder first and may refuse (its error is returned). The old folder is
-    /// moved aside, the new one renamed into place, then the old one removed
-    /// (it is put back if the rename fails).
+    /// moved aside to `.old-<name>`, the new one renamed into place, then the
+    /// old one removed (it is put back if the rename fails).
     Replace {
         check: Option<&'a dyn Fn(&Path) -> Result<()>>,
     },
-    /// Renamed into place; if that fails while `complete(dir)` holds, another
-    /// writer won a race: theirs is kept, ours dropped, and it is no error.
+    /// Several processes may write the same folder at once: the temporary
+    /// folder is per process, and if the rename fails while `complete(dir)`
+    /// holds, another writer won: theirs is kept, ours dropped, no error.
     KeepIfComplete(&'a dyn Fn(&Path) -> bool),
 }
 
 /// Writes the folder `dir` as a whole: creates its parent, runs `write` on a
-/// fresh temporary sibling folder (`.<name>.tmp-<pid>-<n>`), then moves the
-/// result into place as `existing` says. On any error the temporary folder
-/// is removed and `dir` is left as it was.
+/// fresh temporary sibling folder, then moves the result into place as
+/// `existing` says. The temporary folder is `.tmp-<name>` (so the next run
+/// clears what a killed one left), or `.tmp-<pid>-<name>` for
+/// [`ExistingDir::KeepIfComplete`]. On any error it is removed and `dir` is
+/// left as it was.
 pub fn write_dir_atomically<T>(
     dir: &Path,
     existing: ExistingDir<'_>,
     write: impl FnOnce(&Path) -> Result<T>,
 ) -> Result<T> {
-    let tmp = temp_path(dir)?;
+    let tmp = match existing {
+        ExistingDir::KeepIfComplete(_) => sibling(dir, &format!(".tmp-{}-", std::process::id()))?,
+        _ => sibling(dir, ".tmp-")?,
+    };
     if let Some(parent) = tmp.parent().filter(|p| !p.as_os_str().is_empty()) {
         fs::create_dir_all(parent).map_err(|e| Error::io(parent, e))?;
     }
@@ -80,6 +86,17 @@ pub fn write_dir_atomically<T>(
         let _ = fs::remove_dir_all(&tmp);
     }
     result
+}
+
+/// `<prefix><name>` next to `dir`.
+fn sibling(dir: &Path, prefix: &str) -> Result<PathBuf> {
+    let name = dir.file_name().ok_or_else(|| {
+        Error::Invalid(format!(
+            "cannot write {}: the path has no folder name",
+            dir.display()
+        ))
+    })?;
+    Ok(dir.with_file_name(format!("{prefix}{}", name.to_string_lossy())))
 }
 
 /// Moves the complete folder `tmp` to `dir` (see [`ExistingDir`]).
@@ -105,7 +122,10 @@ fn place_dir(tmp: &Path, dir: &Path, existing: ExistingDir<'_>) -> Result<()> {
             if let Some(check) = check {
                 check(dir)?;
             }
-            let old = temp_path(dir)?;
+            let old = sibling(dir, ".old-")?;
+            if old.exists() {
+                fs::remove_dir_all(&old).map_err(|e| Error::io(&old, e))?;
+            }
             fs::rename(dir, &old).map_err(|e| Error::io(dir, e))?;
             if let Err(e) = fs::rename(tmp, dir) {
                 let _ = fs::rename(&old, dir);
