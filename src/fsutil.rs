@@ -37,6 +37,10 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     write_atomically(path, |f| io::Write::write_all(f, bytes))
 }
 
+/// A test of an existing folder before [`ExistingDir::Replace`] replaces it:
+/// an error refuses.
+pub type DirCheck<'a> = &'a dyn Fn(&Path) -> Result<()>;
+
 /// What [`write_dir_atomically`] does with a destination folder that exists
 /// when the new content is complete.
 #[derive(Clone, Copy)]
@@ -48,9 +52,7 @@ pub enum ExistingDir<'a> {
     /// folder first and may refuse (its error is returned). The old folder is
     /// moved aside to `.old-<name>`, the new one renamed into place, then the
     /// old one removed (it is put back if the rename fails).
-    Replace {
-        check: Option<&'a dyn Fn(&Path) -> Result<()>>,
-    },
+    Replace { check: Option<DirCheck<'a>> },
     /// Several processes may write the same folder at once: the temporary
     /// folder is per process, and if the rename fails while `complete(dir)`
     /// holds, another writer won: theirs is kept, ours dropped, no error.

@@ -177,7 +177,7 @@ fn gaussian_blur(values: &mut [f32], dims: [usize; 3], sigma: [f64; 3]) {
         let stride = strides[axis];
         // Every line along `axis` starts at an index whose `axis` coordinate is 0.
         let starts: Vec<usize> = (0..values.len())
-            .filter(|&v| (v / stride) % dims[axis] == 0)
+            .filter(|&v| (v / stride).is_multiple_of(dims[axis]))
             .collect();
         let src = values.to_vec();
         let lines: Vec<(usize, Vec<f32>)> = starts

@@ -132,7 +132,7 @@ pub fn label_name(label: u8) -> String {
 }
 
 fn distinct_faces(pairs: &[(u32, u32)], side: impl Fn(&(u32, u32)) -> [Option<u32>; 2]) -> usize {
-    let mut f: Vec<u32> = pairs.iter().flat_map(|p| side(p)).flatten().collect();
+    let mut f: Vec<u32> = pairs.iter().flat_map(side).flatten().collect();
     f.sort_unstable();
     f.dedup();
     f.len()

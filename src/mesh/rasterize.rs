@@ -66,11 +66,11 @@ pub fn inside_mask(mesh: &TriMesh, dims: [usize; 3], affine: &Matrix4<f64>) -> R
             (k0 - 1.0).max(0.0) as usize,
             (k1 + 1.0).min(nz as f64 - 1.0) as usize,
         );
-        for k in k0..=k1 {
+        for (k, slab) in per_slab.iter_mut().enumerate().take(k1 + 1).skip(k0) {
             for j in j0..=j1 {
                 let (y, z) = (j as f64 + ROW_SHIFT[0], k as f64 + ROW_SHIFT[1]);
                 if let Some(x) = row_crossing(a, b, c, y, z) {
-                    per_slab[k].push((j, x));
+                    slab.push((j, x));
                 }
             }
         }

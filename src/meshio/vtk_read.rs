@@ -883,7 +883,7 @@ fn binary_values(
     order: Endian,
 ) -> Result<Values> {
     let s = ty.size();
-    if bytes.len() % s != 0 {
+    if !bytes.len().is_multiple_of(s) {
         return Err(Error::format(
             path,
             format!(
