@@ -6,13 +6,16 @@
 //! - [`anatomy`]: conventions (structures, label orders, CHD types, mm <-> cube).
 //! - [`labelmap`]: NIfTI label maps, distance transforms, resampling, relabelling.
 //! - [`dataset`]: the cohort folder (label maps + diagnosis table, splits, cube mapping).
+//! - [`rng`]: the seeded random streams; [`json`]: the records' JSON conventions.
 //! - [`phantom`]: the synthetic CHD phantom cohort (the embedded default data).
 //! - [`topology`]: the topology checker (`diagnose`): contacts, components, diagnosis.
-//! - [`preview`]: pictures for people (slices); [`render`]: rendered surfaces, contact sheets.
-//! - [`mesh`]: triangle and tet meshes, invariants, extraction, smoothing.
+//! - [`preview`]: pictures for people (slices); [`render`]: rendered surfaces, contact sheets;
+//!   [`picture`]: the image, font and PNG helpers they share.
+//! - [`mesh`]: triangle and tet meshes, invariants, extraction, smoothing; [`geom`]: vector maths.
 //! - [`cgal`], [`tetgen`]: the C++ libraries behind cxx bridges.
 //! - [`meshing`]: label map -> remeshed surfaces -> volumes (`chdmesh mesh`).
-//! - [`model`]: the SDF4CHD networks, training, checkpoints, type templates.
+//! - [`model`]: the SDF4CHD networks, training settings and loop, checkpoints, type
+//!   templates, fitting, evaluation and model comparison.
 //! - [`generate`]: template stage -> flow stage -> validation -> writers (`chdmesh generate`).
 //! - [`validate`]: the validation gate (`chdmesh validate`).
 //! - [`cohort`]: sweeps from a config (`chdmesh cohort`): shards, resume, gates, manifests.
@@ -29,6 +32,7 @@ pub mod dataset;
 pub mod error;
 pub mod fsutil;
 pub mod generate;
+pub mod geom;
 pub mod json;
 pub mod labelmap;
 pub mod mesh;
@@ -36,6 +40,7 @@ pub mod meshing;
 pub mod meshio;
 pub mod model;
 pub mod phantom;
+pub mod picture;
 pub mod preview;
 pub mod render;
 pub mod rng;

@@ -570,10 +570,12 @@ fn mesh_complete_names_parent_tets() {
     let dir = root.path().join("mc");
     write_mesh_complete(&dir, &vol, &sides).unwrap();
     check_mesh_complete(&dir, &vol, &sides);
-    assert!(!root
-        .path()
-        .join(format!("mc.tmp-{}", std::process::id()))
-        .exists());
+    // Nothing but the folder itself is left beside it (no temporary folder).
+    let names: Vec<String> = fs::read_dir(root.path())
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    assert_eq!(names, ["mc"]);
     // A non-empty folder is never overwritten.
     let err = write_mesh_complete(&dir, &vol, &sides)
         .unwrap_err()

@@ -40,6 +40,7 @@ use crate::anatomy::{Diagnosis, LabelConvention};
 use crate::error::{Error, Result};
 use crate::labelmap::{nifti, LabelMap};
 use crate::mesh::{rasterize, TetMesh, TriMesh};
+use crate::fsutil::{write_dir_atomically, ExistingDir};
 use crate::meshing::{write_outputs, OutputOptions, StageTimes, StructureMesh};
 use crate::model::checkpoint::LoadedModel;
 use crate::tetgen::{self, QualityStats};
@@ -410,8 +411,8 @@ fn structure_records(
     (structures, inverted)
 }
 
-/// Writes a subject's files into `final_dir` (a temporary sibling renamed
-/// into place, so the folder is complete or absent), completing `record`
+/// Writes a subject's files into `final_dir` (written whole, so the folder
+/// is complete or absent), completing `record`
 /// with the file list and the write and total times.
 fn write_subject(
     final_dir: &Path,
@@ -422,33 +423,21 @@ fn write_subject(
     clock: Instant,
 ) -> Result<()> {
     let t = Instant::now();
-    let name = final_dir
-        .file_name()
-        .expect("a subject folder")
-        .to_string_lossy();
-    let tmp = final_dir.with_file_name(format!(".tmp-{name}"));
-    let _ = std::fs::remove_dir_all(&tmp);
-    let written = write_outputs(&tmp, &anatomy.structures, outputs)?;
-    nifti::write_label_map(&tmp.join("labels.nii.gz"), map, LabelConvention::ImageChd)?;
-    record.files = written
-        .iter()
-        .filter_map(|p| p.strip_prefix(&tmp).ok())
-        .map(|p| p.display().to_string())
-        .collect();
-    record.files.push("labels.nii.gz".into());
-    record.files.push("record.json".into());
-    record.timings.write_s = t.elapsed().as_secs_f64();
-    record.timings.total_s = clock.elapsed().as_secs_f64();
-    crate::fsutil::write_atomic(
-        &tmp.join("record.json"),
-        serde_json::to_string_pretty(record)
-            .expect("serialisable")
-            .as_bytes(),
-    )?;
-    if final_dir.exists() {
-        std::fs::remove_dir_all(final_dir).map_err(|e| Error::io(final_dir, e))?;
-    }
-    std::fs::rename(&tmp, final_dir).map_err(|e| Error::io(final_dir, e))
+    write_dir_atomically(final_dir, ExistingDir::Replace { check: None }, |tmp| {
+        let written = write_outputs(tmp, &anatomy.structures, outputs)?;
+        nifti::write_label_map(&tmp.join("labels.nii.gz"), map, LabelConvention::ImageChd)?;
+        record.files = written
+            .iter()
+            .filter_map(|p| p.strip_prefix(tmp).ok())
+            .map(|p| p.display().to_string())
+            .collect();
+        record.files.push("labels.nii.gz".into());
+        record.files.push("record.json".into());
+        record.timings.write_s = t.elapsed().as_secs_f64();
+        record.timings.total_s = clock.elapsed().as_secs_f64();
+        let json = serde_json::to_string_pretty(record).expect("serialisable");
+        crate::fsutil::write_atomic(&tmp.join("record.json"), json.as_bytes())
+    })
 }
 
 /// Summary line of a record, for the terminal.

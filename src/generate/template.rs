@@ -25,6 +25,7 @@ use crate::labelmap::{nifti, LabelMap};
 use crate::mesh::{TetMesh, TriMesh};
 use crate::meshing::{mesh_label_map, MeshingOptions, StageTimes, StructureMesh};
 use crate::meshio;
+use crate::fsutil::{write_dir_atomically, ExistingDir};
 use crate::model::checkpoint::LoadedModel;
 use crate::model::template::type_template_refined;
 
@@ -174,53 +175,34 @@ fn write_cache(
     d: &Diagnosis,
     opts: &TemplateOptions,
 ) -> Result<()> {
-    // Written into a temporary folder, renamed into place at the end: a
-    // killed run never leaves a half-written template behind.
-    let parent = dir.parent().expect("cache dir has a parent");
-    std::fs::create_dir_all(parent).map_err(|e| Error::io(parent, e))?;
-    let tmp = parent.join(format!(
-        ".tmp-{}-{}",
-        std::process::id(),
-        dir.file_name().unwrap().to_string_lossy()
-    ));
-    let _ = std::fs::remove_dir_all(&tmp);
-    std::fs::create_dir_all(&tmp).map_err(|e| Error::io(&tmp, e))?;
-    nifti::write_label_map(&tmp.join("template.nii.gz"), map, LabelConvention::ImageChd)?;
-    for s in structures {
-        let name = s.structure.name();
-        meshio::write_vtp(
-            &tmp.join(format!("{name}.vtp")),
-            &s.surface,
-            &Default::default(),
-        )?;
-        let v = s.volume.as_ref().expect("tetrahedralised");
-        meshio::write_vtu(&tmp.join(format!("{name}.vtu")), v)?;
-    }
-    let meta = serde_json::json!({
-        "diagnosis": d.to_string(),
-        "diagnosis_vector": d.vector(),
-        "options": opts.key_text(),
-        "structures": structures.iter().map(|s| serde_json::json!({
-            "name": s.structure.name(),
-            "surface_vertices": s.surface.vertices.len(),
-            "surface_faces": s.surface.triangles.len(),
-            "tets": s.volume.as_ref().map_or(0, |v| v.tets.len()),
-            "timings": s.timings,
-        })).collect::<Vec<_>>(),
-    });
-    crate::fsutil::write_atomic(
-        &tmp.join("template.json"),
-        serde_json::to_string_pretty(&meta).unwrap().as_bytes(),
-    )?;
-    match std::fs::rename(&tmp, dir) {
-        Ok(()) => Ok(()),
-        // Another process cached the same template first: keep theirs.
-        Err(_) if dir.join("template.json").is_file() => {
-            let _ = std::fs::remove_dir_all(&tmp);
-            Ok(())
+    // Written whole (a killed run never leaves a half-written template
+    // behind); when another process cached the same template first, theirs
+    // is kept.
+    let complete = |d: &Path| d.join("template.json").is_file();
+    write_dir_atomically(dir, ExistingDir::KeepIfComplete(&complete), |tmp| {
+        nifti::write_label_map(&tmp.join("template.nii.gz"), map, LabelConvention::ImageChd)?;
+        for s in structures {
+            let name = s.structure.name();
+            let surface = tmp.join(format!("{name}.vtp"));
+            meshio::write_vtp(&surface, &s.surface, &Default::default())?;
+            let v = s.volume.as_ref().expect("tetrahedralised");
+            meshio::write_vtu(&tmp.join(format!("{name}.vtu")), v)?;
         }
-        Err(e) => Err(Error::io(dir, e)),
-    }
+        let meta = serde_json::json!({
+            "diagnosis": d.to_string(),
+            "diagnosis_vector": d.vector(),
+            "options": opts.key_text(),
+            "structures": structures.iter().map(|s| serde_json::json!({
+                "name": s.structure.name(),
+                "surface_vertices": s.surface.vertices.len(),
+                "surface_faces": s.surface.triangles.len(),
+                "tets": s.volume.as_ref().map_or(0, |v| v.tets.len()),
+                "timings": s.timings,
+            })).collect::<Vec<_>>(),
+        });
+        let json = serde_json::to_string_pretty(&meta)?;
+        crate::fsutil::write_atomic(&tmp.join("template.json"), json.as_bytes())
+    })
 }
 
 fn read_cached(dir: &Path, diagnosis: &Diagnosis) -> Result<TypeTemplate> {

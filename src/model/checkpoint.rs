@@ -39,7 +39,7 @@ use tch::nn::{self, VarStore};
 use tch::{Device, Kind, Tensor};
 
 use crate::anatomy::{CubeMapping, Defect, Structure};
-use crate::fsutil::write_atomic;
+use crate::fsutil::{write_atomic, write_dir_atomically, ExistingDir};
 use crate::model::config::{NetworkConfig, PRESETS};
 use crate::model::network::Sdf4chd;
 use crate::model::settings::TrainSettings;
@@ -175,29 +175,20 @@ pub fn save(
     optimizer: &[(String, Tensor)],
     log: &str,
 ) -> Result<()> {
-    let name = dir
-        .file_name()
-        .ok_or_else(|| {
-            Error::Invalid(format!(
-                "cannot write model {}: the path has no name",
-                dir.display()
-            ))
-        })?
-        .to_string_lossy()
-        .into_owned();
-    let parent = match dir.parent() {
-        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
-        _ => PathBuf::from("."),
+    // A folder that holds something other than a model is never replaced.
+    let not_a_model = |d: &Path| -> Result<()> {
+        if d.join(CONFIG_FILE).is_file() || is_empty_dir(d) {
+            return Ok(());
+        }
+        Err(Error::Invalid(format!(
+            "{} exists and is not a model directory (no {CONFIG_FILE}): not replacing it",
+            d.display()
+        )))
     };
-    fs::create_dir_all(&parent).map_err(|e| Error::io(&parent, e))?;
-    let pid = std::process::id();
-    let tmp = parent.join(format!(".{name}.tmp-{pid}"));
-    let old = parent.join(format!(".{name}.old-{pid}"));
-    if tmp.exists() {
-        fs::remove_dir_all(&tmp).map_err(|e| Error::io(&tmp, e))?;
-    }
-    let result = (|| {
-        fs::create_dir_all(&tmp).map_err(|e| Error::io(&tmp, e))?;
+    let existing = ExistingDir::Replace {
+        check: Some(&not_a_model),
+    };
+    write_dir_atomically(dir, existing, |tmp| {
         let w = tmp.join(WEIGHTS_FILE);
         vs.save(&w).map_err(|e| tch_err(&w, e))?;
         if !optimizer.is_empty() {
@@ -207,37 +198,8 @@ pub fn save(
         let json = serde_json::to_vec_pretty(config)
             .map_err(|e| Error::Invalid(format!("cannot encode config: {e}")))?;
         write_atomic(&tmp.join(CONFIG_FILE), &json)?;
-        write_atomic(&tmp.join(LOG_FILE), log.as_bytes())?;
-        Ok(())
-    })();
-    if let Err(e) = result {
-        let _ = fs::remove_dir_all(&tmp);
-        return Err(e);
-    }
-    let had_old = dir.exists();
-    if had_old && !dir.join(CONFIG_FILE).is_file() && !is_empty_dir(dir) {
-        let _ = fs::remove_dir_all(&tmp);
-        return Err(Error::Invalid(format!(
-            "{} exists and is not a model directory (no {CONFIG_FILE}): not replacing it",
-            dir.display()
-        )));
-    }
-    if had_old {
-        if old.exists() {
-            fs::remove_dir_all(&old).map_err(|e| Error::io(&old, e))?;
-        }
-        fs::rename(dir, &old).map_err(|e| Error::io(dir, e))?;
-    }
-    if let Err(e) = fs::rename(&tmp, dir) {
-        if had_old {
-            let _ = fs::rename(&old, dir);
-        }
-        return Err(Error::io(dir, e));
-    }
-    if had_old {
-        fs::remove_dir_all(&old).map_err(|e| Error::io(&old, e))?;
-    }
-    Ok(())
+        write_atomic(&tmp.join(LOG_FILE), log.as_bytes())
+    })
 }
 
 fn is_empty_dir(dir: &Path) -> bool {
