@@ -115,22 +115,6 @@ impl CohortDir {
     pub fn read_table(&self) -> Result<Vec<CohortRow>> {
         read_diagnosis_table(&self.table_path())
     }
-
-    /// The rows of `split`, in file order; an error when there are none.
-    pub fn rows_of(&self, split: Split) -> Result<Vec<CohortRow>> {
-        let rows: Vec<CohortRow> = self
-            .read_table()?
-            .into_iter()
-            .filter(|r| r.split == Some(split))
-            .collect();
-        if rows.is_empty() {
-            return Err(Error::Invalid(format!(
-                "no subjects of split '{split}' in {}",
-                self.table_path().display()
-            )));
-        }
-        Ok(rows)
-    }
 }
 
 /// Reads a diagnosis table (see the module docs).

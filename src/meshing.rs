@@ -415,3 +415,63 @@ pub fn merge_volumes(parts: &[&TetMesh]) -> TetMesh {
     }
     out
 }
+
+/// `chdmesh mesh`: a segmentation, how it was read and what to write.
+pub struct SegmentationMeshing<'a> {
+    pub input: &'a std::path::Path,
+    pub labels: crate::anatomy::LabelConvention,
+    pub options: MeshingOptions,
+    pub outputs: OutputOptions,
+    /// When the command started (the report's `seconds`).
+    pub started: std::time::Instant,
+}
+
+/// Meshes a segmentation into `out`: the files of [`write_outputs`], the
+/// validation of all its surfaces together, and `report.json` (inputs,
+/// per-structure volumes and counts, the validation, the files). Returns
+/// the validation and how many files were written.
+pub fn mesh_segmentation(
+    map: &LabelMap,
+    req: &SegmentationMeshing,
+    out: &std::path::Path,
+) -> Result<(crate::validate::ValidationReport, usize)> {
+    use crate::validate;
+    let meshes = mesh_label_map(map, &req.options)?;
+    let written = write_outputs(out, &meshes, &req.outputs)?;
+    let surfaces: Vec<TriMesh> = meshes.iter().map(|m| m.surface.clone()).collect();
+    let vopts = validate::ValidateOptions {
+        tetrahedralize: req.options.tetrahedralize,
+        ..validate::ValidateOptions::default()
+    };
+    let report = validate::validate_surface(
+        &out.join("surfaces.vtp").display().to_string(),
+        &TriMesh::merge(&surfaces),
+        &vopts,
+    )?;
+    let volumes: Vec<serde_json::Value> = meshes
+        .iter()
+        .map(|m| {
+            serde_json::json!({
+                "structure": m.structure.name(),
+                "mask_volume_ml": m.mask_volume_ml,
+                "surface_volume_ml": m.surface.signed_volume() / 1000.0,
+                "vertices": m.surface.vertices.len(),
+                "faces": m.surface.triangles.len(),
+                "tets": m.volume.as_ref().map(|v| v.tets.len()),
+                "timings": m.timings,
+            })
+        })
+        .collect();
+    let json = serde_json::json!({
+        "input": req.input.display().to_string(),
+        "labels": req.labels.to_string(),
+        "smooth_mm": req.options.smooth_mm,
+        "target_edge_mm": req.options.target_edge_mm,
+        "structures": volumes,
+        "validation": report,
+        "files": written.iter().map(|p| p.display().to_string()).collect::<Vec<_>>(),
+        "seconds": req.started.elapsed().as_secs_f64(),
+    });
+    crate::fsutil::write_atomic(&out.join("report.json"), &serde_json::to_vec_pretty(&json)?)?;
+    Ok((report, written.len() + 1))
+}

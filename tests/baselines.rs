@@ -4,7 +4,7 @@
 
 use std::path::Path;
 
-use crate::util::{chdmesh, tiny_cohort, torch_rng};
+use crate::util::{chdmesh, chdmesh_ok, tiny_cohort, torch_rng};
 use chdmesh::model::checkpoint;
 use chdmesh::model::config::{Architecture, NetworkConfig, PRESETS};
 use chdmesh::model::network::{instance_norm, output_activation, sample_grid, Sdf4chd};
@@ -291,12 +291,7 @@ fn baselines_train_evaluate_compare_and_sample_through_the_same_commands() {
         if reuse {
             args.push("--reuse");
         }
-        let out = chdmesh(&args);
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
+        let out = chdmesh_ok(&args);
         String::from_utf8_lossy(&out.stderr).into_owned()
     };
     compare("2", false);
@@ -338,7 +333,7 @@ fn baselines_train_evaluate_compare_and_sample_through_the_same_commands() {
 
     // sample: deterministic, one row per subject.
     let run = |dir: &Path| {
-        let out = chdmesh(&[
+        chdmesh_ok(&[
             "sample",
             "--model",
             cdeep.to_str().unwrap(),
@@ -351,11 +346,6 @@ fn baselines_train_evaluate_compare_and_sample_through_the_same_commands() {
             "-o",
             dir.to_str().unwrap(),
         ]);
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
         std::fs::read_to_string(dir.join("samples.csv")).unwrap()
     };
     let a = run(&tmp.path().join("s1"));
@@ -366,7 +356,7 @@ fn baselines_train_evaluate_compare_and_sample_through_the_same_commands() {
 
     // --largest-component: every structure of every written map is one piece.
     let dir = tmp.path().join("s-lcc");
-    let out = chdmesh(&[
+    chdmesh_ok(&[
         "sample",
         "--model",
         cdeep.to_str().unwrap(),
@@ -381,11 +371,6 @@ fn baselines_train_evaluate_compare_and_sample_through_the_same_commands() {
         "-o",
         dir.to_str().unwrap(),
     ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
     assert!(std::fs::read_to_string(dir.join("samples.md"))
         .unwrap()
         .contains("largest component per structure"));

@@ -9,7 +9,8 @@ use chdmesh::Error;
 use std::collections::{BTreeSet, HashMap};
 use std::time::Instant;
 
-use crate::util::{cross, dot, icosphere, sub, two_spheres, V};
+use crate::util::{icosphere, two_spheres, V};
+use chdmesh::geom::{cross, dot, sub};
 
 /// Half a radius along x, plus a symmetry-breaking nudge (see `two_spheres`).
 const SHIFT: V = [0.5, 0.01, 0.001];

@@ -30,6 +30,19 @@ pub fn chdmesh(args: &[&str]) -> Output {
     Command::new(BIN).args(args).output().expect("run chdmesh")
 }
 
+/// [`chdmesh`] that must succeed (its stderr is the failure message).
+#[track_caller]
+pub fn chdmesh_ok(args: &[&str]) -> Output {
+    let out = chdmesh(args);
+    assert!(
+        out.status.success(),
+        "chdmesh {}: {}",
+        args.join(" "),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    out
+}
+
 // ---------------------------------------------------------------------------
 // The real data
 
@@ -458,20 +471,7 @@ pub fn two_spheres(subdivisions: u32, d: V) -> (Vec<V>, Vec<[u32; 3]>) {
     (verts, tris)
 }
 
+/// The unit vector of `p` (the icospheres' vertices are never at 0).
 pub fn normalize(p: V) -> V {
-    let n = dot(p, p).sqrt();
-    [p[0] / n, p[1] / n, p[2] / n]
-}
-pub fn sub(a: V, b: V) -> V {
-    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
-}
-pub fn dot(a: V, b: V) -> f64 {
-    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-}
-pub fn cross(a: V, b: V) -> V {
-    [
-        a[1] * b[2] - a[2] * b[1],
-        a[2] * b[0] - a[0] * b[2],
-        a[0] * b[1] - a[1] * b[0],
-    ]
+    chdmesh::geom::normalize(p).expect("a non-zero vector")
 }

@@ -642,69 +642,31 @@ fn run_mesh(a: MeshArgs) -> Result<ExitCode> {
             a.smooth_mm
         );
     }
-    let t = Instant::now();
+    let started = Instant::now();
     let map = a.labels.read(&a.file)?;
-    let opts = meshing::MeshingOptions {
-        smooth_mm: a.smooth_mm,
-        taubin_iterations: a.taubin,
-        target_edge_mm: a.target_edge,
-        tetrahedralize: !a.no_volume,
-        ..meshing::MeshingOptions::default()
-    };
-    let meshes = meshing::mesh_label_map(&map, &opts)
-        .with_context(|| format!("meshing {}", a.file.display()))?;
-    let written = meshing::write_outputs(
-        &a.out,
-        &meshes,
-        &meshing::OutputOptions {
+    let request = meshing::SegmentationMeshing {
+        input: &a.file,
+        labels: a.labels.labels,
+        options: meshing::MeshingOptions {
+            smooth_mm: a.smooth_mm,
+            taubin_iterations: a.taubin,
+            target_edge_mm: a.target_edge,
+            tetrahedralize: !a.no_volume,
+            ..meshing::MeshingOptions::default()
+        },
+        outputs: meshing::OutputOptions {
             stl: a.stl,
             svmp: a.svmp,
         },
-    )?;
-    let surfaces: Vec<crate::mesh::TriMesh> = meshes.iter().map(|m| m.surface.clone()).collect();
-    let vopts = validate::ValidateOptions {
-        tetrahedralize: !a.no_volume,
-        ..validate::ValidateOptions::default()
+        started,
     };
-    let report = validate::validate_surface(
-        &a.out.join("surfaces.vtp").display().to_string(),
-        &crate::mesh::TriMesh::merge(&surfaces),
-        &vopts,
-    )?;
-    let volumes: Vec<serde_json::Value> = meshes
-        .iter()
-        .map(|m| {
-            serde_json::json!({
-                "structure": m.structure.name(),
-                "mask_volume_ml": m.mask_volume_ml,
-                "surface_volume_ml": m.surface.signed_volume() / 1000.0,
-                "vertices": m.surface.vertices.len(),
-                "faces": m.surface.triangles.len(),
-                "tets": m.volume.as_ref().map(|v| v.tets.len()),
-                "timings": m.timings,
-            })
-        })
-        .collect();
-    let json = serde_json::json!({
-        "input": a.file.display().to_string(),
-        "labels": a.labels.labels.to_string(),
-        "smooth_mm": a.smooth_mm,
-        "target_edge_mm": a.target_edge,
-        "structures": volumes,
-        "validation": report,
-        "files": written.iter().map(|p| p.display().to_string()).collect::<Vec<_>>(),
-        "seconds": t.elapsed().as_secs_f64(),
-    });
-    crate::fsutil::write_atomic(
-        &a.out.join("report.json"),
-        &serde_json::to_vec_pretty(&json)?,
-    )?;
+    let (report, files) = meshing::mesh_segmentation(&map, &request, &a.out)
+        .with_context(|| format!("meshing {}", a.file.display()))?;
     print!("{}", validate::table(&report));
     println!(
-        "wrote {} files to {} in {:.1} s (report.json)",
-        written.len() + 1,
+        "wrote {files} files to {} in {:.1} s (report.json)",
         a.out.display(),
-        t.elapsed().as_secs_f64()
+        started.elapsed().as_secs_f64()
     );
     Ok(if report.passed {
         ExitCode::SUCCESS

@@ -86,7 +86,7 @@ use sha2::{Digest, Sha256};
 use tch::{Kind, Tensor};
 
 use crate::anatomy::{CubeMapping, Defect, Diagnosis, LabelConvention, Structure};
-use crate::dataset::{cohort_mapping, foreground_box, CohortDir, Split};
+use crate::dataset::{cohort_mapping, foreground_box, CohortDir, CohortRow, Split};
 use crate::labelmap::{nifti, LabelMap};
 use crate::model::checkpoint::{self, LoadedModel, ModelConfig};
 use crate::model::config::NetworkConfig;
@@ -200,7 +200,17 @@ pub struct Cohort {
 /// Reads the training subjects of a cohort folder (see the module docs).
 pub fn load_cohort(data: &Path, cache: &Path, progress: bool) -> Result<Cohort> {
     let folder = CohortDir::new(data);
-    let mut rows = folder.rows_of(Split::Train)?;
+    let mut rows: Vec<CohortRow> = folder
+        .read_table()?
+        .into_iter()
+        .filter(|r| r.split == Some(Split::Train))
+        .collect();
+    if rows.is_empty() {
+        return Err(Error::Invalid(format!(
+            "no training subjects in {}",
+            folder.table_path().display()
+        )));
+    }
     rows.sort_by(|a, b| a.subject.cmp(&b.subject));
     if let Some(w) = rows.windows(2).find(|w| w[0].subject == w[1].subject) {
         return Err(Error::format(
