@@ -3,6 +3,10 @@
 //! are linked once. A test is named `<file>::<test>`, e.g.
 //! `cargo test --release --test all generate::`.
 
+// The tests index voxel grids and contact matrices by (row, column), which
+// reads closer to the definitions than iterator chains.
+#![allow(clippy::needless_range_loop)]
+
 mod util;
 
 mod baselines;

@@ -25,7 +25,10 @@ fn template_stage_flow_stage_and_records() {
     let model = tiny_model();
     let m = model.load();
     let fp = chdmesh::model::checkpoint::fingerprint(&model.dir).unwrap();
-    assert_eq!(m.fingerprint, fp, "a loaded model carries its directory's fingerprint");
+    assert_eq!(
+        m.fingerprint, fp,
+        "a loaded model carries its directory's fingerprint"
+    );
     let cache = tmp.path().join("cache");
     let d: Diagnosis = "Normal".parse().unwrap();
 
@@ -393,7 +396,11 @@ fn evaluation_reports_seen_and_unseen_dice() {
     assert!((wh["mean"].as_f64().unwrap() - mean).abs() < 1e-12);
     assert!(s["unseen"]["LV"]["std"].as_f64().unwrap() >= 0.0);
     for r in &rows {
-        assert_eq!(r.vsd.is_some(), r.diagnosis.has(chdmesh::anatomy::Defect::VSD), "{r:?}");
+        assert_eq!(
+            r.vsd.is_some(),
+            r.diagnosis.has(chdmesh::anatomy::Defect::VSD),
+            "{r:?}"
+        );
     }
     let n_vsd = rows
         .iter()

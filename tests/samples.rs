@@ -4,6 +4,7 @@
 use std::time::Instant;
 
 use chdmesh::anatomy::{CubeMapping, Diagnosis, LabelConvention, Structure};
+use chdmesh::dataset::Split;
 use chdmesh::labelmap::distance::{signed_distance, signed_distances};
 use chdmesh::labelmap::nifti::{read_label_map, write_label_map};
 use chdmesh::labelmap::LabelMap;
@@ -11,7 +12,6 @@ use chdmesh::model::samples::{
     cache_path, occupancy_targets_at, prepare, prepare_cached, sample_points, sample_points_mixed,
     SubjectSamples, CHANNELS,
 };
-use chdmesh::dataset::Split;
 use chdmesh::phantom::{generate_subject, CohortOptions, SubjectPlan};
 use nalgebra::{Matrix4, Vector4};
 use rand::{Rng, SeedableRng};

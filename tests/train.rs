@@ -4,13 +4,13 @@ use std::path::Path;
 
 use crate::util::{tiny_cohort, torch_rng};
 use chdmesh::anatomy::{Diagnosis, LabelConvention, Structure};
+use chdmesh::dataset::{read_diagnosis_table, Split};
 use chdmesh::labelmap::nifti;
 use chdmesh::model::checkpoint::{self, CONFIG_FILE, WEIGHTS_FILE};
 use chdmesh::model::config::NetworkConfig;
 use chdmesh::model::samples::CHANNELS;
-use chdmesh::model::template;
-use chdmesh::dataset::{read_diagnosis_table, Split};
 use chdmesh::model::settings::{learning_rate, Phase, LR_FLOOR};
+use chdmesh::model::template;
 use chdmesh::model::train::{self, TrainOptions};
 use chdmesh::phantom::{self, CohortOptions};
 use tch::Tensor;

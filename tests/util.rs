@@ -10,6 +10,7 @@ use std::process::{Command, Output};
 use std::sync::{Mutex, MutexGuard, OnceLock};
 
 use chdmesh::anatomy::LabelConvention;
+use chdmesh::geom::{cross, dot, sub};
 use chdmesh::labelmap::{nifti, LabelMap};
 use chdmesh::model::checkpoint::{self, LoadedModel};
 use chdmesh::model::config::NetworkConfig;

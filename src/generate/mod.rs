@@ -38,9 +38,9 @@ use serde::{Deserialize, Serialize};
 
 use crate::anatomy::{Diagnosis, LabelConvention};
 use crate::error::{Error, Result};
+use crate::fsutil::{write_dir_atomically, ExistingDir};
 use crate::labelmap::{nifti, LabelMap};
 use crate::mesh::{rasterize, TetMesh, TriMesh};
-use crate::fsutil::{write_dir_atomically, ExistingDir};
 use crate::meshing::{write_outputs, OutputOptions, StageTimes, StructureMesh};
 use crate::model::checkpoint::LoadedModel;
 use crate::tetgen::{self, QualityStats};

@@ -21,11 +21,11 @@ use sha2::{Digest, Sha256};
 
 use crate::anatomy::{Diagnosis, LabelConvention, Structure};
 use crate::error::{Error, Result};
+use crate::fsutil::{write_dir_atomically, ExistingDir};
 use crate::labelmap::{nifti, LabelMap};
 use crate::mesh::{TetMesh, TriMesh};
 use crate::meshing::{mesh_label_map, MeshingOptions, StageTimes, StructureMesh};
 use crate::meshio;
-use crate::fsutil::{write_dir_atomically, ExistingDir};
 use crate::model::checkpoint::LoadedModel;
 use crate::model::template::type_template_refined;
 
