@@ -186,16 +186,7 @@ fn squared_edt(
                 &mut slab[j * nx..(j + 1) * nx],
             );
         }
-        let mut line = Line::new(ny);
-        for i in 0..nx {
-            for j in 0..ny {
-                line.f[j] = slab[i + nx * j];
-            }
-            line.envelope(w[1]);
-            for j in 0..ny {
-                slab[i + nx * j] = line.out[j];
-            }
-        }
+        column_pass(slab, nx, ny, w[1]);
     });
     // z, one (x, z) plane per task, written j-major so the planes are disjoint.
     let mut t = vec![0.0f64; n];
@@ -206,18 +197,24 @@ fn squared_edt(
                 let row = nx * (j + ny * k);
                 plane[k * nx..(k + 1) * nx].copy_from_slice(&g[row..row + nx]);
             }
-            let mut line = Line::new(nz);
-            for i in 0..nx {
-                for k in 0..nz {
-                    line.f[k] = plane[i + nx * k];
-                }
-                line.envelope(w[2]);
-                for k in 0..nz {
-                    plane[i + nx * k] = line.out[k];
-                }
-            }
+            column_pass(plane, nx, nz, w[2]);
         });
     t
+}
+
+/// The lower-envelope pass along the columns of a `nx` x `len` block laid
+/// out `i + nx * c`: every column `i` in place, with squared spacing `w`.
+fn column_pass(block: &mut [f64], nx: usize, len: usize, w: f64) {
+    let mut line = Line::new(len);
+    for i in 0..nx {
+        for c in 0..len {
+            line.f[c] = block[i + nx * c];
+        }
+        line.envelope(w);
+        for c in 0..len {
+            block[i + nx * c] = line.out[c];
+        }
+    }
 }
 
 /// Length of the grid's diagonal (mm): the distance used when the other
