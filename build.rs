@@ -21,9 +21,82 @@ fn main() {
     println!("cargo:rerun-if-changed=src/tetgen.rs");
     println!("cargo:rerun-if-changed=cpp/tetgen_shim.h");
     println!("cargo:rerun-if-changed=cpp/tetgen_shim.cc");
+    println!("cargo:rerun-if-changed=cpp/forked.h");
 
     cgal();
+    mesh3();
     torch_ops();
+}
+
+/// FNV-1a over the inputs of one C++ library: when it matches the stamp
+/// beside the library in OUT_DIR, the library is not rebuilt. cc always
+/// recompiles everything a build script asks for, and a CGAL translation
+/// unit costs 10-60 s, so a change to one bridge must not rebuild the others.
+fn inputs_hash(files: &[&str], salt: &str) -> String {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    let mut eat = |bytes: &[u8]| {
+        for &b in bytes {
+            h = (h ^ u64::from(b)).wrapping_mul(0x100_0000_01b3);
+        }
+    };
+    eat(salt.as_bytes());
+    for f in files {
+        eat(f.as_bytes());
+        eat(&std::fs::read(f).unwrap_or_else(|e| panic!("reading {f}: {e}")));
+    }
+    format!("{h:016x}")
+}
+
+/// Links `lib<name>.a` from a previous run when its inputs are unchanged
+/// (true), else returns false and the caller compiles it.
+fn reuse_library(name: &str, stamp: &str) -> bool {
+    let out = std::path::PathBuf::from(std::env::var("OUT_DIR").expect("OUT_DIR"));
+    let lib = out.join(format!("lib{name}.a"));
+    let stamp_file = out.join(format!("{name}.stamp"));
+    let same = std::fs::read_to_string(&stamp_file).is_ok_and(|s| s == stamp);
+    if same && lib.is_file() {
+        println!("cargo:rustc-link-search=native={}", out.display());
+        println!("cargo:rustc-link-lib=static={name}");
+        println!("cargo:rustc-link-lib=stdc++");
+        return true;
+    }
+    false
+}
+
+fn save_stamp(name: &str, stamp: &str) {
+    let out = std::path::PathBuf::from(std::env::var("OUT_DIR").expect("OUT_DIR"));
+    std::fs::write(out.join(format!("{name}.stamp")), stamp).expect("writing the stamp");
+}
+
+/// CGAL Mesh_3 (multi-label implicit domains) behind its own bridge,
+/// src/mesh3.rs, in its own library: the heaviest translation unit.
+fn mesh3() {
+    let files = [
+        "src/mesh3.rs",
+        "cpp/mesh3.h",
+        "cpp/forked.h",
+        "cpp/cgal_mesh3.cc",
+    ];
+    for f in files {
+        println!("cargo:rerun-if-changed={f}");
+    }
+    let stamp = inputs_hash(&files, "mesh3 v1 -O2 -frounding-math");
+    if reuse_library("chdmesh_mesh3", &stamp) {
+        return;
+    }
+    cxx_build::bridge("src/mesh3.rs")
+        .file("cpp/cgal_mesh3.cc")
+        .include(".")
+        .std("c++17")
+        .opt_level(2)
+        .debug(false)
+        .flag_if_supported("-frounding-math")
+        .define("NDEBUG", None)
+        .define("CGAL_NDEBUG", None)
+        .compile("chdmesh_mesh3");
+    println!("cargo:rustc-link-lib=gmp");
+    println!("cargo:rustc-link-lib=mpfr");
+    save_stamp("chdmesh_mesh3", &stamp);
 }
 
 /// CGAL 5.5 (Debian libcgal-dev, header-only) behind a cxx bridge:
@@ -36,6 +109,21 @@ fn cgal() {
         "cpp/cgal_remesh.cc",
         "cpp/cgal_repair.cc",
     ];
+    println!("cargo:rustc-link-lib=gmp");
+    println!("cargo:rustc-link-lib=mpfr");
+    println!("cargo:rerun-if-changed=src/cgal.rs");
+    println!("cargo:rerun-if-changed=cpp/cgal_common.h");
+    for f in files {
+        println!("cargo:rerun-if-changed={f}");
+    }
+    let inputs: Vec<&str> = ["src/cgal.rs", "cpp/cgal_common.h"]
+        .into_iter()
+        .chain(files)
+        .collect();
+    let stamp = inputs_hash(&inputs, "cgal v1 -O2 -frounding-math eigen");
+    if reuse_library("chdmesh_cgal_shim", &stamp) {
+        return;
+    }
     cxx_build::bridge("src/cgal.rs")
         .files(files)
         .include(".")
@@ -48,13 +136,7 @@ fn cgal() {
         .define("CGAL_NDEBUG", None)
         .define("CGAL_EIGEN3_ENABLED", None)
         .compile("chdmesh_cgal_shim");
-    println!("cargo:rustc-link-lib=gmp");
-    println!("cargo:rustc-link-lib=mpfr");
-    println!("cargo:rerun-if-changed=src/cgal.rs");
-    println!("cargo:rerun-if-changed=cpp/cgal_common.h");
-    for f in files {
-        println!("cargo:rerun-if-changed={f}");
-    }
+    save_stamp("chdmesh_cgal_shim", &stamp);
 }
 
 /// A few ATen ops called directly (src/torch_ops.rs), compiled against the

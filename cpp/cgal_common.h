@@ -31,6 +31,11 @@ rust::Vec<uint32_t> intersecting_pairs_between(rust::Slice<const double> a_xyz,
                                                rust::Slice<const uint32_t> a_tri,
                                                rust::Slice<const double> b_xyz,
                                                rust::Slice<const uint32_t> b_tri);
+// Pairs of faces of a triangle complex (faces may share vertices and
+// edges, and an edge may have more than two faces) that meet anywhere else
+// than in their shared vertices or edge; a collinear face f is (f, f).
+rust::Vec<uint32_t> complex_intersections(rust::Slice<const double> xyz,
+                                          rust::Slice<const uint32_t> tri);
 // Bit 0: closed (no edge used by exactly one face); bit 1: the soup is a
 // valid polygon mesh (PMP::is_polygon_soup_a_polygon_mesh).
 uint8_t closed_manifold_bits(rust::Slice<const uint32_t> tri);

@@ -97,6 +97,71 @@ rust::Vec<uint32_t> intersecting_pairs_between(
   return sorted_flat_pairs(p);
 }
 
+namespace {
+
+// Whether two faces of a complex that share `shared` vertex indices meet
+// anywhere else than in what they share (see complex_intersections).
+bool faces_cross(const std::array<uint32_t, 3>& a, const std::array<uint32_t, 3>& b,
+                 const std::vector<Point>& p) {
+  int shared = 0, sa[3] = {-1, -1, -1};
+  for (int i = 0; i < 3; ++i)
+    for (int j = 0; j < 3; ++j)
+      if (a[i] == b[j]) {
+        sa[i] = j;
+        ++shared;
+      }
+  const K::Triangle_3 ta(p[a[0]], p[a[1]], p[a[2]]);
+  const K::Triangle_3 tb(p[b[0]], p[b[1]], p[b[2]]);
+  if (shared == 0) return CGAL::do_intersect(ta, tb);
+  if (shared == 3) return true;  // the same triangle twice
+  if (shared == 2) {
+    // Edge (u, v) shared; they overlap beyond it only when coplanar with
+    // the opposite vertices on the same side of the edge.
+    int ra = 0, rb = 0;
+    while (sa[ra] >= 0) ++ra;
+    while (b[rb] == a[(ra + 1) % 3] || b[rb] == a[(ra + 2) % 3]) ++rb;
+    const Point &u = p[a[(ra + 1) % 3]], &v = p[a[(ra + 2) % 3]];
+    return CGAL::orientation(u, v, p[a[ra]], p[b[rb]]) == CGAL::COPLANAR &&
+           CGAL::coplanar_orientation(u, v, p[a[ra]], p[b[rb]]) == CGAL::POSITIVE;
+  }
+  // One vertex shared: they meet elsewhere iff the edge of either opposite
+  // the shared vertex meets the other triangle.
+  int ia = 0, ib = 0;
+  while (sa[ia] < 0) ++ia;
+  ib = sa[ia];
+  const K::Segment_3 ea(p[a[(ia + 1) % 3]], p[a[(ia + 2) % 3]]);
+  const K::Segment_3 eb(p[b[(ib + 1) % 3]], p[b[(ib + 2) % 3]]);
+  return CGAL::do_intersect(ea, tb) || CGAL::do_intersect(eb, ta);
+}
+
+}  // namespace
+
+rust::Vec<uint32_t> complex_intersections(rust::Slice<const double> xyz,
+                                          rust::Slice<const uint32_t> tri) {
+  check_arrays(xyz, tri);
+  std::vector<Point> p(xyz.size() / 3);
+  for (std::size_t i = 0; i < p.size(); ++i)
+    p[i] = Point(xyz[3 * i], xyz[3 * i + 1], xyz[3 * i + 2]);
+  const std::size_t n = tri.size() / 3;
+  std::vector<std::array<uint32_t, 3>> f(n);
+  std::vector<std::pair<uint32_t, uint32_t>> out;
+  std::vector<Box> b;
+  b.reserve(n);
+  for (std::size_t i = 0; i < n; ++i) {
+    f[i] = {tri[3 * i], tri[3 * i + 1], tri[3 * i + 2]};
+    if (CGAL::collinear(p[f[i][0]], p[f[i][1]], p[f[i][2]]))
+      out.emplace_back(uint32_t(i), uint32_t(i));
+    else
+      b.emplace_back(p[f[i][0]].bbox() + p[f[i][1]].bbox() + p[f[i][2]].bbox(),
+                     uint32_t(i));
+  }
+  CGAL::box_self_intersection_d(b.begin(), b.end(), [&](const Box& x, const Box& y) {
+    if (faces_cross(f[x.info()], f[y.info()], p))
+      out.emplace_back(std::min(x.info(), y.info()), std::max(x.info(), y.info()));
+  });
+  return sorted_flat_pairs(out);
+}
+
 uint8_t closed_manifold_bits(rust::Slice<const uint32_t> tri) {
   if (tri.size() % 3 != 0)
     throw std::invalid_argument("flat triangle array not a multiple of 3");

@@ -13,6 +13,7 @@
 // "Facet #a intersects facet #b" lines of -d and to quote TetGen's last
 // words in error messages.
 #include "cpp/tetgen_shim.h"
+#include "cpp/forked.h"
 
 #include <errno.h>
 #include <fcntl.h>
@@ -40,6 +41,11 @@
 namespace chdmesh {
 namespace {
 
+using forked::put_array;
+using forked::read_full;
+using forked::Reader;
+using forked::write_all;
+
 const char* code_meaning(int code) {
   switch (code) {
     case 1: return "out of memory";
@@ -52,69 +58,6 @@ const char* code_meaning(int code) {
     default: return "unknown TetGen error code";
   }
 }
-
-bool write_all(int fd, const void* data, size_t len) {
-  const char* p = static_cast<const char*>(data);
-  while (len > 0) {
-    ssize_t w = ::write(fd, p, len);
-    if (w < 0) {
-      if (errno == EINTR) continue;
-      return false;
-    }
-    p += w;
-    len -= static_cast<size_t>(w);
-  }
-  return true;
-}
-
-// Reads until len bytes or EOF; returns the number of bytes read.
-size_t read_full(int fd, void* data, size_t len) {
-  char* p = static_cast<char*>(data);
-  size_t got = 0;
-  while (got < len) {
-    ssize_t r = ::read(fd, p + got, len - got);
-    if (r < 0) {
-      if (errno == EINTR) continue;
-      break;
-    }
-    if (r == 0) break;
-    got += static_cast<size_t>(r);
-  }
-  return got;
-}
-
-template <typename T>
-void put_array(std::string& buf, const T* data, uint64_t n) {
-  buf.append(reinterpret_cast<const char*>(&n), sizeof n);
-  if (n > 0) buf.append(reinterpret_cast<const char*>(data), n * sizeof(T));
-}
-
-struct Reader {
-  const char* p;
-  const char* end;
-  bool ok = true;
-  template <typename T>
-  bool scalar(T& v) {
-    if (end - p < static_cast<ptrdiff_t>(sizeof(T))) return ok = false;
-    memcpy(&v, p, sizeof(T));
-    p += sizeof(T);
-    return true;
-  }
-  template <typename T, typename V>
-  bool array(V& out) {
-    uint64_t n = 0;
-    if (!scalar(n)) return false;
-    if (static_cast<uint64_t>(end - p) / sizeof(T) < n) return ok = false;
-    out.reserve(n);
-    for (uint64_t i = 0; i < n; ++i) {
-      T v;
-      memcpy(&v, p, sizeof(T));
-      p += sizeof(T);
-      out.push_back(v);
-    }
-    return true;
-  }
-};
 
 // Runs in the child; never returns.
 [[noreturn]] void child_main(int result_fd, int stdout_fd,

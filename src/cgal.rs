@@ -36,6 +36,8 @@
 //!   (`box_intersection_d` + exact `Do_intersect_3`). For separately
 //!   extracted structures; neither needs to be manifold, but zero-area
 //!   triangles are an error.
+//! - [`complex_intersections`]: the crossings of a triangle complex
+//!   (conforming interfaces; see the function).
 //! - [`isotropic_remesh`]: `PMP::isotropic_remeshing` (split, collapse,
 //!   flip, tangential relaxation with projection onto the input surface) to
 //!   `target_edge_mm`. The output is a valid `Surface_mesh`; a closed input
@@ -101,6 +103,7 @@ mod ffi {
             b_tri: &[u32],
         ) -> Result<Vec<u32>>;
         fn closed_manifold_bits(tri: &[u32]) -> Result<u8>;
+        fn complex_intersections(xyz: &[f64], tri: &[u32]) -> Result<Vec<u32>>;
         fn isotropic_remesh(
             xyz: &[f64],
             tri: &[u32],
@@ -216,6 +219,21 @@ pub fn intersecting_pairs_between(a: &TriMesh, b: &TriMesh) -> Result<Vec<(u32, 
     let fa = flatten(a, &format!("{W} (first mesh)"))?;
     let fb = flatten(b, &format!("{W} (second mesh)"))?;
     ffi::intersecting_pairs_between(&fa.xyz, &fa.tri, &fb.xyz, &fb.tri)
+        .map(pairs)
+        .map_err(|e| cxx_err(W, e))
+}
+
+/// Every pair of faces `(a, b)`, `a < b`, sorted, of a triangle complex
+/// (interfaces shared by several closed surfaces: an edge may have three or
+/// more faces) that meet anywhere else than in the vertices or the edge they
+/// share by index. Shared triangles, edges and vertices are the complex's
+/// structure, not crossings; two copies of one triangle, or faces that touch
+/// without sharing the vertex, are crossings; a collinear face `f` is
+/// `(f, f)`. `box_self_intersection_d` with exact predicates.
+pub fn complex_intersections(complex: &TriMesh) -> Result<Vec<(u32, u32)>> {
+    const W: &str = "complex_intersections";
+    let f = flatten(complex, W)?;
+    ffi::complex_intersections(&f.xyz, &f.tri)
         .map(pairs)
         .map_err(|e| cxx_err(W, e))
 }

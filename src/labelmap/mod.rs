@@ -3,7 +3,9 @@
 //! NIfTI's RAS+ world frame). Data are stored x fastest (NIfTI order):
 //! `index = i + nx * (j + ny * k)`.
 
+pub mod blur;
 pub mod distance;
+pub mod messy;
 pub mod nifti;
 pub mod resample;
 

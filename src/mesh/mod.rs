@@ -25,6 +25,7 @@
 mod marching;
 pub mod rasterize;
 mod smooth;
+pub mod untangle;
 
 pub use marching::{
     extract_level_set, extract_occupancy, extract_structure, keep_largest_component,
@@ -213,7 +214,7 @@ impl TriMesh {
             .iter()
             .map(|t| {
                 let [a, b, c] = t.map(|i| self.vertices[i as usize]);
-                0.5 * norm(cross(sub(b, a), sub(c, a)))
+                crate::geom::triangle_area(a, b, c)
             })
             .sum()
     }

@@ -1,0 +1,552 @@
+//! Conforming multi-domain volumes: one tetrahedral mesh of a label map in
+//! which every cell carries its structure and neighbouring structures share
+//! their interface triangles and vertices (CGAL Mesh_3, [`crate::mesh3`]).
+//!
+//! # From a label map to a mesh
+//!
+//! 1. The map is cropped to its structures plus a margin.
+//! 2. Each label present (background included) becomes a channel: its 0/1
+//!    indicator blurred with a Gaussian of `smooth_voxels` and stored as
+//!    `u8`. The label at a point is the channel with the largest trilinear
+//!    interpolation, so the channels form a smooth partition of space: the
+//!    interfaces follow the voxels' boundaries without their staircase,
+//!    islands and 1-voxel bridges thinner than the blur fall away, and
+//!    structures touching only through voxel edges or corners are no
+//!    special case (the same argmax decides everywhere).
+//! 3. Seeds: one segment per label pair and block of voxels where the
+//!    labels at neighbouring voxel centres differ, so that Mesh_3 starts on
+//!    every component of every interface.
+//! 4. Mesh_3 with facet and cell criteria, sliver perturbation and
+//!    exudation, in a child process with a time limit.
+//! 5. Back to world coordinates through the map's affine (cells and facets
+//!    re-oriented when the affine flips handedness).
+//!
+//! Structures present in the map that the blurred argmax loses (a
+//! one-voxel structure, a sheet thinner than the blur) are listed in
+//! [`Conformed::lost`] by name, not an error; a map whose every structure
+//! is lost is an error.
+
+use std::collections::BTreeMap;
+
+use nalgebra::Vector4;
+
+use crate::anatomy::Structure;
+use crate::error::{Error, Result};
+use crate::labelmap::blur::gaussian_blur;
+use crate::labelmap::LabelMap;
+use crate::mesh::{TetMesh, TriMesh};
+use crate::mesh3;
+
+/// The mesher's settings (mm and degrees).
+#[derive(Clone, Debug, PartialEq)]
+pub struct ConformingOptions {
+    /// Target edge length: Mesh_3's facet size and cell size.
+    pub edge_mm: f64,
+    /// Largest distance from a facet's circumcentre to the surface, as a
+    /// fraction of the edge length.
+    pub facet_distance_ratio: f64,
+    /// Smallest facet angle (Mesh_3 terminates for <= 30 degrees).
+    pub facet_angle_deg: f64,
+    /// Cells' radius-edge bound (termination needs > 2).
+    pub radius_edge_ratio: f64,
+    /// Gaussian sigma of the label channels, in voxels.
+    pub smooth_voxels: f64,
+    /// Dihedral-angle targets of sliver perturbation and exudation.
+    pub perturb_deg: f64,
+    pub exude_deg: f64,
+    /// ODT smoothing iterations before them (0 = none).
+    pub odt_iterations: u32,
+    /// Wall-clock limit of one Mesh_3 run (s).
+    pub time_limit_s: f64,
+    pub seed: u32,
+}
+
+impl Default for ConformingOptions {
+    fn default() -> Self {
+        ConformingOptions {
+            edge_mm: 1.5,
+            facet_distance_ratio: 0.2,
+            facet_angle_deg: 25.0,
+            radius_edge_ratio: 2.5,
+            smooth_voxels: 1.0,
+            perturb_deg: 12.0,
+            exude_deg: 12.0,
+            odt_iterations: 0,
+            time_limit_s: 900.0,
+            seed: 0,
+        }
+    }
+}
+
+impl ConformingOptions {
+    /// Everything that changes the result, as one line (cache keys).
+    pub fn key_text(&self) -> String {
+        format!("{self:?}")
+    }
+
+    fn check(&self) -> Result<()> {
+        let finite_pos = |name: &str, v: f64| {
+            if v.is_finite() && v > 0.0 {
+                Ok(())
+            } else {
+                Err(Error::Invalid(format!(
+                    "{name} is {v} (must be finite and > 0)"
+                )))
+            }
+        };
+        finite_pos("the edge length", self.edge_mm)?;
+        finite_pos("the facet distance ratio", self.facet_distance_ratio)?;
+        finite_pos("the time limit", self.time_limit_s)?;
+        if !(self.facet_angle_deg > 0.0 && self.facet_angle_deg <= 30.0) {
+            return Err(Error::Invalid(format!(
+                "facet angle {} degrees (Mesh_3 needs 0 < angle <= 30)",
+                self.facet_angle_deg
+            )));
+        }
+        if !(self.radius_edge_ratio > 2.0 && self.radius_edge_ratio.is_finite()) {
+            return Err(Error::Invalid(format!(
+                "radius-edge ratio {} (Mesh_3 needs > 2)",
+                self.radius_edge_ratio
+            )));
+        }
+        if !(self.smooth_voxels >= 0.0 && self.smooth_voxels <= 8.0) {
+            return Err(Error::Invalid(format!(
+                "channel smoothing {} voxels (0 to 8)",
+                self.smooth_voxels
+            )));
+        }
+        Ok(())
+    }
+}
+
+/// One side of a facet: the structure it bounds, and what lies across
+/// (`None` = background).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub struct Patch {
+    pub inside: Structure,
+    pub outside: Option<Structure>,
+}
+
+impl Patch {
+    /// `LV|Myo`, `Ao|background`.
+    pub fn name(&self) -> String {
+        format!(
+            "{}|{}",
+            self.inside.name(),
+            self.outside.map_or("background", |s| s.name())
+        )
+    }
+}
+
+/// A conforming multi-domain mesh.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct ConformingMesh {
+    /// Every cell, `regions` = structure label.
+    pub volume: TetMesh,
+    /// Every boundary and interface triangle once, indices into the
+    /// volume's vertices, the normal pointing out of `patches[f].inside`.
+    pub facets: Vec<[u32; 3]>,
+    pub patches: Vec<Patch>,
+}
+
+impl ConformingMesh {
+    /// The structures that have cells, in label order.
+    pub fn structures(&self) -> Vec<Structure> {
+        let mut seen = [false; 8];
+        for &r in &self.volume.regions {
+            seen[r as usize & 7] = true;
+        }
+        Structure::ALL
+            .into_iter()
+            .filter(|s| seen[s.label() as usize])
+            .collect()
+    }
+
+    /// The closed surface of `s`: its facets, outward, over the volume's
+    /// vertex numbering (unused vertices included), labelled with `s`.
+    pub fn surface_over_volume(&self, s: Structure) -> TriMesh {
+        let mut triangles = Vec::new();
+        for (f, p) in self.facets.iter().zip(&self.patches) {
+            if p.inside == s {
+                triangles.push(*f);
+            } else if p.outside == Some(s) {
+                triangles.push([f[0], f[2], f[1]]);
+            }
+        }
+        TriMesh {
+            vertices: self.volume.vertices.clone(),
+            labels: vec![s.label(); triangles.len()],
+            triangles,
+        }
+    }
+
+    /// [`Self::surface_over_volume`] with only its own vertices, in the
+    /// order of the volume's numbering.
+    pub fn structure_surface(&self, s: Structure) -> TriMesh {
+        compact(&self.surface_over_volume(s))
+    }
+
+    /// Every facet once (the patch complex), over the volume's vertices,
+    /// labelled with its inside structure.
+    pub fn complex(&self) -> TriMesh {
+        TriMesh {
+            vertices: self.volume.vertices.clone(),
+            triangles: self.facets.clone(),
+            labels: self.patches.iter().map(|p| p.inside.label()).collect(),
+        }
+    }
+
+    /// Vertices on any facet (boundary or interface): the ones untangling
+    /// must not move.
+    pub fn on_patches(&self) -> Vec<bool> {
+        let mut on = vec![false; self.volume.vertices.len()];
+        for f in &self.facets {
+            for &v in f {
+                on[v as usize] = true;
+            }
+        }
+        on
+    }
+
+    /// Area (mm^2) of every patch present, in patch order.
+    pub fn patch_areas(&self) -> BTreeMap<Patch, f64> {
+        let mut areas = BTreeMap::new();
+        for (f, p) in self.facets.iter().zip(&self.patches) {
+            let [a, b, c] = f.map(|v| self.volume.vertices[v as usize]);
+            *areas.entry(*p).or_insert(0.0) += crate::geom::triangle_area(a, b, c);
+        }
+        areas
+    }
+
+    /// Volume (mL) of each structure's cells.
+    pub fn structure_volumes_ml(&self) -> [f64; 8] {
+        let mut ml = [0.0; 8];
+        for (t, &r) in self.volume.tets.iter().zip(&self.volume.regions) {
+            let p = t.map(|v| self.volume.vertices[v as usize]);
+            ml[r as usize & 7] += crate::mesh::untangle::signed_volume(p) / 1000.0;
+        }
+        ml
+    }
+
+    /// The same mesh with new vertex positions (connectivity shared).
+    pub fn with_vertices(&self, vertices: Vec<[f64; 3]>) -> ConformingMesh {
+        ConformingMesh {
+            volume: TetMesh {
+                vertices,
+                tets: self.volume.tets.clone(),
+                regions: self.volume.regions.clone(),
+            },
+            facets: self.facets.clone(),
+            patches: self.patches.clone(),
+        }
+    }
+}
+
+/// A surface with its unused vertices dropped (order kept).
+fn compact(m: &TriMesh) -> TriMesh {
+    let mut id = vec![u32::MAX; m.vertices.len()];
+    for t in &m.triangles {
+        for &v in t {
+            id[v as usize] = 0;
+        }
+    }
+    let mut vertices = Vec::new();
+    for (v, slot) in id.iter_mut().enumerate() {
+        if *slot == 0 {
+            *slot = vertices.len() as u32;
+            vertices.push(m.vertices[v]);
+        }
+    }
+    TriMesh {
+        vertices,
+        triangles: m
+            .triangles
+            .iter()
+            .map(|t| t.map(|v| id[v as usize]))
+            .collect(),
+        labels: m.labels.clone(),
+    }
+}
+
+/// A mesh and what the mesher lost.
+#[derive(Clone, Debug)]
+pub struct Conformed {
+    pub mesh: ConformingMesh,
+    /// Structures in the map with no cell in the mesh.
+    pub lost: Vec<Structure>,
+    /// Voxel volume (mL) of each label in the input map.
+    pub voxel_ml: [f64; 8],
+    pub seconds: f64,
+    /// Mesh_3's stages: time, vertices and cells after each.
+    pub log: String,
+}
+
+/// Largest channel array the mesher allocates (bytes): a 0.5 mm CT crop of
+/// a whole heart needs about 0.3 GB.
+const MAX_CHANNEL_BYTES: usize = 3 << 30;
+
+/// Meshes every structure of `map` into one conforming mesh (module docs).
+pub fn mesh_label_map(map: &LabelMap, opts: &ConformingOptions) -> Result<Conformed> {
+    opts.check()?;
+    let clock = std::time::Instant::now();
+    let counts = map.label_counts();
+    let present: Vec<Structure> = Structure::ALL
+        .into_iter()
+        .filter(|s| counts[s.label() as usize] > 0)
+        .collect();
+    if present.is_empty() {
+        return Err(Error::Invalid(
+            "the label map holds no structure (all background)".into(),
+        ));
+    }
+    let margin = (3.0 * opts.smooth_voxels).ceil() as usize + 2;
+    let crop = Crop::around_foreground(map, margin);
+    let labels: Vec<u8> = std::iter::once(0)
+        .chain(present.iter().map(|s| s.label()))
+        .collect();
+    let bytes = crop.voxels().saturating_mul(labels.len());
+    if bytes > MAX_CHANNEL_BYTES {
+        return Err(Error::Invalid(format!(
+            "the structures span {:?} voxels: {} label channels would take {:.1} GB (limit {:.1} GB); resample the map to a coarser spacing first (chdmesh resample)",
+            crop.dims,
+            labels.len(),
+            bytes as f64 / 1e9,
+            MAX_CHANNEL_BYTES as f64 / 1e9
+        )));
+    }
+    let spacing = map.spacing();
+    let channels = label_channels(map, &crop, &labels, opts.smooth_voxels);
+    let field = mesh3::Field {
+        dims: crop.dims,
+        spacing,
+        labels: &labels,
+        channels: &channels,
+    };
+    let seeds = seed_segments(&field, opts.edge_mm);
+    let complex = mesh3::mesh_field(&field, &seeds, &criteria(map, &crop, opts))?;
+    let log = complex.log.clone();
+    let mesh = to_world(complex, map, &crop)?;
+    let meshed = mesh.structures();
+    let lost = present
+        .into_iter()
+        .filter(|s| !meshed.contains(s))
+        .collect();
+    if meshed.is_empty() {
+        return Err(Error::Invalid(format!("Mesh_3 produced no cell ({log})")));
+    }
+    let mut voxel_ml = [0.0; 8];
+    for (ml, &c) in voxel_ml.iter_mut().zip(&counts) {
+        *ml = c as f64 * map.voxel_volume() / 1000.0;
+    }
+    Ok(Conformed {
+        mesh,
+        lost,
+        voxel_ml,
+        seconds: clock.elapsed().as_secs_f64(),
+        log,
+    })
+}
+
+fn criteria(map: &LabelMap, crop: &Crop, o: &ConformingOptions) -> mesh3::Criteria {
+    // The vertex cap: twenty times what a uniform mesh of the crop's box
+    // at the edge length would need (about 1.5 V / h^3 vertices).
+    let s = map.spacing();
+    let box_mm3: f64 = (0..3).map(|a| crop.dims[a] as f64 * s[a]).product();
+    let expected = 1.5 * box_mm3 / o.edge_mm.powi(3);
+    mesh3::Criteria {
+        facet_angle: o.facet_angle_deg,
+        facet_size: o.edge_mm,
+        facet_distance: o.facet_distance_ratio * o.edge_mm,
+        cell_radius_edge_ratio: o.radius_edge_ratio,
+        cell_size: o.edge_mm,
+        relative_error: 1e-5,
+        perturb_bound: o.perturb_deg,
+        exude_bound: o.exude_deg,
+        odt_iterations: o.odt_iterations,
+        max_vertices: (20.0 * expected).min(5e7) as u64 + 100_000,
+        seed: o.seed,
+        time_limit_s: o.time_limit_s,
+    }
+}
+
+/// A sub-box of a grid: first index and size per axis.
+#[derive(Clone, Copy, Debug)]
+struct Crop {
+    lo: [usize; 3],
+    dims: [usize; 3],
+}
+
+impl Crop {
+    /// The box of every non-background voxel, grown by `margin` voxels and
+    /// clipped to the grid (at least 2 voxels per axis where the grid has).
+    fn around_foreground(map: &LabelMap, margin: usize) -> Crop {
+        let [nx, ny, _] = map.dims;
+        let mut lo = [usize::MAX; 3];
+        let mut hi = [0usize; 3];
+        for (v, _) in map.data.iter().enumerate().filter(|(_, &l)| l != 0) {
+            let ijk = [v % nx, (v / nx) % ny, v / (nx * ny)];
+            for a in 0..3 {
+                lo[a] = lo[a].min(ijk[a]);
+                hi[a] = hi[a].max(ijk[a]);
+            }
+        }
+        let mut c = Crop {
+            lo: [0; 3],
+            dims: [0; 3],
+        };
+        for a in 0..3 {
+            c.lo[a] = lo[a].saturating_sub(margin);
+            let end = (hi[a] + margin + 1)
+                .min(map.dims[a])
+                .max((c.lo[a] + 2).min(map.dims[a]));
+            c.lo[a] = c.lo[a].min(end.saturating_sub(2));
+            c.dims[a] = end - c.lo[a];
+        }
+        c
+    }
+
+    fn voxels(&self) -> usize {
+        self.dims.iter().product()
+    }
+}
+
+/// The blurred indicator of each label over the crop, as `u8`, interleaved
+/// (`labels.len()` bytes per voxel).
+fn label_channels(map: &LabelMap, crop: &Crop, labels: &[u8], sigma_voxels: f64) -> Vec<u8> {
+    let n = crop.voxels();
+    let k = labels.len();
+    let mut out = vec![0u8; n * k];
+    let [cx, cy, cz] = crop.dims;
+    let mut field = vec![0f32; n];
+    for (c, &label) in labels.iter().enumerate() {
+        for z in 0..cz {
+            for y in 0..cy {
+                for x in 0..cx {
+                    let src = map.index(x + crop.lo[0], y + crop.lo[1], z + crop.lo[2]);
+                    field[x + cx * (y + cy * z)] = f32::from(u8::from(map.data[src] == label));
+                }
+            }
+        }
+        gaussian_blur(&mut field, crop.dims, [sigma_voxels; 3]);
+        for (v, &f) in field.iter().enumerate() {
+            out[v * k + c] = (f * 255.0).round().clamp(0.0, 255.0) as u8;
+        }
+    }
+    out
+}
+
+/// The channel index with the largest value at each voxel centre.
+fn centre_labels(field: &mesh3::Field) -> Vec<u8> {
+    let k = field.labels.len();
+    field
+        .channels
+        .chunks_exact(k)
+        .map(|c| {
+            let mut best = 0;
+            for (i, &v) in c.iter().enumerate() {
+                if v > c[best] {
+                    best = i;
+                }
+            }
+            best as u8
+        })
+        .collect()
+}
+
+/// Seed segments (grid frame): for each block of voxels about two edge
+/// lengths wide and each pair of labels, the first pair of neighbouring
+/// voxel centres whose labels differ; a structure on the grid's border also
+/// gets segments leaving the grid there.
+fn seed_segments(field: &mesh3::Field, edge_mm: f64) -> Vec<[[f64; 3]; 2]> {
+    let lab = centre_labels(field);
+    let d = field.dims;
+    let s = field.spacing;
+    let min_s = s.iter().copied().fold(f64::INFINITY, f64::min);
+    let block = ((2.0 * edge_mm / min_s).round() as usize).max(1);
+    let at = |i: usize, j: usize, k: usize| i + d[0] * (j + d[1] * k);
+    let pos = |p: [isize; 3]| [p[0] as f64 * s[0], p[1] as f64 * s[1], p[2] as f64 * s[2]];
+    let mut first: BTreeMap<([usize; 3], u8, u8), [[f64; 3]; 2]> = BTreeMap::new();
+    for k in 0..d[2] {
+        for j in 0..d[1] {
+            for i in 0..d[0] {
+                let a = lab[at(i, j, k)];
+                let p = [i as isize, j as isize, k as isize];
+                for axis in 0..3 {
+                    let mut q = p;
+                    q[axis] += 1;
+                    let b = if q[axis] as usize == d[axis] {
+                        0 // leaving the grid: background outside
+                    } else {
+                        lab[at(q[0] as usize, q[1] as usize, q[2] as usize)]
+                    };
+                    let mut q0 = p;
+                    q0[axis] -= 1;
+                    let key = [i / block, j / block, k / block];
+                    if a != b {
+                        first
+                            .entry((key, a.min(b), a.max(b)))
+                            .or_insert([pos(p), pos(q)]);
+                    }
+                    if p[axis] == 0 && a != 0 {
+                        first.entry((key, 0, a)).or_insert([pos(p), pos(q0)]);
+                    }
+                }
+            }
+        }
+    }
+    first.into_values().collect()
+}
+
+/// The complex in world coordinates, with typed patches.
+fn to_world(c: mesh3::Complex, map: &LabelMap, crop: &Crop) -> Result<ConformingMesh> {
+    let s = map.spacing();
+    let vertices: Vec<[f64; 3]> = c
+        .vertices
+        .iter()
+        .map(|p| {
+            let ijk = Vector4::new(
+                p[0] / s[0] + crop.lo[0] as f64,
+                p[1] / s[1] + crop.lo[1] as f64,
+                p[2] / s[2] + crop.lo[2] as f64,
+                1.0,
+            );
+            let w = map.affine * ijk;
+            [w[0], w[1], w[2]]
+        })
+        .collect();
+    let flips = map.affine.fixed_view::<3, 3>(0, 0).determinant() < 0.0;
+    let structure = |l: u8| {
+        Structure::from_label(l)
+            .ok_or_else(|| Error::Invalid(format!("Mesh_3 returned label {l}, not a structure")))
+    };
+    let mut patches = Vec::with_capacity(c.facet_labels.len());
+    for &[inside, outside] in &c.facet_labels {
+        patches.push(Patch {
+            inside: structure(inside)?,
+            outside: if outside == 0 {
+                None
+            } else {
+                Some(structure(outside)?)
+            },
+        });
+    }
+    let tets = c
+        .tets
+        .iter()
+        .map(|t| if flips { [t[0], t[1], t[3], t[2]] } else { *t })
+        .collect();
+    let facets = c
+        .facets
+        .iter()
+        .map(|f| if flips { [f[0], f[2], f[1]] } else { *f })
+        .collect();
+    Ok(ConformingMesh {
+        volume: TetMesh {
+            vertices,
+            tets,
+            regions: c.cell_labels,
+        },
+        facets,
+        patches,
+    })
+}
