@@ -15,6 +15,7 @@ fn main() {
     println!("dims {:?}", map.dims);
     let opts = ConformingOptions {
         edge_mm: edge,
+        smooth_voxels: std::env::var("SM").map_or(1.0, |s| s.parse().unwrap()),
         perturb_deg: std::env::var("PB").map_or(12.0, |s| s.parse().unwrap()),
         exude_deg: std::env::var("EB").map_or(12.0, |s| s.parse().unwrap()),
         ..Default::default()

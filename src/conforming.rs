@@ -4,7 +4,8 @@
 //!
 //! # From a label map to a mesh
 //!
-//! 1. The map is cropped to its structures plus a margin.
+//! 1. Each structure keeps its largest 6-connected component; the map is
+//!    cropped to its structures plus a margin.
 //! 2. Each label present (background included) becomes a channel: its 0/1
 //!    indicator blurred with a Gaussian of `smooth_voxels` and stored as
 //!    `u8`. The label at a point is the channel with the largest trilinear
@@ -36,6 +37,48 @@ use crate::labelmap::blur::gaussian_blur;
 use crate::labelmap::LabelMap;
 use crate::mesh::{TetMesh, TriMesh};
 use crate::mesh3;
+
+/// How volumes are built: one conforming multi-domain mesh, or each
+/// structure on its own (remeshed surface, TetGen), whose surfaces may cross
+/// between structures. Per-structure stays the default until the cohort
+/// tests and the messy-segmentation corpus pass on conforming volumes
+/// (issue 17).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum VolumeKind {
+    Conforming,
+    #[default]
+    PerStructure,
+}
+
+impl std::str::FromStr for VolumeKind {
+    type Err = String;
+    fn from_str(s: &str) -> std::result::Result<Self, String> {
+        match s {
+            "conforming" => Ok(VolumeKind::Conforming),
+            "per-structure" => Ok(VolumeKind::PerStructure),
+            _ => Err(format!(
+                "unknown volume kind '{s}' (expected conforming or per-structure)"
+            )),
+        }
+    }
+}
+
+impl VolumeKind {
+    /// The template options' conforming part for this kind at `edge_mm`.
+    pub fn template_options(self, edge_mm: f64) -> Option<ConformingOptions> {
+        (self == VolumeKind::Conforming).then(|| ConformingOptions::template(edge_mm))
+    }
+}
+
+impl std::fmt::Display for VolumeKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+        f.write_str(match self {
+            VolumeKind::Conforming => "conforming",
+            VolumeKind::PerStructure => "per-structure",
+        })
+    }
+}
 
 /// The mesher's settings (mm and degrees).
 #[derive(Clone, Debug, PartialEq)]
@@ -69,8 +112,8 @@ impl Default for ConformingOptions {
             facet_angle_deg: 25.0,
             radius_edge_ratio: 2.5,
             smooth_voxels: 1.0,
-            perturb_deg: 12.0,
-            exude_deg: 12.0,
+            perturb_deg: 8.0,
+            exude_deg: 15.0,
             odt_iterations: 0,
             time_limit_s: 900.0,
             seed: 0,
@@ -79,6 +122,19 @@ impl Default for ConformingOptions {
 }
 
 impl ConformingOptions {
+    /// The template stage's settings at `edge_mm`. The channels are
+    /// blurred by half a voxel only: the model keeps structures apart by
+    /// gaps of a voxel or two (the atrial septum of a type without ASD), and
+    /// a wider blur would close them into a contact the diagnosis reads as
+    /// a defect.
+    pub fn template(edge_mm: f64) -> ConformingOptions {
+        ConformingOptions {
+            edge_mm,
+            smooth_voxels: 0.5,
+            ..ConformingOptions::default()
+        }
+    }
+
     /// Everything that changes the result, as one line (cache keys).
     pub fn key_text(&self) -> String {
         format!("{self:?}")
@@ -109,7 +165,7 @@ impl ConformingOptions {
                 self.radius_edge_ratio
             )));
         }
-        if !(self.smooth_voxels >= 0.0 && self.smooth_voxels <= 8.0) {
+        if !(0.0..=8.0).contains(&self.smooth_voxels) {
             return Err(Error::Invalid(format!(
                 "channel smoothing {} voxels (0 to 8)",
                 self.smooth_voxels
@@ -150,6 +206,67 @@ pub struct ConformingMesh {
 }
 
 impl ConformingMesh {
+    /// The mesh of a labelled tet volume: its facets are every tet face
+    /// with background or a cell of another structure across, oriented out
+    /// of the smaller label's cell, sorted by their vertex indices (so the
+    /// same volume always gives the same complex).
+    pub fn from_volume(volume: TetMesh) -> Result<ConformingMesh> {
+        // Outward faces of a positively oriented tet (VTK order).
+        const FACES: [[usize; 3]; 4] = [[0, 2, 1], [0, 1, 3], [1, 2, 3], [0, 3, 2]];
+        let mut faces: Vec<([u32; 3], u32, u8)> = Vec::with_capacity(4 * volume.tets.len());
+        for (t, tet) in volume.tets.iter().enumerate() {
+            for (f, face) in FACES.iter().enumerate() {
+                let mut key = face.map(|c| tet[c]);
+                key.sort_unstable();
+                faces.push((key, t as u32, f as u8));
+            }
+        }
+        faces.sort_unstable();
+        let structure = |t: u32| {
+            let l = volume.regions[t as usize];
+            Structure::from_label(l)
+                .ok_or_else(|| Error::Invalid(format!("cell {t} has label {l}, not a structure")))
+        };
+        let oriented = |t: u32, f: u8| FACES[f as usize].map(|c| volume.tets[t as usize][c]);
+        let (mut facets, mut patches) = (Vec::new(), Vec::new());
+        let mut i = 0;
+        while i < faces.len() {
+            let same = faces[i..].iter().take_while(|x| x.0 == faces[i].0).count();
+            if same > 2 {
+                return Err(Error::Invalid(format!(
+                    "face {:?} is shared by {same} cells (not a tetrahedral mesh)",
+                    faces[i].0
+                )));
+            }
+            let (_, t, f) = faces[i];
+            let a = structure(t)?;
+            if same == 1 {
+                facets.push(oriented(t, f));
+                patches.push(Patch {
+                    inside: a,
+                    outside: None,
+                });
+            } else {
+                let (_, u, g) = faces[i + 1];
+                let b = structure(u)?;
+                if a != b {
+                    let (t, f, inside, outside) = if a < b { (t, f, a, b) } else { (u, g, b, a) };
+                    facets.push(oriented(t, f));
+                    patches.push(Patch {
+                        inside,
+                        outside: Some(outside),
+                    });
+                }
+            }
+            i += same;
+        }
+        Ok(ConformingMesh {
+            volume,
+            facets,
+            patches,
+        })
+    }
+
     /// The structures that have cells, in label order.
     pub fn structures(&self) -> Vec<Structure> {
         let mut seen = [false; 8];
@@ -228,6 +345,32 @@ impl ConformingMesh {
         ml
     }
 
+    /// The cells of `s` alone, over their own vertices (volume order).
+    pub fn structure_volume(&self, s: Structure) -> TetMesh {
+        let mut id = vec![u32::MAX; self.volume.vertices.len()];
+        let mut out = TetMesh::default();
+        for (t, &r) in self.volume.tets.iter().zip(&self.volume.regions) {
+            if r == s.label() {
+                for &v in t {
+                    id[v as usize] = 0;
+                }
+            }
+        }
+        for (v, slot) in id.iter_mut().enumerate() {
+            if *slot == 0 {
+                *slot = out.vertices.len() as u32;
+                out.vertices.push(self.volume.vertices[v]);
+            }
+        }
+        for (t, &r) in self.volume.tets.iter().zip(&self.volume.regions) {
+            if r == s.label() {
+                out.tets.push(t.map(|v| id[v as usize]));
+                out.regions.push(r);
+            }
+        }
+        out
+    }
+
     /// The same mesh with new vertex positions (connectivity shared).
     pub fn with_vertices(&self, vertices: Vec<[f64; 3]>) -> ConformingMesh {
         ConformingMesh {
@@ -299,6 +442,13 @@ pub fn mesh_label_map(map: &LabelMap, opts: &ConformingOptions) -> Result<Confor
             "the label map holds no structure (all background)".into(),
         ));
     }
+    // Islands, and parts joined only through voxel edges or corners, go
+    // (each structure keeps its largest 6-connected component), as in the
+    // per-structure path: a stray voxel of one structure inside another is
+    // segmentation noise, and meshed it would be a false contact.
+    let mut clean = map.clone();
+    crate::topology::keep_largest_components(&mut clean);
+    let map = &clean;
     let margin = (3.0 * opts.smooth_voxels).ceil() as usize + 2;
     let crop = Crop::around_foreground(map, margin);
     let labels: Vec<u8> = std::iter::once(0)
@@ -515,38 +665,71 @@ fn to_world(c: mesh3::Complex, map: &LabelMap, crop: &Crop) -> Result<Conforming
         })
         .collect();
     let flips = map.affine.fixed_view::<3, 3>(0, 0).determinant() < 0.0;
-    let structure = |l: u8| {
-        Structure::from_label(l)
-            .ok_or_else(|| Error::Invalid(format!("Mesh_3 returned label {l}, not a structure")))
-    };
-    let mut patches = Vec::with_capacity(c.facet_labels.len());
-    for &[inside, outside] in &c.facet_labels {
-        patches.push(Patch {
-            inside: structure(inside)?,
-            outside: if outside == 0 {
-                None
-            } else {
-                Some(structure(outside)?)
-            },
-        });
-    }
     let tets = c
         .tets
         .iter()
         .map(|t| if flips { [t[0], t[1], t[3], t[2]] } else { *t })
         .collect();
-    let facets = c
-        .facets
-        .iter()
-        .map(|f| if flips { [f[0], f[2], f[1]] } else { *f })
-        .collect();
-    Ok(ConformingMesh {
-        volume: TetMesh {
-            vertices,
-            tets,
-            regions: c.cell_labels,
-        },
-        facets,
-        patches,
+    // The facets are recomputed from the cells (Mesh_3's facets of the
+    // complex are the same set), so that a mesh read back from volume.vtu
+    // has the very same complex.
+    ConformingMesh::from_volume(TetMesh {
+        vertices,
+        tets,
+        regions: c.cell_labels,
     })
+}
+
+/// Writes a conforming mesh: `volume.vtu` (cells, `StructureId` = label),
+/// `surfaces.vtp` (the patch complex: every boundary and interface
+/// triangle once over the shared vertices, `StructureId` = inside
+/// structure, `ModelFaceID` = 1 + the patch's index in [`ConformingMesh::patch_areas`]
+/// order) and `<structure>.vtp` (each structure's closed surface,
+/// outward). Returns the files written.
+pub fn write_conforming(
+    dir: &std::path::Path,
+    mesh: &ConformingMesh,
+    stl: bool,
+) -> Result<Vec<std::path::PathBuf>> {
+    use crate::meshio::{self, SurfaceArrays};
+    std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+    let mut written = Vec::new();
+    let f = dir.join("volume.vtu");
+    meshio::write_vtu(&f, &mesh.volume)?;
+    written.push(f);
+    let ids: Vec<Patch> = mesh.patch_areas().into_keys().collect();
+    let face_id = mesh
+        .patches
+        .iter()
+        .map(|p| ids.binary_search(p).map_or(0, |i| i as i32 + 1))
+        .collect();
+    let complex = compact(&mesh.complex());
+    let f = dir.join("surfaces.vtp");
+    let arrays = SurfaceArrays {
+        model_face_id: Some(face_id),
+        ..SurfaceArrays::default()
+    };
+    meshio::write_vtp(&f, &complex, &arrays)?;
+    written.push(f);
+    for s in mesh.structures() {
+        let surface = mesh.structure_surface(s);
+        let f = dir.join(format!("{}.vtp", s.name()));
+        meshio::write_vtp(&f, &surface, &SurfaceArrays::default())?;
+        written.push(f);
+        if stl {
+            let f = dir.join(format!("{}.stl", s.name()));
+            meshio::write_stl(&f, &surface)?;
+            written.push(f);
+        }
+    }
+    Ok(written)
+}
+
+/// One line per patch for reports: id, name, area.
+pub fn patch_table(mesh: &ConformingMesh) -> Vec<serde_json::Value> {
+    mesh.patch_areas()
+        .into_iter()
+        .enumerate()
+        .map(|(i, (p, a))| serde_json::json!({"id": i + 1, "patch": p.name(), "area_mm2": a}))
+        .collect()
 }

@@ -371,11 +371,20 @@ pub fn merge_volumes(parts: &[&TetMesh]) -> TetMesh {
     out
 }
 
+/// How `chdmesh mesh` builds the volume.
+#[derive(Clone, Debug)]
+pub enum VolumeEngine {
+    /// One conforming multi-domain mesh (CGAL Mesh_3), the default.
+    Conforming(crate::conforming::ConformingOptions),
+    /// Each structure on its own: remeshed surface and TetGen volume.
+    PerStructure(MeshingOptions),
+}
+
 /// `chdmesh mesh`: a segmentation, how it was read and what to write.
 pub struct SegmentationMeshing<'a> {
     pub input: &'a std::path::Path,
     pub labels: crate::anatomy::LabelConvention,
-    pub options: MeshingOptions,
+    pub engine: VolumeEngine,
     pub outputs: OutputOptions,
     /// When the command started (the report's `seconds`).
     pub started: std::time::Instant,
@@ -391,11 +400,15 @@ pub fn mesh_segmentation(
     out: &std::path::Path,
 ) -> Result<(crate::validate::ValidationReport, usize)> {
     use crate::validate;
-    let meshes = mesh_label_map(map, &req.options)?;
+    let options = match &req.engine {
+        VolumeEngine::PerStructure(o) => o,
+        VolumeEngine::Conforming(o) => return mesh_segmentation_conforming(map, req, o, out),
+    };
+    let meshes = mesh_label_map(map, options)?;
     let written = write_outputs(out, &meshes, &req.outputs)?;
     let surfaces: Vec<TriMesh> = meshes.iter().map(|m| m.surface.clone()).collect();
     let vopts = validate::ValidateOptions {
-        tetrahedralize: req.options.tetrahedralize,
+        tetrahedralize: options.tetrahedralize,
         ..validate::ValidateOptions::default()
     };
     let report = validate::validate_surface(
@@ -420,9 +433,60 @@ pub fn mesh_segmentation(
     let json = serde_json::json!({
         "input": req.input.display().to_string(),
         "labels": req.labels.to_string(),
-        "smooth_mm": req.options.smooth_mm,
-        "target_edge_mm": req.options.target_edge_mm,
+        "engine": "per-structure",
+        "smooth_mm": options.smooth_mm,
+        "target_edge_mm": options.target_edge_mm,
         "structures": volumes,
+        "validation": report,
+        "files": written.iter().map(|p| p.display().to_string()).collect::<Vec<_>>(),
+        "seconds": req.started.elapsed().as_secs_f64(),
+    });
+    crate::fsutil::write_atomic(&out.join("report.json"), &serde_json::to_vec_pretty(&json)?)?;
+    Ok((report, written.len() + 1))
+}
+
+/// [`mesh_segmentation`] with the conforming mesher: the files of
+/// [`crate::conforming::write_conforming`], the validation of the whole
+/// complex, and `report.json` (per-structure mesh and voxel volumes, the
+/// structures lost, the patches and their areas, Mesh_3's stages).
+fn mesh_segmentation_conforming(
+    map: &LabelMap,
+    req: &SegmentationMeshing,
+    opts: &crate::conforming::ConformingOptions,
+    out: &std::path::Path,
+) -> Result<(crate::validate::ValidationReport, usize)> {
+    use crate::conforming;
+    let c = conforming::mesh_label_map(map, opts)?;
+    let written = conforming::write_conforming(out, &c.mesh, req.outputs.stl)?;
+    let report = crate::validate::validate_conforming(
+        &out.join("volume.vtu").display().to_string(),
+        &c.mesh,
+        &crate::validate::ValidateOptions::default(),
+    )?;
+    let mesh_ml = c.mesh.structure_volumes_ml();
+    let volumes: Vec<serde_json::Value> = Structure::ALL
+        .iter()
+        .filter(|s| c.voxel_ml[s.label() as usize] > 0.0)
+        .map(|s| {
+            let l = s.label() as usize;
+            serde_json::json!({
+                "structure": s.name(),
+                "mask_volume_ml": c.voxel_ml[l],
+                "mesh_volume_ml": mesh_ml[l],
+                "relative_difference": mesh_ml[l] / c.voxel_ml[l] - 1.0,
+                "tets": c.mesh.volume.regions.iter().filter(|&&r| r as usize == l).count(),
+            })
+        })
+        .collect();
+    let json = serde_json::json!({
+        "input": req.input.display().to_string(),
+        "labels": req.labels.to_string(),
+        "engine": "conforming",
+        "options": opts.key_text(),
+        "structures": volumes,
+        "lost": c.lost.iter().map(|s| s.name()).collect::<Vec<_>>(),
+        "patches": conforming::patch_table(&c.mesh),
+        "mesh_3": c.log,
         "validation": report,
         "files": written.iter().map(|p| p.display().to_string()).collect::<Vec<_>>(),
         "seconds": req.started.elapsed().as_secs_f64(),

@@ -115,6 +115,136 @@ pub struct ValidationReport {
     pub gates: Vec<Gate>,
     pub passed: bool,
     pub seconds: f64,
+    /// The volume and patch complex of a conforming mesh (absent for
+    /// separately meshed structures).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub conforming: Option<ConformingReport>,
+}
+
+/// What [`validate_conforming`] adds: the cells' quality and the crossings
+/// of the patch complex (faces that meet elsewhere than in what they share).
+#[derive(Clone, Debug, Serialize, serde::Deserialize)]
+pub struct ConformingReport {
+    pub quality: QualityStats,
+    pub inverted_tets: usize,
+    pub complex_faces: usize,
+    pub complex_crossings: usize,
+}
+
+/// Validates a conforming mesh: each structure's closed surface (its
+/// patches) as in [`validate_surface`], crossings between structures from
+/// the patch complex (shared faces, edges and vertices are not crossings),
+/// and gates on 0 crossings and 0 inverted tets.
+pub fn validate_conforming(
+    file: &str,
+    mesh: &crate::conforming::ConformingMesh,
+    opts: &ValidateOptions,
+) -> Result<ValidationReport> {
+    let t = Instant::now();
+    let crossings = crate::cgal::complex_intersections(&mesh.complex())?;
+    let between = crossings_by_pair(mesh, &crossings);
+    let structures: Vec<StructureReport> = mesh
+        .structures()
+        .iter()
+        .map(|s| conforming_structure_report(*s, &mesh.structure_surface(*s), &between))
+        .collect();
+    let quality = tetgen::quality_stats(&mesh.volume.vertices, &mesh.volume.tets);
+    let report = ConformingReport {
+        inverted_tets: quality.non_positive_volumes,
+        quality,
+        complex_faces: mesh.facets.len(),
+        complex_crossings: crossings.len(),
+    };
+    let mut gates: Vec<Gate> = structures
+        .iter()
+        .map(|s| Gate {
+            name: format!("{}: closed, oriented", s.name),
+            passed: s.closed && s.consistently_oriented,
+            detail: format!(
+                "closed {}, oriented {}, edge-manifold {}",
+                s.closed, s.consistently_oriented, s.edge_manifold
+            ),
+        })
+        .collect();
+    gates.push(Gate {
+        name: "patch complex: 0 crossings".into(),
+        passed: report.complex_crossings == 0,
+        detail: format!(
+            "{} of {} faces' pairs",
+            report.complex_crossings, report.complex_faces
+        ),
+    });
+    gates.push(Gate {
+        name: "volume: 0 inverted tets".into(),
+        passed: report.inverted_tets == 0,
+        detail: format!("{} of {} tets", report.inverted_tets, report.quality.tets),
+    });
+    Ok(ValidationReport {
+        file: file.to_string(),
+        engine: opts.engine,
+        passed: gates.iter().all(|g| g.passed),
+        structures,
+        between,
+        gates,
+        seconds: t.elapsed().as_secs_f64(),
+        conforming: Some(report),
+    })
+}
+
+/// A structure of a conforming mesh: its closed surface's invariants, and
+/// its crossings from the complex (every face of every structure is in the
+/// complex, so the complex's crossings include those within a structure).
+/// A structure may touch itself along an edge or at a vertex where its
+/// cells meet only there (Mesh_3 does not forbid it): `edge_manifold` says
+/// so; the tet mesh is valid all the same.
+fn conforming_structure_report(
+    s: Structure,
+    mesh: &TriMesh,
+    between: &[PairReport],
+) -> StructureReport {
+    let own = between.iter().find(|p| p.a == s.name() && p.b == s.name());
+    StructureReport {
+        label: s.label(),
+        name: s.name().to_string(),
+        vertices: mesh.vertices.len(),
+        faces: mesh.triangles.len(),
+        closed: mesh.is_closed(),
+        edge_manifold: mesh.edge_manifold(),
+        consistently_oriented: mesh.consistently_oriented(),
+        outward: mesh.is_outward(),
+        euler_characteristic: mesh.euler_characteristic(),
+        components: mesh.connected_components().1,
+        volume_ml: mesh.signed_volume() / 1000.0,
+        intersecting_pairs: own.map_or(0, |p| p.intersecting_pairs),
+        faces_involved: own.map_or(0, |p| p.faces_involved),
+        tetrahedralization: None,
+        errors: Vec::new(),
+    }
+}
+
+/// Crossings of the complex counted per pair of structures (the inside
+/// structures of the two faces; a pair within one structure is listed with
+/// itself).
+fn crossings_by_pair(
+    mesh: &crate::conforming::ConformingMesh,
+    crossings: &[(u32, u32)],
+) -> Vec<PairReport> {
+    let mut by: std::collections::BTreeMap<(u8, u8), Vec<(u32, u32)>> = Default::default();
+    for &(f, g) in crossings {
+        let (a, b) = (
+            mesh.patches[f as usize].inside.label(),
+            mesh.patches[g as usize].inside.label(),
+        );
+        by.entry((a.min(b), a.max(b))).or_default().push((f, g));
+    }
+    by.into_iter()
+        .map(|((a, b), p)| PairReport {
+            a: label_name(a),
+            b: label_name(b),
+            intersecting_pairs: p.len(),
+            faces_involved: distinct_faces(&p, |&(x, y)| [Some(x), Some(y)]),
+        })
+        .collect()
 }
 
 /// Display name of a face label.
@@ -285,6 +415,7 @@ pub fn validate_surface(
         between,
         gates,
         seconds: t.elapsed().as_secs_f64(),
+        conforming: None,
     })
 }
 

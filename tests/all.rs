@@ -13,6 +13,7 @@ mod baselines;
 mod cgal;
 mod cli;
 mod cohort;
+mod conforming;
 mod contacts;
 mod default_model;
 mod generate;

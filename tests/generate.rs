@@ -16,6 +16,8 @@ fn options() -> TemplateOptions {
             target_edge_mm: 4.0,
             ..MeshingOptions::default()
         },
+        // The per-structure path; the conforming one: tests/conforming.rs.
+        conforming: None,
     }
 }
 

@@ -30,6 +30,10 @@ pub struct TemplateArgs {
     /// Target edge length of the template surfaces (mm).
     #[arg(long, default_value_t = 2.0)]
     pub target_edge: f64,
+    /// Template volume: conforming (one multi-domain mesh, CGAL Mesh_3) or per-structure
+    /// (each structure remeshed and tetrahedralised by TetGen on its own).
+    #[arg(long, default_value = "per-structure")]
+    pub volume: crate::conforming::VolumeKind,
     /// Template cache folder (default: $XDG_CACHE_HOME/chdmesh/templates or ~/.cache/chdmesh/templates).
     #[arg(long)]
     pub cache: Option<PathBuf>,
@@ -54,6 +58,7 @@ impl TemplateArgs {
                 target_edge_mm: self.target_edge,
                 ..MeshingOptions::default()
             },
+            conforming: self.volume.template_options(self.target_edge),
         })
     }
 
@@ -72,11 +77,14 @@ impl TemplateArgs {
         let tt = generate::type_template(m, d, &self.options()?, &self.cache_root())
             .with_context(|| format!("template stage for {d} (model {})", self.model.display()))?;
         let verts: usize = tt.structures.iter().map(|s| s.surface.vertices.len()).sum();
-        let tets: usize = tt
-            .structures
-            .iter()
-            .map(|s| s.volume.as_ref().map_or(0, |v| v.tets.len()))
-            .sum();
+        let tets: usize = match &tt.conforming {
+            Some(c) => c.volume.tets.len(),
+            None => tt
+                .structures
+                .iter()
+                .map(|s| s.volume.as_ref().map_or(0, |v| v.tets.len()))
+                .sum(),
+        };
         eprintln!(
             "template {d}: {verts} surface vertices, {tets} tets ({}, {:.1} s)",
             if tt.from_cache { "cached" } else { "built" },
@@ -207,7 +215,10 @@ pub fn run_template(a: TemplateCmdArgs) -> Result<ExitCode> {
     let d = a.type_;
     let m = a.template.load()?;
     let tt = a.template.template(&m, &d)?;
-    let written = meshing::write_outputs(&a.out, &tt.structures, &OutputOptions::default())?;
+    let written = match &tt.conforming {
+        Some(c) => crate::conforming::write_conforming(&a.out, c, false)?,
+        None => meshing::write_outputs(&a.out, &tt.structures, &OutputOptions::default())?,
+    };
     crate::labelmap::nifti::write_label_map(
         &a.out.join("template.nii.gz"),
         &tt.label_map,
@@ -219,8 +230,11 @@ pub fn run_template(a: TemplateCmdArgs) -> Result<ExitCode> {
             .map(|s| s.surface.clone())
             .collect::<Vec<_>>(),
     );
-    let report =
-        crate::validate::validate_surface(&format!("template {d}"), &merged, &Default::default())?;
+    let name = format!("template {d}");
+    let report = match &tt.conforming {
+        Some(c) => crate::validate::validate_conforming(&name, c, &Default::default())?,
+        None => crate::validate::validate_surface(&name, &merged, &Default::default())?,
+    };
     let topo = crate::topology::analyse(&tt.label_map, crate::topology::DEFAULT_MIN_CONTACT_MM2);
     let json = serde_json::json!({
         "model": a.template.model.display().to_string(),

@@ -214,7 +214,12 @@ struct MeshArgs {
     /// Taubin (non-shrinking) smoothing passes on each extracted surface.
     #[arg(long, default_value_t = 0)]
     taubin: usize,
-    /// Surfaces only (no TetGen volume meshes).
+    /// How the volume is built: conforming (one multi-domain mesh, CGAL Mesh_3: structures
+    /// share their interfaces) or per-structure (each structure remeshed and tetrahedralised
+    /// on its own by TetGen; surfaces may cross between structures).
+    #[arg(long, default_value = "per-structure")]
+    volume: crate::conforming::VolumeKind,
+    /// Surfaces only (no TetGen volume meshes; per-structure only).
     #[arg(long)]
     no_volume: bool,
     /// Also write one binary STL per structure.
@@ -644,16 +649,31 @@ fn run_mesh(a: MeshArgs) -> Result<ExitCode> {
     }
     let started = Instant::now();
     let map = a.labels.read(&a.file)?;
+    use crate::conforming::VolumeKind;
+    let engine = match (a.volume, a.no_volume) {
+        (VolumeKind::Conforming, true) => {
+            bail!("--no-volume needs --volume per-structure (the conforming mesher meshes volumes)")
+        }
+        (VolumeKind::Conforming, false) => {
+            meshing::VolumeEngine::Conforming(crate::conforming::ConformingOptions {
+                edge_mm: a.target_edge,
+                ..Default::default()
+            })
+        }
+        (VolumeKind::PerStructure, _) => {
+            meshing::VolumeEngine::PerStructure(meshing::MeshingOptions {
+                smooth_mm: a.smooth_mm,
+                taubin_iterations: a.taubin,
+                target_edge_mm: a.target_edge,
+                tetrahedralize: !a.no_volume,
+                ..meshing::MeshingOptions::default()
+            })
+        }
+    };
     let request = meshing::SegmentationMeshing {
         input: &a.file,
         labels: a.labels.labels,
-        options: meshing::MeshingOptions {
-            smooth_mm: a.smooth_mm,
-            taubin_iterations: a.taubin,
-            target_edge_mm: a.target_edge,
-            tetrahedralize: !a.no_volume,
-            ..meshing::MeshingOptions::default()
-        },
+        engine,
         outputs: meshing::OutputOptions {
             stl: a.stl,
             svmp: a.svmp,

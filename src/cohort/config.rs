@@ -89,6 +89,8 @@ pub struct TemplateSettings {
     pub coarse: usize,
     pub levels: usize,
     pub target_edge_mm: f64,
+    /// `conforming` (one multi-domain mesh, the default) or `per-structure`.
+    pub volume: crate::conforming::VolumeKind,
     /// Template cache (default: `$XDG_CACHE_HOME/chdmesh/templates`).
     pub cache: Option<PathBuf>,
 }
@@ -100,6 +102,7 @@ impl Default for TemplateSettings {
             coarse: t.coarse,
             levels: t.levels,
             target_edge_mm: t.meshing.target_edge_mm,
+            volume: crate::conforming::VolumeKind::default(),
             cache: None,
         }
     }
@@ -213,6 +216,10 @@ impl SweepConfig {
                 target_edge_mm: self.template.target_edge_mm,
                 ..MeshingOptions::default()
             },
+            conforming: self
+                .template
+                .volume
+                .template_options(self.template.target_edge_mm),
         }
     }
 

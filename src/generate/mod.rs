@@ -37,9 +37,11 @@ use std::time::Instant;
 use serde::{Deserialize, Serialize};
 
 use crate::anatomy::{Diagnosis, LabelConvention};
+use crate::conforming::ConformingMesh;
 use crate::error::{Error, Result};
 use crate::fsutil::{write_dir_atomically, ExistingDir};
 use crate::labelmap::{nifti, LabelMap};
+use crate::mesh::untangle::{self, UntangleReport};
 use crate::mesh::{rasterize, TetMesh, TriMesh};
 use crate::meshing::{write_outputs, OutputOptions, StageTimes, StructureMesh};
 use crate::model::checkpoint::LoadedModel;
@@ -151,6 +153,19 @@ pub struct SubjectTimes {
     pub total_s: f64,
 }
 
+/// A pushed conforming volume: its untangling (interior vertices moved,
+/// patch vertices kept) and the cells' quality before and after.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct VolumeRecord {
+    pub untangle: UntangleReport,
+    pub quality_before: QualityStats,
+    pub quality_after: QualityStats,
+    /// Jacobian of the whole push (template -> untangled subject).
+    pub jacobian: JacobianReport,
+    /// Faces of the patch complex that cross (0 is a gate).
+    pub complex_crossings: usize,
+}
+
 /// The per-subject JSON record (`record.json`).
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct SubjectRecord {
@@ -178,6 +193,10 @@ pub struct SubjectRecord {
     /// [`GenerateOptions::run_key`].
     #[serde(default)]
     pub run_key: String,
+    /// The untangling of a pushed conforming mesh (absent for per-structure
+    /// volumes).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub volume: Option<VolumeRecord>,
 }
 
 /// A file-system friendly name of a diagnosis: `VSD+ToF` -> `VSD_ToF`.
@@ -194,6 +213,61 @@ pub fn subject_name(d: &Diagnosis, index: usize) -> String {
 pub struct Anatomy {
     pub structures: Vec<StructureMesh>,
     pub jacobians: Vec<Option<JacobianReport>>,
+    /// The pushed and untangled conforming mesh, when the template has one.
+    pub conforming: Option<PushedConforming>,
+}
+
+/// A conforming template pushed through the flow and untangled.
+pub struct PushedConforming {
+    pub mesh: ConformingMesh,
+    pub untangle: UntangleReport,
+    pub quality_before: QualityStats,
+    pub jacobian: JacobianReport,
+}
+
+/// Pushes a conforming template: every vertex through the flow, then the
+/// tets that the push inverted repaired by moving interior vertices only
+/// (patch vertices keep their pushed positions, so the surfaces and their
+/// correspondence are the flow's).
+fn push_conforming(
+    model: &LoadedModel,
+    template: &TypeTemplate,
+    mesh: &ConformingMesh,
+    code: &tch::Tensor,
+) -> Anatomy {
+    let rest = &mesh.volume.vertices;
+    let mut pushed = flow::push_points(&model.model, &model.config.mapping, code, rest);
+    let quality_before = tetgen::quality_stats(&pushed, &mesh.volume.tets);
+    let untangle = untangle::untangle(
+        rest,
+        &mut pushed,
+        &mesh.volume.tets,
+        &mesh.on_patches(),
+        &untangle::UntangleOptions::default(),
+    );
+    let jacobian = jacobian_report(&mesh.volume, &pushed);
+    let mesh = mesh.with_vertices(pushed);
+    let structures = template
+        .structures
+        .iter()
+        .map(|s| StructureMesh {
+            structure: s.structure,
+            surface: mesh.structure_surface(s.structure),
+            volume: Some(mesh.structure_volume(s.structure)),
+            mask_volume_ml: 0.0,
+            timings: StageTimes::default(),
+        })
+        .collect::<Vec<_>>();
+    Anatomy {
+        jacobians: vec![None; structures.len()],
+        structures,
+        conforming: Some(PushedConforming {
+            mesh,
+            untangle,
+            quality_before,
+            jacobian,
+        }),
+    }
 }
 
 /// Pushes a template through the flow of `code` (steps 2-3 of the module docs).
@@ -203,6 +277,14 @@ pub fn push_template(
     code: &tch::Tensor,
     retetrahedralize: bool,
 ) -> Result<Anatomy> {
+    if let Some(mesh) = &template.conforming {
+        if retetrahedralize {
+            return Err(Error::Invalid(
+                "--retetrahedralize applies to per-structure templates (the conforming mesh is pushed whole)".into(),
+            ));
+        }
+        return Ok(push_conforming(model, template, mesh, code));
+    }
     let mut all = Vec::new();
     let mut offsets = Vec::new();
     for s in &template.structures {
@@ -260,6 +342,7 @@ pub fn push_template(
     Ok(Anatomy {
         structures,
         jacobians,
+        conforming: None,
     })
 }
 
@@ -326,7 +409,10 @@ pub fn generate_subject_with_code(
             .map(|s| s.surface.clone())
             .collect::<Vec<_>>(),
     );
-    let report = validate::validate_surface(&name, &merged, &opts.validate)?;
+    let report = match &anatomy.conforming {
+        Some(c) => validate::validate_conforming(&name, &c.mesh, &opts.validate)?,
+        None => validate::validate_surface(&name, &merged, &opts.validate)?,
+    };
     times.validate_s = t.elapsed().as_secs_f64();
 
     let t = Instant::now();
@@ -343,7 +429,14 @@ pub fn generate_subject_with_code(
         .filter(|g| !g.passed)
         .map(|g| format!("{}: {}", g.name, g.detail))
         .collect();
-    let (structures, inverted) = structure_records(&anatomy, &report);
+    let (structures, mut inverted) = structure_records(&anatomy, &report);
+    let volume = anatomy
+        .conforming
+        .as_ref()
+        .map(|c| volume_record(c, &report));
+    if let Some(v) = &volume {
+        inverted = v.quality_after.non_positive_volumes;
+    }
     if opts.reject_inverted && inverted > 0 {
         failures.push(format!("{inverted} inverted tets (--reject-inverted)"));
     }
@@ -365,6 +458,7 @@ pub fn generate_subject_with_code(
         timings: times,
         files: Vec::new(),
         run_key: opts.run_key.clone(),
+        volume,
     };
     write_subject(
         &out.join(&name),
@@ -375,6 +469,17 @@ pub fn generate_subject_with_code(
         clock,
     )?;
     Ok(record)
+}
+
+fn volume_record(c: &PushedConforming, report: &validate::ValidationReport) -> VolumeRecord {
+    let v = report.conforming.as_ref().expect("validated as conforming");
+    VolumeRecord {
+        untangle: c.untangle.clone(),
+        quality_before: c.quality_before.clone(),
+        quality_after: v.quality.clone(),
+        jacobian: c.jacobian.clone(),
+        complex_crossings: v.complex_crossings,
+    }
 }
 
 /// The per-structure records of an anatomy and its pushed tets with a
@@ -424,7 +529,15 @@ fn write_subject(
 ) -> Result<()> {
     let t = Instant::now();
     write_dir_atomically(final_dir, ExistingDir::Replace { check: None }, |tmp| {
-        let written = write_outputs(tmp, &anatomy.structures, outputs)?;
+        let written = match &anatomy.conforming {
+            Some(_) if outputs.svmp => {
+                return Err(Error::Invalid(
+                    "the svMultiPhysics export of conforming volumes is not written yet: use a per-structure template (--volume per-structure)".into(),
+                ))
+            }
+            Some(c) => crate::conforming::write_conforming(tmp, &c.mesh, outputs.stl)?,
+            None => write_outputs(tmp, &anatomy.structures, outputs)?,
+        };
         nifti::write_label_map(&tmp.join("labels.nii.gz"), map, LabelConvention::ImageChd)?;
         record.files = written
             .iter()

@@ -20,6 +20,7 @@ use std::path::{Path, PathBuf};
 use sha2::{Digest, Sha256};
 
 use crate::anatomy::{Diagnosis, LabelConvention, Structure};
+use crate::conforming::{ConformingMesh, ConformingOptions};
 use crate::error::{Error, Result};
 use crate::fsutil::{write_dir_atomically, ExistingDir};
 use crate::labelmap::{nifti, LabelMap};
@@ -30,7 +31,7 @@ use crate::model::checkpoint::LoadedModel;
 use crate::model::template::type_template_refined;
 
 /// Bumped whenever what the cache holds, or how it is made, changes.
-const TEMPLATE_CACHE_VERSION: u32 = 2;
+const TEMPLATE_CACHE_VERSION: u32 = 4;
 
 #[derive(Clone, Debug)]
 pub struct TemplateOptions {
@@ -38,8 +39,10 @@ pub struct TemplateOptions {
     pub coarse: usize,
     /// Refinements by 2 near the level sets (32 and 2 give 128^3).
     pub levels: usize,
-    /// Surface remeshing and tetrahedralisation.
+    /// Surface remeshing and tetrahedralisation (per-structure volumes).
     pub meshing: MeshingOptions,
+    /// The conforming mesher's options; `None`: per-structure volumes.
+    pub conforming: Option<ConformingOptions>,
 }
 
 impl Default for TemplateOptions {
@@ -51,6 +54,7 @@ impl Default for TemplateOptions {
                 target_edge_mm: 2.0,
                 ..MeshingOptions::default()
             },
+            conforming: crate::conforming::VolumeKind::default().template_options(2.0),
         }
     }
 }
@@ -59,6 +63,14 @@ impl TemplateOptions {
     /// Everything that changes the result, as one line (part of the cache key).
     pub fn key_text(&self) -> String {
         let m = &self.meshing;
+        if let Some(c) = &self.conforming {
+            return format!(
+                "coarse={} levels={} conforming={}",
+                self.coarse,
+                self.levels,
+                c.key_text()
+            );
+        }
         format!(
             "coarse={} levels={} smooth={} taubin={} edge={} remesh_it={} tet={} tetopts={:?}",
             self.coarse,
@@ -91,6 +103,9 @@ pub struct TypeTemplate {
     /// The refined label map the meshes came from (model cube, mm).
     pub label_map: LabelMap,
     pub structures: Vec<StructureMesh>,
+    /// The conforming mesh (when built with one): `structures` then hold
+    /// its per-structure surfaces and no volumes.
+    pub conforming: Option<ConformingMesh>,
     /// Where the cached copy lives.
     pub cache_dir: PathBuf,
     /// True when read from the cache.
@@ -154,8 +169,31 @@ pub fn type_template(
             missing.join(", ")
         )));
     }
-    let structures = mesh_label_map(&label_map, &opts.meshing)
-        .map_err(|e| Error::Invalid(format!("meshing the type template of {diagnosis}: {e}")))?;
+    let failed =
+        |e: Error| Error::Invalid(format!("meshing the type template of {diagnosis}: {e}"));
+    if let Some(c) = &opts.conforming {
+        let conformed = crate::conforming::mesh_label_map(&label_map, c).map_err(failed)?;
+        if !conformed.lost.is_empty() {
+            return Err(failed(Error::Invalid(format!(
+                "the conforming mesher lost {}",
+                conformed
+                    .lost
+                    .iter()
+                    .map(|s| s.name())
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            ))));
+        }
+        write_conforming_cache(&dir, &label_map, &conformed.mesh, diagnosis, opts)?;
+        return Ok(conforming_template(
+            *diagnosis,
+            label_map,
+            conformed.mesh,
+            dir,
+            false,
+        ));
+    }
+    let structures = mesh_label_map(&label_map, &opts.meshing).map_err(failed)?;
     if opts.meshing.tetrahedralize {
         write_cache(&dir, &label_map, &structures, diagnosis, opts)?;
     }
@@ -163,6 +201,7 @@ pub fn type_template(
         diagnosis: *diagnosis,
         label_map,
         structures,
+        conforming: None,
         cache_dir: dir,
         from_cache: false,
     })
@@ -205,11 +244,80 @@ fn write_cache(
     })
 }
 
+/// A template over a conforming mesh.
+fn conforming_template(
+    diagnosis: Diagnosis,
+    label_map: LabelMap,
+    mesh: ConformingMesh,
+    cache_dir: PathBuf,
+    from_cache: bool,
+) -> TypeTemplate {
+    let voxel_ml = label_map.voxel_volume() / 1000.0;
+    let structures = mesh
+        .structures()
+        .into_iter()
+        .map(|s| StructureMesh {
+            structure: s,
+            surface: mesh.structure_surface(s),
+            volume: None,
+            mask_volume_ml: label_map.count(s) as f64 * voxel_ml,
+            timings: StageTimes::default(),
+        })
+        .collect();
+    TypeTemplate {
+        diagnosis,
+        label_map,
+        structures,
+        conforming: Some(mesh),
+        cache_dir,
+        from_cache,
+    }
+}
+
+/// The cache entry of a conforming template: the label map, `volume.vtu`
+/// (the complex is recomputed from it) and `template.json`.
+fn write_conforming_cache(
+    dir: &Path,
+    map: &LabelMap,
+    mesh: &ConformingMesh,
+    d: &Diagnosis,
+    opts: &TemplateOptions,
+) -> Result<()> {
+    let complete = |d: &Path| d.join("template.json").is_file();
+    write_dir_atomically(dir, ExistingDir::KeepIfComplete(&complete), |tmp| {
+        nifti::write_label_map(&tmp.join("template.nii.gz"), map, LabelConvention::ImageChd)?;
+        meshio::write_vtu(&tmp.join("volume.vtu"), &mesh.volume)?;
+        let meta = serde_json::json!({
+            "diagnosis": d.to_string(),
+            "diagnosis_vector": d.vector(),
+            "options": opts.key_text(),
+            "volume": "conforming",
+            "vertices": mesh.volume.vertices.len(),
+            "tets": mesh.volume.tets.len(),
+            "patches": crate::conforming::patch_table(mesh),
+        });
+        let json = serde_json::to_string_pretty(&meta)?;
+        crate::fsutil::write_atomic(&tmp.join("template.json"), json.as_bytes())
+    })
+}
+
 fn read_cached(dir: &Path, diagnosis: &Diagnosis) -> Result<TypeTemplate> {
     if !dir.join("template.json").is_file() {
         return Err(Error::Invalid("not cached".into()));
     }
     let label_map = nifti::read_label_map(&dir.join("template.nii.gz"), LabelConvention::ImageChd)?;
+    if dir.join("volume.vtu").is_file() {
+        let volume = meshio::read_volume(&dir.join("volume.vtu"))?;
+        let mesh =
+            ConformingMesh::from_volume(volume).map_err(|e| Error::format(dir, e.to_string()))?;
+        return Ok(conforming_template(
+            *diagnosis,
+            label_map,
+            mesh,
+            dir.to_path_buf(),
+            true,
+        ));
+    }
     let mut structures = Vec::new();
     for s in Structure::ALL {
         let surface: TriMesh = meshio::read_surface(
@@ -239,6 +347,7 @@ fn read_cached(dir: &Path, diagnosis: &Diagnosis) -> Result<TypeTemplate> {
         diagnosis: *diagnosis,
         label_map,
         structures,
+        conforming: None,
         cache_dir: dir.to_path_buf(),
         from_cache: true,
     })

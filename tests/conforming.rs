@@ -1,0 +1,216 @@
+//! The conforming multi-domain mesher (CGAL Mesh_3) on the real CT map, on
+//! the shipped model's templates, and on bad input.
+
+use std::collections::BTreeSet;
+use std::path::{Path, PathBuf};
+
+use chdmesh::anatomy::{Diagnosis, Structure};
+use chdmesh::conforming::{mesh_label_map, ConformingMesh, ConformingOptions};
+use chdmesh::labelmap::{resample, LabelMap};
+use chdmesh::validate;
+
+use crate::util::{self, real_map};
+
+/// The real map at 1.25 mm (the model grid's spacing), once per process.
+fn real_coarse() -> Option<&'static LabelMap> {
+    static MAP: std::sync::OnceLock<LabelMap> = std::sync::OnceLock::new();
+    let map = real_map()?;
+    Some(MAP.get_or_init(|| resample::resample_isotropic(map, 1.25)))
+}
+
+fn options() -> ConformingOptions {
+    ConformingOptions {
+        edge_mm: 2.5,
+        ..ConformingOptions::default()
+    }
+}
+
+/// Every check a solver-ready conforming mesh must pass, with `tolerance`
+/// the largest relative volume difference allowed against the voxels.
+fn assert_simulation_ready(what: &str, map: &LabelMap, mesh: &ConformingMesh, tolerance: f64) {
+    let report = validate::validate_conforming(what, mesh, &Default::default()).unwrap();
+    let c = report.conforming.as_ref().unwrap();
+    assert_eq!(c.inverted_tets, 0, "{what}: inverted tets");
+    assert_eq!(
+        c.complex_crossings, 0,
+        "{what}: crossings in the patch complex"
+    );
+    for s in &report.structures {
+        assert!(
+            s.closed && s.consistently_oriented && s.outward,
+            "{what}: {} surface",
+            s.name
+        );
+    }
+    assert!(report.passed, "{what}: {:?}", report.gates);
+    // Conforming: each interface's vertices belong to both structures'
+    // surfaces, index for index (shared, not duplicated).
+    let on: Vec<BTreeSet<u32>> = Structure::ALL
+        .iter()
+        .map(|s| {
+            mesh.surface_over_volume(*s)
+                .triangles
+                .iter()
+                .flatten()
+                .copied()
+                .collect()
+        })
+        .collect();
+    let mut interfaces = 0;
+    for (f, p) in mesh.facets.iter().zip(&mesh.patches) {
+        if let Some(o) = p.outside {
+            interfaces += 1;
+            for v in f {
+                assert!(on[p.inside.label() as usize - 1].contains(v), "{what}");
+                assert!(on[o.label() as usize - 1].contains(v), "{what}");
+            }
+        }
+    }
+    assert!(interfaces > 0, "{what}: no interface between structures");
+    let ml = mesh.structure_volumes_ml();
+    let voxel_ml = map.voxel_volume() / 1000.0;
+    for s in Structure::ALL {
+        let want = map.count(s) as f64 * voxel_ml;
+        let got = ml[s.label() as usize];
+        assert!(
+            (got / want - 1.0).abs() <= tolerance,
+            "{what}: {s} mesh {got:.2} mL vs voxels {want:.2} mL"
+        );
+    }
+}
+
+#[test]
+fn the_real_map_meshes_into_one_conforming_volume() {
+    let Some(map) = real_coarse() else { return };
+    let c = mesh_label_map(map, &options()).unwrap();
+    assert!(c.lost.is_empty(), "{:?}", c.lost);
+    assert_eq!(c.mesh.structures(), Structure::ALL.to_vec());
+    assert_simulation_ready("wh.nii.gz at 1.25 mm", map, &c.mesh, 0.04);
+    // The real heart's interfaces: endocardium, valves' planes, great
+    // arteries' roots.
+    let areas = c.mesh.patch_areas();
+    let names: Vec<String> = areas.keys().map(|p| p.name()).collect();
+    for want in [
+        "LV|Myo",
+        "RV|Myo",
+        "LV|LA",
+        "RV|RA",
+        "LV|Ao",
+        "RV|PA",
+        "Ao|background",
+    ] {
+        assert!(
+            names.iter().any(|n| n == want),
+            "{want} missing from {names:?}"
+        );
+    }
+    // Same input and seed, same mesh.
+    let again = mesh_label_map(map, &options()).unwrap();
+    assert_eq!(again.mesh, c.mesh);
+}
+
+#[test]
+fn mesh_writes_a_conforming_volume() {
+    let Some(map) = real_coarse() else { return };
+    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("target/conforming-samples");
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let input = dir.join("wh125.nii.gz");
+    chdmesh::labelmap::nifti::write_label_map(
+        &input,
+        map,
+        chdmesh::anatomy::LabelConvention::ImageChd,
+    )
+    .unwrap();
+    let out = dir.join("mesh");
+    util::chdmesh_ok(&[
+        "mesh",
+        input.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--target-edge",
+        "3",
+        "--volume",
+        "conforming",
+    ]);
+    let report: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("report.json")).unwrap()).unwrap();
+    assert_eq!(report["engine"], "conforming");
+    assert_eq!(report["validation"]["passed"], true);
+    assert_eq!(report["validation"]["conforming"]["complex_crossings"], 0);
+    let volume = chdmesh::meshio::read_volume(&out.join("volume.vtu")).unwrap();
+    let mesh = ConformingMesh::from_volume(volume).unwrap();
+    assert_eq!(mesh.structures().len(), 7);
+    for s in Structure::ALL {
+        assert!(out.join(format!("{}.vtp", s.name())).is_file());
+    }
+}
+
+#[test]
+fn vsd_template_has_an_lv_rv_patch_and_normal_none() {
+    let model = chdmesh::model::checkpoint::load(Path::new(util::DEFAULT_MODEL)).unwrap();
+    let cache = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("target/conforming-cache");
+    let opts = chdmesh::generate::TemplateOptions {
+        conforming: Some(ConformingOptions::template(2.0)),
+        ..Default::default()
+    };
+    let lv_rv = |d: &str| {
+        let d: Diagnosis = d.parse().unwrap();
+        let t = chdmesh::generate::type_template(&model, &d, &opts, &cache).unwrap();
+        let mesh = t.conforming.expect("a conforming template");
+        let areas = mesh.patch_areas();
+        areas
+            .iter()
+            .find(|(p, _)| p.inside == Structure::LV && p.outside == Some(Structure::RV))
+            .map(|(_, a)| *a)
+    };
+    let vsd = lv_rv("VSD").expect("the VSD template has an LV|RV patch");
+    assert!(vsd > 8.0, "VSD opening {vsd} mm^2");
+    assert_eq!(lv_rv("Normal"), None);
+}
+
+#[test]
+fn bad_input_gives_clear_errors_or_reported_losses() {
+    let empty = LabelMap::isotropic([8, 8, 8], 1.0, [0.0; 3]);
+    let e = mesh_label_map(&empty, &options()).unwrap_err().to_string();
+    assert!(e.contains("no structure"), "{e}");
+
+    // A one-voxel structure beside a real one: lost by name, not fatal.
+    let mut m = LabelMap::isotropic([24, 24, 24], 1.0, [0.0; 3]);
+    for k in 4..20 {
+        for j in 4..20 {
+            for i in 4..14 {
+                let v = m.index(i, j, k);
+                m.data[v] = Structure::LV.label();
+            }
+        }
+    }
+    let v = m.index(18, 12, 12);
+    m.data[v] = Structure::Ao.label();
+    let c = mesh_label_map(
+        &m,
+        &ConformingOptions {
+            edge_mm: 2.0,
+            ..options()
+        },
+    )
+    .unwrap();
+    assert_eq!(c.lost, vec![Structure::Ao]);
+    assert_eq!(c.mesh.structures(), vec![Structure::LV]);
+
+    // A map one voxel thick.
+    let mut thin = LabelMap::isotropic([16, 16, 1], 1.0, [0.0; 3]);
+    thin.data.iter_mut().take(100).for_each(|x| *x = 1);
+    let e = mesh_label_map(&thin, &options()).unwrap_err().to_string();
+    assert!(e.contains("at least 2 voxels"), "{e}");
+
+    // Mesh_3 stopped by its time limit is an error naming it.
+    let Some(map) = real_coarse() else { return };
+    let fine = ConformingOptions {
+        edge_mm: 0.6,
+        time_limit_s: 1.0,
+        ..options()
+    };
+    let e = mesh_label_map(map, &fine).unwrap_err().to_string();
+    assert!(e.contains("time limit"), "{e}");
+}
