@@ -71,6 +71,8 @@ fn save_stamp(name: &str, stamp: &str) {
 /// CGAL Mesh_3 (multi-label implicit domains) behind its own bridge,
 /// src/mesh3.rs, in its own library: the heaviest translation unit.
 fn mesh3() {
+    println!("cargo:rustc-link-lib=gmp");
+    println!("cargo:rustc-link-lib=mpfr");
     let files = [
         "src/mesh3.rs",
         "cpp/mesh3.h",
@@ -94,8 +96,6 @@ fn mesh3() {
         .define("NDEBUG", None)
         .define("CGAL_NDEBUG", None)
         .compile("chdmesh_mesh3");
-    println!("cargo:rustc-link-lib=gmp");
-    println!("cargo:rustc-link-lib=mpfr");
     save_stamp("chdmesh_mesh3", &stamp);
 }
 

@@ -102,15 +102,13 @@ void insert_seeds(C3t3& c3t3, const Domain& domain,
         "the seed points span no volume (a structure thinner than the grid)");
 }
 
-// Serialises the complex: vertices used by cells, cells (label), and every
-// facet of the complex once, oriented out of its side in the complex with
-// the smaller label... see pack_facets.
+// The cells of the complex (positively oriented, with their labels) over
+// the vertices they use, numbered in order of first use. The facets are
+// not sent: the Rust side derives them from the cells.
 struct Packed {
   std::vector<double> xyz;
   std::vector<uint32_t> tets;
   std::vector<uint8_t> cell_labels;
-  std::vector<uint32_t> facets;
-  std::vector<uint8_t> facet_labels;
 };
 
 uint32_t number(std::unordered_map<Tr::Vertex_handle, uint32_t>& ids,
@@ -124,40 +122,6 @@ uint32_t number(std::unordered_map<Tr::Vertex_handle, uint32_t>& ids,
   xyz.push_back(p.y());
   xyz.push_back(p.z());
   return id;
-}
-
-// Each facet of the complex, seen from a cell in the complex (the one with
-// the larger label when both are), with its three vertices ordered so that
-// the normal points out of that cell; labels (inside, outside), 0 = outside.
-void pack_facets(const C3t3& c3t3,
-                 std::unordered_map<Tr::Vertex_handle, uint32_t>& ids,
-                 Packed& out) {
-  const Tr& tr = c3t3.triangulation();
-  for (auto f = c3t3.facets_in_complex_begin();
-       f != c3t3.facets_in_complex_end(); ++f) {
-    Tr::Facet fa = *f;
-    Tr::Facet fb = tr.mirror_facet(fa);
-    const int la = c3t3.is_in_complex(fa.first)
-                       ? int(c3t3.subdomain_index(fa.first)) : 0;
-    const int lb = c3t3.is_in_complex(fb.first)
-                       ? int(c3t3.subdomain_index(fb.first)) : 0;
-    if (la == 0 && lb == 0) continue;
-    const bool use_a = la != 0 && (lb == 0 || la <= lb);
-    const Tr::Facet side = use_a ? fa : fb;
-    const int in = use_a ? la : lb, outside = use_a ? lb : la;
-    Tr::Vertex_handle v[3];
-    for (int t = 0; t < 3; ++t)
-      v[t] = side.first->vertex((side.second + 1 + t) % 4);
-    const auto opp = side.first->vertex(side.second);
-    if (CGAL::orientation(tr.point(v[0]).point(), tr.point(v[1]).point(),
-                          tr.point(v[2]).point(), tr.point(opp).point()) ==
-        CGAL::POSITIVE)
-      std::swap(v[1], v[2]);
-    for (int t = 0; t < 3; ++t)
-      out.facets.push_back(number(ids, out.xyz, tr, v[t]));
-    out.facet_labels.push_back(uint8_t(in));
-    out.facet_labels.push_back(uint8_t(outside));
-  }
 }
 
 Packed pack(const C3t3& c3t3) {
@@ -176,7 +140,6 @@ Packed pack(const C3t3& c3t3) {
       out.tets.push_back(number(ids, out.xyz, tr, v[t]));
     out.cell_labels.push_back(uint8_t(c3t3.subdomain_index(c)));
   }
-  pack_facets(c3t3, ids, out);
   return out;
 }
 
@@ -246,8 +209,6 @@ std::string mesh_in_child(const Field& field, rust::Slice<const double> seeds,
     forked::put_array(buf, p.xyz.data(), p.xyz.size());
     forked::put_array(buf, p.tets.data(), p.tets.size());
     forked::put_array(buf, p.cell_labels.data(), p.cell_labels.size());
-    forked::put_array(buf, p.facets.data(), p.facets.size());
-    forked::put_array(buf, p.facet_labels.data(), p.facet_labels.size());
   } catch (const std::exception& e) {
     buf.clear();
     forked::put_scalar(buf, int32_t(-1));
@@ -295,8 +256,6 @@ void unpack(const forked::ForkResult& r, unsigned limit, Mesh3Output& out) {
   rd.array<double>(out.xyz);
   rd.array<uint32_t>(out.tets);
   rd.array<uint8_t>(out.cell_labels);
-  rd.array<uint32_t>(out.facets);
-  rd.array<uint8_t>(out.facet_labels);
   if (!rd.ok) out.error = "mesh_3: the child's result is truncated";
 }
 

@@ -1,3 +1,6 @@
+//! Dev tool: the conforming mesher on a label map (MMWHS labels), with its
+//! volumes against the voxels, quality, patches and complex crossings.
+//! Usage: conforming_try MAP SPACING_MM(0 = as is) EDGE_MM
 use chdmesh::anatomy::LabelConvention;
 use chdmesh::conforming::{mesh_label_map, ConformingOptions};
 use chdmesh::labelmap::{nifti, resample};
@@ -13,12 +16,16 @@ fn main() {
         map
     };
     println!("dims {:?}", map.dims);
+    // The defaults, with PB / EB / SM overriding perturbation, exudation and
+    // smoothing for experiments.
+    let d = ConformingOptions::default();
+    let env = |k: &str, v: f64| std::env::var(k).map_or(v, |s| s.parse().unwrap());
     let opts = ConformingOptions {
         edge_mm: edge,
-        smooth_voxels: std::env::var("SM").map_or(1.0, |s| s.parse().unwrap()),
-        perturb_deg: std::env::var("PB").map_or(12.0, |s| s.parse().unwrap()),
-        exude_deg: std::env::var("EB").map_or(12.0, |s| s.parse().unwrap()),
-        ..Default::default()
+        smooth_voxels: env("SM", d.smooth_voxels),
+        perturb_deg: env("PB", d.perturb_deg),
+        exude_deg: env("EB", d.exude_deg),
+        ..d
     };
     let t = std::time::Instant::now();
     let c = mesh_label_map(&map, &opts).unwrap();

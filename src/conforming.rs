@@ -34,7 +34,7 @@ use nalgebra::Vector4;
 use crate::anatomy::Structure;
 use crate::error::{Error, Result};
 use crate::labelmap::blur::gaussian_blur;
-use crate::labelmap::LabelMap;
+use crate::labelmap::{Crop, LabelMap};
 use crate::mesh::{TetMesh, TriMesh};
 use crate::mesh3;
 
@@ -450,7 +450,7 @@ pub fn mesh_label_map(map: &LabelMap, opts: &ConformingOptions) -> Result<Confor
     crate::topology::keep_largest_components(&mut clean);
     let map = &clean;
     let margin = (3.0 * opts.smooth_voxels).ceil() as usize + 2;
-    let crop = Crop::around_foreground(map, margin);
+    let crop = foreground_crop(map, margin);
     let labels: Vec<u8> = std::iter::once(0)
         .chain(present.iter().map(|s| s.label()))
         .collect();
@@ -519,45 +519,17 @@ fn criteria(map: &LabelMap, crop: &Crop, o: &ConformingOptions) -> mesh3::Criter
     }
 }
 
-/// A sub-box of a grid: first index and size per axis.
-#[derive(Clone, Copy, Debug)]
-struct Crop {
-    lo: [usize; 3],
-    dims: [usize; 3],
-}
-
-impl Crop {
-    /// The box of every non-background voxel, grown by `margin` voxels and
-    /// clipped to the grid (at least 2 voxels per axis where the grid has).
-    fn around_foreground(map: &LabelMap, margin: usize) -> Crop {
-        let [nx, ny, _] = map.dims;
-        let mut lo = [usize::MAX; 3];
-        let mut hi = [0usize; 3];
-        for (v, _) in map.data.iter().enumerate().filter(|(_, &l)| l != 0) {
-            let ijk = [v % nx, (v / nx) % ny, v / (nx * ny)];
-            for a in 0..3 {
-                lo[a] = lo[a].min(ijk[a]);
-                hi[a] = hi[a].max(ijk[a]);
-            }
-        }
-        let mut c = Crop {
-            lo: [0; 3],
-            dims: [0; 3],
-        };
-        for a in 0..3 {
-            c.lo[a] = lo[a].saturating_sub(margin);
-            let end = (hi[a] + margin + 1)
-                .min(map.dims[a])
-                .max((c.lo[a] + 2).min(map.dims[a]));
-            c.lo[a] = c.lo[a].min(end.saturating_sub(2));
-            c.dims[a] = end - c.lo[a];
-        }
-        c
+/// The box of every non-background voxel, grown by `margin` voxels and
+/// clipped to the grid, widened to 2 voxels per axis where the grid has
+/// them (Mesh_3's field interpolates between voxel centres).
+fn foreground_crop(map: &LabelMap, margin: usize) -> Crop {
+    let mut c = Crop::around(map, |l| l != 0, [margin; 3]).expect("checked: structures present");
+    for a in 0..3 {
+        let end = (c.lo[a] + c.dims[a]).max((c.lo[a] + 2).min(map.dims[a]));
+        c.lo[a] = c.lo[a].min(end.saturating_sub(2));
+        c.dims[a] = end - c.lo[a];
     }
-
-    fn voxels(&self) -> usize {
-        self.dims.iter().product()
-    }
+    c
 }
 
 /// The blurred indicator of each label over the crop, as `u8`, interleaved
@@ -650,17 +622,12 @@ fn seed_segments(field: &mesh3::Field, edge_mm: f64) -> Vec<[[f64; 3]; 2]> {
 /// The complex in world coordinates, with typed patches.
 fn to_world(c: mesh3::Complex, map: &LabelMap, crop: &Crop) -> Result<ConformingMesh> {
     let s = map.spacing();
+    let affine = crop.affine(map);
     let vertices: Vec<[f64; 3]> = c
         .vertices
         .iter()
         .map(|p| {
-            let ijk = Vector4::new(
-                p[0] / s[0] + crop.lo[0] as f64,
-                p[1] / s[1] + crop.lo[1] as f64,
-                p[2] / s[2] + crop.lo[2] as f64,
-                1.0,
-            );
-            let w = map.affine * ijk;
+            let w = affine * Vector4::new(p[0] / s[0], p[1] / s[1], p[2] / s[2], 1.0);
             [w[0], w[1], w[2]]
         })
         .collect();
@@ -670,9 +637,8 @@ fn to_world(c: mesh3::Complex, map: &LabelMap, crop: &Crop) -> Result<Conforming
         .iter()
         .map(|t| if flips { [t[0], t[1], t[3], t[2]] } else { *t })
         .collect();
-    // The facets are recomputed from the cells (Mesh_3's facets of the
-    // complex are the same set), so that a mesh read back from volume.vtu
-    // has the very same complex.
+    // The facets come from the cells alone, so that a mesh read back from
+    // volume.vtu has the very same complex.
     ConformingMesh::from_volume(TetMesh {
         vertices,
         tets,

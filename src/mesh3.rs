@@ -5,7 +5,7 @@
 //! The domain is implicit: the label at a point is the channel with the
 //! largest trilinear interpolation of per-label `u8` fields on a grid
 //! ([`Field`]; the caller builds them, e.g. blurred indicators of a label
-//! map, see `crate::conforming`). Mesh_3 finds the surfaces by bisection on
+//! map, built by the conforming mesher). Mesh_3 finds the surfaces by bisection on
 //! that function, so interfaces are smooth where the channels are, with no
 //! voxel staircase. Refinement starts from the surface points found on the
 //! caller's seed segments (pairs of points with different labels), as
@@ -20,9 +20,9 @@
 //! - Deterministic: CGAL's default RNG is seeded from `seed`, and sliver
 //!   perturbation and exudation run without CPU-time limits (the limits
 //!   CGAL sets by default would make the result depend on the machine).
-//! - Cells are positively oriented; each facet of the complex comes once,
-//!   oriented out of its `inside` structure (the smaller non-zero label of
-//!   the two sides), with `outside` the other side's label (0 = background).
+//! - Cells are positively oriented, each with its label (never 0: the
+//!   background is not meshed); the facets of the complex are not sent
+//!   (`ConformingMesh::from_volume` derives them from the cells).
 //! - Coordinates are in the grid's frame: voxel `(i, j, k)` at
 //!   `(i sx, j sy, k sz)` mm.
 
@@ -69,9 +69,6 @@ mod ffi {
         xyz: Vec<f64>,
         tets: Vec<u32>,
         cell_labels: Vec<u8>,
-        facets: Vec<u32>,
-        /// Two per facet: inside, outside.
-        facet_labels: Vec<u8>,
     }
 
     unsafe extern "C++" {
@@ -98,15 +95,12 @@ pub struct Field<'a> {
     pub channels: &'a [u8],
 }
 
-/// The raw complex, in the grid's frame.
+/// The cells of the complex, in the grid's frame.
 #[derive(Clone, Debug, Default)]
 pub struct Complex {
     pub vertices: Vec<[f64; 3]>,
     pub tets: Vec<[u32; 4]>,
     pub cell_labels: Vec<u8>,
-    pub facets: Vec<[u32; 3]>,
-    /// (inside, outside) per facet.
-    pub facet_labels: Vec<[u8; 2]>,
     /// Each stage's time and size.
     pub log: String,
 }
@@ -151,16 +145,6 @@ pub fn mesh_field(field: &Field, seeds: &[[[f64; 3]; 2]], criteria: &Criteria) -
             .map(|c| [c[0], c[1], c[2], c[3]])
             .collect(),
         cell_labels: out.cell_labels,
-        facets: out
-            .facets
-            .chunks_exact(3)
-            .map(|c| [c[0], c[1], c[2]])
-            .collect(),
-        facet_labels: out
-            .facet_labels
-            .chunks_exact(2)
-            .map(|c| [c[0], c[1]])
-            .collect(),
         log: out.log,
     })
 }

@@ -16,13 +16,13 @@
 //! the voxels' and every volume within 0.2 %. A structure cut by the
 //! volume's border is capped there by the extractor.
 
-use nalgebra::{Matrix4, Vector4};
+use nalgebra::Matrix4;
 use rayon::prelude::*;
 
 use crate::anatomy::Structure;
 use crate::error::{Error, Result};
 use crate::labelmap::blur::gaussian_blur;
-use crate::labelmap::LabelMap;
+use crate::labelmap::{Crop, LabelMap};
 use crate::mesh::{self, TetMesh, TriMesh};
 use crate::tetgen::{self, TetOptions};
 use crate::topology;
@@ -77,51 +77,6 @@ pub struct StageTimes {
     pub tetrahedralize_s: f64,
 }
 
-/// A sub-box of a grid: first index and size per axis.
-#[derive(Clone, Copy, Debug)]
-struct Crop {
-    lo: [usize; 3],
-    dims: [usize; 3],
-}
-
-fn crop_around(map: &LabelMap, label: u8, margin: [usize; 3]) -> Option<Crop> {
-    let [nx, ny, _] = map.dims;
-    let mut lo = [usize::MAX; 3];
-    let mut hi = [0usize; 3];
-    for (v, &l) in map.data.iter().enumerate() {
-        if l == label {
-            let ijk = [v % nx, (v / nx) % ny, v / (nx * ny)];
-            for a in 0..3 {
-                lo[a] = lo[a].min(ijk[a]);
-                hi[a] = hi[a].max(ijk[a]);
-            }
-        }
-    }
-    if lo[0] == usize::MAX {
-        return None;
-    }
-    let mut c = Crop {
-        lo: [0; 3],
-        dims: [0; 3],
-    };
-    for a in 0..3 {
-        c.lo[a] = lo[a].saturating_sub(margin[a]);
-        let end = (hi[a] + margin[a] + 1).min(map.dims[a]);
-        c.dims[a] = end - c.lo[a];
-    }
-    Some(c)
-}
-
-/// The crop's own voxel -> world affine.
-fn crop_affine(map: &LabelMap, c: &Crop) -> Matrix4<f64> {
-    let shift = map.affine * Vector4::new(c.lo[0] as f64, c.lo[1] as f64, c.lo[2] as f64, 1.0);
-    let mut a = map.affine;
-    for r in 0..3 {
-        a[(r, 3)] = shift[r];
-    }
-    a
-}
-
 /// The structure's mask in the crop: largest 6-connected component, enclosed
 /// cavities filled. 1 inside, 0 outside.
 fn clean_mask(map: &LabelMap, label: u8, c: &Crop, affine: Matrix4<f64>) -> LabelMap {
@@ -165,14 +120,14 @@ fn clean_mask(map: &LabelMap, label: u8, c: &Crop, affine: Matrix4<f64>) -> Labe
 pub fn raw_surface(map: &LabelMap, s: Structure, smooth_mm: f64) -> Result<TriMesh> {
     let spacing = map.spacing();
     let margin = spacing.map(|h| ((3.0 * smooth_mm / h).ceil() as usize) + 2);
-    let crop = crop_around(map, s.label(), margin).ok_or_else(|| {
+    let crop = Crop::around(map, |l| l == s.label(), margin).ok_or_else(|| {
         Error::Invalid(format!(
             "the label map has no {} ({})",
             s.name(),
             s.long_name()
         ))
     })?;
-    let affine = crop_affine(map, &crop);
+    let affine = crop.affine(map);
     let mask = clean_mask(map, s.label(), &crop, affine);
     let mut field: Vec<f32> = mask.data.iter().map(|&x| x as f32).collect();
     gaussian_blur(&mut field, crop.dims, spacing.map(|h| smooth_mm / h));
@@ -304,8 +259,8 @@ mod tests {
         m.data[cavity] = 0;
         let island = m.index(10, 10, 10);
         m.data[island] = 1;
-        let crop = crop_around(&m, 1, [1, 1, 1]).unwrap();
-        let clean = clean_mask(&m, 1, &crop, crop_affine(&m, &crop));
+        let crop = Crop::around(&m, |l| l == 1, [1, 1, 1]).unwrap();
+        let clean = clean_mask(&m, 1, &crop, crop.affine(&m));
         assert_eq!(clean.data.iter().filter(|&&x| x == 1).count(), 7 * 7 * 7);
     }
 }

@@ -204,21 +204,9 @@ fn conforming_structure_report(
 ) -> StructureReport {
     let own = between.iter().find(|p| p.a == s.name() && p.b == s.name());
     StructureReport {
-        label: s.label(),
-        name: s.name().to_string(),
-        vertices: mesh.vertices.len(),
-        faces: mesh.triangles.len(),
-        closed: mesh.is_closed(),
-        edge_manifold: mesh.edge_manifold(),
-        consistently_oriented: mesh.consistently_oriented(),
-        outward: mesh.is_outward(),
-        euler_characteristic: mesh.euler_characteristic(),
-        components: mesh.connected_components().1,
-        volume_ml: mesh.signed_volume() / 1000.0,
         intersecting_pairs: own.map_or(0, |p| p.intersecting_pairs),
         faces_involved: own.map_or(0, |p| p.faces_involved),
-        tetrahedralization: None,
-        errors: Vec::new(),
+        ..surface_invariants(s.label(), mesh)
     }
 }
 
@@ -302,6 +290,18 @@ fn structure_report(label: u8, mesh: &TriMesh, opts: &ValidateOptions) -> Struct
             }
         });
     StructureReport {
+        intersecting_pairs: pairs,
+        faces_involved: involved,
+        tetrahedralization: tetrahedralization.flatten(),
+        errors,
+        ..surface_invariants(label, mesh)
+    }
+}
+
+/// A closed surface's invariants, with no intersection test, no
+/// tetrahedralisation and no error yet.
+fn surface_invariants(label: u8, mesh: &TriMesh) -> StructureReport {
+    StructureReport {
         label,
         name: label_name(label),
         vertices: mesh.vertices.len(),
@@ -313,10 +313,10 @@ fn structure_report(label: u8, mesh: &TriMesh, opts: &ValidateOptions) -> Struct
         euler_characteristic: mesh.euler_characteristic(),
         components: mesh.connected_components().1,
         volume_ml: mesh.signed_volume() / 1000.0,
-        intersecting_pairs: pairs,
-        faces_involved: involved,
-        tetrahedralization: tetrahedralization.flatten(),
-        errors,
+        intersecting_pairs: 0,
+        faces_involved: 0,
+        tetrahedralization: None,
+        errors: Vec::new(),
     }
 }
 

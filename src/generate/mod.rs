@@ -402,17 +402,7 @@ pub fn generate_subject_with_code(
     times.flow_s = clock.elapsed().as_secs_f64();
 
     let t = Instant::now();
-    let merged = TriMesh::merge(
-        &anatomy
-            .structures
-            .iter()
-            .map(|s| s.surface.clone())
-            .collect::<Vec<_>>(),
-    );
-    let report = match &anatomy.conforming {
-        Some(c) => validate::validate_conforming(&name, &c.mesh, &opts.validate)?,
-        None => validate::validate_surface(&name, &merged, &opts.validate)?,
-    };
+    let report = validate_anatomy(&name, &anatomy, &opts.validate)?;
     times.validate_s = t.elapsed().as_secs_f64();
 
     let t = Instant::now();
@@ -469,6 +459,24 @@ pub fn generate_subject_with_code(
         clock,
     )?;
     Ok(record)
+}
+
+/// A conforming anatomy validated as one complex; separate structures by
+/// their merged surfaces.
+fn validate_anatomy(
+    name: &str,
+    anatomy: &Anatomy,
+    opts: &ValidateOptions,
+) -> Result<validate::ValidationReport> {
+    if let Some(c) = &anatomy.conforming {
+        return validate::validate_conforming(name, &c.mesh, opts);
+    }
+    let surfaces: Vec<TriMesh> = anatomy
+        .structures
+        .iter()
+        .map(|s| s.surface.clone())
+        .collect();
+    validate::validate_surface(name, &TriMesh::merge(&surfaces), opts)
 }
 
 fn volume_record(c: &PushedConforming, report: &validate::ValidationReport) -> VolumeRecord {

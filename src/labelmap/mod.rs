@@ -94,3 +94,55 @@ impl LabelMap {
         self.label_counts()[s.label() as usize]
     }
 }
+
+/// A sub-box of a grid: first index and size per axis.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Crop {
+    pub lo: [usize; 3],
+    pub dims: [usize; 3],
+}
+
+impl Crop {
+    /// The box of the voxels whose label passes `keep`, grown by `margin`
+    /// voxels per axis and clipped to the grid; `None` when none passes.
+    pub fn around(map: &LabelMap, keep: impl Fn(u8) -> bool, margin: [usize; 3]) -> Option<Crop> {
+        let [nx, ny, _] = map.dims;
+        let mut lo = [usize::MAX; 3];
+        let mut hi = [0usize; 3];
+        for (v, _) in map.data.iter().enumerate().filter(|(_, &l)| keep(l)) {
+            let ijk = [v % nx, (v / nx) % ny, v / (nx * ny)];
+            for a in 0..3 {
+                lo[a] = lo[a].min(ijk[a]);
+                hi[a] = hi[a].max(ijk[a]);
+            }
+        }
+        if lo[0] == usize::MAX {
+            return None;
+        }
+        let mut c = Crop {
+            lo: [0; 3],
+            dims: [0; 3],
+        };
+        for a in 0..3 {
+            c.lo[a] = lo[a].saturating_sub(margin[a]);
+            let end = (hi[a] + margin[a] + 1).min(map.dims[a]);
+            c.dims[a] = end - c.lo[a];
+        }
+        Some(c)
+    }
+
+    pub fn voxels(&self) -> usize {
+        self.dims.iter().product()
+    }
+
+    /// The crop's own voxel -> world affine.
+    pub fn affine(&self, map: &LabelMap) -> Matrix4<f64> {
+        let lo = self.lo.map(|x| x as f64);
+        let shift = map.world(lo);
+        let mut a = map.affine;
+        for r in 0..3 {
+            a[(r, 3)] = shift[r];
+        }
+        a
+    }
+}
