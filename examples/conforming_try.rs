@@ -25,17 +25,21 @@ fn main() {
         smooth_voxels: env("SM", d.smooth_voxels),
         perturb_deg: env("PB", d.perturb_deg),
         exude_deg: env("EB", d.exude_deg),
+        cell_size_ratio: env("CS", d.cell_size_ratio),
+        odt_iterations: env("OD", d.odt_iterations as f64) as u32,
+        facet_distance_ratio: env("FD", d.facet_distance_ratio),
         ..d
     };
     let t = std::time::Instant::now();
     let c = mesh_label_map(&map, &opts).unwrap();
     println!(
-        "{:.1} s: {} verts {} tets {} facets lost {:?}\n{}",
+        "{:.1} s: {} verts {} tets {} facets lost {:?} pinches {:?}\n{}",
         t.elapsed().as_secs_f64(),
         c.mesh.volume.vertices.len(),
         c.mesh.volume.tets.len(),
         c.mesh.facets.len(),
         c.lost,
+        c.pinches,
         c.log
     );
     let vols = c.mesh.structure_volumes_ml();

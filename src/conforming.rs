@@ -21,6 +21,9 @@
 //!    exudation, in a child process with a time limit.
 //! 5. Back to world coordinates through the map's affine (cells and facets
 //!    re-oriented when the affine flips handedness).
+//! 6. Pinches (a structure meeting itself only along an edge or at a
+//!    vertex) repaired by relabelling the cells there ([`repair_pinches`]),
+//!    so each structure's surface is a closed 2-manifold.
 //!
 //! Structures present in the map that the blurred argmax loses (a
 //! one-voxel structure, a sheet thinner than the blur) are listed in
@@ -38,16 +41,17 @@ use crate::labelmap::{Crop, LabelMap};
 use crate::mesh::{TetMesh, TriMesh};
 use crate::mesh3;
 
-/// How volumes are built: one conforming multi-domain mesh, or each
-/// structure on its own (remeshed surface, TetGen), whose surfaces may cross
-/// between structures. Per-structure stays the default until the cohort
-/// tests and the messy-segmentation corpus pass on conforming volumes
-/// (issue 17).
+mod pinch;
+pub use pinch::{pinches, repair_pinches, PinchRepair};
+
+/// How volumes are built: one conforming multi-domain mesh (the default),
+/// or each structure on its own (remeshed surface, TetGen), whose surfaces
+/// may cross between structures.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum VolumeKind {
-    Conforming,
     #[default]
+    Conforming,
     PerStructure,
 }
 
@@ -83,8 +87,12 @@ impl std::fmt::Display for VolumeKind {
 /// The mesher's settings (mm and degrees).
 #[derive(Clone, Debug, PartialEq)]
 pub struct ConformingOptions {
-    /// Target edge length: Mesh_3's facet size and cell size.
+    /// Target edge length on the patches: Mesh_3's facet size.
     pub edge_mm: f64,
+    /// Cell size as a multiple of `edge_mm`: interior cells may be larger
+    /// than the patches' triangles (the surfaces carry the geometry; every
+    /// interior vertex costs the flow push time).
+    pub cell_size_ratio: f64,
     /// Largest distance from a facet's circumcentre to the surface, as a
     /// fraction of the edge length.
     pub facet_distance_ratio: f64,
@@ -108,10 +116,11 @@ impl Default for ConformingOptions {
     fn default() -> Self {
         ConformingOptions {
             edge_mm: 1.5,
+            cell_size_ratio: 1.0,
             facet_distance_ratio: 0.2,
             facet_angle_deg: 25.0,
             radius_edge_ratio: 2.5,
-            smooth_voxels: 1.0,
+            smooth_voxels: 0.5,
             perturb_deg: 8.0,
             exude_deg: 15.0,
             odt_iterations: 0,
@@ -123,13 +132,20 @@ impl Default for ConformingOptions {
 
 impl ConformingOptions {
     /// The template stage's settings at `edge_mm`. The channels are
-    /// blurred by half a voxel only: the model keeps structures apart by
-    /// gaps of a voxel or two (the atrial septum of a type without ASD), and
-    /// a wider blur would close them into a contact the diagnosis reads as
-    /// a defect.
+    /// blurred by half a voxel only (as for segmentations, where a wider
+    /// blur shrinks thin vessels by over 2 %): the model keeps structures
+    /// apart by gaps of a voxel or two (the atrial septum of a type without
+    /// ASD), and a wider blur would close them into a contact the diagnosis
+    /// reads as a defect.
+    ///
+    /// Interior cells are 1.5 times the patches' edge: every vertex costs
+    /// each subject's flow push, and the surfaces carry the anatomy (on the
+    /// shipped model's Normal template at 2 mm: 33 k vertices instead of
+    /// 54 k, mean scaled Jacobian 0.44 instead of 0.55).
     pub fn template(edge_mm: f64) -> ConformingOptions {
         ConformingOptions {
             edge_mm,
+            cell_size_ratio: 1.5,
             smooth_voxels: 0.5,
             ..ConformingOptions::default()
         }
@@ -152,6 +168,7 @@ impl ConformingOptions {
         };
         finite_pos("the edge length", self.edge_mm)?;
         finite_pos("the facet distance ratio", self.facet_distance_ratio)?;
+        finite_pos("the cell size ratio", self.cell_size_ratio)?;
         finite_pos("the time limit", self.time_limit_s)?;
         if !(self.facet_angle_deg > 0.0 && self.facet_angle_deg <= 30.0) {
             return Err(Error::Invalid(format!(
@@ -417,8 +434,13 @@ pub struct Conformed {
     pub mesh: ConformingMesh,
     /// Structures in the map with no cell in the mesh.
     pub lost: Vec<Structure>,
-    /// Voxel volume (mL) of each label in the input map.
+    /// Cells relabelled or removed to undo pinches.
+    pub pinches: PinchRepair,
+    /// Voxel volume (mL) of each label after the cleaning (what was meshed).
     pub voxel_ml: [f64; 8],
+    /// Voxel volume (mL) of each label that the cleaning removed (islands,
+    /// parts joined only through voxel edges or corners).
+    pub cleaned_ml: [f64; 8],
     pub seconds: f64,
     /// Mesh_3's stages: time, vertices and cells after each.
     pub log: String,
@@ -449,6 +471,7 @@ pub fn mesh_label_map(map: &LabelMap, opts: &ConformingOptions) -> Result<Confor
     let mut clean = map.clone();
     crate::topology::keep_largest_components(&mut clean);
     let map = &clean;
+    let kept = map.label_counts();
     let margin = (3.0 * opts.smooth_voxels).ceil() as usize + 2;
     let crop = foreground_crop(map, margin);
     let labels: Vec<u8> = std::iter::once(0)
@@ -475,7 +498,11 @@ pub fn mesh_label_map(map: &LabelMap, opts: &ConformingOptions) -> Result<Confor
     let seeds = seed_segments(&field, opts.edge_mm);
     let complex = mesh3::mesh_field(&field, &seeds, &criteria(map, &crop, opts))?;
     let log = complex.log.clone();
-    let mesh = to_world(complex, map, &crop)?;
+    let mut volume = to_world(complex, map, &crop);
+    let pinches = repair_pinches(&mut volume);
+    // The facets come from the cells alone, so that a mesh read back from
+    // volume.vtu has the very same complex.
+    let mesh = ConformingMesh::from_volume(volume)?;
     let meshed = mesh.structures();
     let lost = present
         .into_iter()
@@ -484,14 +511,18 @@ pub fn mesh_label_map(map: &LabelMap, opts: &ConformingOptions) -> Result<Confor
     if meshed.is_empty() {
         return Err(Error::Invalid(format!("Mesh_3 produced no cell ({log})")));
     }
-    let mut voxel_ml = [0.0; 8];
-    for (ml, &c) in voxel_ml.iter_mut().zip(&counts) {
-        *ml = c as f64 * map.voxel_volume() / 1000.0;
+    let ml = |c: usize| c as f64 * map.voxel_volume() / 1000.0;
+    let (mut voxel_ml, mut cleaned_ml) = ([0.0; 8], [0.0; 8]);
+    for l in 0..8 {
+        voxel_ml[l] = ml(kept[l]);
+        cleaned_ml[l] = ml(counts[l] - kept[l]);
     }
     Ok(Conformed {
         mesh,
         lost,
+        pinches,
         voxel_ml,
+        cleaned_ml,
         seconds: clock.elapsed().as_secs_f64(),
         log,
     })
@@ -508,7 +539,7 @@ fn criteria(map: &LabelMap, crop: &Crop, o: &ConformingOptions) -> mesh3::Criter
         facet_size: o.edge_mm,
         facet_distance: o.facet_distance_ratio * o.edge_mm,
         cell_radius_edge_ratio: o.radius_edge_ratio,
-        cell_size: o.edge_mm,
+        cell_size: o.cell_size_ratio * o.edge_mm,
         relative_error: 1e-5,
         perturb_bound: o.perturb_deg,
         exude_bound: o.exude_deg,
@@ -619,8 +650,8 @@ fn seed_segments(field: &mesh3::Field, edge_mm: f64) -> Vec<[[f64; 3]; 2]> {
     first.into_values().collect()
 }
 
-/// The complex in world coordinates, with typed patches.
-fn to_world(c: mesh3::Complex, map: &LabelMap, crop: &Crop) -> Result<ConformingMesh> {
+/// The cells in world coordinates.
+fn to_world(c: mesh3::Complex, map: &LabelMap, crop: &Crop) -> TetMesh {
     let s = map.spacing();
     let affine = crop.affine(map);
     let vertices: Vec<[f64; 3]> = c
@@ -637,13 +668,11 @@ fn to_world(c: mesh3::Complex, map: &LabelMap, crop: &Crop) -> Result<Conforming
         .iter()
         .map(|t| if flips { [t[0], t[1], t[3], t[2]] } else { *t })
         .collect();
-    // The facets come from the cells alone, so that a mesh read back from
-    // volume.vtu has the very same complex.
-    ConformingMesh::from_volume(TetMesh {
+    TetMesh {
         vertices,
         tets,
         regions: c.cell_labels,
-    })
+    }
 }
 
 /// Writes a conforming mesh: `volume.vtu` (cells, `StructureId` = label),
@@ -651,11 +680,12 @@ fn to_world(c: mesh3::Complex, map: &LabelMap, crop: &Crop) -> Result<Conforming
 /// triangle once over the shared vertices, `StructureId` = inside
 /// structure, `ModelFaceID` = 1 + the patch's index in [`ConformingMesh::patch_areas`]
 /// order) and `<structure>.vtp` (each structure's closed surface,
-/// outward). Returns the files written.
+/// outward), and the optional files: `<structure>.stl`, `svmp/` ([`write_svmp`]).
+/// Returns the files written.
 pub fn write_conforming(
     dir: &std::path::Path,
     mesh: &ConformingMesh,
-    stl: bool,
+    outputs: &crate::meshio::OutputOptions,
 ) -> Result<Vec<std::path::PathBuf>> {
     use crate::meshio::{self, SurfaceArrays};
     std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
@@ -682,13 +712,62 @@ pub fn write_conforming(
         let f = dir.join(format!("{}.vtp", s.name()));
         meshio::write_vtp(&f, &surface, &SurfaceArrays::default())?;
         written.push(f);
-        if stl {
+        if outputs.stl {
             let f = dir.join(format!("{}.stl", s.name()));
             meshio::write_stl(&f, &surface)?;
             written.push(f);
         }
     }
+    if outputs.svmp {
+        written.extend(write_svmp(&dir.join("svmp"), mesh)?);
+    }
     Ok(written)
+}
+
+/// The svMultiPhysics mesh-complete folder of each structure
+/// (`<dir>/<structure>/`): its cells over its own nodes, and one face file
+/// per patch it bounds, named `<structure>_<neighbour>` in lower case
+/// (`lv_myo`, `ao_background`), oriented out of the structure. Returns the
+/// folders written.
+pub fn write_svmp(dir: &std::path::Path, mesh: &ConformingMesh) -> Result<Vec<std::path::PathBuf>> {
+    std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+    let mut written = Vec::new();
+    for s in mesh.structures() {
+        let faces = structure_patch_surfaces(mesh, s);
+        let f = dir.join(s.name());
+        crate::svmp::write_mesh_complete(&f, &mesh.structure_volume(s), &faces)?;
+        written.push(f);
+    }
+    Ok(written)
+}
+
+/// The patches of `s`, each as its own surface (outward of `s`), named for
+/// svMultiPhysics, in patch order.
+fn structure_patch_surfaces(mesh: &ConformingMesh, s: Structure) -> Vec<(String, TriMesh)> {
+    let mut by_neighbour: BTreeMap<Option<Structure>, Vec<[u32; 3]>> = BTreeMap::new();
+    for (f, p) in mesh.facets.iter().zip(&mesh.patches) {
+        if p.inside == s {
+            by_neighbour.entry(p.outside).or_default().push(*f);
+        } else if p.outside == Some(s) {
+            by_neighbour
+                .entry(Some(p.inside))
+                .or_default()
+                .push([f[0], f[2], f[1]]);
+        }
+    }
+    by_neighbour
+        .into_iter()
+        .map(|(other, triangles)| {
+            let name =
+                format!("{}_{}", s.name(), other.map_or("background", |o| o.name())).to_lowercase();
+            let surface = TriMesh {
+                vertices: mesh.volume.vertices.clone(),
+                labels: vec![s.label(); triangles.len()],
+                triangles,
+            };
+            (name, compact(&surface))
+        })
+        .collect()
 }
 
 /// One line per patch for reports: id, name, area.

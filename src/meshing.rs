@@ -265,12 +265,7 @@ mod tests {
     }
 }
 
-/// What `chdmesh mesh` writes, and where.
-#[derive(Clone, Debug, Default)]
-pub struct OutputOptions {
-    pub stl: bool,
-    pub svmp: bool,
-}
+pub use crate::meshio::OutputOptions;
 
 /// Writes `surfaces.vtp` (all structures), `<structure>.vtp`, `volume.vtu`
 /// (every structure's tets, region = label), optionally `<structure>.stl` and
@@ -412,7 +407,7 @@ fn mesh_segmentation_conforming(
 ) -> Result<(crate::validate::ValidationReport, usize)> {
     use crate::conforming;
     let c = conforming::mesh_label_map(map, opts)?;
-    let written = conforming::write_conforming(out, &c.mesh, req.outputs.stl)?;
+    let written = conforming::write_conforming(out, &c.mesh, &req.outputs)?;
     let report = crate::validate::validate_conforming(
         &out.join("volume.vtu").display().to_string(),
         &c.mesh,
@@ -421,12 +416,13 @@ fn mesh_segmentation_conforming(
     let mesh_ml = c.mesh.structure_volumes_ml();
     let volumes: Vec<serde_json::Value> = Structure::ALL
         .iter()
-        .filter(|s| c.voxel_ml[s.label() as usize] > 0.0)
+        .filter(|s| c.voxel_ml[s.label() as usize] + c.cleaned_ml[s.label() as usize] > 0.0)
         .map(|s| {
             let l = s.label() as usize;
             serde_json::json!({
                 "structure": s.name(),
                 "mask_volume_ml": c.voxel_ml[l],
+                "removed_by_cleaning_ml": c.cleaned_ml[l],
                 "mesh_volume_ml": mesh_ml[l],
                 "relative_difference": mesh_ml[l] / c.voxel_ml[l] - 1.0,
                 "tets": c.mesh.volume.regions.iter().filter(|&&r| r as usize == l).count(),
@@ -440,6 +436,7 @@ fn mesh_segmentation_conforming(
         "options": opts.key_text(),
         "structures": volumes,
         "lost": c.lost.iter().map(|s| s.name()).collect::<Vec<_>>(),
+        "pinches_repaired": c.pinches,
         "patches": conforming::patch_table(&c.mesh),
         "mesh_3": c.log,
         "validation": report,

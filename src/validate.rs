@@ -158,8 +158,8 @@ pub fn validate_conforming(
     let mut gates: Vec<Gate> = structures
         .iter()
         .map(|s| Gate {
-            name: format!("{}: closed, oriented", s.name),
-            passed: s.closed && s.consistently_oriented,
+            name: format!("{}: closed, oriented, manifold", s.name),
+            passed: s.closed && s.consistently_oriented && s.edge_manifold,
             detail: format!(
                 "closed {}, oriented {}, edge-manifold {}",
                 s.closed, s.consistently_oriented, s.edge_manifold
@@ -194,9 +194,9 @@ pub fn validate_conforming(
 /// A structure of a conforming mesh: its closed surface's invariants, and
 /// its crossings from the complex (every face of every structure is in the
 /// complex, so the complex's crossings include those within a structure).
-/// A structure may touch itself along an edge or at a vertex where its
-/// cells meet only there (Mesh_3 does not forbid it): `edge_manifold` says
-/// so; the tet mesh is valid all the same.
+/// The mesher repairs the places where a structure's cells meet only along
+/// an edge or at a vertex ([`crate::conforming::repair_pinches`]), so each
+/// surface must be a closed, oriented 2-manifold.
 fn conforming_structure_report(
     s: Structure,
     mesh: &TriMesh,

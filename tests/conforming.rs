@@ -26,8 +26,9 @@ fn options() -> ConformingOptions {
 }
 
 /// Every check a solver-ready conforming mesh must pass, with `tolerance`
-/// the largest relative volume difference allowed against the voxels.
-fn assert_simulation_ready(what: &str, map: &LabelMap, mesh: &ConformingMesh, tolerance: f64) {
+/// the largest relative volume difference allowed against the voxels
+/// (`voxel_ml`, by label).
+fn assert_simulation_ready(what: &str, voxel_ml: &[f64; 8], mesh: &ConformingMesh, tolerance: f64) {
     let report = validate::validate_conforming(what, mesh, &Default::default()).unwrap();
     let c = report.conforming.as_ref().unwrap();
     assert_eq!(c.inverted_tets, 0, "{what}: inverted tets");
@@ -37,7 +38,7 @@ fn assert_simulation_ready(what: &str, map: &LabelMap, mesh: &ConformingMesh, to
     );
     for s in &report.structures {
         assert!(
-            s.closed && s.consistently_oriented && s.outward,
+            s.closed && s.consistently_oriented && s.outward && s.edge_manifold,
             "{what}: {} surface",
             s.name
         );
@@ -67,10 +68,13 @@ fn assert_simulation_ready(what: &str, map: &LabelMap, mesh: &ConformingMesh, to
         }
     }
     assert!(interfaces > 0, "{what}: no interface between structures");
+    assert!(
+        chdmesh::conforming::pinches(&mesh.volume).is_empty(),
+        "{what}: pinches"
+    );
     let ml = mesh.structure_volumes_ml();
-    let voxel_ml = map.voxel_volume() / 1000.0;
     for s in Structure::ALL {
-        let want = map.count(s) as f64 * voxel_ml;
+        let want = voxel_ml[s.label() as usize];
         let got = ml[s.label() as usize];
         assert!(
             (got / want - 1.0).abs() <= tolerance,
@@ -85,7 +89,7 @@ fn the_real_map_meshes_into_one_conforming_volume() {
     let c = mesh_label_map(map, &options()).unwrap();
     assert!(c.lost.is_empty(), "{:?}", c.lost);
     assert_eq!(c.mesh.structures(), Structure::ALL.to_vec());
-    assert_simulation_ready("wh.nii.gz at 1.25 mm", map, &c.mesh, 0.04);
+    assert_simulation_ready("wh.nii.gz at 1.25 mm", &c.voxel_ml, &c.mesh, 0.02);
     // The real heart's interfaces: endocardium, valves' planes, great
     // arteries' roots.
     let areas = c.mesh.patch_areas();
@@ -109,11 +113,44 @@ fn the_real_map_meshes_into_one_conforming_volume() {
     assert_eq!(again.mesh, c.mesh);
 }
 
+/// One variant of the real map per defect (islands, bridges, fragments
+/// joined through voxel edges, boundary noise, a vessel cut by the field of
+/// view), each meshed into a valid conforming volume within 2 % of its
+/// cleaned voxels (`scripts/check-messy` runs 20 with independent checks).
+#[test]
+fn messy_variants_of_the_real_map_mesh_into_valid_volumes() {
+    use chdmesh::labelmap::messy::{messy_variant, Defect};
+    use rand::SeedableRng;
+    let Some(map) = real_coarse() else { return };
+    for (i, defect) in Defect::ALL.into_iter().enumerate() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(17 + i as u64);
+        let messy = messy_variant(map, defect, &mut rng);
+        assert_ne!(&messy, map, "{}: a defect was made", defect.name());
+        let c = mesh_label_map(&messy, &options()).unwrap();
+        assert!(c.lost.is_empty(), "{}: lost {:?}", defect.name(), c.lost);
+        assert_simulation_ready(defect.name(), &c.voxel_ml, &c.mesh, 0.02);
+        // For the independent checks (tests/python/test_conforming.py).
+        let dir = samples_dir().join(format!("messy-{}", defect.name()));
+        let _ = std::fs::remove_dir_all(&dir);
+        chdmesh::conforming::write_conforming(&dir, &c.mesh, &Default::default()).unwrap();
+        let report = validate::validate_conforming("messy", &c.mesh, &Default::default()).unwrap();
+        std::fs::write(
+            dir.join("report.json"),
+            serde_json::to_vec(&report).unwrap(),
+        )
+        .unwrap();
+    }
+}
+
+/// Where these tests leave their files for the Python cross-checks.
+fn samples_dir() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("target/conforming-samples")
+}
+
 #[test]
 fn mesh_writes_a_conforming_volume() {
     let Some(map) = real_coarse() else { return };
-    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("target/conforming-samples");
-    let _ = std::fs::remove_dir_all(&dir);
+    let dir = samples_dir();
     std::fs::create_dir_all(&dir).unwrap();
     let input = dir.join("wh125.nii.gz");
     chdmesh::labelmap::nifti::write_label_map(
@@ -123,6 +160,7 @@ fn mesh_writes_a_conforming_volume() {
     )
     .unwrap();
     let out = dir.join("mesh");
+    let _ = std::fs::remove_dir_all(&out);
     util::chdmesh_ok(&[
         "mesh",
         input.to_str().unwrap(),
@@ -130,8 +168,7 @@ fn mesh_writes_a_conforming_volume() {
         out.to_str().unwrap(),
         "--target-edge",
         "3",
-        "--volume",
-        "conforming",
+        "--svmp",
     ]);
     let report: serde_json::Value =
         serde_json::from_slice(&std::fs::read(out.join("report.json")).unwrap()).unwrap();
@@ -143,6 +180,14 @@ fn mesh_writes_a_conforming_volume() {
     assert_eq!(mesh.structures().len(), 7);
     for s in Structure::ALL {
         assert!(out.join(format!("{}.vtp", s.name())).is_file());
+    }
+    // svMultiPhysics folders: one face file per patch of the structure.
+    let faces: Vec<String> = std::fs::read_dir(out.join("svmp/LV/mesh-surfaces"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    for want in ["lv_myo.vtp", "lv_la.vtp", "lv_ao.vtp"] {
+        assert!(faces.iter().any(|f| f == want), "{want} not in {faces:?}");
     }
 }
 

@@ -61,6 +61,8 @@ fn the_real_segmentation_meshes_into_valid_solver_files() {
         "mmwhs",
         "--out",
         out.to_str().unwrap(),
+        "--volume",
+        "per-structure",
         "--svmp",
     ]);
     assert!(o.status.success(), "{}", text(&o));

@@ -32,7 +32,7 @@ pub struct TemplateArgs {
     pub target_edge: f64,
     /// Template volume: conforming (one multi-domain mesh, CGAL Mesh_3) or per-structure
     /// (each structure remeshed and tetrahedralised by TetGen on its own).
-    #[arg(long, default_value = "per-structure")]
+    #[arg(long, default_value = "conforming")]
     pub volume: crate::conforming::VolumeKind,
     /// Template cache folder (default: $XDG_CACHE_HOME/chdmesh/templates or ~/.cache/chdmesh/templates).
     #[arg(long)]
@@ -216,7 +216,7 @@ pub fn run_template(a: TemplateCmdArgs) -> Result<ExitCode> {
     let m = a.template.load()?;
     let tt = a.template.template(&m, &d)?;
     let written = match &tt.conforming {
-        Some(c) => crate::conforming::write_conforming(&a.out, c, false)?,
+        Some(c) => crate::conforming::write_conforming(&a.out, c, &OutputOptions::default())?,
         None => meshing::write_outputs(&a.out, &tt.structures, &OutputOptions::default())?,
     };
     crate::labelmap::nifti::write_label_map(
@@ -235,7 +235,11 @@ pub fn run_template(a: TemplateCmdArgs) -> Result<ExitCode> {
         Some(c) => crate::validate::validate_conforming(&name, c, &Default::default())?,
         None => crate::validate::validate_surface(&name, &merged, &Default::default())?,
     };
-    let topo = crate::topology::analyse(&tt.label_map, crate::topology::DEFAULT_MIN_CONTACT_MM2);
+    // Diagnosed as meshed: each structure's largest component (the model's
+    // argmax has stray voxels the meshers drop).
+    let mut meshed_map = tt.label_map.clone();
+    crate::topology::keep_largest_components(&mut meshed_map);
+    let topo = crate::topology::analyse(&meshed_map, crate::topology::DEFAULT_MIN_CONTACT_MM2);
     let json = serde_json::json!({
         "model": a.template.model.display().to_string(),
         "model_fingerprint": m.fingerprint,
@@ -250,7 +254,7 @@ pub fn run_template(a: TemplateCmdArgs) -> Result<ExitCode> {
     )?;
     print!("{}", crate::validate::table(&report));
     println!(
-        "template {d} (its label map is diagnosed {}): wrote {} files to {} (report.json, template.nii.gz)",
+        "template {d} (its label map, largest components, is diagnosed {}): wrote {} files to {} (report.json, template.nii.gz)",
         topo.diagnosis,
         written.len() + 2,
         a.out.display()

@@ -216,10 +216,11 @@ struct MeshArgs {
     taubin: usize,
     /// How the volume is built: conforming (one multi-domain mesh, CGAL Mesh_3: structures
     /// share their interfaces) or per-structure (each structure remeshed and tetrahedralised
-    /// on its own by TetGen; surfaces may cross between structures).
-    #[arg(long, default_value = "per-structure")]
-    volume: crate::conforming::VolumeKind,
-    /// Surfaces only (no TetGen volume meshes; per-structure only).
+    /// on its own by TetGen; surfaces may cross between structures) [default: conforming,
+    /// per-structure with --no-volume].
+    #[arg(long)]
+    volume: Option<crate::conforming::VolumeKind>,
+    /// Surfaces only (per-structure surfaces, no volume meshes).
     #[arg(long)]
     no_volume: bool,
     /// Also write one binary STL per structure.
@@ -650,7 +651,12 @@ fn run_mesh(a: MeshArgs) -> Result<ExitCode> {
     let started = Instant::now();
     let map = a.labels.read(&a.file)?;
     use crate::conforming::VolumeKind;
-    let engine = match (a.volume, a.no_volume) {
+    let kind = a.volume.unwrap_or(if a.no_volume {
+        VolumeKind::PerStructure
+    } else {
+        VolumeKind::Conforming
+    });
+    let engine = match (kind, a.no_volume) {
         (VolumeKind::Conforming, true) => {
             bail!("--no-volume needs --volume per-structure (the conforming mesher meshes volumes)")
         }

@@ -120,8 +120,11 @@ pub struct Gates {
     pub max_intersecting_pairs_between: Option<usize>,
     /// Smallest scaled Jacobian of any volume tet (unset: reported only).
     pub min_scaled_jacobian: Option<f64>,
-    /// Most pushed tets with a non-positive flow Jacobian (unset: reported only).
+    /// Most tets with a non-positive volume (unset: 0 for conforming volumes,
+    /// after untangling; reported only for per-structure ones).
     pub max_inverted_tets: Option<usize>,
+    /// Most crossing face pairs in a conforming volume's patch complex (default 0).
+    pub max_complex_crossings: usize,
     /// The rasterised label map must be diagnosed as the requested type.
     pub require_diagnosis: bool,
 }

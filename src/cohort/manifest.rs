@@ -36,6 +36,10 @@ pub struct ManifestRow {
     /// Largest count between two structures.
     pub max_pairs_between: usize,
     pub inverted_tets: usize,
+    /// Crossing face pairs in the patch complex of a conforming volume
+    /// (`None`: per-structure volumes).
+    #[serde(default)]
+    pub complex_crossings: Option<usize>,
     /// Smallest flow Jacobian (pushed tet volume / template tet volume).
     pub min_flow_jacobian: Option<f64>,
     /// Smallest scaled Jacobian (element quality) of any volume tet.
@@ -96,7 +100,11 @@ impl ManifestRow {
                 .max()
                 .unwrap_or(0),
             inverted_tets: record.inverted_tets,
-            min_flow_jacobian: min_over_structures(record, |s| s.jacobian.as_ref().map(|j| j.min)),
+            complex_crossings: record.volume.as_ref().map(|v| v.complex_crossings),
+            min_flow_jacobian: match &record.volume {
+                Some(v) => Some(v.jacobian.min).filter(|j| j.is_finite()),
+                None => min_over_structures(record, |s| s.jacobian.as_ref().map(|j| j.min)),
+            },
             min_scaled_jacobian: min_over_structures(record, |s| {
                 s.quality.as_ref().map(|q| q.scaled_jacobian.min)
             }),
@@ -138,6 +146,7 @@ impl ManifestRow {
             max_pairs_within: 0,
             max_pairs_between: 0,
             inverted_tets: 0,
+            complex_crossings: None,
             min_flow_jacobian: None,
             min_scaled_jacobian: None,
             surface_vertices: 0,
@@ -171,7 +180,20 @@ impl ManifestRow {
                 j => fail(format!("smallest scaled Jacobian {j:?} (gate {min})")),
             }
         }
-        if let Some(max) = g.max_inverted_tets.filter(|&m| self.inverted_tets > m) {
+        // A conforming volume is a solver input: 0 inverted tets and 0
+        // crossings in its complex unless the config says otherwise.
+        let conforming = self.complex_crossings.is_some();
+        if let Some(c) = self
+            .complex_crossings
+            .filter(|&c| c > g.max_complex_crossings)
+        {
+            fail(format!(
+                "{c} crossing face pairs in the patch complex (gate {})",
+                g.max_complex_crossings
+            ));
+        }
+        let inverted_gate = g.max_inverted_tets.or(conforming.then_some(0));
+        if let Some(max) = inverted_gate.filter(|&m| self.inverted_tets > m) {
             fail(format!(
                 "{} inverted pushed tets (gate {max})",
                 self.inverted_tets
@@ -208,7 +230,7 @@ impl Manifest {
 }
 
 const CSV_HEADER: &str = "subject,type,index,passed,failures,diagnosed,diagnosis_matches,max_pairs_within,max_pairs_between,\
-inverted_tets,min_flow_jacobian,min_scaled_jacobian,surface_vertices,tets,flow_s,validate_s,rasterize_s,diagnose_s,write_s,total_s\n";
+inverted_tets,complex_crossings,min_flow_jacobian,min_scaled_jacobian,surface_vertices,tets,flow_s,untangle_s,validate_s,rasterize_s,diagnose_s,write_s,total_s\n";
 
 fn opt(x: Option<f64>) -> String {
     x.map(|v| format!("{v:.6}")).unwrap_or_default()
@@ -221,6 +243,7 @@ pub fn csv(rows: &[ManifestRow]) -> String {
         let t = r.timings.as_ref();
         let times: Vec<String> = [
             t.map(|t| t.flow_s),
+            t.map(|t| t.untangle_s),
             t.map(|t| t.validate_s),
             t.map(|t| t.rasterize_s),
             t.map(|t| t.diagnose_s),
@@ -231,7 +254,7 @@ pub fn csv(rows: &[ManifestRow]) -> String {
         .map(|x| x.map(|v| format!("{v:.3}")).unwrap_or_default())
         .collect();
         s.push_str(&format!(
-            "{},{},{},{},\"{}\",{},{},{},{},{},{},{},{},{},{}\n",
+            "{},{},{},{},\"{}\",{},{},{},{},{},{},{},{},{},{},{}\n",
             r.subject,
             r.type_,
             r.index,
@@ -242,6 +265,7 @@ pub fn csv(rows: &[ManifestRow]) -> String {
             r.max_pairs_within,
             r.max_pairs_between,
             r.inverted_tets,
+            r.complex_crossings.map_or(String::new(), |c| c.to_string()),
             opt(r.min_flow_jacobian),
             opt(r.min_scaled_jacobian),
             r.surface_vertices,

@@ -145,7 +145,11 @@ pub struct StructureRecord {
 
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct SubjectTimes {
+    /// The push through the flow (untangling excluded).
     pub flow_s: f64,
+    /// Repairing the tets the push inverted (conforming volumes).
+    #[serde(default)]
+    pub untangle_s: f64,
     pub validate_s: f64,
     pub rasterize_s: f64,
     pub diagnose_s: f64,
@@ -157,7 +161,12 @@ pub struct SubjectTimes {
 /// patch vertices kept) and the cells' quality before and after.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct VolumeRecord {
+    /// Interior vertices moved, patch vertices kept.
     pub untangle: UntangleReport,
+    /// Where that left tets inverted: the second pass, which also moved
+    /// the patch vertices of those tets (off their patch by `max_move_mm`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub untangle_released: Option<UntangleReport>,
     pub quality_before: QualityStats,
     pub quality_after: QualityStats,
     /// Jacobian of the whole push (template -> untangled subject).
@@ -221,8 +230,39 @@ pub struct Anatomy {
 pub struct PushedConforming {
     pub mesh: ConformingMesh,
     pub untangle: UntangleReport,
+    /// The second pass, with patch vertices of the tets still inverted
+    /// freed ([`untangle_pushed`]); `None` when the first pass sufficed.
+    pub untangle_released: Option<UntangleReport>,
+    pub untangle_s: f64,
     pub quality_before: QualityStats,
     pub jacobian: JacobianReport,
+}
+
+/// Repairs the tets a push inverted: first by moving interior vertices
+/// only; where that cannot do it (a tet whose four corners all lie on
+/// patches), a second pass also frees the corners of the tets still
+/// inverted, which then leave their patch by the second report's
+/// `max_move_mm` (the mesh stays conforming: the vertices stay shared).
+fn untangle_pushed(
+    rest: &[[f64; 3]],
+    pushed: &mut [[f64; 3]],
+    mesh: &ConformingMesh,
+) -> (UntangleReport, Option<UntangleReport>) {
+    let tets = &mesh.volume.tets;
+    let opts = untangle::UntangleOptions::default();
+    let mut locked = mesh.on_patches();
+    let first = untangle::untangle(rest, pushed, tets, &locked, &opts);
+    if first.inverted_after == 0 {
+        return (first, None);
+    }
+    for t in tets {
+        let p = t.map(|v| pushed[v as usize]);
+        if untangle::signed_volume(p) <= 0.0 {
+            t.iter().for_each(|&v| locked[v as usize] = false);
+        }
+    }
+    let second = untangle::untangle(rest, pushed, tets, &locked, &opts);
+    (first, Some(second))
 }
 
 /// Pushes a conforming template: every vertex through the flow, then the
@@ -238,13 +278,9 @@ fn push_conforming(
     let rest = &mesh.volume.vertices;
     let mut pushed = flow::push_points(&model.model, &model.config.mapping, code, rest);
     let quality_before = tetgen::quality_stats(&pushed, &mesh.volume.tets);
-    let untangle = untangle::untangle(
-        rest,
-        &mut pushed,
-        &mesh.volume.tets,
-        &mesh.on_patches(),
-        &untangle::UntangleOptions::default(),
-    );
+    let clock = Instant::now();
+    let (untangle, untangle_released) = untangle_pushed(rest, &mut pushed, mesh);
+    let untangle_s = clock.elapsed().as_secs_f64();
     let jacobian = jacobian_report(&mesh.volume, &pushed);
     let mesh = mesh.with_vertices(pushed);
     let structures = template
@@ -264,6 +300,8 @@ fn push_conforming(
         conforming: Some(PushedConforming {
             mesh,
             untangle,
+            untangle_released,
+            untangle_s,
             quality_before,
             jacobian,
         }),
@@ -399,7 +437,8 @@ pub fn generate_subject_with_code(
     let name = subject.name.to_string();
     let template = subject.template;
     let anatomy = push_template(model, template, subject.code, opts.retetrahedralize)?;
-    times.flow_s = clock.elapsed().as_secs_f64();
+    times.untangle_s = anatomy.conforming.as_ref().map_or(0.0, |c| c.untangle_s);
+    times.flow_s = clock.elapsed().as_secs_f64() - times.untangle_s;
 
     let t = Instant::now();
     let report = validate_anatomy(&name, &anatomy, &opts.validate)?;
@@ -483,6 +522,7 @@ fn volume_record(c: &PushedConforming, report: &validate::ValidationReport) -> V
     let v = report.conforming.as_ref().expect("validated as conforming");
     VolumeRecord {
         untangle: c.untangle.clone(),
+        untangle_released: c.untangle_released.clone(),
         quality_before: c.quality_before.clone(),
         quality_after: v.quality.clone(),
         jacobian: c.jacobian.clone(),
@@ -538,12 +578,7 @@ fn write_subject(
     let t = Instant::now();
     write_dir_atomically(final_dir, ExistingDir::Replace { check: None }, |tmp| {
         let written = match &anatomy.conforming {
-            Some(_) if outputs.svmp => {
-                return Err(Error::Invalid(
-                    "the svMultiPhysics export of conforming volumes is not written yet: use a per-structure template (--volume per-structure)".into(),
-                ))
-            }
-            Some(c) => crate::conforming::write_conforming(tmp, &c.mesh, outputs.stl)?,
+            Some(c) => crate::conforming::write_conforming(tmp, &c.mesh, outputs)?,
             None => write_outputs(tmp, &anatomy.structures, outputs)?,
         };
         nifti::write_label_map(&tmp.join("labels.nii.gz"), map, LabelConvention::ImageChd)?;

@@ -185,13 +185,13 @@ pub fn type_template(
             ))));
         }
         write_conforming_cache(&dir, &label_map, &conformed.mesh, diagnosis, opts)?;
-        return Ok(conforming_template(
-            *diagnosis,
-            label_map,
-            conformed.mesh,
-            dir,
-            false,
-        ));
+        // What is used is what the cache holds: the entry another process
+        // may have written first, and the vertices as `volume.vtu` stores
+        // them, so a run that builds the template and one that reads it
+        // write the same bytes.
+        let mut cached = read_cached(&dir, diagnosis)?;
+        cached.from_cache = false;
+        return Ok(cached);
     }
     let structures = mesh_label_map(&label_map, &opts.meshing).map_err(failed)?;
     if opts.meshing.tetrahedralize {

@@ -43,6 +43,15 @@ mod vtk_read;
 mod vtk_write;
 
 pub use stl::write_stl;
+
+/// Which optional files a mesh is also written as.
+#[derive(Clone, Debug, Default)]
+pub struct OutputOptions {
+    /// One binary STL per structure.
+    pub stl: bool,
+    /// The svMultiPhysics mesh-complete folder per structure (`svmp/`).
+    pub svmp: bool,
+}
 pub use vtk_read::read_volume;
 pub use vtk_write::{write_vtp, write_vtu};
 

@@ -16,7 +16,7 @@ use crate::fsutil::write_atomically;
 use crate::mesh::{TetMesh, TriMesh};
 
 /// zlib level for written files (6: zlib's default balance).
-const ZLIB_LEVEL: u32 = 6;
+const ZLIB_LEVEL: u32 = 1;
 
 fn flat_points(vertices: &[[f64; 3]]) -> Vec<f64> {
     vertices.iter().flat_map(|v| v.iter().copied()).collect()
