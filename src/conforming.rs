@@ -5,7 +5,8 @@
 //! # From a label map to a mesh
 //!
 //! 1. Each structure keeps its largest 6-connected component; the map is
-//!    cropped to its structures plus a margin.
+//!    cropped to its structures plus a margin, which reaches past the grid
+//!    (as background) where a structure touches the grid's border.
 //! 2. Each label present (background included) becomes a channel: its 0/1
 //!    indicator blurred with a Gaussian of `smooth_voxels` and stored as
 //!    `u8`. The label at a point is the channel with the largest trilinear
@@ -117,7 +118,7 @@ impl Default for ConformingOptions {
         ConformingOptions {
             edge_mm: 1.5,
             cell_size_ratio: 1.0,
-            facet_distance_ratio: 0.2,
+            facet_distance_ratio: 0.1,
             facet_angle_deg: 25.0,
             radius_edge_ratio: 2.5,
             smooth_voxels: 0.5,
@@ -138,7 +139,9 @@ impl ConformingOptions {
     /// ASD), and a wider blur would close them into a contact the diagnosis
     /// reads as a defect.
     ///
-    /// Interior cells are 1.5 times the patches' edge: every vertex costs
+    /// Interior cells are 1.5 times the patches' edge, and the facets may
+    /// lie 0.2 edges from the surface (0.1 for segmentations, where thin
+    /// vessels need it to stay within 2 % of their voxel volume): every vertex costs
     /// each subject's flow push, and the surfaces carry the anatomy (on the
     /// shipped model's Normal template at 2 mm: 33 k vertices instead of
     /// 54 k, mean scaled Jacobian 0.44 instead of 0.55).
@@ -146,6 +149,7 @@ impl ConformingOptions {
         ConformingOptions {
             edge_mm,
             cell_size_ratio: 1.5,
+            facet_distance_ratio: 0.2,
             smooth_voxels: 0.5,
             ..ConformingOptions::default()
         }
@@ -473,7 +477,7 @@ pub fn mesh_label_map(map: &LabelMap, opts: &ConformingOptions) -> Result<Confor
     let map = &clean;
     let kept = map.label_counts();
     let margin = (3.0 * opts.smooth_voxels).ceil() as usize + 2;
-    let crop = foreground_crop(map, margin);
+    let crop = Window::around_foreground(map, margin);
     let labels: Vec<u8> = std::iter::once(0)
         .chain(present.iter().map(|s| s.label()))
         .collect();
@@ -528,7 +532,7 @@ pub fn mesh_label_map(map: &LabelMap, opts: &ConformingOptions) -> Result<Confor
     })
 }
 
-fn criteria(map: &LabelMap, crop: &Crop, o: &ConformingOptions) -> mesh3::Criteria {
+fn criteria(map: &LabelMap, crop: &Window, o: &ConformingOptions) -> mesh3::Criteria {
     // The vertex cap: twenty times what a uniform mesh of the crop's box
     // at the edge length would need (about 1.5 V / h^3 vertices).
     let s = map.spacing();
@@ -550,35 +554,75 @@ fn criteria(map: &LabelMap, crop: &Crop, o: &ConformingOptions) -> mesh3::Criter
     }
 }
 
-/// The box of every non-background voxel, grown by `margin` voxels and
-/// clipped to the grid, widened to 2 voxels per axis where the grid has
-/// them (Mesh_3's field interpolates between voxel centres).
-fn foreground_crop(map: &LabelMap, margin: usize) -> Crop {
-    let mut c = Crop::around(map, |l| l != 0, [margin; 3]).expect("checked: structures present");
-    for a in 0..3 {
-        let end = (c.lo[a] + c.dims[a]).max((c.lo[a] + 2).min(map.dims[a]));
-        c.lo[a] = c.lo[a].min(end.saturating_sub(2));
-        c.dims[a] = end - c.lo[a];
+/// The box the mesher works in: every non-background voxel grown by a
+/// margin, reaching past the grid where a structure touches its border
+/// (voxels outside the grid are background there), so that a vessel the
+/// field of view cuts is closed at the grid's face, as its voxels are, not
+/// half a voxel inside it.
+#[derive(Clone, Copy, Debug)]
+struct Window {
+    lo: [isize; 3],
+    dims: [usize; 3],
+}
+
+impl Window {
+    fn around_foreground(map: &LabelMap, margin: usize) -> Window {
+        let c = Crop::around(map, |l| l != 0, [0; 3]).expect("checked: structures present");
+        let m = margin as isize;
+        Window {
+            lo: c.lo.map(|x| x as isize - m),
+            dims: c.dims.map(|d| d + 2 * margin),
+        }
     }
-    c
+
+    fn voxels(&self) -> usize {
+        self.dims.iter().product()
+    }
+
+    /// The label of every window voxel (x fastest; background outside the
+    /// grid).
+    fn labels(&self, map: &LabelMap) -> Vec<u8> {
+        let mut out = vec![0u8; self.voxels()];
+        let [cx, cy, cz] = self.dims;
+        let at = |i: usize, a: usize| {
+            let g = i as isize + self.lo[a];
+            (g >= 0 && (g as usize) < map.dims[a]).then_some(g as usize)
+        };
+        for z in 0..cz {
+            let Some(gz) = at(z, 2) else { continue };
+            for y in 0..cy {
+                let Some(gy) = at(y, 1) else { continue };
+                for x in 0..cx {
+                    if let Some(gx) = at(x, 0) {
+                        out[x + cx * (y + cy * z)] = map.get(gx, gy, gz);
+                    }
+                }
+            }
+        }
+        out
+    }
+
+    /// The window's own voxel -> world affine.
+    fn affine(&self, map: &LabelMap) -> nalgebra::Matrix4<f64> {
+        let shift = map.world(self.lo.map(|x| x as f64));
+        let mut a = map.affine;
+        for r in 0..3 {
+            a[(r, 3)] = shift[r];
+        }
+        a
+    }
 }
 
 /// The blurred indicator of each label over the crop, as `u8`, interleaved
 /// (`labels.len()` bytes per voxel).
-fn label_channels(map: &LabelMap, crop: &Crop, labels: &[u8], sigma_voxels: f64) -> Vec<u8> {
-    let n = crop.voxels();
+fn label_channels(map: &LabelMap, crop: &Window, labels: &[u8], sigma_voxels: f64) -> Vec<u8> {
     let k = labels.len();
-    let mut out = vec![0u8; n * k];
-    let [cx, cy, cz] = crop.dims;
-    let mut field = vec![0f32; n];
+    let here = crop.labels(map);
+    let mut out = vec![0u8; here.len() * k];
+    let mut field = vec![0f32; here.len()];
     for (c, &label) in labels.iter().enumerate() {
-        for z in 0..cz {
-            for y in 0..cy {
-                for x in 0..cx {
-                    let src = map.index(x + crop.lo[0], y + crop.lo[1], z + crop.lo[2]);
-                    field[x + cx * (y + cy * z)] = f32::from(u8::from(map.data[src] == label));
-                }
-            }
+        for (f, &h) in field.iter_mut().zip(&here) {
+            *f = f32::from(u8::from(h == label));
         }
         gaussian_blur(&mut field, crop.dims, [sigma_voxels; 3]);
         for (v, &f) in field.iter().enumerate() {
@@ -651,7 +695,7 @@ fn seed_segments(field: &mesh3::Field, edge_mm: f64) -> Vec<[[f64; 3]; 2]> {
 }
 
 /// The cells in world coordinates.
-fn to_world(c: mesh3::Complex, map: &LabelMap, crop: &Crop) -> TetMesh {
+fn to_world(c: mesh3::Complex, map: &LabelMap, crop: &Window) -> TetMesh {
     let s = map.spacing();
     let affine = crop.affine(map);
     let vertices: Vec<[f64; 3]> = c

@@ -243,11 +243,24 @@ fn bad_input_gives_clear_errors_or_reported_losses() {
     assert_eq!(c.lost, vec![Structure::Ao]);
     assert_eq!(c.mesh.structures(), vec![Structure::LV]);
 
-    // A map one voxel thick.
+    // A map one voxel thick: the grid is padded with background, so the
+    // sheet is meshed as the 1 mm slab it is, reported lost by name, or
+    // (Mesh_3 can crash on a sheet much thinner than its edge length) the
+    // call fails naming the crash; the caller goes on either way.
     let mut thin = LabelMap::isotropic([16, 16, 1], 1.0, [0.0; 3]);
     thin.data.iter_mut().take(100).for_each(|x| *x = 1);
-    let e = mesh_label_map(&thin, &options()).unwrap_err().to_string();
-    assert!(e.contains("at least 2 voxels"), "{e}");
+    match mesh_label_map(&thin, &options()) {
+        Ok(c) if c.lost.is_empty() => {
+            assert_eq!(c.mesh.structures(), vec![Structure::LV]);
+            let ml = c.mesh.structure_volumes_ml()[1];
+            assert!(ml > 0.0 && ml < 0.2, "a 0.1 mL sheet meshed as {ml} mL");
+        }
+        Ok(c) => assert_eq!(c.lost, vec![Structure::LV]),
+        Err(e) => {
+            let e = e.to_string();
+            assert!(e.contains("no cell") || e.contains("mesh_3 crashed"), "{e}");
+        }
+    }
 
     // Mesh_3 stopped by its time limit is an error naming it.
     let Some(map) = real_coarse() else { return };
