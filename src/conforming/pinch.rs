@@ -4,6 +4,11 @@
 //! then not a 2-manifold there, which remeshers, fibre rules and surface
 //! solvers reject.
 //!
+//! Each round first undoes the edge pinches with the fewest cell changes
+//! ([`edges`]: around an edge where a structure's cells come in several
+//! runs, the gaps join it or its smaller runs join their neighbour). Where
+//! no edge is pinched, the vertices are checked.
+//!
 //! A structure is manifold at a vertex when the faces opposite the vertex
 //! in its cells there (its part of the vertex's link) form one disk, or the
 //! whole link sphere when the vertex is inside it. Where that fails, the
@@ -20,6 +25,8 @@ use std::collections::BTreeMap;
 
 use crate::mesh::TetMesh;
 
+mod edges;
+
 /// What [`repair_pinches`] did.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
 pub struct PinchRepair {
@@ -31,7 +38,7 @@ pub struct PinchRepair {
     pub left: usize,
 }
 
-/// Rounds of filling, then as many of carving.
+/// Rounds of the vertex pass filling, then as many carving.
 const ROUNDS: usize = 8;
 const REMOVED: u8 = u8::MAX;
 
@@ -44,7 +51,10 @@ pub fn repair_pinches(volume: &mut TetMesh) -> PinchRepair {
     // star to star would move a whole wall.
     let mut touched = vec![false; volume.tets.len()];
     for round in 0..2 * ROUNDS {
-        let changes = pinch_changes(volume, &touched, round < ROUNDS);
+        let mut changes = edge_changes(volume, &touched);
+        if changes.is_empty() {
+            changes = pinch_changes(volume, &touched, round < ROUNDS);
+        }
         if changes.is_empty() {
             break;
         }
@@ -174,6 +184,17 @@ pub fn pinches(volume: &TetMesh) -> Vec<(u32, u8)> {
         }
     }
     out
+}
+
+/// The changes of one round of the edge pass (first ring wins a cell).
+fn edge_changes(volume: &TetMesh, touched: &[bool]) -> BTreeMap<usize, u8> {
+    let mut changes = BTreeMap::new();
+    for (ring, closed) in edges::edge_rings(volume) {
+        for (c, l) in edges::ring_changes(volume, &ring, closed, touched) {
+            changes.entry(c as usize).or_insert(l);
+        }
+    }
+    changes
 }
 
 /// The cell relabellings of one round (module docs): filling (`fill`,
@@ -348,6 +369,34 @@ mod tests {
         );
         assert_eq!(m.regions, vec![1, 1]);
         assert!(pinches(&m).is_empty());
+    }
+
+    #[test]
+    fn an_edge_pinch_is_undone_with_one_cell() {
+        // Four cells around the edge 0-1, labels alternating 1, 2, 1, 2.
+        let mut m = TetMesh {
+            vertices: vec![
+                [0.0, 0.0, 0.0],
+                [0.0, 0.0, 1.0],
+                [1.0, 0.0, 0.5],
+                [0.0, 1.0, 0.5],
+                [-1.0, 0.0, 0.5],
+                [0.0, -1.0, 0.5],
+            ],
+            tets: vec![[0, 1, 2, 3], [0, 1, 3, 4], [0, 1, 4, 5], [0, 1, 5, 2]],
+            regions: vec![1, 2, 1, 2],
+        };
+        assert!(!pinches(&m).is_empty());
+        let r = repair_pinches(&mut m);
+        assert_eq!(
+            r,
+            PinchRepair {
+                relabelled: 1,
+                removed: 0,
+                left: 0
+            }
+        );
+        assert_eq!(m.regions, vec![1, 2, 1, 1]);
     }
 
     #[test]

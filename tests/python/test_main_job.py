@@ -41,5 +41,12 @@ def test_run_default_output_loads_in_pyvista(tmp_path):
             assert m.n_points == s["vertices"] and m.n_cells == s["faces"]
             # Zero intersections within a structure is the gate the record reports.
             assert (s["intersecting_pairs"] == 0) or not rec["passed"]
+        # The volume is one conforming mesh: pyvista finds no inverted tet
+        # in a subject that passed, as the record's gate says.
+        v = rec["volume"]
+        sj = vol.cell_quality("scaled_jacobian").cell_data["scaled_jacobian"]
+        assert int((sj <= 0).sum()) == v["quality_after"]["non_positive_volumes"]
+        assert (v["complex_crossings"] == 0 and (sj > 0).all()) or not rec["passed"]
+        assert len(np.unique(vol.points, axis=0)) == vol.n_points, "shared, not duplicated, vertices"
         img = nib.load(d / "labels.nii.gz")
         assert set(np.unique(np.asarray(img.dataobj))) <= set(range(8))
