@@ -41,20 +41,25 @@ pub struct PinchRepair {
 /// Rounds of the vertex pass filling, then as many carving.
 const ROUNDS: usize = 8;
 const REMOVED: u8 = u8::MAX;
+/// The most times one cell may change.
+const MAX_CHANGES: u8 = 3;
 
 /// Relabels or removes cells until every structure is manifold at every
 /// vertex (module docs). Vertices no cell uses any more are dropped.
 /// Deterministic: vertices and cells are visited in index order.
 pub fn repair_pinches(volume: &mut TetMesh) -> PinchRepair {
     let mut repair = PinchRepair::default();
-    // Cells changed once are not filled again: a fill that spreads from
-    // star to star would move a whole wall.
-    let mut touched = vec![false; volume.tets.len()];
+    // How often each cell has changed. Cells changed once are not filled
+    // again (a fill that spreads from star to star would move a whole
+    // wall), and no cell changes more than twice (two pinches that undo
+    // each other's repair would otherwise alternate).
+    let mut touched = vec![0u8; volume.tets.len()];
     for round in 0..2 * ROUNDS {
         let mut changes = edge_changes(volume, &touched);
         if changes.is_empty() {
             changes = pinch_changes(volume, &touched, round < ROUNDS);
         }
+        changes.retain(|&t, _| touched[t] < MAX_CHANGES);
         if changes.is_empty() {
             break;
         }
@@ -65,7 +70,7 @@ pub fn repair_pinches(volume: &mut TetMesh) -> PinchRepair {
                 repair.relabelled += 1;
             }
             volume.regions[t] = label;
-            touched[t] = true;
+            touched[t] += 1;
         }
         drop_removed(volume, &mut touched);
     }
@@ -187,7 +192,7 @@ pub fn pinches(volume: &TetMesh) -> Vec<(u32, u8)> {
 }
 
 /// The changes of one round of the edge pass (first ring wins a cell).
-fn edge_changes(volume: &TetMesh, touched: &[bool]) -> BTreeMap<usize, u8> {
+fn edge_changes(volume: &TetMesh, touched: &[u8]) -> BTreeMap<usize, u8> {
     let mut changes = BTreeMap::new();
     for (ring, closed) in edges::edge_rings(volume) {
         for (c, l) in edges::ring_changes(volume, &ring, closed, touched) {
@@ -201,7 +206,7 @@ fn edge_changes(volume: &TetMesh, touched: &[bool]) -> BTreeMap<usize, u8> {
 /// where the star's other cells are untouched and no more than the pinched
 /// structure's) or carving. A cell is changed once per round (first pinch
 /// wins).
-fn pinch_changes(volume: &TetMesh, touched: &[bool], fill: bool) -> BTreeMap<usize, u8> {
+fn pinch_changes(volume: &TetMesh, touched: &[u8], fill: bool) -> BTreeMap<usize, u8> {
     let (start, cells) = vertex_stars(volume);
     let mut changes = BTreeMap::new();
     for (v, l) in pinches(volume) {
@@ -213,7 +218,7 @@ fn pinch_changes(volume: &TetMesh, touched: &[bool], fill: bool) -> BTreeMap<usi
             .collect();
         let fillable = !others.is_empty()
             && 2 * others.len() <= star.len()
-            && others.iter().all(|&c| !touched[c as usize]);
+            && others.iter().all(|&c| touched[c as usize] == 0);
         if fill && fillable {
             for c in others {
                 changes.entry(c as usize).or_insert(l);
@@ -274,7 +279,7 @@ fn neighbour_label(volume: &TetMesh, v: u32, star: &[u32], group: &[u32], l: u8)
 
 /// Drops removed cells (and their `touched` flags) and the vertices no
 /// cell uses (order kept).
-fn drop_removed(volume: &mut TetMesh, touched: &mut Vec<bool>) {
+fn drop_removed(volume: &mut TetMesh, touched: &mut Vec<u8>) {
     if !volume.regions.contains(&REMOVED) {
         return;
     }

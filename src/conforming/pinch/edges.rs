@@ -93,7 +93,7 @@ pub(super) fn ring_changes(
     volume: &TetMesh,
     ring: &[u32],
     closed: bool,
-    touched: &[bool],
+    touched: &[u8],
 ) -> Vec<(u32, u8)> {
     let labels: Vec<u8> = ring.iter().map(|&c| volume.regions[c as usize]).collect();
     let rs = runs(&labels, closed);
@@ -130,7 +130,7 @@ pub(super) fn ring_changes(
         }
         let largest_run = mine.iter().map(|r| r.2).max().expect("two runs");
         let carve: Vec<(u32, u8)> = carve_runs(&mine, largest_run, &labels, closed, &at);
-        let fill_ok = fill.iter().all(|&c| !touched[c as usize]);
+        let fill_ok = fill.iter().all(|&c| touched[c as usize] == 0);
         if fill_ok && !fill.is_empty() && fill.len() <= carve.len() {
             return fill.into_iter().map(|c| (c, s)).collect();
         }
