@@ -368,28 +368,18 @@ impl ConformingMesh {
 
     /// The cells of `s` alone, over their own vertices (volume order).
     pub fn structure_volume(&self, s: Structure) -> TetMesh {
-        let mut id = vec![u32::MAX; self.volume.vertices.len()];
-        let mut out = TetMesh::default();
+        let mut tets: Vec<[u32; 4]> = Vec::new();
         for (t, &r) in self.volume.tets.iter().zip(&self.volume.regions) {
             if r == s.label() {
-                for &v in t {
-                    id[v as usize] = 0;
-                }
+                tets.push(*t);
             }
         }
-        for (v, slot) in id.iter_mut().enumerate() {
-            if *slot == 0 {
-                *slot = out.vertices.len() as u32;
-                out.vertices.push(self.volume.vertices[v]);
-            }
+        let vertices = compact_vertices(&self.volume.vertices, &mut tets);
+        TetMesh {
+            vertices,
+            regions: vec![s.label(); tets.len()],
+            tets,
         }
-        for (t, &r) in self.volume.tets.iter().zip(&self.volume.regions) {
-            if r == s.label() {
-                out.tets.push(t.map(|v| id[v as usize]));
-                out.regions.push(r);
-            }
-        }
-        out
     }
 
     /// The same mesh with new vertex positions (connectivity shared).
@@ -408,28 +398,38 @@ impl ConformingMesh {
 
 /// A surface with its unused vertices dropped (order kept).
 fn compact(m: &TriMesh) -> TriMesh {
-    let mut id = vec![u32::MAX; m.vertices.len()];
-    for t in &m.triangles {
-        for &v in t {
+    let mut triangles = m.triangles.clone();
+    let vertices = compact_vertices(&m.vertices, &mut triangles);
+    TriMesh {
+        vertices,
+        triangles,
+        labels: m.labels.clone(),
+    }
+}
+
+/// The vertices `cells` use, in their original order, with `cells`
+/// renumbered onto them.
+fn compact_vertices<const N: usize>(
+    vertices: &[[f64; 3]],
+    cells: &mut [[u32; N]],
+) -> Vec<[f64; 3]> {
+    let mut id = vec![u32::MAX; vertices.len()];
+    for c in cells.iter() {
+        for &v in c {
             id[v as usize] = 0;
         }
     }
-    let mut vertices = Vec::new();
+    let mut kept = Vec::new();
     for (v, slot) in id.iter_mut().enumerate() {
         if *slot == 0 {
-            *slot = vertices.len() as u32;
-            vertices.push(m.vertices[v]);
+            *slot = kept.len() as u32;
+            kept.push(vertices[v]);
         }
     }
-    TriMesh {
-        vertices,
-        triangles: m
-            .triangles
-            .iter()
-            .map(|t| t.map(|v| id[v as usize]))
-            .collect(),
-        labels: m.labels.clone(),
+    for c in cells.iter_mut() {
+        *c = c.map(|v| id[v as usize]);
     }
+    kept
 }
 
 /// A mesh and what the mesher lost.

@@ -291,23 +291,7 @@ fn drop_removed(volume: &mut TetMesh, touched: &mut Vec<u8>) {
     let mut it = keep.iter();
     touched.retain(|_| *it.next().expect("one flag per cell"));
     volume.regions.retain(|&r| r != REMOVED);
-    let mut id = vec![u32::MAX; volume.vertices.len()];
-    for t in &volume.tets {
-        for &v in t {
-            id[v as usize] = 0;
-        }
-    }
-    let mut vertices = Vec::new();
-    for (v, slot) in id.iter_mut().enumerate() {
-        if *slot == 0 {
-            *slot = vertices.len() as u32;
-            vertices.push(volume.vertices[v]);
-        }
-    }
-    volume.vertices = vertices;
-    for t in &mut volume.tets {
-        *t = t.map(|v| id[v as usize]);
-    }
+    volume.vertices = super::compact_vertices(&volume.vertices, &mut volume.tets);
 }
 
 #[cfg(test)]
