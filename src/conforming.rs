@@ -652,40 +652,34 @@ fn centre_labels(field: &mesh3::Field) -> Vec<u8> {
 
 /// Seed segments (grid frame): for each block of voxels about two edge
 /// lengths wide and each pair of labels, the first pair of neighbouring
-/// voxel centres whose labels differ; a structure on the grid's border also
-/// gets segments leaving the grid there.
+/// voxel centres whose labels differ. The window has background on every
+/// side ([`Window`]), so every interface lies between two voxel centres.
 fn seed_segments(field: &mesh3::Field, edge_mm: f64) -> Vec<[[f64; 3]; 2]> {
     let lab = centre_labels(field);
     let d = field.dims;
     let s = field.spacing;
     let min_s = s.iter().copied().fold(f64::INFINITY, f64::min);
     let block = ((2.0 * edge_mm / min_s).round() as usize).max(1);
-    let at = |i: usize, j: usize, k: usize| i + d[0] * (j + d[1] * k);
-    let pos = |p: [isize; 3]| [p[0] as f64 * s[0], p[1] as f64 * s[1], p[2] as f64 * s[2]];
+    let at = |p: [usize; 3]| p[0] + d[0] * (p[1] + d[1] * p[2]);
+    let pos = |p: [usize; 3]| [p[0] as f64 * s[0], p[1] as f64 * s[1], p[2] as f64 * s[2]];
     let mut first: BTreeMap<([usize; 3], u8, u8), [[f64; 3]; 2]> = BTreeMap::new();
     for k in 0..d[2] {
         for j in 0..d[1] {
             for i in 0..d[0] {
-                let a = lab[at(i, j, k)];
-                let p = [i as isize, j as isize, k as isize];
+                let p = [i, j, k];
+                let a = lab[at(p)];
                 for axis in 0..3 {
                     let mut q = p;
                     q[axis] += 1;
-                    let b = if q[axis] as usize == d[axis] {
-                        0 // leaving the grid: background outside
-                    } else {
-                        lab[at(q[0] as usize, q[1] as usize, q[2] as usize)]
-                    };
-                    let mut q0 = p;
-                    q0[axis] -= 1;
-                    let key = [i / block, j / block, k / block];
+                    if q[axis] == d[axis] {
+                        continue;
+                    }
+                    let b = lab[at(q)];
                     if a != b {
+                        let key = [i / block, j / block, k / block];
                         first
                             .entry((key, a.min(b), a.max(b)))
                             .or_insert([pos(p), pos(q)]);
-                    }
-                    if p[axis] == 0 && a != 0 {
-                        first.entry((key, 0, a)).or_insert([pos(p), pos(q0)]);
                     }
                 }
             }
