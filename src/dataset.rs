@@ -23,6 +23,8 @@ use crate::topology::{self, TopologyReport};
 pub const DIAGNOSIS_TABLE: &str = "diagnosis.csv";
 /// The label maps' folder.
 pub const LABELS_DIR: &str = "labels";
+/// Synthetic images of the label maps (`phantom --image`), same names.
+pub const IMAGES_DIR: &str = "images";
 /// Margin added to the cohort box's half side ([`cohort_mapping`]).
 pub const MAPPING_MARGIN: f64 = 0.05;
 
@@ -99,6 +101,15 @@ impl CohortDir {
 
     pub fn labels_dir(&self) -> PathBuf {
         self.root.join(LABELS_DIR)
+    }
+
+    pub fn images_dir(&self) -> PathBuf {
+        self.root.join(IMAGES_DIR)
+    }
+
+    /// The synthetic image of `subject` (same grid as its label map).
+    pub fn image_path(&self, subject: &str) -> PathBuf {
+        self.images_dir().join(format!("{subject}.nii.gz"))
     }
 
     /// The label map file of `subject`.

@@ -20,6 +20,7 @@
 //! - [`validate`]: the validation gate (`chdmesh validate`).
 //! - [`cohort`]: sweeps from a config (`chdmesh cohort`): shards, resume, gates, manifests.
 //! - [`meshio`], [`svmp`]: VTK/STL files and the svMultiPhysics layout.
+//! - [`synth`]: synthetic CT-like images for label maps (image-segmentation pairs, nnU-Net export).
 
 pub mod anatomy;
 // The bridge file's doc lists trip a doc-format lint; editing the file
@@ -47,6 +48,7 @@ pub mod preview;
 pub mod render;
 pub mod rng;
 pub mod svmp;
+pub mod synth;
 pub mod tetgen;
 pub mod topology;
 pub mod torch_ops;

@@ -153,6 +153,23 @@ fn slice_stats(map: &LabelMap, k: usize) -> Stats {
     s
 }
 
+/// [`plan_view`] whose field of view is the whole grid (an underlay shows
+/// the body around the heart); the slices still pass through the centroid.
+pub fn plan_grid_view(map: &LabelMap) -> View {
+    let mut view = plan_view(map);
+    let (_, mut lo, mut hi) = grid_extent(map);
+    for a in 0..3 {
+        let half: f64 = (0..3).map(|c| map.affine[(a, c)].abs()).sum::<f64>() * 0.5;
+        lo[a] -= half;
+        hi[a] += half;
+    }
+    let largest = (0..3).map(|a| hi[a] - lo[a]).fold(0.0, f64::max);
+    view.fov_lo_mm = lo;
+    view.fov_hi_mm = hi;
+    view.mm_per_px = largest / PANEL_TARGET_PX;
+    view
+}
+
 /// Centroid, field of view and scale for a map.
 pub fn plan_view(map: &LabelMap) -> View {
     let [nx, ny, nz] = map.dims;
@@ -263,6 +280,35 @@ pub struct Panel {
     /// World coordinate (mm) of the slice along the plane's fixed axis.
     pub slice_mm: f64,
     pub labels: Vec<u8>,
+    /// Grey levels of an underlay image (0..255), when drawn with one.
+    pub grey: Option<Vec<u8>>,
+}
+
+/// An image drawn under the labels: its values on the label map's grid
+/// (x fastest) and the window mapped to black..white.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Underlay {
+    pub values: Vec<f32>,
+    pub lo: f32,
+    pub hi: f32,
+}
+
+/// The grey window of an image: a cardiac CT window (level 150, width 900:
+/// fat dark grey, myocardium mid grey, contrast bright) when the values look
+/// like HU (air near -1000), else its 1st to 99th percentile.
+pub fn default_window(values: &[f32]) -> (f32, f32) {
+    let mut sorted: Vec<f32> = values.iter().copied().filter(|v| v.is_finite()).collect();
+    if sorted.is_empty() {
+        return (0.0, 1.0);
+    }
+    sorted.sort_by(f32::total_cmp);
+    let q = |p: f64| sorted[((sorted.len() - 1) as f64 * p).round() as usize];
+    if q(0.0) <= -900.0 {
+        (-300.0, 600.0)
+    } else {
+        let (lo, hi) = (q(0.01), q(0.99));
+        (lo, if hi > lo { hi } else { lo + 1.0 })
+    }
 }
 
 impl Panel {
@@ -272,9 +318,9 @@ impl Panel {
 }
 
 /// Samples the three panels (nearest neighbour in world mm) for a view.
-pub fn sample_panels(map: &LabelMap, view: &View) -> [Panel; 3] {
+pub fn sample_panels(map: &LabelMap, view: &View, underlay: Option<&Underlay>) -> [Panel; 3] {
     let inv = map.affine.try_inverse().unwrap_or_else(Matrix4::identity);
-    Plane::ALL.map(|p| sample_panel(map, &inv, view, p))
+    Plane::ALL.map(|p| sample_panel(map, underlay, &inv, view, p))
 }
 
 fn panel_px(view: &View, axis: usize) -> usize {
@@ -282,14 +328,20 @@ fn panel_px(view: &View, axis: usize) -> usize {
     ((ext / view.mm_per_px).round() as usize).max(1)
 }
 
-fn sample_panel(map: &LabelMap, inv: &Matrix4<f64>, view: &View, plane: Plane) -> Panel {
+fn sample_panel(
+    map: &LabelMap,
+    underlay: Option<&Underlay>,
+    inv: &Matrix4<f64>,
+    view: &View,
+    plane: Plane,
+) -> Panel {
     let (ah, av, af) = plane.axes();
     let (w, h) = (panel_px(view, ah), panel_px(view, av));
     let centre = |a: usize| 0.5 * (view.fov_lo_mm[a] + view.fov_hi_mm[a]);
     let (ch, cv) = (centre(ah), centre(av));
     let mpp = view.mm_per_px;
-    let mut labels = vec![0u8; w * h];
-    for (v, row) in labels.chunks_mut(w).enumerate() {
+    let mut voxels = vec![None; w * h];
+    for (v, row) in voxels.chunks_mut(w).enumerate() {
         for (u, out) in row.iter_mut().enumerate() {
             let mut p = [0.0; 3];
             p[af] = view.centroid_mm[af];
@@ -298,30 +350,43 @@ fn sample_panel(map: &LabelMap, inv: &Matrix4<f64>, view: &View, plane: Plane) -
             *out = lookup(map, inv, p);
         }
     }
+    let labels = voxels
+        .iter()
+        .map(|x| x.map_or(0, |i| map.data[i]))
+        .collect();
+    let grey = underlay.map(|u| {
+        let span = (u.hi - u.lo).max(1e-6);
+        voxels
+            .iter()
+            .map(|x| {
+                x.map_or(0, |i| {
+                    (255.0 * ((u.values[i] - u.lo) / span).clamp(0.0, 1.0)).round() as u8
+                })
+            })
+            .collect()
+    });
     Panel {
         plane,
         width: w,
         height: h,
         slice_mm: view.centroid_mm[af],
         labels,
+        grey,
     }
 }
 
-/// Label of the voxel nearest to world point `p`, 0 outside the grid.
-fn lookup(map: &LabelMap, inv: &Matrix4<f64>, p: [f64; 3]) -> u8 {
+/// Index of the voxel nearest to world point `p`; `None` outside the grid.
+fn lookup(map: &LabelMap, inv: &Matrix4<f64>, p: [f64; 3]) -> Option<usize> {
     let q = inv * Vector4::new(p[0], p[1], p[2], 1.0);
     let mut ijk = [0usize; 3];
     for a in 0..3 {
         let r = q[a].round();
         if !(r >= 0.0 && r < map.dims[a] as f64) {
-            return 0;
+            return None;
         }
         ijk[a] = r as usize;
     }
-    map.data
-        .get(map.index(ijk[0], ijk[1], ijk[2]))
-        .copied()
-        .unwrap_or(0)
+    Some(map.index(ijk[0], ijk[1], ijk[2])).filter(|&i| i < map.data.len())
 }
 
 /// Draws a panel at (x0, y0): structure colours, 1-px outlines, frame, letters.
@@ -330,10 +395,15 @@ fn draw_panel(img: &mut Image, panel: &Panel, x0: usize, y0: usize) {
     for v in 0..h {
         for u in 0..w {
             let l = panel.label(u, v);
-            let c = match label_color(l) {
-                None => PANEL_BG,
-                Some(c) if is_edge(panel, u, v, l) => darken(c),
-                Some(c) => c,
+            let edge = l != 0 && is_edge(panel, u, v, l);
+            let c = match (&panel.grey, label_color(l)) {
+                // With an underlay: the image in grey, the structures as
+                // outlines in their own colour.
+                (Some(_), Some(c)) if edge => c,
+                (Some(g), _) => [g[v * w + u]; 3],
+                (None, None) => PANEL_BG,
+                (None, Some(c)) if edge => darken(c),
+                (None, Some(c)) => c,
             };
             img.set(x0 + u, y0 + v, c);
         }
@@ -479,8 +549,20 @@ fn cell_width(panel: &Panel) -> usize {
 /// Renders the preview picture (see the module docs for what it shows).
 /// Never fails: a map without foreground shows its whole grid.
 pub fn render_preview(map: &LabelMap, title: &str) -> Image {
-    let view = plan_view(map);
-    let panels = sample_panels(map, &view);
+    render(map, None, title)
+}
+
+/// [`render_preview`] with `underlay` in grey under the structures' outlines.
+pub fn render_preview_with_underlay(map: &LabelMap, underlay: &Underlay, title: &str) -> Image {
+    render(map, Some(underlay), title)
+}
+
+fn render(map: &LabelMap, underlay: Option<&Underlay>, title: &str) -> Image {
+    let view = match underlay {
+        Some(_) => plan_grid_view(map),
+        None => plan_view(map),
+    };
+    let panels = sample_panels(map, &view, underlay);
     let conventions = conventions_line(&view);
 
     let cells: Vec<usize> = panels.iter().map(cell_width).collect();
@@ -528,4 +610,14 @@ pub fn render_preview(map: &LabelMap, title: &str) -> Image {
 /// temporary file in the same directory, then a rename). Errors name `path`.
 pub fn write_preview(path: &Path, map: &LabelMap, title: &str) -> Result<()> {
     write_png(path, &render_preview(map, title))
+}
+
+/// [`write_preview`] with an underlay image.
+pub fn write_preview_with_underlay(
+    path: &Path,
+    map: &LabelMap,
+    underlay: &Underlay,
+    title: &str,
+) -> Result<()> {
+    write_png(path, &render_preview_with_underlay(map, underlay, title))
 }

@@ -26,6 +26,7 @@ mod preview;
 mod rasterize;
 mod render;
 mod samples;
+mod synth;
 mod template_refine;
 mod tetgen;
 mod toolchain;

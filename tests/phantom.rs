@@ -29,6 +29,7 @@ fn coarse() -> CohortOptions {
         seed: 0,
         size: 80,
         spacing_mm: 2.0,
+        image: None,
     }
 }
 
@@ -170,6 +171,7 @@ fn same_seed_gives_byte_identical_cohorts_and_another_seed_differs() {
             seed,
             size: 64,
             spacing_mm: 2.5,
+            image: None,
             types: vec![],
         };
         phantom::write_cohort(&out, &opts, &|_, _| {}).unwrap();
@@ -202,6 +204,7 @@ fn the_written_cohort_has_its_table_and_records() {
         seed: 3,
         size: 64,
         spacing_mm: 2.5,
+        image: None,
         types: vec![],
     };
     let plans = phantom::write_cohort(dir.path(), &opts, &|_, _| {}).unwrap();

@@ -118,7 +118,7 @@ fn colour_counts(img: &Image) -> [usize; 7] {
 fn panel_areas(map: &LabelMap) -> [f64; 7] {
     let view = plan_view(map);
     let mut areas = [0.0; 7];
-    for panel in sample_panels(map, &view) {
+    for panel in sample_panels(map, &view, None) {
         for &l in &panel.labels {
             if let Some(s) = Structure::from_label(l) {
                 areas[s.index()] += view.mm_per_px * view.mm_per_px;
@@ -190,7 +190,7 @@ fn preview_is_written_decodes_and_shows_every_structure() {
 fn panels_follow_the_display_conventions() {
     let map = iso_phantom();
     let view = plan_view(&map);
-    let panels = sample_panels(&map, &view);
+    let panels = sample_panels(&map, &view, None);
     assert_eq!(panels.each_ref().map(|p| p.plane), Plane::ALL);
     assert_eq!(Plane::Axial.edge_letters(), ['R', 'L', 'A', 'P']);
     assert_eq!(Plane::Coronal.edge_letters(), ['R', 'L', 'S', 'I']);
@@ -341,7 +341,7 @@ fn real_heart_renders_in_anatomical_orientation() {
     };
     let view = plan_view(map);
     assert_eq!(view.foreground_voxels, 3_558_373);
-    let panels = sample_panels(map, &view);
+    let panels = sample_panels(map, &view, None);
     let largest = panels.iter().map(|p| p.width.max(p.height)).max().unwrap();
     assert!((300..=400).contains(&largest), "{largest} px");
 

@@ -24,6 +24,7 @@ fn phantom(size: usize, spacing_mm: f64) -> LabelMap {
         seed: 0,
         size,
         spacing_mm,
+        image: None,
     };
     let plan = SubjectPlan {
         name: "s".into(),
@@ -770,6 +771,7 @@ fn phantom_96(diagnosis: &str) -> LabelMap {
         seed: 0,
         size: 96,
         spacing_mm: 1.6,
+        image: None,
     };
     generate_subject(&plan, &opts).unwrap().1
 }

@@ -124,6 +124,7 @@ pub fn tiny_cohort(dir: &Path) {
             seed: 1,
             size: 48,
             spacing_mm: 3.5,
+            image: None,
         },
         &|_, _| {},
     )

@@ -133,6 +133,10 @@ pub struct SubjectArgs {
     /// (surfaces still correspond; volumes then do not).
     #[arg(long)]
     pub retetrahedralize: bool,
+    /// Also write a synthetic image of each subject's label map (image.nii.gz, its grid
+    /// and affine; seeded by --seed and the subject's name): ct or random.
+    #[arg(long, value_name = "MODE")]
+    pub image: Option<crate::synth::ImageMode>,
 }
 
 impl SubjectArgs {
@@ -153,6 +157,7 @@ impl SubjectArgs {
             },
             reject_inverted: self.reject_inverted,
             retetrahedralize: self.retetrahedralize,
+            image: self.image,
             ..GenerateOptions::default()
         })
     }

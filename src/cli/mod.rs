@@ -19,6 +19,7 @@ mod cohort;
 mod eval;
 mod generate;
 mod sample;
+mod synth;
 
 #[derive(Parser)]
 #[command(
@@ -72,17 +73,23 @@ enum Command {
     /// Evaluate several models (SDF4CHD, baselines) on the same split; one Dice and
     /// diagnosis-consistency table (compare.md, compare.json).
     Compare(eval::CompareArgs),
+    /// A synthetic CT-like image of a label map (same grid and affine): contrast-enhanced
+    /// cardiac CT in HU, or domain-randomised contrasts.
+    SynthImage(synth::SynthImageArgs),
+    /// Image-segmentation pairs of phantom cohorts and generated runs as an nnU-Net v2
+    /// raw dataset (imagesTr, labelsTr, dataset.json).
+    NnunetExport(synth::NnunetExportArgs),
     /// Decode label maps straight from sampled shape codes (any architecture, no meshes)
     /// and report how many `diagnose` as the requested type.
     Sample(sample::SampleArgs),
 }
 
-#[derive(Args)]
-struct LabelsArg {
+#[derive(Args, Clone)]
+pub struct LabelsArg {
     /// Label convention of the input file: imagechd (1 LV 2 RV 3 LA 4 RA 5 Myo 6 Ao 7 PA),
     /// mmwhs (1 Myo 2 LA 3 LV 4 RA 5 RV 6 Ao 7 PA) or mmwhs-raw (205/420/500/550/600/820/850).
     #[arg(long, default_value = "imagechd")]
-    labels: LabelConvention,
+    pub labels: LabelConvention,
 }
 
 impl LabelsArg {
@@ -112,6 +119,10 @@ struct PhantomArgs {
     /// Isotropic voxel spacing in mm.
     #[arg(long, default_value_t = 1.25)]
     spacing: f64,
+    /// Also write a synthetic image of every subject (images/<subject>.nii.gz, default
+    /// appearance options, seeded by --seed and the subject's name): ct or random.
+    #[arg(long, value_name = "MODE")]
+    image: Option<crate::synth::ImageMode>,
 }
 
 #[derive(Args)]
@@ -146,6 +157,14 @@ struct PreviewArgs {
     /// Title line (default: the file name and its diagnosis).
     #[arg(long)]
     title: Option<String>,
+    /// An image on the label map's grid (e.g. from synth-image), drawn as a grey
+    /// underlay with the structures as outlines.
+    #[arg(long)]
+    image: Option<PathBuf>,
+    /// Grey window of the underlay, LEVEL,WIDTH (default: 150,900 for HU images,
+    /// else the 1st to 99th percentile).
+    #[arg(long, value_name = "LEVEL,WIDTH", allow_hyphen_values = true)]
+    window: Option<String>,
 }
 
 #[derive(Args)]
@@ -382,6 +401,8 @@ pub fn run() -> Result<ExitCode> {
         Command::Eval(a) => eval::run_eval(a),
         Command::Compare(a) => eval::run_compare(a),
         Command::Sample(a) => sample::run_sample(a),
+        Command::SynthImage(a) => synth::run_synth_image(a),
+        Command::NnunetExport(a) => synth::run_nnunet_export(a),
     }
 }
 
@@ -429,6 +450,11 @@ fn run_phantom(a: PhantomArgs) -> Result<ExitCode> {
         seed: a.seed,
         size: a.size,
         spacing_mm: a.spacing,
+        image: a.image.map(|mode| crate::synth::SynthOptions {
+            mode,
+            seed: a.seed,
+            ..crate::synth::SynthOptions::default()
+        }),
     };
     let t = Instant::now();
     let plans = phantom::write_cohort(&a.out, &opts, &progress_printer("phantom"))?;
@@ -525,9 +551,56 @@ fn run_preview(a: PreviewArgs) -> Result<ExitCode> {
             format!("{name}  diagnosis: {d}")
         }
     };
-    preview::write_preview(&a.output, &map, &title)?;
+    match &a.image {
+        Some(path) => {
+            let underlay = read_underlay(path, &map, a.window.as_deref())?;
+            preview::write_preview_with_underlay(&a.output, &map, &underlay, &title)?;
+        }
+        None => preview::write_preview(&a.output, &map, &title)?,
+    }
     println!("wrote {}", a.output.display());
     Ok(ExitCode::SUCCESS)
+}
+
+/// The image at `path` as a grey underlay of `map`: the same grid and
+/// affine (to f32 precision, as both come from NIfTI headers) are required.
+fn read_underlay(path: &Path, map: &LabelMap, window: Option<&str>) -> Result<preview::Underlay> {
+    let (hdr, values) = nifti::read_values(path)?;
+    let affine = hdr.affine_mm();
+    let close = (0..3).all(|r| {
+        (0..4).all(|c| {
+            (affine[(r, c)] - map.affine[(r, c)]).abs() <= 1e-4 * (1.0 + map.affine[(r, c)].abs())
+        })
+    });
+    if hdr.dims != map.dims || !close {
+        bail!(
+            "{}: the image's grid {:?} and affine differ from the label map's {:?}: an underlay must share the map's grid",
+            path.display(),
+            hdr.dims,
+            map.dims
+        );
+    }
+    let values: Vec<f32> = values.iter().map(|&v| v as f32).collect();
+    let (lo, hi) = match window {
+        Some(w) => parse_window(w)?,
+        None => preview::default_window(&values),
+    };
+    Ok(preview::Underlay { values, lo, hi })
+}
+
+/// `LEVEL,WIDTH` -> the grey range.
+fn parse_window(w: &str) -> Result<(f32, f32)> {
+    let parts: Vec<f64> = w
+        .split(',')
+        .map(|p| p.trim().parse::<f64>())
+        .collect::<Result<_, _>>()
+        .map_err(|_| anyhow::anyhow!("--window must be LEVEL,WIDTH (got '{w}')"))?;
+    match parts[..] {
+        [l, wd] if l.is_finite() && wd.is_finite() && wd > 0.0 => {
+            Ok(((l - wd / 2.0) as f32, (l + wd / 2.0) as f32))
+        }
+        _ => bail!("--window must be LEVEL,WIDTH with a positive width (got '{w}')"),
+    }
 }
 
 fn run_info(a: InfoArgs) -> Result<ExitCode> {

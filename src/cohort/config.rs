@@ -68,6 +68,8 @@ pub struct Outputs {
     pub raster_spacing_mm: f64,
     /// TetGen on each pushed surface instead of pushing the template's tets.
     pub retetrahedralize: bool,
+    /// A synthetic image of each subject's label map (`image.nii.gz`): `ct` or `random`.
+    pub image: Option<crate::synth::ImageMode>,
 }
 
 impl Default for Outputs {
@@ -79,6 +81,7 @@ impl Default for Outputs {
             contact_sheet_columns: 10,
             raster_spacing_mm: 1.25,
             retetrahedralize: false,
+            image: None,
         }
     }
 }
@@ -246,6 +249,7 @@ impl SweepConfig {
                 svmp: self.outputs.svmp,
             },
             retetrahedralize: self.outputs.retetrahedralize,
+            image: self.outputs.image,
             run_key: self.run_key(model_fingerprint),
             ..GenerateOptions::default()
         }
@@ -257,7 +261,7 @@ impl SweepConfig {
     /// it: changing a gate re-judges finished subjects without redoing them.
     pub fn run_key(&self, model_fingerprint: &str) -> String {
         let o = &self.outputs;
-        let text = format!(
+        let mut text = format!(
             "chdmesh-sweep-v1\nmodel={model_fingerprint}\nseed={}\ncode={}\ntemplate={}\nstl={} svmp={} raster={} retet={}\n",
             self.seed,
             self.code_source().describe(),
@@ -267,6 +271,10 @@ impl SweepConfig {
             o.raster_spacing_mm,
             o.retetrahedralize
         );
+        // Only when set, so the keys of sweeps without images stay as they were.
+        if let Some(mode) = o.image {
+            text.push_str(&format!("image={mode}\n"));
+        }
         format!("{:x}", Sha256::digest(text.as_bytes()))
     }
 }

@@ -65,6 +65,9 @@ pub struct GenerateOptions {
     /// TetGen on every pushed surface instead of pushing the template's tets.
     pub retetrahedralize: bool,
     pub validate: ValidateOptions,
+    /// Also write a synthetic image of the rasterised label map
+    /// (`image.nii.gz`, seeded by the run's seed and the subject's name).
+    pub image: Option<crate::synth::ImageMode>,
     /// Copied into every record: a key of everything that decides a
     /// subject's files, so a resumed sweep can tell a finished subject of
     /// the same settings from a stale one (empty outside sweeps).
@@ -81,6 +84,7 @@ impl Default for GenerateOptions {
             reject_inverted: false,
             retetrahedralize: false,
             validate: ValidateOptions::default(),
+            image: None,
             run_key: String::new(),
         }
     }
@@ -153,6 +157,9 @@ pub struct SubjectTimes {
     pub validate_s: f64,
     pub rasterize_s: f64,
     pub diagnose_s: f64,
+    /// Making the synthetic image (0 without one).
+    #[serde(default)]
+    pub image_s: f64,
     pub write_s: f64,
     pub total_s: f64,
 }
@@ -206,6 +213,9 @@ pub struct SubjectRecord {
     /// volumes).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub volume: Option<VolumeRecord>,
+    /// What was drawn for `image.nii.gz` (absent without an image).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub image: Option<crate::synth::Appearance>,
 }
 
 /// A file-system friendly name of a diagnosis: `VSD+ToF` -> `VSD_ToF`.
@@ -450,6 +460,19 @@ pub fn generate_subject_with_code(
     let t = Instant::now();
     let topo = topology::analyse(&map, topology::DEFAULT_MIN_CONTACT_MM2);
     times.diagnose_s = t.elapsed().as_secs_f64();
+    let t = Instant::now();
+    let image = opts
+        .image
+        .map(|mode| {
+            let o = crate::synth::SynthOptions {
+                mode,
+                seed: opts.seed,
+                ..crate::synth::SynthOptions::default()
+            };
+            crate::synth::synthesize(&map, &o, &name)
+        })
+        .transpose()?;
+    times.image_s = t.elapsed().as_secs_f64();
     let diagnosis_matches = template.diagnosis.is_binary() && topo.diagnosis == template.diagnosis;
 
     let mut failures: Vec<String> = report
@@ -488,11 +511,16 @@ pub fn generate_subject_with_code(
         files: Vec::new(),
         run_key: opts.run_key.clone(),
         volume,
+        image: image.as_ref().map(|i| i.appearance.clone()),
+    };
+    let written = Written {
+        anatomy: &anatomy,
+        map: &map,
+        image: image.as_ref(),
     };
     write_subject(
         &out.join(&name),
-        &anatomy,
-        &map,
+        &written,
         &opts.outputs,
         &mut record,
         clock,
@@ -564,30 +592,44 @@ fn structure_records(
     (structures, inverted)
 }
 
+/// What a subject's folder is written from.
+struct Written<'a> {
+    anatomy: &'a Anatomy,
+    map: &'a LabelMap,
+    image: Option<&'a crate::synth::SynthImage>,
+}
+
 /// Writes a subject's files into `final_dir` (written whole, so the folder
 /// is complete or absent), completing `record`
 /// with the file list and the write and total times.
 fn write_subject(
     final_dir: &Path,
-    anatomy: &Anatomy,
-    map: &LabelMap,
+    subject: &Written,
     outputs: &OutputOptions,
     record: &mut SubjectRecord,
     clock: Instant,
 ) -> Result<()> {
     let t = Instant::now();
     write_dir_atomically(final_dir, ExistingDir::Replace { check: None }, |tmp| {
-        let written = match &anatomy.conforming {
+        let written = match &subject.anatomy.conforming {
             Some(c) => crate::conforming::write_conforming(tmp, &c.mesh, outputs)?,
-            None => write_outputs(tmp, &anatomy.structures, outputs)?,
+            None => write_outputs(tmp, &subject.anatomy.structures, outputs)?,
         };
-        nifti::write_label_map(&tmp.join("labels.nii.gz"), map, LabelConvention::ImageChd)?;
+        nifti::write_label_map(
+            &tmp.join("labels.nii.gz"),
+            subject.map,
+            LabelConvention::ImageChd,
+        )?;
         record.files = written
             .iter()
             .filter_map(|p| p.strip_prefix(tmp).ok())
             .map(|p| p.display().to_string())
             .collect();
         record.files.push("labels.nii.gz".into());
+        if let Some(image) = subject.image {
+            image.write(&tmp.join("image.nii.gz"))?;
+            record.files.push("image.nii.gz".into());
+        }
         record.files.push("record.json".into());
         record.timings.write_s = t.elapsed().as_secs_f64();
         record.timings.total_s = clock.elapsed().as_secs_f64();

@@ -987,7 +987,63 @@ pub fn write_label_map(path: &Path, map: &LabelMap, convention: LabelConvention)
     } else {
         Datatype::Int16
     };
-    let header = encode_header(map, datatype, convention, &values).map_err(invalid)?;
+    let spec = HeaderSpec {
+        dims: map.dims,
+        affine: &map.affine,
+        datatype,
+        intent: INTENT_LABEL,
+        cal: (0.0, values.iter().copied().max().unwrap_or(0) as f32),
+        descrip: format!("chdmesh label map, labels {}", convention.name()),
+    };
+    let header = encode_header(&spec).map_err(invalid)?;
+    write_nifti_file(path, |w| {
+        write_label_body(w, &header, map, datatype, &values)
+    })
+}
+
+/// Writes an int16 intensity image (e.g. Hounsfield units) on the grid
+/// `dims` with `affine` (mm), the header written exactly as a label map's
+/// (same sform and qform bytes for the same affine), with intent none and
+/// `cal_min`/`cal_max` the data's range. Atomic, gzip by the `.gz` name.
+pub fn write_i16_image(
+    path: &Path,
+    dims: [usize; 3],
+    affine: &Matrix4<f64>,
+    data: &[i16],
+    descrip: &str,
+) -> Result<()> {
+    let invalid =
+        |reason: String| Error::Invalid(format!("cannot write {}: {reason}", path.display()));
+    check_grid(dims, data.len()).map_err(invalid)?;
+    let lo = data.iter().copied().min().unwrap_or(0);
+    let hi = data.iter().copied().max().unwrap_or(0);
+    let spec = HeaderSpec {
+        dims,
+        affine,
+        datatype: Datatype::Int16,
+        intent: 0,
+        cal: (lo as f32, hi as f32),
+        descrip: descrip.to_string(),
+    };
+    let header = encode_header(&spec).map_err(invalid)?;
+    write_nifti_file(path, |w| {
+        w.write_all(&header)?;
+        let mut buf = Vec::with_capacity(CHUNK_VOXELS * 2);
+        for chunk in data.chunks(CHUNK_VOXELS) {
+            buf.clear();
+            buf.extend(chunk.iter().flat_map(|v| v.to_le_bytes()));
+            w.write_all(&buf)?;
+        }
+        Ok(())
+    })
+}
+
+/// Writes header and body through `body`, gzip-compressed (fixed level,
+/// mtime 0, no name: reproducible bytes) when the name ends in `.gz`.
+fn write_nifti_file(
+    path: &Path,
+    body: impl FnOnce(&mut dyn Write) -> io::Result<()>,
+) -> Result<()> {
     let gzip = path
         .file_name()
         .is_some_and(|n| n.to_string_lossy().to_ascii_lowercase().ends_with(".gz"));
@@ -998,31 +1054,35 @@ pub fn write_label_map(path: &Path, map: &LabelMap, convention: LabelConvention)
                 BufWriter::with_capacity(1 << 20, file),
                 Compression::new(GZIP_LEVEL),
             );
-            write_body(&mut w, &header, map, datatype, &values)?;
+            body(&mut w)?;
             w.finish()?.flush()
         } else {
             let mut w = BufWriter::with_capacity(1 << 20, file);
-            write_body(&mut w, &header, map, datatype, &values)?;
+            body(&mut w)?;
             w.flush()
         }
     })
 }
 
-fn check_writable(map: &LabelMap) -> std::result::Result<(), String> {
-    let n: usize = map.dims.iter().product();
-    if map.data.len() != n {
+/// Grid dimensions NIfTI-1 can hold, matching the data's length.
+fn check_grid(dims: [usize; 3], len: usize) -> std::result::Result<(), String> {
+    let n: usize = dims.iter().product();
+    if len != n {
         return Err(format!(
-            "the map has {} voxels but its dimensions {:?} need {n}",
-            map.data.len(),
-            map.dims
+            "the data have {len} voxels but the dimensions {dims:?} need {n}"
         ));
     }
-    if let Some(&d) = map.dims.iter().find(|&&d| d == 0 || d > i16::MAX as usize) {
+    if let Some(&d) = dims.iter().find(|&&d| d == 0 || d > i16::MAX as usize) {
         return Err(format!(
             "dimension {d} cannot be stored in NIfTI-1 (1 to {})",
             i16::MAX
         ));
     }
+    Ok(())
+}
+
+fn check_writable(map: &LabelMap) -> std::result::Result<(), String> {
+    check_grid(map.dims, map.data.len())?;
     if let Some(l) = map.data.iter().find(|&&l| l > 7) {
         return Err(format!(
             "the map holds label {l}, which is not an internal label (0 to 7)"
@@ -1031,8 +1091,8 @@ fn check_writable(map: &LabelMap) -> std::result::Result<(), String> {
     Ok(())
 }
 
-fn write_body<W: Write>(
-    w: &mut W,
+fn write_label_body(
+    w: &mut dyn Write,
     header: &[u8],
     map: &LabelMap,
     datatype: Datatype,
@@ -1055,23 +1115,35 @@ fn write_body<W: Write>(
     Ok(())
 }
 
-/// The 352-byte little-endian header (348 + an empty extension flag).
-fn encode_header(
-    map: &LabelMap,
+/// What a written header says besides the fixed fields.
+struct HeaderSpec<'a> {
+    dims: [usize; 3],
+    affine: &'a Matrix4<f64>,
     datatype: Datatype,
-    convention: LabelConvention,
-    values: &[i64; 8],
-) -> std::result::Result<Vec<u8>, String> {
-    let q = qform_of(&map.affine)?;
+    intent: i16,
+    /// `cal_min`, `cal_max`: the display range.
+    cal: (f32, f32),
+    descrip: String,
+}
+
+/// The 352-byte little-endian header (348 + an empty extension flag).
+fn encode_header(spec: &HeaderSpec) -> std::result::Result<Vec<u8>, String> {
+    let HeaderSpec {
+        dims,
+        affine,
+        datatype,
+        ..
+    } = *spec;
+    let q = qform_of(affine)?;
     let mut h = vec![0u8; SINGLE_VOX_OFFSET];
     let mut put = |at: usize, b: &[u8]| h[at..at + b.len()].copy_from_slice(b);
     put(0, &(HEADER_SIZE as i32).to_le_bytes());
     put(38, b"r");
     let dim = [
         3,
-        map.dims[0] as i16,
-        map.dims[1] as i16,
-        map.dims[2] as i16,
+        dims[0] as i16,
+        dims[1] as i16,
+        dims[2] as i16,
         1,
         1,
         1,
@@ -1080,7 +1152,7 @@ fn encode_header(
     for (i, d) in dim.iter().enumerate() {
         put(40 + 2 * i, &d.to_le_bytes());
     }
-    put(68, &INTENT_LABEL.to_le_bytes());
+    put(68, &spec.intent.to_le_bytes());
     put(70, &datatype.code().to_le_bytes());
     put(72, &(8 * datatype.size() as i16).to_le_bytes());
     let pixdim = [
@@ -1092,10 +1164,10 @@ fn encode_header(
     put(108, &(SINGLE_VOX_OFFSET as f32).to_le_bytes());
     put(112, &1.0f32.to_le_bytes()); // scl_slope: values are stored as is
     put(123, &[2]); // xyzt_units: mm, time unknown
-    let cal_max = values.iter().copied().max().unwrap_or(0) as f32;
-    put(124, &cal_max.to_le_bytes());
-    let descrip = format!("chdmesh label map, labels {}", convention.name());
-    put(148, &descrip.as_bytes()[..descrip.len().min(79)]);
+    put(124, &spec.cal.1.to_le_bytes()); // cal_max
+    put(128, &spec.cal.0.to_le_bytes()); // cal_min
+    let descrip = spec.descrip.as_bytes();
+    put(148, &descrip[..descrip.len().min(79)]);
     put(252, &1i16.to_le_bytes()); // qform_code: scanner
     put(254, &1i16.to_le_bytes()); // sform_code: scanner
     for (i, v) in q.bcd.iter().chain(&q.offset).enumerate() {
@@ -1103,10 +1175,7 @@ fn encode_header(
     }
     for r in 0..3 {
         for c in 0..4 {
-            put(
-                280 + 16 * r + 4 * c,
-                &(map.affine[(r, c)] as f32).to_le_bytes(),
-            );
+            put(280 + 16 * r + 4 * c, &(affine[(r, c)] as f32).to_le_bytes());
         }
     }
     put(344, b"n+1\0");

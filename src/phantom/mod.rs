@@ -52,6 +52,9 @@ pub struct CohortOptions {
     pub seed: u64,
     pub size: usize,
     pub spacing_mm: f64,
+    /// Also write a synthetic image of every subject (`images/`), seeded by
+    /// this option's seed and the subject's name.
+    pub image: Option<crate::synth::SynthOptions>,
 }
 
 impl Default for CohortOptions {
@@ -62,6 +65,7 @@ impl Default for CohortOptions {
             seed: 0,
             size: 128,
             spacing_mm: 1.25,
+            image: None,
         }
     }
 }
@@ -356,18 +360,34 @@ pub fn write_cohort(
     let folder = dataset::CohortDir::new(out);
     let labels_dir = folder.labels_dir();
     std::fs::create_dir_all(&labels_dir).map_err(|e| Error::io(&labels_dir, e))?;
+    if opts.image.is_some() {
+        let dir = folder.images_dir();
+        std::fs::create_dir_all(&dir).map_err(|e| Error::io(&dir, e))?;
+    }
     let done = std::sync::atomic::AtomicUsize::new(0);
-    let params: Vec<HeartParams> = plans
+    let written: Vec<(HeartParams, Option<crate::synth::Appearance>)> = plans
         .par_iter()
         .map(|plan| {
             let (params, map) = generate_subject(plan, opts)?;
             let file = folder.label_path(&plan.name);
             nifti::write_label_map(&file, &map, LabelConvention::ImageChd)?;
+            let appearance = match &opts.image {
+                Some(o) => {
+                    let image = crate::synth::synthesize(&map, o, &plan.name)?;
+                    image.write(&folder.image_path(&plan.name))?;
+                    Some(image.appearance)
+                }
+                None => None,
+            };
             let n = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
             progress(n, plans.len());
-            Ok(params)
+            Ok((params, appearance))
         })
         .collect::<Result<_>>()?;
+    let (params, appearances): (Vec<HeartParams>, Vec<_>) = written.into_iter().unzip();
+    if opts.image.is_some() {
+        write_appearances(&folder, &plans, &appearances)?;
+    }
     let record = CohortRecord {
         generator: "chdmesh phantom",
         version: env!("CARGO_PKG_VERSION"),
@@ -395,6 +415,20 @@ pub fn write_cohort(
     crate::fsutil::write_atomic(&out.join("subjects.json"), &json)?;
     crate::fsutil::write_atomic(&folder.table_path(), diagnosis_csv(&plans).as_bytes())?;
     Ok(plans)
+}
+
+/// `images/appearance.json`: what was drawn for every subject's image.
+fn write_appearances(
+    folder: &dataset::CohortDir,
+    plans: &[SubjectPlan],
+    appearances: &[Option<crate::synth::Appearance>],
+) -> Result<()> {
+    let mut by_subject = serde_json::Map::new();
+    for (p, a) in plans.iter().zip(appearances) {
+        by_subject.insert(p.name.clone(), serde_json::to_value(a)?);
+    }
+    let path = folder.images_dir().join("appearance.json");
+    crate::fsutil::write_atomic(&path, &serde_json::to_vec_pretty(&by_subject)?)
 }
 
 #[cfg(test)]
