@@ -90,7 +90,10 @@ fn template_stage_flow_stage_and_records() {
     let out = Path::new(env!("CARGO_MANIFEST_DIR")).join("target/generate-samples");
     let _ = std::fs::remove_dir_all(&out);
     std::fs::create_dir_all(&out).unwrap();
-    let opts = GenerateOptions::default();
+    let opts = GenerateOptions {
+        image: Some(chdmesh::synth::ImageMode::Ct),
+        ..GenerateOptions::default()
+    };
     let r0 = generate::generate_subject(&m, &t, &opts, 0, &out).unwrap();
     let r1 = generate::generate_subject(&m, &t, &opts, 1, &out).unwrap();
     let a0 = generate::push_template(
@@ -160,6 +163,16 @@ fn template_stage_flow_stage_and_records() {
         let json: serde_json::Value =
             serde_json::from_slice(&std::fs::read(dir.join("record.json")).unwrap()).unwrap();
         assert_eq!(json["subject"], r.subject);
+        // The image-segmentation pair: the image on the label map's grid.
+        use chdmesh::labelmap::nifti::read_header;
+        let (img, lab) = (
+            read_header(&dir.join("image.nii.gz")).unwrap(),
+            read_header(&dir.join("labels.nii.gz")).unwrap(),
+        );
+        assert_eq!((img.dims, img.srow), (lab.dims, lab.srow));
+        assert!(r.files.iter().any(|f| f == "image.nii.gz"));
+        let a = r.image.as_ref().expect("the record says what was drawn");
+        assert_eq!((a.seed, a.case.as_str()), (opts.seed, r.subject.as_str()));
     }
     assert!(!out.read_dir().unwrap().any(|e| e
         .unwrap()

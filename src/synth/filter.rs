@@ -150,9 +150,18 @@ mod tests {
     fn smooth_field_has_unit_deviation_and_is_reproducible() {
         let dims = [40, 40, 40];
         let f = smooth_field(dims, [1.5; 3], 7);
-        let n = f.len() as f64;
-        let mean = f.iter().map(|&x| x as f64).sum::<f64>() / n;
-        let sd = (f.iter().map(|&x| (x as f64 - mean).powi(2)).sum::<f64>() / n).sqrt();
+        // Away from the border, where the replicated edge correlates the taps.
+        let inner: Vec<f64> = (0..f.len())
+            .filter(|&v| {
+                [v % 40, (v / 40) % 40, v / 1600]
+                    .iter()
+                    .all(|&c| (5..35).contains(&c))
+            })
+            .map(|v| f[v] as f64)
+            .collect();
+        let n = inner.len() as f64;
+        let mean = inner.iter().sum::<f64>() / n;
+        let sd = (inner.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / n).sqrt();
         assert!(
             mean.abs() < 0.1 && (sd - 1.0).abs() < 0.15,
             "mean {mean} sd {sd}"

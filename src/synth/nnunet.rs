@@ -318,7 +318,8 @@ mod tests {
     #[test]
     fn padding_keeps_every_voxel_where_it_was_in_the_world() {
         let mut map = LabelMap::isotropic([4, 5, 6], 2.0, [10.0, -3.0, 7.0]);
-        map.data[map.index(1, 2, 3)] = 5;
+        let v = map.index(1, 2, 3);
+        map.data[v] = 5;
         let p = pad_to_fov(&map, 20.0).unwrap();
         assert_eq!(p.dims, [10, 10, 10]);
         let (i, _) = p.data.iter().enumerate().find(|(_, &l)| l == 5).unwrap();

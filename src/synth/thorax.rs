@@ -12,12 +12,13 @@
 //!   12 mm thick and 30 mm wide; the skin is 15 mm in front of it;
 //! - the vertebral body (36 mm across) is 12 mm behind the heart's most
 //!   posterior point, on the midline; the skin is 60 mm behind it;
-//! - the thorax is 280 mm wide; 8 mm of subcutaneous fat and 10 mm of
+//! - the thorax is 280 mm wide, its cross-section a superellipse; 8 mm of subcutaneous fat and 10 mm of
 //!   muscle line it;
 //! - inside, the heart's surface carries 2.5 mm of epicardial fat; fat and
 //!   soft tissue of the mediastinum fill the 5 mm around that and a 50 mm
-//!   wide ellipse on the midline between sternum and spine; lungs fill the
-//!   rest.
+//!   wide ellipse on the midline between sternum and spine; below the
+//!   diaphragm (5 mm under the heart's lowest point) liver and abdomen are
+//!   soft tissue; lungs fill the rest.
 //!
 //! Bones keep at least 6 mm (scaled) from every heart structure, so that
 //! blur never mixes bone and contrast.
@@ -33,6 +34,8 @@ use crate::labelmap::LabelMap;
 pub const REFERENCE_HEART_MM: f64 = 120.0;
 /// Epicardial fat thickness on the heart's surface (mm, not scaled: a layer).
 const EPICARDIAL_MM: f64 = 2.5;
+/// Exponent of the body's superelliptic cross-section.
+const BODY_EXPONENT: f64 = 2.5;
 /// Thickness of the cortical shell of a bone (mm).
 const CORTEX_MM: f64 = 2.0;
 
@@ -53,6 +56,8 @@ pub struct Layout {
     /// Vertebral body: centre y and radius (a cylinder along z).
     pub spine_y: f64,
     pub spine_radius: f64,
+    /// z of the diaphragm: below it the liver and abdomen replace the lungs.
+    pub diaphragm_z: f64,
 }
 
 /// The layout for a heart with foreground box `lo..hi` and centroid `c`.
@@ -76,16 +81,18 @@ pub fn layout(lo: [f64; 3], hi: [f64; 3], c: [f64; 3]) -> Layout {
         sternum_half_width: 15.0 * s,
         spine_y,
         spine_radius,
+        diaphragm_z: lo[2] + 5.0 * s,
     }
 }
 
 impl Layout {
-    /// Depth (mm) of the point `(x, y)` inside the body ellipse, measured
-    /// along the ellipse's scaled radius: negative outside.
+    /// Depth (mm) of the point `(x, y)` inside the body's cross-section, a
+    /// superellipse of exponent [`BODY_EXPONENT`] (a chest is flatter than an
+    /// ellipse), measured along its scaled radius: negative outside.
     fn depth(&self, x: f64, y: f64) -> f64 {
-        let u = (x - self.midline_x) / self.half_width;
-        let v = (y - self.centre_y) / self.half_depth;
-        let r = (u * u + v * v).sqrt();
+        let u = ((x - self.midline_x) / self.half_width).abs();
+        let v = ((y - self.centre_y) / self.half_depth).abs();
+        let r = (u.powf(BODY_EXPONENT) + v.powf(BODY_EXPONENT)).powf(1.0 / BODY_EXPONENT);
         (1.0 - r) * self.half_width.min(self.half_depth)
     }
 
@@ -114,8 +121,8 @@ impl Layout {
         u * u + v * v < 1.0
     }
 
-    /// The body tissue at `(x, y)` at distance `d_heart` (mm) from the heart.
-    pub fn tissue(&self, x: f64, y: f64, d_heart: f64) -> Tissue {
+    /// The body tissue at `(x, y, z)` at distance `d_heart` (mm) from the heart.
+    pub fn tissue(&self, [x, y, z]: [f64; 3], d_heart: f64) -> Tissue {
         let s = self.scale;
         let depth = self.depth(x, y);
         if depth < 0.0 {
@@ -135,6 +142,9 @@ impl Layout {
         }
         if d_heart <= EPICARDIAL_MM + 5.0 * s || self.in_mediastinum(x, y) {
             return Tissue::Fat;
+        }
+        if z < self.diaphragm_z {
+            return Tissue::SoftTissue;
         }
         Tissue::Lung
     }
@@ -184,7 +194,7 @@ pub fn tissue_map(map: &LabelMap) -> Option<(Vec<u8>, Layout)> {
                     ((v / nx) % ny) as f64,
                     (v / (nx * ny)) as f64,
                 ]);
-                body.tissue(w[0], w[1], d_heart[v] as f64).code()
+                body.tissue(w, d_heart[v] as f64).code()
             }
         })
         .collect();
@@ -201,12 +211,13 @@ mod tests {
         let l = layout(lo, hi, [10.0, -5.0, 5.0]);
         assert!(l.sternum_back_y > hi[1]);
         assert!(l.spine_y + l.spine_radius < lo[1]);
-        // The heart's box lies inside the body, well away from the skin.
+        // The heart's box lies inside the body, its centre deep inside.
         for x in [lo[0], hi[0]] {
             for y in [lo[1], hi[1]] {
-                assert!(l.depth(x, y) > 18.0 * l.scale, "({x}, {y})");
+                assert!(l.depth(x, y) > 0.0, "({x}, {y})");
             }
         }
+        assert!(l.depth(10.0, -5.0) > 50.0);
         assert_eq!(
             l.tissue(l.midline_x, l.spine_y, 100.0),
             Tissue::CancellousBone

@@ -221,10 +221,16 @@ mod tests {
     }
 
     #[test]
-    fn enhanced_blood_is_brighter_than_myocardium_in_every_phase() {
+    fn enhanced_blood_is_brighter_than_myocardium() {
         for phase in ContrastPhase::ALL {
             let myo = ct_appearance(Tissue::Heart(Structure::Myo), phase).mean.1;
-            for s in Structure::ALL.into_iter().filter(|s| s.is_blood_pool()) {
+            // In the arterial phase the saline-washed right heart may not be.
+            let enhanced = |s: &Structure| {
+                s.is_blood_pool()
+                    && (phase != ContrastPhase::Arterial
+                        || matches!(s, Structure::LV | Structure::LA | Structure::Ao))
+            };
+            for s in Structure::ALL.into_iter().filter(enhanced) {
                 assert!(
                     ct_appearance(Tissue::Heart(s), phase).mean.0 > myo,
                     "{s} {phase:?}"

@@ -91,3 +91,14 @@ def test_subjects_share_connectivity_and_load():
     data = np.asarray(img.dataobj)
     assert set(np.unique(data)) <= set(range(8)) and (data > 0).sum() > 100
     assert abs(abs(np.linalg.det(img.affine[:3, :3])) - 1.25 ** 3) < 1e-3
+
+
+def test_generated_image_pairs_with_its_label_map():
+    for d in subjects():
+        lab = nib.load(d / "labels.nii.gz")
+        img = nib.load(d / "image.nii.gz")
+        labels, image = np.asarray(lab.dataobj), np.asarray(img.dataobj)
+        assert image.dtype == np.int16 and image.shape == labels.shape
+        assert np.array_equal(img.affine, lab.affine)  # bit-identical
+        pools = np.isin(labels, [1, 2, 3, 4, 6, 7])
+        assert np.median(image[pools]) > 200  # contrast-enhanced blood (HU)
