@@ -68,7 +68,8 @@ fn main() {
             == one.install(|| synthesize(&map, &o, "b").unwrap().data);
         assert!(same, "{mode}: the thread count changed the image");
         println!(
-            "  {mode:<6}: {all:.3} s with {cores} threads, {single:.3} s with 1 (speed-up {:.2}x); {:.2}x the label map's build, {:.2}x its write; {:.2} of the 1 s target",
+            "  {:<6}: {all:.3} s with {cores} threads, {single:.3} s with 1 (speed-up {:.2}x); {:.2}x the label map's build, {:.2}x its write; {:.2} of the 1 s target",
+            mode.name(),
             single / all,
             all / build,
             all / write,

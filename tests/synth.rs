@@ -212,7 +212,10 @@ fn synth_image_refuses_bad_input_and_writes_nothing() {
     // Labels outside the convention: value 9 in an ImageCHD map.
     let raw = crate::util::RawNifti::new([6, 6, 6], 2, vec![9; 216], false);
     let bad = raw.write(dir.path(), "nine.nii");
-    // A 2-D map: one slice.
+    // A 2-D file (dim[0] = 2), and a 3-D one of a single slice.
+    let mut two_d = crate::util::RawNifti::new([6, 6, 1], 2, vec![1; 36], false);
+    two_d.dim[0] = 2;
+    let two_d = two_d.write(dir.path(), "two_d.nii");
     let mut flat = LabelMap::isotropic([12, 12, 1], 1.0, [0.0; 3]);
     flat.data[40] = 1;
     let flat_path = dir.path().join("flat.nii.gz");
@@ -225,8 +228,9 @@ fn synth_image_refuses_bad_input_and_writes_nothing() {
         LabelConvention::ImageChd,
     )
     .unwrap();
-    let cases: [(&[&str], &str); 4] = [
+    let cases: [(&[&str], &str); 5] = [
         (&["synth-image", bad.to_str().unwrap(), "-o", o], "nine.nii"),
+        (&["synth-image", two_d.to_str().unwrap(), "-o", o], "2-D"),
         (
             &["synth-image", flat_path.to_str().unwrap(), "-o", o],
             "2-D",
@@ -267,7 +271,7 @@ fn synth_image_refuses_bad_input_and_writes_nothing() {
         .unwrap()
         .map(|e| e.unwrap().file_name())
         .collect();
-    assert_eq!(left.len(), 3, "{left:?}");
+    assert_eq!(left.len(), 4, "{left:?}");
 }
 
 #[test]
@@ -318,9 +322,12 @@ fn phantom_images_and_the_nnunet_export_share_grids_and_refuse_to_overwrite() {
     for s in Structure::ALL {
         assert_eq!(json["labels"][s.name()], s.label() as u64);
     }
+    let rows = chdmesh::dataset::CohortDir::new(&cohort)
+        .read_table()
+        .unwrap();
     assert_eq!(
-        json["chd_types"]["case_0000"].as_str().unwrap().is_empty(),
-        false
+        json["chd_types"]["case_0000"],
+        rows[0].diagnosis.to_string()
     );
     let lab = nifti::read_label_map(
         &ds.join("labelsTr/case_0002.nii.gz"),

@@ -461,26 +461,11 @@ pub fn generate_subject_with_code(
     let topo = topology::analyse(&map, topology::DEFAULT_MIN_CONTACT_MM2);
     times.diagnose_s = t.elapsed().as_secs_f64();
     let t = Instant::now();
-    let image = opts
-        .image
-        .map(|mode| {
-            let o = crate::synth::SynthOptions {
-                mode,
-                seed: opts.seed,
-                ..crate::synth::SynthOptions::default()
-            };
-            crate::synth::synthesize(&map, &o, &name)
-        })
-        .transpose()?;
+    let image = subject_image(&map, opts, &name)?;
     times.image_s = t.elapsed().as_secs_f64();
     let diagnosis_matches = template.diagnosis.is_binary() && topo.diagnosis == template.diagnosis;
 
-    let mut failures: Vec<String> = report
-        .gates
-        .iter()
-        .filter(|g| !g.passed)
-        .map(|g| format!("{}: {}", g.name, g.detail))
-        .collect();
+    let mut failures = gate_failures(&report);
     let (structures, mut inverted) = structure_records(&anatomy, &report);
     let volume = anatomy
         .conforming
@@ -526,6 +511,35 @@ pub fn generate_subject_with_code(
         clock,
     )?;
     Ok(record)
+}
+
+/// "gate: detail" of every gate the report fails.
+fn gate_failures(report: &validate::ValidationReport) -> Vec<String> {
+    report
+        .gates
+        .iter()
+        .filter(|g| !g.passed)
+        .map(|g| format!("{}: {}", g.name, g.detail))
+        .collect()
+}
+
+/// The synthetic image of a subject's label map, when asked for: seeded by
+/// the run's seed and the subject's name.
+fn subject_image(
+    map: &LabelMap,
+    opts: &GenerateOptions,
+    name: &str,
+) -> Result<Option<crate::synth::SynthImage>> {
+    opts.image
+        .map(|mode| {
+            let o = crate::synth::SynthOptions {
+                mode,
+                seed: opts.seed,
+                ..crate::synth::SynthOptions::default()
+            };
+            crate::synth::synthesize(map, &o, name)
+        })
+        .transpose()
 }
 
 /// A conforming anatomy validated as one complex; separate structures by

@@ -223,7 +223,7 @@ fn check_map(map: &LabelMap) -> Result<()> {
         return Err(Error::Invalid(format!(
             "the grid {:?} has {n} voxels; a synthetic image needs about {} GiB for it (at most {MAX_VOXELS} voxels: resample the map coarser with `chdmesh resample`)",
             map.dims,
-            n * 24 >> 30
+            (n * 24) >> 30
         )));
     }
     if map.data.iter().any(|&l| l > 7) {

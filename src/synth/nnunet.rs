@@ -64,9 +64,12 @@ pub fn phantom_cases(dir: &Path) -> Result<Vec<Case>> {
         .collect())
 }
 
+/// A subject left out of an export, and why.
+pub type Skipped = (String, String);
+
 /// The cases of a generated run (`generate` or `cohort` output), sorted by
 /// subject, and the subjects left out with the reason.
-pub fn generated_cases(dir: &Path) -> Result<(Vec<Case>, Vec<(String, String)>)> {
+pub fn generated_cases(dir: &Path) -> Result<(Vec<Case>, Vec<Skipped>)> {
     let mut names: Vec<String> = std::fs::read_dir(dir)
         .map_err(|e| Error::io(dir, e))?
         .filter_map(|e| e.ok())
@@ -122,8 +125,8 @@ pub fn pad_to_fov(map: &LabelMap, fov_mm: f64) -> Result<LabelMap> {
     let lo: [usize; 3] = std::array::from_fn(|a| (dims[a] - map.dims[a]) / 2);
     let mut out = LabelMap::new(dims, map.affine);
     let origin = map.world(lo.map(|x| -(x as f64)));
-    for r in 0..3 {
-        out.affine[(r, 3)] = origin[r];
+    for (r, x) in origin.into_iter().enumerate() {
+        out.affine[(r, 3)] = x;
     }
     let [nx, ny, nz] = map.dims;
     for k in 0..nz {

@@ -218,15 +218,14 @@ mod tests {
             }
         }
         assert!(l.depth(10.0, -5.0) > 50.0);
-        assert_eq!(
-            l.tissue(l.midline_x, l.spine_y, 100.0),
-            Tissue::CancellousBone
-        );
-        assert_eq!(l.tissue(l.midline_x + 500.0, 0.0, 100.0), Tissue::Air);
-        assert_eq!(l.tissue(hi[0], 0.0, 1.0), Tissue::EpicardialFat);
-        assert_eq!(
-            l.tissue(l.midline_x - 110.0, l.centre_y, 60.0),
-            Tissue::Lung
-        );
+        let at = |x: f64, y: f64| [x, y, 0.0];
+        let (mx, cy) = (l.midline_x, l.centre_y);
+        assert_eq!(l.tissue(at(mx, l.spine_y), 100.0), Tissue::CancellousBone);
+        assert_eq!(l.tissue(at(mx + 500.0, 0.0), 100.0), Tissue::Air);
+        assert_eq!(l.tissue(at(hi[0], 0.0), 1.0), Tissue::EpicardialFat);
+        assert_eq!(l.tissue(at(mx - 110.0, cy), 60.0), Tissue::Lung);
+        // Below the heart, the liver and abdomen.
+        let below = [mx - 110.0, cy, lo[2] - 20.0];
+        assert_eq!(l.tissue(below, 60.0), Tissue::SoftTissue);
     }
 }
