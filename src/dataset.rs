@@ -283,7 +283,7 @@ pub struct DiagnosedSubject {
 impl DiagnosedSubject {
     /// The checker's diagnosis is the table's.
     pub fn matches(&self) -> bool {
-        self.truth == self.report.diagnosis
+        self.report.is(&self.truth)
     }
 }
 
@@ -353,7 +353,7 @@ fn diagnose_csv(results: &[DiagnosedSubject]) -> String {
             r.row.subject,
             split_name(r.row.split),
             r.truth,
-            r.report.diagnosis,
+            r.report.diagnosis_text(),
             r.matches(),
             r.report.contact(LV, RV),
             r.report.contact(LA, RA),

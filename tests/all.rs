@@ -21,6 +21,7 @@ mod geometry;
 mod mesh;
 mod network;
 mod nifti;
+mod noise;
 mod phantom;
 mod preview;
 mod rasterize;

@@ -35,12 +35,25 @@ fn coarse() -> CohortOptions {
 
 #[test]
 fn diagnose_recovers_the_ground_truth_for_300_seeds_of_every_type() {
+    check_300_seeds(coarse());
+}
+
+/// The same at the default grid (128^3, 1.25 mm), where the bulk rule of
+/// contacts is active, with the margins of the share and core rules.
+#[test]
+fn diagnose_recovers_the_ground_truth_for_300_seeds_at_the_default_grid() {
+    check_300_seeds(CohortOptions::default());
+}
+
+fn check_300_seeds(grid: CohortOptions) {
     use rayon::prelude::*;
+    use std::sync::Mutex;
     let types = buildable_types();
     for (t, _) in phantom::IMAGECHD_COMPOSITION {
         assert!(types.contains(&t.parse().unwrap()), "{t} cannot be built");
     }
     assert!(types.len() > 14, "only {} buildable types", types.len());
+    let margins = Mutex::new(Margins::default());
     let failures: Vec<String> = (0..300u64)
         .into_par_iter()
         .filter_map(|seed| {
@@ -51,12 +64,16 @@ fn diagnose_recovers_the_ground_truth_for_300_seeds_of_every_type() {
                 diagnosis: d,
                 split: Split::Train,
             };
-            let opts = CohortOptions { seed, ..coarse() };
+            let opts = CohortOptions {
+                seed,
+                ..grid.clone()
+            };
             let (_, map) = generate_subject(&plan, &opts).unwrap();
             let r = analyse(&map, DEFAULT_MIN_CONTACT_MM2);
+            margins.lock().unwrap().add(&r);
             let mut bad = Vec::new();
-            if r.diagnosis != d {
-                bad.push(format!("diagnosed {}", r.diagnosis));
+            if !r.is(&d) {
+                bad.push(format!("diagnosed {}", r.diagnosis_text()));
             }
             for s in Structure::ALL {
                 if r.components[s.name()].count != 1 {
@@ -70,12 +87,54 @@ fn diagnose_recovers_the_ground_truth_for_300_seeds_of_every_type() {
             (!bad.is_empty()).then(|| format!("seed {seed} {d}: {}", bad.join(", ")))
         })
         .collect();
+    eprintln!("{:?}: {:?}", grid.size, margins.lock().unwrap());
     assert!(
         failures.is_empty(),
         "{} failures:\n{}",
         failures.len(),
         failures.join("\n")
     );
+}
+
+/// How far the phantoms' contacts are from the rules' thresholds.
+#[derive(Debug)]
+struct Margins {
+    /// Smallest share of an artery's origin; largest share of a ventricle
+    /// with a counted contact that is not an origin.
+    min_origin_share: f64,
+    max_other_share: f64,
+    /// Smallest core area (mm^2) of a counted septal defect.
+    min_defect_core_mm2: f64,
+}
+
+impl Default for Margins {
+    fn default() -> Self {
+        Margins {
+            min_origin_share: 1.0,
+            max_other_share: 0.0,
+            min_defect_core_mm2: f64::INFINITY,
+        }
+    }
+}
+
+impl Margins {
+    fn add(&mut self, r: &chdmesh::topology::TopologyReport) {
+        for a in [&r.why.aorta, &r.why.pulmonary] {
+            for (v, p, share) in [
+                (Structure::LV, a.lv, a.lv_share),
+                (Structure::RV, a.rv, a.rv_share),
+            ] {
+                if a.from.contains(&v) {
+                    self.min_origin_share = self.min_origin_share.min(share);
+                } else if p.contact_mm2 > 0.0 {
+                    self.max_other_share = self.max_other_share.max(share);
+                }
+            }
+        }
+        for p in [r.why.vsd, r.why.asd].iter().filter(|p| p.counts) {
+            self.min_defect_core_mm2 = self.min_defect_core_mm2.min(p.core_mm2);
+        }
+    }
 }
 
 /// Contact area between two structures for a heart with one defect resized.

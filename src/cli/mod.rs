@@ -499,11 +499,11 @@ fn run_diagnose(a: DiagnoseArgs) -> Result<ExitCode> {
         print!("{}", topology::summary(&report));
     }
     if let Some(e) = a.expect {
-        if e != report.diagnosis {
+        if !report.is(&e) {
             eprintln!(
                 "chdmesh: {}: diagnosis {} differs from the expected {}",
                 file.display(),
-                report.diagnosis,
+                report.diagnosis_text(),
                 e
             );
             return Ok(ExitCode::from(2));

@@ -463,7 +463,7 @@ pub fn generate_subject_with_code(
     let t = Instant::now();
     let image = subject_image(&map, opts, &name)?;
     times.image_s = t.elapsed().as_secs_f64();
-    let diagnosis_matches = template.diagnosis.is_binary() && topo.diagnosis == template.diagnosis;
+    let diagnosis_matches = template.diagnosis.is_binary() && topo.is(&template.diagnosis);
 
     let mut failures = gate_failures(&report);
     let (structures, mut inverted) = structure_records(&anatomy, &report);

@@ -16,6 +16,9 @@ use rand_chacha::ChaCha8Rng;
 
 use super::LabelMap;
 
+mod sheets;
+pub use sheets::add_contact_sheets;
+
 /// Largest internal label (PA).
 const MAX_LABEL: u8 = 7;
 /// Ao and PA labels.

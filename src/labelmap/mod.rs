@@ -135,6 +135,21 @@ impl Crop {
         self.dims.iter().product()
     }
 
+    /// The cropped map: the box's voxels with the crop's own affine, so
+    /// every voxel keeps its world position.
+    pub fn extract(&self, map: &LabelMap) -> LabelMap {
+        let mut out = LabelMap::new(self.dims, self.affine(map));
+        let [cx, cy, cz] = self.dims;
+        for k in 0..cz {
+            for j in 0..cy {
+                let src = map.index(self.lo[0], self.lo[1] + j, self.lo[2] + k);
+                let dst = out.index(0, j, k);
+                out.data[dst..dst + cx].copy_from_slice(&map.data[src..src + cx]);
+            }
+        }
+        out
+    }
+
     /// The crop's own voxel -> world affine.
     pub fn affine(&self, map: &LabelMap) -> Matrix4<f64> {
         let lo = self.lo.map(|x| x as f64);

@@ -2,10 +2,15 @@
 //! (contact areas in mm^2 of shared voxel faces), the 6-connected components
 //! of each structure, and the CHD diagnosis that follows from the contacts.
 //!
-//! Rules (blood-pool contacts only; a contact "exists" when its area is at
-//! least [`DEFAULT_MIN_CONTACT_MM2`]):
+//! Rules (blood-pool contacts only; a contact *counts* when its area is at
+//! least [`DEFAULT_MIN_CONTACT_MM2`] and part of it lies in the bulk of both
+//! pools, not in a thin sheet or a bridge of a few voxels: see [`core`]):
 //! - VSD: LV touches RV.  ASD: LA touches RA.
-//! - The great arteries are classified by the ventricles they touch:
+//! - A great artery's origin is the ventricle, or the two ventricles, that
+//!   hold a substantial share ([`MIN_ORIGIN_SHARE`]) of its contact with the
+//!   ventricles: a few mm^2 of spurious contact beside a valve of hundreds
+//!   does not make an artery override the septum.
+//! - The great arteries are classified by their origins:
 //!   Ao on LV only and PA on RV only is the normal relation;
 //!   Ao on both ventricles is an overriding aorta, called ToF;
 //!   Ao on RV only with PA on LV only is TGA;
@@ -14,12 +19,20 @@
 //!   PA touching no ventricle is PuA.
 //!   Anything else (an artery on no ventricle, both arteries on the LV) is
 //!   reported in `notes` and adds no flag.
+//! - A map without one of the seven structures is not a heart: it gets no
+//!   diagnosis that [`TopologyReport::is`] accepts.
+//!
+//! Every decision, with the contacts and shares it used, is in the report's
+//! `why`.
+
+mod core;
 
 use serde::Serialize;
 use std::collections::BTreeMap;
 
 use crate::anatomy::{Defect, Diagnosis, Structure};
 use crate::labelmap::LabelMap;
+pub use core::{core_contact_areas, MIN_CONTACT_DEPTH_MM};
 
 /// Smallest contact area (mm^2) that counts as a connection. Segmentation
 /// noise between structures stays well below it (the real map's stray
@@ -27,21 +40,30 @@ use crate::labelmap::LabelMap;
 /// 3.2 mm diameter, about the smallest visible at CT resolution, has 8 mm^2.
 pub const DEFAULT_MIN_CONTACT_MM2: f64 = 8.0;
 
+/// Share of an artery's ventricular contact area a ventricle must hold to
+/// be its origin. An overriding aorta holds a third or more on each side;
+/// spurious contact through noise a few per cent.
+pub const MIN_ORIGIN_SHARE: f64 = 0.15;
+
 /// Number of label values handled (background + 7 structures).
 const NL: usize = 8;
+
+/// Area (mm^2) of a voxel face normal to each index axis: |col_b x col_c|.
+fn face_areas(map: &LabelMap) -> [f64; 3] {
+    let col = |a: usize| map.affine.fixed_view::<3, 1>(0, a).into_owned();
+    [
+        col(1).cross(&col(2)).norm(),
+        col(0).cross(&col(2)).norm(),
+        col(0).cross(&col(1)).norm(),
+    ]
+}
 
 /// Areas (mm^2) of shared voxel faces between every pair of label values;
 /// symmetric, diagonal zero. Faces on the volume's border are not counted.
 pub fn contact_areas(map: &LabelMap) -> [[f64; NL]; NL] {
     use rayon::prelude::*;
     let [nx, ny, nz] = map.dims;
-    let col = |a: usize| map.affine.fixed_view::<3, 1>(0, a).into_owned();
-    // Area of a face normal to index axis a: |col_b x col_c|.
-    let face_area = [
-        col(1).cross(&col(2)).norm(),
-        col(0).cross(&col(2)).norm(),
-        col(0).cross(&col(1)).norm(),
-    ];
+    let face_area = face_areas(map);
     let strides = [1, nx, nx * ny];
     let counts = (0..nz)
         .into_par_iter()
@@ -188,21 +210,74 @@ pub struct StructureComponents {
 /// Everything `diagnose` reports.
 #[derive(Clone, Debug, Serialize)]
 pub struct TopologyReport {
-    #[serde(with = "crate::anatomy::diagnosis_text")]
+    /// The type the contacts give; [`Self::is`] also requires a heart.
+    #[serde(skip)]
     pub diagnosis: Diagnosis,
+    /// In JSON as `diagnosis`: the type, or "not a heart (X absent)".
+    #[serde(rename = "diagnosis")]
+    pub diagnosis_label: String,
     pub diagnosis_vector: [f32; Defect::COUNT],
     pub min_contact_mm2: f64,
     /// Ventricles each great artery touches.
     pub aorta_from: Vec<Structure>,
     pub pulmonary_from: Vec<Structure>,
     pub overriding_aorta: bool,
+    /// All seven structures are present; otherwise the map is not a heart
+    /// and [`TopologyReport::is`] is false for every type.
+    pub heart: bool,
+    pub missing: Vec<Structure>,
     pub notes: Vec<String>,
+    /// The contacts and shares each decision used.
+    pub why: Why,
     /// Contact areas (mm^2) between every two of background and the structures.
     pub contact_mm2: BTreeMap<String, BTreeMap<String, f64>>,
     pub components: BTreeMap<String, StructureComponents>,
 }
 
+/// One pair's contact as the rules saw it.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+pub struct PairWhy {
+    pub contact_mm2: f64,
+    /// Area of the faces in the bulk of both pools.
+    pub core_mm2: f64,
+    pub counts: bool,
+}
+
+/// A great artery's contacts with the ventricles and its origins.
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub struct ArteryWhy {
+    pub lv: PairWhy,
+    pub rv: PairWhy,
+    /// Shares of the artery's ventricular contact area.
+    pub lv_share: f64,
+    pub rv_share: f64,
+    pub from: Vec<Structure>,
+}
+
+/// The thresholds and every decision's inputs.
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub struct Why {
+    pub min_contact_mm2: f64,
+    pub min_contact_depth_mm: f64,
+    pub min_origin_share: f64,
+    pub vsd: PairWhy,
+    pub asd: PairWhy,
+    pub aorta: ArteryWhy,
+    pub pulmonary: ArteryWhy,
+}
+
 impl TopologyReport {
+    /// Whether the map is a heart of type `d` (never for a map missing a
+    /// structure, whatever its contacts say).
+    pub fn is(&self, d: &Diagnosis) -> bool {
+        self.heart && self.diagnosis == *d
+    }
+
+    /// The diagnosis as text: the type, or "not a heart (X absent)".
+    pub fn diagnosis_text(&self) -> String {
+        self.diagnosis_label.clone()
+    }
+
     /// The contact area (mm^2) between two structures.
     pub fn contact(&self, a: Structure, b: Structure) -> f64 {
         self.contact_mm2[a.name()][b.name()]
@@ -216,13 +291,23 @@ fn label_name(l: usize) -> String {
 /// Runs the checker with the given contact threshold.
 pub fn analyse(map: &LabelMap, min_contact_mm2: f64) -> TopologyReport {
     let area = contact_areas(map);
+    let core = core_contact_areas(map, MIN_CONTACT_DEPTH_MM);
     let cc = components(map);
-    let touches = |a: Structure, b: Structure| {
-        area[a.label() as usize][b.label() as usize] >= min_contact_mm2
+    let pair = |a: Structure, b: Structure| {
+        let (x, y) = (a.label() as usize, b.label() as usize);
+        PairWhy {
+            contact_mm2: area[x][y],
+            core_mm2: core[x][y],
+            counts: area[x][y] >= min_contact_mm2 && core[x][y] > 0.0,
+        }
     };
     let present = |s: Structure| map.data.contains(&s.label());
-    let (diagnosis, aorta_from, pulmonary_from, notes) = diagnose_from_contacts(&touches, &present);
-
+    let missing: Vec<Structure> = Structure::ALL
+        .into_iter()
+        .filter(|&s| !present(s))
+        .collect();
+    let (diagnosis, mut why, notes) = diagnose_from_contacts(&pair, &present);
+    why.min_contact_mm2 = min_contact_mm2;
     let mut contact_mm2 = BTreeMap::new();
     for (a, areas) in area.iter().enumerate() {
         let row = (0..NL)
@@ -247,24 +332,65 @@ pub fn analyse(map: &LabelMap, min_contact_mm2: f64) -> TopologyReport {
             )
         })
         .collect();
+    let diagnosis_label = if missing.is_empty() {
+        diagnosis.to_string()
+    } else {
+        not_a_heart(&missing)
+    };
     TopologyReport {
         diagnosis,
+        diagnosis_label,
         diagnosis_vector: diagnosis.vector(),
         min_contact_mm2,
-        overriding_aorta: aorta_from.len() == 2,
-        aorta_from,
-        pulmonary_from,
+        overriding_aorta: why.aorta.from.len() == 2,
+        aorta_from: why.aorta.from.clone(),
+        pulmonary_from: why.pulmonary.from.clone(),
+        heart: missing.is_empty(),
+        missing,
         notes,
+        why,
         contact_mm2,
         components,
     }
 }
 
-type Findings = (Diagnosis, Vec<Structure>, Vec<Structure>, Vec<String>);
+type Findings = (Diagnosis, Why, Vec<String>);
 
-/// The diagnosis rules of the module header, on a contact predicate.
+fn not_a_heart(missing: &[Structure]) -> String {
+    let names: Vec<&str> = missing.iter().map(|s| s.name()).collect();
+    format!("not a heart ({} absent)", names.join(", "))
+}
+
+/// An artery's origins: the ventricles whose contact counts and holds at
+/// least [`MIN_ORIGIN_SHARE`] of its ventricular contact area.
+fn artery_origins(artery: Structure, pair: &dyn Fn(Structure, Structure) -> PairWhy) -> ArteryWhy {
+    let (lv, rv) = (pair(artery, Structure::LV), pair(artery, Structure::RV));
+    let total = lv.contact_mm2 + rv.contact_mm2;
+    let share = |p: &PairWhy| {
+        if total > 0.0 {
+            p.contact_mm2 / total
+        } else {
+            0.0
+        }
+    };
+    let (lv_share, rv_share) = (share(&lv), share(&rv));
+    let from = [(Structure::LV, lv, lv_share), (Structure::RV, rv, rv_share)]
+        .into_iter()
+        .filter(|(_, p, sh)| p.counts && *sh >= MIN_ORIGIN_SHARE)
+        .map(|(v, _, _)| v)
+        .collect();
+    ArteryWhy {
+        lv,
+        rv,
+        lv_share,
+        rv_share,
+        from,
+    }
+}
+
+/// The diagnosis rules of the module header, on the pairs' contacts.
 fn diagnose_from_contacts(
-    touches: &dyn Fn(Structure, Structure) -> bool,
+    pair: &dyn Fn(Structure, Structure) -> PairWhy,
     present: &dyn Fn(Structure) -> bool,
 ) -> Findings {
     use Structure::*;
@@ -275,20 +401,22 @@ fn diagnose_from_contacts(
             notes.push(format!("{} ({}) is absent", s.name(), s.long_name()));
         }
     }
-    if touches(LV, RV) {
+    let why = Why {
+        min_contact_depth_mm: MIN_CONTACT_DEPTH_MM,
+        min_origin_share: MIN_ORIGIN_SHARE,
+        vsd: pair(LV, RV),
+        asd: pair(LA, RA),
+        aorta: artery_origins(Ao, pair),
+        pulmonary: artery_origins(PA, pair),
+        ..Why::default()
+    };
+    if why.vsd.counts {
         defects.push(Defect::VSD);
     }
-    if touches(LA, RA) {
+    if why.asd.counts {
         defects.push(Defect::ASD);
     }
-    let from = |artery: Structure| -> Vec<Structure> {
-        [LV, RV]
-            .into_iter()
-            .filter(|&v| touches(artery, v))
-            .collect()
-    };
-    let ao = from(Ao);
-    let pa = from(PA);
+    let (ao, pa) = (&why.aorta.from, &why.pulmonary.from);
     let (ao_lv, ao_rv) = (ao.contains(&LV), ao.contains(&RV));
     let (pa_lv, pa_rv) = (pa.contains(&LV), pa.contains(&RV));
     if present(PA) && pa.is_empty() {
@@ -312,14 +440,14 @@ fn diagnose_from_contacts(
             }
         }
     }
-    (Diagnosis::from_defects(&defects), ao, pa, notes)
+    (Diagnosis::from_defects(&defects), why, notes)
 }
 
 /// A short human summary of a report.
 pub fn summary(r: &TopologyReport) -> String {
     use std::fmt::Write;
     let mut s = String::new();
-    let _ = writeln!(s, "diagnosis: {}", r.diagnosis);
+    let _ = writeln!(s, "diagnosis: {}", r.diagnosis_text());
     let names = |v: &[Structure]| {
         if v.is_empty() {
             "none".to_string()
@@ -369,9 +497,15 @@ mod tests {
 
     fn rules(pairs: &[(Structure, Structure)]) -> String {
         let t = |a: Structure, b: Structure| {
-            pairs
+            let on = pairs
                 .iter()
-                .any(|&(x, y)| (x, y) == (a, b) || (y, x) == (a, b))
+                .any(|&(x, y)| (x, y) == (a, b) || (y, x) == (a, b));
+            let area = if on { 100.0 } else { 0.0 };
+            PairWhy {
+                contact_mm2: area,
+                core_mm2: area,
+                counts: on,
+            }
         };
         diagnose_from_contacts(&t, &|_| true).0.to_string()
     }
