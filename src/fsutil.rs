@@ -163,3 +163,51 @@ fn temp_path(path: &Path) -> Result<PathBuf> {
         std::process::id()
     )))
 }
+
+/// The files under `dir` (paths relative to it, sorted) for which `known`
+/// is false: what someone other than the writer put there. Used before a
+/// folder is replaced or written into, so that nothing a user put in an
+/// output folder is silently lost.
+pub fn unknown_files(dir: &Path, known: &dyn Fn(&Path) -> bool) -> Result<Vec<PathBuf>> {
+    let mut found = Vec::new();
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        for e in fs::read_dir(&d).map_err(|e| Error::io(&d, e))? {
+            let path = e.map_err(|e| Error::io(&d, e))?.path();
+            if path.is_dir() {
+                stack.push(path);
+            } else {
+                let rel = path.strip_prefix(dir).unwrap_or(&path).to_path_buf();
+                if !known(&rel) {
+                    found.push(rel);
+                }
+            }
+        }
+    }
+    found.sort();
+    Ok(found)
+}
+
+/// Refuses to write into or replace `dir` when it holds files `known`
+/// does not account for (the error lists a few of them).
+pub fn refuse_unknown_files(dir: &Path, known: &dyn Fn(&Path) -> bool, what: &str) -> Result<()> {
+    if !dir.is_dir() {
+        return Ok(());
+    }
+    let unknown = unknown_files(dir, known)?;
+    if unknown.is_empty() {
+        return Ok(());
+    }
+    let shown: Vec<String> = unknown
+        .iter()
+        .take(3)
+        .map(|p| p.display().to_string())
+        .collect();
+    Err(Error::Invalid(format!(
+        "{}: the folder holds {} file(s) that {what} did not write ({}{}); it is never overwritten: move them or choose another output folder",
+        dir.display(),
+        unknown.len(),
+        shown.join(", "),
+        if unknown.len() > 3 { ", ..." } else { "" }
+    )))
+}

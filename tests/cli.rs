@@ -251,3 +251,141 @@ fn phantom_then_diagnose_cohort_agree() {
         .skip(1)
         .all(|l| l.split(',').nth(4) == Some("true")));
 }
+
+#[test]
+fn a_closed_stdout_ends_quietly_after_the_whole_run() {
+    use std::process::{Command, Stdio};
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("c");
+    let mut child = Command::new(crate::util::BIN)
+        .args([
+            "phantom",
+            "--out",
+            out.to_str().unwrap(),
+            "--n",
+            "3",
+            "--size",
+            "32",
+            "--spacing",
+            "5",
+        ])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Close the pipe's read end before the command prints its summary.
+    drop(child.stdout.take());
+    let result = child.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&result.stderr);
+    assert_eq!(result.status.code(), Some(141), "{stderr}");
+    assert!(
+        !stderr.contains("panicked") && !stderr.contains("error"),
+        "{stderr}"
+    );
+    // The run is whole: every label map, the table and the record.
+    for f in [
+        "diagnosis.csv",
+        "subjects.json",
+        "labels/phantom_0003.nii.gz",
+    ] {
+        assert!(out.join(f).is_file(), "{f} missing");
+    }
+}
+
+#[test]
+fn mesh_never_overwrites_files_it_did_not_write() {
+    let dir = tempfile::tempdir().unwrap();
+    let map = dir.path().join("p.nii.gz");
+    let cohort = dir.path().join("c");
+    crate::util::chdmesh_ok(&[
+        "phantom",
+        "--out",
+        cohort.to_str().unwrap(),
+        "--n",
+        "1",
+        "--size",
+        "48",
+        "--spacing",
+        "3",
+    ]);
+    std::fs::copy(cohort.join("labels/phantom_0001.nii.gz"), &map).unwrap();
+    let out = dir.path().join("m");
+    std::fs::create_dir(&out).unwrap();
+    std::fs::write(out.join("notes.txt"), b"mine").unwrap();
+    let args = [
+        "mesh",
+        map.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--no-volume",
+    ];
+    let refused = chdmesh(&args);
+    assert_clean_failure(&refused, &["notes.txt", "never overwritten", "--force"]);
+    assert_eq!(std::fs::read(out.join("notes.txt")).unwrap(), b"mine");
+    assert!(!out.join("surfaces.vtp").exists());
+    // With --force it writes; then its own output may be rewritten.
+    crate::util::chdmesh_ok(&[&args[..], &["--force"]].concat());
+    std::fs::remove_file(out.join("notes.txt")).unwrap();
+    crate::util::chdmesh_ok(&args);
+    assert_eq!(std::fs::read(out.join("notes.txt")).ok(), None);
+}
+
+#[test]
+fn a_subject_folder_with_foreign_files_is_never_replaced() {
+    use chdmesh::generate::own_subject_dir;
+    let dir = tempfile::tempdir().unwrap();
+    let s = dir.path().join("Normal_0000");
+    std::fs::create_dir(&s).unwrap();
+    // Not ours: no record at all.
+    std::fs::write(s.join("my-notes.txt"), b"x").unwrap();
+    let e = own_subject_dir(&s).unwrap_err().to_string();
+    assert!(
+        e.contains("my-notes.txt") && e.contains("never overwritten"),
+        "{e}"
+    );
+    // Absent or empty folders are fine.
+    assert!(own_subject_dir(&dir.path().join("absent")).is_ok());
+}
+
+#[test]
+fn out_of_range_options_are_usage_errors_before_any_work() {
+    let dir = tempfile::tempdir().unwrap();
+    let map = valid(dir.path(), "m.nii");
+    let m = map.to_str().unwrap();
+    let jpg = dir.path().join("x.jpg");
+    let max = usize::MAX.to_string();
+    let g = dir.path().join("g");
+    let cases: [(&[&str], &str); 4] = [
+        (
+            &["diagnose", m, "--min-contact-mm2", "nan"],
+            "--min-contact-mm2",
+        ),
+        (
+            &["diagnose", m, "--min-contact-mm2=-1"],
+            "--min-contact-mm2",
+        ),
+        (&["preview", m, "-o", jpg.to_str().unwrap()], "PNG"),
+        (
+            &[
+                "generate",
+                "--model",
+                crate::util::DEFAULT_MODEL,
+                "--type",
+                "Normal",
+                "--first",
+                &max,
+                "--n",
+                "2",
+                "-o",
+                g.to_str().unwrap(),
+            ],
+            "--first",
+        ),
+    ];
+    for (args, needle) in cases {
+        let out = chdmesh(args);
+        assert_eq!(out.status.code(), Some(1), "{args:?}");
+        assert_clean_failure(&out, &[needle]);
+    }
+    assert!(!jpg.exists() && !g.exists());
+}

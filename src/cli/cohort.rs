@@ -52,12 +52,12 @@ fn load(config: &std::path::Path, out: Option<PathBuf>) -> Result<SweepConfig> {
 }
 
 fn summary(m: &cohort::Manifest, out: &std::path::Path) -> ExitCode {
-    print!("{}", manifest::type_table(&m.rows));
+    out!("{}", manifest::type_table(&m.rows));
     let failed = m.failed();
     for r in m.rows.iter().filter(|r| !r.passed) {
-        println!("FAIL {}: {}", r.subject, r.failures.join("; "));
+        outln!("FAIL {}: {}", r.subject, r.failures.join("; "));
     }
-    println!(
+    outln!(
         "{} subjects: {} passed the gates, {failed} failed; manifest {}/manifest*.{{csv,json}}, report.md",
         m.rows.len(),
         m.rows.len() - failed,
@@ -76,7 +76,7 @@ pub fn run_cohort(a: CohortArgs) -> Result<ExitCode> {
         let (m, sheet) = cohort::merge(&cfg)
             .with_context(|| format!("merging the shards of {}", config.display()))?;
         if let Some(p) = sheet {
-            println!("contact sheet: {}", p.display());
+            outln!("contact sheet: {}", p.display());
         }
         return Ok(summary(&m, &cfg.out));
     }
@@ -92,7 +92,7 @@ pub fn run_cohort(a: CohortArgs) -> Result<ExitCode> {
     let r = cohort::run_sweep(&cfg, shard, &progress)
         .with_context(|| format!("sweep {}", config.display()))?;
     let n = r.generated.max(1) as f64;
-    println!(
+    outln!(
         "generated {} subjects ({} already finished) with {} workers x {} torch threads: templates {:.1} s, subjects {:.1} s ({:.1} subjects/min)",
         r.generated,
         r.resumed,
@@ -103,7 +103,7 @@ pub fn run_cohort(a: CohortArgs) -> Result<ExitCode> {
         60.0 * n / r.subjects_s.max(1e-9)
     );
     if let Some(p) = &r.contact_sheet {
-        println!("contact sheet: {}", p.display());
+        outln!("contact sheet: {}", p.display());
     }
     Ok(summary(&r.manifest, &cfg.out))
 }

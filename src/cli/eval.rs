@@ -104,8 +104,8 @@ pub fn run_eval(a: EvalArgs) -> Result<ExitCode> {
         std::fs::create_dir_all(dir).map_err(|e| crate::Error::io(dir, e))?;
     }
     let e = compare::evaluate_model(&a.model, &a.settings.settings())?;
-    print!("{}", compare::write_eval(&a.json, &e)?);
-    println!(
+    out!("{}", compare::write_eval(&a.json, &e)?);
+    outln!(
         "{} subjects in {:.0} s; wrote {} (.csv, .md)",
         e.rows.len(),
         clock.elapsed().as_secs_f64(),
@@ -118,8 +118,8 @@ pub fn run_eval(a: EvalArgs) -> Result<ExitCode> {
 pub fn run_compare(a: CompareArgs) -> Result<ExitCode> {
     let clock = Instant::now();
     let (md, done) = compare::compare(&a.models, &a.settings.settings(), &a.out, a.reuse)?;
-    print!("{md}");
-    println!(
+    out!("{md}");
+    outln!(
         "{} models in {:.0} s; wrote {}/compare.md, compare.json",
         done.len(),
         clock.elapsed().as_secs_f64(),

@@ -257,8 +257,8 @@ pub fn run_template(a: TemplateCmdArgs) -> Result<ExitCode> {
         &a.out.join("report.json"),
         &serde_json::to_vec_pretty(&json)?,
     )?;
-    print!("{}", crate::validate::table(&report));
-    println!(
+    out!("{}", crate::validate::table(&report));
+    outln!(
         "template {d} (its label map, largest components, is diagnosed {}): wrote {} files to {} (report.json, template.nii.gz)",
         topo.diagnosis,
         written.len() + 2,
@@ -298,6 +298,14 @@ pub fn run_generate(a: GenerateArgs) -> Result<ExitCode> {
     if a.n == 0 {
         bail!("--n must be at least 1");
     }
+    if a.first.checked_add(a.n).is_none() {
+        bail!(
+            "--first {} with --n {} runs past the largest code index ({})",
+            a.first,
+            a.n,
+            usize::MAX
+        );
+    }
     let opts = a.subject.options(a.seed)?;
     let m = a.template.load()?;
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
@@ -308,15 +316,15 @@ pub fn run_generate(a: GenerateArgs) -> Result<ExitCode> {
         for i in a.first..a.first + a.n {
             let r = generate::generate_subject(&m, &tt, &opts, i, &a.out)
                 .with_context(|| format!("subject {}", generate::subject_name(d, i)))?;
-            println!("{}", generate::record_line(&r));
+            outln!("{}", generate::record_line(&r));
             records.push(r);
         }
     }
     write_summary(&a.out, &records, "manifest")?;
-    print!("{}", manifest::type_table(&rows(&records)));
+    out!("{}", manifest::type_table(&rows(&records)));
     let failed = records.iter().filter(|r| !r.passed).count();
     let matched = records.iter().filter(|r| r.diagnosis_matches).count();
-    println!(
+    outln!(
         "{} subjects in {:.1} s: {} passed the gates, {failed} failed; {matched} diagnosed as requested; {}/manifest.{{csv,json}}",
         records.len(),
         clock.elapsed().as_secs_f64(),
@@ -361,7 +369,7 @@ pub fn run_interpolate(a: InterpolateArgs) -> Result<ExitCode> {
             name: &format!("step_{k:02}"),
         };
         let r = generate::generate_subject_with_code(&m, &opts, &subject, &a.out)?;
-        println!(
+        outln!(
             "step {k} (t = {t:.2}, type {d}): {}",
             generate::record_line(&r)
         );
@@ -382,9 +390,9 @@ pub fn run_interpolate(a: InterpolateArgs) -> Result<ExitCode> {
             &title,
             "strip.png",
         )?;
-        println!("strip: {}", p.display());
+        outln!("strip: {}", p.display());
     }
-    println!(
+    outln!(
         "{} steps written to {} (interpolation.{{csv,json}})",
         records.len(),
         a.out.display()
@@ -434,7 +442,7 @@ pub fn run_fit(a: FitArgs) -> Result<ExitCode> {
     };
     let r = fit::fit_to_folder(&m, &map, &a.diagnosis, &opts, &a.out)
         .with_context(|| format!("fitting {}", a.file.display()))?;
-    println!(
+    outln!(
         "fitted {} ({}) in {:.1} s: loss {:.5} -> {:.5}; wrote {}/{}",
         a.file.display(),
         a.diagnosis,

@@ -15,6 +15,40 @@ use crate::model::settings;
 use crate::phantom::{self, CohortOptions};
 use crate::{meshing, meshio, preview, topology, validate};
 
+/// Standard output that a closed pipe cannot break (`chdmesh diagnose F
+/// --json | head -1`): after the first EPIPE, output is dropped while the
+/// work goes on to its end (a run is never left half-written), and the
+/// program then exits as a pipe-closed command does: status 141, no
+/// message.
+static STDOUT_CLOSED: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
+pub(crate) fn write_stdout(args: std::fmt::Arguments) {
+    use std::sync::atomic::Ordering::Relaxed;
+    if STDOUT_CLOSED.load(Relaxed) {
+        return;
+    }
+    let mut out = std::io::stdout().lock();
+    if let Err(e) = out.write_fmt(args).and_then(|()| out.flush()) {
+        if e.kind() == std::io::ErrorKind::BrokenPipe {
+            STDOUT_CLOSED.store(true, Relaxed);
+        }
+    }
+}
+
+/// `print!` through [`write_stdout`].
+macro_rules! out {
+    ($($arg:tt)*) => { $crate::cli::write_stdout(format_args!($($arg)*)) };
+}
+
+/// `println!` through [`write_stdout`].
+macro_rules! outln {
+    () => { $crate::cli::write_stdout(format_args!("\n")) };
+    ($($arg:tt)*) => { $crate::cli::write_stdout(format_args!("{}\n", format_args!($($arg)*))) };
+}
+
+/// Status of a process whose stdout pipe was closed (128 + SIGPIPE).
+const PIPE_CLOSED_STATUS: u8 = 141;
+
 mod cohort;
 mod eval;
 mod generate;
@@ -248,6 +282,10 @@ struct MeshArgs {
     /// Also write the svMultiPhysics mesh-complete layout per structure.
     #[arg(long)]
     svmp: bool,
+    /// Write into --out even if it holds files an earlier `mesh` did not write
+    /// (they may be overwritten).
+    #[arg(long)]
+    force: bool,
 }
 
 #[derive(Args)]
@@ -374,15 +412,23 @@ pub fn run() -> Result<ExitCode> {
         Ok(cli) => cli,
         Err(e) if !e.use_stderr() => {
             // --help and --version.
-            e.print()?;
+            let _ = e.print();
             return Ok(ExitCode::SUCCESS);
         }
         Err(e) => {
-            e.print()?;
+            let _ = e.print();
             return Ok(ExitCode::from(1));
         }
     };
-    match cli.command {
+    let status = dispatch(cli.command)?;
+    if STDOUT_CLOSED.load(std::sync::atomic::Ordering::Relaxed) {
+        return Ok(ExitCode::from(PIPE_CLOSED_STATUS));
+    }
+    Ok(status)
+}
+
+fn dispatch(command: Command) -> Result<ExitCode> {
+    match command {
         Command::Phantom(a) => run_phantom(a),
         Command::Diagnose(a) => run_diagnose(a),
         Command::Preview(a) => run_preview(a),
@@ -459,7 +505,7 @@ fn run_phantom(a: PhantomArgs) -> Result<ExitCode> {
     let t = Instant::now();
     let plans = phantom::write_cohort(&a.out, &opts, &progress_printer("phantom"))?;
     let secs = t.elapsed().as_secs_f64();
-    println!(
+    outln!(
         "wrote {} phantoms ({}^3 at {} mm) to {} in {:.1} s ({:.2} subjects/s): labels/*.nii.gz, diagnosis.csv, subjects.json",
         plans.len(),
         a.size,
@@ -472,6 +518,12 @@ fn run_phantom(a: PhantomArgs) -> Result<ExitCode> {
 }
 
 fn run_diagnose(a: DiagnoseArgs) -> Result<ExitCode> {
+    if !(a.min_contact_mm2.is_finite() && a.min_contact_mm2 > 0.0) {
+        bail!(
+            "--min-contact-mm2 must be a positive area (got {})",
+            a.min_contact_mm2
+        );
+    }
     if let Some(dir) = &a.cohort {
         return diagnose_cohort(dir, a.min_contact_mm2);
     }
@@ -493,10 +545,10 @@ fn run_diagnose(a: DiagnoseArgs) -> Result<ExitCode> {
             labels: a.labels.labels.to_string(),
             report: &report,
         };
-        println!("{}", serde_json::to_string_pretty(&out)?);
+        outln!("{}", serde_json::to_string_pretty(&out)?);
     } else {
-        println!("{}", file.display());
-        print!("{}", topology::summary(&report));
+        outln!("{}", file.display());
+        out!("{}", topology::summary(&report));
     }
     if let Some(e) = a.expect {
         if !report.is(&e) {
@@ -515,17 +567,17 @@ fn run_diagnose(a: DiagnoseArgs) -> Result<ExitCode> {
 fn diagnose_cohort(dir: &Path, min_contact_mm2: f64) -> Result<ExitCode> {
     let folder = CohortDir::new(dir);
     let rows = dataset::diagnose_cohort(&folder, min_contact_mm2, &progress_printer("diagnose"))?;
-    println!("{:<14} {:>5} {:>8}", "type", "n", "correct");
+    outln!("{:<14} {:>5} {:>8}", "type", "n", "correct");
     let mut types: Vec<String> = rows.iter().map(|r| r.truth.to_string()).collect();
     types.sort();
     types.dedup();
     for t in types {
         let of: Vec<_> = rows.iter().filter(|r| r.truth.to_string() == t).collect();
         let good = of.iter().filter(|r| r.matches()).count();
-        println!("{:<14} {:>5} {:>8}", t, of.len(), good);
+        outln!("{:<14} {:>5} {:>8}", t, of.len(), good);
     }
     let mismatches = rows.iter().filter(|r| !r.matches()).count();
-    println!(
+    outln!(
         "{} of {} subjects diagnosed as their ground truth; report: {}",
         rows.len() - mismatches,
         rows.len(),
@@ -539,6 +591,16 @@ fn diagnose_cohort(dir: &Path, min_contact_mm2: f64) -> Result<ExitCode> {
 }
 
 fn run_preview(a: PreviewArgs) -> Result<ExitCode> {
+    let png = a
+        .output
+        .extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("png"));
+    if !png {
+        bail!(
+            "{}: previews are PNG files; name the output *.png",
+            a.output.display()
+        );
+    }
     let map = a.labels.read(&a.file)?;
     let title = match a.title {
         Some(t) => t,
@@ -558,8 +620,26 @@ fn run_preview(a: PreviewArgs) -> Result<ExitCode> {
         }
         None => preview::write_preview(&a.output, &map, &title)?,
     }
-    println!("wrote {}", a.output.display());
+    outln!("wrote {}", a.output.display());
     Ok(ExitCode::SUCCESS)
+}
+
+/// `mesh` writes into a folder only when it is empty, new, or an earlier
+/// `mesh` output (its `report.json` lists every file in it).
+fn refuse_foreign_mesh_files(out: &Path) -> Result<()> {
+    let listed: Vec<PathBuf> = std::fs::read(out.join("report.json"))
+        .ok()
+        .and_then(|b| serde_json::from_slice::<serde_json::Value>(&b).ok())
+        .and_then(|v| v["files"].as_array().cloned())
+        .map_or_else(Vec::new, |f| {
+            f.iter()
+                .filter_map(|x| x.as_str().map(PathBuf::from))
+                .collect()
+        });
+    let known =
+        |rel: &Path| rel == Path::new("report.json") || listed.iter().any(|f| f.ends_with(rel));
+    crate::fsutil::refuse_unknown_files(out, &known, "chdmesh mesh")
+        .map_err(|e| anyhow::anyhow!("{e} (or pass --force)"))
 }
 
 /// The image at `path` as a grey underlay of `map`: the same grid and
@@ -623,18 +703,21 @@ fn run_info(a: InfoArgs) -> Result<ExitCode> {
         "counts": count_map,
     });
     if a.json {
-        println!("{}", serde_json::to_string_pretty(&v)?);
+        outln!("{}", serde_json::to_string_pretty(&v)?);
     } else {
-        println!("{}", a.file.display());
-        println!("  dims {:?}, spacing {:.4?} mm", map.dims, map.spacing());
+        outln!("{}", a.file.display());
+        outln!("  dims {:?}, spacing {:.4?} mm", map.dims, map.spacing());
         for r in &affine {
-            println!(
+            outln!(
                 "  [{:>10.4} {:>10.4} {:>10.4} {:>10.4}]",
-                r[0], r[1], r[2], r[3]
+                r[0],
+                r[1],
+                r[2],
+                r[3]
             );
         }
         for (k, n) in count_map {
-            println!("  {k:<10} {n}");
+            outln!("  {k:<10} {n}");
         }
     }
     Ok(ExitCode::SUCCESS)
@@ -643,7 +726,7 @@ fn run_info(a: InfoArgs) -> Result<ExitCode> {
 fn run_relabel(a: RelabelArgs) -> Result<ExitCode> {
     let map = nifti::read_label_map(&a.input, a.from)?;
     nifti::write_label_map(&a.output, &map, a.to)?;
-    println!("wrote {} ({} -> {})", a.output.display(), a.from, a.to);
+    outln!("wrote {} ({} -> {})", a.output.display(), a.from, a.to);
     Ok(ExitCode::SUCCESS)
 }
 
@@ -654,7 +737,7 @@ fn run_resample(a: ResampleArgs) -> Result<ExitCode> {
     let map = a.labels.read(&a.input)?;
     let out = resample::resample_isotropic(&map, a.spacing);
     nifti::write_label_map(&a.output, &out, a.labels.labels)?;
-    println!(
+    outln!(
         "wrote {} ({:?} at {} mm)",
         a.output.display(),
         out.dims,
@@ -697,12 +780,12 @@ fn run_validate(a: ValidateArgs) -> Result<ExitCode> {
         }
         let r = validate::validate_surface(&f.display().to_string(), &mesh, &opts)?;
         if !a.json {
-            print!("{}", validate::table(&r));
+            out!("{}", validate::table(&r));
         }
         reports.push(r);
     }
     if a.json {
-        println!("{}", serde_json::to_string_pretty(&reports)?);
+        outln!("{}", serde_json::to_string_pretty(&reports)?);
     }
     Ok(if reports.iter().all(|r| r.passed) {
         ExitCode::SUCCESS
@@ -759,10 +842,13 @@ fn run_mesh(a: MeshArgs) -> Result<ExitCode> {
         },
         started,
     };
+    if !a.force {
+        refuse_foreign_mesh_files(&a.out)?;
+    }
     let (report, files) = meshing::mesh_segmentation(&map, &request, &a.out)
         .with_context(|| format!("meshing {}", a.file.display()))?;
-    print!("{}", validate::table(&report));
-    println!(
+    out!("{}", validate::table(&report));
+    outln!(
         "wrote {files} files to {} in {:.1} s (report.json)",
         a.out.display(),
         started.elapsed().as_secs_f64()
@@ -813,7 +899,7 @@ fn run_train(a: TrainArgs) -> Result<ExitCode> {
     let t = Instant::now();
     let r = train::train(&o)?;
     let last = r.losses.last().map_or(f64::NAN, |l| l.loss);
-    println!(
+    outln!(
         "trained {} to step {} of {} ({} this run, {:.3} s/step, last loss {last:.5}) in {:.0} s",
         out.display(),
         r.step,
@@ -841,14 +927,14 @@ fn run_type_template(a: TypeTemplateArgs) -> Result<ExitCode> {
         crate::topology::keep_largest_components(&mut map);
     }
     nifti::write_label_map(&a.output, &map, LabelConvention::ImageChd)?;
-    println!(
+    outln!(
         "wrote {} ({}^3, type template of {diagnosis})",
         a.output.display(),
         a.size
     );
     if let Some(png) = &a.preview {
         preview::write_preview(png, &map, &format!("type template: {diagnosis}"))?;
-        println!("wrote {}", png.display());
+        outln!("wrote {}", png.display());
     }
     Ok(ExitCode::SUCCESS)
 }

@@ -76,8 +76,8 @@ pub fn run_sample(a: SampleArgs) -> Result<ExitCode> {
             clock.elapsed().as_secs_f64()
         )
     })?;
-    print!("{md}");
-    println!(
+    out!("{md}");
+    outln!(
         "wrote {}/samples.csv, samples.md in {:.0} s",
         a.out.display(),
         clock.elapsed().as_secs_f64()

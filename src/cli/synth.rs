@@ -97,7 +97,7 @@ pub fn run_synth_image(a: SynthImageArgs) -> Result<ExitCode> {
     if let Some(r) = &a.record {
         crate::fsutil::write_atomic(r, &serde_json::to_vec_pretty(&image.appearance)?)?;
     }
-    println!(
+    outln!(
         "wrote {} ({:?}, {} seed {}) in {made:.2} s",
         a.output.display(),
         image.dims,
@@ -153,7 +153,7 @@ pub fn run_nnunet_export(a: NnunetExportArgs) -> Result<ExitCode> {
         cases.truncate(n);
     }
     let s = nnunet::export(&a.out, &cases, &opts)?;
-    println!(
+    outln!(
         "wrote {} cases to {} ({} images, {:.2} s per case): dataset.json, imagesTr, labelsTr, cases.csv, appearance.json",
         s.cases,
         a.out.display(),

@@ -445,6 +445,8 @@ pub fn generate_subject_with_code(
     let clock = Instant::now();
     let mut times = SubjectTimes::default();
     let name = subject.name.to_string();
+    // Refused before the work, not only when the new folder is placed.
+    own_subject_dir(&out.join(&name))?;
     let template = subject.template;
     let anatomy = push_template(model, template, subject.code, opts.retetrahedralize)?;
     times.untangle_s = anatomy.conforming.as_ref().map_or(0.0, |c| c.untangle_s);
@@ -606,6 +608,17 @@ fn structure_records(
     (structures, inverted)
 }
 
+/// An existing subject folder may be replaced only when it is one this
+/// tool wrote: a `record.json` that lists every file in it.
+pub fn own_subject_dir(dir: &Path) -> Result<()> {
+    let listed: Vec<String> = std::fs::read(dir.join("record.json"))
+        .ok()
+        .and_then(|b| serde_json::from_slice::<SubjectRecord>(&b).ok())
+        .map_or_else(Vec::new, |r| r.files);
+    let known = |rel: &Path| listed.iter().any(|f| Path::new(f) == rel);
+    crate::fsutil::refuse_unknown_files(dir, &known, "chdmesh generate")
+}
+
 /// What a subject's folder is written from.
 struct Written<'a> {
     anatomy: &'a Anatomy,
@@ -624,32 +637,37 @@ fn write_subject(
     clock: Instant,
 ) -> Result<()> {
     let t = Instant::now();
-    write_dir_atomically(final_dir, ExistingDir::Replace { check: None }, |tmp| {
-        let written = match &subject.anatomy.conforming {
-            Some(c) => crate::conforming::write_conforming(tmp, &c.mesh, outputs)?,
-            None => write_outputs(tmp, &subject.anatomy.structures, outputs)?,
-        };
-        nifti::write_label_map(
-            &tmp.join("labels.nii.gz"),
-            subject.map,
-            LabelConvention::ImageChd,
-        )?;
-        record.files = written
-            .iter()
-            .filter_map(|p| p.strip_prefix(tmp).ok())
-            .map(|p| p.display().to_string())
-            .collect();
-        record.files.push("labels.nii.gz".into());
-        if let Some(image) = subject.image {
-            image.write(&tmp.join("image.nii.gz"))?;
-            record.files.push("image.nii.gz".into());
-        }
-        record.files.push("record.json".into());
-        record.timings.write_s = t.elapsed().as_secs_f64();
-        record.timings.total_s = clock.elapsed().as_secs_f64();
-        let json = serde_json::to_string_pretty(record).expect("serialisable");
-        crate::fsutil::write_atomic(&tmp.join("record.json"), json.as_bytes())
-    })
+    let check: crate::fsutil::DirCheck = &own_subject_dir;
+    write_dir_atomically(
+        final_dir,
+        ExistingDir::Replace { check: Some(check) },
+        |tmp| {
+            let written = match &subject.anatomy.conforming {
+                Some(c) => crate::conforming::write_conforming(tmp, &c.mesh, outputs)?,
+                None => write_outputs(tmp, &subject.anatomy.structures, outputs)?,
+            };
+            nifti::write_label_map(
+                &tmp.join("labels.nii.gz"),
+                subject.map,
+                LabelConvention::ImageChd,
+            )?;
+            record.files = written
+                .iter()
+                .filter_map(|p| p.strip_prefix(tmp).ok())
+                .map(|p| p.display().to_string())
+                .collect();
+            record.files.push("labels.nii.gz".into());
+            if let Some(image) = subject.image {
+                image.write(&tmp.join("image.nii.gz"))?;
+                record.files.push("image.nii.gz".into());
+            }
+            record.files.push("record.json".into());
+            record.timings.write_s = t.elapsed().as_secs_f64();
+            record.timings.total_s = clock.elapsed().as_secs_f64();
+            let json = serde_json::to_string_pretty(record).expect("serialisable");
+            crate::fsutil::write_atomic(&tmp.join("record.json"), json.as_bytes())
+        },
+    )
 }
 
 /// Summary line of a record, for the terminal.
