@@ -8,7 +8,7 @@ use serde::Serialize;
 use std::time::Instant;
 
 use crate::anatomy::Structure;
-use crate::error::Result;
+use crate::error::{Error, Result};
 use crate::mesh::TriMesh;
 use crate::tetgen::{self, QualityStats, TetOptions};
 
@@ -381,12 +381,31 @@ fn gates(
     g
 }
 
+/// Coordinates beyond this (mm, a kilometre) are not an anatomy: volumes
+/// and intersection tests on them overflow.
+pub const MAX_COORDINATE_MM: f64 = 1e6;
+
+/// Every coordinate finite and within [`MAX_COORDINATE_MM`].
+fn check_coordinates(file: &str, vertices: &[[f64; 3]]) -> Result<()> {
+    match vertices
+        .iter()
+        .flatten()
+        .find(|x| !(x.is_finite() && x.abs() <= MAX_COORDINATE_MM))
+    {
+        Some(x) => Err(Error::Invalid(format!(
+            "{file}: a coordinate is {x} mm, beyond {MAX_COORDINATE_MM} mm: not an anatomy in mm (wrong units or a corrupt file)"
+        ))),
+        None => Ok(()),
+    }
+}
+
 /// Validates a labelled surface (one closed surface per label).
 pub fn validate_surface(
     file: &str,
     mesh: &TriMesh,
     opts: &ValidateOptions,
 ) -> Result<ValidationReport> {
+    check_coordinates(file, &mesh.vertices)?;
     let t = Instant::now();
     let labels = mesh.label_set();
     let parts: Vec<(u8, TriMesh)> = labels.iter().map(|&l| (l, mesh.submesh(l))).collect();

@@ -241,6 +241,7 @@ fn bad_configs_are_clear_errors() {
         ("notypes.toml", format!("model = \"{MODEL}\"\nout = \"o\"\ntypes = []\n"), "no [[types]]"),
         ("badtype.toml", format!("model = \"{MODEL}\"\nout = \"o\"\n[[types]]\ntype = \"VSD+Foo\"\nn = 1\n"), "Foo"),
         ("twice.toml", format!("model = \"{MODEL}\"\nout = \"o\"\n[[types]]\ntype = \"VSD\"\nn = 1\n[[types]]\ntype = \"vsd\"\nn = 2\n"), "twice"),
+        ("nanjac.toml", format!("model = \"{MODEL}\"\nout = \"o\"\n[[types]]\ntype = \"VSD\"\nn = 1\n[gates]\nmin_scaled_jacobian = nan\n"), "min_scaled_jacobian"),
     ];
     for (name, text, needle) in cases {
         let p = tmp.path().join(name);
@@ -254,6 +255,23 @@ fn bad_configs_are_clear_errors() {
     assert_eq!(
         "2/3".parse::<Shard>().unwrap(),
         Shard { index: 2, count: 3 }
+    );
+    // A code source the model lacks fails the sweep up front, before any
+    // subject (and before the template stage).
+    let nope = write_config(tmp.path(), "nope", &[("Normal", 2)], "");
+    let text = std::fs::read_to_string(&nope).unwrap().replacen(
+        "seed = 3",
+        "seed = 3\ncode = \"subject:NOPE\"",
+        1,
+    );
+    std::fs::write(&nope, text).unwrap();
+    let o = chdmesh(&["cohort", nope.to_str().unwrap()]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert!(err.contains("NOPE"), "{err}");
+    assert!(
+        !tmp.path().join("nope").exists(),
+        "the refused sweep wrote its folder"
     );
     // A missing config names the file.
     let o = chdmesh(&["cohort", "/nonexistent/sweep.toml"]);

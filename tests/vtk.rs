@@ -244,6 +244,23 @@ fn stl_round_trip() {
     let t = read_surface(&ascii, LabelConvention::ImageChd).unwrap();
     assert_eq!((t.vertices.len(), t.triangles.len()), (4, 4));
     assert!(t.is_closed() && t.is_outward());
+
+    // A binary STL whose count is smaller (or larger) than its data is
+    // damaged: an error, never a short read.
+    let mut bytes = fs::read(&path).unwrap();
+    let n = u32::from_le_bytes(bytes[80..84].try_into().unwrap());
+    for count in [n - 1, n + 1] {
+        bytes[80..84].copy_from_slice(&count.to_le_bytes());
+        let bad = dir.path().join(format!("count{count}.stl"));
+        fs::write(&bad, &bytes).unwrap();
+        let e = read_surface(&bad, LabelConvention::ImageChd)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains(&format!("count{count}.stl")) && e.contains("header says"),
+            "{e}"
+        );
+    }
 }
 
 #[test]
@@ -824,3 +841,21 @@ const VTK_WRITTEN: &[(&str, &[u8])] = &[
     ("appended_raw_zlib_u64.vtu", b"<VTKFile type=\x22UnstructuredGrid\x22 version=\x221.0\x22 byte_order=\x22LittleEndian\x22 header_type=\x22UInt64\x22 compressor=\x22vtkZLibDataCompressor\x22>\n  <UnstructuredGrid>\n    <Piece NumberOfPoints=\x224\x22                    NumberOfCells=\x221\x22                   >\n      <PointData>\n      </PointData>\n      <CellData Scalars=\x22ModelRegionID\x22>\n        <DataArray type=\x22Int32\x22 Name=\x22ModelRegionID\x22 format=\x22appended\x22 RangeMin=\x222\x22                    RangeMax=\x222\x22                    offset=\x220\x22                   />\n      </CellData>\n      <Points>\n        <DataArray type=\x22Float64\x22 Name=\x22Points\x22 NumberOfComponents=\x223\x22 format=\x22appended\x22 RangeMin=\x220\x22                    RangeMax=\x221.5\x22                  offset=\x2244\x22                  />\n      </Points>\n      <Cells>\n        <DataArray type=\x22Int64\x22 Name=\x22connectivity\x22 format=\x22appended\x22 RangeMin=\x22\x22                     RangeMax=\x22\x22                     offset=\x22101\x22                 />\n        <DataArray type=\x22Int64\x22 Name=\x22offsets\x22 format=\x22appended\x22 RangeMin=\x22\x22                     RangeMax=\x22\x22                     offset=\x22152\x22                 />\n        <DataArray type=\x22UInt8\x22 Name=\x22types\x22 format=\x22appended\x22 RangeMin=\x22\x22                     RangeMax=\x22\x22                     offset=\x22195\x22                 />\n      </Cells>\n    </Piece>\n  </UnstructuredGrid>\n  <AppendedData encoding=\x22raw\x22>\n   _\x01\x00\x00\x00\x00\x00\x00\x00\x00\x80\x00\x00\x00\x00\x00\x00\x04\x00\x00\x00\x00\x00\x00\x00\x0c\x00\x00\x00\x00\x00\x00\x00x^cb``\x00\x00\x00\x0c\x00\x03\x01\x00\x00\x00\x00\x00\x00\x00\x00\x80\x00\x00\x00\x00\x00\x00`\x00\x00\x00\x00\x00\x00\x00\x19\x00\x00\x00\x00\x00\x00\x00x^c`\xc0\x07~\xd8\xe3\x95f\xf8\x82S>\x14\x0c\xae\xda\x03\x00\x85\xb4\x05}\x01\x00\x00\x00\x00\x00\x00\x00\x00\x80\x00\x00\x00\x00\x00\x00 \x00\x00\x00\x00\x00\x00\x00\x13\x00\x00\x00\x00\x00\x00\x00x^c`\x80\x00F(\xcd\x04\xa5\x99\xa14\x00\x00p\x00\x07\x01\x00\x00\x00\x00\x00\x00\x00\x00\x80\x00\x00\x00\x00\x00\x00\x08\x00\x00\x00\x00\x00\x00\x00\x0b\x00\x00\x00\x00\x00\x00\x00x^ca\x80\x00\x00\x00(\x00\x05\x01\x00\x00\x00\x00\x00\x00\x00\x00\x80\x00\x00\x00\x00\x00\x00\x01\x00\x00\x00\x00\x00\x00\x00\x09\x00\x00\x00\x00\x00\x00\x00x^\xe3\x02\x00\x00\x0b\x00\x0b\n  </AppendedData>\n</VTKFile>\n"),
     ("appended_b64_none_u32.vtu", b"<?xml version=\x221.0\x22?>\n<VTKFile type=\x22UnstructuredGrid\x22 version=\x220.1\x22 byte_order=\x22LittleEndian\x22 header_type=\x22UInt32\x22>\n  <UnstructuredGrid>\n    <Piece NumberOfPoints=\x224\x22                    NumberOfCells=\x221\x22                   >\n      <PointData>\n      </PointData>\n      <CellData Scalars=\x22ModelRegionID\x22>\n        <DataArray type=\x22Int32\x22 Name=\x22ModelRegionID\x22 format=\x22appended\x22 RangeMin=\x222\x22                    RangeMax=\x222\x22                    offset=\x220\x22                   />\n      </CellData>\n      <Points>\n        <DataArray type=\x22Float64\x22 Name=\x22Points\x22 NumberOfComponents=\x223\x22 format=\x22appended\x22 RangeMin=\x220\x22                    RangeMax=\x221.5\x22                  offset=\x2212\x22                  />\n      </Points>\n      <Cells>\n        <DataArray type=\x22Int64\x22 Name=\x22connectivity\x22 format=\x22appended\x22 RangeMin=\x22\x22                     RangeMax=\x22\x22                     offset=\x22148\x22                 />\n        <DataArray type=\x22Int64\x22 Name=\x22offsets\x22 format=\x22appended\x22 RangeMin=\x22\x22                     RangeMax=\x22\x22                     offset=\x22196\x22                 />\n        <DataArray type=\x22UInt8\x22 Name=\x22types\x22 format=\x22appended\x22 RangeMin=\x22\x22                     RangeMax=\x22\x22                     offset=\x22212\x22                 />\n      </Cells>\n    </Piece>\n  </UnstructuredGrid>\n  <AppendedData encoding=\x22base64\x22>\n   _BAAAAAIAAAA=YAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAPg/AAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAA9D8AAAAAAAAAAAAAAAAAAAAAAAAAAAAAAABVVVVVVVXVPw==IAAAAAAAAAAAAAAAAQAAAAAAAAACAAAAAAAAAAMAAAAAAAAACAAAAAQAAAAAAAAAAQAAAAo=\n  </AppendedData>\n</VTKFile>\n"),
 ];
+
+#[test]
+fn validate_refuses_coordinates_no_anatomy_has() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut m = sample_surface();
+    m.vertices
+        .iter_mut()
+        .for_each(|v| *v = v.map(|x| x * 1e300));
+    let path = dir.path().join("huge.vtp");
+    chdmesh::meshio::write_vtp(&path, &m, &Default::default()).unwrap();
+    let out = crate::util::chdmesh(&["validate", path.to_str().unwrap()]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("huge.vtp") && err.contains("not an anatomy"),
+        "{err}"
+    );
+}

@@ -188,6 +188,15 @@ impl SweepConfig {
         }
         crate::generate::flow::check_sigma(self.sigma)?;
         self.code.parse::<CodeSource>()?;
+        if let Some(j) = self
+            .gates
+            .min_scaled_jacobian
+            .filter(|j| !(j.is_finite() && (-1.0..=1.0).contains(j)))
+        {
+            return Err(Error::Invalid(format!(
+                "gates: min_scaled_jacobian must be between -1 and 1 (got {j})"
+            )));
+        }
         let o = &self.outputs;
         if !(o.raster_spacing_mm.is_finite() && o.raster_spacing_mm > 0.0)
             || o.contact_sheet_columns == 0

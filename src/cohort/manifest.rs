@@ -177,7 +177,8 @@ impl ManifestRow {
         if let Some(min) = g.min_scaled_jacobian {
             match self.min_scaled_jacobian {
                 Some(j) if j >= min => {}
-                j => fail(format!("smallest scaled Jacobian {j:?} (gate {min})")),
+                Some(j) => fail(format!("smallest scaled Jacobian {j} (gate {min})")),
+                None => fail(format!("no scaled Jacobian measured (gate {min})")),
             }
         }
         // A conforming volume is a solver input: 0 inverted tets and 0

@@ -251,6 +251,11 @@ pub fn run_sweep(
 ) -> Result<SweepReport> {
     let model = checkpoint::load(&cfg.model)?;
     let opts = cfg.generate_options(&model.fingerprint);
+    // The codes are checked against the model once, before any work: a
+    // training subject the model does not have fails the config, not every
+    // subject one by one.
+    let _ = crate::generate::flow::shape_code(&model, &opts.code, opts.seed, 0)
+        .map_err(|e| Error::Invalid(format!("code = \"{}\": {e}", cfg.code)))?;
     std::fs::create_dir_all(&cfg.out).map_err(|e| Error::io(&cfg.out, e))?;
 
     let all = plan(cfg);

@@ -43,8 +43,32 @@ pub fn write_stl(path: &Path, mesh: &TriMesh) -> Result<()> {
     })
 }
 
+/// A binary STL's triangle count must match its size exactly (84 bytes of
+/// header and count, 50 per triangle): a file longer or shorter than its
+/// count says is damaged, and reading it by the count would drop data
+/// silently. Files that start with `solid` and do not match are ASCII.
+fn check_binary_size(path: &Path, bytes: &[u8]) -> Result<()> {
+    if bytes.len() < 84 || bytes.starts_with(b"solid") {
+        return Ok(());
+    }
+    let count = u32::from_le_bytes(bytes[80..84].try_into().expect("4 bytes")) as u64;
+    let expected = 84 + 50 * count;
+    if expected != bytes.len() as u64 {
+        return Err(Error::format(
+            path,
+            format!(
+                "binary STL header says {count} triangles ({expected} bytes) but the file has {} bytes ({} triangles' worth): damaged or truncated",
+                bytes.len(),
+                (bytes.len() as u64).saturating_sub(84) / 50
+            ),
+        ));
+    }
+    Ok(())
+}
+
 pub(super) fn read_stl(path: &Path) -> Result<TriMesh> {
     let bytes = read_all(path)?;
+    check_binary_size(path, &bytes)?;
     let mut cursor = std::io::Cursor::new(&bytes[..]);
     let reader = stl_io::create_stl_reader(&mut cursor)
         .map_err(|e| Error::format(path, format!("not a valid STL file: {e}")))?;
