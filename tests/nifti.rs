@@ -1036,3 +1036,33 @@ fn real_map_resampled_to_1mm_keeps_every_volume_within_5_percent() {
         );
     }
 }
+
+#[test]
+fn gzip_is_inflated_only_as_far_as_the_header_says_and_sizes_are_checked_first() {
+    let dir = tempfile::tempdir().unwrap();
+    let raw = RawNifti::new([3, 2, 2], 2, LABELS.to_vec(), false);
+    // Padding after the voxel data is read (CRCs checked) but not kept; a
+    // stream with more than 64 MiB of it (a "zip bomb" of zeros) is an
+    // error, not 8 GiB of memory.
+    let mut bytes = raw.bytes();
+    bytes.extend_from_slice(&[0u8; 1000]);
+    let path = dir.path().join("padded.nii.gz");
+    fs::write(&path, gzip(&bytes)).unwrap();
+    let map = nifti::read_label_map(&path, LabelConvention::ImageChd).unwrap();
+    assert_eq!(map.data, LABELS.to_vec());
+    let refused = |name: &str, bytes: &[u8], why: &str| {
+        let path = dir.path().join(name);
+        fs::write(&path, bytes).unwrap();
+        let e = nifti::read_label_map(&path, LabelConvention::ImageChd).unwrap_err();
+        let e = e.to_string();
+        assert!(e.contains(name) && e.contains(why), "{e}");
+    };
+    let mut bomb = gzip(&raw.bytes());
+    bomb.extend_from_slice(&gzip(&vec![0u8; 65 << 20]));
+    refused("bomb.nii.gz", &bomb, "beyond the voxel data");
+    // A header announcing more voxel data than the reader accepts is an
+    // error before anything large is allocated or inflated.
+    let mut huge = RawNifti::new([4096, 4096, 4096], 2, LABELS.to_vec(), false);
+    huge.dim[1..4].copy_from_slice(&[4096, 4096, 4096]);
+    refused("huge.nii.gz", &gzip(&huge.bytes()), "GiB of voxel data");
+}

@@ -402,7 +402,12 @@ pub fn read_values(path: &Path) -> Result<(NiftiHeader, Vec<i64>)> {
     Ok((hdr, values))
 }
 
-/// The whole file, decompressed when it starts with the gzip magic.
+/// The whole file, decompressed when it starts with the gzip magic. A
+/// gzip stream is inflated into memory only as far as its header says the
+/// voxel data reach (checked against [`MAX_DATA_BYTES`] first); the rest is
+/// read to its end, so every member's CRC is still checked, but into no
+/// buffer and for at most [`MAX_TRAILING_BYTES`]: a small header followed
+/// by gigabytes of compressed zeros is a clear error, not an allocation.
 fn read_file_bytes(path: &Path) -> Result<(Vec<u8>, bool)> {
     let raw = fs::read(path).map_err(|e| Error::io(path, e))?;
     if raw.is_empty() {
@@ -411,11 +416,59 @@ fn read_file_bytes(path: &Path) -> Result<(Vec<u8>, bool)> {
     if !raw.starts_with(&GZIP_MAGIC) {
         return Ok((raw, false));
     }
-    let mut out = Vec::with_capacity(gzip_size_hint(&raw));
+    let mut head = Vec::with_capacity(SINGLE_VOX_OFFSET);
     MultiGzDecoder::new(&raw[..])
+        .take(SINGLE_VOX_OFFSET as u64)
+        .read_to_end(&mut head)
+        .map_err(|e| gzip_error(path, e))?;
+    let hdr = parse_header(path, &head, true)?;
+    let end = data_end(path, &hdr)?;
+    let mut gz = MultiGzDecoder::new(&raw[..]);
+    let mut out = Vec::with_capacity(end.min(gzip_size_hint(&raw).max(SINGLE_VOX_OFFSET)));
+    (&mut gz)
+        .take(end as u64)
         .read_to_end(&mut out)
         .map_err(|e| gzip_error(path, e))?;
+    let trailing = io::copy(&mut (&mut gz).take(MAX_TRAILING_BYTES + 1), &mut io::sink())
+        .map_err(|e| gzip_error(path, e))?;
+    if trailing > MAX_TRAILING_BYTES {
+        return Err(Error::format(
+            path,
+            format!(
+                "the gzip stream holds more than {} MiB beyond the voxel data its header announces ({end} bytes): not a NIfTI file as written",
+                MAX_TRAILING_BYTES >> 20
+            ),
+        ));
+    }
     Ok((out, true))
+}
+
+/// Decompressed bytes accepted after the voxel data (e.g. padding).
+pub const MAX_TRAILING_BYTES: u64 = 64 << 20;
+
+/// Largest voxel data block (bytes) a file may announce: 4 GiB, e.g. a
+/// 1024^3 int32 grid, far beyond any cardiac label map.
+pub const MAX_DATA_BYTES: usize = 4 << 30;
+
+/// Where the voxel data end (offset + size), checked before allocating.
+fn data_end(path: &Path, hdr: &NiftiHeader) -> Result<usize> {
+    let size = hdr
+        .dims
+        .iter()
+        .try_fold(hdr.datatype.size(), |acc, &d| acc.checked_mul(d))
+        .filter(|&n| n <= MAX_DATA_BYTES);
+    match size {
+        Some(n) => Ok(hdr.vox_offset + n),
+        None => Err(Error::format(
+            path,
+            format!(
+                "the header announces {:?} {} voxels, more than the {} GiB of voxel data this reader accepts",
+                hdr.dims,
+                hdr.datatype.name(),
+                MAX_DATA_BYTES >> 30
+            ),
+        )),
+    }
 }
 
 /// Capacity for the decompressed data: the gzip trailer's ISIZE (size mod
