@@ -188,13 +188,9 @@ impl SweepConfig {
         }
         crate::generate::flow::check_sigma(self.sigma)?;
         self.code.parse::<CodeSource>()?;
-        if let Some(j) = self
-            .gates
-            .min_scaled_jacobian
-            .filter(|j| !(j.is_finite() && (-1.0..=1.0).contains(j)))
-        {
+        if let Some(j) = self.gates.min_scaled_jacobian.filter(|j| !j.is_finite()) {
             return Err(Error::Invalid(format!(
-                "gates: min_scaled_jacobian must be between -1 and 1 (got {j})"
+                "gates: min_scaled_jacobian must be a finite number (got {j})"
             )));
         }
         let o = &self.outputs;
