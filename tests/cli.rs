@@ -355,7 +355,15 @@ fn out_of_range_options_are_usage_errors_before_any_work() {
     let jpg = dir.path().join("x.jpg");
     let max = usize::MAX.to_string();
     let g = dir.path().join("g");
-    let cases: [(&[&str], &str); 4] = [
+    let cases: [(&[&str], &str); 6] = [
+        (
+            &["phantom", "--out", g.to_str().unwrap(), "--size", "100000"],
+            "--size",
+        ),
+        (
+            &["resample", m, g.to_str().unwrap(), "--spacing", "1e-9"],
+            "--spacing",
+        ),
         (
             &["diagnose", m, "--min-contact-mm2", "nan"],
             "--min-contact-mm2",
@@ -388,4 +396,13 @@ fn out_of_range_options_are_usage_errors_before_any_work() {
         assert_clean_failure(&out, &[needle]);
     }
     assert!(!jpg.exists() && !g.exists());
+    // A raster spacing that would need a grid beyond the budget fails the
+    // subject with the option to change, before anything is allocated.
+    let mesh = chdmesh::mesh::TriMesh {
+        vertices: vec![[0.0; 3], [100.0; 3]],
+        ..Default::default()
+    };
+    let e = chdmesh::mesh::rasterize::grid_around(&mesh, 0.01, 0.0).unwrap_err();
+    assert!(e.to_string().contains("--raster-spacing"), "{e}");
+    assert!(chdmesh::mesh::rasterize::grid_around(&mesh, 1.25, 3.0).is_ok());
 }

@@ -241,6 +241,7 @@ fn bad_configs_are_clear_errors() {
         ("notypes.toml", format!("model = \"{MODEL}\"\nout = \"o\"\ntypes = []\n"), "no [[types]]"),
         ("badtype.toml", format!("model = \"{MODEL}\"\nout = \"o\"\n[[types]]\ntype = \"VSD+Foo\"\nn = 1\n"), "Foo"),
         ("twice.toml", format!("model = \"{MODEL}\"\nout = \"o\"\n[[types]]\ntype = \"VSD\"\nn = 1\n[[types]]\ntype = \"vsd\"\nn = 2\n"), "twice"),
+        ("huge.toml", format!("model = \"{MODEL}\"\nout = \"o\"\n[[types]]\ntype = \"VSD\"\nn = 1000000000000\n"), "more than 1000000 subjects"),
         ("nanjac.toml", format!("model = \"{MODEL}\"\nout = \"o\"\n[[types]]\ntype = \"VSD\"\nn = 1\n[gates]\nmin_scaled_jacobian = nan\n"), "min_scaled_jacobian"),
     ];
     for (name, text, needle) in cases {

@@ -490,6 +490,7 @@ fn run_phantom(a: PhantomArgs) -> Result<ExitCode> {
             a.spacing
         );
     }
+    crate::labelmap::check_grid([a.size; 3], "the phantom grid", "--size")?;
     let opts = CohortOptions {
         n: a.n,
         types: a.types,
@@ -735,6 +736,12 @@ fn run_resample(a: ResampleArgs) -> Result<ExitCode> {
         bail!("--spacing must be positive (got {})", a.spacing);
     }
     let map = a.labels.read(&a.input)?;
+    let (dims, _) = resample::isotropic_grid(&map, a.spacing);
+    crate::labelmap::check_grid(
+        dims,
+        &format!("resampling to {} mm", a.spacing),
+        "--spacing",
+    )?;
     let out = resample::resample_isotropic(&map, a.spacing);
     nifti::write_label_map(&a.output, &out, a.labels.labels)?;
     outln!(

@@ -14,6 +14,10 @@ use crate::error::{Error, Result};
 use crate::generate::{CodeSource, GenerateOptions, TemplateOptions};
 use crate::meshing::{MeshingOptions, OutputOptions};
 
+/// Most subjects one sweep may ask for (its plan and manifest are held in
+/// memory, a few kB each).
+pub const MAX_SUBJECTS: usize = 1_000_000;
+
 #[derive(Deserialize, Serialize, Clone, Debug, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct SweepConfig {
@@ -185,6 +189,15 @@ impl SweepConfig {
                 return Err(Error::Invalid(format!("type {d} is listed twice")));
             }
             seen.push(d);
+        }
+        let total = self
+            .types
+            .iter()
+            .try_fold(0usize, |acc, t| acc.checked_add(t.n));
+        if total.is_none_or(|n| n > MAX_SUBJECTS) {
+            return Err(Error::Invalid(format!(
+                "the sweep asks for more than {MAX_SUBJECTS} subjects: split it into several configs"
+            )));
         }
         crate::generate::flow::check_sigma(self.sigma)?;
         self.code.parse::<CodeSource>()?;

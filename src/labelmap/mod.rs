@@ -12,6 +12,26 @@ pub mod resample;
 use nalgebra::{Matrix4, Vector4};
 
 use crate::anatomy::Structure;
+use crate::error::{Error, Result};
+
+/// Largest grid (voxels) the tool makes a label map for: 2^30, a 1024^3
+/// grid (1 GiB of labels and several times that of working memory), far
+/// beyond any cardiac CT. Checked before allocating.
+pub const MAX_GRID_VOXELS: usize = 1 << 30;
+
+/// The voxel count of `dims`, or an error that says what asked for the
+/// grid, how large it would be, and which option to change.
+pub fn check_grid(dims: [usize; 3], what: &str, option: &str) -> Result<usize> {
+    let n = dims.iter().try_fold(1usize, |acc, &d| acc.checked_mul(d));
+    match n.filter(|&n| n <= MAX_GRID_VOXELS) {
+        Some(n) => Ok(n),
+        None => Err(Error::Invalid(format!(
+            "{what} would be a grid of {dims:?} voxels ({}), more than the {} (2^30) this tool allocates: change {option}",
+            n.map_or("more than 2^64".to_string(), |n| format!("{:.1} GiB of labels", n as f64 / (1u64 << 30) as f64)),
+            MAX_GRID_VOXELS
+        ))),
+    }
+}
 
 #[derive(Clone, Debug, PartialEq)]
 pub struct LabelMap {

@@ -29,18 +29,27 @@ pub fn resample_isotropic(map: &LabelMap, spacing_mm: f64) -> LabelMap {
         spacing_mm.is_finite() && spacing_mm > 0.0,
         "resampling spacing must be positive, got {spacing_mm}"
     );
+    let (dims, origin) = isotropic_grid(map, spacing_mm);
+    let grid = LabelMap::isotropic(dims, spacing_mm, origin);
+    resample_to_grid(map, dims, grid.affine)
+}
+
+/// The grid [`resample_isotropic`] makes: its dimensions (saturating, so
+/// they can be checked with [`super::check_grid`] before anything is
+/// allocated) and its origin.
+pub fn isotropic_grid(map: &LabelMap, spacing_mm: f64) -> ([usize; 3], [f64; 3]) {
     let (lo, hi) = world_bounds(map);
     let mut dims = [1usize; 3];
     let mut origin = [0.0; 3];
     for ax in 0..3 {
         let extent = hi[ax] - lo[ax];
         // Enough voxels that the grid reaches both ends (tolerating rounding).
-        dims[ax] = ((extent / spacing_mm) - 1e-9).ceil().max(0.0) as usize + 1;
+        let n = ((extent / spacing_mm) - 1e-9).ceil().max(0.0) as usize;
+        dims[ax] = n.saturating_add(1);
         let covered = (dims[ax] - 1) as f64 * spacing_mm;
         origin[ax] = lo[ax] - (covered - extent) / 2.0;
     }
-    let grid = LabelMap::isotropic(dims, spacing_mm, origin);
-    resample_to_grid(map, dims, grid.affine)
+    (dims, origin)
 }
 
 /// Nearest-neighbour resampling of `map` onto the grid `dims` with

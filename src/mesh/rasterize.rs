@@ -163,9 +163,16 @@ pub fn grid_around(
     let mut dims = [0usize; 3];
     for a in 0..3 {
         let start = lo[a] - margin_mm;
-        dims[a] = (((hi[a] + margin_mm - start) / spacing_mm).ceil() as usize + 1).max(1);
+        dims[a] = (((hi[a] + margin_mm - start) / spacing_mm).ceil() as usize)
+            .saturating_add(1)
+            .max(1);
         affine[(a, a)] = spacing_mm;
         affine[(a, 3)] = start;
     }
+    crate::labelmap::check_grid(
+        dims,
+        "the rasterised label map",
+        "--raster-spacing (raster_spacing_mm)",
+    )?;
     Ok((dims, affine))
 }
