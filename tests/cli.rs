@@ -406,3 +406,24 @@ fn out_of_range_options_are_usage_errors_before_any_work() {
     assert!(e.to_string().contains("--raster-spacing"), "{e}");
     assert!(chdmesh::mesh::rasterize::grid_around(&mesh, 1.25, 3.0).is_ok());
 }
+
+#[test]
+fn os_errors_are_printed_once_and_safetensors_errors_in_words() {
+    let out = chdmesh(&["info", "/nonexistent/x.nii.gz"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(err.matches("No such file").count(), 1, "{err}");
+    let dir = tempfile::tempdir().unwrap();
+    let model = dir.path().join("m");
+    std::fs::create_dir(&model).unwrap();
+    std::fs::copy(
+        Path::new(crate::util::DEFAULT_MODEL).join("config.json"),
+        model.join("config.json"),
+    )
+    .unwrap();
+    std::fs::write(model.join("weights.safetensors"), b"xx").unwrap();
+    let t = dir.path().join("t.nii.gz");
+    let (m, t) = (model.to_str().unwrap(), t.to_str().unwrap());
+    let out = chdmesh(&["type-template", "--model", m, "--type", "Normal", "-o", t]);
+    let needles = ["weights.safetensors", "too small for a safetensors header"];
+    assert_clean_failure(&out, &needles);
+}

@@ -163,7 +163,27 @@ pub fn build(cfg: &NetworkConfig, subjects: usize) -> Result<(VarStore, Sdf4chd,
 }
 
 fn tch_err(path: &Path, e: tch::TchError) -> Error {
-    Error::format(path, e.to_string())
+    Error::format(path, readable_tch_error(&e.to_string()))
+}
+
+/// tch prints safetensors failures as the crate's enum names
+/// (`safetensors error PATH: HeaderTooSmall`); this says what they mean.
+pub fn readable_tch_error(message: &str) -> String {
+    const MEANINGS: [(&str, &str); 7] = [
+        ("HeaderTooSmall", "the file is too small for a safetensors header (empty, truncated or not a safetensors file)"),
+        ("HeaderTooLarge", "the header length it announces is larger than allowed (corrupt, or not a safetensors file)"),
+        ("InvalidHeaderStart", "the header does not start as safetensors JSON (not a safetensors file)"),
+        ("InvalidHeaderDeserialization", "the header is not valid safetensors JSON"),
+        ("InvalidHeader", "the header is not valid safetensors JSON"),
+        ("MetadataIncompleteBuffer", "the tensor data are shorter than the header says (truncated)"),
+        ("InvalidOffset", "a tensor's offsets do not match the data (corrupt)"),
+    ];
+    match MEANINGS.iter().find(|(name, _)| message.contains(name)) {
+        Some((name, meaning)) if message.contains("safetensors") => {
+            format!("{meaning} (safetensors: {name})")
+        }
+        _ => message.to_string(),
+    }
 }
 
 /// Writes the model directory `dir` atomically (see the module docs).

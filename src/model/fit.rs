@@ -269,7 +269,12 @@ pub fn save_codes(path: &std::path::Path, z_s: &Tensor, z_ds: &Tensor) -> Result
 
 /// Reads codes written by [`save_codes`]: `(z_s, z_ds)`, each `[1, C, R, R, R]`.
 pub fn load_codes(path: &std::path::Path, channels: i64) -> Result<(Tensor, Tensor)> {
-    let list = Tensor::read_safetensors(path).map_err(|e| Error::format(path, e.to_string()))?;
+    let list = Tensor::read_safetensors(path).map_err(|e| {
+        Error::format(
+            path,
+            crate::model::checkpoint::readable_tch_error(&e.to_string()),
+        )
+    })?;
     let get = |name: &str| -> Result<Tensor> {
         let t = list
             .iter()
