@@ -427,3 +427,30 @@ fn os_errors_are_printed_once_and_safetensors_errors_in_words() {
     let needles = ["weights.safetensors", "too small for a safetensors header"];
     assert_clean_failure(&out, &needles);
 }
+
+#[test]
+fn a_config_json_with_absurd_sizes_is_refused_before_the_network_is_built() {
+    let dir = tempfile::tempdir().unwrap();
+    let src = Path::new(crate::util::DEFAULT_MODEL);
+    for (key, value) in [
+        ("width", 20000),
+        ("latent_res", 2000),
+        ("euler_steps", 2_000_000_000),
+    ] {
+        let model = dir.path().join(key);
+        std::fs::create_dir(&model).unwrap();
+        for f in ["config.json", "weights.safetensors"] {
+            std::fs::copy(src.join(f), model.join(f)).unwrap();
+        }
+        let path = model.join("config.json");
+        let mut c: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(&path).unwrap()).unwrap();
+        c["network"][key] = value.into();
+        std::fs::write(&path, serde_json::to_vec(&c).unwrap()).unwrap();
+        let t = dir.path().join(format!("{key}.nii.gz"));
+        let (m, t) = (model.to_str().unwrap(), t.to_str().unwrap());
+        let out = chdmesh(&["type-template", "--model", m, "--type", "Normal", "-o", t]);
+        assert_eq!(out.status.code(), Some(1), "{key}");
+        assert_clean_failure(&out, &["config.json", key, "more than"]);
+    }
+}

@@ -275,6 +275,29 @@ impl NetworkConfig {
         3 * (2 * freqs + 1)
     }
 
+    /// Upper bounds, far above every preset (width 512, 6 layers, 5 Euler
+    /// steps): a config of width 20000 or 2e9 Euler steps would allocate
+    /// gigabytes or run for ever before its weights could be checked.
+    fn check_upper_bounds(&self) -> Result<()> {
+        let at_most = [
+            ("z_t_dim", self.z_t_dim, 4096),
+            ("latent_res", self.latent_res, 64),
+            ("width", self.width, 4096),
+            ("type_mlp_layers", self.type_mlp_layers, 64),
+            ("flow_mlp_layers", self.flow_mlp_layers, 64),
+            ("correction_mlp_layers", self.correction_mlp_layers, 64),
+            ("pe_type_freqs", self.pe_type_freqs, 32),
+            ("pe_flow_freqs", self.pe_flow_freqs, 32),
+            ("euler_steps", self.euler_steps, 1000),
+        ];
+        if let Some((name, v, max)) = at_most.iter().find(|(_, v, max)| v > max) {
+            return Err(Error::Invalid(format!(
+                "network config: {name} is {v}, more than the {max} any usable network has (a corrupt or hand-edited config.json?)"
+            )));
+        }
+        Ok(())
+    }
+
     /// Checks that every size is usable and consistent.
     pub fn validate(&self) -> Result<()> {
         let positive = [
@@ -305,6 +328,7 @@ impl NetworkConfig {
                 )));
             }
         }
+        self.check_upper_bounds()?;
         if self.out_dim != Structure::COUNT as i64 {
             return Err(Error::Invalid(format!(
                 "network config: out_dim must be {} (one channel per structure), got {}",
