@@ -355,7 +355,29 @@ fn out_of_range_options_are_usage_errors_before_any_work() {
     let jpg = dir.path().join("x.jpg");
     let max = usize::MAX.to_string();
     let g = dir.path().join("g");
-    let cases: [(&[&str], &str); 6] = [
+    let cases: [(&[&str], &str); 8] = [
+        (
+            &[
+                "mesh",
+                m,
+                "--out",
+                g.to_str().unwrap(),
+                "--target-edge",
+                "0.01",
+            ],
+            "--target-edge",
+        ),
+        (
+            &[
+                "mesh",
+                m,
+                "--out",
+                g.to_str().unwrap(),
+                "--smooth-mm",
+                "1e6",
+            ],
+            "--smooth-mm",
+        ),
         (
             &["phantom", "--out", g.to_str().unwrap(), "--size", "100000"],
             "--size",
