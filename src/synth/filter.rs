@@ -2,24 +2,11 @@
 //! each axis (the point-spread function and the slice profile), smooth
 //! random fields (texture, correlated noise, bias) and their exact scaling.
 
+pub use crate::labelmap::blur::{convolve_axis, gaussian_kernel};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
 use rayon::prelude::*;
-
-/// Normalised Gaussian taps for `sigma` voxels (radius 3 sigma); `[1]` for
-/// sigma 0.
-pub fn gaussian_kernel(sigma: f64) -> Vec<f32> {
-    if sigma <= 1e-6 {
-        return vec![1.0];
-    }
-    let r = (3.0 * sigma).ceil() as i64;
-    let k: Vec<f64> = (-r..=r)
-        .map(|x| (-((x * x) as f64) / (2.0 * sigma * sigma)).exp())
-        .collect();
-    let sum: f64 = k.iter().sum();
-    k.iter().map(|w| (w / sum) as f32).collect()
-}
 
 /// Taps of a slice profile: a box `width` voxels wide (centred), integrated
 /// over each voxel's cell, so that width 1 or less is the identity.
@@ -35,41 +22,6 @@ pub fn box_kernel(width: f64) -> Vec<f32> {
         .collect();
     let sum: f64 = k.iter().sum();
     k.iter().map(|w| (w / sum) as f32).collect()
-}
-
-/// Convolves `values` (x fastest) along `axis` with the centred `kernel`
-/// (odd length), replicating the border. Parallel over z-slabs (or y-rows
-/// for the z axis); the result does not depend on the thread count.
-pub fn convolve_axis(values: &mut [f32], dims: [usize; 3], axis: usize, kernel: &[f32]) {
-    if kernel.len() <= 1 {
-        return;
-    }
-    let r = (kernel.len() / 2) as isize;
-    let strides = [1usize, dims[0], dims[0] * dims[1]];
-    let (n, stride) = (dims[axis] as isize, strides[axis]);
-    let src = values.to_vec();
-    let tap = |v: usize, x: isize| -> f32 {
-        kernel
-            .iter()
-            .enumerate()
-            .map(|(t, w)| {
-                let y = (x + t as isize - r).clamp(0, n - 1) as usize;
-                w * src[v + y * stride]
-            })
-            .sum()
-    };
-    // `v` is a voxel index; its line along `axis` starts at `v - x * stride`.
-    values
-        .par_chunks_mut(dims[0])
-        .enumerate()
-        .for_each(|(row, out)| {
-            let base = row * dims[0];
-            for (i, o) in out.iter_mut().enumerate() {
-                let v = base + i;
-                let x = ((v / stride) % dims[axis]) as isize;
-                *o = tap(v - x as usize * stride, x);
-            }
-        });
 }
 
 /// Separable convolution with one kernel per axis.
