@@ -436,11 +436,27 @@ fn parse_vector(s: &str) -> Result<Diagnosis> {
 /// `cube = (mm - center) / half_extent`, the same scale on every axis (shapes
 /// are not distorted). Stored with every model.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(try_from = "CubeMappingFields")]
 pub struct CubeMapping {
     /// World point (mm) mapped to the cube's centre.
     pub center_mm: [f64; 3],
     /// Millimetres from the centre to a face of the cube.
     pub half_extent_mm: f64,
+}
+
+/// A mapping as written in a file, checked by [`CubeMapping::new`] when read
+/// (a negative or zero half extent, or a non-finite centre, is refused).
+#[derive(Deserialize)]
+struct CubeMappingFields {
+    center_mm: [f64; 3],
+    half_extent_mm: f64,
+}
+
+impl TryFrom<CubeMappingFields> for CubeMapping {
+    type Error = Error;
+    fn try_from(f: CubeMappingFields) -> Result<CubeMapping> {
+        CubeMapping::new(f.center_mm, f.half_extent_mm)
+    }
 }
 
 impl CubeMapping {
@@ -478,6 +494,18 @@ impl CubeMapping {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_cube_mapping_read_from_a_file_is_checked() {
+        let good: CubeMapping =
+            serde_json::from_str(r#"{"center_mm":[1,2,3],"half_extent_mm":80}"#).unwrap();
+        assert_eq!(good, CubeMapping::new([1.0, 2.0, 3.0], 80.0).unwrap());
+        for bad in ["-80", "0"] {
+            let text = format!(r#"{{"center_mm":[1,2,3],"half_extent_mm":{bad}}}"#);
+            let e = serde_json::from_str::<CubeMapping>(&text).unwrap_err();
+            assert!(e.to_string().contains("half extent"), "{e}");
+        }
+    }
 
     #[test]
     fn labels_round_trip_in_every_convention() {

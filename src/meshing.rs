@@ -116,6 +116,90 @@ fn clean_mask(map: &LabelMap, label: u8, c: &Crop, affine: Matrix4<f64>) -> Labe
     m
 }
 
+/// The most surface triangles one `mesh` run may make: 2^24 (16.8 million,
+/// about a GiB of surfaces; a whole heart at 1.5 mm has about 100 thousand).
+pub const MAX_SURFACE_TRIANGLES: f64 = 16_777_216.0;
+/// The most tets one `mesh` run may make: 2^25 (33.5 million).
+pub const MAX_VOLUME_TETS: f64 = 33_554_432.0;
+/// The widest mask blur, in voxels: wider means the voxels are far finer
+/// than the smoothing (usually a pixdim in the wrong unit).
+pub const MAX_BLUR_SIGMA_VOXELS: f64 = 50.0;
+
+/// Refuses, before any work, a map whose meshes cannot fit in memory at
+/// `edge_mm` (usually a wrong pixdim): the structures' voxel faces give
+/// their surface area, hence about how many triangles of that edge cover
+/// them, and their volume how many tets fill them. The error says how many
+/// would be needed and what to change.
+pub fn check_mesh_budget(map: &LabelMap, edge_mm: f64, smooth_mm: f64) -> Result<()> {
+    use crate::validate::MAX_COORDINATE_MM;
+    let far = (0..8)
+        .map(|c| {
+            let ijk = [0, 1, 2].map(|a| ((c >> a) & 1) as f64 * map.dims[a] as f64);
+            map.affine * nalgebra::Vector4::new(ijk[0], ijk[1], ijk[2], 1.0)
+        })
+        .flat_map(|p| [p.x, p.y, p.z])
+        .find(|x| !(x.is_finite() && x.abs() <= MAX_COORDINATE_MM));
+    if let Some(x) = far {
+        return Err(Error::Invalid(format!(
+            "the grid reaches world coordinates of {x:e} mm, beyond {MAX_COORDINATE_MM} mm: \
+             not an anatomy in mm (check the sform/qform offsets and pixdim)"
+        )));
+    }
+    let h = map.spacing();
+    let widest = h.iter().map(|&h| smooth_mm / h).fold(0.0, f64::max);
+    if widest > MAX_BLUR_SIGMA_VOXELS {
+        return Err(Error::Invalid(format!(
+            "--smooth-mm {smooth_mm} is {widest:.0} voxels of {:?} mm, more than \
+             {MAX_BLUR_SIGMA_VOXELS}: check the voxel spacing (pixdim) or lower --smooth-mm",
+            h
+        )));
+    }
+    let area_mm2 = structure_face_area(map);
+    let triangles = area_mm2 / (3f64.sqrt() / 4.0 * edge_mm * edge_mm);
+    let volume_mm3 = map.data.iter().filter(|&&l| l != 0).count() as f64 * map.voxel_volume();
+    let tets = volume_mm3 / (edge_mm.powi(3) / (6.0 * 2f64.sqrt()));
+    if triangles > MAX_SURFACE_TRIANGLES || tets > MAX_VOLUME_TETS {
+        return Err(Error::Invalid(format!(
+            "at a {edge_mm} mm edge the meshes would have about {triangles:.3e} triangles and \
+             {tets:.3e} tets ({area_mm2:.3e} mm^2 of surface, {volume_mm3:.3e} mm^3, voxels \
+             {h:?} mm), more than the {MAX_SURFACE_TRIANGLES:.3e} and {MAX_VOLUME_TETS:.3e} \
+             allowed: check the voxel spacing (pixdim, in mm?) or raise --target-edge"
+        )));
+    }
+    Ok(())
+}
+
+/// The area (mm^2) of the voxel faces that bound each structure: between a
+/// structure and anything else, or the grid's border. A face between two
+/// structures counts for both, as each gets its own surface.
+fn structure_face_area(map: &LabelMap) -> f64 {
+    let [nx, ny, nz] = map.dims;
+    let h = map.spacing();
+    let face = [h[1] * h[2], h[0] * h[2], h[0] * h[1]];
+    let strides = [1, nx, nx * ny];
+    let mut faces = [0u64; 3];
+    for k in 0..nz {
+        for j in 0..ny {
+            for i in 0..nx {
+                let v = i + nx * (j + ny * k);
+                let l = map.data[v];
+                for (a, (&x, &n)) in [i, j, k].iter().zip(&map.dims).enumerate() {
+                    // The face on the high side of voxel v along axis a.
+                    let next = if x + 1 < n {
+                        map.data[v + strides[a]]
+                    } else {
+                        0
+                    };
+                    let low_border = x == 0 && l != 0;
+                    faces[a] += u64::from(l != next) * (u64::from(l != 0) + u64::from(next != 0))
+                        + u64::from(low_border);
+                }
+            }
+        }
+    }
+    (0..3).map(|a| faces[a] as f64 * face[a]).sum()
+}
+
 /// The extracted (not yet remeshed) surface of one structure, labelled with it.
 pub fn raw_surface(map: &LabelMap, s: Structure, smooth_mm: f64) -> Result<TriMesh> {
     let spacing = map.spacing();
@@ -230,6 +314,39 @@ pub fn mesh_label_map(map: &LabelMap, opts: &MeshingOptions) -> Result<Vec<Struc
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn structure_face_area_counts_each_structure_s_own_boundary() {
+        let mut m = LabelMap::isotropic([4, 3, 3], 2.0, [0.0; 3]);
+        let (a, b) = (m.index(1, 1, 1), m.index(2, 1, 1));
+        m.data[a] = 1;
+        m.data[b] = 2;
+        // Two touching cubes of side 2 mm, each with its own six faces.
+        assert_eq!(structure_face_area(&m), 12.0 * 4.0);
+        // A voxel on the grid's border still has six faces.
+        let mut edge = LabelMap::isotropic([2, 2, 2], 1.0, [0.0; 3]);
+        edge.data[0] = 1;
+        assert_eq!(structure_face_area(&edge), 6.0);
+    }
+
+    #[test]
+    fn the_mesh_budget_refuses_a_map_in_the_wrong_unit() {
+        let mut m = LabelMap::isotropic([8, 8, 8], 1.0, [0.0; 3]);
+        m.data.iter_mut().skip(100).take(200).for_each(|l| *l = 1);
+        assert!(check_mesh_budget(&m, 1.5, 1.0).is_ok());
+        let mut metres = m.clone();
+        metres.affine = metres.affine * Matrix4::new_scaling(1000.0);
+        metres.affine[(3, 3)] = 1.0;
+        let e = check_mesh_budget(&metres, 1.5, 1.0)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("pixdim") && e.contains("triangles"), "{e}");
+        let mut micro = m.clone();
+        micro.affine = micro.affine * Matrix4::new_scaling(0.001);
+        micro.affine[(3, 3)] = 1.0;
+        let e = check_mesh_budget(&micro, 1.5, 1.0).unwrap_err().to_string();
+        assert!(e.contains("voxels"), "{e}");
+    }
 
     #[test]
     fn blur_preserves_mass_and_constant_fields() {
@@ -352,8 +469,12 @@ pub fn mesh_segmentation(
     use crate::validate;
     let options = match &req.engine {
         VolumeEngine::PerStructure(o) => o,
-        VolumeEngine::Conforming(o) => return mesh_segmentation_conforming(map, req, o, out),
+        VolumeEngine::Conforming(o) => {
+            check_mesh_budget(map, o.edge_mm, 0.0)?;
+            return mesh_segmentation_conforming(map, req, o, out);
+        }
     };
+    check_mesh_budget(map, options.target_edge_mm, options.smooth_mm)?;
     let meshes = mesh_label_map(map, options)?;
     let written = write_outputs(out, &meshes, &req.outputs)?;
     let surfaces: Vec<TriMesh> = meshes.iter().map(|m| m.surface.clone()).collect();

@@ -15,6 +15,7 @@ mod cli;
 mod cohort;
 mod conforming;
 mod contacts;
+mod corpus;
 mod default_model;
 mod generate;
 mod geometry;

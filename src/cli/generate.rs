@@ -142,6 +142,7 @@ pub struct SubjectArgs {
 impl SubjectArgs {
     pub fn options(&self, seed: u64) -> Result<GenerateOptions> {
         flow::check_sigma(self.sigma).map_err(|e| anyhow::anyhow!("--{e}"))?;
+        generate::check_raster_spacing(self.raster_spacing, "--raster-spacing")?;
         let code = match self.code.clone() {
             CodeSource::TrainingStats { .. } => CodeSource::TrainingStats { sigma: self.sigma },
             CodeSource::Prior { .. } => CodeSource::Prior { sigma: self.sigma },
@@ -295,9 +296,7 @@ fn write_summary(out: &Path, records: &[SubjectRecord], name: &str) -> Result<()
 
 pub fn run_generate(a: GenerateArgs) -> Result<ExitCode> {
     let types = &a.types;
-    if a.n == 0 {
-        bail!("--n must be at least 1");
-    }
+    generate::check_subject_count(a.n.checked_mul(types.len()), "--n times the types")?;
     if a.first.checked_add(a.n).is_none() {
         bail!(
             "--first {} with --n {} runs past the largest code index ({})",

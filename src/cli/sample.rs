@@ -48,6 +48,7 @@ pub struct SampleArgs {
 }
 
 pub fn run_sample(a: SampleArgs) -> Result<ExitCode> {
+    crate::generate::check_subject_count(a.n.checked_mul(a.types.len()), "--n times --types")?;
     if !(16..=256).contains(&a.size) {
         bail!("--size must be between 16 and 256 (got {})", a.size);
     }

@@ -16,7 +16,7 @@ use crate::meshing::{MeshingOptions, OutputOptions};
 
 /// Most subjects one sweep may ask for (its plan and manifest are held in
 /// memory, a few kB each).
-pub const MAX_SUBJECTS: usize = 1_000_000;
+pub use crate::generate::MAX_SUBJECTS;
 
 #[derive(Deserialize, Serialize, Clone, Debug, PartialEq)]
 #[serde(deny_unknown_fields)]
@@ -207,12 +207,10 @@ impl SweepConfig {
             )));
         }
         let o = &self.outputs;
-        if !(o.raster_spacing_mm.is_finite() && o.raster_spacing_mm > 0.0)
-            || o.contact_sheet_columns == 0
-        {
+        crate::generate::check_raster_spacing(o.raster_spacing_mm, "outputs: raster_spacing_mm")?;
+        if o.contact_sheet_columns == 0 {
             return Err(Error::Invalid(
-                "outputs: raster_spacing_mm must be positive and contact_sheet_columns at least 1"
-                    .into(),
+                "outputs: contact_sheet_columns must be at least 1".into(),
             ));
         }
         let t = &self.template;

@@ -52,6 +52,36 @@ use crate::validate::{self, PairReport, ValidateOptions};
 pub use flow::CodeSource;
 pub use template::{type_template, TemplateOptions, TypeTemplate};
 
+/// The raster spacings a subject's label map may have (mm): finer than a
+/// quarter millimetre, a whole heart's grid nears a gigavoxel; coarser than
+/// 10 mm it no longer resolves the heart's walls.
+pub const RASTER_SPACING_MM: (f64, f64) = (0.25, 10.0);
+
+/// The most subjects one `generate`, `sample` or sweep may ask for.
+pub const MAX_SUBJECTS: usize = 1_000_000;
+
+/// Refuses a raster spacing outside [`RASTER_SPACING_MM`] (`what` names the
+/// option or config key).
+pub fn check_raster_spacing(mm: f64, what: &str) -> Result<()> {
+    let (lo, hi) = RASTER_SPACING_MM;
+    if !(mm.is_finite() && (lo..=hi).contains(&mm)) {
+        return Err(Error::Invalid(format!(
+            "{what} must be {lo} to {hi} mm (got {mm})"
+        )));
+    }
+    Ok(())
+}
+
+/// Refuses a subject count of 0 or over [`MAX_SUBJECTS`] (`what` names it).
+pub fn check_subject_count(n: Option<usize>, what: &str) -> Result<()> {
+    match n {
+        Some(n) if (1..=MAX_SUBJECTS).contains(&n) => Ok(()),
+        _ => Err(Error::Invalid(format!(
+            "{what} must be 1 to {MAX_SUBJECTS} subjects in all (split larger runs)"
+        ))),
+    }
+}
+
 /// Everything `generate` needs besides the model and the template.
 #[derive(Clone, Debug)]
 pub struct GenerateOptions {

@@ -15,6 +15,12 @@ use crate::anatomy::LabelConvention;
 use crate::error::{Error, Result};
 use crate::mesh::{TetMesh, TriMesh};
 
+/// The most values one array may decode to: 2^25 (256 MiB as f64 or i64;
+/// the connectivity of 8 million tets, the coordinates of 11 million
+/// points), so no file, however it lies, makes the reader hold more than
+/// about a GiB.
+const MAX_ARRAY_VALUES: usize = 1 << 25;
+
 /// VTK cell type codes used here.
 const VTK_TRIANGLE: u8 = 5;
 const VTK_TETRA: u8 = 10;
@@ -1051,6 +1057,7 @@ impl XmlFile {
         }
         let block = self.header_num(&raw[h..]);
         let last = self.header_num(&raw[2 * h..]);
+        self.check_inflated_size(path, arr, nblocks, block, last)?;
         let mut out = Vec::new();
         let mut pos = hlen;
         for b in 0..nblocks {
@@ -1067,6 +1074,81 @@ impl XmlFile {
             pos += csize;
         }
         Ok(out)
+    }
+
+    /// Refuses, before inflating anything, a zlib header that announces more
+    /// bytes than `arr` can hold: its piece's count times its components
+    /// where the file gives one (points, point and cell data, offsets, cell
+    /// types), and [`MAX_ARRAY_VALUES`] always. A small file cannot then
+    /// inflate into gigabytes.
+    fn check_inflated_size(
+        &self,
+        path: &Path,
+        arr: &XmlArray,
+        nblocks: usize,
+        block: usize,
+        last: usize,
+    ) -> Result<()> {
+        let tail = if last == 0 { block } else { last };
+        let announced = match nblocks {
+            0 => 0,
+            n => (n - 1).saturating_mul(block).saturating_add(tail),
+        };
+        let size = match arr.ty {
+            DataType::Scalar(s) => s.size(),
+            DataType::Unsupported(_) => 1,
+        };
+        let (limit, why) = self.value_limit(arr);
+        let limit_bytes = limit.saturating_mul(size);
+        if announced > limit_bytes {
+            return Err(Error::format(
+                path,
+                format!(
+                    "array {}: its zlib header announces {announced} bytes, more than \
+                     the {limit_bytes} it can hold ({why}); corrupt or hostile file?",
+                    arr.name
+                ),
+            ));
+        }
+        Ok(())
+    }
+
+    /// The most values `arr` may hold, and why.
+    fn value_limit(&self, arr: &XmlArray) -> (usize, String) {
+        let cells = || match self.kind {
+            DatasetKind::PolyData => [
+                Section::Verts,
+                Section::Lines,
+                Section::Strips,
+                Section::Polys,
+            ]
+            .into_iter()
+            .map(|s| self.piece_count(s))
+            .fold(0usize, usize::saturating_add),
+            _ => self.piece_count(Section::Cells),
+        };
+        let counted = match arr.parent {
+            Section::Points | Section::PointData => {
+                Some((self.piece_count(Section::Points), "points"))
+            }
+            Section::CellData => Some((cells(), "cells")),
+            Section::Other => None,
+            topology if arr.name == "offsets" || arr.name == "types" => {
+                Some((self.piece_count(topology), "cells"))
+            }
+            _ => None,
+        };
+        let cap = (
+            MAX_ARRAY_VALUES,
+            format!("at most {MAX_ARRAY_VALUES} values per array"),
+        );
+        match counted {
+            Some((n, what)) if n.saturating_mul(arr.ncomp) < MAX_ARRAY_VALUES => (
+                n.saturating_mul(arr.ncomp),
+                format!("{n} {what} x {} components", arr.ncomp),
+            ),
+            _ => cap,
+        }
     }
 
     fn values(&self, path: &Path, arr: &XmlArray) -> Result<Values> {

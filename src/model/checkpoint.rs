@@ -33,6 +33,7 @@ use std::collections::{BTreeMap, HashMap};
 use std::fs;
 use std::path::Path;
 
+use safetensors::SafeTensors;
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 use tch::nn::{self, VarStore};
@@ -41,7 +42,7 @@ use tch::{Device, Kind, Tensor};
 use crate::anatomy::{CubeMapping, Defect, Structure};
 use crate::fsutil::{write_atomic, write_dir_atomically, ExistingDir};
 use crate::model::config::{NetworkConfig, PRESETS};
-use crate::model::network::Sdf4chd;
+use crate::model::network::{weight_count_lower_bound, Sdf4chd};
 use crate::model::settings::TrainSettings;
 use crate::{Error, Result};
 
@@ -306,14 +307,57 @@ fn presets_matching(found: &BTreeMap<String, Vec<i64>>) -> Vec<&'static str> {
 }
 
 fn read_named(path: &Path) -> Result<HashMap<String, Tensor>> {
-    let list = Tensor::read_safetensors(path).map_err(|e| tch_err(path, e))?;
-    Ok(list.into_iter().collect())
+    let bytes = fs::read(path).map_err(|e| Error::io(path, e))?;
+    let file = SafeTensors::deserialize(&bytes).map_err(|e| safetensors_err(path, e))?;
+    named_tensors(path, &file)
+}
+
+/// The tensors of a parsed safetensors file, copied into tch.
+fn named_tensors(path: &Path, file: &SafeTensors) -> Result<HashMap<String, Tensor>> {
+    file.tensors()
+        .into_iter()
+        .map(|(name, view)| Ok((name, Tensor::try_from(view).map_err(|e| tch_err(path, e))?)))
+        .collect()
+}
+
+fn safetensors_err(path: &Path, e: safetensors::SafeTensorError) -> Error {
+    Error::format(
+        path,
+        readable_tch_error(&format!("safetensors error: {e:?}")),
+    )
+}
+
+/// Refuses, before the network is built, a config whose network holds more
+/// weights than the file has values (a corrupt or hand-edited config.json
+/// would otherwise allocate gigabytes first): the Linear weights
+/// ([`weight_count_lower_bound`]) and the two code grids.
+fn check_network_fits(wpath: &Path, config: &ModelConfig, weights: &SafeTensors) -> Result<()> {
+    let net = &config.network;
+    let r = net.latent_res.max(0) as u128;
+    let codes = 2 * config.subjects.len() as u128 * net.z_s_dim.max(0) as u128 * r * r * r;
+    let needed = weight_count_lower_bound(net) + codes;
+    let held: u128 = weights
+        .tensors()
+        .iter()
+        .map(|(_, v)| v.shape().iter().map(|&d| d as u128).product::<u128>())
+        .sum();
+    if needed > held {
+        return Err(Error::format(
+            wpath,
+            format!(
+                "{CONFIG_FILE} describes a network of at least {needed} values, but the file \
+                 holds {held}: the weights do not fit the config (preset '{}'; a corrupt or \
+                 hand-edited {CONFIG_FILE}?)",
+                config.preset
+            ),
+        ));
+    }
+    Ok(())
 }
 
 /// Loads a model directory (see the module docs for what is checked).
 pub fn load(dir: &Path) -> Result<LoadedModel> {
     let config = read_config(dir)?;
-    let (vs, model, z_s, z_ds) = build(&config.network, config.subjects.len())?;
     let wpath = dir.join(WEIGHTS_FILE);
     if !wpath.is_file() {
         return Err(Error::format(
@@ -321,7 +365,12 @@ pub fn load(dir: &Path) -> Result<LoadedModel> {
             format!("not a complete model directory: {WEIGHTS_FILE} is missing"),
         ));
     }
-    let found = read_named(&wpath)?;
+    let wbytes = fs::read(&wpath).map_err(|e| Error::io(&wpath, e))?;
+    let weights = SafeTensors::deserialize(&wbytes).map_err(|e| safetensors_err(&wpath, e))?;
+    check_network_fits(&wpath, &config, &weights)?;
+    let (vs, model, z_s, z_ds) = build(&config.network, config.subjects.len())?;
+    let found = named_tensors(&wpath, &weights)?;
+    drop(wbytes);
     let expected = vs.variables();
     check_weights(&wpath, &config, &found, &expected)?;
     let mut names: Vec<&String> = expected.keys().collect();

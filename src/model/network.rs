@@ -211,6 +211,29 @@ pub fn layer_dims(in_dim: i64, width: i64, hidden: i64, out_dim: i64) -> Vec<(i6
     dims
 }
 
+/// The Linear weights (biases, skip inputs and Lipschitz scales aside) that
+/// a network of `cfg` holds: a lower bound on its parameters, cheap to
+/// compute before anything is built, so a config whose network cannot fit
+/// its weights file is refused before it allocates (see
+/// `checkpoint::load`).
+pub fn weight_count_lower_bound(cfg: &NetworkConfig) -> u128 {
+    let arch = cfg.architecture;
+    let mut mlps = vec![(cfg.decoder_input_dim(), cfg.type_mlp_layers, cfg.out_dim)];
+    if arch.has_type_input() {
+        mlps.push((cfg.type_dim, cfg.type_mlp_layers, cfg.z_t_dim));
+    }
+    if arch.has_flow() {
+        mlps.push((cfg.z_s_dim, cfg.flow_mlp_layers, 3));
+    }
+    if arch.has_correction() {
+        mlps.push((cfg.z_s_dim, cfg.correction_mlp_layers, 1));
+    }
+    mlps.into_iter()
+        .flat_map(|(i, hidden, o)| layer_dims(i, cfg.width, hidden, o))
+        .map(|(a, b)| a.max(0) as u128 * b.max(0) as u128)
+        .sum()
+}
+
 /// T_enc: diagnosis `[B, 6]` -> z_t `[B, 32]`. Linear(6, w), leaky 0.02,
 /// hidden x [Linear(w, w), leaky 0.01], Linear(w, 32). Xavier-uniform
 /// weights, zero biases.

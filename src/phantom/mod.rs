@@ -341,6 +341,36 @@ pub fn diagnosis_csv(plans: &[SubjectPlan]) -> String {
     )
 }
 
+/// `phantom` writes into a folder only when it is new, empty, or an earlier
+/// phantom cohort: then only the files its `subjects.json` lists (labels,
+/// images), the tables and the appearance record may be there. A user's own
+/// cohort (real labels, a diagnosis table) is never overwritten.
+fn refuse_foreign_cohort_files(folder: &dataset::CohortDir) -> Result<()> {
+    let record: Option<serde_json::Value> = std::fs::read(folder.root().join("subjects.json"))
+        .ok()
+        .and_then(|b| serde_json::from_slice(&b).ok())
+        .filter(|v: &serde_json::Value| v["generator"] == "chdmesh phantom");
+    let subjects: Vec<String> = record
+        .as_ref()
+        .and_then(|v| v["subjects"].as_array().cloned())
+        .unwrap_or_default()
+        .iter()
+        .filter_map(|s| s["subject"].as_str().map(str::to_string))
+        .collect();
+    let mut written = vec![
+        folder.root().join("subjects.json"),
+        folder.table_path(),
+        folder.images_dir().join("appearance.json"),
+    ];
+    for s in &subjects {
+        written.push(folder.label_path(s));
+        written.push(folder.image_path(s));
+    }
+    let earlier = record.is_some();
+    let known = |rel: &Path| earlier && written.contains(&folder.root().join(rel));
+    crate::fsutil::refuse_unknown_files(folder.root(), &known, "chdmesh phantom")
+}
+
 /// Generates the cohort into `out`: `labels/<subject>.nii.gz`,
 /// `diagnosis.csv` and `subjects.json`. Subjects run in parallel.
 pub fn write_cohort(
@@ -358,6 +388,7 @@ pub fn write_cohort(
         )?
     };
     let folder = dataset::CohortDir::new(out);
+    refuse_foreign_cohort_files(&folder)?;
     let labels_dir = folder.labels_dir();
     std::fs::create_dir_all(&labels_dir).map_err(|e| Error::io(&labels_dir, e))?;
     if opts.image.is_some() {

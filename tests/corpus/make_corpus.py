@@ -1,0 +1,473 @@
+#!/usr/bin/env python3
+"""The bad-input corpus: hostile and broken inputs for every reader and
+command, each with the outcome it must have.
+
+    python3 tests/corpus/make_corpus.py OUT_DIR
+
+writes the input files under OUT_DIR and OUT_DIR/cases.json. Each case:
+
+- `name`, `reader` (what it attacks: nifti, vtk, stl, safetensors,
+  model-config, sweep-toml, options, outputs) and `command` (the
+  subcommand);
+- `args`: the chdmesh arguments; `{dir}` is the case's own folder, `{model}`
+  the shipped model, `{fuzz}` the fuzz regression inputs;
+- `exit`: the exit code it must end with (1 for a usage or input error, 2
+  only for a failed gate, 141 for a closed stdout, 0 for a success);
+- `stderr`: substrings the error must contain (the file's name and the
+  cause);
+- `stdout_closed`: stdout is a pipe whose reader has gone;
+- `keep`: files (relative to the case folder) that must still hold the
+  bytes they had before the run; `exists`: files the run must have written.
+
+The harness (tests/corpus.rs) runs every case under /usr/bin/time -v and
+fails on a panic, a signal, an abort, a wrong exit code or an RSS over 2 GB.
+Standard library only; the output is the same bytes on every run.
+"""
+
+import gzip
+import json
+import math
+import os
+import struct
+import sys
+import zlib
+
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+MODEL = os.path.join(ROOT, "templates", "default-model")
+
+CASES = []
+
+
+def case(name, reader, args, exit, stderr=(), **extra):
+    CASES.append(
+        dict(name=name, reader=reader, command=args[0], args=args, exit=exit,
+             stderr=list(stderr), **extra)
+    )
+
+
+def put(rel, data):
+    path = os.path.join(OUT, rel)
+    os.makedirs(os.path.dirname(path), exist_ok=True)
+    with open(path, "wb") as f:
+        f.write(data)
+    return path
+
+
+def gz(data):
+    """gzip with a fixed mtime, so the bytes do not depend on the clock."""
+    return gzip.compress(data, compresslevel=6, mtime=0)
+
+
+# ---------------------------------------------------------------------------
+# NIfTI-1, field by field
+
+def nifti(dims=(16, 16, 16), pixdim=(1.0, 1.0, 1.0), datatype=2, bitpix=8,
+          data=None, sform=None, vox_offset=352.0, sizeof_hdr=348,
+          magic=b"n+1\0", units=2, slope=0.0, inter=0.0, ndim=None):
+    """A NIfTI-1 header and data; `sform` is three rows (None: the pixdim
+    diagonal); `data` defaults to a box of LV (1) in the middle."""
+    h = bytearray(352)
+    struct.pack_into("<i", h, 0, sizeof_hdr)
+    nd = len(dims) if ndim is None else ndim
+    struct.pack_into("<8h", h, 40, nd, *(list(dims) + [1] * (7 - len(dims))))
+    struct.pack_into("<hh", h, 70, datatype, bitpix)
+    struct.pack_into("<8f", h, 76, 1.0, *(list(pixdim) + [1.0] * (7 - len(pixdim))))
+    struct.pack_into("<f", h, 108, vox_offset)
+    struct.pack_into("<ff", h, 112, slope, inter)
+    h[123] = units
+    if sform is None:
+        sform = [[pixdim[0], 0, 0, 0], [0, pixdim[1], 0, 0], [0, 0, pixdim[2], 0]]
+    struct.pack_into("<hh", h, 252, 0, 1)
+    struct.pack_into("<12f", h, 280, *[v for row in sform for v in row])
+    h[344:348] = magic
+    if data is None:
+        n = 1
+        for d in dims:
+            n *= d
+        vox = bytearray(n * max(bitpix // 8, 1))
+        if datatype == 2 and len(dims) == 3:
+            nx, ny, nz = dims
+            for k in range(nz // 4, 3 * nz // 4):
+                for j in range(ny // 4, 3 * ny // 4):
+                    for i in range(nx // 4, 3 * nx // 4):
+                        vox[i + nx * (j + ny * k)] = 1
+        data = bytes(vox)
+    return bytes(h) + data
+
+
+def nifti_cases():
+    good = nifti()
+    put("nifti/good.nii.gz", gz(good))
+    bad = {
+        "empty": (b"", ["empty"]),
+        "short-header": (good[:100], ["header"]),
+        "bad-sizeof-hdr": (nifti(sizeof_hdr=123), ["sizeof_hdr"]),
+        "bad-magic": (nifti(magic=b"xyz\0"), ["magic"]),
+        "dims-lie-huge": (nifti(dims=(30000, 30000, 30000), data=b"\0" * 64), ["voxels"]),
+        "dim-negative": (nifti(dims=(16, -16, 16), data=b"\0" * 64), ["dim"]),
+        "dim-zero": (nifti(dims=(16, 0, 16), data=b""), ["dim"]),
+        "ndim-nine": (nifti(ndim=9), ["dim"]),
+        "datatype-complex": (nifti(datatype=32, bitpix=64, data=b"\0" * 16), ["datatype"]),
+        "pixdim-nan": (nifti(pixdim=(float("nan"), 1.0, 1.0)), ["pixdim"]),
+        "pixdim-zero": (nifti(pixdim=(0.0, 1.0, 1.0), sform=[[0, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0]]), ["affine"]),
+        "vox-offset-beyond": (nifti(vox_offset=1e9), ["offset"]),
+        "vox-offset-nan": (nifti(vox_offset=float("nan")), ["vox_offset"]),
+        "data-truncated": (nifti()[:2000], ["truncated"]),
+        "label-out-of-range": (nifti(data=bytes([9]) * 4096), ["9"]),
+        "float-fractional-labels": (nifti(datatype=16, bitpix=32, data=struct.pack("<f", 1.5) * 4096), ["1.5"]),
+        "float-nan-labels": (nifti(datatype=16, bitpix=32, data=struct.pack("<f", float("nan")) * 4096), ["NaN"]),
+        "sform-nan": (nifti(sform=[[float("nan"), 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0]]), ["affine"]),
+    }
+    for name, (data, why) in sorted(bad.items()):
+        put(f"nifti/{name}.nii", data)
+        case(f"nifti-{name}", "nifti", ["diagnose", f"{{dir}}/nifti/{name}.nii"], 1,
+             [f"{name}.nii"] + why)
+        case(f"nifti-info-{name}", "nifti", ["info", f"{{dir}}/nifti/{name}.nii"], 1,
+             [f"{name}.nii"] + why)
+    # gzip: not gzip, truncated, garbage, and a bomb (a small map followed
+    # by 512 MiB of zeros inside the stream: 0.5 MB on disk).
+    compressed = gz(good)
+    put("nifti/truncated.nii.gz", compressed[: len(compressed) // 2])
+    put("nifti/garbage.nii.gz", b"\x1f\x8b\x08\x00" + bytes(range(256)) * 4)
+    zeros = zlib.compressobj(9, zlib.DEFLATED, 31)
+    bomb = zeros.compress(good)
+    chunk = b"\0" * (1 << 20)
+    for _ in range(512):
+        bomb += zeros.compress(chunk)
+    bomb += zeros.flush()
+    put("nifti/gzip-bomb.nii.gz", bomb)
+    for name, why in [("truncated", ["truncated"]),
+                      ("garbage", ["gzip"]), ("gzip-bomb", ["bytes"])]:
+        case(f"nifti-{name}", "nifti", ["diagnose", f"{{dir}}/nifti/{name}.nii.gz"], 1,
+             [f"{name}.nii.gz"] + why)
+    # Accepted as other readers accept them: the datatype decides the voxel
+    # size (bitpix is redundant), a NaN scl_slope means no scaling (NIfTI-1:
+    # only a finite non-zero slope scales), and a .nii.gz name on plain bytes
+    # is read by its magic.
+    put("nifti/bitpix-mismatch.nii", nifti(datatype=2, bitpix=16))
+    put("nifti/scl-slope-nan.nii", nifti(slope=float("nan")))
+    put("nifti/not-gzip.nii.gz", good)
+    for name in ("bitpix-mismatch.nii", "scl-slope-nan.nii", "not-gzip.nii.gz"):
+        case(f"nifti-accepted-{name}", "nifti", ["info", f"{{dir}}/nifti/{name}"], 0)
+    # A readable map that is not a heart: never passes --expect.
+    put("nifti/all-zero.nii.gz", gz(nifti(data=bytes(4096))))
+    case("nifti-all-zero-expect", "nifti",
+         ["diagnose", "{dir}/nifti/all-zero.nii.gz", "--expect", "Normal"], 2,
+         ["not a heart"])
+    # Geometry that collapses or explodes the meshes.
+    put("nifti/sform-1e20.nii.gz", gz(nifti(sform=[[1, 0, 0, 1e20], [0, 1, 0, 1e20], [0, 0, 1, 1e20]])))
+    put("nifti/pixdim-1e3.nii.gz", gz(nifti(pixdim=(1e3, 1e3, 1e3))))
+    put("nifti/pixdim-1e30.nii.gz", gz(nifti(pixdim=(1e30, 1e30, 1e30))))
+    put("nifti/pixdim-1e-4.nii.gz", gz(nifti(pixdim=(1e-4, 1e-4, 1e-4))))
+    for name, why, extra in [
+        ("sform-1e20", ["sform-1e20.nii.gz", "coordinates"], []),
+        ("pixdim-1e3", ["pixdim-1e3.nii.gz", "triangles", "pixdim"], []),
+        ("pixdim-1e30", ["pixdim-1e30.nii.gz", "pixdim"], []),
+        ("pixdim-1e-4", ["pixdim-1e-4.nii.gz", "voxels"], ["--volume", "per-structure", "--smooth-mm", "1"]),
+    ]:
+        case(f"mesh-{name}", "nifti",
+             ["mesh", f"{{dir}}/nifti/{name}.nii.gz", "-o", f"{{dir}}/out/mesh-{name}"] + extra, 1, why)
+    for cmd in (["preview", "{dir}/nifti/{n}", "-o", "{dir}/out/p.png"],
+                ["resample", "{dir}/nifti/{n}", "{dir}/out/r.nii.gz", "--spacing", "1"],
+                ["relabel", "--from", "imagechd", "--to", "mmwhs", "{dir}/nifti/{n}", "{dir}/out/l.nii.gz"],
+                ["synth-image", "{dir}/nifti/{n}", "-o", "{dir}/out/i.nii.gz"],
+                ["fit", "--model", "{model}", "--diagnosis", "Normal", "--out", "{dir}/out/fit", "{dir}/nifti/{n}"]):
+        for n, why in [("gzip-bomb.nii.gz", "bytes"), ("dims-lie-huge.nii", "voxels")]:
+            args = [a.replace("{n}", n) for a in cmd]
+            case(f"{cmd[0]}-{n}", "nifti", args, 1, [n, why])
+
+
+# ---------------------------------------------------------------------------
+# VTK XML
+
+def vtp(points="0 0 0 1 0 0 0 1 0 0 0 1", conn="0 1 2 0 1 3 0 2 3 1 2 3",
+        offsets="3 6 9 12", npoints=4, npolys=4, compressor="", points_array=None):
+    pts = points_array or (
+        f'<DataArray type="Float64" Name="Points" NumberOfComponents="3" format="ascii">{points}</DataArray>')
+    comp = f' compressor="{compressor}"' if compressor else ""
+    return (f'<?xml version="1.0"?>\n<VTKFile type="PolyData" version="0.1" byte_order="LittleEndian" '
+            f'header_type="UInt32"{comp}><PolyData><Piece NumberOfPoints="{npoints}" NumberOfPolys="{npolys}">'
+            f'<Points>{pts}</Points><Polys>'
+            f'<DataArray type="Int64" Name="connectivity" format="ascii">{conn}</DataArray>'
+            f'<DataArray type="Int64" Name="offsets" format="ascii">{offsets}</DataArray>'
+            f'</Polys></Piece></PolyData></VTKFile>\n').encode()
+
+
+def zlib_points(declared_block, real_bytes, npoints=4):
+    """A binary zlib Points array whose one block header says
+    `declared_block` bytes and whose data inflates to `real_bytes` zeros."""
+    import base64
+    data = zlib.compress(b"\0" * real_bytes, 9)
+    header = struct.pack("<4I", 1, declared_block, declared_block, len(data))
+    text = base64.b64encode(header).decode() + base64.b64encode(data).decode()
+    return (f'<DataArray type="Float64" Name="Points" NumberOfComponents="3" format="binary">'
+            f'{text}</DataArray>')
+
+
+def vtk_cases():
+    bad = {
+        "empty.vtp": (b"", ["empty"]),
+        "not-xml.vtp": (b"solid x\nendsolid\n" * 3, ["XML"]),
+        "truncated.vtp": (vtp()[:150], ["truncated"]),
+        "no-points.vtp": (vtp(npoints=0, points=""), ["no points"]),
+        "npoints-lie.vtp": (vtp(npoints=10**12), ["point"]),
+        "index-out-of-range.vtp": (vtp(conn="0 1 2 0 1 3 0 2 3 1 2 9"), ["out of range"]),
+        "offset-decreasing.vtp": (vtp(offsets="3 6 2 12"), ["offset"]),
+        "nan-coordinate.vtp": (vtp(points="nan 0 0 1 0 0 0 1 0 0 0 1"), ["non-finite"]),
+        "unknown-compressor.vtp": (vtp(compressor="vtkLZMADataCompressor",
+                                       points_array=zlib_points(96, 96)), ["compressor"]),
+        # A zlib header that announces 4 GiB for 4 points, and one whose data
+        # really inflates to 64 MiB (64 KiB on disk).
+        "zlib-header-4gib.vtp": (vtp(compressor="vtkZLibDataCompressor",
+                                     points_array=zlib_points(0xFFFFFFF0, 96)), ["announces"]),
+        "zlib-bomb-64mib.vtp": (vtp(compressor="vtkZLibDataCompressor",
+                                    points_array=zlib_points(1 << 26, 1 << 26)), ["announces"]),
+        "zlib-npoints-lie.vtp": (vtp(compressor="vtkZLibDataCompressor", npoints=10**9,
+                                     points_array=zlib_points(1 << 30, 1 << 20)), ["announces"]),
+        "huge-coordinates.vtp": (vtp(points="1e300 0 0 1 0 0 0 1 0 0 0 1"), ["coordinate"]),
+        "base64-garbage.vtp": (vtp(compressor="vtkZLibDataCompressor",
+                                   points_array='<DataArray type="Float64" Name="Points" NumberOfComponents="3" format="binary">!!!!</DataArray>'),
+                               ["base64"]),
+    }
+    for name, (data, why) in sorted(bad.items()):
+        put(f"vtk/{name}", data)
+        case(f"vtk-{name}", "vtk", ["validate", f"{{dir}}/vtk/{name}"], 1, [name] + why)
+    vtu = (b'<?xml version="1.0"?>\n<VTKFile type="UnstructuredGrid" version="0.1" byte_order="LittleEndian">'
+           b'<UnstructuredGrid><Piece NumberOfPoints="4" NumberOfCells="1"><Points>'
+           b'<DataArray type="Float64" Name="Points" NumberOfComponents="3" format="ascii">0 0 0 1 0 0 0 1 0 0 0 1</DataArray>'
+           b'</Points><Cells><DataArray type="Int64" Name="connectivity" format="ascii">0 1 2 3</DataArray>'
+           b'<DataArray type="Int64" Name="offsets" format="ascii">4</DataArray>'
+           b'<DataArray type="UInt8" Name="types" format="ascii">TYPE</DataArray></Cells></Piece>'
+           b'</UnstructuredGrid></VTKFile>\n')
+    put("vtk/not-tets.vtu", vtu.replace(b"TYPE", b"12"))
+    put("vtk/cell-type-300.vtu", vtu.replace(b"TYPE", b"300"))
+    for name, why in [("not-tets.vtu", "tet"), ("cell-type-300.vtu", "300")]:
+        case(f"vtk-{name}", "vtk", ["validate", f"{{dir}}/vtk/{name}"], 1, [name, why])
+
+
+# ---------------------------------------------------------------------------
+# STL
+
+def stl_cases():
+    tri = struct.pack("<12fH", 0, 0, 1, 0, 0, 0, 1, 0, 0, 0, 1, 0, 0)
+    bad = {
+        "empty.stl": (b"", ["empty"]),
+        "short-header.stl": (b"\0" * 50, ["header"]),
+        "count-too-big.stl": (b"\0" * 80 + struct.pack("<I", 1000) + tri, ["1000"]),
+        "count-too-small.stl": (b"\0" * 80 + struct.pack("<I", 1) + tri * 3, ["1 triangle"]),
+        "count-max.stl": (b"\0" * 80 + struct.pack("<I", 0xFFFFFFFF) + tri, ["4294967295"]),
+        "nan-vertex.stl": (b"\0" * 80 + struct.pack("<I", 1)
+                           + struct.pack("<12fH", 0, 0, 1, float("nan"), 0, 0, 1, 0, 0, 0, 1, 0, 0), ["finite"]),
+        "ascii-garbage.stl": (b"solid x\nfacet normal banana\nendsolid\n", ["stl"]),
+    }
+    for name, (data, why) in sorted(bad.items()):
+        put(f"stl/{name}", data)
+        case(f"stl-{name}", "stl", ["validate", f"{{dir}}/stl/{name}"], 1, [name] + why)
+
+
+# ---------------------------------------------------------------------------
+# Model folders: weights.safetensors and config.json
+
+def model_dir(rel, config=None, weights=None):
+    d = os.path.join(OUT, rel)
+    os.makedirs(d, exist_ok=True)
+    with open(os.path.join(MODEL, "config.json")) as f:
+        cfg = json.load(f)
+    if config:
+        config(cfg)
+    with open(os.path.join(d, "config.json"), "w") as f:
+        json.dump(cfg, f, indent=1)
+    if weights is None:
+        os.symlink(os.path.join(MODEL, "weights.safetensors"), os.path.join(d, "weights.safetensors"))
+    elif weights is not False:
+        with open(os.path.join(d, "weights.safetensors"), "wb") as f:
+            f.write(weights)
+    return d
+
+
+def set_net(key, value):
+    def edit(cfg):
+        cfg["network"][key] = value
+    return edit
+
+
+def model_cases():
+    header = b'{"a":{"dtype":"F32","shape":[2],"data_offsets":[0,8]}}'
+    weights = {
+        "empty": (b"", ["too small"]),
+        "header-len-huge": (struct.pack("<Q", 1 << 62) + b"{}", ["header length"]),
+        "header-not-json": (struct.pack("<Q", 8) + b"{garbage", ["JSON"]),
+        "offsets-beyond": (struct.pack("<Q", len(header)) + header + b"\0" * 4, ["safetensors"]),
+        "wrong-tensors": (struct.pack("<Q", len(header)) + header + b"\0" * 8, ["do not fit"]),
+    }
+    for name, (data, why) in sorted(weights.items()):
+        model_dir(f"model/weights-{name}", weights=data)
+        case(f"safetensors-{name}", "safetensors",
+             ["type-template", "--model", f"{{dir}}/model/weights-{name}", "--type", "Normal",
+              "-o", f"{{dir}}/out/t-{name}.nii.gz", "--size", "8"], 1,
+             ["weights.safetensors"] + why)
+    configs = {
+        # The network is checked against the weights before it is built.
+        "width-20000": (set_net("width", 20000), ["4096"]),
+        "width-4000": (set_net("width", 4000), ["do not fit"]),
+        "latent-res-2000": (set_net("latent_res", 2000), ["latent_res"]),
+        "latent-res-64": (set_net("latent_res", 64), ["do not fit"]),
+        "euler-steps-2e9": (set_net("euler_steps", 2_000_000_000), ["euler_steps"]),
+        "layers-negative": (set_net("type_mlp_layers", -3), ["type_mlp_layers"]),
+        "half-extent-negative": (lambda c: c["mapping"].update(half_extent_mm=-80.0), ["half extent"]),
+        "half-extent-nan": (lambda c: c["mapping"].update(half_extent_mm=None), ["config.json"]),
+        "not-a-model": (lambda c: c.clear(), ["config.json"]),
+    }
+    for name, (edit, why) in sorted(configs.items()):
+        model_dir(f"model/config-{name}", config=edit)
+        case(f"model-config-{name}", "model-config",
+             ["type-template", "--model", f"{{dir}}/model/config-{name}", "--type", "Normal",
+              "-o", f"{{dir}}/out/c-{name}.nii.gz", "--size", "8"], 1, ["config.json"] + why
+             if name not in ("width-4000", "latent-res-64") else why)
+    model_dir("model/no-weights", weights=False)
+    case("model-no-weights", "safetensors",
+         ["sample", "--model", "{dir}/model/no-weights", "--types", "Normal", "--n", "1",
+          "-o", "{dir}/out/s"], 1, ["no-weights", "weights.safetensors"])
+
+
+# ---------------------------------------------------------------------------
+# Sweep configs
+
+SWEEP = """model = "{model}"
+out = "out/{name}"
+seed = 0
+code = "{code}"
+{extra}
+[[types]]
+type = "Normal"
+n = {n}
+"""
+
+
+def sweep_cases():
+    def sweep(name, n=1, code="training-stats", extra="", body=None, why=(), exit=1):
+        text = body if body is not None else SWEEP.format(model=MODEL, name=name, code=code,
+                                                          extra=extra, n=n)
+        put(f"sweep/{name}.toml", text.encode())
+        case(f"sweep-{name}", "sweep-toml", ["cohort", f"{{dir}}/sweep/{name}.toml"], exit,
+             [f"{name}.toml"] + list(why))
+    sweep("not-toml", body="model = [unclosed\n", why=["TOML"])
+    sweep("empty", body="", why=["model"])
+    sweep("n-1e12", n=10**12, why=["subjects"])
+    sweep("n-zero", n=0, why=["n must be"])
+    sweep("code-unknown-subject", code="subject:NOPE", why=["NOPE"])
+    sweep("code-garbage", code="banana", why=["banana"])
+    sweep("unknown-key", extra="colour = 3", why=["colour"])
+    sweep("jacobian-nan", extra="[gates]\nmin_scaled_jacobian = nan\n", why=["min_scaled_jacobian"])
+    sweep("raster-spacing-tiny", extra="[outputs]\nraster_spacing_mm = 0.0001\n", why=["raster"])
+    sweep("edge-negative", extra="[template]\ntarget_edge_mm = -2.0\n", why=["target_edge_mm"])
+    sweep("type-twice", body=SWEEP.format(model=MODEL, name="t", code="prior", extra="", n=1)
+          + '[[types]]\ntype = "Normal"\nn = 1\n', why=["twice"])
+    sweep("type-unknown", body=SWEEP.format(model=MODEL, name="t", code="prior", extra="", n=1)
+          .replace('"Normal"', '"Banana"'), why=["Banana"])
+
+
+# ---------------------------------------------------------------------------
+# Options, exit codes, output folders, closed stdout
+
+def option_cases():
+    g = "{dir}/nifti/good.nii.gz"
+    cases = [
+        ("min-contact-nan", ["diagnose", g, "--min-contact-mm2", "nan"], ["min-contact-mm2"]),
+        ("min-contact-negative", ["diagnose", g, "--min-contact-mm2=-1"], ["min-contact-mm2"]),
+        ("unknown-flag", ["diagnose", g, "--banana"], ["--banana"]),
+        ("no-such-file", ["diagnose", "{dir}/nope.nii.gz"], ["nope.nii.gz"]),
+        ("expect-not-a-type", ["diagnose", g, "--expect", "Banana"], ["Banana"]),
+        ("phantom-size-100000", ["phantom", "-o", "{dir}/out/ph", "--size", "100000"], ["voxels"]),
+        ("phantom-spacing-nan", ["phantom", "-o", "{dir}/out/ph", "--spacing", "nan"], ["spacing"]),
+        ("resample-spacing-0.05", ["resample", g, "{dir}/out/r.nii.gz", "--spacing", "0.0001"], ["voxels"]),
+        ("mesh-edge-0.01", ["mesh", g, "-o", "{dir}/out/m", "--target-edge", "0.01"], ["--target-edge"]),
+        ("mesh-smooth-1e6", ["mesh", g, "-o", "{dir}/out/m", "--smooth-mm", "1e6"], ["--smooth-mm"]),
+        ("preview-jpg", ["preview", g, "-o", "{dir}/out/x.jpg"], [".png"]),
+        ("generate-first-overflow", ["generate", "--model", "{model}", "--type", "Normal",
+                                     "--first", "18446744073709551615", "--n", "2", "-o", "{dir}/out/g"],
+         ["--first"]),
+        ("generate-raster-tiny", ["generate", "--model", "{model}", "--type", "Normal", "--n", "1",
+                                  "--raster-spacing", "0.0001", "-o", "{dir}/out/g2"], ["--raster-spacing"]),
+        ("generate-type-unknown", ["generate", "--model", "{model}", "--type", "Banana", "-o", "{dir}/out/g3"],
+         ["Banana"]),
+        ("sample-n-huge", ["sample", "--model", "{model}", "--types", "Normal", "--n", "99999999999",
+                           "-o", "{dir}/out/s"], ["--n"]),
+        ("type-template-size-huge", ["type-template", "--model", "{model}", "--type", "Normal",
+                                     "-o", "{dir}/out/t.nii.gz", "--size", "100000"], ["--size"]),
+        ("synth-noise-negative", ["synth-image", g, "-o", "{dir}/out/i.nii.gz", "--noise=-5"], ["noise"]),
+    ]
+    for name, args, why in cases:
+        case(f"option-{name}", "options", args, 1, why)
+    # A closed stdout ends the run quietly and whole.
+    case("stdout-closed-diagnose", "outputs", ["diagnose", g, "--json"], 141, [], stdout_closed=True)
+    case("stdout-closed-info", "outputs", ["info", g], 141, [], stdout_closed=True)
+    case("stdout-closed-phantom", "outputs", ["phantom", "-o", "{dir}/out/closed-ph", "--n", "2", "--size", "48",
+                                               "--spacing", "3"], 141, [], stdout_closed=True,
+         exists=["out/closed-ph/subjects.json", "out/closed-ph/diagnosis.csv"])
+    # Folders holding a user's files are never silently replaced.
+    put("out/users-mesh/notes.txt", b"my notes\n")
+    put("out/users-mesh/surfaces.vtp", b"the user's own surfaces\n")
+    case("output-mesh-foreign", "outputs", ["mesh", g, "-o", "{dir}/out/users-mesh", "--volume",
+                                            "per-structure", "--no-volume"], 1, ["users-mesh"],
+         keep=["out/users-mesh/notes.txt", "out/users-mesh/surfaces.vtp"])
+    put("out/users-gen/Normal_0000/notes.txt", b"my notes\n")
+    case("output-generate-foreign", "outputs", ["generate", "--model", "{model}", "--type", "Normal", "--n", "1",
+                                                "-o", "{dir}/out/users-gen"], 1, ["Normal_0000", "notes.txt"],
+         keep=["out/users-gen/Normal_0000/notes.txt"])
+    # A user's own cohort (real labels and their table) is not a phantom's.
+    put("out/users-ph/diagnosis.csv", b"subject,type\nreal_001,Normal\n")
+    put("out/users-ph/labels/real_001.nii.gz", gz(nifti()))
+    case("output-phantom-foreign", "outputs", ["phantom", "-o", "{dir}/out/users-ph", "--n", "1", "--size",
+                                               "48", "--spacing", "3"], 1, ["users-ph", "diagnosis.csv"],
+         keep=["out/users-ph/diagnosis.csv", "out/users-ph/labels/real_001.nii.gz"])
+
+
+# ---------------------------------------------------------------------------
+# Regression inputs the fuzzer found (tests/corpus/fuzz/<target>/...)
+
+FUZZ_READERS = {
+    "nifti": (".nii", lambda p: ["info", p]),
+    "vtk": (".vtp", lambda p: ["validate", p]),
+    "stl": (".stl", lambda p: ["validate", p]),
+    "sweep_toml": (".toml", lambda p: ["cohort", p]),
+}
+
+
+def fuzz_cases():
+    here = os.path.join(os.path.dirname(os.path.abspath(__file__)), "fuzz")
+    if not os.path.isdir(here):
+        return
+    for target in sorted(os.listdir(here)):
+        if target not in FUZZ_READERS:
+            continue
+        ext, args = FUZZ_READERS[target]
+        for f in sorted(os.listdir(os.path.join(here, target))):
+            with open(os.path.join(here, target, f), "rb") as src:
+                data = src.read()
+            e = ".nii.gz" if target == "nifti" and data[:2] == b"\x1f\x8b" else ext
+            rel = f"fuzz/{target}/{f}{e}"
+            put(rel, data)
+            case(f"fuzz-{target}-{f}", target.replace("_", "-"), args("{dir}/" + rel), 1,
+                 [f"{f}{e}"])
+
+
+def main():
+    global OUT
+    OUT = os.path.abspath(sys.argv[1])
+    os.makedirs(OUT, exist_ok=True)
+    for make in (nifti_cases, vtk_cases, stl_cases, model_cases, sweep_cases, option_cases,
+                 fuzz_cases):
+        make()
+    names = [c["name"] for c in CASES]
+    assert len(names) == len(set(names)), "case names must be unique"
+    with open(os.path.join(OUT, "cases.json"), "w") as f:
+        json.dump(CASES, f, indent=1)
+    counts = {}
+    for c in CASES:
+        counts[c["reader"]] = counts.get(c["reader"], 0) + 1
+    print(json.dumps({"cases": len(CASES), "per_reader": counts}))
+
+
+if __name__ == "__main__":
+    main()
