@@ -496,6 +496,18 @@ mod tests {
     use super::*;
 
     #[test]
+    fn readings_round_trip_as_text() {
+        for text in ["Normal", "VSD+PuA", "not a heart (LA, PA absent)"] {
+            let r: Reading = text.parse().unwrap();
+            assert_eq!(r.to_string(), text);
+        }
+        let r: Reading = "not a heart (PA absent)".parse().unwrap();
+        assert_eq!(r, Reading::NotAHeart(vec![Structure::PA]));
+        assert!(!r.is(&Diagnosis::NORMAL));
+        assert!(Reading::Heart(Diagnosis::NORMAL).is(&Diagnosis::NORMAL));
+    }
+
+    #[test]
     fn a_cube_mapping_read_from_a_file_is_checked() {
         let good: CubeMapping =
             serde_json::from_str(r#"{"center_mm":[1,2,3],"half_extent_mm":80}"#).unwrap();
@@ -600,20 +612,72 @@ pub mod diagnosis_text {
     }
 }
 
-/// [`diagnosis_text`] for a pair (with and without correction).
-pub mod diagnosis_pair_text {
-    use serde::{Deserialize, Deserializer, Serialize, Serializer};
+/// What `diagnose` reads a label map as: a heart of some type, or not a
+/// heart (a structure absent: no type, and it is no type's match). In files
+/// as text: the type, or `not a heart (PA absent)`.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Reading {
+    Heart(Diagnosis),
+    /// The structures absent, in [`Structure::ALL`] order.
+    NotAHeart(Vec<Structure>),
+}
 
-    use super::Diagnosis;
-
-    pub fn serialize<S: Serializer>(d: &[Diagnosis; 2], s: S) -> Result<S::Ok, S::Error> {
-        [d[0].to_string(), d[1].to_string()].serialize(s)
+impl Reading {
+    /// Whether this is a heart of type `d`.
+    pub fn is(&self, d: &Diagnosis) -> bool {
+        matches!(self, Reading::Heart(x) if x == d)
     }
 
-    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<[Diagnosis; 2], D::Error> {
-        let [a, b] = <[String; 2]>::deserialize(d)?;
-        let parse = |t: String| t.parse::<Diagnosis>().map_err(serde::de::Error::custom);
-        Ok([parse(a)?, parse(b)?])
+    /// The type, for a heart.
+    pub fn heart(&self) -> Option<&Diagnosis> {
+        match self {
+            Reading::Heart(d) => Some(d),
+            Reading::NotAHeart(_) => None,
+        }
+    }
+}
+
+const NOT_A_HEART: (&str, &str) = ("not a heart (", " absent)");
+
+impl fmt::Display for Reading {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Reading::Heart(d) => d.fmt(f),
+            Reading::NotAHeart(missing) => {
+                let names: Vec<&str> = missing.iter().map(|s| s.name()).collect();
+                write!(f, "{}{}{}", NOT_A_HEART.0, names.join(", "), NOT_A_HEART.1)
+            }
+        }
+    }
+}
+
+impl FromStr for Reading {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Self> {
+        match s
+            .trim()
+            .strip_prefix(NOT_A_HEART.0)
+            .and_then(|r| r.strip_suffix(NOT_A_HEART.1))
+        {
+            Some(names) => Ok(Reading::NotAHeart(
+                names.split(',').map(str::parse).collect::<Result<_>>()?,
+            )),
+            None => Ok(Reading::Heart(s.parse()?)),
+        }
+    }
+}
+
+impl Serialize for Reading {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> std::result::Result<S::Ok, S::Error> {
+        s.collect_str(self)
+    }
+}
+
+impl<'de> Deserialize<'de> for Reading {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> std::result::Result<Self, D::Error> {
+        String::deserialize(d)?
+            .parse()
+            .map_err(serde::de::Error::custom)
     }
 }
 

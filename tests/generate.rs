@@ -436,15 +436,12 @@ fn evaluation_reports_seen_and_unseen_dice() {
         )
         .unwrap();
         let at_grid = eval::subsample(&truth, 2);
-        let expect =
-            chdmesh::topology::analyse(&at_grid, chdmesh::topology::DEFAULT_MIN_CONTACT_MM2)
-                .diagnosis;
-        assert_eq!(r.truth_diagnosed, expect);
+        assert_eq!(r.truth_diagnosed, chdmesh::topology::read_heart(&at_grid));
     }
     let c = eval::Consistency::of(&rows, SubjectSet::Seen);
     let direct = rows
         .iter()
-        .filter(|r| r.set == SubjectSet::Seen && r.diagnosed[0] == r.diagnosis)
+        .filter(|r| r.set == SubjectSet::Seen && r.diagnosed[0].is(&r.diagnosis))
         .count();
     assert_eq!((c.n, c.with_correction), (2, direct));
     assert_eq!(
@@ -542,7 +539,10 @@ fn diagnosed_row(
         with_correction: [0.0; Structure::COUNT + 1],
         without_correction: [0.0; Structure::COUNT + 1],
         vsd: None,
-        diagnosed: [reconstruction.parse().unwrap(), Diagnosis::NORMAL],
+        diagnosed: [
+            reconstruction.parse().unwrap(),
+            chdmesh::anatomy::Reading::Heart(Diagnosis::NORMAL),
+        ],
         truth_diagnosed: diagnosis.parse().unwrap(),
         seconds: 0.0,
     }

@@ -250,7 +250,7 @@ pub fn run_template(a: TemplateCmdArgs) -> Result<ExitCode> {
         "model": a.template.model.display().to_string(),
         "model_fingerprint": m.fingerprint,
         "type": d.to_string(),
-        "diagnosis_of_template": topo.diagnosis.to_string(),
+        "diagnosis_of_template": topo.diagnosis_text(),
         "cache": tt.cache_dir.display().to_string(),
         "validation": report,
     });
@@ -261,7 +261,7 @@ pub fn run_template(a: TemplateCmdArgs) -> Result<ExitCode> {
     out!("{}", crate::validate::table(&report));
     outln!(
         "template {d} (its label map, largest components, is diagnosed {}): wrote {} files to {} (report.json, template.nii.gz)",
-        topo.diagnosis,
+        topo.diagnosis_text(),
         written.len() + 2,
         a.out.display()
     );

@@ -606,7 +606,7 @@ fn run_preview(a: PreviewArgs) -> Result<ExitCode> {
     let title = match a.title {
         Some(t) => t,
         None => {
-            let d = topology::analyse(&map, topology::DEFAULT_MIN_CONTACT_MM2).diagnosis;
+            let d = topology::read_heart(&map);
             let name = a
                 .file
                 .file_name()

@@ -15,7 +15,7 @@ use std::path::Path;
 
 use tch::Tensor;
 
-use crate::anatomy::{Diagnosis, LabelConvention};
+use crate::anatomy::{Diagnosis, LabelConvention, Reading};
 use crate::error::{Error, Result};
 use crate::generate::flow::{shape_code, CodeSource};
 use crate::labelmap::nifti;
@@ -42,8 +42,8 @@ pub fn sample_label_map(
 }
 
 /// `diagnose` on a sampled label map (the checker's default threshold).
-pub fn diagnose(map: &LabelMap) -> crate::anatomy::Diagnosis {
-    topology::analyse(map, topology::DEFAULT_MIN_CONTACT_MM2).diagnosis
+pub fn diagnose(map: &LabelMap) -> Reading {
+    topology::read_heart(map)
 }
 
 /// What `chdmesh sample` decodes: types, count, codes, grid and filter.
@@ -70,7 +70,7 @@ pub fn sample_report(
     model_dir: &Path,
     run: &SampleRun,
     out: &Path,
-    progress: &dyn Fn(&Diagnosis, usize, &Diagnosis),
+    progress: &dyn Fn(&Diagnosis, usize, &Reading),
 ) -> Result<String> {
     std::fs::create_dir_all(out).map_err(|e| Error::io(out, e))?;
     let mut csv = String::from("type,index,diagnosed,consistent\n");
@@ -93,7 +93,7 @@ pub fn sample_report(
                 topology::keep_largest_components(&mut map);
             }
             let diagnosed = diagnose(&map);
-            let consistent = diagnosed == *d;
+            let consistent = diagnosed.is(d);
             ok += consistent as usize;
             csv.push_str(&format!("{d},{i},{diagnosed},{consistent}\n"));
             if run.write_maps {

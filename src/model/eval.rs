@@ -31,7 +31,7 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
-use crate::anatomy::{Defect, Diagnosis, Structure};
+use crate::anatomy::{Defect, Diagnosis, Reading, Structure};
 use crate::dataset::{CohortDir, Split};
 use crate::error::{Error, Result};
 use crate::labelmap::LabelMap;
@@ -271,11 +271,9 @@ pub struct SubjectDice {
     /// VSD analysis with and without correction (VSD subjects only).
     pub vsd: Option<[VsdResult; 2]>,
     /// `diagnose` on the reconstruction with and without correction.
-    #[serde(with = "crate::anatomy::diagnosis_pair_text")]
-    pub diagnosed: [Diagnosis; 2],
+    pub diagnosed: [Reading; 2],
     /// `diagnose` on the ground truth at the evaluation grid.
-    #[serde(with = "crate::anatomy::diagnosis_text")]
-    pub truth_diagnosed: Diagnosis,
+    pub truth_diagnosed: Reading,
     /// Wall time of the subject (fit included for unseen ones).
     pub seconds: f64,
 }
@@ -308,7 +306,7 @@ fn evaluate_one(
         topology::keep_largest_components(&mut s0);
         topology::keep_largest_components(&mut s1);
     }
-    let diagnose = |m: &LabelMap| topology::analyse(m, topology::DEFAULT_MIN_CONTACT_MM2).diagnosis;
+    let diagnose = topology::read_heart;
     SubjectDice {
         subject: name.to_string(),
         diagnosis: *d,
@@ -478,9 +476,9 @@ impl Consistency {
         let mut c = Consistency::default();
         for r in rows.iter().filter(|r| r.set == set) {
             c.n += 1;
-            c.with_correction += (r.diagnosed[0] == r.diagnosis) as usize;
-            c.without_correction += (r.diagnosed[1] == r.diagnosis) as usize;
-            c.truth += (r.truth_diagnosed == r.diagnosis) as usize;
+            c.with_correction += r.diagnosed[0].is(&r.diagnosis) as usize;
+            c.without_correction += r.diagnosed[1].is(&r.diagnosis) as usize;
+            c.truth += r.truth_diagnosed.is(&r.diagnosis) as usize;
         }
         c
     }
@@ -512,9 +510,11 @@ pub fn defect_tallies(rows: &[SubjectDice], set: SubjectSet) -> Vec<DefectTally>
         })
         .collect();
     for r in rows.iter().filter(|r| r.set == set) {
-        let (truth, recon) = (r.diagnosis, r.diagnosed[0]);
+        let (truth, recon) = (r.diagnosis, &r.diagnosed[0]);
         for t in &mut out {
-            match (truth.has(t.defect), recon.has(t.defect)) {
+            // A reconstruction that is not a heart keeps no defect and adds none.
+            let recon_has = recon.heart().is_some_and(|d| d.has(t.defect));
+            match (truth.has(t.defect), recon_has) {
                 (true, kept) => {
                     t.present += 1;
                     t.kept += kept as usize;

@@ -30,7 +30,7 @@ mod core;
 use serde::Serialize;
 use std::collections::BTreeMap;
 
-use crate::anatomy::{Defect, Diagnosis, Structure};
+use crate::anatomy::{Defect, Diagnosis, Reading, Structure};
 use crate::labelmap::LabelMap;
 pub use core::{core_contact_areas, MIN_CONTACT_DEPTH_MM};
 
@@ -278,6 +278,15 @@ impl TopologyReport {
         self.diagnosis_label.clone()
     }
 
+    /// A heart of its type, or not a heart.
+    pub fn reading(&self) -> Reading {
+        if self.heart {
+            Reading::Heart(self.diagnosis)
+        } else {
+            Reading::NotAHeart(self.missing.clone())
+        }
+    }
+
     /// The contact area (mm^2) between two structures.
     pub fn contact(&self, a: Structure, b: Structure) -> f64 {
         self.contact_mm2[a.name()][b.name()]
@@ -333,10 +342,11 @@ pub fn analyse(map: &LabelMap, min_contact_mm2: f64) -> TopologyReport {
         })
         .collect();
     let diagnosis_label = if missing.is_empty() {
-        diagnosis.to_string()
+        Reading::Heart(diagnosis)
     } else {
-        not_a_heart(&missing)
-    };
+        Reading::NotAHeart(missing.clone())
+    }
+    .to_string();
     TopologyReport {
         diagnosis,
         diagnosis_label,
@@ -356,9 +366,9 @@ pub fn analyse(map: &LabelMap, min_contact_mm2: f64) -> TopologyReport {
 
 type Findings = (Diagnosis, Why, Vec<String>);
 
-fn not_a_heart(missing: &[Structure]) -> String {
-    let names: Vec<&str> = missing.iter().map(|s| s.name()).collect();
-    format!("not a heart ({} absent)", names.join(", "))
+/// `diagnose` at its default threshold, as a [`Reading`].
+pub fn read_heart(map: &LabelMap) -> Reading {
+    analyse(map, DEFAULT_MIN_CONTACT_MM2).reading()
 }
 
 /// An artery's origins: the ventricles whose contact counts and holds at
