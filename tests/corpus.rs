@@ -25,6 +25,8 @@ struct Case {
     exit: i32,
     stderr: Vec<String>,
     #[serde(default)]
+    once: Vec<String>,
+    #[serde(default)]
     stdout_closed: bool,
     #[serde(default)]
     keep: Vec<String>,
@@ -114,6 +116,12 @@ fn faults(case: &Case, got: &Outcome, before: &[(PathBuf, Vec<u8>)], dir: &Path)
     for want in &case.stderr {
         if !lower.contains(&expand(want, dir).to_lowercase()) {
             f.push(format!("stderr lacks '{want}'"));
+        }
+    }
+    for want in &case.once {
+        let n = got.stderr.matches(want.as_str()).count();
+        if n != 1 {
+            f.push(format!("stderr holds '{want}' {n} times, not once"));
         }
     }
     for (path, bytes) in before {

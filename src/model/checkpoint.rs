@@ -342,17 +342,31 @@ fn check_network_fits(wpath: &Path, config: &ModelConfig, weights: &SafeTensors)
         .map(|(_, v)| v.shape().iter().map(|&d| d as u128).product::<u128>())
         .sum();
     if needed > held {
+        let shapes: BTreeMap<String, Vec<i64>> = weights
+            .tensors()
+            .into_iter()
+            .map(|(k, v)| (k, v.shape().iter().map(|&d| d as i64).collect()))
+            .collect();
         return Err(Error::format(
             wpath,
             format!(
                 "{CONFIG_FILE} describes a network of at least {needed} values, but the file \
                  holds {held}: the weights do not fit the config (preset '{}'; a corrupt or \
-                 hand-edited {CONFIG_FILE}?)",
-                config.preset
+                 hand-edited {CONFIG_FILE}?); {}",
+                config.preset,
+                preset_hint(&shapes)
             ),
         ));
     }
     Ok(())
+}
+
+/// Which presets weights of these shapes would fit, in words.
+fn preset_hint(found: &BTreeMap<String, Vec<i64>>) -> String {
+    match presets_matching(found).as_slice() {
+        [] => "they match no known preset".to_string(),
+        ps => format!("they match preset '{}'", ps.join("' / '")),
+    }
 }
 
 /// Loads a model directory (see the module docs for what is checked).
@@ -415,11 +429,7 @@ fn check_weights(
     let mut names: Vec<&String> = expected.keys().collect();
     names.sort();
     let mismatch = |what: String| -> Error {
-        let matching = presets_matching(&found_shapes);
-        let hint = match matching.as_slice() {
-            [] => "they match no known preset".to_string(),
-            ps => format!("they match preset '{}'", ps.join("' / '")),
-        };
+        let hint = preset_hint(&found_shapes);
         Error::format(
             wpath,
             format!(

@@ -14,7 +14,8 @@ writes the input files under OUT_DIR and OUT_DIR/cases.json. Each case:
 - `exit`: the exit code it must end with (1 for a usage or input error, 2
   only for a failed gate, 141 for a closed stdout, 0 for a success);
 - `stderr`: substrings the error must contain (the file's name and the
-  cause);
+  cause); `once`: substrings it must contain exactly once (an OS error is
+  printed once, not once per layer);
 - `stdout_closed`: stdout is a pipe whose reader has gone;
 - `keep`: files (relative to the case folder) that must still hold the
   bytes they had before the run; `exists`: files the run must have written.
@@ -377,6 +378,8 @@ def option_cases():
         ("min-contact-negative", ["diagnose", g, "--min-contact-mm2=-1"], ["min-contact-mm2"]),
         ("unknown-flag", ["diagnose", g, "--banana"], ["--banana"]),
         ("no-such-file", ["diagnose", "{dir}/nope.nii.gz"], ["nope.nii.gz"]),
+        ("no-such-model", ["generate", "--model", "{dir}/nope", "--type", "Normal", "-o", "{dir}/out/g4"],
+         ["nope"]),
         ("expect-not-a-type", ["diagnose", g, "--expect", "Banana"], ["Banana"]),
         ("phantom-size-100000", ["phantom", "-o", "{dir}/out/ph", "--size", "100000"], ["voxels"]),
         ("phantom-spacing-nan", ["phantom", "-o", "{dir}/out/ph", "--spacing", "nan"], ["spacing"]),
@@ -398,13 +401,17 @@ def option_cases():
         ("synth-noise-negative", ["synth-image", g, "-o", "{dir}/out/i.nii.gz", "--noise=-5"], ["noise"]),
     ]
     for name, args, why in cases:
-        case(f"option-{name}", "options", args, 1, why)
+        once = ["No such file or directory"] if name == "no-such-file" else []
+        case(f"option-{name}", "options", args, 1, why, once=once)
     # A closed stdout ends the run quietly and whole.
     case("stdout-closed-diagnose", "outputs", ["diagnose", g, "--json"], 141, [], stdout_closed=True)
     case("stdout-closed-info", "outputs", ["info", g], 141, [], stdout_closed=True)
     case("stdout-closed-phantom", "outputs", ["phantom", "-o", "{dir}/out/closed-ph", "--n", "2", "--size", "48",
                                                "--spacing", "3"], 141, [], stdout_closed=True,
          exists=["out/closed-ph/subjects.json", "out/closed-ph/diagnosis.csv"])
+    case("stdout-closed-generate", "outputs", ["generate", "--model", "{model}", "--type", "Normal", "--n", "1",
+                                               "-o", "{dir}/out/closed-gen"], 141, [], stdout_closed=True,
+         exists=["out/closed-gen/manifest.json", "out/closed-gen/Normal_0000/record.json"])
     # Folders holding a user's files are never silently replaced.
     put("out/users-mesh/notes.txt", b"my notes\n")
     put("out/users-mesh/surfaces.vtp", b"the user's own surfaces\n")
