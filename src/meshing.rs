@@ -335,14 +335,14 @@ mod tests {
         m.data.iter_mut().skip(100).take(200).for_each(|l| *l = 1);
         assert!(check_mesh_budget(&m, 1.5, 1.0).is_ok());
         let mut metres = m.clone();
-        metres.affine = metres.affine * Matrix4::new_scaling(1000.0);
+        metres.affine *= Matrix4::new_scaling(1000.0);
         metres.affine[(3, 3)] = 1.0;
         let e = check_mesh_budget(&metres, 1.5, 1.0)
             .unwrap_err()
             .to_string();
         assert!(e.contains("pixdim") && e.contains("triangles"), "{e}");
         let mut micro = m.clone();
-        micro.affine = micro.affine * Matrix4::new_scaling(0.001);
+        micro.affine *= Matrix4::new_scaling(0.001);
         micro.affine[(3, 3)] = 1.0;
         let e = check_mesh_budget(&micro, 1.5, 1.0).unwrap_err().to_string();
         assert!(e.contains("voxels"), "{e}");
