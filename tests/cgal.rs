@@ -333,3 +333,19 @@ fn remove_self_intersections_repairs_a_dented_sphere() {
         }
     }
 }
+
+/// Remeshing runs in a forked child: coordinates so far out that the
+/// sphere's vertices collapse onto a few doubles (a 1e20 mm offset, the
+/// segfault a corrupt sform once caused inside `tangential_relaxation`)
+/// crash CGAL 5.5 in the child, and this process gets the signal as an error.
+#[test]
+fn remeshing_collapsed_geometry_cannot_take_the_process_down() {
+    let far = shifted(&icosphere(2, 1), [1e20, 1e20, 1e20]);
+    let e = cgal::isotropic_remesh(&far, 0.5, 3, false)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("isotropic_remeshing crashed (signal 11"), "{e}");
+    // The bridge still works afterwards, in the same process.
+    let ok = cgal::isotropic_remesh(&icosphere(2, 1), 0.3, 3, false).unwrap();
+    assert!(ok.is_closed() && !ok.triangles.is_empty());
+}
