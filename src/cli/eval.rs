@@ -47,8 +47,9 @@ pub struct EvalSettingsArgs {
 }
 
 impl EvalSettingsArgs {
-    fn settings(&self) -> EvalSettings {
-        EvalSettings {
+    /// The settings, their fit options checked before any work.
+    fn settings(&self) -> Result<EvalSettings> {
+        let s = EvalSettings {
             data: self.data.clone(),
             split: self.split,
             grid_step: self.grid_step,
@@ -62,7 +63,9 @@ impl EvalSettingsArgs {
             max_subjects: self.max_subjects,
             sets: self.sets,
             largest_component: self.largest_component,
-        }
+        };
+        s.fit.check()?;
+        Ok(s)
     }
 }
 
@@ -103,7 +106,7 @@ pub fn run_eval(a: EvalArgs) -> Result<ExitCode> {
     if let Some(dir) = a.json.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).map_err(|e| crate::Error::io(dir, e))?;
     }
-    let e = compare::evaluate_model(&a.model, &a.settings.settings())?;
+    let e = compare::evaluate_model(&a.model, &a.settings.settings()?)?;
     out!("{}", compare::write_eval(&a.json, &e)?);
     outln!(
         "{} subjects in {:.0} s; wrote {} (.csv, .md)",
@@ -117,7 +120,7 @@ pub fn run_eval(a: EvalArgs) -> Result<ExitCode> {
 /// `chdmesh compare`: see [`compare::compare`].
 pub fn run_compare(a: CompareArgs) -> Result<ExitCode> {
     let clock = Instant::now();
-    let (md, done) = compare::compare(&a.models, &a.settings.settings(), &a.out, a.reuse)?;
+    let (md, done) = compare::compare(&a.models, &a.settings.settings()?, &a.out, a.reuse)?;
     out!("{md}");
     outln!(
         "{} models in {:.0} s; wrote {}/compare.md, compare.json",

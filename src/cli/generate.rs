@@ -430,8 +430,6 @@ pub struct FitArgs {
 pub fn run_fit(a: FitArgs) -> Result<ExitCode> {
     use crate::model::fit;
     let clock = Instant::now();
-    let map = crate::labelmap::nifti::read_label_map(&a.file, a.labels)?;
-    let m = checkpoint::load(&a.model)?;
     let opts = fit::FitOptions {
         iterations: a.iterations,
         lr: a.lr,
@@ -439,6 +437,9 @@ pub fn run_fit(a: FitArgs) -> Result<ExitCode> {
         code_res: a.code_res,
         seed: a.seed,
     };
+    opts.check()?;
+    let map = crate::labelmap::nifti::read_label_map(&a.file, a.labels)?;
+    let m = checkpoint::load(&a.model)?;
     let r = fit::fit_to_folder(&m, &map, &a.diagnosis, &opts, &a.out)
         .with_context(|| format!("fitting {}", a.file.display()))?;
     outln!(

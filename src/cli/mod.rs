@@ -805,6 +805,8 @@ fn run_validate(a: ValidateArgs) -> Result<ExitCode> {
 /// about a billion triangles; a blur of metres a kernel of millions of taps.
 const MESH_EDGE_MM: (f64, f64) = (0.1, 50.0);
 const MESH_SMOOTH_MM: (f64, f64) = (0.0, 20.0);
+/// Taubin passes: past a few hundred the surface stops changing.
+const MESH_MAX_TAUBIN: usize = 1000;
 
 fn run_mesh(a: MeshArgs) -> Result<ExitCode> {
     let within = |v: f64, (lo, hi): (f64, f64)| v.is_finite() && v >= lo && v <= hi;
@@ -817,6 +819,12 @@ fn run_mesh(a: MeshArgs) -> Result<ExitCode> {
             MESH_SMOOTH_MM.1,
             a.target_edge,
             a.smooth_mm
+        );
+    }
+    if a.taubin > MESH_MAX_TAUBIN {
+        bail!(
+            "--taubin must be at most {MESH_MAX_TAUBIN} passes (got {})",
+            a.taubin
         );
     }
     let started = Instant::now();

@@ -457,8 +457,8 @@ fn data_end(path: &Path, hdr: &NiftiHeader) -> Result<usize> {
         .iter()
         .try_fold(hdr.datatype.size(), |acc, &d| acc.checked_mul(d))
         .filter(|&n| n <= MAX_DATA_BYTES);
-    match size {
-        Some(n) => Ok(hdr.vox_offset + n),
+    match size.and_then(|n| n.checked_add(hdr.vox_offset)) {
+        Some(end) => Ok(end),
         None => Err(Error::format(
             path,
             format!(
@@ -647,6 +647,12 @@ fn check_vox_offset(v: f32) -> std::result::Result<usize, String> {
     if !v.is_finite() || v < 0.0 || v.fract() != 0.0 {
         return Err(format!(
             "vox_offset {v} is not a non-negative whole number of bytes"
+        ));
+    }
+    if v as f64 > MAX_DATA_BYTES as f64 {
+        return Err(format!(
+            "vox_offset {v} is beyond any file this reader accepts ({} GiB of voxel data)",
+            MAX_DATA_BYTES >> 30
         ));
     }
     match v as usize {

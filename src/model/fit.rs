@@ -49,6 +49,28 @@ impl Default for FitOptions {
     }
 }
 
+impl FitOptions {
+    /// Every option in its range, before anything is read or allocated:
+    /// at most a million iterations (the loss of each is kept), 2^22
+    /// points per iteration, and code grids of the network's largest
+    /// latent resolution (64).
+    pub fn check(&self) -> Result<()> {
+        let ok = (1..=1_000_000).contains(&self.iterations)
+            && (4..=1 << 22).contains(&self.points)
+            && (2..=64).contains(&self.code_res)
+            && self.lr.is_finite()
+            && self.lr > 0.0;
+        if !ok {
+            return Err(Error::Invalid(format!(
+                "fit: iterations must be 1 to 1000000, points 4 to 4194304, code resolution 2 to 64 \
+                 and lr finite and positive (got {}, {}, {}, {})",
+                self.iterations, self.points, self.code_res, self.lr
+            )));
+        }
+        Ok(())
+    }
+}
+
 /// Fitted codes and the loss of every iteration.
 pub struct FitResult {
     /// `[1, C, R, R, R]`.
@@ -122,13 +144,7 @@ pub fn fit(
     if samples.is_empty() {
         return Err(Error::Invalid("cannot fit an empty label map".into()));
     }
-    let lr_positive = opts.lr > 0.0;
-    if opts.iterations == 0 || opts.points < 4 || opts.code_res < 2 || !lr_positive {
-        return Err(Error::Invalid(format!(
-            "fit: iterations must be positive, points at least 4, code resolution at least 2 and lr positive (got {}, {}, {}, {})",
-            opts.iterations, opts.points, opts.code_res, opts.lr
-        )));
-    }
+    opts.check()?;
     // Freeze the network: gradients reach the codes only.
     for (_, t) in model.vs.variables() {
         let _ = t.set_requires_grad(false);

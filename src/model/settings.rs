@@ -155,6 +155,7 @@ impl TrainSettings {
                 self.steps, self.batch, self.points
             ));
         }
+        self.check_upper_bounds()?;
         if !(self.lipschitz_weight.is_finite() && self.lipschitz_weight >= 0.0) {
             return bad(format!(
                 "Lipschitz weight must be non-negative (got {})",
@@ -182,6 +183,44 @@ impl TrainSettings {
         }
         if self.alter_period == 0 {
             return bad("alter_period must be positive".into());
+        }
+        Ok(())
+    }
+}
+
+/// The most optimisation steps (and pretraining iterations) a run may ask
+/// for: 10 million, 280 times the paper's schedule.
+pub const MAX_STEPS: usize = 10_000_000;
+/// The most points one step may sample over its batch (`batch x points`):
+/// 2^20, 16 times the paper's, already gigabytes of activations.
+pub const MAX_POINTS_PER_STEP: usize = 1 << 20;
+/// The most entries a type is padded to.
+pub const MAX_PAD_PER_TYPE: usize = 10_000;
+
+impl TrainSettings {
+    /// Sizes that would run for ever or allocate without bound.
+    fn check_upper_bounds(&self) -> Result<()> {
+        if self.steps > MAX_STEPS || self.pretrain_steps > MAX_STEPS {
+            return Err(Error::Invalid(format!(
+                "steps and pretrain_steps must be at most {MAX_STEPS} (got {} and {})",
+                self.steps, self.pretrain_steps
+            )));
+        }
+        if self
+            .batch
+            .checked_mul(self.points)
+            .is_none_or(|n| n > MAX_POINTS_PER_STEP)
+        {
+            return Err(Error::Invalid(format!(
+                "batch x points must be at most {MAX_POINTS_PER_STEP} (got {} x {}): lower --batch or --points",
+                self.batch, self.points
+            )));
+        }
+        if self.pad_per_type > MAX_PAD_PER_TYPE {
+            return Err(Error::Invalid(format!(
+                "pad_per_type must be at most {MAX_PAD_PER_TYPE} (got {})",
+                self.pad_per_type
+            )));
         }
         Ok(())
     }

@@ -400,6 +400,23 @@ def option_cases():
                                      "-o", "{dir}/out/t.nii.gz", "--size", "100000"], ["--size"]),
         ("synth-noise-negative", ["synth-image", g, "-o", "{dir}/out/i.nii.gz", "--noise=-5"], ["noise"]),
     ]
+    fit = ["fit", "--model", "{model}", "--diagnosis", "Normal", "--out", "{dir}/out/fit", g]
+    train = ["train", "--data", "{dir}/cohort", "--out", "{dir}/out/train"]
+    put("cohort/diagnosis.csv", b"subject,split,ASD,VSD,DORV,PuA,ToF,TGA\ns1,train,0,0,0,0,0,0\n")
+    put("cohort/labels/s1.nii.gz", gz(nifti()))
+    cases += [
+        ("fit-iterations-1e11", fit + ["--iterations", "100000000000"], ["iterations"]),
+        ("fit-points-1e11", fit + ["--points", "100000000000"], ["points"]),
+        ("fit-code-res-1e5", fit + ["--code-res", "100000"], ["code resolution"]),
+        ("fit-lr-nan", fit + ["--lr", "nan"], ["lr"]),
+        ("mesh-taubin-1e9", ["mesh", g, "-o", "{dir}/out/m", "--taubin", "1000000000"], ["--taubin"]),
+        ("train-batch-1e9", train + ["--batch", "1000000000"], ["--batch"]),
+        ("train-points-1e10", train + ["--points", "10000000000"], ["--points"]),
+        ("train-steps-1e14", train + ["--steps", "100000000000000"], ["steps"]),
+        ("train-pretrain-1e11", train + ["--pretrain-steps", "100000000000"], ["pretrain_steps"]),
+        ("train-pad-1e8", train + ["--pad-per-type", "100000000"], ["pad_per_type"]),
+        ("train-lr-nan", train + ["--lr", "nan"], ["learning rate"]),
+    ]
     for name, args, why in cases:
         once = ["No such file or directory"] if name == "no-such-file" else []
         case(f"option-{name}", "options", args, 1, why, once=once)
