@@ -116,6 +116,31 @@ fn clean_mask(map: &LabelMap, label: u8, c: &Crop, affine: Matrix4<f64>) -> Labe
     m
 }
 
+/// Ranges of `mesh`'s sizes (mm): an edge of 0.01 mm on a heart would be
+/// about a billion triangles; a blur of metres a kernel of millions of taps.
+pub const MESH_EDGE_MM: (f64, f64) = (0.1, 50.0);
+pub const MESH_SMOOTH_MM: (f64, f64) = (0.0, 20.0);
+/// Taubin passes: past a few hundred the surface stops changing.
+pub const MESH_MAX_TAUBIN: usize = 1000;
+
+/// The one check of `mesh`'s options (`--target-edge`, `--smooth-mm`,
+/// `--taubin`), before anything is read.
+pub fn check_mesh_options(edge_mm: f64, smooth_mm: f64, taubin: usize) -> Result<()> {
+    let within = |v: f64, (lo, hi): (f64, f64)| v.is_finite() && v >= lo && v <= hi;
+    if !within(edge_mm, MESH_EDGE_MM) || !within(smooth_mm, MESH_SMOOTH_MM) {
+        return Err(Error::Invalid(format!(
+            "--target-edge must be {} to {} mm and --smooth-mm {} to {} mm (got {edge_mm} and {smooth_mm})",
+            MESH_EDGE_MM.0, MESH_EDGE_MM.1, MESH_SMOOTH_MM.0, MESH_SMOOTH_MM.1
+        )));
+    }
+    if taubin > MESH_MAX_TAUBIN {
+        return Err(Error::Invalid(format!(
+            "--taubin must be at most {MESH_MAX_TAUBIN} passes (got {taubin})"
+        )));
+    }
+    Ok(())
+}
+
 /// The most surface triangles one `mesh` run may make: 2^24 (16.8 million,
 /// about a GiB of surfaces; a whole heart at 1.5 mm has about 100 thousand).
 pub const MAX_SURFACE_TRIANGLES: f64 = 16_777_216.0;

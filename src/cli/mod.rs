@@ -801,32 +801,8 @@ fn run_validate(a: ValidateArgs) -> Result<ExitCode> {
     })
 }
 
-/// Ranges of `mesh`'s sizes (mm): an edge of 0.01 mm on a heart would be
-/// about a billion triangles; a blur of metres a kernel of millions of taps.
-const MESH_EDGE_MM: (f64, f64) = (0.1, 50.0);
-const MESH_SMOOTH_MM: (f64, f64) = (0.0, 20.0);
-/// Taubin passes: past a few hundred the surface stops changing.
-const MESH_MAX_TAUBIN: usize = 1000;
-
 fn run_mesh(a: MeshArgs) -> Result<ExitCode> {
-    let within = |v: f64, (lo, hi): (f64, f64)| v.is_finite() && v >= lo && v <= hi;
-    if !within(a.target_edge, MESH_EDGE_MM) || !within(a.smooth_mm, MESH_SMOOTH_MM) {
-        bail!(
-            "--target-edge must be {} to {} mm and --smooth-mm {} to {} mm (got {} and {})",
-            MESH_EDGE_MM.0,
-            MESH_EDGE_MM.1,
-            MESH_SMOOTH_MM.0,
-            MESH_SMOOTH_MM.1,
-            a.target_edge,
-            a.smooth_mm
-        );
-    }
-    if a.taubin > MESH_MAX_TAUBIN {
-        bail!(
-            "--taubin must be at most {MESH_MAX_TAUBIN} passes (got {})",
-            a.taubin
-        );
-    }
+    meshing::check_mesh_options(a.target_edge, a.smooth_mm, a.taubin)?;
     let started = Instant::now();
     let map = a.labels.read(&a.file)?;
     use crate::conforming::VolumeKind;
