@@ -440,7 +440,20 @@ pub fn run_fit(a: FitArgs) -> Result<ExitCode> {
     opts.check()?;
     let map = crate::labelmap::nifti::read_label_map(&a.file, a.labels)?;
     let m = checkpoint::load(&a.model)?;
-    let r = fit::fit_to_folder(&m, &map, &a.diagnosis, &opts, &a.out)
+    let every = (opts.iterations / 10).max(1);
+    let progress = |p: fit::FitProgress| match p {
+        fit::FitProgress::Stage(what) => {
+            eprintln!("fit: {what} ({:.0} s)", clock.elapsed().as_secs_f64())
+        }
+        fit::FitProgress::Iteration(i, loss) if (i + 1) % every == 0 => eprintln!(
+            "fit: iteration {}/{}, loss {loss:.5} ({:.0} s)",
+            i + 1,
+            opts.iterations,
+            clock.elapsed().as_secs_f64()
+        ),
+        fit::FitProgress::Iteration(..) => {}
+    };
+    let r = fit::fit_to_folder(&m, &map, &a.diagnosis, &opts, &a.out, &progress)
         .with_context(|| format!("fitting {}", a.file.display()))?;
     outln!(
         "fitted {} ({}) in {:.1} s: loss {:.5} -> {:.5}; wrote {}/{}",

@@ -141,6 +141,25 @@ pub fn fit(
     diagnosis: &Diagnosis,
     opts: &FitOptions,
 ) -> Result<FitResult> {
+    fit_with_progress(model, samples, diagnosis, opts, &|_| {})
+}
+
+/// What a fit reports as it goes.
+pub enum FitProgress<'a> {
+    /// A stage starts (resampling, distance fields, reconstruction).
+    Stage(&'a str),
+    /// An iteration is done: its index and loss.
+    Iteration(usize, f64),
+}
+
+/// [`fit`] that calls `progress` after every iteration.
+pub fn fit_with_progress(
+    model: &LoadedModel,
+    samples: &SubjectSamples,
+    diagnosis: &Diagnosis,
+    opts: &FitOptions,
+    progress: &dyn Fn(FitProgress),
+) -> Result<FitResult> {
     if samples.is_empty() {
         return Err(Error::Invalid("cannot fit an empty label map".into()));
     }
@@ -200,6 +219,7 @@ pub fn fit(
         losses.push(value);
         lrs.push(lr);
         lr = plateau.step(value);
+        progress(FitProgress::Iteration(it, value));
     }
     Ok(FitResult {
         z_s: z_s.detach(),
@@ -324,6 +344,17 @@ pub fn load_codes(path: &std::path::Path, channels: i64) -> Result<(Tensor, Tens
     Ok((get("z_s")?, get("z_ds")?))
 }
 
+/// Voxels per axis of the model's cube that a fitted map is resampled to
+/// at most: the training cohort's grid (128^3 phantoms over the cube).
+pub const FITTING_GRID_VOXELS: f64 = 128.0;
+
+/// The finest spacing (mm) a map is fitted at: finer maps (a 0.49 mm CT)
+/// are resampled to it first, so the distance fields and the
+/// reconstruction cost what a training subject costs.
+pub fn fitting_spacing_mm(mapping: &crate::anatomy::CubeMapping) -> f64 {
+    2.0 * mapping.half_extent_mm / FITTING_GRID_VOXELS
+}
+
 /// What [`fit_to_folder`] writes, in order.
 pub const FOLDER_FILES: [&str; 4] = [
     "codes.safetensors",
@@ -334,14 +365,17 @@ pub const FOLDER_FILES: [&str; 4] = [
 
 /// `chdmesh fit`: fits the codes of `map` (all seven structures needed)
 /// and writes [`FOLDER_FILES`] into `out`: the codes, the per-iteration
-/// log, and the reconstructions with and without correction on the map's
-/// grid (ImageCHD labels).
+/// log, and the reconstructions with and without correction (ImageCHD
+/// labels) on the grid the codes were fitted on: the map's, or, for a map
+/// finer than [`fitting_spacing_mm`], the isotropic grid it was resampled
+/// to. `progress` hears of each stage and iteration.
 pub fn fit_to_folder(
     model: &LoadedModel,
     map: &LabelMap,
     diagnosis: &Diagnosis,
     opts: &FitOptions,
     out: &std::path::Path,
+    progress: &dyn Fn(FitProgress),
 ) -> Result<FitResult> {
     use crate::anatomy::{LabelConvention, Structure};
     use crate::labelmap::nifti;
@@ -352,7 +386,19 @@ pub fn fit_to_folder(
             s.long_name()
         )));
     }
-    let r = fit(model, &crate::model::samples::prepare(map), diagnosis, opts)?;
+    let spacing = fitting_spacing_mm(&model.config.mapping);
+    let resampled;
+    let map = if map.spacing().iter().any(|&h| h < spacing - 1e-9) {
+        progress(FitProgress::Stage("resampling to the model's grid"));
+        resampled = crate::labelmap::resample::resample_isotropic(map, spacing);
+        &resampled
+    } else {
+        map
+    };
+    progress(FitProgress::Stage("signed distance fields"));
+    let samples = crate::model::samples::prepare(map);
+    let r = fit_with_progress(model, &samples, diagnosis, opts, progress)?;
+    progress(FitProgress::Stage("reconstruction"));
     std::fs::create_dir_all(out).map_err(|e| Error::io(out, e))?;
     save_codes(&out.join(FOLDER_FILES[0]), &r.z_s, &r.z_ds)?;
     let mut log = String::from("iteration,lr,loss\n");
