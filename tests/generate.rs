@@ -589,3 +589,45 @@ fn defect_tallies_count_the_defects_a_reconstruction_keeps_loses_and_adds() {
         .to_string();
     assert!(e.contains("XYZ"), "{e}");
 }
+
+/// `fit` centres a map's foreground on the model's cube, so a map in
+/// scanner coordinates far from the cube (the real CT lies 95 mm below the
+/// shipped cube's centre) is fitted exactly as the same map in place: the
+/// same codes, the same labels, each written on its own grid.
+#[test]
+fn fitting_does_not_depend_on_where_the_scanner_put_the_heart() {
+    use chdmesh::anatomy::LabelConvention;
+    use chdmesh::labelmap::nifti;
+    use chdmesh::model::{checkpoint, fit};
+    let tiny = tiny_model();
+    let model = checkpoint::load(&tiny.dir).unwrap();
+    let map = chdmesh::dataset::CohortDir::new(&tiny.cohort)
+        .read_subject("phantom_0001")
+        .unwrap();
+    let centred = fit::centred_on_cube(&map, &model.config.mapping);
+    let (lo, hi) = chdmesh::dataset::foreground_box(&centred).unwrap();
+    for a in 0..3 {
+        let centre = 0.5 * (lo[a] + hi[a]);
+        assert!((centre - model.config.mapping.center_mm[a]).abs() < 1e-9);
+    }
+    let mut far = map.clone();
+    far.affine[(2, 3)] -= 120.0;
+    let opts = fit::FitOptions {
+        iterations: 3,
+        points: 512,
+        ..Default::default()
+    };
+    let tmp = tempfile::tempdir().unwrap();
+    let d = Diagnosis::NORMAL;
+    let mut out = Vec::new();
+    for (name, m) in [("here", &map), ("far", &far)] {
+        let dir = tmp.path().join(name);
+        let r = fit::fit_to_folder(&model, m, &d, &opts, &dir, &|_| {}).unwrap();
+        let recon =
+            nifti::read_label_map(&dir.join(fit::FOLDER_FILES[2]), LabelConvention::ImageChd)
+                .unwrap();
+        assert_eq!(recon.affine, m.affine, "written on the input's own grid");
+        out.push((r.losses, recon.data));
+    }
+    assert_eq!(out[0], out[1]);
+}

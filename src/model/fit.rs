@@ -274,21 +274,33 @@ pub fn reconstruct_label_maps(
     dims: [usize; 3],
     affine: nalgebra::Matrix4<f64>,
 ) -> (LabelMap, LabelMap) {
+    reconstruct_where(model, diagnosis, z_s, z_ds, (dims, affine), |_| true)
+}
+
+/// [`reconstruct_label_maps`] that runs the network only at the voxel
+/// centres `keep` accepts; the others are background.
+fn reconstruct_where(
+    model: &LoadedModel,
+    diagnosis: &Diagnosis,
+    z_s: &Tensor,
+    z_ds: &Tensor,
+    (dims, affine): ([usize; 3], nalgebra::Matrix4<f64>),
+    keep: impl Fn(&[f64; 3]) -> bool,
+) -> (LabelMap, LabelMap) {
     let mut s0 = LabelMap::new(dims, affine);
     let mut s1 = LabelMap::new(dims, affine);
-    let points: Vec<[f64; 3]> = (0..s0.data.len())
-        .map(|v| {
-            s0.world([
+    let (voxels, points): (Vec<usize>, Vec<[f64; 3]>) = (0..s0.data.len())
+        .filter_map(|v| {
+            let p = s0.world([
                 (v % dims[0]) as f64,
                 ((v / dims[0]) % dims[1]) as f64,
                 (v / (dims[0] * dims[1])) as f64,
-            ])
+            ]);
+            keep(&p).then_some((v, p))
         })
-        .collect();
-    for (v, (r0, r1)) in occupancy_pair_at(model, diagnosis, z_s, z_ds, &points)
-        .into_iter()
-        .enumerate()
-    {
+        .unzip();
+    let pairs = occupancy_pair_at(model, diagnosis, z_s, z_ds, &points);
+    for (v, (r0, r1)) in voxels.into_iter().zip(pairs) {
         s0.data[v] = occupancy_label(&r0);
         s1.data[v] = occupancy_label(&r1);
     }
@@ -368,7 +380,8 @@ pub const FOLDER_FILES: [&str; 4] = [
 /// log, and the reconstructions with and without correction (ImageCHD
 /// labels) on the grid the codes were fitted on: the map's, or, for a map
 /// finer than [`fitting_spacing_mm`], the isotropic grid it was resampled
-/// to. `progress` hears of each stage and iteration.
+/// to; voxels outside the model's cube are background. `progress` hears
+/// of each stage and iteration.
 pub fn fit_to_folder(
     model: &LoadedModel,
     map: &LabelMap,
@@ -377,8 +390,7 @@ pub fn fit_to_folder(
     out: &std::path::Path,
     progress: &dyn Fn(FitProgress),
 ) -> Result<FitResult> {
-    use crate::anatomy::{LabelConvention, Structure};
-    use crate::labelmap::nifti;
+    use crate::anatomy::Structure;
     if let Some(s) = Structure::ALL.iter().find(|s| map.count(**s) == 0) {
         return Err(Error::Invalid(format!(
             "structure {} ({}) is empty: fitting needs all seven structures",
@@ -395,10 +407,41 @@ pub fn fit_to_folder(
     } else {
         map
     };
+    let centred = centred_on_cube(map, &model.config.mapping);
     progress(FitProgress::Stage("signed distance fields"));
-    let samples = crate::model::samples::prepare(map);
+    let samples = crate::model::samples::prepare(&centred);
     let r = fit_with_progress(model, &samples, diagnosis, opts, progress)?;
     progress(FitProgress::Stage("reconstruction"));
+    write_fit_folder(model, diagnosis, &r, &centred, map, out)?;
+    Ok(r)
+}
+
+/// `map` moved (its affine translated) so that its foreground box is
+/// centred on the model's cube: a scanner's coordinates put a real heart
+/// anywhere (the real CT's lies 95 mm below the shipped cube's centre,
+/// wholly outside it), and the model knows its cube only.
+pub fn centred_on_cube(map: &LabelMap, mapping: &crate::anatomy::CubeMapping) -> LabelMap {
+    let mut centred = map.clone();
+    if let Some((lo, hi)) = crate::dataset::foreground_box(map) {
+        for a in 0..3 {
+            centred.affine[(a, 3)] += mapping.center_mm[a] - 0.5 * (lo[a] + hi[a]);
+        }
+    }
+    centred
+}
+
+/// The files of [`fit_to_folder`]: codes, log, and the reconstructions,
+/// run on the centred grid and written on `map`'s own.
+fn write_fit_folder(
+    model: &LoadedModel,
+    diagnosis: &Diagnosis,
+    r: &FitResult,
+    centred: &LabelMap,
+    map: &LabelMap,
+    out: &std::path::Path,
+) -> Result<()> {
+    use crate::anatomy::LabelConvention;
+    use crate::labelmap::nifti;
     std::fs::create_dir_all(out).map_err(|e| Error::io(out, e))?;
     save_codes(&out.join(FOLDER_FILES[0]), &r.z_s, &r.z_ds)?;
     let mut log = String::from("iteration,lr,loss\n");
@@ -406,8 +449,13 @@ pub fn fit_to_folder(
         log.push_str(&format!("{i},{lr:e},{l:e}\n"));
     }
     crate::fsutil::write_atomic(&out.join(FOLDER_FILES[1]), log.as_bytes())?;
-    let (s0, s1) = reconstruct_label_maps(model, diagnosis, &r.z_s, &r.z_ds, map.dims, map.affine);
+    // The model knows its cube only; outside it the map is background.
+    let mapping = model.config.mapping;
+    let in_cube = |p: &[f64; 3]| mapping.to_cube(*p).iter().all(|c| c.abs() <= 1.0);
+    let grid = (centred.dims, centred.affine);
+    let (mut s0, mut s1) = reconstruct_where(model, diagnosis, &r.z_s, &r.z_ds, grid, in_cube);
+    s0.affine = map.affine;
+    s1.affine = map.affine;
     nifti::write_label_map(&out.join(FOLDER_FILES[2]), &s1, LabelConvention::ImageChd)?;
-    nifti::write_label_map(&out.join(FOLDER_FILES[3]), &s0, LabelConvention::ImageChd)?;
-    Ok(r)
+    nifti::write_label_map(&out.join(FOLDER_FILES[3]), &s0, LabelConvention::ImageChd)
 }
