@@ -280,11 +280,7 @@ impl TopologyReport {
 
     /// A heart of its type, or not a heart.
     pub fn reading(&self) -> Reading {
-        if self.heart {
-            Reading::Heart(self.diagnosis)
-        } else {
-            Reading::NotAHeart(self.missing.clone())
-        }
+        reading_of(self.diagnosis, &self.missing)
     }
 
     /// The contact area (mm^2) between two structures.
@@ -341,12 +337,7 @@ pub fn analyse(map: &LabelMap, min_contact_mm2: f64) -> TopologyReport {
             )
         })
         .collect();
-    let diagnosis_label = if missing.is_empty() {
-        Reading::Heart(diagnosis)
-    } else {
-        Reading::NotAHeart(missing.clone())
-    }
-    .to_string();
+    let diagnosis_label = reading_of(diagnosis, &missing).to_string();
     TopologyReport {
         diagnosis,
         diagnosis_label,
@@ -365,6 +356,15 @@ pub fn analyse(map: &LabelMap, min_contact_mm2: f64) -> TopologyReport {
 }
 
 type Findings = (Diagnosis, Why, Vec<String>);
+
+/// A heart of type `diagnosis` when nothing is missing, else not a heart.
+fn reading_of(diagnosis: Diagnosis, missing: &[Structure]) -> Reading {
+    if missing.is_empty() {
+        Reading::Heart(diagnosis)
+    } else {
+        Reading::NotAHeart(missing.to_vec())
+    }
+}
 
 /// `diagnose` at its default threshold, as a [`Reading`].
 pub fn read_heart(map: &LabelMap) -> Reading {
