@@ -24,6 +24,7 @@ mod network;
 mod nifti;
 mod noise;
 mod phantom;
+mod phantom_real;
 mod preview;
 mod rasterize;
 mod render;

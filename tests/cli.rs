@@ -268,6 +268,8 @@ fn a_closed_stdout_ends_quietly_after_the_whole_run() {
             "32",
             "--spacing",
             "5",
+            "--style",
+            "ellipsoid",
         ])
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
@@ -307,6 +309,8 @@ fn mesh_never_overwrites_files_it_did_not_write() {
         "48",
         "--spacing",
         "3",
+        "--style",
+        "ellipsoid",
     ]);
     std::fs::copy(cohort.join("labels/phantom_0001.nii.gz"), &map).unwrap();
     let out = dir.path().join("m");

@@ -30,6 +30,7 @@ fn coarse() -> CohortOptions {
         size: 80,
         spacing_mm: 2.0,
         image: None,
+        ..CohortOptions::ellipsoid()
     }
 }
 
@@ -42,6 +43,14 @@ fn diagnose_recovers_the_ground_truth_for_300_seeds_of_every_type() {
 /// contacts is active, with the margins of the share and core rules.
 #[test]
 fn diagnose_recovers_the_ground_truth_for_300_seeds_at_the_default_grid() {
+    check_300_seeds(CohortOptions::ellipsoid());
+}
+
+/// The default style (the real CT heart, deformed, with its defects cut
+/// into it): 300 seeds over every buildable type at the default grid.
+#[test]
+fn real_style_diagnose_recovers_the_ground_truth_for_300_seeds_of_every_type() {
+    assert_eq!(CohortOptions::default().style, phantom::PhantomStyle::Real);
     check_300_seeds(CohortOptions::default());
 }
 
@@ -206,6 +215,9 @@ fn pulmonary_atresia_disconnects_the_pa_and_keeps_its_branches() {
         },
     )
     .unwrap();
+    let chdmesh::phantom::PhantomParams::Ellipsoid(params) = params else {
+        panic!("an ellipsoid-style subject")
+    };
     let gap = params.pua_gap_mm.unwrap();
     assert!((4.0..8.0).contains(&gap));
     let r = analyse(&map, DEFAULT_MIN_CONTACT_MM2);
@@ -232,6 +244,7 @@ fn same_seed_gives_byte_identical_cohorts_and_another_seed_differs() {
             spacing_mm: 2.5,
             image: None,
             types: vec![],
+            ..CohortOptions::ellipsoid()
         };
         phantom::write_cohort(&out, &opts, &|_, _| {}).unwrap();
         out
@@ -265,8 +278,11 @@ fn the_written_cohort_has_its_table_and_records() {
         spacing_mm: 2.5,
         image: None,
         types: vec![],
+        ..CohortOptions::ellipsoid()
     };
-    let plans = phantom::write_cohort(dir.path(), &opts, &|_, _| {}).unwrap();
+    let plans = phantom::write_cohort(dir.path(), &opts, &|_, _| {})
+        .unwrap()
+        .plans;
     let csv = std::fs::read_to_string(dir.path().join("diagnosis.csv")).unwrap();
     let mut lines = csv.lines();
     assert_eq!(

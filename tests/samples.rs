@@ -25,6 +25,7 @@ fn phantom(size: usize, spacing_mm: f64) -> LabelMap {
         size,
         spacing_mm,
         image: None,
+        ..CohortOptions::ellipsoid()
     };
     let plan = SubjectPlan {
         name: "s".into(),
@@ -772,6 +773,7 @@ fn phantom_96(diagnosis: &str) -> LabelMap {
         size: 96,
         spacing_mm: 1.6,
         image: None,
+        ..CohortOptions::ellipsoid()
     };
     generate_subject(&plan, &opts).unwrap().1
 }

@@ -233,6 +233,7 @@ fn fine_tuning_starts_from_the_parent_and_records_its_recipe() {
             size: 48,
             spacing_mm: 3.5,
             image: None,
+            ..CohortOptions::ellipsoid()
         },
         &|_, _| {},
     )

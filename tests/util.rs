@@ -125,6 +125,7 @@ pub fn tiny_cohort(dir: &Path) {
             size: 48,
             spacing_mm: 3.5,
             image: None,
+            ..CohortOptions::ellipsoid()
         },
         &|_, _| {},
     )

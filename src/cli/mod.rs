@@ -157,6 +157,24 @@ struct PhantomArgs {
     /// appearance options, seeded by --seed and the subject's name): ct or random.
     #[arg(long, value_name = "MODE")]
     image: Option<crate::synth::ImageMode>,
+    /// real: a real CT heart under smooth random deformations, defects cut into its
+    /// geometry; ellipsoid: ellipsoids and tubes.
+    #[arg(long, value_enum, default_value_t = phantom::PhantomStyle::default())]
+    style: phantom::PhantomStyle,
+    /// The real style's base anatomy: a normal whole-heart label map (default: the
+    /// shipped real CT heart, templates/anatomy/wh-1.25mm.nii.gz).
+    #[arg(long, value_name = "MAP")]
+    base: Option<PathBuf>,
+    /// Label convention of --base.
+    #[arg(long, default_value = "imagechd")]
+    base_labels: LabelConvention,
+    /// Where the real style cuts a VSD.
+    #[arg(long, value_enum, default_value_t = phantom::real::VsdSite::default())]
+    vsd_site: phantom::real::VsdSite,
+    /// Strength of the real style's random deformations (1: the training cohort's
+    /// range; 2 or more: strong deformations, for judging how a model generalises).
+    #[arg(long, default_value_t = 1.0)]
+    deformation: f64,
 }
 
 #[derive(Args)]
@@ -491,7 +509,18 @@ fn run_phantom(a: PhantomArgs) -> Result<ExitCode> {
         );
     }
     crate::labelmap::check_grid([a.size; 3], "the phantom grid", "--size")?;
+    if a.base.is_some() && a.style != phantom::PhantomStyle::Real {
+        bail!("--base is a base anatomy for --style real");
+    }
     let opts = CohortOptions {
+        style: a.style,
+        base: a.base.map_or(phantom::real::BaseChoice::Shipped, |p| {
+            phantom::real::BaseChoice::File(p, a.base_labels)
+        }),
+        shape: phantom::real::ShapeOptions {
+            vsd_site: a.vsd_site,
+            deformation: a.deformation,
+        },
         n: a.n,
         types: a.types,
         seed: a.seed,
@@ -504,7 +533,8 @@ fn run_phantom(a: PhantomArgs) -> Result<ExitCode> {
         }),
     };
     let t = Instant::now();
-    let plans = phantom::write_cohort(&a.out, &opts, &progress_printer("phantom"))?;
+    let written = phantom::write_cohort(&a.out, &opts, &progress_printer("phantom"))?;
+    let plans = &written.plans;
     let secs = t.elapsed().as_secs_f64();
     outln!(
         "wrote {} phantoms ({}^3 at {} mm) to {} in {:.1} s ({:.2} subjects/s): labels/*.nii.gz, diagnosis.csv, subjects.json",
@@ -515,6 +545,9 @@ fn run_phantom(a: PhantomArgs) -> Result<ExitCode> {
         secs,
         plans.len() as f64 / secs
     );
+    if let Some(line) = written.redraw_summary() {
+        outln!("{line}; each subject's reasons are in subjects.json");
+    }
     Ok(ExitCode::SUCCESS)
 }
 

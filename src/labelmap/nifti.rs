@@ -351,7 +351,18 @@ fn quaternion_to_rotation(a: f64, b: f64, c: f64, d: f64) -> Matrix3<f64> {
 /// Reads a label map, converting file values to internal labels through
 /// `convention`. The map's affine is in mm.
 pub fn read_label_map(path: &Path, convention: LabelConvention) -> Result<LabelMap> {
-    let (bytes, gzipped) = read_file_bytes(path)?;
+    let raw = fs::read(path).map_err(|e| Error::io(path, e))?;
+    label_map_from_bytes(path, raw, convention)
+}
+
+/// [`read_label_map`] on a file's bytes already in memory (an embedded
+/// map); `path` names it in messages.
+pub fn label_map_from_bytes(
+    path: &Path,
+    raw: Vec<u8>,
+    convention: LabelConvention,
+) -> Result<LabelMap> {
+    let (bytes, gzipped) = inflate_file_bytes(path, raw)?;
     let hdr = parse_header(path, &bytes, gzipped)?;
     let data = voxel_bytes(path, &hdr, &bytes)?;
     let lut = InternalLut::new(convention);
@@ -410,6 +421,11 @@ pub fn read_values(path: &Path) -> Result<(NiftiHeader, Vec<i64>)> {
 /// by gigabytes of compressed zeros is a clear error, not an allocation.
 fn read_file_bytes(path: &Path) -> Result<(Vec<u8>, bool)> {
     let raw = fs::read(path).map_err(|e| Error::io(path, e))?;
+    inflate_file_bytes(path, raw)
+}
+
+/// The decompression half of [`read_file_bytes`].
+fn inflate_file_bytes(path: &Path, raw: Vec<u8>) -> Result<(Vec<u8>, bool)> {
     if raw.is_empty() {
         return Err(Error::format(path, "file is empty (0 bytes)"));
     }

@@ -117,7 +117,7 @@ pub struct HeartParams {
 
 /// Outlet arrangement of the great arteries, decided by the diagnosis.
 #[derive(Clone, Copy, Debug, PartialEq)]
-enum Outlets {
+pub(crate) enum Outlets {
     Normal,
     OverridingAorta,
     Transposed,
@@ -156,7 +156,7 @@ pub fn check_phantom_type(d: &Diagnosis) -> Result<()> {
     Ok(())
 }
 
-fn outlets(d: &Diagnosis) -> Outlets {
+pub(crate) fn outlets(d: &Diagnosis) -> Outlets {
     match (d.has(Defect::ToF), d.has(Defect::TGA), d.has(Defect::DORV)) {
         (true, _, _) => Outlets::OverridingAorta,
         (_, true, true) => Outlets::DoubleOutletTransposed,

@@ -6,6 +6,7 @@
 //! byte-identical files.
 
 pub mod heart;
+pub mod real;
 pub mod shapes;
 
 use serde::Serialize;
@@ -43,9 +44,26 @@ pub const IMAGECHD_SPLITS: [(Split, usize); 3] = [
     (Split::Test, 34),
 ];
 
+/// How phantoms are drawn.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum PhantomStyle {
+    /// A real CT heart under smooth random deformations, defects cut into
+    /// its geometry ([`real`]).
+    #[default]
+    Real,
+    /// Ellipsoids and tubes ([`heart`]).
+    Ellipsoid,
+}
+
 /// Grid and cohort options.
 #[derive(Clone, Debug)]
 pub struct CohortOptions {
+    pub style: PhantomStyle,
+    /// The real style's base anatomy.
+    pub base: real::BaseChoice,
+    /// The real style's VSD site and deformation strength.
+    pub shape: real::ShapeOptions,
     pub n: usize,
     /// Types to generate (equal shares); empty for the ImageCHD mix.
     pub types: Vec<Diagnosis>,
@@ -60,6 +78,9 @@ pub struct CohortOptions {
 impl Default for CohortOptions {
     fn default() -> Self {
         CohortOptions {
+            style: PhantomStyle::default(),
+            base: real::BaseChoice::default(),
+            shape: real::ShapeOptions::default(),
             n: 111,
             types: Vec::new(),
             seed: 0,
@@ -67,6 +88,25 @@ impl Default for CohortOptions {
             spacing_mm: 1.25,
             image: None,
         }
+    }
+}
+
+impl CohortOptions {
+    /// The defaults in the ellipsoid style.
+    pub fn ellipsoid() -> CohortOptions {
+        CohortOptions {
+            style: PhantomStyle::Ellipsoid,
+            ..CohortOptions::default()
+        }
+    }
+
+    /// Checks that the grid can hold the style's hearts.
+    pub fn check(&self) -> Result<()> {
+        if self.style == PhantomStyle::Real {
+            real::check_grid([self.size; 3], self.spacing_mm)?;
+            self.shape.check()?;
+        }
+        Ok(())
     }
 }
 
@@ -275,6 +315,16 @@ fn separation_priority(l: u8) -> u8 {
     [0, 7, 6, 3, 2, 1, 5, 4][l as usize]
 }
 
+/// Keeps only the designed contacts (`allowed`, pairs of labels, smaller
+/// first): blood pools that must not touch are moved [`MIN_POOL_GAP_MM`]
+/// apart and lose any remaining face contact, and every structure keeps
+/// its largest component.
+pub(crate) fn clean_contacts(map: &mut LabelMap, allowed: &BTreeSet<(u8, u8)>) {
+    widen_unintended_gaps(map, allowed);
+    separate_unintended_contacts(map, allowed);
+    topology::keep_largest_components(map);
+}
+
 /// Builds one subject's label map from its parameters.
 pub fn build_label_map(params: &HeartParams, opts: &CohortOptions) -> Result<LabelMap> {
     let dims = [opts.size; 3];
@@ -282,11 +332,9 @@ pub fn build_label_map(params: &HeartParams, opts: &CohortOptions) -> Result<Lab
     let allowed: BTreeSet<(u8, u8)> = params
         .contacts
         .iter()
-        .map(|(a, b)| (a.label(), b.label()))
+        .map(|(a, b)| (a.label().min(b.label()), a.label().max(b.label())))
         .collect();
-    widen_unintended_gaps(&mut map, &allowed);
-    separate_unintended_contacts(&mut map, &allowed);
-    topology::keep_largest_components(&mut map);
+    clean_contacts(&mut map, &allowed);
     for s in Structure::ALL {
         if map.count(s) == 0 {
             return Err(Error::Invalid(format!(
@@ -298,15 +346,55 @@ pub fn build_label_map(params: &HeartParams, opts: &CohortOptions) -> Result<Lab
     Ok(map)
 }
 
-/// Samples and builds one subject.
+/// What defines one subject, in its style.
+#[derive(Clone, Debug, Serialize)]
+#[serde(untagged)]
+pub enum PhantomParams {
+    Ellipsoid(Box<HeartParams>),
+    Real(Box<real::RealParams>),
+}
+
+/// Samples and builds one subject (the real style loads its base first;
+/// the shipped one once per process).
 pub fn generate_subject(
     plan: &SubjectPlan,
     opts: &CohortOptions,
-) -> Result<(HeartParams, LabelMap)> {
+) -> Result<(PhantomParams, LabelMap)> {
+    opts.check()?;
+    let base = load_base(opts)?;
+    build_subject(plan, opts, base.as_deref())
+}
+
+/// The real style's base, loaded; `None` for the ellipsoid style.
+fn load_base(opts: &CohortOptions) -> Result<Option<real::BaseRef>> {
+    match opts.style {
+        PhantomStyle::Real => Ok(Some(opts.base.load()?)),
+        PhantomStyle::Ellipsoid => Ok(None),
+    }
+}
+
+/// [`generate_subject`] with the real style's base already loaded.
+fn build_subject(
+    plan: &SubjectPlan,
+    opts: &CohortOptions,
+    base: Option<&real::Base>,
+) -> Result<(PhantomParams, LabelMap)> {
+    if let Some(base) = base {
+        let grid = ([opts.size; 3], opts.spacing_mm);
+        let (params, map) = real::build_subject(
+            &plan.diagnosis,
+            opts.seed,
+            plan.index,
+            grid,
+            &opts.shape,
+            base,
+        )?;
+        return Ok((PhantomParams::Real(Box::new(params)), map));
+    }
     let mut rng = crate::rng::phantom_rng(opts.seed, plan.index);
     let params = HeartParams::sample(&plan.diagnosis, &mut rng)?;
     let map = build_label_map(&params, opts)?;
-    Ok((params, map))
+    Ok((PhantomParams::Ellipsoid(Box::new(params)), map))
 }
 
 #[derive(Serialize)]
@@ -317,13 +405,14 @@ struct SubjectRecord<'a> {
     file: String,
     seed: u64,
     index: usize,
-    params: &'a HeartParams,
+    params: &'a PhantomParams,
 }
 
 #[derive(Serialize)]
 struct CohortRecord<'a> {
     generator: &'static str,
     version: &'static str,
+    style: PhantomStyle,
     seed: u64,
     n: usize,
     size: usize,
@@ -371,13 +460,37 @@ fn refuse_foreign_cohort_files(folder: &dataset::CohortDir) -> Result<()> {
     crate::fsutil::refuse_unknown_files(folder.root(), &known, "chdmesh phantom")
 }
 
+/// What [`write_cohort`] wrote: the subjects, and the real style's
+/// rejected draws over all of them.
+pub struct WrittenCohort {
+    pub plans: Vec<SubjectPlan>,
+    pub redrawn: real::Redraws,
+}
+
+impl WrittenCohort {
+    /// "N draws redrawn (merged a, volume b, defect c)", or `None` when none was.
+    pub fn redraw_summary(&self) -> Option<String> {
+        let r = &self.redrawn;
+        let n = r.merged + r.volume + r.defect;
+        (n > 0).then(|| {
+            format!(
+                "{n} draws redrawn (structures merged {}, a volume off by more than {:.0} % {}, a defect that could not be cut {})",
+                r.merged,
+                real::MAX_VOLUME_CHANGE * 100.0,
+                r.volume,
+                r.defect
+            )
+        })
+    }
+}
+
 /// Generates the cohort into `out`: `labels/<subject>.nii.gz`,
 /// `diagnosis.csv` and `subjects.json`. Subjects run in parallel.
 pub fn write_cohort(
     out: &Path,
     opts: &CohortOptions,
     progress: &(dyn Fn(usize, usize) + Sync),
-) -> Result<Vec<SubjectPlan>> {
+) -> Result<WrittenCohort> {
     use rayon::prelude::*;
     let plans = if opts.types.is_empty() {
         plan_cohort(opts.n)?
@@ -387,6 +500,7 @@ pub fn write_cohort(
             opts.n,
         )?
     };
+    opts.check()?;
     let folder = dataset::CohortDir::new(out);
     refuse_foreign_cohort_files(&folder)?;
     let labels_dir = folder.labels_dir();
@@ -395,11 +509,12 @@ pub fn write_cohort(
         let dir = folder.images_dir();
         std::fs::create_dir_all(&dir).map_err(|e| Error::io(&dir, e))?;
     }
+    let base = load_base(opts)?;
     let done = std::sync::atomic::AtomicUsize::new(0);
-    let written: Vec<(HeartParams, Option<crate::synth::Appearance>)> = plans
+    let written: Vec<(PhantomParams, Option<crate::synth::Appearance>)> = plans
         .par_iter()
         .map(|plan| {
-            let (params, map) = generate_subject(plan, opts)?;
+            let (params, map) = build_subject(plan, opts, base.as_deref())?;
             let file = folder.label_path(&plan.name);
             nifti::write_label_map(&file, &map, LabelConvention::ImageChd)?;
             let appearance = match &opts.image {
@@ -415,13 +530,14 @@ pub fn write_cohort(
             Ok((params, appearance))
         })
         .collect::<Result<_>>()?;
-    let (params, appearances): (Vec<HeartParams>, Vec<_>) = written.into_iter().unzip();
+    let (params, appearances): (Vec<PhantomParams>, Vec<_>) = written.into_iter().unzip();
     if opts.image.is_some() {
         write_appearances(&folder, &plans, &appearances)?;
     }
     let record = CohortRecord {
         generator: "chdmesh phantom",
         version: env!("CARGO_PKG_VERSION"),
+        style: opts.style,
         seed: opts.seed,
         n: opts.n,
         size: opts.size,
@@ -445,7 +561,23 @@ pub fn write_cohort(
         .map_err(|e| Error::Invalid(format!("serialising subjects.json: {e}")))?;
     crate::fsutil::write_atomic(&out.join("subjects.json"), &json)?;
     crate::fsutil::write_atomic(&folder.table_path(), diagnosis_csv(&plans).as_bytes())?;
-    Ok(plans)
+    Ok(WrittenCohort {
+        plans,
+        redrawn: total_redraws(&params),
+    })
+}
+
+/// The real style's rejected draws over a cohort (without the reasons).
+fn total_redraws(params: &[PhantomParams]) -> real::Redraws {
+    let mut total = real::Redraws::default();
+    for p in params {
+        if let PhantomParams::Real(r) = p {
+            total.merged += r.redrawn.merged;
+            total.volume += r.redrawn.volume;
+            total.defect += r.redrawn.defect;
+        }
+    }
+    total
 }
 
 /// `images/appearance.json`: what was drawn for every subject's image.

@@ -382,6 +382,13 @@ def option_cases():
          ["nope"]),
         ("expect-not-a-type", ["diagnose", g, "--expect", "Banana"], ["Banana"]),
         ("phantom-size-100000", ["phantom", "-o", "{dir}/out/ph", "--size", "100000"], ["voxels"]),
+        ("phantom-real-grid-too-small", ["phantom", "-o", "{dir}/out/ph", "--size", "64"], ["150 mm", "--style ellipsoid"]),
+        ("phantom-real-voxels-too-coarse", ["phantom", "-o", "{dir}/out/ph", "--size", "64", "--spacing", "4"],
+         ["at most 2.5 mm", "--spacing 4"]),
+        ("phantom-base-without-structures", ["phantom", "-o", "{dir}/out/ph", "--base", "{dir}/nifti/good.nii.gz"],
+         ["good.nii.gz", "all seven structures", "RV, LA, RA, Myo, Ao, PA missing"]),
+        ("phantom-base-for-ellipsoids", ["phantom", "-o", "{dir}/out/ph", "--style", "ellipsoid", "--base",
+                                         "{dir}/nifti/good.nii.gz"], ["--base", "--style real"]),
         ("phantom-spacing-nan", ["phantom", "-o", "{dir}/out/ph", "--spacing", "nan"], ["spacing"]),
         ("resample-spacing-0.05", ["resample", g, "{dir}/out/r.nii.gz", "--spacing", "0.0001"], ["voxels"]),
         ("mesh-edge-0.01", ["mesh", g, "-o", "{dir}/out/m", "--target-edge", "0.01"], ["--target-edge"]),
@@ -424,7 +431,7 @@ def option_cases():
     case("stdout-closed-diagnose", "outputs", ["diagnose", g, "--json"], 141, [], stdout_closed=True)
     case("stdout-closed-info", "outputs", ["info", g], 141, [], stdout_closed=True)
     case("stdout-closed-phantom", "outputs", ["phantom", "-o", "{dir}/out/closed-ph", "--n", "2", "--size", "48",
-                                               "--spacing", "3"], 141, [], stdout_closed=True,
+                                               "--spacing", "3", "--style", "ellipsoid"], 141, [], stdout_closed=True,
          exists=["out/closed-ph/subjects.json", "out/closed-ph/diagnosis.csv"])
     case("stdout-closed-generate", "outputs", ["generate", "--model", "{model}", "--type", "Normal", "--n", "1",
                                                "-o", "{dir}/out/closed-gen"], 141, [], stdout_closed=True,
@@ -443,7 +450,7 @@ def option_cases():
     put("out/users-ph/diagnosis.csv", b"subject,type\nreal_001,Normal\n")
     put("out/users-ph/labels/real_001.nii.gz", gz(nifti()))
     case("output-phantom-foreign", "outputs", ["phantom", "-o", "{dir}/out/users-ph", "--n", "1", "--size",
-                                               "48", "--spacing", "3"], 1, ["users-ph", "diagnosis.csv"],
+                                               "48", "--spacing", "3", "--style", "ellipsoid"], 1, ["users-ph", "diagnosis.csv"],
          keep=["out/users-ph/diagnosis.csv", "out/users-ph/labels/real_001.nii.gz"])
 
 

@@ -1,0 +1,347 @@
+//! The real-anatomy phantom style: every subject is the same real normal
+//! heart (a CT segmentation, [`base`]) under its own smooth random
+//! deformation ([`deform`]), with its defects cut into the real geometry
+//! ([`surgery`], [`arteries`]).
+//!
+//! A draw is rejected and redrawn, and counted in the subject's record,
+//! when the deformation makes two structures touch that must not (a
+//! merge), changes a structure's volume by more than
+//! [`MAX_VOLUME_CHANGE`], or leaves no room for a defect.
+
+pub mod arteries;
+pub mod base;
+pub mod deform;
+pub mod surgery;
+pub mod voxels;
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+
+use nalgebra::Vector3;
+use rand::Rng;
+use rand_chacha::ChaCha8Rng;
+use serde::Serialize;
+
+use crate::anatomy::{Diagnosis, LabelConvention, Structure};
+use crate::error::{Error, Result};
+use crate::labelmap::LabelMap;
+use crate::topology;
+pub use base::Base;
+use deform::{DeformParams, Deformation};
+pub use surgery::VsdSite;
+use surgery::{DefectParams, Refusal};
+
+/// Largest relative difference of a structure's volume from the real
+/// heart's (the base as given) that a deformed heart may have before its
+/// defects are cut: normal subjects stay within 10 % of the real heart.
+pub const MAX_VOLUME_CHANGE: f64 = 0.10;
+/// Draws tried per subject before the type is refused.
+pub const MAX_DRAWS: usize = 25;
+
+/// Smallest grid edge (mm) a real-style heart fits in: the base heart's
+/// 140 mm across, at its largest size and turned.
+pub const MIN_GRID_MM: f64 = 150.0;
+/// Coarsest voxel (mm) at which the real style's defects (4 mm openings and
+/// up) keep their contacts.
+pub const MAX_SPACING_MM: f64 = 2.5;
+
+/// Checks that a grid of `dims` voxels of `spacing` mm can hold a
+/// real-style heart and resolve its defects.
+pub fn check_grid(dims: [usize; 3], spacing: f64) -> Result<()> {
+    let edge = dims.iter().min().copied().unwrap_or(0) as f64 * spacing;
+    if edge < MIN_GRID_MM {
+        return Err(Error::Invalid(format!(
+            "a real-style phantom needs a grid at least {MIN_GRID_MM} mm across (--size x --spacing); {dims:?} voxels of {spacing} mm are {edge} mm (use --style ellipsoid for small grids)"
+        )));
+    }
+    if spacing > MAX_SPACING_MM {
+        return Err(Error::Invalid(format!(
+            "a real-style phantom needs voxels of at most {MAX_SPACING_MM} mm (--spacing {spacing}); its septal defects would not show"
+        )));
+    }
+    Ok(())
+}
+
+/// Which base anatomy a real-style cohort deforms.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub enum BaseChoice {
+    /// The shipped real CT heart.
+    #[default]
+    Shipped,
+    /// A user's normal whole-heart segmentation.
+    File(PathBuf, LabelConvention),
+}
+
+impl BaseChoice {
+    /// Loads (the shipped one once per process) and prepares the base.
+    pub fn load(&self) -> Result<BaseRef> {
+        match self {
+            BaseChoice::Shipped => Ok(BaseRef::Shipped(base::shipped()?)),
+            BaseChoice::File(path, convention) => Ok(BaseRef::Owned(Box::new(base::from_file(
+                path,
+                *convention,
+            )?))),
+        }
+    }
+}
+
+/// A prepared base, shared or owned.
+pub enum BaseRef {
+    Shipped(&'static Base),
+    Owned(Box<Base>),
+}
+
+impl std::ops::Deref for BaseRef {
+    type Target = Base;
+    fn deref(&self) -> &Base {
+        match self {
+            BaseRef::Shipped(b) => b,
+            BaseRef::Owned(b) => b,
+        }
+    }
+}
+
+/// How many draws of a subject were rejected, and why.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct Redraws {
+    /// Structures that must not touch came into contact.
+    pub merged: usize,
+    /// A structure's volume changed by more than [`MAX_VOLUME_CHANGE`].
+    pub volume: usize,
+    /// A defect could not be cut, or the result did not read as its type.
+    pub defect: usize,
+    /// The reason of each rejected draw, in order.
+    pub reasons: Vec<String>,
+}
+
+/// Everything that defines one real-style subject.
+#[derive(Clone, Debug, Serialize)]
+pub struct RealParams {
+    pub diagnosis: String,
+    /// The base anatomy (file).
+    pub base: String,
+    pub deformation: DeformParams,
+    /// Growth (mm, negative: shrinkage) of each structure's surface.
+    pub dilation_mm: BTreeMap<String, f64>,
+    pub defects: DefectParams,
+    pub redrawn: Redraws,
+}
+
+/// One draw: the deformation and the defect sizes.
+struct Draw {
+    deformation: DeformParams,
+    dilation: [f64; Structure::COUNT],
+    defects: DefectParams,
+}
+
+impl Draw {
+    fn sample(
+        d: &Diagnosis,
+        shape: &ShapeOptions,
+        half_extent_mm: f64,
+        rng: &mut ChaCha8Rng,
+    ) -> Draw {
+        let strength = shape.deformation;
+        let deformation = DeformParams {
+            scale: rng.gen_range(0.97..1.03),
+            rotation_deg: std::array::from_fn(|_| rng.gen_range(-8.0..8.0) * strength),
+            amplitude_mm: rng.gen_range(2.0..7.0) * strength,
+            correlation_mm: rng.gen_range(20.0..32.0),
+            field_seed: rng.gen(),
+            half_extent_mm,
+        };
+        let dilation = std::array::from_fn(|_| rng.gen_range(-0.5..0.5));
+        let defects = DefectParams::draw(d, shape.vsd_site, rng);
+        Draw {
+            deformation,
+            dilation,
+            defects,
+        }
+    }
+}
+
+/// Largest [`ShapeOptions::deformation`].
+pub const MAX_DEFORMATION: f64 = 5.0;
+
+/// The real style's choices besides the grid.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ShapeOptions {
+    pub vsd_site: VsdSite,
+    /// Multiplies the random rotation and the velocity field's amplitude
+    /// (1: the cohort's own range, 2 and more: strong deformations, to judge
+    /// how well a model generalises).
+    pub deformation: f64,
+}
+
+impl Default for ShapeOptions {
+    fn default() -> Self {
+        ShapeOptions {
+            vsd_site: VsdSite::default(),
+            deformation: 1.0,
+        }
+    }
+}
+
+impl ShapeOptions {
+    pub fn check(&self) -> Result<()> {
+        if !(0.0..=MAX_DEFORMATION).contains(&self.deformation) {
+            return Err(Error::Invalid(format!(
+                "--deformation must be between 0 and {MAX_DEFORMATION} (got {})",
+                self.deformation
+            )));
+        }
+        Ok(())
+    }
+}
+
+/// Why a draw was rejected.
+enum Rejection {
+    Merged(String),
+    Volume(String),
+    Defect(Refusal),
+}
+
+/// Builds subject `index` of type `d`: draws until one passes (at most
+/// [`MAX_DRAWS`]), deterministically from (seed, index).
+pub fn build_subject(
+    d: &Diagnosis,
+    seed: u64,
+    index: usize,
+    grid: ([usize; 3], f64),
+    shape: &ShapeOptions,
+    base: &Base,
+) -> Result<(RealParams, LabelMap)> {
+    let mut rng = crate::rng::phantom_rng(seed, index);
+    let half_extent = grid.0[0].max(grid.0[1]).max(grid.0[2]) as f64 * grid.1 / 2.0 + 10.0;
+    let mut redrawn = Redraws::default();
+    for _ in 0..MAX_DRAWS {
+        let mut draw = Draw::sample(d, shape, half_extent, &mut rng);
+        match try_build(d, &mut draw, grid, base) {
+            Ok(map) => {
+                let params = RealParams {
+                    diagnosis: d.to_string(),
+                    base: base.source.clone(),
+                    deformation: draw.deformation,
+                    dilation_mm: Structure::ALL
+                        .iter()
+                        .map(|s| (s.name().to_string(), draw.dilation[s.index()]))
+                        .collect(),
+                    defects: draw.defects,
+                    redrawn,
+                };
+                return Ok((params, map));
+            }
+            Err(Rejection::Merged(why)) => (redrawn.merged += 1, redrawn.reasons.push(why)).1,
+            Err(Rejection::Volume(why)) => (redrawn.volume += 1, redrawn.reasons.push(why)).1,
+            Err(Rejection::Defect(why)) => (redrawn.defect += 1, redrawn.reasons.push(why)).1,
+        }
+    }
+    Err(Error::Invalid(format!(
+        "cannot build a real-style {d} phantom (seed {seed}, subject {index}): {MAX_DRAWS} draws rejected: {}",
+        redrawn.reasons.join("; ")
+    )))
+}
+
+fn try_build(
+    d: &Diagnosis,
+    draw: &mut Draw,
+    (dims, spacing): ([usize; 3], f64),
+    base: &Base,
+) -> std::result::Result<LabelMap, Rejection> {
+    let mut map = deformed(base, draw, dims, spacing);
+    let reading = topology::read_heart(&map);
+    if !reading.is(&Diagnosis::NORMAL) {
+        return Err(Rejection::Merged(format!(
+            "the deformed heart reads as {reading}"
+        )));
+    }
+    super::clean_contacts(&mut map, &surgery::normal_contacts());
+    check_volumes(&map, base).map_err(Rejection::Volume)?;
+    surgery::operate(&mut map, &mut draw.defects).map_err(Rejection::Defect)?;
+    super::clean_contacts(&mut map, &surgery::designed_contacts(d));
+    let report = topology::analyse(&map, topology::DEFAULT_MIN_CONTACT_MM2);
+    if !report.is(d) {
+        return Err(Rejection::Defect(misread(d, &report)));
+    }
+    Ok(map)
+}
+
+/// Why a built subject does not read as its type, with the contacts
+/// (mm^2) the rules decided on.
+fn misread(d: &Diagnosis, r: &topology::TopologyReport) -> String {
+    let w = &r.why;
+    format!(
+        "built as {d}, reads as {} (LV-RV {:.0}, LA-RA {:.0}, Ao-LV {:.0}, Ao-RV {:.0}, PA-LV {:.0}, PA-RV {:.0})",
+        r.reading(),
+        w.vsd.contact_mm2,
+        w.asd.contact_mm2,
+        w.aorta.lv.contact_mm2,
+        w.aorta.rv.contact_mm2,
+        w.pulmonary.lv.contact_mm2,
+        w.pulmonary.rv.contact_mm2
+    )
+}
+
+/// The base sampled through the draw's deformation on the phantom grid
+/// (centred on the origin, as the ellipsoid style's).
+fn deformed(base: &Base, draw: &Draw, dims: [usize; 3], spacing: f64) -> LabelMap {
+    use rayon::prelude::*;
+    let origin = dims.map(|n| -spacing * (n as f64 - 1.0) / 2.0);
+    let mut map = LabelMap::isotropic(dims, spacing, origin);
+    let warp = Deformation::new(&draw.deformation, base.centre);
+    let slice = dims[0] * dims[1];
+    map.data
+        .par_chunks_mut(slice)
+        .enumerate()
+        .for_each(|(k, out)| {
+            for j in 0..dims[1] {
+                for i in 0..dims[0] {
+                    let y = Vector3::new(
+                        origin[0] + spacing * i as f64,
+                        origin[1] + spacing * j as f64,
+                        origin[2] + spacing * k as f64,
+                    );
+                    out[i + dims[0] * j] = base.label_at(warp.to_base(y), &draw.dilation);
+                }
+            }
+        });
+    map
+}
+
+/// Every structure's volume within [`MAX_VOLUME_CHANGE`] of the real heart's.
+fn check_volumes(map: &LabelMap, base: &Base) -> std::result::Result<(), String> {
+    let voxel_ml = map.voxel_volume() / 1000.0;
+    for s in Structure::ALL {
+        let v = map.count(s) as f64 * voxel_ml;
+        let b = base.volumes_ml[s.index()];
+        if (v / b - 1.0).abs() > MAX_VOLUME_CHANGE {
+            return Err(format!(
+                "{s} volume {v:.1} mL against the real heart's {b:.1} mL"
+            ));
+        }
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+
+    /// Structures grown 6 mm into the 4 mm gaps between pools touch: the
+    /// draw is a merge, rejected before any defect is cut.
+    #[test]
+    fn structures_grown_into_each_other_are_rejected_as_a_merge() {
+        let base = base::shipped().unwrap();
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        let normal = Diagnosis::NORMAL;
+        let mut draw = Draw::sample(&normal, &ShapeOptions::default(), 90.0, &mut rng);
+        assert!(try_build(&normal, &mut draw, ([128; 3], 1.25), base).is_ok());
+        draw.dilation = [6.0; Structure::COUNT];
+        match try_build(&normal, &mut draw, ([128; 3], 1.25), base) {
+            Err(Rejection::Merged(why)) => assert!(why.contains("reads as"), "{why}"),
+            Err(_) => panic!("rejected for another reason"),
+            Ok(_) => panic!("a merged heart was accepted"),
+        }
+    }
+}

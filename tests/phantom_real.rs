@@ -1,0 +1,247 @@
+//! The real-anatomy phantom style: volumes against the real heart,
+//! determinism, strong deformations, defect sizes in the record, and the
+//! errors for a base that is not a normal whole heart.
+
+use chdmesh::anatomy::{Diagnosis, LabelConvention, Structure};
+use chdmesh::dataset::Split;
+use chdmesh::labelmap::nifti;
+use chdmesh::phantom::real::{BaseChoice, ShapeOptions, VsdSite};
+use chdmesh::phantom::{self, generate_subject, CohortOptions, PhantomParams, SubjectPlan};
+use chdmesh::topology::{analyse, DEFAULT_MIN_CONTACT_MM2};
+
+fn plan(d: &str, index: usize) -> SubjectPlan {
+    SubjectPlan {
+        name: format!("s{index}"),
+        index,
+        diagnosis: d.parse().unwrap(),
+        split: Split::Train,
+    }
+}
+
+fn real_params(p: &PhantomParams) -> &phantom::real::RealParams {
+    match p {
+        PhantomParams::Real(r) => r,
+        PhantomParams::Ellipsoid(_) => panic!("not a real-style subject"),
+    }
+}
+
+/// The real heart's volumes (mL) in FACTS.md, measured with skimage on the
+/// full-resolution map: LV, RV, LA, RA, Myo, Ao, PA.
+const REAL_HEART_ML: [f64; 7] = [48.976, 66.879, 97.494, 113.879, 87.584, 47.909, 67.365];
+
+#[test]
+fn normal_subjects_keep_every_volume_within_ten_percent_of_the_real_heart() {
+    let opts = CohortOptions::default();
+    let mut worst = [0.0f64; 7];
+    for i in 0..12 {
+        let (_, map) = generate_subject(&plan("Normal", i), &opts).unwrap();
+        let ml = map.voxel_volume() / 1000.0;
+        for (k, s) in Structure::ALL.iter().enumerate() {
+            let change = map.count(*s) as f64 * ml / REAL_HEART_ML[k] - 1.0;
+            assert!(
+                change.abs() <= 0.10,
+                "subject {i} {s}: {:+.1} %",
+                change * 100.0
+            );
+            worst[k] = worst[k].max(change.abs());
+        }
+    }
+    // The subjects do vary: not every structure stays within 1 %.
+    assert!(worst.iter().any(|w| *w > 0.03), "{worst:?}");
+}
+
+#[test]
+fn same_seed_gives_byte_identical_real_cohorts_and_another_seed_differs() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = |name: &str, seed: u64| {
+        let out = dir.path().join(name);
+        let opts = CohortOptions {
+            n: 3,
+            seed,
+            types: vec!["VSD+TGA".parse().unwrap(), "VSD+ToF".parse().unwrap()],
+            ..CohortOptions::default()
+        };
+        phantom::write_cohort(&out, &opts, &|_, _| {}).unwrap();
+        out
+    };
+    let (a, b, c) = (run("a", 4), run("b", 4), run("c", 5));
+    for f in [
+        "subjects.json",
+        "labels/phantom_0001.nii.gz",
+        "labels/phantom_0003.nii.gz",
+    ] {
+        let read = |d: &std::path::Path| std::fs::read(d.join(f)).unwrap();
+        assert_eq!(
+            read(&a),
+            read(&b),
+            "{f} differs between two runs with the same seed"
+        );
+        if f.ends_with(".nii.gz") {
+            assert_ne!(read(&a), read(&c), "{f} is the same for another seed");
+        }
+    }
+    let json: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(a.join("subjects.json")).unwrap()).unwrap();
+    assert_eq!(json["style"], "real");
+    let first = &json["subjects"][0]["params"];
+    assert!(first["defects"]["vsd"]["radius_mm"].as_f64().unwrap() >= 4.0);
+    assert_eq!(first["defects"]["reroute"]["aorta_from"], "RV");
+    assert_eq!(first["base"], "templates/anatomy/wh-1.25mm.nii.gz");
+}
+
+/// Strong deformations (three times the cohort's rotation and field
+/// amplitude) still give hearts that read as their type, with each
+/// structure in one piece; rejected draws are counted.
+#[test]
+fn strongly_deformed_subjects_still_read_as_their_type() {
+    let opts = CohortOptions {
+        shape: ShapeOptions {
+            deformation: 3.0,
+            ..ShapeOptions::default()
+        },
+        ..CohortOptions::default()
+    };
+    let types = [
+        "Normal",
+        "ASD+VSD",
+        "VSD+ToF",
+        "VSD+TGA",
+        "VSD+DORV",
+        "VSD+DORV+TGA",
+        "VSD+PuA",
+    ];
+    let mut redrawn = 0;
+    for (i, t) in types.iter().enumerate() {
+        let (params, map) = generate_subject(&plan(t, i), &opts).unwrap();
+        let r = analyse(&map, DEFAULT_MIN_CONTACT_MM2);
+        assert!(
+            r.is(&t.parse().unwrap()),
+            "{t} reads as {}",
+            r.diagnosis_text()
+        );
+        for s in Structure::ALL {
+            assert_eq!(r.components[s.name()].count, 1, "{t}: {s}");
+        }
+        let p = real_params(&params);
+        assert!(
+            p.deformation.amplitude_mm >= 6.0,
+            "{t}: {}",
+            p.deformation.amplitude_mm
+        );
+        let rd = &p.redrawn;
+        assert_eq!(rd.reasons.len(), rd.merged + rd.volume + rd.defect);
+        redrawn += rd.reasons.len();
+    }
+    eprintln!("{redrawn} draws redrawn for {} subjects", types.len());
+}
+
+#[test]
+fn a_muscular_vsd_sits_farther_from_the_aortic_valve_than_a_subaortic_one() {
+    let centre = |site| {
+        let opts = CohortOptions {
+            shape: ShapeOptions {
+                vsd_site: site,
+                ..ShapeOptions::default()
+            },
+            ..CohortOptions::default()
+        };
+        let (params, map) = generate_subject(&plan("VSD", 2), &opts).unwrap();
+        assert!(analyse(&map, DEFAULT_MIN_CONTACT_MM2).is(&"VSD".parse().unwrap()));
+        let c = real_params(&params)
+            .defects
+            .vsd
+            .as_ref()
+            .unwrap()
+            .centre_mm
+            .unwrap();
+        let ao = aortic_valve_centre(&map);
+        ((c[0] - ao[0]).powi(2) + (c[1] - ao[1]).powi(2) + (c[2] - ao[2]).powi(2)).sqrt()
+    };
+    let (sub, mus) = (centre(VsdSite::Subaortic), centre(VsdSite::Muscular));
+    assert!(
+        mus > sub + 10.0,
+        "subaortic {sub:.1} mm, muscular {mus:.1} mm from the aortic valve"
+    );
+}
+
+/// Mean position of the LV voxels touching the aorta.
+fn aortic_valve_centre(map: &chdmesh::labelmap::LabelMap) -> [f64; 3] {
+    let (lv, ao) = (Structure::LV.label(), Structure::Ao.label());
+    let [nx, ny, nz] = map.dims;
+    let (mut sum, mut n) = ([0.0; 3], 0.0);
+    for k in 1..nz - 1 {
+        for j in 1..ny - 1 {
+            for i in 1..nx - 1 {
+                let v = map.index(i, j, k);
+                let near = [1, nx, nx * ny]
+                    .iter()
+                    .any(|&s| map.data[v + s] == ao || map.data[v - s] == ao);
+                if map.data[v] == lv && near {
+                    let w = map.world([i as f64, j as f64, k as f64]);
+                    (0..3).for_each(|a| sum[a] += w[a]);
+                    n += 1.0;
+                }
+            }
+        }
+    }
+    sum.map(|x| x / n)
+}
+
+/// The error of building a subject on `opts`'s base.
+fn refusal(opts: &CohortOptions) -> String {
+    match generate_subject(&plan("Normal", 0), opts) {
+        Ok(_) => panic!("the base was accepted"),
+        Err(e) => e.to_string(),
+    }
+}
+
+#[test]
+fn a_base_that_is_not_a_normal_heart_is_refused_with_the_file_and_the_cause() {
+    let dir = tempfile::tempdir().unwrap();
+    let (_, vsd) = generate_subject(&plan("VSD", 0), &CohortOptions::default()).unwrap();
+    let file = dir.path().join("vsd_base.nii.gz");
+    nifti::write_label_map(&file, &vsd, LabelConvention::ImageChd).unwrap();
+    let opts = CohortOptions {
+        base: BaseChoice::File(file, LabelConvention::ImageChd),
+        ..CohortOptions::default()
+    };
+    let e = refusal(&opts);
+    assert!(
+        e.contains("vsd_base.nii.gz") && e.contains("normal heart") && e.contains("VSD"),
+        "{e}"
+    );
+    let mut no_pa = vsd.clone();
+    no_pa.data.iter_mut().for_each(|l| {
+        if *l == Structure::PA.label() {
+            *l = 0
+        }
+    });
+    let file = dir.path().join("no_pa.nii.gz");
+    nifti::write_label_map(&file, &no_pa, LabelConvention::ImageChd).unwrap();
+    let opts = CohortOptions {
+        base: BaseChoice::File(file, LabelConvention::ImageChd),
+        ..CohortOptions::default()
+    };
+    let e = refusal(&opts);
+    assert!(
+        e.contains("no_pa.nii.gz") && e.contains("PA missing"),
+        "{e}"
+    );
+}
+
+/// A user's base in another label convention and at CT resolution works:
+/// the real map itself, given as MM-WHS at 0.49 mm, builds the same kind of
+/// subjects as the shipped base made from it.
+#[test]
+fn the_real_ct_map_itself_serves_as_a_base() {
+    let Some(real) = crate::util::real_data(crate::util::WH_MAP) else {
+        return;
+    };
+    let opts = CohortOptions {
+        base: BaseChoice::File(real, LabelConvention::Mmwhs),
+        ..CohortOptions::default()
+    };
+    let (params, map) = generate_subject(&plan("ASD+VSD", 1), &opts).unwrap();
+    assert!(analyse(&map, DEFAULT_MIN_CONTACT_MM2).is(&"ASD+VSD".parse::<Diagnosis>().unwrap()));
+    assert!(real_params(&params).base.ends_with("wh.nii.gz"));
+}
