@@ -590,6 +590,83 @@ fn defect_tallies_count_the_defects_a_reconstruction_keeps_loses_and_adds() {
     assert!(e.contains("XYZ"), "{e}");
 }
 
+/// With the similarity placement (the default), `fit` scales a map to the
+/// volume of the model's type template first, so the same anatomy at
+/// another size (a smaller heart: every voxel 0.8 times as large) is fitted
+/// as the original: the size factors differ by exactly 1/0.8, the losses
+/// agree, and each reconstruction is written on its own grid.
+#[test]
+fn fitting_does_not_depend_on_the_hearts_size() {
+    use chdmesh::anatomy::LabelConvention;
+    use chdmesh::labelmap::nifti;
+    use chdmesh::model::{checkpoint, fit};
+    let tiny = tiny_model();
+    let model = checkpoint::load(&tiny.dir).unwrap();
+    let map = chdmesh::dataset::CohortDir::new(&tiny.cohort)
+        .read_subject("phantom_0002")
+        .unwrap();
+    let mut small = map.clone();
+    for r in 0..3 {
+        for c in 0..3 {
+            small.affine[(r, c)] *= 0.8;
+        }
+    }
+    let opts = fit::FitOptions {
+        iterations: 3,
+        points: 512,
+        ..Default::default()
+    };
+    let tmp = tempfile::tempdir().unwrap();
+    let d = Diagnosis::NORMAL;
+    let mut fits = Vec::new();
+    for (name, m) in [("as is", &map), ("small", &small)] {
+        let dir = tmp.path().join(name);
+        let f = fit::fit_to_folder(
+            &model,
+            m,
+            &d,
+            &opts,
+            fit::Placement::Similarity,
+            &dir,
+            &|_| {},
+        )
+        .unwrap();
+        let recon =
+            nifti::read_label_map(&dir.join(fit::FOLDER_FILES[2]), LabelConvention::ImageChd)
+                .unwrap();
+        // NIfTI holds the affine in f32: 0.8 x 3.5 mm comes back as 2.7999999.
+        let off = (recon.affine - m.affine).abs().max();
+        assert!(off < 1e-5, "written on the input's own grid (off by {off})");
+        fits.push((f.size_factor, f.result.losses, recon.data));
+    }
+    let ratio = fits[1].0 / fits[0].0;
+    assert!(
+        (ratio - 1.25).abs() < 1e-9,
+        "size factors {} and {}",
+        fits[0].0,
+        fits[1].0
+    );
+    for (a, b) in fits[0].1.iter().zip(&fits[1].1) {
+        assert!(
+            (a - b).abs() <= 1e-3 * a.abs(),
+            "losses {:?} and {:?}",
+            fits[0].1,
+            fits[1].1
+        );
+    }
+    let same = fits[0]
+        .2
+        .iter()
+        .zip(&fits[1].2)
+        .filter(|(a, b)| a == b)
+        .count();
+    assert!(
+        same as f64 >= 0.999 * fits[0].2.len() as f64,
+        "{same} of {} voxels agree",
+        fits[0].2.len()
+    );
+}
+
 /// `fit` centres a map's foreground on the model's cube, so a map in
 /// scanner coordinates far from the cube (the real CT lies 95 mm below the
 /// shipped cube's centre) is fitted exactly as the same map in place: the
@@ -622,7 +699,17 @@ fn fitting_does_not_depend_on_where_the_scanner_put_the_heart() {
     let mut out = Vec::new();
     for (name, m) in [("here", &map), ("far", &far)] {
         let dir = tmp.path().join(name);
-        let r = fit::fit_to_folder(&model, m, &d, &opts, &dir, &|_| {}).unwrap();
+        let r = fit::fit_to_folder(
+            &model,
+            m,
+            &d,
+            &opts,
+            fit::Placement::Similarity,
+            &dir,
+            &|_| {},
+        )
+        .unwrap()
+        .result;
         let recon =
             nifti::read_label_map(&dir.join(fit::FOLDER_FILES[2]), LabelConvention::ImageChd)
                 .unwrap();

@@ -425,6 +425,11 @@ pub struct FitArgs {
     pub code_res: i64,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// translate: the map's heart centred on the model's cube; similarity: also scaled
+    /// to the volume of the model's type template (the reconstruction is written on
+    /// the map's own grid either way).
+    #[arg(long, value_enum, default_value_t = crate::model::fit::Placement::default())]
+    pub placement: crate::model::fit::Placement,
 }
 
 pub fn run_fit(a: FitArgs) -> Result<ExitCode> {
@@ -453,12 +458,22 @@ pub fn run_fit(a: FitArgs) -> Result<ExitCode> {
         ),
         fit::FitProgress::Iteration(..) => {}
     };
-    let r = fit::fit_to_folder(&m, &map, &a.diagnosis, &opts, &a.out, &progress)
-        .with_context(|| format!("fitting {}", a.file.display()))?;
+    let fitted = fit::fit_to_folder(
+        &m,
+        &map,
+        &a.diagnosis,
+        &opts,
+        a.placement,
+        &a.out,
+        &progress,
+    )
+    .with_context(|| format!("fitting {}", a.file.display()))?;
+    let r = &fitted.result;
     outln!(
-        "fitted {} ({}) in {:.1} s: loss {:.5} -> {:.5}; wrote {}/{}",
+        "fitted {} ({}, scaled x{:.3} to the type template) in {:.1} s: loss {:.5} -> {:.5}; wrote {}/{}",
         a.file.display(),
         a.diagnosis,
+        fitted.size_factor,
         clock.elapsed().as_secs_f64(),
         r.losses.first().copied().unwrap_or(f64::NAN),
         r.losses.last().copied().unwrap_or(f64::NAN),

@@ -387,9 +387,10 @@ pub fn fit_to_folder(
     map: &LabelMap,
     diagnosis: &Diagnosis,
     opts: &FitOptions,
+    placement: Placement,
     out: &std::path::Path,
     progress: &dyn Fn(FitProgress),
-) -> Result<FitResult> {
+) -> Result<FolderFit> {
     use crate::anatomy::Structure;
     if let Some(s) = Structure::ALL.iter().find(|s| map.count(**s) == 0) {
         return Err(Error::Invalid(format!(
@@ -407,13 +408,81 @@ pub fn fit_to_folder(
     } else {
         map
     };
-    let centred = centred_on_cube(map, &model.config.mapping);
+    let size_factor = match placement {
+        Placement::Translate => 1.0,
+        Placement::Similarity => {
+            progress(FitProgress::Stage("sizing to the type template"));
+            size_to_template(model, map, diagnosis)
+        }
+    };
+    let centred = centred_on_cube(&scaled(map, size_factor), &model.config.mapping);
     progress(FitProgress::Stage("signed distance fields"));
     let samples = crate::model::samples::prepare(&centred);
     let r = fit_with_progress(model, &samples, diagnosis, opts, progress)?;
     progress(FitProgress::Stage("reconstruction"));
     write_fit_folder(model, diagnosis, &r, &centred, map, out)?;
-    Ok(r)
+    Ok(FolderFit {
+        result: r,
+        size_factor,
+    })
+}
+
+/// How a map is placed in the model's cube before its codes are fitted.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum)]
+pub enum Placement {
+    /// Moved so that its heart's bounding box is centred on the cube.
+    Translate,
+    /// Also scaled about its centre so that its heart has the volume of
+    /// the model's type template: hearts come in many sizes (children to
+    /// adults), the codes model their shape.
+    #[default]
+    Similarity,
+}
+
+/// What [`fit_to_folder`] found: the fit, and the factor the map was
+/// scaled by before it (1 for [`Placement::Translate`]).
+pub struct FolderFit {
+    pub result: FitResult,
+    pub size_factor: f64,
+}
+
+/// Largest change of size [`Placement::Similarity`] makes (either way).
+pub const MAX_SIZE_FACTOR: f64 = 2.0;
+
+/// The factor that gives `map`'s heart (all structures) the volume of the
+/// type template of `diagnosis` (decoded on a 64^3 grid over the cube),
+/// within [`MAX_SIZE_FACTOR`]. The template is a fixed reference per type,
+/// so the same anatomy at any size is fitted alike; it lives in the flow's
+/// type space, so the factor is not 1 for a heart of the training size
+/// (1.106 for the real CT heart under `templates/real-model`).
+fn size_to_template(model: &LoadedModel, map: &LabelMap, diagnosis: &Diagnosis) -> f64 {
+    let template = crate::model::template::type_template_label_map(
+        &model.model,
+        &model.config.mapping,
+        diagnosis,
+        64,
+    );
+    let volume =
+        |m: &LabelMap| m.data.iter().filter(|&&l| l != 0).count() as f64 * m.voxel_volume();
+    let (want, have) = (volume(&template), volume(map));
+    if want <= 0.0 || have <= 0.0 {
+        return 1.0;
+    }
+    (want / have)
+        .cbrt()
+        .clamp(1.0 / MAX_SIZE_FACTOR, MAX_SIZE_FACTOR)
+}
+
+/// `map` with its world coordinates scaled by `factor` (about the origin;
+/// [`centred_on_cube`] then places it).
+fn scaled(map: &LabelMap, factor: f64) -> LabelMap {
+    let mut out = map.clone();
+    for r in 0..3 {
+        for c in 0..4 {
+            out.affine[(r, c)] *= factor;
+        }
+    }
+    out
 }
 
 /// `map` moved (its affine translated) so that its foreground box is
