@@ -766,30 +766,13 @@ impl HeartParams {
     /// Paints the heart into an isotropic grid centred on it (world origin at
     /// the grid centre). Parallel over z slices.
     pub fn rasterize(&self, dims: [usize; 3], spacing_mm: f64) -> LabelMap {
-        use rayon::prelude::*;
-        let origin = dims.map(|n| -spacing_mm * (n as f64 - 1.0) / 2.0);
-        let mut map = LabelMap::isotropic(dims, spacing_mm, origin);
         let m = self.local_to_world();
         let inv = m
             .try_inverse()
             .expect("rotation times positive scale is invertible");
         let center = self.world_center(&m);
-        let slice = dims[0] * dims[1];
-        map.data
-            .par_chunks_mut(slice)
-            .enumerate()
-            .for_each(|(k, out)| {
-                for j in 0..dims[1] {
-                    for i in 0..dims[0] {
-                        let world = V3::new(
-                            origin[0] + spacing_mm * i as f64,
-                            origin[1] + spacing_mm * j as f64,
-                            origin[2] + spacing_mm * k as f64,
-                        );
-                        out[i + dims[0] * j] = self.classify(&(inv * (world + center)));
-                    }
-                }
-            });
-        map
+        super::rasterize_centred(dims, spacing_mm, &|world| {
+            self.classify(&(inv * (world + center)))
+        })
     }
 }

@@ -315,6 +315,35 @@ fn separation_priority(l: u8) -> u8 {
     [0, 7, 6, 3, 2, 1, 5, 4][l as usize]
 }
 
+/// An isotropic `dims` grid of `spacing_mm` centred on the world origin,
+/// every voxel labelled by `label_at` its centre (mm). Parallel over z
+/// slices; the result does not depend on the thread count.
+pub(crate) fn rasterize_centred(
+    dims: [usize; 3],
+    spacing_mm: f64,
+    label_at: &(dyn Fn(nalgebra::Vector3<f64>) -> u8 + Sync),
+) -> LabelMap {
+    use rayon::prelude::*;
+    let origin = dims.map(|n| -spacing_mm * (n as f64 - 1.0) / 2.0);
+    let mut map = LabelMap::isotropic(dims, spacing_mm, origin);
+    map.data
+        .par_chunks_mut(dims[0] * dims[1])
+        .enumerate()
+        .for_each(|(k, out)| {
+            for j in 0..dims[1] {
+                for i in 0..dims[0] {
+                    let p = nalgebra::Vector3::new(
+                        origin[0] + spacing_mm * i as f64,
+                        origin[1] + spacing_mm * j as f64,
+                        origin[2] + spacing_mm * k as f64,
+                    );
+                    out[i + dims[0] * j] = label_at(p);
+                }
+            }
+        });
+    map
+}
+
 /// Keeps only the designed contacts (`allowed`, pairs of labels, smaller
 /// first): blood pools that must not touch are moved [`MIN_POOL_GAP_MM`]
 /// apart and lose any remaining face contact, and every structure keeps

@@ -17,7 +17,6 @@ pub mod voxels;
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 
-use nalgebra::Vector3;
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
@@ -285,27 +284,10 @@ fn misread(d: &Diagnosis, r: &topology::TopologyReport) -> String {
 /// The base sampled through the draw's deformation on the phantom grid
 /// (centred on the origin, as the ellipsoid style's).
 fn deformed(base: &Base, draw: &Draw, dims: [usize; 3], spacing: f64) -> LabelMap {
-    use rayon::prelude::*;
-    let origin = dims.map(|n| -spacing * (n as f64 - 1.0) / 2.0);
-    let mut map = LabelMap::isotropic(dims, spacing, origin);
     let warp = Deformation::new(&draw.deformation, base.centre);
-    let slice = dims[0] * dims[1];
-    map.data
-        .par_chunks_mut(slice)
-        .enumerate()
-        .for_each(|(k, out)| {
-            for j in 0..dims[1] {
-                for i in 0..dims[0] {
-                    let y = Vector3::new(
-                        origin[0] + spacing * i as f64,
-                        origin[1] + spacing * j as f64,
-                        origin[2] + spacing * k as f64,
-                    );
-                    out[i + dims[0] * j] = base.label_at(warp.to_base(y), &draw.dilation);
-                }
-            }
-        });
-    map
+    super::rasterize_centred(dims, spacing, &|y| {
+        base.label_at(warp.to_base(y), &draw.dilation)
+    })
 }
 
 /// Every structure's volume within [`MAX_VOLUME_CHANGE`] of the real heart's.
