@@ -590,6 +590,36 @@ fn defect_tallies_count_the_defects_a_reconstruction_keeps_loses_and_adds() {
     assert!(e.contains("XYZ"), "{e}");
 }
 
+/// A 3-iteration, 512-point fit of `map` (Normal, similarity placement)
+/// into `dir`, and the reconstruction it wrote.
+fn quick_fit(
+    model: &chdmesh::model::checkpoint::LoadedModel,
+    map: &chdmesh::labelmap::LabelMap,
+    dir: &std::path::Path,
+) -> (chdmesh::model::fit::FolderFit, chdmesh::labelmap::LabelMap) {
+    use chdmesh::anatomy::LabelConvention;
+    use chdmesh::labelmap::nifti;
+    use chdmesh::model::fit;
+    let opts = fit::FitOptions {
+        iterations: 3,
+        points: 512,
+        ..Default::default()
+    };
+    let f = fit::fit_to_folder(
+        model,
+        map,
+        &Diagnosis::NORMAL,
+        &opts,
+        fit::Placement::Similarity,
+        dir,
+        &|_| {},
+    )
+    .unwrap();
+    let recon =
+        nifti::read_label_map(&dir.join(fit::FOLDER_FILES[2]), LabelConvention::ImageChd).unwrap();
+    (f, recon)
+}
+
 /// With the similarity placement (the default), `fit` scales a map to the
 /// volume of the model's type template first, so the same anatomy at
 /// another size (a smaller heart: every voxel 0.8 times as large) is fitted
@@ -597,9 +627,7 @@ fn defect_tallies_count_the_defects_a_reconstruction_keeps_loses_and_adds() {
 /// agree, and each reconstruction is written on its own grid.
 #[test]
 fn fitting_does_not_depend_on_the_hearts_size() {
-    use chdmesh::anatomy::LabelConvention;
-    use chdmesh::labelmap::nifti;
-    use chdmesh::model::{checkpoint, fit};
+    use chdmesh::model::checkpoint;
     let tiny = tiny_model();
     let model = checkpoint::load(&tiny.dir).unwrap();
     let map = chdmesh::dataset::CohortDir::new(&tiny.cohort)
@@ -611,29 +639,10 @@ fn fitting_does_not_depend_on_the_hearts_size() {
             small.affine[(r, c)] *= 0.8;
         }
     }
-    let opts = fit::FitOptions {
-        iterations: 3,
-        points: 512,
-        ..Default::default()
-    };
     let tmp = tempfile::tempdir().unwrap();
-    let d = Diagnosis::NORMAL;
     let mut fits = Vec::new();
     for (name, m) in [("as is", &map), ("small", &small)] {
-        let dir = tmp.path().join(name);
-        let f = fit::fit_to_folder(
-            &model,
-            m,
-            &d,
-            &opts,
-            fit::Placement::Similarity,
-            &dir,
-            &|_| {},
-        )
-        .unwrap();
-        let recon =
-            nifti::read_label_map(&dir.join(fit::FOLDER_FILES[2]), LabelConvention::ImageChd)
-                .unwrap();
+        let (f, recon) = quick_fit(&model, m, &tmp.path().join(name));
         // NIfTI holds the affine in f32: 0.8 x 3.5 mm comes back as 2.7999999.
         let off = (recon.affine - m.affine).abs().max();
         assert!(off < 1e-5, "written on the input's own grid (off by {off})");
@@ -673,8 +682,6 @@ fn fitting_does_not_depend_on_the_hearts_size() {
 /// same codes, the same labels, each written on its own grid.
 #[test]
 fn fitting_does_not_depend_on_where_the_scanner_put_the_heart() {
-    use chdmesh::anatomy::LabelConvention;
-    use chdmesh::labelmap::nifti;
     use chdmesh::model::{checkpoint, fit};
     let tiny = tiny_model();
     let model = checkpoint::load(&tiny.dir).unwrap();
@@ -689,30 +696,11 @@ fn fitting_does_not_depend_on_where_the_scanner_put_the_heart() {
     }
     let mut far = map.clone();
     far.affine[(2, 3)] -= 120.0;
-    let opts = fit::FitOptions {
-        iterations: 3,
-        points: 512,
-        ..Default::default()
-    };
     let tmp = tempfile::tempdir().unwrap();
-    let d = Diagnosis::NORMAL;
     let mut out = Vec::new();
     for (name, m) in [("here", &map), ("far", &far)] {
-        let dir = tmp.path().join(name);
-        let r = fit::fit_to_folder(
-            &model,
-            m,
-            &d,
-            &opts,
-            fit::Placement::Similarity,
-            &dir,
-            &|_| {},
-        )
-        .unwrap()
-        .result;
-        let recon =
-            nifti::read_label_map(&dir.join(fit::FOLDER_FILES[2]), LabelConvention::ImageChd)
-                .unwrap();
+        let (f, recon) = quick_fit(&model, m, &tmp.path().join(name));
+        let r = f.result;
         assert_eq!(recon.affine, m.affine, "written on the input's own grid");
         out.push((r.losses, recon.data));
     }

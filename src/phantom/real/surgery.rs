@@ -240,11 +240,13 @@ pub fn carve_vsd(
     clear_of_arteries: bool,
 ) -> Result<V3, Refusal> {
     let (d_lv, d_rv) = (voxels::signed(map, LV), voxels::signed(map, RV));
-    let d_art = voxels::distance_to(map, |l| l == Ao.label() || l == PA.label());
+    // Distances to the arteries only where the site must keep clear of them.
+    let d_art =
+        clear_of_arteries.then(|| voxels::distance_to(map, |l| l == Ao.label() || l == PA.label()));
     let clearance = (radius + 3.0) as f32;
     let site = septum(map, &d_lv, &d_rv)
         .into_iter()
-        .filter(|&v| !clear_of_arteries || d_art[v] >= clearance)
+        .filter(|&v| d_art.as_ref().is_none_or(|d| d[v] >= clearance))
         .min_by(|&a, &b| {
             let (ca, cb) = (voxels::centre(map, a), voxels::centre(map, b));
             (ca - target).norm().total_cmp(&(cb - target).norm())
