@@ -25,6 +25,10 @@
 //! 6. Pinches (a structure meeting itself only along an edge or at a
 //!    vertex) repaired by relabelling the cells there ([`repair_pinches`]),
 //!    so each structure's surface is a closed 2-manifold.
+//! 7. Slivers under `sliver_target_deg` (10 degrees) removed by local moves
+//!    ([`remove_slivers`]: flips, drops and moves of slivers flat on a
+//!    patch, smoothing, vertex insertion, patch vertices slid within nearly
+//!    flat patches), then pinches checked again.
 //!
 //! Structures present in the map that the blurred argmax loses (a
 //! one-voxel structure, a sheet thinner than the blur) are listed in
@@ -43,7 +47,9 @@ use crate::mesh::{TetMesh, TriMesh};
 use crate::mesh3;
 
 mod pinch;
+mod slivers;
 pub use pinch::{pinches, repair_pinches, PinchRepair};
+pub use slivers::{remove_slivers, SliverRemoval};
 
 /// How volumes are built: one conforming multi-domain mesh (the default),
 /// or each structure on its own (remeshed surface, TetGen), whose surfaces
@@ -85,6 +91,19 @@ impl std::fmt::Display for VolumeKind {
     }
 }
 
+/// Steps 6 and 7 of the module docs.
+fn repair_cells(volume: &mut TetMesh, sliver_target_deg: f64) -> (PinchRepair, SliverRemoval) {
+    let mut pinches = repair_pinches(volume);
+    let slivers = remove_slivers(volume, sliver_target_deg);
+    // The sliver moves keep every patch a manifold; checked, as the repair
+    // is cheap.
+    let after = repair_pinches(volume);
+    pinches.relabelled += after.relabelled;
+    pinches.removed += after.removed;
+    pinches.left = after.left;
+    (pinches, slivers)
+}
+
 /// The mesher's settings (mm and degrees).
 #[derive(Clone, Debug, PartialEq)]
 pub struct ConformingOptions {
@@ -108,6 +127,9 @@ pub struct ConformingOptions {
     pub exude_deg: f64,
     /// ODT smoothing iterations before them (0 = none).
     pub odt_iterations: u32,
+    /// Cells with a smaller dihedral angle get the local moves of
+    /// [`remove_slivers`] after Mesh_3 (0 = none).
+    pub sliver_target_deg: f64,
     /// Wall-clock limit of one Mesh_3 run (s).
     pub time_limit_s: f64,
     pub seed: u32,
@@ -125,6 +147,7 @@ impl Default for ConformingOptions {
             perturb_deg: 8.0,
             exude_deg: 15.0,
             odt_iterations: 0,
+            sliver_target_deg: 10.0,
             time_limit_s: 900.0,
             seed: 0,
         }
@@ -184,6 +207,12 @@ impl ConformingOptions {
             return Err(Error::Invalid(format!(
                 "radius-edge ratio {} (Mesh_3 needs > 2)",
                 self.radius_edge_ratio
+            )));
+        }
+        if !(0.0..=30.0).contains(&self.sliver_target_deg) {
+            return Err(Error::Invalid(format!(
+                "sliver target {} degrees (0 to 30)",
+                self.sliver_target_deg
             )));
         }
         if !(0.0..=8.0).contains(&self.smooth_voxels) {
@@ -440,6 +469,8 @@ pub struct Conformed {
     pub lost: Vec<Structure>,
     /// Cells relabelled or removed to undo pinches.
     pub pinches: PinchRepair,
+    /// The sliver pass after Mesh_3.
+    pub slivers: SliverRemoval,
     /// Voxel volume (mL) of each label after the cleaning (what was meshed).
     pub voxel_ml: [f64; 8],
     /// Voxel volume (mL) of each label that the cleaning removed (islands,
@@ -503,7 +534,7 @@ pub fn mesh_label_map(map: &LabelMap, opts: &ConformingOptions) -> Result<Confor
     let complex = mesh3::mesh_field(&field, &seeds, &criteria(map, &crop, opts))?;
     let log = complex.log.clone();
     let mut volume = to_world(complex, map, &crop);
-    let pinches = repair_pinches(&mut volume);
+    let (pinches, slivers) = repair_cells(&mut volume, opts.sliver_target_deg);
     // The facets come from the cells alone, so that a mesh read back from
     // volume.vtu has the very same complex.
     let mesh = ConformingMesh::from_volume(volume)?;
@@ -525,6 +556,7 @@ pub fn mesh_label_map(map: &LabelMap, opts: &ConformingOptions) -> Result<Confor
         mesh,
         lost,
         pinches,
+        slivers,
         voxel_ml,
         cleaned_ml,
         seconds: clock.elapsed().as_secs_f64(),

@@ -45,6 +45,30 @@ pub fn normalize(a: [f64; 3]) -> Option<[f64; 3]> {
     (n > 0.0 && n.is_finite()).then(|| [a[0] / n, a[1] / n, a[2] / n])
 }
 
+/// The dihedral angle of the tetrahedron `abcd` at its edge `ab`, in
+/// degrees: the angle between `c` and `d` seen along the edge, i.e. between
+/// their components perpendicular to it (0 for a degenerate edge or corner).
+pub fn dihedral_deg(a: [f64; 3], b: [f64; 3], c: [f64; 3], d: [f64; 3]) -> f64 {
+    let e = sub(b, a);
+    let ee = norm2(e);
+    let perp = |q: [f64; 3]| {
+        let v = sub(q, a);
+        if ee > 0.0 {
+            let s = dot(v, e) / ee;
+            [v[0] - s * e[0], v[1] - s * e[1], v[2] - s * e[2]]
+        } else {
+            v
+        }
+    };
+    let (u, w) = (perp(c), perp(d));
+    if ee > 0.0 && norm2(u) > 0.0 && norm2(w) > 0.0 {
+        // atan2 of |u x w| and u.w is accurate for angles near 0 and pi.
+        norm2(cross(u, w)).sqrt().atan2(dot(u, w)).to_degrees()
+    } else {
+        0.0
+    }
+}
+
 /// Area of the triangle `abc`.
 pub fn triangle_area(a: [f64; 3], b: [f64; 3], c: [f64; 3]) -> f64 {
     0.5 * norm(cross(sub(b, a), sub(c, a)))

@@ -583,6 +583,7 @@ fn mesh_segmentation_conforming(
         "structures": volumes,
         "lost": c.lost.iter().map(|s| s.name()).collect::<Vec<_>>(),
         "pinches_repaired": c.pinches,
+        "slivers": c.slivers,
         "patches": conforming::patch_table(&c.mesh),
         "mesh_3": c.log,
         "validation": report,

@@ -412,7 +412,7 @@ fn radius_edge_ratio([a, b, c]: [[f64; 3]; 3], l: &[f64; 6], jacobian: f64) -> f
 /// Smallest of the six dihedral angles, in degrees. The angle at edge (i, j)
 /// is the angle between the other two corners k, l seen along the edge, i.e.
 /// between their components perpendicular to it.
-fn min_dihedral_deg(p: &[[f64; 3]; 4]) -> f64 {
+pub(crate) fn min_dihedral_deg(p: &[[f64; 3]; 4]) -> f64 {
     let edges = [
         (0, 1, 2, 3),
         (0, 2, 1, 3),
@@ -421,29 +421,10 @@ fn min_dihedral_deg(p: &[[f64; 3]; 4]) -> f64 {
         (1, 3, 0, 2),
         (2, 3, 0, 1),
     ];
-    let mut min_dihedral = f64::INFINITY;
-    for &(i, j, k, m) in &edges {
-        let e = sub(p[j], p[i]);
-        let ee = norm2(e);
-        let perp = |q: [f64; 3]| {
-            let v = sub(q, p[i]);
-            if ee > 0.0 {
-                let s = dot(v, e) / ee;
-                [v[0] - s * e[0], v[1] - s * e[1], v[2] - s * e[2]]
-            } else {
-                v
-            }
-        };
-        let (u, w) = (perp(p[k]), perp(p[m]));
-        let angle = if ee > 0.0 && norm2(u) > 0.0 && norm2(w) > 0.0 {
-            // atan2 of |u x w| and u.w is accurate for angles near 0 and pi.
-            norm2(cross(u, w)).sqrt().atan2(dot(u, w)).to_degrees()
-        } else {
-            0.0
-        };
-        min_dihedral = min_dihedral.min(angle);
-    }
-    min_dihedral
+    edges
+        .iter()
+        .map(|&(i, j, k, m)| crate::geom::dihedral_deg(p[i], p[j], p[k], p[m]))
+        .fold(f64::INFINITY, f64::min)
 }
 
 /// Minimum, mean and maximum of one metric (NaN when there are no

@@ -90,6 +90,15 @@ fn the_real_map_meshes_into_one_conforming_volume() {
     assert!(c.lost.is_empty(), "{:?}", c.lost);
     assert_eq!(c.mesh.structures(), Structure::ALL.to_vec());
     assert_simulation_ready("wh.nii.gz at 1.25 mm", &c.voxel_ml, &c.mesh, 0.02);
+    // The sliver pass leaves no cell under its 10 degrees here (Mesh_3
+    // alone leaves hundreds, the worst near 6 degrees at this edge length).
+    let s = c.slivers;
+    eprintln!("slivers: {s:?}");
+    assert!(s.below_before > 100 && s.min_before_deg < 8.0, "{s:?}");
+    assert_eq!(s.below_after, 0, "{s:?}");
+    let q = validate::validate_conforming("wh", &c.mesh, &Default::default()).unwrap();
+    let min = q.conforming.unwrap().quality.min_dihedral_deg.min;
+    assert!(min >= 10.0, "smallest dihedral angle {min}");
     // The real heart's interfaces: endocardium, valves' planes, great
     // arteries' roots.
     let areas = c.mesh.patch_areas();
@@ -129,6 +138,12 @@ fn messy_variants_of_the_real_map_mesh_into_valid_volumes() {
         let c = mesh_label_map(&messy, &options()).unwrap();
         assert!(c.lost.is_empty(), "{}: lost {:?}", defect.name(), c.lost);
         assert_simulation_ready(defect.name(), &c.voxel_ml, &c.mesh, 0.02);
+        let s = c.slivers;
+        assert!(
+            s.below_after * 20 <= s.below_before && s.min_after_deg >= s.min_before_deg,
+            "{}: {s:?}",
+            defect.name()
+        );
         // For the independent checks (tests/python/test_conforming.py).
         let dir = samples_dir().join(format!("messy-{}", defect.name()));
         let _ = std::fs::remove_dir_all(&dir);
