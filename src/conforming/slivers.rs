@@ -9,25 +9,33 @@
 //! gets the first of these moves that raises the smallest dihedral angle of
 //! the cells it replaces (the classic local moves of tetrahedral mesh
 //! improvement, e.g. Klingner and Shewchuk 2007):
-//! 1. **A sliver flat on a patch** (two faces on one patch, meeting along
-//!    an edge no other patch face uses): against background it is dropped;
-//!    against another structure it joins that structure, where its edge on
-//!    the patch is then removed or one of its two faces there flipped. Either way the patch's two triangles are
+//! 1. **A sliver flat on a patch** (two faces on one patch, meeting at
+//!    `FLAT_PATCH_DEG` or more along an edge no other patch face uses):
+//!    against background it is dropped; against another structure it joins
+//!    that structure, where its edge on the patch is then removed or one of
+//!    its two faces there flipped. Either way the patch's two triangles are
 //!    replaced by the sliver's other two faces (an edge flip on the patch),
-//!    so the patch moves by at most the sliver's thickness, and no new
-//!    vertex appears.
+//!    so the patch moves by at most the sliver's thickness.
 //! 2. **Edge removal** of one of its edges inside one structure: the ring
 //!    of cells around the edge (3 to 9) is replaced by the best
 //!    triangulation of the ring's polygon (a 3-2 flip for 3).
 //! 3. **A 2-3 flip** of one of its faces inside one structure.
 //! 4. **Smoothing** of one of its corners that lies on no patch: towards
-//!    the mean of its neighbours.
+//!    the mean of its neighbours, then uphill on the worst angle.
+//! 5. **Vertex insertion**: a new vertex inside the sliver's cavity (the
+//!    cells of its structure within up to `CAVITY_LAYERS` faces of it),
+//!    refilled as a fan to the cavity's boundary, patch faces unchanged.
+//! 6. **A slide** of one of its patch corners within its patches where
+//!    they are nearly flat (the tangent plane, or a straight junction), by
+//!    at most `MAX_SLIDE` of an edge: the only move that changes a patch's
+//!    shape other than by an edge flip, by at most the slide times the
+//!    sine of `FLAT_SLIDE_DEG` (`max_slide_mm` reports the largest).
 //!
 //! Every move keeps every structure's cells a valid, conforming and
 //! positively oriented tetrahedralisation of the same region (checked:
-//! positive volumes whose sum equals the replaced cells'), keeps all
-//! vertices and every patch vertex where it is. Deterministic: cells are
-//! visited by (quality, index).
+//! positive volumes whose sum equals the replaced cells'; a slide keeps
+//! every cell around the vertex positive) and keeps every old vertex.
+//! Deterministic: cells are visited by (quality, index).
 
 use serde::Serialize;
 
@@ -932,7 +940,8 @@ mod tests {
     #[test]
     fn a_sliver_flat_on_the_outer_boundary_is_dropped() {
         // A square-based pyramid split into two cells along the diagonal
-        // (0, 2) plus a sliver on top of the square's other diagonal.
+        // (1, 3), and on top a sliver whose two upper faces meet along the
+        // other diagonal (0, 2), both on the outer boundary.
         let vertices = vec![
             [0.0, 0.0, 0.0],
             [1.0, 0.0, 0.0],
