@@ -30,6 +30,13 @@
 //!    at most `MAX_SLIDE` of an edge: the only move that changes a patch's
 //!    shape other than by an edge flip, by at most the slide times the
 //!    sine of `FLAT_SLIDE_DEG` (`max_slide_mm` reports the largest).
+//! 7. **A thin sliver with every corner on a patch** (typically where three
+//!    labels meet along a curved junction, where no slide is allowed) goes
+//!    to a label across one of its patch faces: out of the mesh against
+//!    background, or into a neighbour where an edge removal, a 2-3 flip or
+//!    a vertex insertion then improves it. Its thickness is at most `THIN` of its longest
+//!    edge, so the patches move by less than that; `given_away` and
+//!    `given_away_mm3` report them.
 //!
 //! Every move keeps every structure's cells a valid, conforming and
 //! positively oriented tetrahedralisation of the same region (checked:
@@ -67,6 +74,10 @@ pub struct SliverRemoval {
     /// largest slide.
     pub slid: usize,
     pub max_slide_mm: f64,
+    /// Thin slivers with every corner on a patch given to a neighbouring
+    /// label or dropped (move 7), and their total volume.
+    pub given_away: usize,
+    pub given_away_mm3: f64,
 }
 
 const DEAD: u32 = u32::MAX;
@@ -89,6 +100,9 @@ const GAIN_DEG: f64 = 1e-6;
 /// A sliver is dropped or moved across its patch only where the patch is
 /// nearly flat: its two faces on the patch meet at >= this angle.
 const FLAT_PATCH_DEG: f64 = 150.0;
+/// Largest thickness (smallest height over longest edge) of a sliver that
+/// move 7 may give away.
+const THIN: f64 = 0.2;
 
 const FACES: [[usize; 3]; 4] = [[1, 2, 3], [0, 3, 2], [0, 1, 3], [0, 2, 1]];
 const EDGES: [[usize; 2]; 6] = [[0, 1], [0, 2], [0, 3], [1, 2], [1, 3], [2, 3]];
@@ -322,7 +336,62 @@ impl Work {
                 return true;
             }
         }
+        let volume = self.volume_of(&c);
+        if self.give_away(t) {
+            r.given_away += 1;
+            r.given_away_mm3 += volume;
+            return true;
+        }
         false
+    }
+
+    /// Move 7 (module docs): background first, then the neighbours by
+    /// label, so the choice is deterministic.
+    fn give_away(&mut self, t: u32) -> bool {
+        let c = self.tets[t as usize];
+        if !c.iter().all(|&v| !self.patch_faces_at(v).is_empty()) || self.thickness(t) > THIN {
+            return false;
+        }
+        let mut across: Vec<Option<u8>> = (0..4)
+            .map(|k| self.face(t, k))
+            .filter(|&f| self.on_patch(t, f))
+            .map(|f| self.region_across(t, f))
+            .collect();
+        across.sort_unstable();
+        across.dedup();
+        let own = self.regions[t as usize];
+        for n in across {
+            let Some(n) = n else {
+                self.kill(t);
+                return true;
+            };
+            self.regions[t as usize] = n;
+            let improved = EDGES.iter().any(|&[i, j]| self.remove_edge(c[i], c[j]))
+                || (0..4).any(|k| self.flip_23(t, k))
+                || self.insert_vertex(t);
+            if improved {
+                return true;
+            }
+            self.regions[t as usize] = own;
+        }
+        false
+    }
+
+    /// Smallest height over longest edge: 0 for a flat cell.
+    fn thickness(&self, t: u32) -> f64 {
+        let p = self.corners(&self.tets[t as usize]);
+        let volume = signed_volume(p).abs();
+        let largest_face = (0..4)
+            .map(|k| {
+                let [a, b, c] = FACES[k].map(|i| p[i]);
+                0.5 * norm(cross(sub(b, a), sub(c, a)))
+            })
+            .fold(0.0, f64::max);
+        let longest = EDGES
+            .iter()
+            .map(|&[i, j]| norm(sub(p[j], p[i])))
+            .fold(0.0, f64::max);
+        3.0 * volume / largest_face.max(f64::MIN_POSITIVE) / longest.max(f64::MIN_POSITIVE)
     }
 
     /// Move 1 (module docs). `Some(false)`: dropped against background;
