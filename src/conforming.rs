@@ -242,6 +242,20 @@ impl Patch {
             self.outside.map_or("background", |s| s.name())
         )
     }
+
+    /// The name as an identifier (Gmsh physical names, info.json's
+    /// markers): `LV_Myo`, `Ao_background`.
+    pub fn key(&self) -> String {
+        self.name().replace('|', "_")
+    }
+
+    /// The patch's number in every exported file, the same for every mesh:
+    /// 10 x the inside label + the outside label (0 for background), e.g.
+    /// LV|Myo 15, LV|RV 12, Ao|background 60. Unique because the inside
+    /// label is the smaller one.
+    pub fn tag(&self) -> i32 {
+        10 * i32::from(self.inside.label()) + self.outside.map_or(0, |s| i32::from(s.label()))
+    }
 }
 
 /// A conforming multi-domain mesh.
@@ -748,14 +762,16 @@ fn to_world(c: mesh3::Complex, map: &LabelMap, crop: &Window) -> TetMesh {
 /// Writes a conforming mesh: `volume.vtu` (cells, `StructureId` = label),
 /// `surfaces.vtp` (the patch complex: every boundary and interface
 /// triangle once over the shared vertices, `StructureId` = inside
-/// structure, `ModelFaceID` = 1 + the patch's index in [`ConformingMesh::patch_areas`]
-/// order) and `<structure>.vtp` (each structure's closed surface,
-/// outward), and the optional files: `<structure>.stl`, `svmp/` ([`write_svmp`]).
-/// Returns the files written.
+/// structure, `ModelFaceID` = [`Patch::tag`]), `<structure>.vtp` (each
+/// structure's closed surface, outward), `info.json` (units, tags,
+/// `provenance`: [`crate::export::info`]) and the optional files:
+/// `<structure>.stl`, `svmp/` ([`write_svmp`]), `mesh.msh`
+/// ([`crate::export::gmsh`]). Returns the files written.
 pub fn write_conforming(
     dir: &std::path::Path,
     mesh: &ConformingMesh,
     outputs: &crate::meshio::OutputOptions,
+    provenance: &crate::export::Provenance,
 ) -> Result<Vec<std::path::PathBuf>> {
     use crate::meshio::{self, SurfaceArrays};
     std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
@@ -763,12 +779,7 @@ pub fn write_conforming(
     let f = dir.join("volume.vtu");
     meshio::write_vtu(&f, &mesh.volume)?;
     written.push(f);
-    let ids: Vec<Patch> = mesh.patch_areas().into_keys().collect();
-    let face_id = mesh
-        .patches
-        .iter()
-        .map(|p| ids.binary_search(p).map_or(0, |i| i as i32 + 1))
-        .collect();
+    let face_id = mesh.patches.iter().map(Patch::tag).collect();
     let complex = compact(&mesh.complex());
     let f = dir.join("surfaces.vtp");
     let arrays = SurfaceArrays {
@@ -791,6 +802,12 @@ pub fn write_conforming(
     if outputs.svmp {
         written.extend(write_svmp(&dir.join("svmp"), mesh)?);
     }
+    if outputs.gmsh {
+        let f = dir.join("mesh.msh");
+        crate::export::gmsh::write_msh(&f, mesh)?;
+        written.push(f);
+    }
+    written.push(crate::export::write_info(dir, mesh, provenance)?);
     Ok(written)
 }
 
@@ -840,11 +857,10 @@ fn structure_patch_surfaces(mesh: &ConformingMesh, s: Structure) -> Vec<(String,
         .collect()
 }
 
-/// One line per patch for reports: id, name, area.
+/// One line per patch for reports: tag, name, area.
 pub fn patch_table(mesh: &ConformingMesh) -> Vec<serde_json::Value> {
     mesh.patch_areas()
         .into_iter()
-        .enumerate()
-        .map(|(i, (p, a))| serde_json::json!({"id": i + 1, "patch": p.name(), "area_mm2": a}))
+        .map(|(p, a)| serde_json::json!({"tag": p.tag(), "patch": p.name(), "area_mm2": a}))
         .collect()
 }

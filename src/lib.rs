@@ -19,7 +19,9 @@
 //! - [`generate`]: template stage -> flow stage -> validation -> writers (`chdmesh generate`).
 //! - [`validate`]: the validation gate (`chdmesh validate`).
 //! - [`cohort`]: sweeps from a config (`chdmesh cohort`): shards, resume, gates, manifests.
-//! - [`meshio`], [`svmp`]: VTK/STL files and the svMultiPhysics layout.
+//! - [`meshio`], [`svmp`]: VTK/STL files and the svMultiPhysics layout; [`export`]: `info.json`
+//!   (tags, units, provenance) and the solver formats (Gmsh); [`fibres`]: rule-based
+//!   myocardial fibres (Laplace solves on the myocardium).
 //! - [`synth`]: synthetic CT-like images for label maps (image-segmentation pairs, nnU-Net export).
 
 pub mod anatomy;
@@ -32,6 +34,8 @@ pub mod cohort;
 pub mod conforming;
 pub mod dataset;
 pub mod error;
+pub mod export;
+pub mod fibres;
 pub mod fsutil;
 pub mod generate;
 pub mod geom;

@@ -553,7 +553,11 @@ fn mesh_segmentation_conforming(
 ) -> Result<(crate::validate::ValidationReport, usize)> {
     use crate::conforming;
     let c = conforming::mesh_label_map(map, opts)?;
-    let written = conforming::write_conforming(out, &c.mesh, &req.outputs)?;
+    let provenance = crate::export::Provenance::Segmentation {
+        input: req.input.display().to_string(),
+        labels: req.labels.to_string(),
+    };
+    let written = conforming::write_conforming(out, &c.mesh, &req.outputs, &provenance)?;
     let report = crate::validate::validate_conforming(
         &out.join("volume.vtu").display().to_string(),
         &c.mesh,

@@ -17,6 +17,7 @@ mod conforming;
 mod contacts;
 mod corpus;
 mod default_model;
+mod fibres;
 mod generate;
 mod geometry;
 mod mesh;

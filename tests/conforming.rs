@@ -147,7 +147,12 @@ fn messy_variants_of_the_real_map_mesh_into_valid_volumes() {
         // For the independent checks (tests/python/test_conforming.py).
         let dir = samples_dir().join(format!("messy-{}", defect.name()));
         let _ = std::fs::remove_dir_all(&dir);
-        chdmesh::conforming::write_conforming(&dir, &c.mesh, &Default::default()).unwrap();
+        let provenance = chdmesh::export::Provenance::Segmentation {
+            input: format!("messy variant of wh.nii.gz ({})", defect.name()),
+            labels: "imagechd".into(),
+        };
+        chdmesh::conforming::write_conforming(&dir, &c.mesh, &Default::default(), &provenance)
+            .unwrap();
         let report = validate::validate_conforming("messy", &c.mesh, &Default::default()).unwrap();
         std::fs::write(
             dir.join("report.json"),
@@ -184,6 +189,7 @@ fn mesh_writes_a_conforming_volume() {
         "--target-edge",
         "3",
         "--svmp",
+        "--gmsh",
     ]);
     let report: serde_json::Value =
         serde_json::from_slice(&std::fs::read(out.join("report.json")).unwrap()).unwrap();

@@ -126,6 +126,10 @@ pub struct SubjectArgs {
     /// Also write the svMultiPhysics mesh-complete layout per structure.
     #[arg(long)]
     pub svmp: bool,
+    /// Also write `mesh.msh` (Gmsh 4.1, physical groups by structure and
+    /// patch; conforming volumes).
+    #[arg(long)]
+    pub gmsh: bool,
     /// Fail subjects whose pushed volume has an inverted tet.
     #[arg(long)]
     pub reject_inverted: bool,
@@ -155,6 +159,7 @@ impl SubjectArgs {
             outputs: OutputOptions {
                 stl: self.stl,
                 svmp: self.svmp,
+                gmsh: self.gmsh,
             },
             reject_inverted: self.reject_inverted,
             retetrahedralize: self.retetrahedralize,
@@ -222,7 +227,13 @@ pub fn run_template(a: TemplateCmdArgs) -> Result<ExitCode> {
     let m = a.template.load()?;
     let tt = a.template.template(&m, &d)?;
     let written = match &tt.conforming {
-        Some(c) => crate::conforming::write_conforming(&a.out, c, &OutputOptions::default())?,
+        Some(c) => {
+            let provenance = crate::export::Provenance::Template {
+                model_fingerprint: m.fingerprint.clone(),
+                diagnosis: d.to_string(),
+            };
+            crate::conforming::write_conforming(&a.out, c, &OutputOptions::default(), &provenance)?
+        }
         None => meshing::write_outputs(&a.out, &tt.structures, &OutputOptions::default())?,
     };
     crate::labelmap::nifti::write_label_map(

@@ -300,6 +300,10 @@ struct MeshArgs {
     /// Also write the svMultiPhysics mesh-complete layout per structure.
     #[arg(long)]
     svmp: bool,
+    /// Also write `mesh.msh` (Gmsh 4.1, physical groups by structure and
+    /// patch; conforming volumes).
+    #[arg(long)]
+    gmsh: bool,
     /// Write into --out even if it holds files an earlier `mesh` did not write
     /// (they may be overwritten).
     #[arg(long)]
@@ -871,6 +875,7 @@ fn run_mesh(a: MeshArgs) -> Result<ExitCode> {
         outputs: meshing::OutputOptions {
             stl: a.stl,
             svmp: a.svmp,
+            gmsh: a.gmsh,
         },
         started,
     };

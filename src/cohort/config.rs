@@ -64,6 +64,8 @@ pub struct TypeCount {
 pub struct Outputs {
     pub stl: bool,
     pub svmp: bool,
+    /// `mesh.msh` per subject (Gmsh 4.1; conforming volumes).
+    pub gmsh: bool,
     /// `contact-sheet.png`: every subject rendered, a row per type.
     pub contact_sheet: bool,
     /// Columns of the contact sheet (subjects shown per type).
@@ -81,6 +83,7 @@ impl Default for Outputs {
         Outputs {
             stl: false,
             svmp: false,
+            gmsh: false,
             contact_sheet: true,
             contact_sheet_columns: 10,
             raster_spacing_mm: 1.25,
@@ -263,6 +266,7 @@ impl SweepConfig {
             outputs: OutputOptions {
                 stl: self.outputs.stl,
                 svmp: self.outputs.svmp,
+                gmsh: self.outputs.gmsh,
             },
             retetrahedralize: self.outputs.retetrahedralize,
             image: self.outputs.image,
@@ -287,7 +291,10 @@ impl SweepConfig {
             o.raster_spacing_mm,
             o.retetrahedralize
         );
-        // Only when set, so the keys of sweeps without images stay as they were.
+        // Only when set, so the keys of sweeps without them stay as they were.
+        if o.gmsh {
+            text.push_str("gmsh=true\n");
+        }
         if let Some(mode) = o.image {
             text.push_str(&format!("image={mode}\n"));
         }

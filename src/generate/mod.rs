@@ -673,7 +673,16 @@ fn write_subject(
         ExistingDir::Replace { check: Some(check) },
         |tmp| {
             let written = match &subject.anatomy.conforming {
-                Some(c) => crate::conforming::write_conforming(tmp, &c.mesh, outputs)?,
+                Some(c) => {
+                    let provenance = crate::export::Provenance::Generated {
+                        subject: record.subject.clone(),
+                        model_fingerprint: record.model_fingerprint.clone(),
+                        diagnosis: record.requested.to_string(),
+                        code_source: record.code_source.clone(),
+                        seed: record.seed,
+                    };
+                    crate::conforming::write_conforming(tmp, &c.mesh, outputs, &provenance)?
+                }
                 None => write_outputs(tmp, &subject.anatomy.structures, outputs)?,
             };
             nifti::write_label_map(

@@ -3,11 +3,15 @@
 //!
 //! Writing ([`write_vtp`], [`write_vtu`]) uses the pure-Rust `vtkio`
 //! 0.7.0-rc2: inline binary, base64, zlib-compressed blocks, UInt64 headers,
-//! little endian, Float64 points, Int32 arrays. vtkio has no field data in
-//! its XML model (it silently drops `Attribute::Field`), so the dataset-level
-//! `<FieldData>` (`Units` = "mm", `Labels` = "1 LV,2 RV,3 LA,4 RA,5 Myo,6 Ao,7 PA")
-//! is spliced into the XML text vtkio produces, as VTK's own ASCII string
-//! arrays (character codes, each string ended by 0).
+//! little endian, Float64 points, Int32 arrays, Int64 `connectivity` and
+//! `offsets` as VTK writes them (vtkio's UInt64 is retyped in the XML text;
+//! meshio reads UInt64 as floating point). Surfaces (`.vtp`) carry the
+//! dataset-level `<FieldData>` (`Units` = "mm", `Labels` = "1 LV,2 RV,3
+//! LA,4 RA,5 Myo,6 Ao,7 PA"), spliced into the XML text because vtkio drops
+//! field data, as VTK's own ASCII string arrays (character codes, each
+//! string ended by 0). Volumes (`.vtu`) carry none: meshio stops at a
+//! string array, and FEniCS, scikit-fem and SfePy read volumes through it;
+//! their label table and units are in the folder's `info.json`.
 //!
 //! Reading ([`read_surface`], [`read_volume`]) uses a small reader of its own
 //! (quick-xml + base64 + flate2): vtkio 0.7.0-rc2 panics ("capacity overflow"
@@ -51,6 +55,8 @@ pub struct OutputOptions {
     pub stl: bool,
     /// The svMultiPhysics mesh-complete folder per structure (`svmp/`).
     pub svmp: bool,
+    /// Gmsh 4.1 (`mesh.msh`, conforming volumes only).
+    pub gmsh: bool,
 }
 pub use vtk_read::read_volume;
 pub use vtk_write::{write_vtp, write_vtu};

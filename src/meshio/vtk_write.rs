@@ -26,8 +26,9 @@ fn int_array(name: &str, data: Vec<i32>) -> Attribute {
     Attribute::scalars(name, 1).with_data(IOBuffer::I32(data))
 }
 
-/// Serialises `vtk` with zlib compression and adds the field data.
-fn xml_bytes(path: &Path, vtk: Vtk) -> Result<Vec<u8>> {
+/// Serialises `vtk` with zlib compression, types the cell arrays as VTK
+/// does and adds the field data where `field_data`.
+fn xml_bytes(path: &Path, vtk: Vtk, field_data: bool) -> Result<Vec<u8>> {
     let file = vtk
         .try_into_xml_format(vtkio::xml::Compressor::ZLib, ZLIB_LEVEL)
         .map_err(|e| invalid(path, format!("vtkio: {e}")))?;
@@ -35,7 +36,27 @@ fn xml_bytes(path: &Path, vtk: Vtk) -> Result<Vec<u8>> {
     file.write(&mut buf)
         .map_err(|e| invalid(path, format!("vtkio: {e}")))?;
     let text = String::from_utf8(buf).map_err(|_| invalid(path, "vtkio wrote non-UTF-8 XML"))?;
-    Ok(add_field_data(path, &text)?.into_bytes())
+    let text = int64_cell_arrays(&text);
+    Ok(if field_data {
+        add_field_data(path, &text)?
+    } else {
+        text
+    }
+    .into_bytes())
+}
+
+/// vtkio writes `connectivity` and `offsets` as UInt64; VTK writes Int64,
+/// and readers such as meshio take UInt64 for floating point. The indices
+/// are below `i32::MAX` (checked before writing), so the bytes are the same.
+fn int64_cell_arrays(xml: &str) -> String {
+    xml.replace(
+        "type=\"UInt64\" Name=\"connectivity\"",
+        "type=\"Int64\" Name=\"connectivity\"",
+    )
+    .replace(
+        "type=\"UInt64\" Name=\"offsets\"",
+        "type=\"Int64\" Name=\"offsets\"",
+    )
 }
 
 /// One VTK ASCII string array: character codes, each string ended by 0.
@@ -86,6 +107,9 @@ pub fn write_vtp(path: &Path, mesh: &TriMesh, extra: &SurfaceArrays) -> Result<(
             format!("{} labels for {nf} triangles", mesh.labels.len()),
         ));
     }
+    if nv > i32::MAX as usize || nf > i32::MAX as usize {
+        return Err(invalid(path, "too many points or cells for Int32 ids"));
+    }
     check_indices(path, nv, mesh.triangles.iter().flatten().copied())?;
     let check_len = |what: &str, len: usize, want: usize| {
         if len == want {
@@ -130,12 +154,15 @@ pub fn write_vtp(path: &Path, mesh: &TriMesh, extra: &SurfaceArrays) -> Result<(
         data: Attributes { point, cell },
         ..Default::default()
     };
-    write_piece(path, piece)
+    write_piece(path, piece, true)
 }
 
 /// Writes a tetrahedral volume as VTK XML UnstructuredGrid: VTK_TETRA cells,
 /// point `GlobalNodeID` (Int32, 1..=N), cell `GlobalElementID` (Int32, 1..=M),
 /// cell `ModelRegionID` and `StructureId` (Int32, both the tet's region).
+/// No field data: VTK's string arrays stop meshio (and so the FEniCS,
+/// scikit-fem and SfePy users who read through it); the label table and
+/// units are in the output folder's `info.json`.
 pub fn write_vtu(path: &Path, mesh: &TetMesh) -> Result<()> {
     let (nv, nt) = (mesh.vertices.len(), mesh.tets.len());
     if mesh.regions.len() != nt {
@@ -167,11 +194,11 @@ pub fn write_vtu(path: &Path, mesh: &TetMesh) -> Result<()> {
             ],
         },
     };
-    write_piece(path, piece)
+    write_piece(path, piece, false)
 }
 
 /// Wraps one dataset piece as little-endian VTK XML and writes it atomically.
-fn write_piece(path: &Path, piece: impl Into<DataSet>) -> Result<()> {
+fn write_piece(path: &Path, piece: impl Into<DataSet>, field_data: bool) -> Result<()> {
     let vtk = Vtk {
         version: Version::new_xml(1, 0),
         title: String::new(),
@@ -179,5 +206,5 @@ fn write_piece(path: &Path, piece: impl Into<DataSet>) -> Result<()> {
         data: DataSet::inline(piece),
         file_path: None,
     };
-    write_bytes(path, &xml_bytes(path, vtk)?)
+    write_bytes(path, &xml_bytes(path, vtk, field_data)?)
 }

@@ -7,7 +7,7 @@ are a failure, not a skip.
 
 Checks: array names and dtypes (GlobalNodeID / GlobalElementID / ModelRegionID
 int32), point and cell counts, tetra cells with positive volumes and scaled
-Jacobians, field data, and that every mesh-surfaces file's GlobalNodeID maps
+Jacobians, field data on surfaces (none on volumes), and that every mesh-surfaces file's GlobalNodeID maps
 to volume points with bit-identical coordinates and its GlobalElementID to a
 tet holding the face's nodes.
 """
@@ -67,7 +67,9 @@ def test_volume():
     assert abs(vol.sum() - 10.0**3) < 1e-9
     q = m.cell_quality("scaled_jacobian").cell_data["scaled_jacobian"]
     assert np.all(q > 0), "non-positive scaled Jacobian"
-    assert field_string(m, "Units") == "mm"
+    # No string field data on volumes: meshio refuses it (units and labels
+    # are in the folder's info.json, tests/python/test_exports.py).
+    assert len(m.field_data.keys()) == 0
 
 
 def test_surface():

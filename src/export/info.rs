@@ -1,0 +1,109 @@
+//! `info.json`: what a mesh folder's numbers mean, after cardiac-geometries'
+//! `info.json` and `markers.json` (markers map a name to `[tag, dim]`).
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use serde::Serialize;
+
+use crate::anatomy::Structure;
+use crate::conforming::ConformingMesh;
+use crate::error::Result;
+
+/// Bumped when the file's meaning changes.
+const INFO_VERSION: u32 = 1;
+
+/// Where a mesh came from.
+#[derive(Clone, Debug, Serialize)]
+#[serde(tag = "kind", rename_all = "kebab-case")]
+pub enum Provenance {
+    /// `chdmesh mesh` on a segmentation.
+    Segmentation { input: String, labels: String },
+    /// A type template of a model (`chdmesh template`).
+    Template {
+        model_fingerprint: String,
+        diagnosis: String,
+    },
+    /// A generated subject (`chdmesh generate`, `chdmesh cohort`).
+    Generated {
+        subject: String,
+        model_fingerprint: String,
+        diagnosis: String,
+        code_source: String,
+        seed: u64,
+    },
+}
+
+#[derive(Serialize)]
+struct Info<'a> {
+    format: &'static str,
+    version: u32,
+    units: Units,
+    provenance: &'a Provenance,
+    /// Name -> [tag, dimension]: 3 for cells, 2 for patch facets.
+    markers: BTreeMap<String, [i32; 2]>,
+    /// Where each tag is stored.
+    tag_arrays: BTreeMap<&'static str, &'static str>,
+    /// Each patch: tag, the structure it bounds, what lies across, area.
+    patches: Vec<PatchInfo>,
+}
+
+#[derive(Serialize)]
+struct Units {
+    length: &'static str,
+    volume: &'static str,
+}
+
+#[derive(Serialize)]
+struct PatchInfo {
+    name: String,
+    tag: i32,
+    inside: &'static str,
+    outside: &'static str,
+    area_mm2: f64,
+}
+
+/// Writes `dir/info.json` for `mesh`; returns its path.
+pub fn write_info(
+    dir: &Path,
+    mesh: &ConformingMesh,
+    provenance: &Provenance,
+) -> Result<std::path::PathBuf> {
+    let mut markers = BTreeMap::new();
+    for s in mesh.structures() {
+        markers.insert(s.name().to_string(), [i32::from(s.label()), 3]);
+    }
+    let patches: Vec<PatchInfo> = mesh
+        .patch_areas()
+        .into_iter()
+        .map(|(p, area_mm2)| PatchInfo {
+            name: p.key(),
+            tag: p.tag(),
+            inside: p.inside.name(),
+            outside: p.outside.map_or("background", Structure::name),
+            area_mm2,
+        })
+        .collect();
+    for p in &patches {
+        markers.insert(p.name.clone(), [p.tag, 2]);
+    }
+    let info = Info {
+        format: "chdmesh-info",
+        version: INFO_VERSION,
+        units: Units {
+            length: "mm",
+            volume: "mm^3",
+        },
+        provenance,
+        markers,
+        tag_arrays: BTreeMap::from([
+            ("volume.vtu", "cell StructureId (= ModelRegionID)"),
+            ("surfaces.vtp", "cell ModelFaceID (patch tag)"),
+            ("mesh.msh", "physical groups (dim 3: cells, dim 2: patches)"),
+        ]),
+        patches,
+    };
+    let path = dir.join("info.json");
+    crate::fsutil::write_atomic(&path, &serde_json::to_vec_pretty(&info)?)?;
+    Ok(path)
+}
