@@ -46,6 +46,7 @@ use crate::labelmap::{Crop, LabelMap};
 use crate::mesh::{TetMesh, TriMesh};
 use crate::mesh3;
 
+pub mod domains;
 mod pinch;
 mod slivers;
 pub use pinch::{pinches, repair_pinches, PinchRepair};
@@ -440,7 +441,7 @@ impl ConformingMesh {
 }
 
 /// A surface with its unused vertices dropped (order kept).
-fn compact(m: &TriMesh) -> TriMesh {
+pub(crate) fn compact(m: &TriMesh) -> TriMesh {
     let mut triangles = m.triangles.clone();
     let vertices = compact_vertices(&m.vertices, &mut triangles);
     TriMesh {
@@ -765,8 +766,9 @@ fn to_world(c: mesh3::Complex, map: &LabelMap, crop: &Window) -> TetMesh {
 /// structure, `ModelFaceID` = [`Patch::tag`]), `<structure>.vtp` (each
 /// structure's closed surface, outward), `info.json` (units, tags,
 /// `provenance`: [`crate::export::info`]) and the optional files:
-/// `<structure>.stl`, `svmp/` ([`write_svmp`]), `mesh.msh`
-/// ([`crate::export::gmsh`]). Returns the files written.
+/// `<structure>.stl`, `svmp/` ([`write_svmp`] and the fluid and solid
+/// folders), `mesh.msh`, `fibres.vtu`, `opencarp/`
+/// ([`crate::export::write_solver_exports`]). Returns the files written.
 pub fn write_conforming(
     dir: &std::path::Path,
     mesh: &ConformingMesh,
@@ -802,11 +804,7 @@ pub fn write_conforming(
     if outputs.svmp {
         written.extend(write_svmp(&dir.join("svmp"), mesh)?);
     }
-    if outputs.gmsh {
-        let f = dir.join("mesh.msh");
-        crate::export::gmsh::write_msh(&f, mesh)?;
-        written.push(f);
-    }
+    written.extend(crate::export::write_solver_exports(dir, mesh, outputs)?);
     written.push(crate::export::write_info(dir, mesh, provenance)?);
     Ok(written)
 }

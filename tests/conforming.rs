@@ -190,6 +190,8 @@ fn mesh_writes_a_conforming_volume() {
         "3",
         "--svmp",
         "--gmsh",
+        "--fibres",
+        "--opencarp",
     ]);
     let report: serde_json::Value =
         serde_json::from_slice(&std::fs::read(out.join("report.json")).unwrap()).unwrap();
@@ -209,6 +211,24 @@ fn mesh_writes_a_conforming_volume() {
         .collect();
     for want in ["lv_myo.vtp", "lv_la.vtp", "lv_ao.vtp"] {
         assert!(faces.iter().any(|f| f == want), "{want} not in {faces:?}");
+    }
+    // The solver exports (read back in tests/python/test_exports.py).
+    for f in [
+        "mesh.msh",
+        "fibres.vtu",
+        "info.json",
+        "svmp/fluid/mesh-complete.mesh.vtu",
+        "svmp/solid/mesh-surfaces/lv_endocardium.vtp",
+        "svmp/solid/mesh-surfaces/epicardium.vtp",
+        "svmp/solid/mesh-surfaces/base.vtp",
+        "svmp/solid/fibre.vtu",
+        "svmp/domains.vtu",
+        "svmp/solver.xml",
+        "opencarp/heart.pts",
+        "opencarp/heart.lon",
+        "opencarp/apex.vtx",
+    ] {
+        assert!(out.join(f).is_file(), "{f} missing");
     }
 }
 

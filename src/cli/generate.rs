@@ -130,6 +130,14 @@ pub struct SubjectArgs {
     /// patch; conforming volumes).
     #[arg(long)]
     pub gmsh: bool,
+    /// Also write rule-based fibres on the myocardium (`fibres.vtu`, and
+    /// `FIB_DIR` files under `svmp/solid/` with --svmp; conforming volumes).
+    #[arg(long)]
+    pub fibres: bool,
+    /// Also write openCARP files (`opencarp/`: .pts in um, .elem, .lon,
+    /// .surf per patch, apex.vtx; computes the fibres; conforming volumes).
+    #[arg(long)]
+    pub opencarp: bool,
     /// Fail subjects whose pushed volume has an inverted tet.
     #[arg(long)]
     pub reject_inverted: bool,
@@ -160,6 +168,8 @@ impl SubjectArgs {
                 stl: self.stl,
                 svmp: self.svmp,
                 gmsh: self.gmsh,
+                opencarp: self.opencarp,
+                fibres: self.fibres,
             },
             reject_inverted: self.reject_inverted,
             retetrahedralize: self.retetrahedralize,

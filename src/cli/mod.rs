@@ -304,6 +304,14 @@ struct MeshArgs {
     /// patch; conforming volumes).
     #[arg(long)]
     gmsh: bool,
+    /// Also write rule-based fibres on the myocardium (`fibres.vtu`, and
+    /// `FIB_DIR` files under `svmp/solid/` with --svmp; conforming volumes).
+    #[arg(long)]
+    fibres: bool,
+    /// Also write openCARP files (`opencarp/`: .pts in um, .elem, .lon,
+    /// .surf per patch, apex.vtx; computes the fibres; conforming volumes).
+    #[arg(long)]
+    opencarp: bool,
     /// Write into --out even if it holds files an earlier `mesh` did not write
     /// (they may be overwritten).
     #[arg(long)]
@@ -876,6 +884,8 @@ fn run_mesh(a: MeshArgs) -> Result<ExitCode> {
             stl: a.stl,
             svmp: a.svmp,
             gmsh: a.gmsh,
+            opencarp: a.opencarp,
+            fibres: a.fibres,
         },
         started,
     };

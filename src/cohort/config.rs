@@ -66,6 +66,10 @@ pub struct Outputs {
     pub svmp: bool,
     /// `mesh.msh` per subject (Gmsh 4.1; conforming volumes).
     pub gmsh: bool,
+    /// `opencarp/` per subject (with fibres; conforming volumes).
+    pub opencarp: bool,
+    /// Rule-based fibres per subject (`fibres.vtu`; conforming volumes).
+    pub fibres: bool,
     /// `contact-sheet.png`: every subject rendered, a row per type.
     pub contact_sheet: bool,
     /// Columns of the contact sheet (subjects shown per type).
@@ -84,6 +88,8 @@ impl Default for Outputs {
             stl: false,
             svmp: false,
             gmsh: false,
+            opencarp: false,
+            fibres: false,
             contact_sheet: true,
             contact_sheet_columns: 10,
             raster_spacing_mm: 1.25,
@@ -267,6 +273,8 @@ impl SweepConfig {
                 stl: self.outputs.stl,
                 svmp: self.outputs.svmp,
                 gmsh: self.outputs.gmsh,
+                opencarp: self.outputs.opencarp,
+                fibres: self.outputs.fibres,
             },
             retetrahedralize: self.outputs.retetrahedralize,
             image: self.outputs.image,
@@ -292,8 +300,14 @@ impl SweepConfig {
             o.retetrahedralize
         );
         // Only when set, so the keys of sweeps without them stay as they were.
-        if o.gmsh {
-            text.push_str("gmsh=true\n");
+        for (set, name) in [
+            (o.gmsh, "gmsh"),
+            (o.opencarp, "opencarp"),
+            (o.fibres, "fibres"),
+        ] {
+            if set {
+                text.push_str(&format!("{name}=true\n"));
+            }
         }
         if let Some(mode) = o.image {
             text.push_str(&format!("image={mode}\n"));

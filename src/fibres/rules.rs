@@ -4,6 +4,7 @@ use serde::Serialize;
 
 use super::laplace::{gradient, solve_dirichlet, Stiffness};
 use crate::anatomy::Structure;
+use crate::conforming::domains::SolidFace;
 use crate::conforming::ConformingMesh;
 use crate::error::{Error, Result};
 use crate::geom::{cross, dot, normalize, sub};
@@ -48,6 +49,9 @@ pub struct Fibres {
     pub psi_ab: Vec<f64>,
     /// CG iterations of each solve.
     pub iterations: [usize; 4],
+    /// The apex node (volume index): the epicardial node farthest from the
+    /// base's centroid (a pacing site for EP).
+    pub apex: u32,
 }
 
 /// The myocardium's boundary nodes by role.
@@ -69,16 +73,12 @@ fn boundary(mesh: &ConformingMesh) -> Result<Boundary> {
         apex: 0,
     };
     for (f, p) in mesh.facets.iter().zip(&mesh.patches) {
-        let other = match (p.inside, p.outside) {
-            (Structure::Myo, o) => o,
-            (i, Some(Structure::Myo)) => Some(i),
-            _ => continue,
-        };
-        let set = match other {
-            Some(Structure::LV) => &mut b.lv,
-            Some(Structure::RV) => &mut b.rv,
-            None => &mut b.epi,
-            Some(_) => &mut b.base,
+        let set = match SolidFace::of(p) {
+            Some(SolidFace::LvEndocardium) => &mut b.lv,
+            Some(SolidFace::RvEndocardium) => &mut b.rv,
+            Some(SolidFace::Epicardium) => &mut b.epi,
+            Some(SolidFace::Base) => &mut b.base,
+            None => continue,
         };
         for &v in f {
             set[v as usize] = true;
@@ -177,6 +177,7 @@ pub fn rule_based_fibres(mesh: &ConformingMesh, o: &FibreOptions) -> Result<Fibr
         phi_rv: Vec::new(),
         psi_ab: Vec::new(),
         iterations,
+        apex: b.apex as u32,
     };
     let nodal =
         [&psi_ab, &phi_epi, &phi_lv, &phi_rv].map(|u| nodal_gradients(&v.vertices, &myo, u));

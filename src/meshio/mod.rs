@@ -57,9 +57,24 @@ pub struct OutputOptions {
     pub svmp: bool,
     /// Gmsh 4.1 (`mesh.msh`, conforming volumes only).
     pub gmsh: bool,
+    /// openCARP text files (`opencarp/`, with fibres; conforming volumes only).
+    pub opencarp: bool,
+    /// Rule-based fibres on the myocardium (`fibres.vtu`, and `FIB_DIR`
+    /// files in `svmp/solid/`; conforming volumes only).
+    pub fibres: bool,
 }
 pub use vtk_read::read_volume;
-pub use vtk_write::{write_vtp, write_vtu};
+pub use vtk_write::{write_vtp, write_vtu, write_vtu_with};
+
+/// More arrays for a volume file ([`write_vtu_with`]): Float64 point
+/// scalars, Int32 cell scalars, Float64 cell 3-vectors (svMultiPhysics'
+/// `FIB_DIR`), each named.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct VolumeArrays {
+    pub point_scalars: Vec<(String, Vec<f64>)>,
+    pub cell_ints: Vec<(String, Vec<i32>)>,
+    pub cell_vectors: Vec<(String, Vec<[f64; 3]>)>,
+}
 
 /// Optional per-point and per-cell arrays written next to the standard ones
 /// (svMultiPhysics face files need both ids).

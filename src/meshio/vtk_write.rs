@@ -10,7 +10,7 @@ use vtkio::model::{
     UnstructuredGridPiece, Version, VertexNumbers, Vtk,
 };
 
-use super::{check_indices, invalid, labels_string, vertex_labels, SurfaceArrays};
+use super::{check_indices, invalid, labels_string, vertex_labels, SurfaceArrays, VolumeArrays};
 use crate::error::Result;
 use crate::fsutil::write_atomically;
 use crate::mesh::{TetMesh, TriMesh};
@@ -164,6 +164,11 @@ pub fn write_vtp(path: &Path, mesh: &TriMesh, extra: &SurfaceArrays) -> Result<(
 /// scikit-fem and SfePy users who read through it); the label table and
 /// units are in the output folder's `info.json`.
 pub fn write_vtu(path: &Path, mesh: &TetMesh) -> Result<()> {
+    write_vtu_with(path, mesh, &VolumeArrays::default())
+}
+
+/// [`write_vtu`] with more arrays after the standard ones.
+pub fn write_vtu_with(path: &Path, mesh: &TetMesh, extra: &VolumeArrays) -> Result<()> {
     let (nv, nt) = (mesh.vertices.len(), mesh.tets.len());
     if mesh.regions.len() != nt {
         return Err(invalid(
@@ -176,6 +181,25 @@ pub fn write_vtu(path: &Path, mesh: &TetMesh) -> Result<()> {
     }
     check_indices(path, nv, mesh.tets.iter().flatten().copied())?;
     let region: Vec<i32> = mesh.regions.iter().map(|&r| i32::from(r)).collect();
+    let mut point = vec![int_array("GlobalNodeID", (1..=nv as i32).collect())];
+    let mut cell = vec![
+        int_array("GlobalElementID", (1..=nt as i32).collect()),
+        int_array("ModelRegionID", region.clone()),
+        int_array("StructureId", region),
+    ];
+    for (name, values) in &extra.point_scalars {
+        check_count(path, name, values.len(), nv)?;
+        point.push(Attribute::scalars(name.as_str(), 1).with_data(IOBuffer::F64(values.clone())));
+    }
+    for (name, values) in &extra.cell_ints {
+        check_count(path, name, values.len(), nt)?;
+        cell.push(int_array(name, values.clone()));
+    }
+    for (name, values) in &extra.cell_vectors {
+        check_count(path, name, values.len(), nt)?;
+        let flat = values.iter().flatten().copied().collect();
+        cell.push(Attribute::scalars(name.as_str(), 3).with_data(IOBuffer::F64(flat)));
+    }
     let piece = UnstructuredGridPiece {
         points: IOBuffer::F64(flat_points(&mesh.vertices)),
         cells: Cells {
@@ -185,16 +209,20 @@ pub fn write_vtu(path: &Path, mesh: &TetMesh) -> Result<()> {
             },
             types: vec![CellType::Tetra; nt],
         },
-        data: Attributes {
-            point: vec![int_array("GlobalNodeID", (1..=nv as i32).collect())],
-            cell: vec![
-                int_array("GlobalElementID", (1..=nt as i32).collect()),
-                int_array("ModelRegionID", region.clone()),
-                int_array("StructureId", region),
-            ],
-        },
+        data: Attributes { point, cell },
     };
     write_piece(path, piece, false)
+}
+
+fn check_count(path: &Path, name: &str, len: usize, want: usize) -> Result<()> {
+    if len == want {
+        Ok(())
+    } else {
+        Err(invalid(
+            path,
+            format!("{name} has {len} values, expected {want}"),
+        ))
+    }
 }
 
 /// Wraps one dataset piece as little-endian VTK XML and writes it atomically.

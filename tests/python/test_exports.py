@@ -98,3 +98,100 @@ def test_patch_tags_are_the_fixed_numbering():
             inside = [t for t, n in STRUCTURES.items() if n == p["inside"]][0]
             assert p["tag"] == 10 * inside + outside
             assert i["markers"][p["name"]] == [p["tag"], 2]
+
+
+def face_nodes(dir, face):
+    """0-based solid-mesh nodes of a svMultiPhysics face file."""
+    f = pv.read(dir / "svmp" / "solid" / "mesh-surfaces" / f"{face}.vtp")
+    ids = np.asarray(f.point_data["GlobalNodeID"])
+    assert ids.dtype == np.int32
+    return ids - 1
+
+
+def test_scikit_fem_solves_the_fibres_laplace_problem_as_we_do():
+    """A real FE code on the exported solid: LV endocardium 1, epicardium and
+    RV endocardium 0 (the fibres' phi_lv, LV endo winning where faces meet)."""
+    import skfem
+    from skfem.models.poisson import laplace
+    dir = case()
+    m = meshio.read(dir / "svmp" / "solid" / "mesh-complete.mesh.vtu")
+    p, t = m.points, m.cells_dict["tetra"]
+    basis = skfem.Basis(skfem.MeshTet(p.T.copy(), t.T.copy()), skfem.ElementTetP1())
+    A = laplace.assemble(basis)
+    x = np.zeros(len(p))
+    fixed = []
+    for face, value in [("epicardium", 0.0), ("rv_endocardium", 0.0), ("lv_endocardium", 1.0)]:
+        n = face_nodes(dir, face)
+        x[n] = value
+        fixed.append(n)
+    u = skfem.solve(*skfem.condense(A, x=x, D=np.unique(np.concatenate(fixed))))
+    ours = meshio.read(dir / "fibres.vtu")
+    assert np.array_equal(ours.points.view(np.uint64), p.view(np.uint64))
+    phi = ours.point_data["phi_lv"]
+    # Both solve the same discrete problem; ours stops at relative residual 1e-10.
+    assert np.abs(u - phi).max() < 1e-6
+    # P1 on tets keeps the discrete maximum principle exactly only without
+    # obtuse dihedral angles; Mesh_3's cells have some, so a slight
+    # undershoot is expected (-0.004 on this mesh). An inverted tet gives
+    # far more (the issue saw -0.029 on a subject with 3).
+    assert -0.01 < u.min() and u.max() < 1.01, (u.min(), u.max())
+
+
+def test_fibres_are_orthonormal_and_one_per_solid_element():
+    dir = case()
+    solid = meshio.read(dir / "svmp" / "solid" / "mesh-complete.mesh.vtu")
+    n = len(solid.cells_dict["tetra"])
+    dirs = {}
+    for family in ["fibre", "sheet", "normal"]:
+        f = meshio.read(dir / "svmp" / "solid" / f"{family}.vtu")
+        d = f.cell_data["FIB_DIR"][0]
+        assert d.shape == (n, 3) and d.dtype == np.float64
+        assert np.array_equal(f.points.view(np.uint64), solid.points.view(np.uint64))
+        dirs[family] = d
+    for d in dirs.values():
+        assert np.allclose(np.linalg.norm(d, axis=1), 1.0, atol=1e-9)
+    assert np.abs((dirs["fibre"] * dirs["sheet"]).sum(axis=1)).max() < 1e-9
+    # Right-handed: fibre x sheet = normal.
+    assert np.allclose(np.cross(dirs["fibre"], dirs["sheet"]), dirs["normal"], atol=1e-9)
+
+
+@pytest.mark.parametrize("domain", ["fluid", "solid"])
+def test_svmp_domain_folders_follow_the_loader_rules(domain):
+    dir = case() / "svmp" / domain
+    vol = pv.read(dir / "mesh-complete.mesh.vtu")
+    cells = vol.cells.reshape(-1, 5)[:, 1:]
+    for f in sorted((dir / "mesh-surfaces").glob("*.vtp")):
+        s = pv.read(f)
+        gid = np.asarray(s.point_data["GlobalNodeID"])
+        eid = np.asarray(s.cell_data["GlobalElementID"])
+        assert gid.dtype == np.int32 and eid.dtype == np.int32, f.name
+        # Coordinates bit-identical to the volume's nodes they name.
+        assert np.array_equal(np.asarray(s.points).view(np.uint64),
+                              np.asarray(vol.points)[gid - 1].view(np.uint64)), f.name
+        # Each triangle's parent tet holds its three nodes.
+        tri = gid[s.faces.reshape(-1, 4)[:, 1:]] - 1
+        parent = cells[eid - 1]
+        assert all(set(a) <= set(b) for a, b in zip(tri, parent)), f.name
+    domain_ids = meshio.read(dir.parent / "domains.vtu").cell_data["DOMAIN_ID"][0]
+    assert set(np.unique(domain_ids)) == {1, 2}
+    xml = (dir.parent / "solver.xml").read_text()
+    for f in (dir / "mesh-surfaces").glob("*.vtp"):
+        assert f'name="{f.stem}"' in xml
+
+
+def test_opencarp_files_match_the_volume():
+    dir = case()
+    vol = meshio.read(dir / "volume.vtu")
+    oc = dir / "opencarp"
+    pts = np.loadtxt(oc / "heart.pts", skiprows=1)
+    assert np.allclose(pts, vol.points * 1000.0, rtol=0, atol=1e-9)  # micrometres
+    lines = (oc / "heart.elem").read_text().split("\n")
+    assert int(lines[0]) == len(vol.cells[0].data)
+    elem = [l.split() for l in lines[1:] if l]
+    assert all(e[0] == "Tt" for e in elem)
+    assert np.array_equal(np.array([e[1:5] for e in elem], dtype=np.int64), vol.cells[0].data)
+    assert np.array_equal(np.array([e[5] for e in elem], dtype=np.int32), vol.cell_data["StructureId"][0])
+    lon = (oc / "heart.lon").read_text().split("\n")
+    assert lon[0] == "2" and len([l for l in lon[1:] if l]) == len(elem)
+    apex = (oc / "apex.vtx").read_text().split()
+    assert apex[:2] == ["1", "intra"] and 0 <= int(apex[2]) < len(pts)

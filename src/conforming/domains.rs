@@ -1,0 +1,171 @@
+//! Fluid and solid domains of a conforming mesh: the fluid is every blood
+//! pool together (LV, RV, LA, RA, Ao, PA; a VSD or ASD is an open passage
+//! inside it), the solid the myocardium. They share the interface nodes.
+//! Each domain's boundary is split into named faces, oriented out of the
+//! domain:
+//! - fluid: one face per patch with fluid on one side only, named after it
+//!   in lower case (`lv_myo` the LV endocardium, `ao_background` the aortic
+//!   wall); all of it is wall until the vessels' caps are cut;
+//! - solid: `lv_endocardium` (Myo|LV), `rv_endocardium` (Myo|RV),
+//!   `epicardium` (Myo|background) and `base` (Myo against an atrium or a
+//!   great artery), the names svMultiPhysics' fibre generator uses.
+
+use std::collections::BTreeMap;
+
+use crate::anatomy::Structure;
+use crate::conforming::{ConformingMesh, Patch};
+use crate::mesh::{TetMesh, TriMesh};
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Domain {
+    Fluid,
+    Solid,
+}
+
+impl Domain {
+    pub fn of(s: Structure) -> Domain {
+        if s == Structure::Myo {
+            Domain::Solid
+        } else {
+            Domain::Fluid
+        }
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Domain::Fluid => "fluid",
+            Domain::Solid => "solid",
+        }
+    }
+
+    /// svMultiPhysics `DOMAIN_ID` (small: the solver stores them as bits).
+    pub fn id(self) -> i32 {
+        match self {
+            Domain::Fluid => 1,
+            Domain::Solid => 2,
+        }
+    }
+
+    fn contains(self, s: Option<Structure>) -> bool {
+        s.is_some_and(|s| Domain::of(s) == self)
+    }
+}
+
+/// One domain on its own: its cells over its own nodes, the indices of
+/// those cells in the whole volume, and its named boundary faces (over the
+/// volume's vertices; [`crate::svmp`] maps them by coordinates).
+pub struct DomainMesh {
+    pub volume: TetMesh,
+    /// The whole volume's index of each cell and of each node.
+    pub cells: Vec<u32>,
+    pub nodes: Vec<u32>,
+    pub faces: Vec<(String, TriMesh)>,
+}
+
+/// `domain` of `mesh`, or None when it has no cells.
+pub fn domain_mesh(mesh: &ConformingMesh, domain: Domain) -> Option<DomainMesh> {
+    let v = &mesh.volume;
+    let cells: Vec<u32> = (0..v.tets.len() as u32)
+        .filter(|&t| {
+            Structure::from_label(v.regions[t as usize]).is_some_and(|s| Domain::of(s) == domain)
+        })
+        .collect();
+    if cells.is_empty() {
+        return None;
+    }
+    let mut map = vec![u32::MAX; v.vertices.len()];
+    let mut nodes = Vec::new();
+    let mut tets = Vec::with_capacity(cells.len());
+    for &t in &cells {
+        tets.push(v.tets[t as usize].map(|i| {
+            if map[i as usize] == u32::MAX {
+                map[i as usize] = nodes.len() as u32;
+                nodes.push(i);
+            }
+            map[i as usize]
+        }));
+    }
+    let vertices = nodes.iter().map(|&i| v.vertices[i as usize]).collect();
+    let regions = cells.iter().map(|&t| v.regions[t as usize]).collect();
+    let faces = boundary_faces(mesh, domain)
+        .into_iter()
+        .map(|(name, triangles)| {
+            let surface = TriMesh {
+                vertices: v.vertices.clone(),
+                labels: vec![0; triangles.len()],
+                triangles,
+            };
+            (name, crate::conforming::compact(&surface))
+        })
+        .collect();
+    Some(DomainMesh {
+        volume: TetMesh {
+            vertices,
+            tets,
+            regions,
+        },
+        cells,
+        nodes,
+        faces,
+    })
+}
+
+/// The named faces of `domain`'s boundary (module docs), in name order,
+/// each triangle oriented out of the domain.
+pub fn boundary_faces(mesh: &ConformingMesh, domain: Domain) -> BTreeMap<String, Vec<[u32; 3]>> {
+    let mut faces: BTreeMap<String, Vec<[u32; 3]>> = BTreeMap::new();
+    for (f, p) in mesh.facets.iter().zip(&mesh.patches) {
+        let (inside, outside) = (domain.contains(Some(p.inside)), domain.contains(p.outside));
+        if inside == outside {
+            continue;
+        }
+        let oriented = if inside { *f } else { [f[0], f[2], f[1]] };
+        faces
+            .entry(face_name(p, domain))
+            .or_default()
+            .push(oriented);
+    }
+    faces
+}
+
+fn face_name(p: &Patch, domain: Domain) -> String {
+    match (domain, SolidFace::of(p)) {
+        (Domain::Solid, Some(f)) => f.name().to_string(),
+        _ => p.key().to_lowercase(),
+    }
+}
+
+/// The myocardium's boundary by role (module docs).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
+pub enum SolidFace {
+    LvEndocardium,
+    RvEndocardium,
+    Epicardium,
+    Base,
+}
+
+impl SolidFace {
+    /// The role of patch `p` on the myocardium's boundary (None: not on it).
+    pub fn of(p: &Patch) -> Option<SolidFace> {
+        let other = match (p.inside, p.outside) {
+            (Structure::Myo, o) => o,
+            (i, Some(Structure::Myo)) => Some(i),
+            _ => return None,
+        };
+        Some(match other {
+            Some(Structure::LV) => SolidFace::LvEndocardium,
+            Some(Structure::RV) => SolidFace::RvEndocardium,
+            None => SolidFace::Epicardium,
+            Some(_) => SolidFace::Base,
+        })
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            SolidFace::LvEndocardium => "lv_endocardium",
+            SolidFace::RvEndocardium => "rv_endocardium",
+            SolidFace::Epicardium => "epicardium",
+            SolidFace::Base => "base",
+        }
+    }
+}
