@@ -1,5 +1,5 @@
 //! Exports of a conforming mesh for solvers, beside `volume.vtu` and the
-//! surfaces ([`crate::conforming::write_conforming`]):
+//! surfaces ([`write_conforming`]):
 //! - [`info`]: `info.json`, always: units, the tag table (every structure's
 //!   cell tag and every patch's facet tag, the same numbers in every file
 //!   and for every subject) and where the mesh came from;
@@ -17,6 +17,7 @@
 //! (10 x the inside label + the outside's, 0 for background: `LV_Myo` 15,
 //! `Ao_background` 60).
 
+mod folder;
 pub mod gmsh;
 pub mod info;
 pub mod opencarp;
@@ -24,6 +25,7 @@ pub mod svmp;
 
 use std::path::{Path, PathBuf};
 
+pub use folder::{write_conforming, write_svmp};
 pub use info::{write_info, Provenance};
 
 use crate::conforming::domains::{domain_mesh, Domain};

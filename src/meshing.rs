@@ -542,7 +542,7 @@ pub fn mesh_segmentation(
 }
 
 /// [`mesh_segmentation`] with the conforming mesher: the files of
-/// [`crate::conforming::write_conforming`], the validation of the whole
+/// [`crate::export::write_conforming`], the validation of the whole
 /// complex, and `report.json` (per-structure mesh and voxel volumes, the
 /// structures lost, the patches and their areas, Mesh_3's stages).
 fn mesh_segmentation_conforming(
@@ -557,7 +557,7 @@ fn mesh_segmentation_conforming(
         input: req.input.display().to_string(),
         labels: req.labels.to_string(),
     };
-    let written = conforming::write_conforming(out, &c.mesh, &req.outputs, &provenance)?;
+    let written = crate::export::write_conforming(out, &c.mesh, &req.outputs, &provenance)?;
     let report = crate::validate::validate_conforming(
         &out.join("volume.vtu").display().to_string(),
         &c.mesh,

@@ -22,6 +22,11 @@ fn inside(p: [f64; 3], (r, h): (f64, f64)) -> bool {
 }
 
 fn shell() -> LabelMap {
+    shell_with(true)
+}
+
+/// The shell, with or without the LA slab over its base.
+fn shell_with(base: bool) -> LabelMap {
     let n = [64, 64, 72];
     let origin = [-31.5, -31.5, -49.5];
     let mut m = LabelMap::isotropic(n, SPACING, origin);
@@ -34,7 +39,8 @@ fn shell() -> LabelMap {
                     origin[2] + k as f64 * SPACING,
                 ];
                 let label = if p[2] > BASE_Z {
-                    (p[2] < BASE_Z + 6.0 && p[0].hypot(p[1]) < EPI.0 - 2.0).then_some(Structure::LA)
+                    (base && p[2] < BASE_Z + 6.0 && p[0].hypot(p[1]) < EPI.0 - 2.0)
+                        .then_some(Structure::LA)
                 } else if inside(p, ENDO) {
                     Some(Structure::LV)
                 } else if inside(p, EPI) {
@@ -143,4 +149,20 @@ fn fold(mut a: f64) -> f64 {
 fn unit(a: [f64; 3]) -> [f64; 3] {
     let n = (a[0] * a[0] + a[1] * a[1] + a[2] * a[2]).sqrt();
     a.map(|x| x / n)
+}
+
+#[test]
+fn a_myocardium_without_a_base_is_a_clear_error() {
+    let c = mesh_label_map(
+        &shell_with(false),
+        &ConformingOptions {
+            edge_mm: 3.0,
+            ..ConformingOptions::default()
+        },
+    )
+    .unwrap();
+    let e = rule_based_fibres(&c.mesh, &FibreOptions::default())
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("no base"), "{e}");
 }

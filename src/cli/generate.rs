@@ -242,7 +242,7 @@ pub fn run_template(a: TemplateCmdArgs) -> Result<ExitCode> {
                 model_fingerprint: m.fingerprint.clone(),
                 diagnosis: d.to_string(),
             };
-            crate::conforming::write_conforming(&a.out, c, &OutputOptions::default(), &provenance)?
+            crate::export::write_conforming(&a.out, c, &OutputOptions::default(), &provenance)?
         }
         None => meshing::write_outputs(&a.out, &tt.structures, &OutputOptions::default())?,
     };

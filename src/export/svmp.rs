@@ -1,5 +1,5 @@
 //! svMultiPhysics inputs of a conforming mesh (`svmp/`), beside the
-//! per-structure folders of [`crate::conforming::write_svmp`]:
+//! per-structure folders of [`crate::export::write_svmp`]:
 //! - `fluid/` and `solid/`: mesh-complete folders of the two domains
 //!   ([`crate::conforming::domains`]), face files named as there;
 //! - with fibres, `solid/fibre.vtu`, `sheet.vtu`, `normal.vtu`: the solid mesh with the

@@ -681,7 +681,7 @@ fn write_subject(
                         code_source: record.code_source.clone(),
                         seed: record.seed,
                     };
-                    crate::conforming::write_conforming(tmp, &c.mesh, outputs, &provenance)?
+                    crate::export::write_conforming(tmp, &c.mesh, outputs, &provenance)?
                 }
                 None => write_outputs(tmp, &subject.anatomy.structures, outputs)?,
             };
