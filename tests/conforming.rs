@@ -229,6 +229,36 @@ fn mesh_writes_a_conforming_volume() {
     ] {
         assert!(out.join(f).is_file(), "{f} missing");
     }
+    write_fluid_laplace_reference(&mesh, &out);
+}
+
+/// Our own solution of a Laplace problem on the fluid domain, LV
+/// endocardium (face `lv_myo`) 1 and aortic wall (`ao_background`) 0,
+/// over the exported fluid mesh's nodes, for scikit-fem to reproduce from
+/// the exported files (tests/python/test_exports.py).
+fn write_fluid_laplace_reference(mesh: &ConformingMesh, out: &Path) {
+    use chdmesh::conforming::domains::{boundary_faces, domain_mesh, Domain};
+    use chdmesh::fibres::laplace::{solve_dirichlet, Stiffness};
+    let fluid = domain_mesh(mesh, Domain::Fluid).unwrap();
+    let mut local = vec![u32::MAX; mesh.volume.vertices.len()];
+    for (i, &v) in fluid.nodes.iter().enumerate() {
+        local[v as usize] = i as u32;
+    }
+    let faces = boundary_faces(mesh, Domain::Fluid);
+    let mut fixed = vec![None; fluid.nodes.len()];
+    for (face, value) in [("ao_background", 0.0), ("lv_myo", 1.0)] {
+        for v in faces[face].iter().flatten() {
+            fixed[local[*v as usize] as usize] = Some(value);
+        }
+    }
+    let k = Stiffness::assemble(&fluid.volume.vertices, &fluid.volume.tets).unwrap();
+    let s = solve_dirichlet(&k, &fixed, 1e-10, 100_000).unwrap();
+    let arrays = chdmesh::meshio::VolumeArrays {
+        point_scalars: vec![("u".into(), s.u)],
+        ..Default::default()
+    };
+    chdmesh::meshio::write_vtu_with(&out.join("fluid-laplace.vtu"), &fluid.volume, &arrays)
+        .unwrap();
 }
 
 #[test]

@@ -1,6 +1,13 @@
 //! Fluid and solid domains of a conforming mesh: the fluid is every blood
 //! pool together (LV, RV, LA, RA, Ao, PA; a VSD or ASD is an open passage
 //! inside it), the solid the myocardium. They share the interface nodes.
+//!
+//! Known limit: every interface between two pools is open inside the
+//! fluid, the valve planes and defects as they should be, but also contacts
+//! that are tissue too thin to segment (the real CT map has LA|RA, RA|Ao and
+//! Ao|PA); a flow solver would see those as shunts. They are listed in
+//! `info.json`'s patches; splitting the fluid along them (duplicated
+//! nodes, a wall face on each side) is still to do.
 //! Each domain's boundary is split into named faces, oriented out of the
 //! domain:
 //! - fluid: one face per patch with fluid on one side only, named after it

@@ -195,3 +195,25 @@ def test_opencarp_files_match_the_volume():
     assert lon[0] == "2" and len([l for l in lon[1:] if l]) == len(elem)
     apex = (oc / "apex.vtx").read_text().split()
     assert apex[:2] == ["1", "intra"] and 0 <= int(apex[2]) < len(pts)
+
+
+def test_scikit_fem_solves_a_laplace_problem_on_the_exported_fluid():
+    """LV endocardium 1, aortic wall 0 on the fluid domain (every pool
+    together), against our solution (tests/conforming.rs writes it)."""
+    import skfem
+    from skfem.models.poisson import laplace
+    dir = case()
+    m = meshio.read(dir / "svmp" / "fluid" / "mesh-complete.mesh.vtu")
+    p, t = m.points, m.cells_dict["tetra"]
+    A = laplace.assemble(skfem.Basis(skfem.MeshTet(p.T.copy(), t.T.copy()), skfem.ElementTetP1()))
+    x, fixed = np.zeros(len(p)), []
+    for face, value in [("ao_background", 0.0), ("lv_myo", 1.0)]:
+        f = pv.read(dir / "svmp" / "fluid" / "mesh-surfaces" / f"{face}.vtp")
+        n = np.asarray(f.point_data["GlobalNodeID"]) - 1
+        x[n] = value
+        fixed.append(n)
+    u = skfem.solve(*skfem.condense(A, x=x, D=np.unique(np.concatenate(fixed))))
+    ours = meshio.read(dir / "fluid-laplace.vtu")
+    assert np.array_equal(ours.points.view(np.uint64), p.view(np.uint64))
+    assert np.abs(u - ours.point_data["u"]).max() < 1e-6
+    assert -0.01 < u.min() and u.max() < 1.01, (u.min(), u.max())
