@@ -5,8 +5,8 @@
 //! Known limit: every interface between two pools is open inside the
 //! fluid, the valve planes and defects as they should be, but also contacts
 //! that are tissue too thin to segment (the real CT map has LA|RA, RA|Ao and
-//! Ao|PA); a flow solver would see those as shunts. They are listed in
-//! `info.json`'s patches; splitting the fluid along them (duplicated
+//! Ao|PA); a flow solver would see those as shunts. [`PatchKind`] marks
+//! them in `info.json`'s patches; splitting the fluid along them (duplicated
 //! nodes, a wall face on each side) is still to do.
 //! Each domain's boundary is split into named faces, oriented out of the
 //! domain:
@@ -173,6 +173,50 @@ impl SolidFace {
             SolidFace::RvEndocardium => "rv_endocardium",
             SolidFace::Epicardium => "epicardium",
             SolidFace::Base => "base",
+        }
+    }
+}
+
+/// What a patch is, for a modeller choosing boundary conditions (reported
+/// in `info.json`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum PatchKind {
+    /// A pool against background: the outer wall.
+    Wall,
+    /// A ventricle against the myocardium.
+    Endocardium,
+    /// The myocardium against background.
+    Epicardium,
+    /// A ventricle against an atrium (atrioventricular) or a great artery
+    /// (semilunar): open in the fluid.
+    ValvePlane,
+    /// Ventricle against ventricle or atrium against atrium: a VSD or ASD
+    /// when the diagnosis has one, otherwise a septum too thin to segment.
+    SeptalOpening,
+    /// Any other two pools touching (an atrium or artery against an
+    /// artery): tissue too thin to segment, open in today's fluid domain.
+    Contact,
+    /// The myocardium against an atrium or a great artery (the base).
+    MyocardialBase,
+}
+
+impl PatchKind {
+    pub fn of(p: &Patch) -> PatchKind {
+        use Structure::{Ao, Myo, LA, LV, PA, RA, RV};
+        let ventricle = |s: Structure| matches!(s, LV | RV);
+        let atrium = |s: Structure| matches!(s, LA | RA);
+        match (p.inside, p.outside) {
+            (Myo, None) => PatchKind::Epicardium,
+            (_, None) => PatchKind::Wall,
+            (a, Some(Myo)) if ventricle(a) => PatchKind::Endocardium,
+            (Myo, Some(_)) | (_, Some(Myo)) => PatchKind::MyocardialBase,
+            (a, Some(b)) if ventricle(a) && ventricle(b) => PatchKind::SeptalOpening,
+            (a, Some(b)) if atrium(a) && atrium(b) => PatchKind::SeptalOpening,
+            (a, Some(b)) if ventricle(a) && (atrium(b) || matches!(b, Ao | PA)) => {
+                PatchKind::ValvePlane
+            }
+            _ => PatchKind::Contact,
         }
     }
 }

@@ -7,6 +7,7 @@ use std::path::Path;
 use serde::Serialize;
 
 use crate::anatomy::Structure;
+use crate::conforming::domains::PatchKind;
 use crate::conforming::ConformingMesh;
 use crate::error::Result;
 
@@ -44,7 +45,7 @@ struct Info<'a> {
     markers: BTreeMap<String, [i32; 2]>,
     /// Where each tag is stored.
     tag_arrays: BTreeMap<&'static str, &'static str>,
-    /// Each patch: tag, the structure it bounds, what lies across, area.
+    /// Each patch: tag, kind, the structure it bounds, what lies across, area.
     patches: Vec<PatchInfo>,
 }
 
@@ -58,6 +59,7 @@ struct Units {
 struct PatchInfo {
     name: String,
     tag: i32,
+    kind: PatchKind,
     inside: &'static str,
     outside: &'static str,
     area_mm2: f64,
@@ -79,6 +81,7 @@ pub fn write_info(
         .map(|(p, area_mm2)| PatchInfo {
             name: p.key(),
             tag: p.tag(),
+            kind: PatchKind::of(&p),
             inside: p.inside.name(),
             outside: p.outside.map_or("background", Structure::name),
             area_mm2,

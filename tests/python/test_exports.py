@@ -98,6 +98,14 @@ def test_patch_tags_are_the_fixed_numbering():
             inside = [t for t, n in STRUCTURES.items() if n == p["inside"]][0]
             assert p["tag"] == 10 * inside + outside
             assert i["markers"][p["name"]] == [p["tag"], 2]
+    kinds = {p["name"]: p["kind"] for p in info(case())["patches"]}
+    assert kinds["LV_Myo"] == "endocardium" and kinds["Myo_background"] == "epicardium"
+    assert kinds["LV_LA"] == kinds["LV_Ao"] == kinds["RV_PA"] == "valve-plane"
+    # The real map's atria and great arteries touch where the wall between
+    # them is too thin to segment.
+    assert kinds["RA_Ao"] == kinds["Ao_PA"] == "contact"
+    assert kinds["LA_RA"] == "septal-opening"
+    assert kinds["Ao_background"] == "wall"
 
 
 def face_nodes(dir, face):
