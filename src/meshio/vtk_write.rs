@@ -111,28 +111,18 @@ pub fn write_vtp(path: &Path, mesh: &TriMesh, extra: &SurfaceArrays) -> Result<(
         return Err(invalid(path, "too many points or cells for Int32 ids"));
     }
     check_indices(path, nv, mesh.triangles.iter().flatten().copied())?;
-    let check_len = |what: &str, len: usize, want: usize| {
-        if len == want {
-            Ok(())
-        } else {
-            Err(invalid(
-                path,
-                format!("{what} has {len} values, expected {want}"),
-            ))
-        }
-    };
     let mut point = vec![int_array(
         "RegionId",
         vertex_labels(mesh).into_iter().map(i32::from).collect(),
     )];
     if let Some(ids) = &extra.global_node_id {
-        check_len("GlobalNodeID", ids.len(), nv)?;
+        check_count(path, "GlobalNodeID", ids.len(), nv)?;
         point.push(int_array("GlobalNodeID", ids.clone()));
     }
     let structure: Vec<i32> = mesh.labels.iter().map(|&l| i32::from(l)).collect();
     let face_id = match &extra.model_face_id {
         Some(ids) => {
-            check_len("ModelFaceID", ids.len(), nf)?;
+            check_count(path, "ModelFaceID", ids.len(), nf)?;
             ids.clone()
         }
         None => structure.clone(),
@@ -142,7 +132,7 @@ pub fn write_vtp(path: &Path, mesh: &TriMesh, extra: &SurfaceArrays) -> Result<(
         int_array("ModelFaceID", face_id),
     ];
     if let Some(ids) = &extra.global_element_id {
-        check_len("GlobalElementID", ids.len(), nf)?;
+        check_count(path, "GlobalElementID", ids.len(), nf)?;
         cell.push(int_array("GlobalElementID", ids.clone()));
     }
     let piece = PolyDataPiece {
