@@ -39,6 +39,11 @@ pub fn basis_gradients(p: [[f64; 3]; 4]) -> ([[f64; 3]; 4], f64) {
 /// The gradient of a P1 field `u` in tet `t`.
 pub fn gradient(vertices: &[[f64; 3]], t: [u32; 4], u: &[f64]) -> [f64; 3] {
     let (g, _) = basis_gradients(t.map(|i| vertices[i as usize]));
+    gradient_with(&g, t, u)
+}
+
+/// [`gradient`] from the tet's basis gradients, when they are at hand.
+pub fn gradient_with(g: &[[f64; 3]; 4], t: [u32; 4], u: &[f64]) -> [f64; 3] {
     let mut out = [0.0; 3];
     for (k, gk) in g.iter().enumerate() {
         let uk = u[t[k] as usize];

@@ -2,7 +2,7 @@
 
 use serde::Serialize;
 
-use super::laplace::{gradient, solve_dirichlet, Stiffness};
+use super::laplace::{basis_gradients, gradient_with, solve_dirichlet, Stiffness};
 use crate::anatomy::Structure;
 use crate::conforming::domains::SolidFace;
 use crate::conforming::ConformingMesh;
@@ -251,8 +251,8 @@ fn nodal_gradients(vertices: &[[f64; 3]], tets: &[[u32; 4]], u: &[f64]) -> Vec<[
     let mut sum = vec![[0.0; 3]; vertices.len()];
     let mut weight = vec![0.0; vertices.len()];
     for t in tets {
-        let g = gradient(vertices, *t, u);
-        let (_, volume) = super::laplace::basis_gradients(t.map(|i| vertices[i as usize]));
+        let (basis, volume) = basis_gradients(t.map(|i| vertices[i as usize]));
+        let g = gradient_with(&basis, *t, u);
         for &i in t {
             for d in 0..3 {
                 sum[i as usize][d] += volume * g[d];
