@@ -46,6 +46,7 @@ use crate::labelmap::{Crop, LabelMap};
 use crate::mesh::{TetMesh, TriMesh};
 use crate::mesh3;
 
+pub mod caps;
 pub mod domains;
 mod pinch;
 mod slivers;
@@ -134,6 +135,9 @@ pub struct ConformingOptions {
     /// Wall-clock limit of one Mesh_3 run (s).
     pub time_limit_s: f64,
     pub seed: u32,
+    /// Cut the vessels' free ends flat and tag them as named caps
+    /// ([`caps`]).
+    pub caps: bool,
 }
 
 impl Default for ConformingOptions {
@@ -151,6 +155,7 @@ impl Default for ConformingOptions {
             sliver_target_deg: 10.0,
             time_limit_s: 900.0,
             seed: 0,
+            caps: true,
         }
     }
 }
@@ -268,6 +273,11 @@ pub struct ConformingMesh {
     /// volume's vertices, the normal pointing out of `patches[f].inside`.
     pub facets: Vec<[u32; 3]>,
     pub patches: Vec<Patch>,
+    /// The vessel caps ([`caps`]), and each facet's cap (index into
+    /// `caps`; empty when there is none): a cap's facets stay in their
+    /// patch (`S|background`) and are also named as the cap.
+    pub caps: Vec<caps::Cap>,
+    pub facet_caps: Vec<Option<u8>>,
 }
 
 impl ConformingMesh {
@@ -329,6 +339,8 @@ impl ConformingMesh {
             volume,
             facets,
             patches,
+            caps: Vec::new(),
+            facet_caps: Vec::new(),
         })
     }
 
@@ -436,9 +448,49 @@ impl ConformingMesh {
             },
             facets: self.facets.clone(),
             patches: self.patches.clone(),
+            caps: self.caps.clone(),
+            facet_caps: self.facet_caps.clone(),
         }
     }
+
+    /// The same mesh with `caps` tagged on its facets ([`caps::tag_facets`]).
+    pub fn with_caps(mut self, caps: Vec<caps::Cap>) -> ConformingMesh {
+        self.facet_caps = if caps.is_empty() {
+            Vec::new()
+        } else {
+            caps::tag_facets(&self, &caps, CAP_PLANE_TOLERANCE_MM)
+        };
+        self.caps = caps;
+        self
+    }
+
+    /// Facet `f`'s number in exported files: its cap's tag
+    /// ([`caps::CapId::tag`]) on a cap, else its patch's ([`Patch::tag`]).
+    pub fn facet_tag(&self, f: usize) -> i32 {
+        self.cap_of(f).map_or(self.patches[f].tag(), |c| c.id.tag())
+    }
+
+    /// Facet `f`'s name in exported files: its cap's (`SVC`) or its
+    /// patch's key (`LV_Myo`).
+    pub fn facet_key(&self, f: usize) -> String {
+        self.cap_of(f)
+            .map_or_else(|| self.patches[f].key(), |c| c.name.clone())
+    }
+
+    /// The cap facet `f` belongs to, if any.
+    pub fn cap_of(&self, f: usize) -> Option<&caps::Cap> {
+        self.facet_caps
+            .get(f)
+            .copied()
+            .flatten()
+            .map(|c| &self.caps[c as usize])
+    }
 }
+
+/// How far (mm) a facet's corners may lie from a cap's plane to be on the
+/// cap: Mesh_3 puts surface vertices on the labelling's boundary to a
+/// relative error of 1e-5 of the domain's size.
+const CAP_PLANE_TOLERANCE_MM: f64 = 0.02;
 
 /// A surface with its unused vertices dropped (order kept).
 pub(crate) fn compact(m: &TriMesh) -> TriMesh {
@@ -486,7 +538,8 @@ pub struct Conformed {
     pub pinches: PinchRepair,
     /// The sliver pass after Mesh_3.
     pub slivers: SliverRemoval,
-    /// Voxel volume (mL) of each label after the cleaning (what was meshed).
+    /// Voxel volume (mL) of each label after the cleaning and the caps' cuts
+    /// (what was meshed).
     pub voxel_ml: [f64; 8],
     /// Voxel volume (mL) of each label that the cleaning removed (islands,
     /// parts joined only through voxel edges or corners).
@@ -494,6 +547,10 @@ pub struct Conformed {
     pub seconds: f64,
     /// Mesh_3's stages: time, vertices and cells after each.
     pub log: String,
+    /// The vessel ends found, capped or not.
+    pub caps: caps::CapReport,
+    /// Each cap as meshed: facets, area, flatness.
+    pub cap_shapes: Vec<caps::CapShape>,
 }
 
 /// Largest channel array the mesher allocates (bytes): a 0.5 mm CT crop of
@@ -538,7 +595,20 @@ pub fn mesh_label_map(map: &LabelMap, opts: &ConformingOptions) -> Result<Confor
         )));
     }
     let spacing = map.spacing();
-    let channels = label_channels(map, &crop, &labels, opts.smooth_voxels);
+    let mut channels = label_channels(map, &crop, &labels, opts.smooth_voxels);
+    let cap_report = if opts.caps {
+        caps::find_caps(map)
+    } else {
+        caps::CapReport::default()
+    };
+    let ramp_mm = spacing.iter().cloned().fold(0.0, f64::max);
+    caps::cut_channels(
+        &cap_report.caps,
+        &mut channels,
+        &labels,
+        |v| crop.world(map, v),
+        ramp_mm,
+    );
     let field = mesh3::Field {
         dims: crop.dims,
         spacing,
@@ -552,7 +622,9 @@ pub fn mesh_label_map(map: &LabelMap, opts: &ConformingOptions) -> Result<Confor
     let (pinches, slivers) = repair_cells(&mut volume, opts.sliver_target_deg);
     // The facets come from the cells alone, so that a mesh read back from
     // volume.vtu has the very same complex.
-    let mesh = ConformingMesh::from_volume(volume)?;
+    let mut mesh = ConformingMesh::from_volume(volume)?.with_caps(cap_report.caps.clone());
+    caps::flatten_rims(&mut mesh, 0.5 * opts.edge_mm, opts.sliver_target_deg);
+    let cap_shapes = caps::planarity(&mesh);
     let meshed = mesh.structures();
     let lost = present
         .into_iter()
@@ -564,7 +636,7 @@ pub fn mesh_label_map(map: &LabelMap, opts: &ConformingOptions) -> Result<Confor
     let ml = |c: usize| c as f64 * map.voxel_volume() / 1000.0;
     let (mut voxel_ml, mut cleaned_ml) = ([0.0; 8], [0.0; 8]);
     for l in 0..8 {
-        voxel_ml[l] = ml(kept[l]);
+        voxel_ml[l] = ml(kept[l]) - cap_report.cut_ml[l];
         cleaned_ml[l] = ml(counts[l] - kept[l]);
     }
     Ok(Conformed {
@@ -576,6 +648,8 @@ pub fn mesh_label_map(map: &LabelMap, opts: &ConformingOptions) -> Result<Confor
         cleaned_ml,
         seconds: clock.elapsed().as_secs_f64(),
         log,
+        caps: cap_report,
+        cap_shapes,
     })
 }
 
@@ -647,6 +721,15 @@ impl Window {
             }
         }
         out
+    }
+
+    /// World position (mm) of window voxel `v` (x fastest).
+    fn world(&self, map: &LabelMap, v: usize) -> [f64; 3] {
+        let [cx, cy, _] = self.dims;
+        let ijk = [v % cx, (v / cx) % cy, v / (cx * cy)];
+        map.world(std::array::from_fn(|a| {
+            (ijk[a] as isize + self.lo[a]) as f64
+        }))
     }
 
     /// The window's own voxel -> world affine.

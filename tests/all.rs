@@ -10,6 +10,7 @@
 mod util;
 
 mod baselines;
+mod caps;
 mod cgal;
 mod cli;
 mod cohort;

@@ -10,9 +10,10 @@
 //! nodes, a wall face on each side) is still to do.
 //! Each domain's boundary is split into named faces, oriented out of the
 //! domain:
-//! - fluid: one face per patch with fluid on one side only, named after it
-//!   in lower case (`lv_myo` the LV endocardium, `ao_background` the aortic
-//!   wall); all of it is wall until the vessels' caps are cut;
+//! - fluid: one face per vessel cap (`ao_outlet`, `svc`, `rspv`: inflow or
+//!   outflow, [`crate::conforming::caps`]) and one per patch with fluid on
+//!   one side only, named after it in lower case (`lv_myo` the LV
+//!   endocardium, `ao_background` the aortic wall without its caps);
 //! - solid: `lv_endocardium` (Myo|LV), `rv_endocardium` (Myo|RV),
 //!   `epicardium` (Myo|background) and `base` (Myo against an atrium or a
 //!   great artery), the names svMultiPhysics' fibre generator uses.
@@ -121,24 +122,25 @@ pub fn domain_mesh(mesh: &ConformingMesh, domain: Domain) -> Option<DomainMesh> 
 /// each triangle oriented out of the domain.
 pub fn boundary_faces(mesh: &ConformingMesh, domain: Domain) -> BTreeMap<String, Vec<[u32; 3]>> {
     let mut faces: BTreeMap<String, Vec<[u32; 3]>> = BTreeMap::new();
-    for (f, p) in mesh.facets.iter().zip(&mesh.patches) {
+    for (i, (f, p)) in mesh.facets.iter().zip(&mesh.patches).enumerate() {
         let (inside, outside) = (domain.contains(Some(p.inside)), domain.contains(p.outside));
         if inside == outside {
             continue;
         }
         let oriented = if inside { *f } else { [f[0], f[2], f[1]] };
         faces
-            .entry(face_name(p, domain))
+            .entry(face_name(mesh, i, domain))
             .or_default()
             .push(oriented);
     }
     faces
 }
 
-fn face_name(p: &Patch, domain: Domain) -> String {
-    match (domain, SolidFace::of(p)) {
-        (Domain::Solid, Some(f)) => f.name().to_string(),
-        _ => p.key().to_lowercase(),
+/// A cap's name, a solid face's role, else the patch's key, in lower case.
+fn face_name(mesh: &ConformingMesh, f: usize, domain: Domain) -> String {
+    match (domain, SolidFace::of(&mesh.patches[f])) {
+        (Domain::Solid, Some(role)) => role.name().to_string(),
+        _ => mesh.facet_key(f).to_lowercase(),
     }
 }
 

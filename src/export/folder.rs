@@ -3,14 +3,15 @@
 use std::collections::BTreeMap;
 
 use crate::anatomy::Structure;
-use crate::conforming::{compact, ConformingMesh, Patch};
+use crate::conforming::{compact, ConformingMesh};
 use crate::error::{Error, Result};
 use crate::mesh::TriMesh;
 
 /// Writes a conforming mesh: `volume.vtu` (cells, `StructureId` = label),
 /// `surfaces.vtp` (the patch complex: every boundary and interface
 /// triangle once over the shared vertices, `StructureId` = inside
-/// structure, `ModelFaceID` = [`Patch::tag`]), `<structure>.vtp` (each
+/// structure, `ModelFaceID` = [`ConformingMesh::facet_tag`]: the cap's
+/// tag on caps, else the patch's), `<structure>.vtp` (each
 /// structure's closed surface, outward), `info.json` (units, tags,
 /// `provenance`: [`crate::export::info`]) and the optional files:
 /// `<structure>.stl`, `svmp/` ([`write_svmp`] and the fluid and solid
@@ -28,7 +29,7 @@ pub fn write_conforming(
     let f = dir.join("volume.vtu");
     meshio::write_vtu(&f, &mesh.volume)?;
     written.push(f);
-    let face_id = mesh.patches.iter().map(Patch::tag).collect();
+    let face_id = (0..mesh.facets.len()).map(|f| mesh.facet_tag(f)).collect();
     let complex = compact(&mesh.complex());
     let f = dir.join("surfaces.vtp");
     let arrays = SurfaceArrays {

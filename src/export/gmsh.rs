@@ -1,7 +1,8 @@
 //! Gmsh MSH 4.1 (ASCII) of a conforming mesh: one volume entity per
 //! structure (tag = label) and one surface entity per patch (tag =
-//! [`crate::conforming::Patch::tag`]), each its own physical group named
-//! after it, so `dolfinx.io.gmshio` gives cell tags by structure and facet
+//! [`crate::conforming::Patch::tag`]; a vessel cap is its own entity, tag
+//! [`crate::conforming::caps::CapId::tag`]), each its own physical group
+//! named after it, so `dolfinx.io.gmshio` gives cell tags by structure and facet
 //! tags by patch. Nodes are one block on the first volume entity, tagged
 //! 1..=N in the volume's order (= `GlobalNodeID`); tets are tagged 1..=M in
 //! the volume's order (= `GlobalElementID`), patch triangles after them.
@@ -12,7 +13,7 @@ use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::path::Path;
 
-use crate::conforming::{ConformingMesh, Patch};
+use crate::conforming::ConformingMesh;
 use crate::error::{Error, Result};
 
 /// Gmsh element types.
@@ -28,9 +29,13 @@ pub fn write_msh(path: &Path, mesh: &ConformingMesh) -> Result<()> {
             path.display()
         )));
     };
-    let mut patches: BTreeMap<Patch, Vec<[u32; 3]>> = BTreeMap::new();
-    for (f, p) in mesh.facets.iter().zip(&mesh.patches) {
-        patches.entry(*p).or_default().push(*f);
+    // One surface entity per patch, caps apart from the rest of theirs.
+    let mut patches: BTreeMap<i32, (String, Vec<[u32; 3]>)> = BTreeMap::new();
+    for (i, f) in mesh.facets.iter().enumerate() {
+        let entry = patches
+            .entry(mesh.facet_tag(i))
+            .or_insert_with(|| (mesh.facet_key(i), Vec::new()));
+        entry.1.push(*f);
     }
     let mut s = String::with_capacity(64 * mesh.volume.tets.len());
     s.push_str("$MeshFormat\n4.1 0 8\n$EndMeshFormat\n");
@@ -38,8 +43,8 @@ pub fn write_msh(path: &Path, mesh: &ConformingMesh) -> Result<()> {
     for st in &structures {
         let _ = writeln!(s, "3 {} \"{}\"", st.label(), st.name());
     }
-    for p in patches.keys() {
-        let _ = writeln!(s, "2 {} \"{}\"", p.tag(), p.key());
+    for (tag, (key, _)) in &patches {
+        let _ = writeln!(s, "2 {tag} \"{key}\"");
     }
     s.push_str("$EndPhysicalNames\n");
     write_entities(&mut s, mesh, &patches);
@@ -63,13 +68,16 @@ fn bounding_box<'a>(points: impl Iterator<Item = &'a [f64; 3]>) -> String {
     )
 }
 
-fn write_entities(s: &mut String, mesh: &ConformingMesh, patches: &BTreeMap<Patch, Vec<[u32; 3]>>) {
+/// Facets by tag, with the tag's name.
+type Groups = BTreeMap<i32, (String, Vec<[u32; 3]>)>;
+
+fn write_entities(s: &mut String, mesh: &ConformingMesh, patches: &Groups) {
     let v = &mesh.volume;
     let structures = mesh.structures();
     let _ = writeln!(s, "$Entities\n0 0 {} {}", patches.len(), structures.len());
-    for (p, faces) in patches {
+    for (tag, (_, faces)) in patches {
         let bb = bounding_box(faces.iter().flatten().map(|&i| &v.vertices[i as usize]));
-        let _ = writeln!(s, "{} {bb} 1 {} 0", p.tag(), p.tag());
+        let _ = writeln!(s, "{tag} {bb} 1 {tag} 0");
     }
     for st in structures {
         let corners = v
@@ -96,7 +104,7 @@ fn write_nodes(s: &mut String, mesh: &ConformingMesh, entity: i32) {
     s.push_str("$EndNodes\n");
 }
 
-fn write_elements(s: &mut String, mesh: &ConformingMesh, patches: &BTreeMap<Patch, Vec<[u32; 3]>>) {
+fn write_elements(s: &mut String, mesh: &ConformingMesh, patches: &Groups) {
     let v = &mesh.volume;
     let structures = mesh.structures();
     let (nt, nf) = (v.tets.len(), mesh.facets.len());
@@ -116,8 +124,8 @@ fn write_elements(s: &mut String, mesh: &ConformingMesh, patches: &BTreeMap<Patc
         }
     }
     let mut tag = nt;
-    for (p, faces) in patches {
-        let _ = writeln!(s, "2 {} {TRIANGLE} {}", p.tag(), faces.len());
+    for (group, (_, faces)) in patches {
+        let _ = writeln!(s, "2 {group} {TRIANGLE} {}", faces.len());
         for f in faces {
             tag += 1;
             let [a, b, c] = f.map(|i| i + 1);

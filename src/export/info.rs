@@ -7,6 +7,7 @@ use std::path::Path;
 use serde::Serialize;
 
 use crate::anatomy::Structure;
+use crate::conforming::caps::Flow;
 use crate::conforming::domains::PatchKind;
 use crate::conforming::ConformingMesh;
 use crate::error::Result;
@@ -45,8 +46,25 @@ struct Info<'a> {
     markers: BTreeMap<String, [i32; 2]>,
     /// Where each tag is stored.
     tag_arrays: BTreeMap<&'static str, &'static str>,
-    /// Each patch: tag, kind, the structure it bounds, what lies across, area.
+    /// Each patch: tag, kind, the structure it bounds, what lies across, area
+    /// (caps included: a cap's facets are also in its `S|background`).
     patches: Vec<PatchInfo>,
+    /// Each vessel cap: tag, flow, plane, area and flatness.
+    caps: Vec<CapInfo>,
+}
+
+#[derive(Serialize)]
+struct CapInfo {
+    name: String,
+    tag: i32,
+    structure: &'static str,
+    flow: Flow,
+    origin_mm: [f64; 3],
+    normal: [f64; 3],
+    radius_mm: f64,
+    area_mm2: f64,
+    /// Largest distance of its vertices from their best-fit plane.
+    max_plane_deviation_mm: f64,
 }
 
 #[derive(Serialize)]
@@ -90,6 +108,25 @@ pub fn write_info(
     for p in &patches {
         markers.insert(p.name.clone(), [p.tag, 2]);
     }
+    let caps: Vec<CapInfo> = mesh
+        .caps
+        .iter()
+        .zip(crate::conforming::caps::planarity(mesh))
+        .map(|(c, shape)| CapInfo {
+            name: c.name.clone(),
+            tag: c.id.tag(),
+            structure: c.structure().name(),
+            flow: c.id.vessel.flow(),
+            origin_mm: c.origin,
+            normal: c.normal,
+            radius_mm: c.radius_mm,
+            area_mm2: shape.area_mm2,
+            max_plane_deviation_mm: shape.max_plane_deviation_mm,
+        })
+        .collect();
+    for c in &caps {
+        markers.insert(c.name.clone(), [c.tag, 2]);
+    }
     let info = Info {
         format: "chdmesh-info",
         version: INFO_VERSION,
@@ -101,10 +138,14 @@ pub fn write_info(
         markers,
         tag_arrays: BTreeMap::from([
             ("volume.vtu", "cell StructureId (= ModelRegionID)"),
-            ("surfaces.vtp", "cell ModelFaceID (patch tag)"),
+            (
+                "surfaces.vtp",
+                "cell ModelFaceID (cap tag on caps, else patch tag)",
+            ),
             ("mesh.msh", "physical groups (dim 3: cells, dim 2: patches)"),
         ]),
         patches,
+        caps,
     };
     let path = dir.join("info.json");
     crate::fsutil::write_atomic(&path, &serde_json::to_vec_pretty(&info)?)?;

@@ -8,10 +8,12 @@
 //! - `domains.vtu`: the whole volume with cell `DOMAIN_ID` (1 fluid, 2
 //!   solid) for `<Domain_file_path>` (the older solver; the new one
 //!   rejects it and takes one `<Domain>` per mesh);
-//! - `solver.xml`: a commented example input naming every face.
+//! - `solver.xml`: a commented example input naming every face, the caps
+//!   with inflow or outflow conditions.
 
 use std::path::{Path, PathBuf};
 
+use crate::conforming::caps::{Cap, Flow};
 use crate::conforming::domains::{domain_mesh, Domain, DomainMesh};
 use crate::conforming::ConformingMesh;
 use crate::error::{Error, Result};
@@ -56,9 +58,34 @@ pub fn write_svmp_domains(
     write_vtu_with(&f, &mesh.volume, &arrays)?;
     written.push(f);
     let f = dir.join("solver.xml");
-    crate::fsutil::write_atomic(&f, example_input(&names, fibres.is_some()).as_bytes())?;
+    crate::fsutil::write_atomic(
+        &f,
+        example_input(&names, &mesh.caps, fibres.is_some()).as_bytes(),
+    )?;
     written.push(f);
     Ok(written)
+}
+
+/// The body of a fluid face's `<Add_BC>`: by its cap's flow, else a wall.
+fn fluid_bc(face: &str, caps: &[Cap]) -> &'static str {
+    let flow = caps
+        .iter()
+        .find(|c| c.name.to_lowercase() == face)
+        .map(|c| c.id.vessel.flow());
+    match flow {
+        Some(Flow::Inflow) => {
+            "      <!-- inflow (venous return): flux in mL/s (cgs), negative = into the domain -->\n      \
+             <Type> Dir </Type>\n      <Time_dependence> Steady </Time_dependence>\n      \
+             <Value> -10.0 </Value>\n      <Profile> Parabolic </Profile>\n      \
+             <Impose_flux> true </Impose_flux>\n"
+        }
+        Some(Flow::Outflow) => {
+            "      <!-- outflow (artery): a resistance, dyn s/cm^5 -->\n      \
+             <Type> Neu </Type>\n      <Time_dependence> Resistance </Time_dependence>\n      \
+             <Value> 1000.0 </Value>\n"
+        }
+        None => "      <Type> Dir </Type>\n      <Value> 0.0 </Value>\n",
+    }
 }
 
 fn write_fibre_families(
@@ -90,15 +117,17 @@ fn write_fibre_families(
 }
 
 /// A commented svMultiPhysics input that loads both domains and names
-/// every face: the fluid's as no-slip walls (the vessels' caps, inflow and
-/// outflow, are not cut yet), the solid's fibres and its faces.
-fn example_input(domains: &[(Domain, Vec<String>)], with_fibres: bool) -> String {
+/// every face: the fluid's venous caps as inflow, arterial caps as outflow,
+/// the rest as no-slip walls; the solid's fibres and its faces.
+fn example_input(domains: &[(Domain, Vec<String>)], caps: &[Cap], with_fibres: bool) -> String {
     let mut s = String::from(
         "<?xml version=\"1.0\" encoding=\"UTF-8\" ?>\n\
          <!-- Written by chdmesh: an example, not a tuned simulation. Mesh units are mm\n     \
-         (Mesh_scale_factor 0.1 gives cm). The vessels are not capped yet, so the\n     \
-         fluid has walls only: add inflow and outflow faces, and the\n     \
-         <GeneralSimulationParameters>, before solving. -->\n\
+         (Mesh_scale_factor 0.1 gives cm). Venous caps are inflows (a steady\n     \
+         parabolic flux as a placeholder: give each its waveform), arterial caps\n     \
+         outflows (a resistance as a placeholder: tune it or couple an RCR), every\n     \
+         other fluid face a no-slip wall. Add <GeneralSimulationParameters>\n     \
+         before solving. -->\n\
          <svMultiPhysicsFile version=\"0.1\">\n",
     );
     for (domain, faces) in domains {
@@ -126,7 +155,8 @@ fn example_input(domains: &[(Domain, Vec<String>)], with_fibres: bool) -> String
               <Viscosity model=\"Constant\"> <Value> 0.04 </Value> </Viscosity>\n    </Domain>\n";
         for face in faces {
             s += &format!(
-                "    <Add_BC name=\"{face}\">\n      <Type> Dir </Type>\n      <Value> 0.0 </Value>\n    </Add_BC>\n"
+                "    <Add_BC name=\"{face}\">\n{}    </Add_BC>\n",
+                fluid_bc(face, caps)
             );
         }
         s += "  </Add_equation>\n";

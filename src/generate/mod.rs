@@ -210,6 +210,9 @@ pub struct VolumeRecord {
     pub jacobian: JacobianReport,
     /// Faces of the patch complex that cross (0 is a gate).
     pub complex_crossings: usize,
+    /// The template's caps as pushed: how far each is from a plane.
+    #[serde(default)]
+    pub caps: Vec<crate::conforming::caps::CapShape>,
 }
 
 /// The per-subject JSON record (`record.json`).
@@ -601,6 +604,7 @@ fn volume_record(c: &PushedConforming, report: &validate::ValidationReport) -> V
         quality_after: v.quality.clone(),
         jacobian: c.jacobian.clone(),
         complex_crossings: v.complex_crossings,
+        caps: crate::conforming::caps::planarity(&c.mesh),
     }
 }
 

@@ -31,7 +31,7 @@ use crate::model::checkpoint::LoadedModel;
 use crate::model::template::type_template_refined;
 
 /// Bumped whenever what the cache holds, or how it is made, changes.
-const TEMPLATE_CACHE_VERSION: u32 = 6;
+const TEMPLATE_CACHE_VERSION: u32 = 7;
 
 #[derive(Clone, Debug)]
 pub struct TemplateOptions {
@@ -295,10 +295,25 @@ fn write_conforming_cache(
             "vertices": mesh.volume.vertices.len(),
             "tets": mesh.volume.tets.len(),
             "patches": crate::conforming::patch_table(mesh),
+            "caps": mesh.caps,
         });
         let json = serde_json::to_string_pretty(&meta)?;
         crate::fsutil::write_atomic(&tmp.join("template.json"), json.as_bytes())
     })
+}
+
+/// The caps recorded in a cached template's `template.json` (tagged again
+/// on the cached volume, which gives the same facets).
+fn cached_caps(path: &Path) -> Result<Vec<crate::conforming::caps::Cap>> {
+    let text = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    let meta: serde_json::Value =
+        serde_json::from_slice(&text).map_err(|e| Error::format(path, e.to_string()))?;
+    match meta.get("caps") {
+        None => Ok(Vec::new()),
+        Some(c) => {
+            serde_json::from_value(c.clone()).map_err(|e| Error::format(path, e.to_string()))
+        }
+    }
 }
 
 fn read_cached(dir: &Path, diagnosis: &Diagnosis) -> Result<TypeTemplate> {
@@ -308,8 +323,9 @@ fn read_cached(dir: &Path, diagnosis: &Diagnosis) -> Result<TypeTemplate> {
     let label_map = nifti::read_label_map(&dir.join("template.nii.gz"), LabelConvention::ImageChd)?;
     if dir.join("volume.vtu").is_file() {
         let volume = meshio::read_volume(&dir.join("volume.vtu"))?;
-        let mesh =
-            ConformingMesh::from_volume(volume).map_err(|e| Error::format(dir, e.to_string()))?;
+        let mesh = ConformingMesh::from_volume(volume)
+            .map_err(|e| Error::format(dir, e.to_string()))?
+            .with_caps(cached_caps(&dir.join("template.json"))?);
         return Ok(conforming_template(
             *diagnosis,
             label_map,

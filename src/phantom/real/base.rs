@@ -20,6 +20,26 @@ const SHIPPED: &[u8] = include_bytes!("../../../templates/anatomy/wh-1.25mm.nii.
 /// How the shipped base is named in messages and records.
 pub const SHIPPED_NAME: &str = "templates/anatomy/wh-1.25mm.nii.gz";
 
+/// The vessel openings of the shipped base, by inspection of the
+/// segmentation (`scripts/make-real-base`'s map seen from every side): the
+/// ascending aorta cut above the root, the two pulmonary branches, both
+/// venae cavae and four pulmonary veins (the left atrial appendage is a
+/// blind pouch, not an opening). Every real-style phantom keeps them (the
+/// surgery re-routes arteries to the same arch and branches, and PuA cuts
+/// the trunk, not the branches), so they are the caps
+/// [`crate::conforming::caps`] must find on every subject, named as here.
+pub const SHIPPED_OPENINGS: [&str; 9] = [
+    "Ao_outlet",
+    "PA_left",
+    "PA_right",
+    "SVC",
+    "IVC",
+    "LSPV",
+    "LIPV",
+    "RSPV",
+    "RIPV",
+];
+
 /// Margin (voxels) kept around the heart when the base is cropped.
 const CROP_MARGIN: usize = 8;
 
