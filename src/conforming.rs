@@ -595,20 +595,7 @@ pub fn mesh_label_map(map: &LabelMap, opts: &ConformingOptions) -> Result<Confor
         )));
     }
     let spacing = map.spacing();
-    let mut channels = label_channels(map, &crop, &labels, opts.smooth_voxels);
-    let cap_report = if opts.caps {
-        caps::find_caps(map)
-    } else {
-        caps::CapReport::default()
-    };
-    let ramp_mm = spacing.iter().cloned().fold(0.0, f64::max);
-    caps::cut_channels(
-        &cap_report.caps,
-        &mut channels,
-        &labels,
-        |v| crop.world(map, v),
-        ramp_mm,
-    );
+    let (channels, cap_report) = capped_channels(map, &crop, &labels, opts);
     let field = mesh3::Field {
         dims: crop.dims,
         spacing,
@@ -651,6 +638,30 @@ pub fn mesh_label_map(map: &LabelMap, opts: &ConformingOptions) -> Result<Confor
         caps: cap_report,
         cap_shapes,
     })
+}
+
+/// The label channels with the vessels' ends cut flat ([`caps`]) when
+/// `opts.caps`, and what the cap search found.
+fn capped_channels(
+    map: &LabelMap,
+    crop: &Window,
+    labels: &[u8],
+    opts: &ConformingOptions,
+) -> (Vec<u8>, caps::CapReport) {
+    let mut channels = label_channels(map, crop, labels, opts.smooth_voxels);
+    if !opts.caps {
+        return (channels, caps::CapReport::default());
+    }
+    let report = caps::find_caps(map);
+    let ramp_mm = map.spacing().iter().cloned().fold(0.0, f64::max);
+    caps::cut_channels(
+        &report.caps,
+        &mut channels,
+        labels,
+        |v| crop.world(map, v),
+        ramp_mm,
+    );
+    (channels, report)
 }
 
 fn criteria(map: &LabelMap, crop: &Window, o: &ConformingOptions) -> mesh3::Criteria {
