@@ -15,9 +15,11 @@
 //!    (RAS: +x the patient's left-to-right, +y anterior, +z superior): the
 //!    widest aortic end is `Ao_outlet`, others `Ao_branch_k`; the PA's
 //!    leftmost and rightmost ends are `PA_left`, `PA_right` (one end:
-//!    `PA_outlet`); the RA's end pointing up is the `SVC`, down the `IVC`
-//!    (an end pointing sideways is the appendage, not capped); the LA's ends
-//!    are pulmonary veins unless they point anteriorly (the appendage),
+//!    `PA_outlet`); an RA end above the RA's centroid (more up than
+//!    forward) is the `SVC`, below it the `IVC`, any other the appendage
+//!    (not capped); the LA's ends are pulmonary veins unless they point or
+//!    lie anteriorly (the appendage); an atrial end as wide as the atrium
+//!    is a lobe of it, not a vein;
 //!    `LSPV`/`LIPV` on the left (by height; one vein: `LPV`), the same on
 //!    the right. Two ends that get the same name are numbered (`SVC`,
 //!    `SVC_2`) and the report says so. A PA end within
@@ -291,17 +293,17 @@ fn vessels_of(map: &LabelMap, s: Structure, mut ends: Vec<ends::End>) -> Vec<(Ve
                 .map(|(i, e)| (v(i), e))
                 .collect()
         }
-        Structure::RA => ends
-            .into_iter()
-            .map(|e| {
-                let v = if e.axis[2] > 0.0 {
+        Structure::RA => {
+            let centre = ends::centroid(map, Structure::RA);
+            let cava = |e: &ends::End| {
+                if e.origin[2] > centre[2] {
                     Vessel::Svc
                 } else {
                     Vessel::Ivc
-                };
-                (v, e)
-            })
-            .collect(),
+                }
+            };
+            ends.into_iter().map(|e| (cava(&e), e)).collect()
+        }
         _ => pulmonary_veins(map, ends),
     }
 }
@@ -464,9 +466,11 @@ fn plane_deviation(points: &[[f64; 3]]) -> f64 {
 pub fn flatten_rims(mesh: &mut ConformingMesh, reach_mm: f64, min_deg: f64) -> usize {
     let n = mesh.volume.vertices.len();
     let mut other_patch = vec![false; n];
-    for (f, p) in mesh.facets.iter().zip(&mesh.patches) {
-        if p.outside.is_some() {
-            f.iter().for_each(|&v| other_patch[v as usize] = true);
+    let mut facets_of: Vec<Vec<u32>> = vec![Vec::new(); n];
+    for (i, (f, p)) in mesh.facets.iter().zip(&mesh.patches).enumerate() {
+        for &v in f {
+            facets_of[v as usize].push(i as u32);
+            other_patch[v as usize] |= p.outside.is_some();
         }
     }
     let mut cells_of: Vec<Vec<u32>> = vec![Vec::new(); n];
@@ -475,14 +479,19 @@ pub fn flatten_rims(mesh: &mut ConformingMesh, reach_mm: f64, min_deg: f64) -> u
             .for_each(|&v| cells_of[v as usize].push(t as u32));
     }
     let mut moved = 0;
-    for cap in mesh.caps.clone() {
-        for v in rim_vertices(mesh, &cap, reach_mm, &other_patch) {
+    for (k, cap) in mesh.caps.clone().iter().enumerate() {
+        for v in rim_vertices(mesh, k, reach_mm, &other_patch) {
             let old = mesh.volume.vertices[v];
             let (t, _) = cap.place(old);
             let before = worst_cell(mesh, &cells_of[v]);
+            let normals: Vec<Option<[f64; 3]>> = facets_of[v]
+                .iter()
+                .map(|&f| facet_normal(mesh, f))
+                .collect();
             mesh.volume.vertices[v] = std::array::from_fn(|a| old[a] - t * cap.normal[a]);
             let after = worst_cell(mesh, &cells_of[v]);
-            if after.0 > 0.0 && after.1 >= min_deg.min(before.1) {
+            let cells_ok = after.0 > 0.0 && after.1 >= min_deg.min(before.1);
+            if cells_ok && surface_unfolded(mesh, cap, &facets_of[v], &normals) {
                 moved += 1;
             } else {
                 mesh.volume.vertices[v] = old;
@@ -494,40 +503,89 @@ pub fn flatten_rims(mesh: &mut ConformingMesh, reach_mm: f64, min_deg: f64) -> u
     moved
 }
 
-/// The vertices [`flatten_rims`] tries for `cap`, nearest the plane first.
-fn rim_vertices(
+/// Unit normal of facet `f`, None when degenerate.
+fn facet_normal(mesh: &ConformingMesh, f: u32) -> Option<[f64; 3]> {
+    use crate::geom::{cross, normalize, sub};
+    let [a, b, c] = mesh.facets[f as usize].map(|i| mesh.volume.vertices[i as usize]);
+    normalize(cross(sub(b, a), sub(c, a)))
+}
+
+/// Whether a move left the facets around the vertex unfolded: none
+/// degenerate or turned by more than 60 degrees, and none lying in the
+/// cap's plane facing into the structure (coplanar facets overlapping).
+fn surface_unfolded(
     mesh: &ConformingMesh,
     cap: &Cap,
+    facets: &[u32],
+    before: &[Option<[f64; 3]>],
+) -> bool {
+    use crate::geom::dot;
+    facets.iter().zip(before).all(|(&f, old)| {
+        let Some(new) = facet_normal(mesh, f) else {
+            return false;
+        };
+        let on_plane = mesh.facets[f as usize]
+            .iter()
+            .all(|&i| cap.place(mesh.volume.vertices[i as usize]).0.abs() <= 1e-9);
+        old.is_some_and(|o| dot(o, new) > 0.5) && (!on_plane || dot(new, cap.normal) > 0.0)
+    })
+}
+
+/// The vertices [`flatten_rims`] tries for cap `k`, nearest the plane
+/// first: corners of the rim, the facets reached from the cap's own facets
+/// across edges through facets of its structure's background patch that
+/// face along its normal and lie at most `reach_mm` inside its plane, in
+/// its cylinder (so no other part of the surface is drawn onto the cap).
+fn rim_vertices(
+    mesh: &ConformingMesh,
+    k: usize,
     reach_mm: f64,
     other_patch: &[bool],
 ) -> Vec<usize> {
+    let cap = &mesh.caps[k];
     let v = &mesh.volume.vertices;
-    let mut out: Vec<(f64, usize)> = Vec::new();
-    for (f, p) in mesh.facets.iter().zip(&mesh.patches) {
+    let rim = |i: usize| {
+        let (f, p) = (mesh.facets[i], mesh.patches[i]);
         if p.inside != cap.structure() || p.outside.is_some() {
-            continue;
+            return false;
         }
-        let [a, b, c] = f.map(|i| v[i as usize]);
-        let Some(normal) = crate::geom::normalize(crate::geom::cross(
-            crate::geom::sub(b, a),
-            crate::geom::sub(c, a),
-        )) else {
-            continue;
-        };
-        let placed = f.map(|i| cap.place(v[i as usize]));
-        let near = placed
-            .iter()
-            .all(|&(t, r)| t >= -reach_mm && t <= 0.01 && r <= cap.zone_radius_mm);
-        if near && crate::geom::dot(normal, cap.normal) >= 0.8 {
-            for (k, &i) in f.iter().enumerate() {
-                if !other_patch[i as usize] {
-                    out.push((placed[k].0.abs(), i as usize));
+        let near = f.iter().all(|&c| {
+            let (t, r) = cap.place(v[c as usize]);
+            t >= -reach_mm && t <= 0.01 && r <= cap.zone_radius_mm
+        });
+        near && facet_normal(mesh, i as u32).is_some_and(|n| crate::geom::dot(n, cap.normal) >= 0.8)
+    };
+    let mut by_edge: std::collections::HashMap<(u32, u32), Vec<usize>> =
+        std::collections::HashMap::new();
+    for i in (0..mesh.facets.len()).filter(|&i| rim(i)) {
+        let f = mesh.facets[i];
+        for e in 0..3 {
+            let (a, b) = (f[e], f[(e + 1) % 3]);
+            by_edge.entry((a.min(b), a.max(b))).or_default().push(i);
+        }
+    }
+    let mut reached: std::collections::BTreeSet<usize> = (0..mesh.facets.len())
+        .filter(|&i| mesh.facet_caps.get(i) == Some(&Some(k as u8)))
+        .collect();
+    let mut queue: Vec<usize> = reached.iter().copied().collect();
+    while let Some(i) = queue.pop() {
+        let f = mesh.facets[i];
+        for e in 0..3 {
+            let (a, b) = (f[e], f[(e + 1) % 3]);
+            for &j in by_edge.get(&(a.min(b), a.max(b))).into_iter().flatten() {
+                if reached.insert(j) {
+                    queue.push(j);
                 }
             }
         }
     }
+    let mut out: Vec<(f64, usize)> = reached
+        .iter()
+        .flat_map(|&i| mesh.facets[i])
+        .filter(|&c| !other_patch[c as usize])
+        .map(|c| (cap.place(v[c as usize]).0.abs(), c as usize))
+        .collect();
     out.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
-    out.dedup_by_key(|x| x.1);
     let mut seen = std::collections::BTreeSet::new();
     out.into_iter()
         .filter(|x| seen.insert(x.1))

@@ -45,11 +45,47 @@ def triangles(mesh):
 
 
 def intersecting_faces(mesh):
+    """Faces pymeshlab finds self-intersecting, less the pairs of exactly
+    coplanar faces it flags that are disjoint in double precision: on the
+    flat vessel caps (every corner on the cap's plane to 1e-15 mm) its
+    test, which does not compute in our doubles, reports neighbouring
+    coplanar faces that do not overlap (seen on the real map's caps:
+    faces 1 mm apart)."""
+    points = np.asarray(mesh.points, dtype=np.float64)
+    faces = triangles(mesh)
     ms = pymeshlab.MeshSet()
-    ms.add_mesh(pymeshlab.Mesh(vertex_matrix=np.asarray(mesh.points, dtype=np.float64),
-                               face_matrix=np.asarray(triangles(mesh), dtype=np.int32)))
+    ms.add_mesh(pymeshlab.Mesh(vertex_matrix=points, face_matrix=np.asarray(faces, dtype=np.int32)))
     ms.compute_selection_by_self_intersections_per_face()
-    return ms.current_mesh().selected_face_number()
+    flagged = np.nonzero(ms.current_mesh().face_selection_array())[0]
+    def apart(i, j):
+        a, b = points[faces[i]], points[faces[j]]
+        boxes_apart = (a.max(0) < b.min(0) - 1e-9).any() or (b.max(0) < a.min(0) - 1e-9).any()
+        return boxes_apart or disjoint_coplanar(points, faces[i], faces[j])
+    return sum(1 for i in flagged if any(not apart(i, j) for j in flagged if j != i))
+
+
+def disjoint_coplanar(points, a, b):
+    """Whether triangles a and b (vertex indices) lie in one plane (to
+    1e-9 mm) and their interiors are disjoint there (a separating axis
+    among their edge normals; touching along a shared edge or vertex is
+    disjoint). False when they are not coplanar."""
+    A, B = points[a], points[b]
+    n = np.cross(A[1] - A[0], A[2] - A[0])
+    n /= np.linalg.norm(n)
+    if np.abs((np.vstack([A, B]) - A[0]) @ n).max() > 1e-9:
+        return False
+    u = A[1] - A[0]
+    u /= np.linalg.norm(u)
+    w = np.cross(n, u)
+    P, Q = (A - A[0]) @ np.c_[u, w], (B - A[0]) @ np.c_[u, w]
+    for T in (P, Q):
+        for k in range(3):
+            e = T[(k + 1) % 3] - T[k]
+            axis = np.array([-e[1], e[0]])
+            p, q = P @ axis, Q @ axis
+            if p.max() <= q.min() + 1e-12 or q.max() <= p.min() + 1e-12:
+                return True
+    return False
 
 
 @pytest.mark.parametrize("name", CASES)

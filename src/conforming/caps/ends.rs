@@ -22,7 +22,10 @@ const END_LENGTH_MM: f64 = 30.0;
 const FULL_SECTION: f64 = 0.8;
 /// A PA end closer than this (mm) to a ventricle is the blind end of an
 /// atretic trunk, not an outlet.
-const ATRETIC_STUMP_MM: f64 = 12.0;
+const ATRETIC_STUMP_MM: f64 = 20.0;
+/// An atrial end wider than this fraction of the atrium's equivalent
+/// radius is a lobe of the atrium itself, not a vein.
+const MAX_VEIN_FRACTION: f64 = 0.7;
 
 /// Why an end found was not capped.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]
@@ -41,6 +44,8 @@ pub enum EndSkip {
     AtreticStump,
     /// No full cross-section to cut at.
     TooShort,
+    /// An atrial "end" as wide as the atrium (a lobe of it, not a vein).
+    TooWide,
 }
 
 /// An end found but not capped.
@@ -91,9 +96,10 @@ pub(super) fn find_ends(map: &LabelMap) -> (Vec<End>, Vec<SkippedEnd>) {
             continue;
         }
         let g = geodesic(map, &grid, s.label(), &roots);
-        for (tip, persistence) in persistent_tips(map, &grid, s.label(), &g) {
-            // Below its persistence, so the piece is this branch alone.
-            let length = (0.9 * persistence).min(END_LENGTH_MM);
+        for (tip, free_length) in persistent_tips(map, &grid, s.label(), &g) {
+            // Short of where another branch joins, so the piece is this
+            // branch alone.
+            let length = (0.9 * free_length).min(END_LENGTH_MM);
             let piece = end_piece(map, &grid, s.label(), &g, tip, length);
             let geometry = end_geometry(&grid, &g, &piece, tip, length, s);
             let plane = geometry.as_ref().ok().map(|e| (e.origin, e.axis));
@@ -246,7 +252,8 @@ fn geodesic(map: &LabelMap, grid: &Grid, label: u8, seeds: &[usize]) -> Vec<f32>
 /// from the farthest down; where two branches meet, the one whose tip is
 /// nearer the root ends there, and its tip counts when it rose at least
 /// [`MIN_PERSISTENCE_MM`] above the meeting point. The farthest tip of all
-/// always counts. Returns (tip voxel, persistence mm).
+/// always counts. Returns each tip with its free length (mm of geodesic
+/// distance down to where its branch first meets another persistent one).
 fn persistent_tips(map: &LabelMap, grid: &Grid, label: u8, g: &[f32]) -> Vec<(usize, f64)> {
     let mut order: Vec<usize> = (0..g.len())
         .filter(|&v| map.data[v] == label && g[v].is_finite())
@@ -258,6 +265,8 @@ fn persistent_tips(map: &LabelMap, grid: &Grid, label: u8, g: &[f32]) -> Vec<(us
     let mut id = vec![u32::MAX; g.len()];
     let mut parent: Vec<u32> = Vec::with_capacity(order.len());
     let mut tip: Vec<usize> = Vec::with_capacity(order.len());
+    // Per component: the highest level at which a persistent branch joined.
+    let mut joined: Vec<f32> = Vec::with_capacity(order.len());
     let mut out = Vec::new();
     fn find(parent: &mut [u32], mut x: u32) -> u32 {
         while parent[x as usize] != x {
@@ -271,6 +280,7 @@ fn persistent_tips(map: &LabelMap, grid: &Grid, label: u8, g: &[f32]) -> Vec<(us
         id[v] = me;
         parent.push(me);
         tip.push(v);
+        joined.push(f32::NEG_INFINITY);
         for (w, _) in grid.neighbours(v) {
             if id[w] == u32::MAX {
                 continue;
@@ -285,14 +295,17 @@ fn persistent_tips(map: &LabelMap, grid: &Grid, label: u8, g: &[f32]) -> Vec<(us
                 g[p] > g[q] || (g[p] == g[q] && p < q)
             };
             let (old, young) = if older(a, b) { (a, b) } else { (b, a) };
-            let rise = f64::from(g[tip[young as usize]] - g[v]);
-            if rise >= MIN_PERSISTENCE_MM {
-                out.push((tip[young as usize], rise));
+            let t = tip[young as usize];
+            if f64::from(g[t] - g[v]) >= MIN_PERSISTENCE_MM {
+                let floor = g[v].max(joined[young as usize]);
+                out.push((t, f64::from(g[t] - floor)));
+                joined[old as usize] = joined[old as usize].max(g[v]);
             }
             parent[young as usize] = old;
         }
     }
-    out.push((top, f64::from(g[top])));
+    let root = find(&mut parent, id[top]);
+    out.push((top, f64::from(g[top] - joined[root as usize].max(0.0))));
     out.sort_by(|a, b| b.1.total_cmp(&a.1).then(a.0.cmp(&b.0)));
     out
 }
@@ -462,11 +475,31 @@ fn check_cut(map: &LabelMap, grid: &Grid, piece: &[usize], e: End) -> Result<End
     Ok(e)
 }
 
-/// The anatomical rules of the module docs that turn an end away.
+/// The anatomical rules of the module docs that turn an end away. Atrial
+/// ends are judged by where they lie from the atrium's centroid (`up`,
+/// `forward`: components of the unit direction), which a bend in the
+/// vein's last centimetres does not change as it changes the axis.
 fn anatomy_check(map: &LabelMap, grid: &Grid, e: End) -> Result<End, EndSkip> {
+    let atrium = matches!(e.structure, Structure::LA | Structure::RA);
+    if atrium && e.radius_mm > MAX_VEIN_FRACTION * equivalent_radius(map, e.structure) {
+        return Err(EndSkip::TooWide);
+    }
+    let from_centre = || {
+        let c = centroid(map, e.structure);
+        normalize(sub(e.origin, c)).unwrap_or([0.0; 3])
+    };
     match e.structure {
-        Structure::RA if e.axis[2].abs() < 0.5 => Err(EndSkip::Appendage),
-        Structure::LA if e.axis[1] > 0.3 => Err(EndSkip::Appendage),
+        Structure::RA => {
+            let d = from_centre();
+            let (up, forward) = (d[2], d[1]);
+            let cava = up <= -0.4 || (up >= 0.4 && up >= forward + 0.2);
+            if cava {
+                Ok(e)
+            } else {
+                Err(EndSkip::Appendage)
+            }
+        }
+        Structure::LA if e.axis[1] > 0.3 || from_centre()[1] > 0.5 => Err(EndSkip::Appendage),
         Structure::PA => {
             let ventricle = |l: u8| l == Structure::LV.label() || l == Structure::RV.label();
             let near = (0..map.data.len())
@@ -480,4 +513,10 @@ fn anatomy_check(map: &LabelMap, grid: &Grid, e: End) -> Result<End, EndSkip> {
         }
         _ => Ok(e),
     }
+}
+
+/// Radius (mm) of the sphere with the structure's voxel volume.
+fn equivalent_radius(map: &LabelMap, s: Structure) -> f64 {
+    let volume = map.count(s) as f64 * map.voxel_volume();
+    (3.0 * volume / (4.0 * std::f64::consts::PI)).cbrt()
 }
