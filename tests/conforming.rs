@@ -252,7 +252,7 @@ fn write_fluid_laplace_reference(mesh: &ConformingMesh, out: &Path) {
         }
     }
     let k = Stiffness::assemble(&fluid.volume.vertices, &fluid.volume.tets).unwrap();
-    let s = solve_dirichlet(&k, &fixed, 1e-13, 200_000).unwrap();
+    let s = solve_dirichlet(&k, &fixed, 1e-10, 100_000).unwrap();
     let arrays = chdmesh::meshio::VolumeArrays {
         point_scalars: vec![("u".into(), s.u)],
         ..Default::default()

@@ -206,8 +206,10 @@ def test_opencarp_files_match_the_volume():
 
 
 def test_scikit_fem_solves_a_laplace_problem_on_the_exported_fluid():
-    """LV endocardium 1, aortic wall 0 on the fluid domain (every pool
-    together), against our solution (tests/conforming.rs writes it)."""
+    """LV endocardium 1, aortic wall and outlet cap 0 on the fluid domain
+    (every pool together), against our solution (tests/conforming.rs writes
+    it from the volume read back, where the aortic cap is still part of
+    ao_background)."""
     import skfem
     from skfem.models.poisson import laplace
     dir = case()
@@ -215,8 +217,10 @@ def test_scikit_fem_solves_a_laplace_problem_on_the_exported_fluid():
     p, t = m.points, m.cells_dict["tetra"]
     A = laplace.assemble(skfem.Basis(skfem.MeshTet(p.T.copy(), t.T.copy()), skfem.ElementTetP1()))
     x, fixed = np.zeros(len(p)), []
-    for face, value in [("ao_background", 0.0), ("lv_myo", 1.0)]:
-        f = pv.read(dir / "svmp" / "fluid" / "mesh-surfaces" / f"{face}.vtp")
+    faces = dir / "svmp" / "fluid" / "mesh-surfaces"
+    assert (faces / "ao_outlet.vtp").is_file(), "the aortic outlet is capped"
+    for face, value in [("ao_background", 0.0), ("ao_outlet", 0.0), ("lv_myo", 1.0)]:
+        f = pv.read(faces / f"{face}.vtp")
         n = np.asarray(f.point_data["GlobalNodeID"]) - 1
         x[n] = value
         fixed.append(n)
