@@ -41,11 +41,11 @@ fn the_shipped_base_has_its_nine_openings_and_no_appendage_cap() {
     assert_eq!(tags.len(), report.caps.len(), "tags are unique");
 }
 
-/// Real-style phantoms of four types: every opening of the base's design
-/// is found and named as designed (PuA's atretic trunk is a blind end, not
-/// an outlet; this PuA subject's SVC is missed). Extra ends are a known
-/// gap: some subjects also get a second SVC, an arterial branch stub or a
-/// fifth vein (see issue 21's closing note).
+/// Real-style phantoms of four types: exactly the openings of the base's
+/// design, named as designed (PuA's atretic trunk is a blind end, not an
+/// outlet). TGA has them all and more: the re-routed arteries overshoot
+/// the arch into blind ends that are capped too, a known gap (issue 21's
+/// notes).
 #[test]
 fn real_style_phantoms_have_the_designed_caps() {
     for (i, d) in ["Normal", "VSD+ToF", "VSD+TGA", "VSD+PuA"]
@@ -61,14 +61,11 @@ fn real_style_phantoms_have_the_designed_caps() {
         let (_, map) = generate_subject(&plan, &CohortOptions::default()).unwrap();
         let report = find_caps(&map);
         let found = names(&report.caps);
-        if *d == "VSD+PuA" {
-            // This subject's SVC end is missed (a known gap, closing note);
-            // the arterial caps must all be there.
-            for a in ["Ao_outlet", "PA_left", "PA_right"] {
-                assert!(found.contains(a), "{d}: {found:?}");
-            }
-        } else {
+        if *d == "VSD+TGA" {
+            // The re-routed arteries' blind overshoots add ends (issue 21's note).
             assert!(found.is_superset(&designed()), "{d}: {found:?}");
+        } else {
+            assert_eq!(found, designed(), "{d}");
         }
         if *d == "VSD+PuA" {
             assert!(
