@@ -621,11 +621,8 @@ pub fn mesh_label_map(map: &LabelMap, opts: &ConformingOptions) -> Result<Confor
         return Err(Error::Invalid(format!("Mesh_3 produced no cell ({log})")));
     }
     let ml = |c: usize| c as f64 * map.voxel_volume() / 1000.0;
-    let (mut voxel_ml, mut cleaned_ml) = ([0.0; 8], [0.0; 8]);
-    for l in 0..8 {
-        voxel_ml[l] = ml(kept[l]) - cap_report.cut_ml[l];
-        cleaned_ml[l] = ml(counts[l] - kept[l]);
-    }
+    let voxel_ml = std::array::from_fn(|l| ml(kept[l]) - cap_report.cut_ml[l]);
+    let cleaned_ml = std::array::from_fn(|l| ml(counts[l] - kept[l]));
     Ok(Conformed {
         mesh,
         lost,
