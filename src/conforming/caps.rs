@@ -211,7 +211,7 @@ pub fn find_caps(map: &LabelMap) -> CapReport {
     for cap in &caps {
         let label = cap.structure().label();
         let cut = (0..map.data.len())
-            .filter(|&v| map.data[v] == label && cap.cuts(voxel_world(map, v)))
+            .filter(|&v| map.data[v] == label && cap.cuts(map.voxel_world(v)))
             .count();
         cut_ml[label as usize] += cut as f64 * map.voxel_volume() / 1000.0;
     }
@@ -221,15 +221,6 @@ pub fn find_caps(map: &LabelMap) -> CapReport {
         notes,
         cut_ml,
     }
-}
-
-fn voxel_world(map: &LabelMap, v: usize) -> [f64; 3] {
-    let [nx, ny, _] = map.dims;
-    map.world([
-        (v % nx) as f64,
-        ((v / nx) % ny) as f64,
-        (v / (nx * ny)) as f64,
-    ])
 }
 
 /// Names the ends (module docs) and numbers repeated names.

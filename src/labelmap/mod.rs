@@ -100,6 +100,17 @@ impl LabelMap {
         [w[0], w[1], w[2]]
     }
 
+    /// World position (mm) of the centre of voxel `v` (linear index, x
+    /// fastest).
+    pub fn voxel_world(&self, v: usize) -> [f64; 3] {
+        let [nx, ny, _] = self.dims;
+        self.world([
+            (v % nx) as f64,
+            ((v / nx) % ny) as f64,
+            (v / (nx * ny)) as f64,
+        ])
+    }
+
     /// Voxel count of every label value 0..=7.
     pub fn label_counts(&self) -> [usize; 8] {
         let mut c = [0usize; 8];

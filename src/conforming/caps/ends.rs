@@ -122,17 +122,17 @@ pub(super) fn find_ends(map: &LabelMap) -> (Vec<End>, Vec<SkippedEnd>) {
 
 /// Voxel geometry of a map: sizes, steps to the 26 neighbours and their
 /// lengths (mm).
-struct Grid {
+struct Grid<'a> {
+    map: &'a LabelMap,
     dims: [usize; 3],
-    affine: nalgebra::Matrix4<f64>,
     /// Largest voxel side (mm).
     h: f64,
     voxel_mm3: f64,
     steps: Vec<([isize; 3], f32)>,
 }
 
-impl Grid {
-    fn of(map: &LabelMap) -> Grid {
+impl<'a> Grid<'a> {
+    fn of(map: &'a LabelMap) -> Grid<'a> {
         let s = map.spacing();
         let mut steps = Vec::with_capacity(26);
         for dk in -1..=1isize {
@@ -147,8 +147,8 @@ impl Grid {
             }
         }
         Grid {
+            map,
             dims: map.dims,
-            affine: map.affine,
             h: s.iter().cloned().fold(0.0, f64::max),
             voxel_mm3: map.voxel_volume(),
             steps,
@@ -161,9 +161,7 @@ impl Grid {
     }
 
     fn world(&self, v: usize) -> [f64; 3] {
-        let [i, j, k] = self.ijk(v);
-        let w = self.affine * nalgebra::Vector4::new(i as f64, j as f64, k as f64, 1.0);
-        [w[0], w[1], w[2]]
+        self.map.voxel_world(v)
     }
 
     /// The 6 face neighbours of `v` inside the grid.
