@@ -29,6 +29,9 @@
 //!    ([`remove_slivers`]: flips, drops and moves of slivers flat on a
 //!    patch, smoothing, vertex insertion, patch vertices slid within nearly
 //!    flat patches), then pinches checked again.
+//! 8. Floating islands dropped ([`drop_floating_islands`]): a piece of a
+//!    structure, not its largest, that the blur cut off from the rest and
+//!    that touches nothing but background.
 //!
 //! Structures present in the map that the blurred argmax loses (a
 //! one-voxel structure, a sheet thinner than the blur) are listed in
@@ -48,8 +51,10 @@ use crate::mesh3;
 
 pub mod caps;
 pub mod domains;
+mod islands;
 mod pinch;
 mod slivers;
+pub use islands::{drop_floating_islands, Islands};
 pub use pinch::{pinches, repair_pinches, PinchRepair};
 pub use slivers::{remove_slivers, SliverRemoval};
 
@@ -93,8 +98,11 @@ impl std::fmt::Display for VolumeKind {
     }
 }
 
-/// Steps 6 and 7 of the module docs.
-fn repair_cells(volume: &mut TetMesh, sliver_target_deg: f64) -> (PinchRepair, SliverRemoval) {
+/// Steps 6 to 8 of the module docs.
+fn repair_cells(
+    volume: &mut TetMesh,
+    sliver_target_deg: f64,
+) -> (PinchRepair, SliverRemoval, Islands) {
     let mut pinches = repair_pinches(volume);
     let slivers = remove_slivers(volume, sliver_target_deg);
     // The sliver moves keep every patch a manifold; checked, as the repair
@@ -103,7 +111,8 @@ fn repair_cells(volume: &mut TetMesh, sliver_target_deg: f64) -> (PinchRepair, S
     pinches.relabelled += after.relabelled;
     pinches.removed += after.removed;
     pinches.left = after.left;
-    (pinches, slivers)
+    let islands = drop_floating_islands(volume);
+    (pinches, slivers, islands)
 }
 
 /// The mesher's settings (mm and degrees).
@@ -278,6 +287,9 @@ pub struct ConformingMesh {
     /// patch (`S|background`) and are also named as the cap.
     pub caps: Vec<caps::Cap>,
     pub facet_caps: Vec<Option<u8>>,
+    /// Which pool|pool interfaces are open in the fluid
+    /// ([`domains::Passages`]; a volume read back has the by-kind default).
+    pub passages: domains::Passages,
 }
 
 impl ConformingMesh {
@@ -341,6 +353,7 @@ impl ConformingMesh {
             patches,
             caps: Vec::new(),
             facet_caps: Vec::new(),
+            passages: domains::Passages::default(),
         })
     }
 
@@ -450,6 +463,7 @@ impl ConformingMesh {
             patches: self.patches.clone(),
             caps: self.caps.clone(),
             facet_caps: self.facet_caps.clone(),
+            passages: self.passages.clone(),
         }
     }
 
@@ -461,6 +475,12 @@ impl ConformingMesh {
             caps::tag_facets(&self, &caps, CAP_PLANE_TOLERANCE_MM)
         };
         self.caps = caps;
+        self
+    }
+
+    /// The same mesh with `passages` open in its fluid.
+    pub fn with_passages(mut self, passages: domains::Passages) -> ConformingMesh {
+        self.passages = passages;
         self
     }
 
@@ -538,6 +558,8 @@ pub struct Conformed {
     pub pinches: PinchRepair,
     /// The sliver pass after Mesh_3.
     pub slivers: SliverRemoval,
+    /// Floating pieces of structures dropped after meshing.
+    pub islands: Islands,
     /// Voxel volume (mL) of each label after the cleaning and the caps' cuts
     /// (what was meshed).
     pub voxel_ml: [f64; 8],
@@ -556,6 +578,9 @@ pub struct Conformed {
 /// Largest channel array the mesher allocates (bytes): a 0.5 mm CT crop of
 /// a whole heart needs about 0.3 GB.
 const MAX_CHANNEL_BYTES: usize = 3 << 30;
+
+/// The contact area that makes two pools' interface a passage: `diagnose`'s.
+const MIN_CONTACT: f64 = crate::topology::DEFAULT_MIN_CONTACT_MM2;
 
 /// Meshes every structure of `map` into one conforming mesh (module docs).
 pub fn mesh_label_map(map: &LabelMap, opts: &ConformingOptions) -> Result<Conformed> {
@@ -584,16 +609,7 @@ pub fn mesh_label_map(map: &LabelMap, opts: &ConformingOptions) -> Result<Confor
     let labels: Vec<u8> = std::iter::once(0)
         .chain(present.iter().map(|s| s.label()))
         .collect();
-    let bytes = crop.voxels().saturating_mul(labels.len());
-    if bytes > MAX_CHANNEL_BYTES {
-        return Err(Error::Invalid(format!(
-            "the structures span {:?} voxels: {} label channels would take {:.1} GB (limit {:.1} GB); resample the map to a coarser spacing first (chdmesh resample)",
-            crop.dims,
-            labels.len(),
-            bytes as f64 / 1e9,
-            MAX_CHANNEL_BYTES as f64 / 1e9
-        )));
-    }
+    check_channel_bytes(&crop, labels.len())?;
     let spacing = map.spacing();
     let (channels, cap_report) = capped_channels(map, &crop, &labels, opts);
     let field = mesh3::Field {
@@ -606,10 +622,13 @@ pub fn mesh_label_map(map: &LabelMap, opts: &ConformingOptions) -> Result<Confor
     let complex = mesh3::mesh_field(&field, &seeds, &criteria(map, &crop, opts))?;
     let log = complex.log.clone();
     let mut volume = to_world(complex, map, &crop);
-    let (pinches, slivers) = repair_cells(&mut volume, opts.sliver_target_deg);
+    let (pinches, slivers, islands) = repair_cells(&mut volume, opts.sliver_target_deg);
     // The facets come from the cells alone, so that a mesh read back from
     // volume.vtu has the very same complex.
-    let mut mesh = ConformingMesh::from_volume(volume)?.with_caps(cap_report.caps.clone());
+    let passages = domains::Passages::of_heart(&crate::topology::analyse(map, MIN_CONTACT));
+    let mut mesh = ConformingMesh::from_volume(volume)?
+        .with_caps(cap_report.caps.clone())
+        .with_passages(passages);
     caps::flatten_rims(&mut mesh, 0.5 * opts.edge_mm, opts.sliver_target_deg);
     let cap_shapes = caps::planarity(&mesh);
     let meshed = mesh.structures();
@@ -628,6 +647,7 @@ pub fn mesh_label_map(map: &LabelMap, opts: &ConformingOptions) -> Result<Confor
         lost,
         pinches,
         slivers,
+        islands,
         voxel_ml,
         cleaned_ml,
         seconds: clock.elapsed().as_secs_f64(),
@@ -635,6 +655,22 @@ pub fn mesh_label_map(map: &LabelMap, opts: &ConformingOptions) -> Result<Confor
         caps: cap_report,
         cap_shapes,
     })
+}
+
+/// The mesher's `channels` label channels over `crop` fit
+/// [`MAX_CHANNEL_BYTES`] (checked before allocating).
+fn check_channel_bytes(crop: &Window, channels: usize) -> Result<()> {
+    let bytes = crop.voxels().saturating_mul(channels);
+    if bytes > MAX_CHANNEL_BYTES {
+        return Err(Error::Invalid(format!(
+            "the structures span {:?} voxels: {} label channels would take {:.1} GB (limit {:.1} GB); resample the map to a coarser spacing first (chdmesh resample)",
+            crop.dims,
+            channels,
+            bytes as f64 / 1e9,
+            MAX_CHANNEL_BYTES as f64 / 1e9
+        )));
+    }
+    Ok(())
 }
 
 /// The label channels with the vessels' ends cut flat ([`caps`]) when

@@ -6,6 +6,7 @@ use std::collections::BTreeSet;
 
 use chdmesh::anatomy::{Diagnosis, LabelConvention, Structure};
 use chdmesh::conforming::caps::{find_caps, planarity, EndSkip};
+use chdmesh::conforming::domains::{domain_mesh, Domain};
 use chdmesh::conforming::{mesh_label_map, ConformingOptions};
 use chdmesh::dataset::Split;
 use chdmesh::labelmap::{nifti, LabelMap};
@@ -119,6 +120,14 @@ fn meshed_caps_are_flat_outward_and_exported() {
             }
         }
     }
+    // The fluid: every valve of ToF (an aorta over both ventricles) and the
+    // VSD open, every other contact closed; one piece.
+    assert_eq!(
+        mesh.passages.names(),
+        ["LV|RV", "LV|LA", "LV|Ao", "RV|RA", "RV|Ao", "RV|PA"]
+    );
+    let fluid = domain_mesh(mesh, Domain::Fluid).unwrap();
+    assert_eq!(fluid.pieces().len(), 1, "{:?}", fluid.pieces());
     let q = chdmesh::validate::validate_conforming("capmesh", mesh, &Default::default()).unwrap();
     let conf = q.conforming.as_ref().unwrap();
     assert_eq!((conf.inverted_tets, conf.complex_crossings), (0, 0));

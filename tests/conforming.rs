@@ -5,6 +5,7 @@ use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
 
 use chdmesh::anatomy::{Diagnosis, Structure};
+use chdmesh::conforming::domains::{domain_mesh, Domain};
 use chdmesh::conforming::{mesh_label_map, ConformingMesh, ConformingOptions};
 use chdmesh::labelmap::{resample, LabelMap};
 use chdmesh::validate;
@@ -229,26 +230,39 @@ fn mesh_writes_a_conforming_volume() {
     ] {
         assert!(out.join(f).is_file(), "{f} missing");
     }
-    write_fluid_laplace_reference(&mesh, &out);
+    // The volume read back has no passages of its own: they are in info.json.
+    let info: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("info.json")).unwrap()).unwrap();
+    let passages: chdmesh::conforming::domains::Passages =
+        serde_json::from_value(info["fluid_passages"].clone()).unwrap();
+    assert_eq!(passages.names(), ["LV|LA", "LV|Ao", "RV|RA", "RV|PA"]);
+    write_fluid_laplace_reference(&mesh.with_passages(passages), &out);
 }
 
-/// Our own solution of a Laplace problem on the fluid domain, LV
-/// endocardium (face `lv_myo`) 1 and aortic wall (`ao_background`) 0,
-/// over the exported fluid mesh's nodes, for scikit-fem to reproduce from
-/// the exported files (tests/python/test_exports.py).
+/// Our own solution of a Laplace problem on the fluid domain, over the
+/// exported fluid mesh's nodes, for scikit-fem to reproduce from the
+/// exported files (tests/python/test_exports.py): each ventricle's
+/// endocardium (`lv_myo`, `rv_myo`) 1, the great arteries' walls
+/// (`ao_background`, `pa_background`) 0. The normal heart's fluid is two
+/// pieces (left and right heart, its contacts closed), each with both.
 fn write_fluid_laplace_reference(mesh: &ConformingMesh, out: &Path) {
-    use chdmesh::conforming::domains::{boundary_faces, domain_mesh, Domain};
     use chdmesh::fibres::laplace::{solve_dirichlet, Stiffness};
     let fluid = domain_mesh(mesh, Domain::Fluid).unwrap();
-    let mut local = vec![u32::MAX; mesh.volume.vertices.len()];
-    for (i, &v) in fluid.nodes.iter().enumerate() {
-        local[v as usize] = i as u32;
-    }
-    let faces = boundary_faces(mesh, Domain::Fluid);
+    assert!(fluid.closed_facets > 0 && fluid.split_nodes > 0);
+    let pieces: Vec<Vec<Structure>> = fluid.pieces().into_iter().map(|p| p.0).collect();
+    use Structure::{Ao, LA, LV, PA, RA, RV};
+    assert_eq!(pieces.len(), 2, "left and right heart: {pieces:?}");
+    assert!(pieces.contains(&vec![LV, LA, Ao]) && pieces.contains(&vec![RV, RA, PA]));
+    let faces: std::collections::BTreeMap<_, _> = fluid.faces.iter().cloned().collect();
     let mut fixed = vec![None; fluid.nodes.len()];
-    for (face, value) in [("ao_background", 0.0), ("lv_myo", 1.0)] {
+    for (face, value) in [
+        ("ao_background", 0.0),
+        ("pa_background", 0.0),
+        ("lv_myo", 1.0),
+        ("rv_myo", 1.0),
+    ] {
         for v in faces[face].iter().flatten() {
-            fixed[local[*v as usize] as usize] = Some(value);
+            fixed[*v as usize] = Some(value);
         }
     }
     let k = Stiffness::assemble(&fluid.volume.vertices, &fluid.volume.tets).unwrap();
@@ -262,7 +276,7 @@ fn write_fluid_laplace_reference(mesh: &ConformingMesh, out: &Path) {
 }
 
 #[test]
-fn vsd_template_has_an_lv_rv_patch_and_normal_none() {
+fn vsd_template_has_an_lv_rv_opening_and_normal_two_separate_sides() {
     let model = chdmesh::model::checkpoint::load(Path::new(util::DEFAULT_MODEL)).unwrap();
     let cache = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("target/conforming-cache");
     let opts = chdmesh::generate::TemplateOptions {
@@ -274,14 +288,21 @@ fn vsd_template_has_an_lv_rv_patch_and_normal_none() {
         let t = chdmesh::generate::type_template(&model, &d, &opts, &cache).unwrap();
         let mesh = t.conforming.expect("a conforming template");
         let areas = mesh.patch_areas();
-        areas
+        // The fluid: one piece through the VSD, else left and right heart.
+        let fluid = domain_mesh(&mesh, Domain::Fluid).unwrap();
+        let open = mesh.passages.is_open(Structure::LV, Structure::RV);
+        let area = areas
             .iter()
             .find(|(p, _)| p.inside == Structure::LV && p.outside == Some(Structure::RV))
-            .map(|(_, a)| *a)
+            .map(|(_, a)| *a);
+        (area, open, fluid.pieces())
     };
-    let vsd = lv_rv("VSD").expect("the VSD template has an LV|RV patch");
+    let (vsd, open, pieces) = lv_rv("VSD");
+    let vsd = vsd.expect("the VSD template has an LV|RV patch");
     assert!(vsd > 8.0, "VSD opening {vsd} mm^2");
-    assert_eq!(lv_rv("Normal"), None);
+    assert_eq!((open, pieces.len()), (true, 1), "{pieces:?}");
+    let (area, open, pieces) = lv_rv("Normal");
+    assert_eq!((area, open, pieces.len()), (None, false, 2), "{pieces:?}");
 }
 
 #[test]

@@ -13,7 +13,7 @@ use crate::conforming::ConformingMesh;
 use crate::error::Result;
 
 /// Bumped when the file's meaning changes.
-const INFO_VERSION: u32 = 1;
+const INFO_VERSION: u32 = 2;
 
 /// Where a mesh came from.
 #[derive(Clone, Debug, Serialize)]
@@ -51,6 +51,9 @@ struct Info<'a> {
     patches: Vec<PatchInfo>,
     /// Each vessel cap: tag, flow, plane, area and flatness.
     caps: Vec<CapInfo>,
+    /// The pool pairs open to flow in the fluid (`LA|LV`, ...); every
+    /// other pool|pool patch is a wall on both sides.
+    fluid_passages: &'a crate::conforming::domains::Passages,
 }
 
 #[derive(Serialize)]
@@ -81,6 +84,10 @@ struct PatchInfo {
     inside: &'static str,
     outside: &'static str,
     area_mm2: f64,
+    /// For a pool against a pool: open to flow in the fluid, or closed (a
+    /// wall on each side: [`crate::conforming::domains::Passages`]).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    open_in_fluid: Option<bool>,
 }
 
 /// Writes `dir/info.json` for `mesh`; returns its path.
@@ -103,6 +110,10 @@ pub fn write_info(
             inside: p.inside.name(),
             outside: p.outside.map_or("background", Structure::name),
             area_mm2,
+            open_in_fluid: p
+                .outside
+                .filter(|o| o.is_blood_pool() && p.inside.is_blood_pool())
+                .map(|o| mesh.passages.is_open(p.inside, o)),
         })
         .collect();
     for p in &patches {
@@ -146,6 +157,7 @@ pub fn write_info(
         ]),
         patches,
         caps,
+        fluid_passages: &mesh.passages,
     };
     let path = dir.join("info.json");
     crate::fsutil::write_atomic(&path, &serde_json::to_vec_pretty(&info)?)?;

@@ -34,7 +34,7 @@ pub fn write_svmp_domains(
             continue;
         };
         let folder = dir.join(domain.name());
-        crate::svmp::write_mesh_complete(&folder, &d.volume, &d.faces)?;
+        crate::svmp::write_mesh_complete(&folder, &d.volume, &d.face_surfaces())?;
         written.push(folder.clone());
         if let (Domain::Solid, Some(f)) = (domain, fibres) {
             written.extend(write_fibre_families(&folder, &d, f)?);

@@ -31,7 +31,7 @@ use crate::model::checkpoint::LoadedModel;
 use crate::model::template::type_template_refined;
 
 /// Bumped whenever what the cache holds, or how it is made, changes.
-const TEMPLATE_CACHE_VERSION: u32 = 7;
+const TEMPLATE_CACHE_VERSION: u32 = 8;
 
 #[derive(Clone, Debug)]
 pub struct TemplateOptions {
@@ -296,6 +296,7 @@ fn write_conforming_cache(
             "tets": mesh.volume.tets.len(),
             "patches": crate::conforming::patch_table(mesh),
             "caps": mesh.caps,
+            "passages": mesh.passages,
         });
         let json = serde_json::to_string_pretty(&meta)?;
         crate::fsutil::write_atomic(&tmp.join("template.json"), json.as_bytes())
@@ -305,15 +306,23 @@ fn write_conforming_cache(
 /// The caps recorded in a cached template's `template.json` (tagged again
 /// on the cached volume, which gives the same facets).
 fn cached_caps(path: &Path) -> Result<Vec<crate::conforming::caps::Cap>> {
+    Ok(cached_field(path, "caps")?.unwrap_or_default())
+}
+
+/// The fluid passages recorded in a cached template's `template.json`.
+fn cached_passages(path: &Path) -> Result<crate::conforming::domains::Passages> {
+    cached_field(path, "passages")?
+        .ok_or_else(|| Error::format(path, "no \"passages\" (a cache from an older version)"))
+}
+
+/// Field `name` of a cached template's `template.json`, None when absent.
+fn cached_field<T: serde::de::DeserializeOwned>(path: &Path, name: &str) -> Result<Option<T>> {
     let text = std::fs::read(path).map_err(|e| Error::io(path, e))?;
     let meta: serde_json::Value =
         serde_json::from_slice(&text).map_err(|e| Error::format(path, e.to_string()))?;
-    match meta.get("caps") {
-        None => Ok(Vec::new()),
-        Some(c) => {
-            serde_json::from_value(c.clone()).map_err(|e| Error::format(path, e.to_string()))
-        }
-    }
+    meta.get(name)
+        .map(|c| serde_json::from_value(c.clone()).map_err(|e| Error::format(path, e.to_string())))
+        .transpose()
 }
 
 fn read_cached(dir: &Path, diagnosis: &Diagnosis) -> Result<TypeTemplate> {
@@ -325,7 +334,8 @@ fn read_cached(dir: &Path, diagnosis: &Diagnosis) -> Result<TypeTemplate> {
         let volume = meshio::read_volume(&dir.join("volume.vtu"))?;
         let mesh = ConformingMesh::from_volume(volume)
             .map_err(|e| Error::format(dir, e.to_string()))?
-            .with_caps(cached_caps(&dir.join("template.json"))?);
+            .with_caps(cached_caps(&dir.join("template.json"))?)
+            .with_passages(cached_passages(&dir.join("template.json"))?);
         return Ok(conforming_template(
             *diagnosis,
             label_map,

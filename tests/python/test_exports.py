@@ -168,6 +168,10 @@ def test_svmp_domain_folders_follow_the_loader_rules(domain):
     dir = case() / "svmp" / domain
     vol = pv.read(dir / "mesh-complete.mesh.vtu")
     cells = vol.cells.reshape(-1, 5)[:, 1:]
+    # The loader hashes node coordinates and refuses a mesh where two coincide
+    # (the fluid's split contacts keep their two sides apart).
+    points = np.ascontiguousarray(vol.points, dtype=np.float64)
+    assert len(np.unique(points.view(np.uint64).reshape(-1, 3), axis=0)) == len(points)
     for f in sorted((dir / "mesh-surfaces").glob("*.vtp")):
         s = pv.read(f)
         gid = np.asarray(s.point_data["GlobalNodeID"])
@@ -206,10 +210,11 @@ def test_opencarp_files_match_the_volume():
 
 
 def test_scikit_fem_solves_a_laplace_problem_on_the_exported_fluid():
-    """LV endocardium 1, aortic wall and outlet cap 0 on the fluid domain
-    (every pool together), against our solution (tests/conforming.rs writes
-    it from the volume read back, where the aortic cap is still part of
-    ao_background)."""
+    """Each ventricle's endocardium 1, the great arteries' walls and caps 0
+    on the fluid domain (every pool, cut open along the closed contacts:
+    two pieces, left and right heart), against our solution
+    (tests/conforming.rs writes it from the volume read back, where the
+    caps are still part of ao_background and pa_background)."""
     import skfem
     from skfem.models.poisson import laplace
     dir = case()
@@ -218,12 +223,17 @@ def test_scikit_fem_solves_a_laplace_problem_on_the_exported_fluid():
     A = laplace.assemble(skfem.Basis(skfem.MeshTet(p.T.copy(), t.T.copy()), skfem.ElementTetP1()))
     x, fixed = np.zeros(len(p)), []
     faces = dir / "svmp" / "fluid" / "mesh-surfaces"
-    assert (faces / "ao_outlet.vtp").is_file(), "the aortic outlet is capped"
-    for face, value in [("ao_background", 0.0), ("ao_outlet", 0.0), ("lv_myo", 1.0)]:
+    info = json.loads((dir / "info.json").read_text())
+    caps = [c["name"].lower() for c in info["caps"] if c["structure"] in ("Ao", "PA")]
+    assert "ao_outlet" in caps and "pa_left" in caps, caps
+    walls = [("ao_background", 0.0), ("pa_background", 0.0), ("lv_myo", 1.0), ("rv_myo", 1.0)]
+    for face, value in walls + [(c, 0.0) for c in caps]:
         f = pv.read(faces / f"{face}.vtp")
         n = np.asarray(f.point_data["GlobalNodeID"]) - 1
         x[n] = value
         fixed.append(n)
+    # The closed LA|RA contact is a wall on each side, not a passage.
+    assert (faces / "la_ra.vtp").is_file() and (faces / "ra_la.vtp").is_file()
     u = skfem.solve(*skfem.condense(A, x=x, D=np.unique(np.concatenate(fixed))))
     ours = meshio.read(dir / "fluid-laplace.vtu")
     assert np.array_equal(ours.points.view(np.uint64), p.view(np.uint64))
