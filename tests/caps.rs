@@ -44,9 +44,8 @@ fn the_shipped_base_has_its_nine_openings_and_no_appendage_cap() {
 
 /// Real-style phantoms of four types: exactly the openings of the base's
 /// design, named as designed (PuA's atretic trunk is a blind end, not an
-/// outlet). TGA has them all and more: the re-routed arteries overshoot
-/// the arch into blind ends that are capped too, a known gap (issue 21's
-/// notes).
+/// outlet; TGA's re-routed roots join the real arteries, so they add no
+/// end).
 #[test]
 fn real_style_phantoms_have_the_designed_caps() {
     for (i, d) in ["Normal", "VSD+ToF", "VSD+TGA", "VSD+PuA"]
@@ -62,12 +61,7 @@ fn real_style_phantoms_have_the_designed_caps() {
         let (_, map) = generate_subject(&plan, &CohortOptions::default()).unwrap();
         let report = find_caps(&map);
         let found = names(&report.caps);
-        if *d == "VSD+TGA" {
-            // The re-routed arteries' blind overshoots add ends (issue 21's note).
-            assert!(found.is_superset(&designed()), "{d}: {found:?}");
-        } else {
-            assert_eq!(found, designed(), "{d}");
-        }
+        assert_eq!(found, designed(), "{d}");
         if *d == "VSD+PuA" {
             assert!(
                 report

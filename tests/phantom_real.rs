@@ -50,6 +50,31 @@ fn normal_subjects_keep_every_volume_within_ten_percent_of_the_real_heart() {
     assert!(worst.iter().any(|w| *w > 0.03), "{worst:?}");
 }
 
+/// TGA and DORV re-route the great arteries along new roots that join the
+/// real arteries: each artery stays within 60 % of the real one's volume
+/// (the new roots are longer than the real ones; bent too far, they once
+/// grew loops far outside the heart, 131 mL of aorta).
+#[test]
+fn rerouted_arteries_keep_a_heart_sized_volume() {
+    let opts = CohortOptions::default();
+    for (i, d) in ["VSD+TGA", "ASD+TGA", "VSD+DORV", "VSD+DORV+TGA"]
+        .iter()
+        .enumerate()
+    {
+        for k in 0..2 {
+            let (_, map) = generate_subject(&plan(d, 10 * i + k), &opts).unwrap();
+            let ml = map.voxel_volume() / 1000.0;
+            for s in [Structure::Ao, Structure::PA] {
+                let ratio = map.count(s) as f64 * ml / REAL_HEART_ML[s.index()];
+                assert!(
+                    ratio < 1.6,
+                    "{d} subject {k}: {s} at {ratio:.2} x the real one"
+                );
+            }
+        }
+    }
+}
+
 #[test]
 fn same_seed_gives_byte_identical_real_cohorts_and_another_seed_differs() {
     let dir = tempfile::tempdir().unwrap();

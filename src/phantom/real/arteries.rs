@@ -11,6 +11,9 @@ use crate::labelmap::LabelMap;
 
 /// Clearance (mm) kept between the walls of two new roots.
 const ROOT_CLEARANCE_MM: f64 = 4.0;
+/// Largest move (mm) of a new root's middle control points when two roots
+/// are bent apart (their centrelines move about three quarters of it).
+const MAX_BEND_MM: f64 = 35.0;
 
 /// An open end of a cut artery: the centre, the direction along the
 /// artery (away from its valve) and the radius of its cut face.
@@ -128,30 +131,58 @@ impl NewRoot {
     }
 }
 
-/// Bends two new roots apart until their walls are [`ROOT_CLEARANCE_MM`]
-/// apart: the middle control points move away from the closest pair.
-fn separate(a: &mut NewRoot, b: &mut NewRoot) {
-    for _ in 0..12 {
-        let (pa, pb) = (a.points(1.0), b.points(1.0));
-        let mut worst = (f64::INFINITY, V3::zeros());
-        for (i, p) in pa.iter().enumerate() {
-            let ra = a.radius_at(i as f64 / (pa.len() - 1) as f64);
-            for (j, q) in pb.iter().enumerate() {
-                let rb = b.radius_at(j as f64 / (pb.len() - 1) as f64);
-                let gap = (p - q).norm() - ra - rb;
-                if gap < worst.0 {
-                    worst = (gap, (p - q).try_normalize(1e-9).unwrap_or(V3::z()));
-                }
-            }
+/// Closest distance (mm) between the walls of two new roots' middle
+/// halves. Their ends stay where they are (the two sinuses sit side by
+/// side, their walls touching), so only the middles can be bent apart.
+fn wall_gap(a: &NewRoot, b: &NewRoot) -> f64 {
+    let middle = |r: &NewRoot| {
+        let p = r.points(1.0);
+        let last = (p.len() - 1) as f64;
+        p.into_iter()
+            .enumerate()
+            .map(|(i, x)| (x, i as f64 / last))
+            .filter(|(_, t)| (0.25..=0.75).contains(t))
+            .map(|(x, t)| (x, r.radius_at(t)))
+            .collect::<Vec<_>>()
+    };
+    let (pa, pb) = (middle(a), middle(b));
+    let mut gap = f64::INFINITY;
+    for (p, ra) in &pa {
+        for (q, rb) in &pb {
+            gap = gap.min((p - q).norm() - ra - rb);
         }
-        if worst.0 >= ROOT_CLEARANCE_MM {
-            return;
+    }
+    gap
+}
+
+/// Bends the two new roots of a TGA apart until their walls are
+/// [`ROOT_CLEARANCE_MM`] apart: the aorta's middle control points move
+/// forwards (+y, anterior in the RAS frame) and the pulmonary artery's
+/// backwards, as the arteries of a transposition run (aorta in front), by
+/// at most [`MAX_BEND_MM`] each. Bending along the closest points'
+/// direction instead is unstable where the centrelines cross, and grew
+/// loops far outside the heart.
+fn separate(aorta: &mut NewRoot, pulmonary: &mut NewRoot) -> Result<(), Refusal> {
+    let forward = V3::y();
+    let mut bent = 0.0;
+    loop {
+        let gap = wall_gap(aorta, pulmonary);
+        if gap >= ROOT_CLEARANCE_MM {
+            return Ok(());
         }
-        let push = worst.1 * ((ROOT_CLEARANCE_MM - worst.0) / 2.0 + 1.0);
+        if bent >= MAX_BEND_MM {
+            return Err(format!(
+                "the re-routed roots stay {gap:.1} mm apart after bending them {MAX_BEND_MM} mm"
+            ));
+        }
+        let step = ((ROOT_CLEARANCE_MM - gap) / 2.0)
+            .max(1.0)
+            .min(MAX_BEND_MM - bent);
         for c in 1..3 {
-            a.control[c] += push;
-            b.control[c] -= push;
+            aorta.control[c] += forward * step;
+            pulmonary.control[c] -= forward * step;
         }
+        bent += step;
     }
 }
 
@@ -175,7 +206,7 @@ pub fn reroute(
         };
         let mut new_ao = NewRoot::between(pa_end, &ao.distal_start);
         let mut new_pa = NewRoot::between(ao_end, &pa.distal_start);
-        separate(&mut new_ao, &mut new_pa);
+        separate(&mut new_ao, &mut new_pa)?;
         new_ao.paint(map, Ao);
         new_pa.paint(map, PA);
     } else {
