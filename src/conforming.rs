@@ -611,7 +611,7 @@ pub fn mesh_label_map(map: &LabelMap, opts: &ConformingOptions) -> Result<Confor
         .collect();
     check_channel_bytes(&crop, labels.len())?;
     let spacing = map.spacing();
-    let (channels, cap_report) = capped_channels(map, &crop, &labels, opts);
+    let (channels, mut cap_report) = capped_channels(map, &crop, &labels, opts);
     let field = mesh3::Field {
         dims: crop.dims,
         spacing,
@@ -630,6 +630,7 @@ pub fn mesh_label_map(map: &LabelMap, opts: &ConformingOptions) -> Result<Confor
         .with_caps(cap_report.caps.clone())
         .with_passages(passages);
     caps::flatten_rims(&mut mesh, 0.5 * opts.edge_mm, opts.sliver_target_deg);
+    caps::drop_lost_caps(&mut mesh, &mut cap_report);
     let cap_shapes = caps::planarity(&mesh);
     let meshed = mesh.structures();
     let lost = present

@@ -291,6 +291,15 @@ fn vsd_template_has_an_lv_rv_opening_and_normal_two_separate_sides() {
         // The fluid: one piece through the VSD, else left and right heart.
         let fluid = domain_mesh(&mesh, Domain::Fluid).unwrap();
         let open = mesh.passages.is_open(Structure::LV, Structure::RV);
+        // Every cap listed lies on the mesh (one whose end was dropped with
+        // a floating island is gone from the list too).
+        for (cap, shape) in mesh
+            .caps
+            .iter()
+            .zip(chdmesh::conforming::caps::planarity(&mesh))
+        {
+            assert!(shape.facets > 0, "{}: no facet", cap.name);
+        }
         let area = areas
             .iter()
             .find(|(p, _)| p.inside == Structure::LV && p.outside == Some(Structure::RV))

@@ -223,6 +223,35 @@ pub fn find_caps(map: &LabelMap) -> CapReport {
     }
 }
 
+/// Drops the caps of `mesh` that no facet lies on (their end was on a
+/// piece of the structure that the mesher did not keep: a floating island,
+/// [`crate::conforming::drop_floating_islands`]), from the mesh and from
+/// `report`, each with a note.
+pub fn drop_lost_caps(mesh: &mut ConformingMesh, report: &mut CapReport) {
+    let tagged: std::collections::BTreeSet<u8> =
+        mesh.facet_caps.iter().flatten().copied().collect();
+    let lost: Vec<String> = (0..mesh.caps.len())
+        .filter(|&k| !tagged.contains(&(k as u8)))
+        .map(|k| mesh.caps[k].name.clone())
+        .collect();
+    if lost.is_empty() {
+        return;
+    }
+    for name in &lost {
+        report.notes.push(format!(
+            "{name}: its end lies on a piece of the structure that the meshing cut off and dropped, so no cap"
+        ));
+    }
+    report.caps.retain(|c| !lost.contains(&c.name));
+    let kept = mesh
+        .caps
+        .iter()
+        .filter(|c| !lost.contains(&c.name))
+        .cloned()
+        .collect();
+    *mesh = std::mem::take(mesh).with_caps(kept);
+}
+
 /// Names the ends (module docs) and numbers repeated names.
 fn name_ends(map: &LabelMap, ends: Vec<ends::End>) -> (Vec<Cap>, Vec<String>) {
     let mut named: Vec<(Vessel, ends::End)> = Vec::new();

@@ -31,7 +31,7 @@ use crate::model::checkpoint::LoadedModel;
 use crate::model::template::type_template_refined;
 
 /// Bumped whenever what the cache holds, or how it is made, changes.
-const TEMPLATE_CACHE_VERSION: u32 = 8;
+const TEMPLATE_CACHE_VERSION: u32 = 9;
 
 #[derive(Clone, Debug)]
 pub struct TemplateOptions {
