@@ -155,15 +155,9 @@ impl VolumeIndex {
         let mut parent_of: HashMap<[u32; 3], u32> = HashMap::with_capacity(volume.tets.len() * 3);
         for (t, tet) in volume.tets.iter().enumerate() {
             for skip in 0..4 {
-                let mut f = [0u32; 3];
-                let mut k = 0;
-                for (j, &n) in tet.iter().enumerate() {
-                    if j != skip {
-                        f[k] = n;
-                        k += 1;
-                    }
-                }
-                parent_of.entry(sorted3(f)).or_insert(t as u32);
+                parent_of
+                    .entry(crate::mesh::face_opposite(tet, skip))
+                    .or_insert(t as u32);
             }
         }
         VolumeIndex { node_at, parent_of }

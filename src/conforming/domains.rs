@@ -25,12 +25,11 @@ use std::collections::{BTreeMap, HashMap, HashSet};
 
 use crate::anatomy::Structure;
 use crate::conforming::{ConformingMesh, Patch};
-use crate::mesh::{TetMesh, TriMesh};
+use crate::mesh::{face_opposite, TetMesh, TriMesh};
 
 mod passages;
 mod split;
 pub use passages::Passages;
-pub(crate) use split::face_key;
 pub use split::SPLIT_OFFSET_MM;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -101,11 +100,11 @@ impl DomainMesh {
         let mut first: HashMap<[u32; 3], usize> = HashMap::with_capacity(2 * tets.len());
         for (c, t) in tets.iter().enumerate() {
             for skip in 0..4 {
-                if let Some(&o) = first.get(&split::face_key(t, skip)) {
+                if let Some(&o) = first.get(&face_opposite(t, skip)) {
                     let (a, b) = (root(&mut parent, c), root(&mut parent, o));
                     parent[a] = b;
                 } else {
-                    first.insert(split::face_key(t, skip), c);
+                    first.insert(face_opposite(t, skip), c);
                 }
             }
         }
@@ -225,7 +224,7 @@ fn named_boundary(
     let mut uses: HashMap<[u32; 3], u32> = HashMap::with_capacity(2 * tets.len());
     for tet in tets {
         for skip in 0..4 {
-            *uses.entry(split::face_key(tet, skip)).or_default() += 1;
+            *uses.entry(face_opposite(tet, skip)).or_default() += 1;
         }
     }
     let mut named: BTreeMap<String, Vec<[u32; 3]>> = BTreeMap::new();
@@ -233,10 +232,10 @@ fn named_boundary(
         let s = Structure::from_label(mesh.volume.regions[cells[c] as usize])
             .expect("a domain's cells belong to a structure");
         for skip in 0..4 {
-            if uses[&split::face_key(tet, skip)] != 1 {
+            if uses[&face_opposite(tet, skip)] != 1 {
                 continue;
             }
-            let global = split::face_key(&tet.map(|i| nodes[i as usize]), skip);
+            let global = face_opposite(&tet.map(|i| nodes[i as usize]), skip);
             let f = *facet_of
                 .get(&global)
                 .expect("a domain's boundary face is a facet of the complex");
@@ -374,14 +373,7 @@ mod tests {
         }
         let (mut tets, mut regions) = (Vec::new(), Vec::new());
         for (cx, cy) in [(0, 0), (1, 0), (0, 1), (1, 1)] {
-            for axes in [
-                [0, 1, 2],
-                [0, 2, 1],
-                [1, 0, 2],
-                [1, 2, 0],
-                [2, 0, 1],
-                [2, 1, 0],
-            ] {
+            for axes in crate::mesh::marching::AXIS_ORDERS {
                 let mut p = [cx, cy, 0];
                 let mut tet = [id(p[0], p[1], p[2]); 4];
                 for (k, &a) in axes.iter().enumerate() {

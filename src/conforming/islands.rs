@@ -37,7 +37,7 @@ pub fn drop_floating_islands(volume: &mut TetMesh) -> Islands {
     let mut touches_other = vec![false; n];
     for (c, t) in volume.tets.iter().enumerate() {
         for skip in 0..4 {
-            let key = super::domains::face_key(t, skip);
+            let key = crate::mesh::face_opposite(t, skip);
             let Some(&o) = first.get(&key) else {
                 first.insert(key, c);
                 continue;

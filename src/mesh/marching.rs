@@ -41,7 +41,7 @@ use crate::labelmap::LabelMap;
 const EDGE_CLAMP: f64 = 1e-4;
 
 /// Axis orders of the six Freudenthal tets.
-const AXIS_ORDERS: [[usize; 3]; 6] = [
+pub(crate) const AXIS_ORDERS: [[usize; 3]; 6] = [
     [0, 1, 2],
     [0, 2, 1],
     [1, 0, 2],

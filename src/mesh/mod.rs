@@ -22,7 +22,7 @@
 //!   equally often in each direction (once each way on a manifold);
 //! - *outward*: the signed enclosed volume is positive.
 
-mod marching;
+pub(crate) mod marching;
 pub mod rasterize;
 mod smooth;
 pub mod untangle;
@@ -356,6 +356,21 @@ impl TriMesh {
             surface_area_mm2: self.surface_area(),
         }
     }
+}
+
+/// The face of `tet` opposite corner `skip`, its node ids sorted: the key
+/// that two tets sharing the face agree on.
+pub fn face_opposite(tet: &[u32; 4], skip: usize) -> [u32; 3] {
+    let mut f = [0u32; 3];
+    let mut k = 0;
+    for (j, &n) in tet.iter().enumerate() {
+        if j != skip {
+            f[k] = n;
+            k += 1;
+        }
+    }
+    f.sort_unstable();
+    f
 }
 
 impl TetMesh {

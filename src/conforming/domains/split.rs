@@ -7,26 +7,14 @@
 
 use std::collections::{HashMap, HashSet};
 
+use crate::mesh::face_opposite;
+
 /// How far (mm) each extra copy of a split node sits from the original,
 /// towards its own cells. svMultiPhysics refuses coincident nodes within
 /// one mesh (its loader hashes coordinates to 16 digits), so the two sides
 /// of a closed contact cannot share positions; a nanometre changes no
 /// cell's volume by more than about 1e-5 of itself.
 pub const SPLIT_OFFSET_MM: f64 = 1e-6;
-
-/// The face of `tet` opposite corner `skip`, sorted.
-pub(crate) fn face_key(tet: &[u32; 4], skip: usize) -> [u32; 3] {
-    let mut f = [0u32; 3];
-    let mut k = 0;
-    for (j, &n) in tet.iter().enumerate() {
-        if j != skip {
-            f[k] = n;
-            k += 1;
-        }
-    }
-    f.sort_unstable();
-    f
-}
 
 /// Splits the nodes of `tets` on the `closed` faces (sorted node triples):
 /// appends the copies to `vertices` and `nodes` (each copy keeps its
@@ -45,7 +33,7 @@ pub(super) fn split_along(
     for (c, tet) in tets.iter().enumerate() {
         for skip in 0..4 {
             across
-                .entry(face_key(tet, skip))
+                .entry(face_opposite(tet, skip))
                 .or_default()
                 .push(c as u32);
         }
@@ -101,7 +89,7 @@ fn side_groups(
     for (i, &c) in cells.iter().enumerate() {
         let tet = &tets[c as usize];
         for skip in (0..4).filter(|&k| tet[k] != n) {
-            let key = face_key(tet, skip);
+            let key = face_opposite(tet, skip);
             if closed.contains(&key) {
                 continue;
             }
