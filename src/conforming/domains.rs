@@ -25,7 +25,7 @@ use std::collections::{BTreeMap, HashMap, HashSet};
 
 use crate::anatomy::Structure;
 use crate::conforming::{ConformingMesh, Patch};
-use crate::mesh::{face_opposite, TetMesh, TriMesh};
+use crate::mesh::{face_neighbours, face_opposite, TetMesh, TriMesh, UnionFind, NO_CELL};
 
 mod passages;
 mod split;
@@ -89,29 +89,16 @@ impl DomainMesh {
     /// structures it holds and its cell count, largest first.
     pub fn pieces(&self) -> Vec<(Vec<Structure>, usize)> {
         let tets = &self.volume.tets;
-        let mut parent: Vec<usize> = (0..tets.len()).collect();
-        fn root(p: &mut [usize], mut i: usize) -> usize {
-            while p[i] != i {
-                p[i] = p[p[i]];
-                i = p[i];
-            }
-            i
-        }
-        let mut first: HashMap<[u32; 3], usize> = HashMap::with_capacity(2 * tets.len());
-        for (c, t) in tets.iter().enumerate() {
-            for skip in 0..4 {
-                if let Some(&o) = first.get(&face_opposite(t, skip)) {
-                    let (a, b) = (root(&mut parent, c), root(&mut parent, o));
-                    parent[a] = b;
-                } else {
-                    first.insert(face_opposite(t, skip), c);
-                }
+        let mut sets = UnionFind::new(tets.len());
+        for (c, across) in face_neighbours(tets).iter().enumerate() {
+            for &o in across.iter().filter(|&&o| o != NO_CELL) {
+                sets.union(c, o as usize);
             }
         }
         let mut pieces: BTreeMap<usize, (std::collections::BTreeSet<Structure>, usize)> =
             BTreeMap::new();
         for c in 0..tets.len() {
-            let piece = pieces.entry(root(&mut parent, c)).or_default();
+            let piece = pieces.entry(sets.find(c)).or_default();
             piece
                 .0
                 .extend(Structure::from_label(self.volume.regions[c]));
@@ -221,20 +208,12 @@ fn named_boundary(
         .enumerate()
         .map(|(f, t)| (sorted(*t), f))
         .collect();
-    let mut uses: HashMap<[u32; 3], u32> = HashMap::with_capacity(2 * tets.len());
-    for tet in tets {
-        for skip in 0..4 {
-            *uses.entry(face_opposite(tet, skip)).or_default() += 1;
-        }
-    }
+    let across = face_neighbours(tets);
     let mut named: BTreeMap<String, Vec<[u32; 3]>> = BTreeMap::new();
-    for (c, tet) in tets.iter().enumerate() {
+    for (c, (tet, across)) in tets.iter().zip(&across).enumerate() {
         let s = Structure::from_label(mesh.volume.regions[cells[c] as usize])
             .expect("a domain's cells belong to a structure");
-        for skip in 0..4 {
-            if uses[&face_opposite(tet, skip)] != 1 {
-                continue;
-            }
+        for skip in (0..4).filter(|&k| across[k] == NO_CELL) {
             let global = face_opposite(&tet.map(|i| nodes[i as usize]), skip);
             let f = *facet_of
                 .get(&global)

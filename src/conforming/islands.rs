@@ -8,7 +8,7 @@ use std::collections::HashMap;
 
 use serde::Serialize;
 
-use crate::mesh::TetMesh;
+use crate::mesh::{face_neighbours, TetMesh, UnionFind, NO_CELL};
 
 /// What [`drop_floating_islands`] removed.
 #[derive(Clone, Debug, Default, PartialEq, Serialize)]
@@ -25,57 +25,42 @@ pub struct Islands {
 /// structure, and the vertices only they used.
 pub fn drop_floating_islands(volume: &mut TetMesh) -> Islands {
     let n = volume.tets.len();
-    let mut parent: Vec<usize> = (0..n).collect();
-    fn root(p: &mut [usize], mut i: usize) -> usize {
-        while p[i] != i {
-            p[i] = p[p[i]];
-            i = p[i];
-        }
-        i
-    }
-    let mut first: HashMap<[u32; 3], usize> = HashMap::with_capacity(2 * n);
+    let mut sets = UnionFind::new(n);
     let mut touches_other = vec![false; n];
-    for (c, t) in volume.tets.iter().enumerate() {
-        for skip in 0..4 {
-            let key = crate::mesh::face_opposite(t, skip);
-            let Some(&o) = first.get(&key) else {
-                first.insert(key, c);
-                continue;
-            };
-            if volume.regions[o] == volume.regions[c] {
-                let (a, b) = (root(&mut parent, c), root(&mut parent, o));
-                parent[a] = b;
+    for (c, across) in face_neighbours(&volume.tets).iter().enumerate() {
+        for &o in across.iter().filter(|&&o| o != NO_CELL) {
+            if volume.regions[o as usize] == volume.regions[c] {
+                sets.union(c, o as usize);
             } else {
                 touches_other[c] = true;
-                touches_other[o] = true;
             }
         }
     }
-    // Per piece: its cells and whether any touches another structure.
-    let mut pieces: HashMap<usize, (usize, bool)> = HashMap::new();
+    // Per piece (by its root): its cells, whether any touches another
+    // structure, and its first cell (which breaks ties of size).
+    let root: Vec<usize> = (0..n).map(|c| sets.find(c)).collect();
+    let mut pieces: HashMap<usize, (usize, bool, usize)> = HashMap::new();
     for (c, &touches) in touches_other.iter().enumerate() {
-        let p = pieces.entry(root(&mut parent, c)).or_default();
+        let p = pieces.entry(root[c]).or_insert((0, false, c));
         p.0 += 1;
         p.1 |= touches;
     }
-    let mut largest: HashMap<u8, (usize, usize)> = HashMap::new();
-    for (&r, &(size, _)) in &pieces {
-        let best = largest.entry(volume.regions[r]).or_insert((size, r));
-        if (size, std::cmp::Reverse(r)) > (best.0, std::cmp::Reverse(best.1)) {
-            *best = (size, r);
+    // Each label's largest piece (the earliest first cell among equals).
+    let mut largest: HashMap<u8, (usize, std::cmp::Reverse<usize>, usize)> = HashMap::new();
+    for (&r, &(size, _, first)) in &pieces {
+        let candidate = (size, std::cmp::Reverse(first), r);
+        let best = largest.entry(volume.regions[r]).or_insert(candidate);
+        if candidate > *best {
+            *best = candidate;
         }
     }
-    let dropped = |r: usize, pieces: &HashMap<usize, (usize, bool)>| {
-        !pieces[&r].1 && largest[&volume.regions[r]].1 != r
-    };
+    let dropped = |r: usize| !pieces[&r].1 && largest[&volume.regions[r]].2 != r;
     let mut islands = Islands {
-        pieces: pieces.keys().filter(|&&r| dropped(r, &pieces)).count(),
+        pieces: pieces.keys().filter(|&&r| dropped(r)).count(),
         ..Islands::default()
     };
     let volumes = volume.signed_volumes();
-    let keep: Vec<bool> = (0..n)
-        .map(|c| !dropped(root(&mut parent, c), &pieces))
-        .collect();
+    let keep: Vec<bool> = root.iter().map(|&r| !dropped(r)).collect();
     for c in (0..n).filter(|&c| !keep[c]) {
         islands.cells += 1;
         islands.ml[volume.regions[c] as usize] += volumes[c].abs() / 1000.0;

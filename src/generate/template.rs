@@ -303,23 +303,30 @@ fn write_conforming_cache(
     })
 }
 
-/// The caps recorded in a cached template's `template.json` (tagged again
-/// on the cached volume, which gives the same facets).
-fn cached_caps(path: &Path) -> Result<Vec<crate::conforming::caps::Cap>> {
-    Ok(cached_field(path, "caps")?.unwrap_or_default())
-}
-
-/// The fluid passages recorded in a cached template's `template.json`.
-fn cached_passages(path: &Path) -> Result<crate::conforming::domains::Passages> {
-    cached_field(path, "passages")?
-        .ok_or_else(|| Error::format(path, "no \"passages\" (a cache from an older version)"))
-}
-
-/// Field `name` of a cached template's `template.json`, None when absent.
-fn cached_field<T: serde::de::DeserializeOwned>(path: &Path, name: &str) -> Result<Option<T>> {
+/// What a cached template's `template.json` records about its conforming
+/// volume: the caps (tagged again on the cached volume, which gives the same
+/// facets) and the fluid passages.
+fn cached_caps_and_passages(
+    path: &Path,
+) -> Result<(
+    Vec<crate::conforming::caps::Cap>,
+    crate::conforming::domains::Passages,
+)> {
     let text = std::fs::read(path).map_err(|e| Error::io(path, e))?;
     let meta: serde_json::Value =
         serde_json::from_slice(&text).map_err(|e| Error::format(path, e.to_string()))?;
+    let caps = cached_field(&meta, path, "caps")?.unwrap_or_default();
+    let passages = cached_field(&meta, path, "passages")?
+        .ok_or_else(|| Error::format(path, "no \"passages\" (a cache from an older version)"))?;
+    Ok((caps, passages))
+}
+
+/// Field `name` of `meta` (read from `path`), None when absent.
+fn cached_field<T: serde::de::DeserializeOwned>(
+    meta: &serde_json::Value,
+    path: &Path,
+    name: &str,
+) -> Result<Option<T>> {
     meta.get(name)
         .map(|c| serde_json::from_value(c.clone()).map_err(|e| Error::format(path, e.to_string())))
         .transpose()
@@ -332,10 +339,11 @@ fn read_cached(dir: &Path, diagnosis: &Diagnosis) -> Result<TypeTemplate> {
     let label_map = nifti::read_label_map(&dir.join("template.nii.gz"), LabelConvention::ImageChd)?;
     if dir.join("volume.vtu").is_file() {
         let volume = meshio::read_volume(&dir.join("volume.vtu"))?;
+        let (caps, passages) = cached_caps_and_passages(&dir.join("template.json"))?;
         let mesh = ConformingMesh::from_volume(volume)
             .map_err(|e| Error::format(dir, e.to_string()))?
-            .with_caps(cached_caps(&dir.join("template.json"))?)
-            .with_passages(cached_passages(&dir.join("template.json"))?);
+            .with_caps(caps)
+            .with_passages(passages);
         return Ok(conforming_template(
             *diagnosis,
             label_map,

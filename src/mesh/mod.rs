@@ -373,6 +373,32 @@ pub fn face_opposite(tet: &[u32; 4], skip: usize) -> [u32; 3] {
     f
 }
 
+/// Marks a face with no cell across in [`face_neighbours`].
+pub const NO_CELL: u32 = u32::MAX;
+
+/// The cell across each face of every tet (face k is opposite corner k,
+/// [`face_opposite`]), [`NO_CELL`] where the face belongs to one cell only.
+pub fn face_neighbours(tets: &[[u32; 4]]) -> Vec<[u32; 4]> {
+    let mut across = vec![[NO_CELL; 4]; tets.len()];
+    let mut first: std::collections::HashMap<[u32; 3], (u32, usize)> =
+        std::collections::HashMap::with_capacity(2 * tets.len());
+    for (c, t) in tets.iter().enumerate() {
+        for k in 0..4 {
+            match first.entry(face_opposite(t, k)) {
+                std::collections::hash_map::Entry::Occupied(e) => {
+                    let (o, j) = *e.get();
+                    across[c][k] = o;
+                    across[o as usize][j] = c as u32;
+                }
+                std::collections::hash_map::Entry::Vacant(e) => {
+                    e.insert((c as u32, k));
+                }
+            }
+        }
+    }
+    across
+}
+
 impl TetMesh {
     /// Signed volume of each tet (mm^3): positive when
     /// (p1-p0) x (p2-p0) . (p3-p0) > 0, VTK's corner order.
@@ -387,21 +413,21 @@ impl TetMesh {
     }
 }
 
-/// Disjoint sets over face indices (path halving, union by size).
-struct UnionFind {
+/// Disjoint sets (path halving, union by size).
+pub(crate) struct UnionFind {
     parent: Vec<u32>,
     size: Vec<u32>,
 }
 
 impl UnionFind {
-    fn new(n: usize) -> UnionFind {
+    pub(crate) fn new(n: usize) -> UnionFind {
         UnionFind {
             parent: (0..n as u32).collect(),
             size: vec![1; n],
         }
     }
 
-    fn find(&mut self, mut x: usize) -> usize {
+    pub(crate) fn find(&mut self, mut x: usize) -> usize {
         while self.parent[x] as usize != x {
             let grand = self.parent[self.parent[x] as usize];
             self.parent[x] = grand;
@@ -410,7 +436,7 @@ impl UnionFind {
         x
     }
 
-    fn union(&mut self, a: usize, b: usize) {
+    pub(crate) fn union(&mut self, a: usize, b: usize) {
         let (mut ra, mut rb) = (self.find(a), self.find(b));
         if ra == rb {
             return;

@@ -7,7 +7,7 @@
 
 use std::collections::{HashMap, HashSet};
 
-use crate::mesh::face_opposite;
+use crate::mesh::{face_neighbours, face_opposite, UnionFind, NO_CELL};
 
 /// How far (mm) each extra copy of a split node sits from the original,
 /// towards its own cells. svMultiPhysics refuses coincident nodes within
@@ -29,15 +29,7 @@ pub(super) fn split_along(
     if closed.is_empty() {
         return 0;
     }
-    let mut across: HashMap<[u32; 3], Vec<u32>> = HashMap::with_capacity(2 * tets.len());
-    for (c, tet) in tets.iter().enumerate() {
-        for skip in 0..4 {
-            across
-                .entry(face_opposite(tet, skip))
-                .or_default()
-                .push(c as u32);
-        }
-    }
+    let across = face_neighbours(tets);
     let mut crack: Vec<u32> = closed.iter().flatten().copied().collect();
     crack.sort_unstable();
     crack.dedup();
@@ -74,35 +66,24 @@ fn side_groups(
     n: u32,
     cells: &[u32],
     tets: &[[u32; 4]],
-    across: &HashMap<[u32; 3], Vec<u32>>,
+    across: &[[u32; 4]],
     closed: &HashSet<[u32; 3]>,
 ) -> Vec<Vec<u32>> {
     let index: HashMap<u32, usize> = cells.iter().enumerate().map(|(i, &c)| (c, i)).collect();
-    let mut parent: Vec<usize> = (0..cells.len()).collect();
-    fn root(parent: &mut [usize], mut i: usize) -> usize {
-        while parent[i] != i {
-            parent[i] = parent[parent[i]];
-            i = parent[i];
-        }
-        i
-    }
+    let mut sets = UnionFind::new(cells.len());
     for (i, &c) in cells.iter().enumerate() {
         let tet = &tets[c as usize];
         for skip in (0..4).filter(|&k| tet[k] != n) {
-            let key = face_opposite(tet, skip);
-            if closed.contains(&key) {
-                continue;
-            }
-            for other in across[&key].iter().filter(|&&o| o != c) {
-                let (a, b) = (root(&mut parent, i), root(&mut parent, index[other]));
-                parent[a.max(b)] = a.min(b);
+            let other = across[c as usize][skip];
+            if other != NO_CELL && !closed.contains(&face_opposite(tet, skip)) {
+                sets.union(i, index[&other]);
             }
         }
     }
     let mut groups: Vec<Vec<u32>> = Vec::new();
     let mut group_of: HashMap<usize, usize> = HashMap::new();
     for (i, &c) in cells.iter().enumerate() {
-        let r = root(&mut parent, i);
+        let r = sets.find(i);
         let g = *group_of.entry(r).or_insert_with(|| {
             groups.push(Vec::new());
             groups.len() - 1
