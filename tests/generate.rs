@@ -387,9 +387,43 @@ fn evaluation_reports_seen_and_unseen_dice() {
         max_subjects: Some(2),
         sets: eval::EvalSets::Both,
         largest_component: false,
+        workers: 1,
     };
     let rows = eval::evaluate(&m, &model.cohort, &opts, &|_| {}).unwrap();
     assert_eq!(rows.iter().filter(|r| r.set == SubjectSet::Seen).count(), 2);
+    // Two workers fit the same subjects to the same figures, in the same
+    // order (each worker loads the model, which draws from torch's RNG:
+    // held here so that no other test's draws move).
+    let parallel = {
+        let _rng = crate::util::torch_rng();
+        let two = EvalOptions {
+            sets: eval::EvalSets::Unseen,
+            workers: 2,
+            ..opts.clone()
+        };
+        eval::evaluate(&m, &model.cohort, &two, &|_| {}).unwrap()
+    };
+    let unseen: Vec<_> = rows
+        .iter()
+        .filter(|r| r.set == SubjectSet::Unseen)
+        .collect();
+    assert_eq!(parallel.len(), unseen.len());
+    for (a, b) in parallel.iter().zip(&unseen) {
+        assert_eq!(
+            (
+                &a.subject,
+                a.with_correction,
+                a.without_correction,
+                &a.diagnosed
+            ),
+            (
+                &b.subject,
+                b.with_correction,
+                b.without_correction,
+                &b.diagnosed
+            )
+        );
+    }
     assert!(rows.iter().any(|r| r.set == SubjectSet::Unseen));
     for r in &rows {
         assert!(

@@ -44,6 +44,10 @@ pub struct EvalSettingsArgs {
     pub largest_component: bool,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// Unseen subjects fitted at once, each on one thread (0 = one per
+    /// core); the figures are the same for any number.
+    #[arg(long, default_value_t = 0)]
+    pub workers: usize,
 }
 
 impl EvalSettingsArgs {
@@ -63,6 +67,7 @@ impl EvalSettingsArgs {
             max_subjects: self.max_subjects,
             sets: self.sets,
             largest_component: self.largest_component,
+            workers: self.workers,
         };
         s.fit.check()?;
         Ok(s)

@@ -31,7 +31,7 @@
 
 use std::collections::{BTreeMap, HashMap};
 use std::fs;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use safetensors::SafeTensors;
 use serde::{Deserialize, Serialize};
@@ -148,6 +148,9 @@ pub struct LoadedModel {
     pub log: String,
     /// [`fingerprint`] of the directory it was loaded from.
     pub fingerprint: String,
+    /// The directory it was loaded from (parallel workers load their own
+    /// copy: tensors are not `Sync`).
+    pub dir: PathBuf,
 }
 
 /// Builds a fresh VarStore (CPU) with the network and zero code tensors for
@@ -412,6 +415,7 @@ pub fn load(dir: &Path) -> Result<LoadedModel> {
         optimizer,
         log,
         fingerprint: fingerprint(dir)?,
+        dir: dir.to_path_buf(),
     })
 }
 

@@ -25,6 +25,9 @@ pub struct EvalSettings {
     pub max_subjects: Option<usize>,
     pub sets: EvalSets,
     pub largest_component: bool,
+    /// Unseen subjects fitted at once (0 = one per core); not part of what
+    /// an evaluation is made from, as the figures do not depend on it.
+    pub workers: usize,
 }
 
 impl EvalSettings {
@@ -36,6 +39,7 @@ impl EvalSettings {
             max_subjects: self.max_subjects,
             sets: self.sets,
             largest_component: self.largest_component,
+            workers: self.workers,
         }
     }
 }

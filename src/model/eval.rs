@@ -29,13 +29,14 @@
 
 use std::path::Path;
 
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::anatomy::{Defect, Diagnosis, Reading, Structure};
-use crate::dataset::{CohortDir, Split};
+use crate::dataset::{CohortDir, CohortRow, Split};
 use crate::error::{Error, Result};
 use crate::labelmap::LabelMap;
-use crate::model::checkpoint::LoadedModel;
+use crate::model::checkpoint::{self, LoadedModel};
 use crate::model::fit::{self, FitOptions};
 use crate::model::samples;
 use crate::topology;
@@ -124,6 +125,9 @@ pub struct EvalOptions {
     /// meshing and the paper's post-processing of islands; off is the
     /// reference's raw argmax.
     pub largest_component: bool,
+    /// Unseen subjects fitted at once, each on one torch thread; 0 = one
+    /// per core. The figures do not depend on it.
+    pub workers: usize,
 }
 
 /// Which subjects an evaluation covers: seen alone is the quick check of a
@@ -328,7 +332,7 @@ pub fn evaluate(
     model: &LoadedModel,
     data: &Path,
     opts: &EvalOptions,
-    progress: &dyn Fn(&SubjectDice),
+    progress: &(dyn Fn(&SubjectDice) + Sync),
 ) -> Result<Vec<SubjectDice>> {
     let folder = CohortDir::new(data);
     let table = folder.read_table()?;
@@ -339,6 +343,7 @@ pub fn evaluate(
     } else {
         limit
     };
+    tch::set_num_threads(1);
     for (i, name) in model.config.subjects.iter().enumerate().take(seen_limit) {
         let d: Diagnosis = model.config.diagnoses[i].parse()?;
         let truth = folder.read_subject(name)?;
@@ -371,23 +376,61 @@ pub fn evaluate(
             folder.table_path().display()
         )));
     }
-    for row in unseen {
-        let (name, d) = (&row.subject, &row.diagnosis);
+    rows.extend(fit_unseen(model, &folder, &unseen, opts, progress)?);
+    Ok(rows)
+}
+
+/// Fits and scores the unseen subjects, `opts.workers` at a time (each
+/// worker its own copy of the model, one torch thread each, so the figures
+/// do not depend on the number of workers); rows in table order.
+fn fit_unseen(
+    model: &LoadedModel,
+    folder: &CohortDir,
+    unseen: &[&CohortRow],
+    opts: &EvalOptions,
+    progress: &(dyn Fn(&SubjectDice) + Sync),
+) -> Result<Vec<SubjectDice>> {
+    let one = |m: &LoadedModel, row: &CohortRow| -> Result<SubjectDice> {
+        tch::set_num_threads(1);
         let t = std::time::Instant::now();
-        let truth = folder.read_subject(name)?;
-        let r = fit::fit(model, &samples::prepare(&truth), d, &opts.fit)?;
+        let truth = folder.read_subject(&row.subject)?;
+        let r = fit::fit(m, &samples::prepare(&truth), &row.diagnosis, &opts.fit)?;
         let subject = Scored {
-            name,
-            diagnosis: d,
+            name: &row.subject,
+            diagnosis: &row.diagnosis,
             set: SubjectSet::Unseen,
             codes: (r.z_s, r.z_ds),
         };
-        let mut row = evaluate_one(model, subject, &truth, opts);
-        row.seconds = t.elapsed().as_secs_f64(); // the fit included
-        progress(&row);
-        rows.push(row);
+        let mut scored = evaluate_one(m, subject, &truth, opts);
+        scored.seconds = t.elapsed().as_secs_f64(); // the fit included
+        progress(&scored);
+        Ok(scored)
+    };
+    let workers = match opts.workers {
+        0 => std::thread::available_parallelism().map_or(1, |n| n.get()),
+        n => n,
     }
-    Ok(rows)
+    .min(unseen.len());
+    if workers <= 1 {
+        return unseen.iter().map(|row| one(model, row)).collect();
+    }
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(workers)
+        .build()
+        .map_err(|e| Error::Invalid(format!("cannot start {workers} worker threads: {e}")))?;
+    let dir = model.dir.as_path(); // the model itself cannot cross threads
+    pool.install(|| {
+        unseen
+            .par_iter()
+            .map_init(
+                || checkpoint::load(dir).map_err(|e| e.to_string()),
+                |worker_model, row| match worker_model {
+                    Ok(m) => one(m, row),
+                    Err(e) => Err(Error::Invalid(e.clone())),
+                },
+            )
+            .collect()
+    })
 }
 
 fn mean_std(v: &[f64]) -> (f64, f64) {
