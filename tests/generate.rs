@@ -367,6 +367,78 @@ fn vsd_analysis_finds_hits_and_misses() {
     );
 }
 
+/// An evaluation stopped midway continues from its `.partial` rows: a row
+/// kept there (marked here) is taken, not scored again; a torn last line is
+/// scored again; the final files replace it. A foreign file of that name is
+/// refused, not replaced.
+#[test]
+fn an_interrupted_evaluation_continues_from_its_rows() {
+    use chdmesh::dataset::Split;
+    use chdmesh::model::compare::{self, EvalSettings};
+    use chdmesh::model::eval::{EvalSets, SubjectSet};
+    use chdmesh::model::fit::FitOptions;
+    let model = tiny_model();
+    let s = EvalSettings {
+        data: model.cohort.clone(),
+        split: Split::Train,
+        grid_step: 2,
+        fit: FitOptions {
+            iterations: 3,
+            points: 256,
+            ..FitOptions::default()
+        },
+        max_subjects: Some(2),
+        sets: EvalSets::Both,
+        largest_component: false,
+        workers: 1,
+    };
+    let tmp = tempfile::tempdir().unwrap();
+    let json = tmp.path().join("eval.json");
+    let partial = compare::partial_path(&json);
+    let evaluate = || {
+        let _rng = crate::util::torch_rng();
+        compare::evaluate_model(&model.dir, &s, Some(&json))
+    };
+    let full = evaluate().unwrap();
+    // Not written yet: the run's rows are all in the partial file.
+    let text = std::fs::read_to_string(&partial).unwrap();
+    let lines: Vec<&str> = text.lines().collect();
+    assert_eq!(lines.len(), 1 + full.rows.len(), "{text}");
+    // Mark the first row, tear the last.
+    let mut first: serde_json::Value = serde_json::from_str(lines[1]).unwrap();
+    first["with_correction"][0] = serde_json::json!(0.125);
+    let last = lines[lines.len() - 1];
+    let mut kept = vec![lines[0].to_string(), first.to_string()];
+    kept.extend(lines[2..lines.len() - 1].iter().map(|l| l.to_string()));
+    kept.push(last[..last.len() / 2].to_string());
+    std::fs::write(&partial, kept.join("\n") + "\n").unwrap();
+    let again = evaluate().unwrap();
+    assert_eq!(again.rows.len(), full.rows.len());
+    assert_eq!(
+        again.rows[0].with_correction[0], 0.125,
+        "the kept row is taken"
+    );
+    let (a, b) = (again.rows.last().unwrap(), full.rows.last().unwrap());
+    assert_eq!(
+        (&a.subject, a.with_correction),
+        (&b.subject, b.with_correction)
+    );
+    assert!(again.rows.iter().any(|r| r.set == SubjectSet::Unseen));
+    compare::write_eval(&json, &again).unwrap();
+    assert!(json.is_file() && !partial.exists());
+    // A file of that name that is not an evaluation in progress.
+    std::fs::write(&partial, "notes of mine\n").unwrap();
+    let e = evaluate().err().expect("refused").to_string();
+    assert!(
+        e.contains("eval.json.partial") && e.contains("not an evaluation"),
+        "{e}"
+    );
+    assert_eq!(
+        std::fs::read_to_string(&partial).unwrap(),
+        "notes of mine\n"
+    );
+}
+
 #[test]
 fn evaluation_reports_seen_and_unseen_dice() {
     use chdmesh::dataset::Split;

@@ -111,7 +111,7 @@ pub fn run_eval(a: EvalArgs) -> Result<ExitCode> {
     if let Some(dir) = a.json.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).map_err(|e| crate::Error::io(dir, e))?;
     }
-    let e = compare::evaluate_model(&a.model, &a.settings.settings()?)?;
+    let e = compare::evaluate_model(&a.model, &a.settings.settings()?, Some(&a.json))?;
     out!("{}", compare::write_eval(&a.json, &e)?);
     outln!(
         "{} subjects in {:.0} s; wrote {} (.csv, .md)",

@@ -116,11 +116,25 @@ pub fn model_name(model: &Path) -> String {
     )
 }
 
-/// Evaluates `model` under `s` (progress lines on stderr).
-pub fn evaluate_model(model: &Path, s: &EvalSettings) -> Result<Evaluated> {
+/// Evaluates `model` under `s` (progress lines on stderr). With `json` (the
+/// eval JSON it is for), each subject's row is also kept in its
+/// [`partial_path`] as it is done, so that a run stopped midway continues
+/// from there when started again under the same settings; [`write_eval`]
+/// removes that file.
+pub fn evaluate_model(model: &Path, s: &EvalSettings, json: Option<&Path>) -> Result<Evaluated> {
     let key = eval_key(model, s)?;
     let m = checkpoint::load(model)?;
-    let rows = eval::evaluate(&m, &s.data, &s.options(), &|r| {
+    let (partial, done) = match json {
+        Some(j) => {
+            let (p, done) = PartialRows::open(&partial_path(j), &key)?;
+            (Some(p), done)
+        }
+        None => (None, Vec::new()),
+    };
+    let rows = eval::evaluate_continuing(&m, &s.data, &s.options(), &done, &|r| {
+        if let Some(p) = &partial {
+            p.append(r);
+        }
         eprintln!(
             "eval {}: {} ({}, {}): WH {:.3}, diagnosed {} ({:.1} s)",
             model.display(),
@@ -157,8 +171,86 @@ pub fn evaluate_model(model: &Path, s: &EvalSettings) -> Result<Evaluated> {
     })
 }
 
-/// Writes `json` and, beside it, the per-subject CSV and the Markdown table;
-/// returns the table.
+/// The rows of an evaluation in progress for the eval JSON `json`.
+pub fn partial_path(json: &Path) -> PathBuf {
+    let mut name = json.file_name().unwrap_or_default().to_os_string();
+    name.push(".partial");
+    json.with_file_name(name)
+}
+
+/// An evaluation in progress: the key's JSON on the first line, then one
+/// row per line, appended as each subject is done.
+struct PartialRows {
+    path: PathBuf,
+    file: std::sync::Mutex<std::fs::File>,
+}
+
+impl PartialRows {
+    /// Opens `path`, returning the rows it holds when it was made under
+    /// `key` (a torn last line is dropped); one made under another key is
+    /// started again. A file there that is not an evaluation in progress is
+    /// refused, not replaced.
+    fn open(path: &Path, key: &serde_json::Value) -> Result<(PartialRows, Vec<SubjectDice>)> {
+        let mut done = Vec::new();
+        if let Ok(text) = std::fs::read_to_string(path) {
+            let mut lines = text.lines();
+            let head: Option<serde_json::Value> =
+                lines.next().and_then(|l| serde_json::from_str(l).ok());
+            match head {
+                Some(h) if h == *key => {
+                    done = lines.map_while(|l| serde_json::from_str(l).ok()).collect();
+                    eprintln!(
+                        "eval: continuing from {} ({} subjects done)",
+                        path.display(),
+                        done.len()
+                    );
+                }
+                Some(h) if h.get("model_fingerprint").is_some() => eprintln!(
+                    "eval: {} was made from another model or settings; starting again",
+                    path.display()
+                ),
+                _ => {
+                    return Err(Error::format(
+                        path,
+                        "is there but is not an evaluation in progress; move it away",
+                    ))
+                }
+            }
+        }
+        let mut text = serde_json::to_string(key)? + "\n";
+        for r in &done {
+            text += &serde_json::to_string(r)?;
+            text.push('\n');
+        }
+        write_atomic(path, text.as_bytes())?;
+        let file = std::fs::OpenOptions::new()
+            .append(true)
+            .open(path)
+            .map_err(|e| Error::io(path, e))?;
+        let rows = PartialRows {
+            path: path.to_path_buf(),
+            file: std::sync::Mutex::new(file),
+        };
+        Ok((rows, done))
+    }
+
+    /// Appends `row`; a failed write only costs the continuation, so it is
+    /// reported, not fatal.
+    fn append(&self, row: &SubjectDice) {
+        use std::io::Write;
+        let line = serde_json::to_string(row).map(|l| l + "\n");
+        let mut f = self.file.lock().unwrap_or_else(|e| e.into_inner());
+        if let Err(e) = line
+            .map_err(std::io::Error::other)
+            .and_then(|l| f.write_all(l.as_bytes()))
+        {
+            eprintln!("eval: cannot keep a row in {}: {e}", self.path.display());
+        }
+    }
+}
+
+/// Writes `json` and, beside it, the per-subject CSV and the Markdown table,
+/// then removes the evaluation's [`partial_path`]; returns the table.
 pub fn write_eval(path: &Path, e: &Evaluated) -> Result<String> {
     write_atomic(path, &serde_json::to_vec_pretty(&e.json)?)?;
     let mut csv = format!(
@@ -185,6 +277,10 @@ pub fn write_eval(path: &Path, e: &Evaluated) -> Result<String> {
     write_atomic(&path.with_extension("csv"), csv.as_bytes())?;
     let md = eval::markdown(&e.rows);
     write_atomic(&path.with_extension("md"), md.as_bytes())?;
+    let partial = partial_path(path);
+    if partial.exists() {
+        std::fs::remove_file(&partial).map_err(|e| Error::io(&partial, e))?;
+    }
     Ok(md)
 }
 
@@ -354,8 +450,8 @@ pub fn compare(
         let e = match reused {
             Some(e) => e,
             None => {
-                let e = evaluate_model(m, s)?;
                 std::fs::create_dir_all(&dir).map_err(|err| Error::io(&dir, err))?;
+                let e = evaluate_model(m, s, Some(&path))?;
                 write_eval(&path, &e)?;
                 e
             }

@@ -334,6 +334,28 @@ pub fn evaluate(
     opts: &EvalOptions,
     progress: &(dyn Fn(&SubjectDice) + Sync),
 ) -> Result<Vec<SubjectDice>> {
+    evaluate_continuing(model, data, opts, &[], progress)
+}
+
+/// The row of `done` for `subject` of `set`, if any.
+fn done_row<'a>(
+    done: &'a [SubjectDice],
+    set: SubjectSet,
+    subject: &str,
+) -> Option<&'a SubjectDice> {
+    done.iter().find(|r| r.set == set && r.subject == subject)
+}
+
+/// [`evaluate`], taking the rows of `done` (an interrupted run's, made under
+/// the same settings) instead of scoring their subjects again; `progress`
+/// is called for the new rows only.
+pub fn evaluate_continuing(
+    model: &LoadedModel,
+    data: &Path,
+    opts: &EvalOptions,
+    done: &[SubjectDice],
+    progress: &(dyn Fn(&SubjectDice) + Sync),
+) -> Result<Vec<SubjectDice>> {
     let folder = CohortDir::new(data);
     let table = folder.read_table()?;
     let limit = opts.max_subjects.unwrap_or(usize::MAX);
@@ -345,6 +367,10 @@ pub fn evaluate(
     };
     tch::set_num_threads(1);
     for (i, name) in model.config.subjects.iter().enumerate().take(seen_limit) {
+        if let Some(r) = done_row(done, SubjectSet::Seen, name) {
+            rows.push(r.clone());
+            continue;
+        }
         let d: Diagnosis = model.config.diagnoses[i].parse()?;
         let truth = folder.read_subject(name)?;
         let codes = (
@@ -376,7 +402,18 @@ pub fn evaluate(
             folder.table_path().display()
         )));
     }
-    rows.extend(fit_unseen(model, &folder, &unseen, opts, progress)?);
+    let todo: Vec<&CohortRow> = unseen
+        .iter()
+        .copied()
+        .filter(|r| done_row(done, SubjectSet::Unseen, &r.subject).is_none())
+        .collect();
+    let mut fitted = fit_unseen(model, &folder, &todo, opts, progress)?.into_iter();
+    for r in &unseen {
+        match done_row(done, SubjectSet::Unseen, &r.subject) {
+            Some(d) => rows.push(d.clone()),
+            None => rows.extend(fitted.next()),
+        }
+    }
     Ok(rows)
 }
 
@@ -410,7 +447,7 @@ fn fit_unseen(
         0 => std::thread::available_parallelism().map_or(1, |n| n.get()),
         n => n,
     }
-    .min(unseen.len());
+    .min(unseen.len().max(1));
     if workers <= 1 {
         return unseen.iter().map(|row| one(model, row)).collect();
     }
