@@ -437,6 +437,11 @@ fn an_interrupted_evaluation_continues_from_its_rows() {
         std::fs::read_to_string(&partial).unwrap(),
         "notes of mine\n"
     );
+    // Nor is one that is not text.
+    std::fs::write(&partial, [0xff, 0xfe, 0x00]).unwrap();
+    let e = evaluate().err().expect("refused").to_string();
+    assert!(e.contains("not an evaluation"), "{e}");
+    assert_eq!(std::fs::read(&partial).unwrap(), [0xff, 0xfe, 0x00]);
 }
 
 #[test]

@@ -192,7 +192,14 @@ impl PartialRows {
     /// refused, not replaced.
     fn open(path: &Path, key: &serde_json::Value) -> Result<(PartialRows, Vec<SubjectDice>)> {
         let mut done = Vec::new();
-        if let Ok(text) = std::fs::read_to_string(path) {
+        // Only an absent file is started afresh: one that cannot be read as
+        // text is someone's, and is refused below like any foreign file.
+        let text = match std::fs::read(path) {
+            Ok(bytes) => Some(String::from_utf8(bytes).unwrap_or_default()),
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => None,
+            Err(e) => return Err(Error::io(path, e)),
+        };
+        if let Some(text) = text {
             let mut lines = text.lines();
             let head: Option<serde_json::Value> =
                 lines.next().and_then(|l| serde_json::from_str(l).ok());
