@@ -159,3 +159,77 @@ fn every_training_type_template_is_diagnosed_as_its_own_type() {
         "type templates diagnosed as another type: {wrong:?}"
     );
 }
+
+/// The flow stage's push inverts the map the model was trained with: a
+/// type-space point pushed to patient space by `flow::push_points`, then
+/// taken back the training way (`tanh(flow^-1(p))`), lands where it
+/// started, up to the 5 Euler steps' inverse error. The reference's mesh
+/// generation pushes the template coordinates without their atanh; it
+/// misses by millimetres and shrinks every generated heart (a training
+/// subject's own code gave 398 mL against its 561 mL).
+#[test]
+fn the_push_inverts_the_trained_map() {
+    use chdmesh::generate::{flow, CodeSource};
+    let m = chdmesh::model::checkpoint::load(Path::new(MODEL)).unwrap();
+    let map = &m.config.mapping;
+    let code =
+        flow::shape_code(&m, &CodeSource::Subject(m.config.subjects[0].clone()), 0, 0).unwrap();
+    // A lattice over the heart's part of type space (|cube| <= 0.6).
+    let t = |i: usize| -0.6 + 1.2 * i as f64 / 9.0;
+    let cube: Vec<[f64; 3]> = (0..1000)
+        .map(|n| [t(n % 10), t(n / 10 % 10), t(n / 100)])
+        .collect();
+    let type_mm: Vec<[f64; 3]> = cube.iter().map(|p| map.to_mm(*p)).collect();
+    let ours = flow::push_points(&m.model, map, &code, &type_mm);
+    let reference = cube_flow(&m.model, &code, &cube, false)
+        .iter()
+        .map(|p| map.to_mm(*p))
+        .collect();
+    let miss = |patient: Vec<[f64; 3]>| {
+        let cube: Vec<[f64; 3]> = patient.iter().map(|p| map.to_cube(*p)).collect();
+        let mut d: Vec<f64> = cube_flow(&m.model, &code, &cube, true)
+            .iter()
+            .zip(&type_mm)
+            .map(|(b, a)| {
+                let b = map.to_mm(b.map(f64::tanh));
+                (0..3).map(|k| (a[k] - b[k]).powi(2)).sum::<f64>().sqrt()
+            })
+            .collect();
+        d.sort_by(f64::total_cmp);
+        (d[d.len() / 2], d[d.len() - 1])
+    };
+    let (ours, reference) = (miss(ours), miss(reference));
+    eprintln!(
+        "round-trip miss (median, largest), mm: ours {ours:.3?}, without the atanh {reference:.3?}"
+    );
+    assert!(
+        ours.0 < 0.2 && ours.1 < 1.5,
+        "pushed points miss their origin: {ours:.3?} mm"
+    );
+    assert!(
+        reference.0 > 5.0 * ours.0,
+        "the atanh should matter: {reference:.3?} against {ours:.3?}"
+    );
+}
+
+/// `model.flow` of cube points (no tanh, no atanh).
+fn cube_flow(
+    model: &chdmesh::model::network::Sdf4chd,
+    code: &tch::Tensor,
+    cube: &[[f64; 3]],
+    inverse: bool,
+) -> Vec<[f64; 3]> {
+    let flat: Vec<f32> = cube.iter().flat_map(|p| p.map(|x| x as f32)).collect();
+    let out = tch::no_grad(|| {
+        let p = tch::Tensor::from_slice(&flat).view([1, -1, 3]);
+        model
+            .flow(&p, code, inverse)
+            .to_kind(tch::Kind::Double)
+            .view([-1])
+    });
+    Vec::<f64>::try_from(out)
+        .unwrap()
+        .chunks_exact(3)
+        .map(|c| [c[0], c[1], c[2]])
+        .collect()
+}

@@ -2,9 +2,14 @@
 //! code, and where the codes come from.
 //!
 //! Type space is the network cube; a template vertex `x` (mm) goes to
-//! `to_mm(flow(to_cube(x), z_s))`, the forward flow (type -> patient
-//! space; training uses the inverse, patient -> type), 5 Euler steps, no
-//! tanh (as the reference's mesh generation). Batched, without gradients.
+//! `to_mm(flow(atanh(to_cube(x)), z_s))`: training evaluates the template
+//! at `tanh(flow^-1(p))`, so the template's own coordinates are the tanh of
+//! the flowed ones, and the forward flow (type -> patient space, 5 Euler
+//! steps) must start from their atanh. The reference's mesh generation
+//! pushes the template coordinates with no atanh, which shrinks every
+//! generated heart towards the cube's centre (by about 30 % in volume on
+//! the shipped model: a training subject's own code gave 398 mL against
+//! its 561 mL). Batched, without gradients.
 //! The correction network is not used: it adds an occupancy offset, not a
 //! displacement, so it cannot move vertices.
 //!
@@ -148,6 +153,17 @@ pub fn shape_code(
     }
 }
 
+/// The largest |coordinate| that [`to_flow_space`] takes to atanh: a
+/// template vertex on the cube's boundary (tanh's limit, never reached by
+/// training points) is pushed from atanh(1 - 1e-6), about 7.25.
+const TANH_LIMIT: f64 = 1.0 - 1e-6;
+
+/// A template point's cube coordinates (tanh space) -> the flowed space the
+/// forward flow starts from (see the module docs).
+pub fn to_flow_space(p_t: [f64; 3]) -> [f64; 3] {
+    p_t.map(|x| x.clamp(-TANH_LIMIT, TANH_LIMIT).atanh())
+}
+
 /// Pushes points (mm) from type space to patient space with the shape code
 /// `z_s` `[1, C, R, R, R]` (see the module docs).
 pub fn push_points(
@@ -161,7 +177,7 @@ pub fn push_points(
         for chunk in points_mm.chunks(FLOW_BATCH) {
             let flat: Vec<f32> = chunk
                 .iter()
-                .flat_map(|p| mapping.to_cube(*p).map(|x| x as f32))
+                .flat_map(|p| to_flow_space(mapping.to_cube(*p)).map(|x| x as f32))
                 .collect();
             let p = Tensor::from_slice(&flat).view([1, chunk.len() as i64, 3]);
             let q = model
