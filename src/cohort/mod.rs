@@ -28,7 +28,6 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::Instant;
 
-use rayon::prelude::*;
 
 use crate::anatomy::Diagnosis;
 use crate::error::{Error, Result};
@@ -200,33 +199,18 @@ impl Work<'_> {
         subjects: &[&Planned],
         progress: &(dyn Fn(usize) + Sync),
     ) -> Result<Vec<ManifestRow>> {
-        let workers = self.workers;
-        let pool = rayon::ThreadPoolBuilder::new()
-            .num_threads(workers)
-            .build()
-            .map_err(|e| Error::Invalid(format!("cannot start {workers} worker threads: {e}")))?;
         let done = AtomicUsize::new(0);
-        Ok(pool.install(|| {
-            // Tensors are not Sync: each worker loads its own copy of the
-            // (small) model; map_init reuses it for the subjects of its split.
-            subjects
-                .par_iter()
-                .map_init(
-                    || checkpoint::load(&self.cfg.model).map_err(|e| e.to_string()),
-                    |worker_model, p| {
-                        tch::set_num_threads(self.torch_threads as i32);
-                        let row = self.row(worker_model, p);
-                        progress(done.fetch_add(1, Ordering::SeqCst) + 1);
-                        row
-                    },
-                )
-                .collect()
-        }))
+        checkpoint::par_map_with_model(&self.cfg.model, self.workers, subjects, |m, p| {
+            tch::set_num_threads(self.torch_threads as i32);
+            let row = self.row(m, p);
+            progress(done.fetch_add(1, Ordering::SeqCst) + 1);
+            row
+        })
     }
 
     fn row(
         &self,
-        worker_model: &std::result::Result<LoadedModel, String>,
+        worker_model: std::result::Result<&LoadedModel, &str>,
         p: &Planned,
     ) -> ManifestRow {
         let t = self

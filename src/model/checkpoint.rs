@@ -509,3 +509,30 @@ pub fn fingerprint(dir: &Path) -> Result<String> {
     }
     Ok(h.finalize().iter().map(|b| format!("{b:02x}")).collect())
 }
+
+/// Maps `items` on `workers` threads, each with its own copy of the model in
+/// `dir`: tensors are not `Sync`, so a loaded model cannot be shared, and
+/// each worker loads one once for all the items of its split. `f` gets the
+/// worker's model (or why it could not be loaded) and an item; the results
+/// keep the items' order.
+pub fn par_map_with_model<T: Sync, R: Send>(
+    dir: &Path,
+    workers: usize,
+    items: &[T],
+    f: impl Fn(std::result::Result<&LoadedModel, &str>, &T) -> R + Sync,
+) -> Result<Vec<R>> {
+    use rayon::prelude::*;
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(workers)
+        .build()
+        .map_err(|e| Error::Invalid(format!("cannot start {workers} worker threads: {e}")))?;
+    Ok(pool.install(|| {
+        items
+            .par_iter()
+            .map_init(
+                || load(dir).map_err(|e| e.to_string()),
+                |model, item| f(model.as_ref().map_err(String::as_str), item),
+            )
+            .collect()
+    }))
+}

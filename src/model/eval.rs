@@ -29,7 +29,6 @@
 
 use std::path::Path;
 
-use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::anatomy::{Defect, Diagnosis, Reading, Structure};
@@ -451,23 +450,11 @@ fn fit_unseen(
     if workers <= 1 {
         return unseen.iter().map(|row| one(model, row)).collect();
     }
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(workers)
-        .build()
-        .map_err(|e| Error::Invalid(format!("cannot start {workers} worker threads: {e}")))?;
-    let dir = model.dir.as_path(); // the model itself cannot cross threads
-    pool.install(|| {
-        unseen
-            .par_iter()
-            .map_init(
-                || checkpoint::load(dir).map_err(|e| e.to_string()),
-                |worker_model, row| match worker_model {
-                    Ok(m) => one(m, row),
-                    Err(e) => Err(Error::Invalid(e.clone())),
-                },
-            )
-            .collect()
-    })
+    let results = checkpoint::par_map_with_model(&model.dir, workers, unseen, |m, row| match m {
+        Ok(m) => one(m, row),
+        Err(e) => Err(Error::Invalid(e.to_string())),
+    })?;
+    results.into_iter().collect()
 }
 
 fn mean_std(v: &[f64]) -> (f64, f64) {
