@@ -28,7 +28,6 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::Instant;
 
-
 use crate::anatomy::Diagnosis;
 use crate::error::{Error, Result};
 use crate::generate::{self, subject_name, template, SubjectRecord, TypeTemplate};
