@@ -286,6 +286,12 @@ fn vsd_template_has_an_lv_rv_opening_and_normal_two_separate_sides() {
     let lv_rv = |d: &str| {
         let d: Diagnosis = d.parse().unwrap();
         let t = chdmesh::generate::type_template(&model, &d, &opts, &cache).unwrap();
+        // Inside the part of the cube the flow was trained on (no warning).
+        let reach = t.cube_reach(&model.config.mapping);
+        assert!(
+            (0.3..chdmesh::generate::template::CUBE_REACH_WARNING).contains(&reach),
+            "{d}: the template reaches {reach} of the cube"
+        );
         let mesh = t.conforming.expect("a conforming template");
         let areas = mesh.patch_areas();
         // The fluid: one piece through the VSD, else left and right heart.

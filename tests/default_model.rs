@@ -3,11 +3,12 @@
 //! with one fixed shape code grows the LV-RV contact monotonically (the
 //! paper's Figure 4 as a number), and every training type's template is
 //! diagnosed as its own type. Also checks that `fit` refuses a label
-//! map with an empty structure with a clear error.
+//! map with an empty structure with a clear error, and what `template`
+//! reports.
 
 use std::path::Path;
 
-use crate::util::{chdmesh, real_data, DEFAULT_MODEL as MODEL, WH_MAP};
+use crate::util::{chdmesh, chdmesh_ok, real_data, DEFAULT_MODEL as MODEL, WH_MAP};
 use chdmesh::anatomy::{LabelConvention, Structure};
 use chdmesh::labelmap::nifti;
 use chdmesh::topology;
@@ -64,6 +65,37 @@ fn interpolating_normal_to_tof_grows_the_ventricular_contact() {
     let json: serde_json::Value =
         serde_json::from_slice(&std::fs::read(out.join("interpolation.json")).unwrap()).unwrap();
     assert_eq!(json.as_array().unwrap().len(), 5);
+}
+
+/// `chdmesh template` on the shipped model: its report names the
+/// template's diagnosis and how far its vertices reach into the cube, and a
+/// template inside the trained region is not warned about.
+#[test]
+fn the_template_command_reports_its_diagnosis_and_cube_reach() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cache = concat!(env!("CARGO_MANIFEST_DIR"), "/target/conforming-cache");
+    let out = tmp.path().join("normal");
+    let o = chdmesh_ok(&[
+        "template",
+        "--model",
+        MODEL,
+        "--type",
+        "Normal",
+        "--cache",
+        cache,
+        "-o",
+        out.to_str().unwrap(),
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!err.contains("warning"), "{err}");
+    let report: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("report.json")).unwrap()).unwrap();
+    assert_eq!(report["diagnosis_of_template"], "Normal");
+    let reach = report["cube_reach"].as_f64().unwrap();
+    assert!(
+        (0.3..chdmesh::generate::template::CUBE_REACH_WARNING).contains(&reach),
+        "{reach}"
+    );
 }
 
 #[test]

@@ -273,6 +273,9 @@ pub fn run_template(a: TemplateCmdArgs) -> Result<ExitCode> {
         "type": d.to_string(),
         "diagnosis_of_template": topo.diagnosis_text(),
         "cache": tt.cache_dir.display().to_string(),
+        // The largest |cube coordinate| of its vertices (warned above
+        // template::CUBE_REACH_WARNING).
+        "cube_reach": tt.cube_reach(&m.config.mapping),
         "validation": report,
     });
     crate::fsutil::write_atomic(

@@ -19,7 +19,7 @@ use std::path::{Path, PathBuf};
 
 use sha2::{Digest, Sha256};
 
-use crate::anatomy::{Diagnosis, LabelConvention, Structure};
+use crate::anatomy::{CubeMapping, Diagnosis, LabelConvention, Structure};
 use crate::conforming::{ConformingMesh, ConformingOptions};
 use crate::error::{Error, Result};
 use crate::fsutil::{write_dir_atomically, ExistingDir};
@@ -127,9 +127,60 @@ fn cache_key(fingerprint: &str, diagnosis: &Diagnosis, opts: &TemplateOptions) -
     hex(&h.finalize())[..24].to_string()
 }
 
+/// A template vertex whose cube coordinate passes this is warned about: the
+/// push starts from its atanh (1.83 cube half-widths here), far outside the
+/// cube the flow was trained on, where nothing keeps the flow from folding.
+/// The shipped model's sweep types reach 0.72-0.83. Table 4's displacement
+/// ablation reaches 0.72-0.92 except its VSD+PuA (PA at 0.9996), the one
+/// type whose subjects failed the gates (5 of 20).
+pub const CUBE_REACH_WARNING: f64 = 0.95;
+
+impl TypeTemplate {
+    /// The largest |cube coordinate| over the template's vertices.
+    pub fn cube_reach(&self, mapping: &CubeMapping) -> f64 {
+        let vertices: Box<dyn Iterator<Item = &[f64; 3]>> = match &self.conforming {
+            Some(c) => Box::new(c.volume.vertices.iter()),
+            None => Box::new(
+                self.structures
+                    .iter()
+                    .flat_map(|s| s.surface.vertices.iter()),
+            ),
+        };
+        vertices
+            .flat_map(|v| mapping.to_cube(*v))
+            .fold(0.0, |m, x| m.max(x.abs()))
+    }
+}
+
+/// The warning for a template of `diagnosis` reaching `reach` (see
+/// [`CUBE_REACH_WARNING`]), None below it.
+pub fn cube_reach_warning(diagnosis: &Diagnosis, reach: f64) -> Option<String> {
+    (reach > CUBE_REACH_WARNING).then(|| {
+        format!(
+            "warning: the type template of {diagnosis} reaches {reach:.4} of the model's cube \
+             (above {CUBE_REACH_WARNING}): the push starts there from outside the region the \
+             flow was trained on, so its subjects may fold; check their gates"
+        )
+    })
+}
+
 /// The type template of `diagnosis` (see the module docs): from
 /// `<cache_root>/<key>/` when present and intact, else built and cached.
+/// Warns on stderr when it reaches the cube's face ([`cube_reach_warning`]).
 pub fn type_template(
+    model: &LoadedModel,
+    diagnosis: &Diagnosis,
+    opts: &TemplateOptions,
+    cache_root: &Path,
+) -> Result<TypeTemplate> {
+    let t = read_or_build(model, diagnosis, opts, cache_root)?;
+    if let Some(w) = cube_reach_warning(diagnosis, t.cube_reach(&model.config.mapping)) {
+        eprintln!("{w}");
+    }
+    Ok(t)
+}
+
+fn read_or_build(
     model: &LoadedModel,
     diagnosis: &Diagnosis,
     opts: &TemplateOptions,
@@ -385,4 +436,17 @@ fn read_cached(dir: &Path, diagnosis: &Diagnosis) -> Result<TypeTemplate> {
         cache_dir: dir.to_path_buf(),
         from_cache: true,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_template_at_the_cube_face_is_warned_about() {
+        let d: Diagnosis = "VSD+PuA".parse().unwrap();
+        assert_eq!(cube_reach_warning(&d, 0.74), None);
+        let w = cube_reach_warning(&d, 0.9996).expect("a warning");
+        assert!(w.contains("VSD+PuA") && w.contains("0.9996"), "{w}");
+    }
 }
