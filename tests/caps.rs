@@ -5,7 +5,7 @@
 use std::collections::BTreeSet;
 
 use chdmesh::anatomy::{Diagnosis, LabelConvention, Structure};
-use chdmesh::conforming::caps::{find_caps, planarity, EndSkip};
+use chdmesh::conforming::caps::{find_caps, planarity, refit, EndSkip};
 use chdmesh::conforming::domains::{domain_mesh, Domain};
 use chdmesh::conforming::{mesh_label_map, ConformingOptions};
 use chdmesh::dataset::Split;
@@ -97,6 +97,7 @@ fn meshed_caps_are_flat_outward_and_exported() {
         "{:?}",
         names(&mesh.caps)
     );
+    refit_follows_a_moved_mesh(mesh);
     let v = &mesh.volume.vertices;
     for (k, shape) in planarity(mesh).iter().enumerate() {
         let cap = &mesh.caps[k];
@@ -166,6 +167,70 @@ fn meshed_caps_are_flat_outward_and_exported() {
         serde_json::from_slice(&std::fs::read(dir.path().join("info.json")).unwrap()).unwrap();
     assert_eq!(info["markers"]["SVC"], serde_json::json!([161, 2]));
     assert_eq!(info["caps"].as_array().unwrap().len(), mesh.caps.len());
+}
+
+/// `caps::refit` on the mesh as meshed gives back its caps' planes, and on
+/// the mesh moved by a similarity (turned 30 degrees, scaled 1.2, shifted)
+/// gives the moved planes: what a pushed subject's info.json relies on.
+fn refit_follows_a_moved_mesh(mesh: &chdmesh::conforming::ConformingMesh) {
+    use chdmesh::geom::{dot, norm, sub};
+    let (c, s) = (30f64.to_radians().cos(), 30f64.to_radians().sin());
+    let moved = |p: [f64; 3]| {
+        [
+            1.2 * (c * p[0] - s * p[1]) + 7.0,
+            1.2 * (s * p[0] + c * p[1]) - 3.0,
+            1.2 * p[2] + 11.0,
+        ]
+    };
+    let turned = |n: [f64; 3]| [c * n[0] - s * n[1], s * n[0] + c * n[1], n[2]];
+    let as_meshed = refit(mesh);
+    let moved_mesh = mesh.with_vertices(mesh.volume.vertices.iter().map(|p| moved(*p)).collect());
+    for ((cap, fit), moved_fit) in mesh.caps.iter().zip(&as_meshed).zip(refit(&moved_mesh)) {
+        // As meshed the cap is flat on its plane, so the refit plane is that
+        // plane; its origin, the faces' centre, lies within the opening.
+        assert!(
+            dot(fit.normal, cap.normal) > 1f64.to_radians().cos(),
+            "{}",
+            cap.name
+        );
+        assert!(
+            dot(sub(fit.origin, cap.origin), cap.normal).abs() < 0.1,
+            "{}",
+            cap.name
+        );
+        assert!(
+            norm(sub(fit.origin, cap.origin)) < cap.radius_mm,
+            "{}",
+            cap.name
+        );
+        assert!(
+            fit.radius_mm > 0.5 * cap.radius_mm,
+            "{}: r {} against {}",
+            cap.name,
+            fit.radius_mm,
+            cap.radius_mm
+        );
+        assert!(
+            norm(sub(moved_fit.origin, moved(fit.origin))) < 1e-6,
+            "{}",
+            cap.name
+        );
+        assert!(
+            dot(moved_fit.normal, turned(fit.normal)) > 1.0 - 1e-9,
+            "{}",
+            cap.name
+        );
+        assert!(
+            (moved_fit.radius_mm - 1.2 * fit.radius_mm).abs() < 1e-6,
+            "{}",
+            cap.name
+        );
+        assert!(
+            (moved_fit.zone_radius_mm - 1.2 * fit.zone_radius_mm).abs() < 1e-6,
+            "{}",
+            cap.name
+        );
+    }
 }
 
 /// A small synthetic heart part on a 1 mm grid: `paint(x, y, z)` gives

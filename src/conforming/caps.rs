@@ -451,9 +451,21 @@ pub struct CapShape {
 /// Largest distance of `points` from their least-squares plane (0 for
 /// fewer than 3 points).
 fn plane_deviation(points: &[[f64; 3]]) -> f64 {
+    let Some((c, normal)) = least_squares_plane(points) else {
+        return 0.0;
+    };
+    points
+        .iter()
+        .map(|p| crate::geom::dot(crate::geom::sub(*p, c), normal).abs())
+        .fold(0.0, f64::max)
+}
+
+/// The least-squares plane of `points`: their centroid and a unit normal
+/// (of either sign); None for fewer than 3 points.
+fn least_squares_plane(points: &[[f64; 3]]) -> Option<([f64; 3], [f64; 3])> {
     use nalgebra::{Matrix3, Vector3};
     if points.len() < 3 {
-        return 0.0;
+        return None;
     }
     let n = points.len() as f64;
     let c = points
@@ -466,12 +478,69 @@ fn plane_deviation(points: &[[f64; 3]]) -> f64 {
         cov += d * d.transpose();
     }
     let eig = cov.symmetric_eigen();
-    let i = eig.eigenvalues.imin();
-    let normal = eig.eigenvectors.column(i).into_owned();
-    points
-        .iter()
-        .map(|p| (Vector3::from(*p) - c).dot(&normal).abs())
-        .fold(0.0, f64::max)
+    let normal = eig.eigenvectors.column(eig.eigenvalues.imin()).into_owned();
+    Some((c.into(), normal.into()))
+}
+
+/// The caps of `mesh` fitted again to where its vertices now are. After a
+/// push the template's planes no longer lie at the caps (measured on the
+/// shipped model's sweep: up to 11 mm off and 20 degrees turned), and
+/// `info.json` hands them to solver users. Per cap: the normal of the
+/// least-squares plane of its facets' corners, pointing out of the
+/// structure as its facets do; the origin, its facets' area-weighted
+/// centroid on that plane; the radius, the farthest corner from the origin
+/// within the plane; the tagging cylinder scaled with the radius. Which
+/// facets are the cap does not change. A cap without facets is kept.
+pub fn refit(mesh: &ConformingMesh) -> Vec<Cap> {
+    use crate::geom::{add, cross, dot, norm, sub};
+    let v = &mesh.volume.vertices;
+    let mut out = mesh.caps.clone();
+    for (k, cap) in out.iter_mut().enumerate() {
+        let facets: Vec<[[f64; 3]; 3]> = mesh
+            .facets
+            .iter()
+            .zip(&mesh.facet_caps)
+            .filter(|(_, c)| **c == Some(k as u8))
+            .map(|(f, _)| f.map(|i| v[i as usize]))
+            .collect();
+        let corners: Vec<[f64; 3]> = facets.iter().flatten().copied().collect();
+        let Some((centre, normal)) = least_squares_plane(&corners) else {
+            continue;
+        };
+        let (mut area_normal, mut moment, mut area) = ([0.0; 3], [0.0; 3], 0.0);
+        for [a, b, c] in &facets {
+            let n = cross(sub(*b, *a), sub(*c, *a));
+            let w = 0.5 * norm(n);
+            area_normal = add(area_normal, n);
+            moment = add(
+                moment,
+                std::array::from_fn(|i| w * (a[i] + b[i] + c[i]) / 3.0),
+            );
+            area += w;
+        }
+        if area <= 0.0 {
+            continue;
+        }
+        let sign = if dot(area_normal, normal) < 0.0 {
+            -1.0
+        } else {
+            1.0
+        };
+        let normal = normal.map(|x| sign * x);
+        let centroid = moment.map(|x| x / area);
+        let lift = dot(sub(centroid, centre), normal);
+        let origin = std::array::from_fn(|i| centroid[i] - lift * normal[i]);
+        let radius = corners.iter().fold(0.0, |r: f64, p| {
+            let d = sub(*p, origin);
+            let t = dot(d, normal);
+            r.max(norm(std::array::from_fn(|i| d[i] - t * normal[i])))
+        });
+        if cap.radius_mm > 0.0 {
+            cap.zone_radius_mm *= radius / cap.radius_mm;
+        }
+        (cap.origin, cap.normal, cap.radius_mm) = (origin, normal, radius);
+    }
+    out
 }
 
 /// Flattens each cap's rim onto its plane. Mesh_3 rounds the edge where a

@@ -311,7 +311,8 @@ fn untangle_pushed(
 /// Pushes a conforming template: every vertex through the flow, then the
 /// tets that the push inverted repaired by moving interior vertices only
 /// (patch vertices keep their pushed positions, so the surfaces and their
-/// correspondence are the flow's).
+/// correspondence are the flow's); the caps' planes are fitted again to
+/// where the push put them ([`crate::conforming::caps::refit`]).
 fn push_conforming(
     model: &LoadedModel,
     template: &TypeTemplate,
@@ -325,7 +326,8 @@ fn push_conforming(
     let (untangle, untangle_released) = untangle_pushed(rest, &mut pushed, mesh);
     let untangle_s = clock.elapsed().as_secs_f64();
     let jacobian = jacobian_report(&mesh.volume, &pushed);
-    let mesh = mesh.with_vertices(pushed);
+    let mut mesh = mesh.with_vertices(pushed);
+    mesh.caps = crate::conforming::caps::refit(&mesh);
     let structures = template
         .structures
         .iter()

@@ -48,5 +48,30 @@ def test_run_default_output_loads_in_pyvista(tmp_path):
         assert int((sj <= 0).sum()) == v["quality_after"]["non_positive_volumes"]
         assert (v["complex_crossings"] == 0 and (sj > 0).all()) or not rec["passed"]
         assert len(np.unique(vol.points, axis=0)) == vol.n_points, "shared, not duplicated, vertices"
+        check_caps_lie_where_the_push_put_them(json.loads((d / "info.json").read_text()), surf)
         img = nib.load(d / "labels.nii.gz")
         assert set(np.unique(np.asarray(img.dataobj))) <= set(range(8))
+
+
+def check_caps_lie_where_the_push_put_them(info, surf):
+    """Each cap's plane in info.json is the subject's, not the template's:
+    its origin at the cap faces' area-weighted centroid, its normal their
+    mean outward normal, every cap point within the recorded plane deviation
+    of the plane and the radius of the origin."""
+    face_id = np.asarray(surf.cell_data["ModelFaceID"])
+    tri = surf.faces.reshape(-1, 4)[:, 1:]
+    assert info["caps"], "the shipped model's templates have caps"
+    for cap in info["caps"]:
+        x = surf.points[tri[face_id == cap["tag"]]]
+        assert len(x), cap["name"]
+        n = np.cross(x[:, 1] - x[:, 0], x[:, 2] - x[:, 0]) / 2
+        area = np.linalg.norm(n, axis=1)
+        centroid = (x.mean(axis=1) * area[:, None]).sum(0) / area.sum()
+        mean_normal = n.sum(0) / np.linalg.norm(n.sum(0))
+        origin, normal = np.array(cap["origin_mm"]), np.array(cap["normal"])
+        assert np.linalg.norm(centroid - origin) < 0.5 + cap["max_plane_deviation_mm"], cap
+        assert np.degrees(np.arccos(min(1.0, mean_normal @ normal))) < 10, cap
+        d = x.reshape(-1, 3) - origin
+        t = d @ normal
+        assert np.abs(t).max() <= 2 * cap["max_plane_deviation_mm"] + 1e-6, cap
+        assert np.linalg.norm(d - t[:, None] * normal, axis=1).max() <= cap["radius_mm"] + 1e-6, cap
