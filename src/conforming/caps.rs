@@ -530,15 +530,12 @@ pub fn refit(mesh: &ConformingMesh) -> Vec<Cap> {
         let centroid = moment.map(|x| x / area);
         let lift = dot(sub(centroid, centre), normal);
         let origin = std::array::from_fn(|i| centroid[i] - lift * normal[i]);
-        let radius = corners.iter().fold(0.0, |r: f64, p| {
-            let d = sub(*p, origin);
-            let t = dot(d, normal);
-            r.max(norm(std::array::from_fn(|i| d[i] - t * normal[i])))
-        });
+        (cap.origin, cap.normal) = (origin, normal);
+        let radius = corners.iter().fold(0.0, |r: f64, p| r.max(cap.place(*p).1));
         if cap.radius_mm > 0.0 {
             cap.zone_radius_mm *= radius / cap.radius_mm;
         }
-        (cap.origin, cap.normal, cap.radius_mm) = (origin, normal, radius);
+        cap.radius_mm = radius;
     }
     out
 }
