@@ -16,13 +16,14 @@
 //!    paper-preset flow network, against the baseline's flow stage, and as
 //!    a share of the Linear-layer ceiling (ours and the baseline's), with
 //!    glibc's default malloc settings and as the binary runs
-//!    ([`chdmesh::torch_ops::keep_freed_memory`]).
+//!    ([`chdmesh::ffi::torch_ops::keep_freed_memory`]).
 
 use std::path::Path;
 use std::process::Command;
 use std::time::Instant;
 
-use chdmesh::anatomy::{CubeMapping, Diagnosis};
+use chdmesh::base::anatomy::{CubeMapping, Diagnosis};
+use chdmesh::diagnose;
 use chdmesh::generate::flow::push_points;
 use chdmesh::model::checkpoint;
 use chdmesh::model::config::NetworkConfig;
@@ -31,7 +32,6 @@ use chdmesh::model::samples::CHANNELS;
 use chdmesh::model::template::{
     refine_coarse_to_fine, type_template_at, type_template_label_map, REFINE_MARGIN,
 };
-use chdmesh::topology;
 use tch::{nn, Device, Kind, Tensor};
 
 /// The baseline's stand-in anatomy: centre and semi-axes in the cube.
@@ -192,8 +192,8 @@ fn shipped_template(root: &str) {
         let (mut dense, t_dense) =
             seconds(|| type_template_label_map(&model.model, mapping, &d, 128));
         println!("{t:<10} {t_dense:7.2}");
-        topology::keep_largest_components(&mut dense);
-        let dense_dx = topology::analyse(&dense, topology::DEFAULT_MIN_CONTACT_MM2).diagnosis;
+        diagnose::keep_largest_components(&mut dense);
+        let dense_dx = diagnose::analyse(&dense, diagnose::DEFAULT_MIN_CONTACT_MM2).diagnosis;
         for (coarse, levels, margin) in [
             (32, 2, REFINE_MARGIN),
             (32, 2, 0.25),
@@ -205,14 +205,14 @@ fn shipped_template(root: &str) {
             let (r, secs) =
                 seconds(|| refine_coarse_to_fine(&mut run, mapping, coarse, levels, margin));
             let mut ours = r.map;
-            topology::keep_largest_components(&mut ours);
+            diagnose::keep_largest_components(&mut ours);
             let differ = ours
                 .data
                 .iter()
                 .zip(&dense.data)
                 .filter(|(a, b)| a != b)
                 .count();
-            let dx = topology::analyse(&ours, topology::DEFAULT_MIN_CONTACT_MM2).diagnosis;
+            let dx = diagnose::analyse(&ours, diagnose::DEFAULT_MIN_CONTACT_MM2).diagnosis;
             println!(
                 "             {coarse}^3 x{levels}, {margin:.2}: {:>7} ({:4.1} %) {secs:5.2} s {differ:>6}  {dense_dx}/{dx}",
                 r.evaluations,
@@ -272,13 +272,13 @@ fn main() {
         std::env::var("BENCH_PYTHON").unwrap_or_else(|_| format!("{root}/.venv-bench/bin/python"));
     println!("{threads} threads");
     if std::env::var("BENCH_SHIPPED_ONLY").is_ok() {
-        chdmesh::torch_ops::keep_freed_memory();
+        chdmesh::ffi::torch_ops::keep_freed_memory();
         return shipped_template(root);
     }
     let base = baseline(&python, root, threads);
     let ceiling = linear_ceiling();
     vertex_push(&base, ceiling, "glibc's default malloc settings");
-    chdmesh::torch_ops::keep_freed_memory();
+    chdmesh::ffi::torch_ops::keep_freed_memory();
     vertex_push(
         &base,
         ceiling,

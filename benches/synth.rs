@@ -7,8 +7,8 @@
 
 use std::time::Instant;
 
-use chdmesh::anatomy::{Diagnosis, LabelConvention};
-use chdmesh::dataset::Split;
+use chdmesh::base::anatomy::{Diagnosis, LabelConvention};
+use chdmesh::labelmap::dataset::Split;
 use chdmesh::labelmap::nifti;
 use chdmesh::phantom::{generate_subject, CohortOptions, SubjectPlan};
 use chdmesh::synth::{synthesize, ImageMode, SynthOptions};

@@ -70,7 +70,7 @@ fn step_time(cfg: &NetworkConfig, batch: i64, points: i64, steps: usize) -> f64 
 fn main() {
     let threads = std::thread::available_parallelism().map_or(2, |n| n.get()) as i32;
     tch::set_num_threads(threads);
-    chdmesh::torch_ops::keep_freed_memory(); // as the chdmesh binary runs
+    chdmesh::ffi::torch_ops::keep_freed_memory(); // as the chdmesh binary runs
     let root = env!("CARGO_MANIFEST_DIR");
     let python =
         std::env::var("BENCH_PYTHON").unwrap_or_else(|_| format!("{root}/.venv-bench/bin/python"));

@@ -1,4 +1,4 @@
-// C++ side of the CGAL bridge (src/cgal.rs). CGAL 5.5 (Debian libcgal-dev,
+// C++ side of the CGAL bridge (src/ffi/cgal.rs). CGAL 5.5 (Debian libcgal-dev,
 // header-only), Surface_mesh over Exact_predicates_inexact_constructions_kernel.
 //
 // The first part (declarations) is all that the cxx-generated bridge code
@@ -62,7 +62,7 @@ CgalMesh remove_self_intersections(rust::Slice<const double> xyz,
 #include <string>
 #include <vector>
 
-#include "chdmesh/src/cgal.rs.h"
+#include "chdmesh/src/ffi/cgal.rs.h"
 
 namespace chdmesh {
 namespace cgal_impl {

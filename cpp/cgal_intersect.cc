@@ -1,5 +1,5 @@
 // Self-intersection and pairwise intersection tests, and the
-// closed/manifold check (src/cgal.rs).
+// closed/manifold check (src/ffi/cgal.rs).
 #define CHDMESH_CGAL_IMPL
 #include "cpp/cgal_common.h"
 

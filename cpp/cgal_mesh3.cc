@@ -1,5 +1,5 @@
-// CGAL Mesh_3 on a multi-label implicit domain (src/mesh3.rs), in a child.
-#include "cpp/mesh3.h"
+// CGAL Mesh_3 on a multi-label implicit domain (src/ffi/cgal_mesh3.rs), in a child.
+#include "cpp/cgal_mesh3.h"
 
 #include <CGAL/Exact_predicates_inexact_constructions_kernel.h>
 #include <CGAL/Labeled_mesh_domain_3.h>
@@ -23,7 +23,7 @@
 #include <unordered_map>
 #include <vector>
 
-#include "chdmesh/src/mesh3.rs.h"
+#include "chdmesh/src/ffi/cgal_mesh3.rs.h"
 #include "cpp/forked.h"
 
 namespace chdmesh {

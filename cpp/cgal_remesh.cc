@@ -1,4 +1,4 @@
-// Isotropic remeshing and connected components (src/cgal.rs).
+// Isotropic remeshing and connected components (src/ffi/cgal.rs).
 #define CHDMESH_CGAL_IMPL
 #include "cpp/cgal_common.h"
 

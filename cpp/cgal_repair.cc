@@ -1,4 +1,4 @@
-// Experimental self-intersection removal (src/cgal.rs).
+// Experimental self-intersection removal (src/ffi/cgal.rs).
 #define CHDMESH_CGAL_IMPL
 #include "cpp/cgal_common.h"
 

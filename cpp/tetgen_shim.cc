@@ -36,7 +36,7 @@
 
 #include <tetgen.h>
 
-#include "chdmesh/src/tetgen.rs.h"
+#include "chdmesh/src/ffi/tetgen.rs.h"
 
 namespace chdmesh {
 namespace {

@@ -1,6 +1,6 @@
-// C++ side of the TetGen bridge (src/tetgen.rs). TetGen 1.5.0 runs in a
+// C++ side of the TetGen bridge (src/ffi/tetgen.rs). TetGen 1.5.0 runs in a
 // fork()ed child so that its crashes (the error path double-frees) become
-// ordinary errors in the parent; see the module docs in src/tetgen.rs.
+// ordinary errors in the parent; see the module docs in src/ffi/tetgen.rs.
 #pragma once
 
 #include <cstdint>

@@ -1,9 +1,9 @@
 //! Dev tool: the conforming mesher on a label map (MMWHS labels), with its
 //! volumes against the voxels, quality, patches and complex crossings.
 //! Usage: conforming_try MAP SPACING_MM(0 = as is) EDGE_MM
-use chdmesh::anatomy::LabelConvention;
-use chdmesh::conforming::{mesh_label_map, ConformingOptions};
+use chdmesh::base::anatomy::LabelConvention;
 use chdmesh::labelmap::{nifti, resample};
+use chdmesh::volume::conforming::{mesh_label_map, ConformingOptions};
 fn main() {
     let args: Vec<String> = std::env::args().collect();
     let map =
@@ -43,7 +43,7 @@ fn main() {
         c.log
     );
     let vols = c.mesh.structure_volumes_ml();
-    for s in chdmesh::anatomy::Structure::ALL {
+    for s in chdmesh::base::anatomy::Structure::ALL {
         let l = s.label() as usize;
         println!(
             "{} mesh {:.2} voxel {:.2} ({:+.2}%)",
@@ -53,13 +53,13 @@ fn main() {
             100.0 * (vols[l] / c.voxel_ml[l] - 1.0)
         );
     }
-    let q = chdmesh::tetgen::quality_stats(&c.mesh.volume.vertices, &c.mesh.volume.tets);
+    let q = chdmesh::mesh::quality::quality_stats(&c.mesh.volume.vertices, &c.mesh.volume.tets);
     println!("{}", serde_json::to_string(&q).unwrap());
     for (p, a) in c.mesh.patch_areas() {
         println!("{} {:.1}", p.name(), a);
     }
     let t = std::time::Instant::now();
-    let pairs = chdmesh::cgal::complex_intersections(&c.mesh.complex()).unwrap();
+    let pairs = chdmesh::ffi::cgal::complex_intersections(&c.mesh.complex()).unwrap();
     println!(
         "complex crossings {} ({:.2} s)",
         pairs.len(),

@@ -3,7 +3,7 @@
 //! (`chdmesh::labelmap::messy`), variant `i` drawn from seed `i`, resampled
 //! to SPACING_MM first, written as ImageCHD-labelled `.nii.gz`.
 //! Usage: messy_corpus MAP SPACING_MM N OUT_DIR
-use chdmesh::anatomy::LabelConvention;
+use chdmesh::base::anatomy::LabelConvention;
 use chdmesh::labelmap::messy::{messy_variant, Defect};
 use chdmesh::labelmap::{nifti, resample};
 use rand::SeedableRng;

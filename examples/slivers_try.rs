@@ -2,11 +2,11 @@
 //! template, a `chdmesh mesh` output): cells under the target before and
 //! after, what each move did, and the volumes per structure.
 //! Usage: slivers_try VOLUME.vtu TARGET_DEG
-use chdmesh::conforming::{pinches, remove_slivers};
 use chdmesh::mesh::untangle::signed_volume;
+use chdmesh::volume::conforming::{pinches, remove_slivers};
 fn main() {
     let args: Vec<String> = std::env::args().collect();
-    let mut v = chdmesh::meshio::read_volume(std::path::Path::new(&args[1])).unwrap();
+    let mut v = chdmesh::mesh::io::read_volume(std::path::Path::new(&args[1])).unwrap();
     let target: f64 = args[2].parse().unwrap();
     let volumes = |m: &chdmesh::mesh::TetMesh| {
         let mut ml = [0.0; 8];

@@ -8,7 +8,7 @@
 use std::collections::BTreeMap;
 use std::path::Path;
 
-use chdmesh::anatomy::{LabelConvention, Structure};
+use chdmesh::base::anatomy::{LabelConvention, Structure};
 use chdmesh::labelmap::nifti;
 use chdmesh::synth::check::{interior_stats, threshold_blood_pool_dice};
 use chdmesh::synth::tissue::{

@@ -6,11 +6,11 @@
 //! `cargo run --release --example template_threshold -- MODEL SIZE TYPE..`
 use std::path::Path;
 
-use chdmesh::anatomy::Diagnosis;
+use chdmesh::base::anatomy::Diagnosis;
+use chdmesh::diagnose::{analyse, DEFAULT_MIN_CONTACT_MM2};
 use chdmesh::labelmap::LabelMap;
 use chdmesh::model::checkpoint;
 use chdmesh::model::template::{cube_grid, type_template_grid};
-use chdmesh::topology::{analyse, DEFAULT_MIN_CONTACT_MM2};
 
 fn main() -> chdmesh::Result<()> {
     let args: Vec<String> = std::env::args().collect();

@@ -2,7 +2,7 @@
 use std::process::ExitCode;
 
 fn main() -> ExitCode {
-    chdmesh::torch_ops::keep_freed_memory();
+    chdmesh::ffi::torch_ops::keep_freed_memory();
     match chdmesh::cli::run() {
         Ok(code) => code,
         Err(e) => {

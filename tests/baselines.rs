@@ -378,10 +378,10 @@ fn baselines_train_evaluate_compare_and_sample_through_the_same_commands() {
         let path = dir.join("VSD").join(format!("{i:04}.nii.gz"));
         let map = chdmesh::labelmap::nifti::read_label_map(
             &path,
-            chdmesh::anatomy::LabelConvention::ImageChd,
+            chdmesh::base::anatomy::LabelConvention::ImageChd,
         )
         .unwrap();
-        let cc = chdmesh::topology::components(&map);
+        let cc = chdmesh::diagnose::components(&map);
         let mut pieces = std::collections::HashMap::new();
         for &(label, _) in &cc.info {
             *pieces.entry(label).or_insert(0) += 1;

@@ -4,14 +4,14 @@
 
 use std::collections::BTreeSet;
 
-use chdmesh::anatomy::{Diagnosis, LabelConvention, Structure};
-use chdmesh::conforming::caps::{find_caps, planarity, refit, EndSkip};
-use chdmesh::conforming::domains::{domain_mesh, Domain};
-use chdmesh::conforming::{mesh_label_map, ConformingOptions};
-use chdmesh::dataset::Split;
+use chdmesh::base::anatomy::{Diagnosis, LabelConvention, Structure};
+use chdmesh::labelmap::dataset::Split;
 use chdmesh::labelmap::{nifti, LabelMap};
 use chdmesh::phantom::real::base::SHIPPED_OPENINGS;
 use chdmesh::phantom::{generate_subject, CohortOptions, SubjectPlan};
+use chdmesh::volume::conforming::caps::{find_caps, planarity, refit, EndSkip};
+use chdmesh::volume::conforming::domains::{domain_mesh, Domain};
+use chdmesh::volume::conforming::{mesh_label_map, ConformingOptions};
 
 fn shipped_base() -> LabelMap {
     let path =
@@ -23,7 +23,7 @@ fn designed() -> BTreeSet<String> {
     SHIPPED_OPENINGS.iter().map(|s| s.to_string()).collect()
 }
 
-fn names(caps: &[chdmesh::conforming::caps::Cap]) -> BTreeSet<String> {
+fn names(caps: &[chdmesh::volume::conforming::caps::Cap]) -> BTreeSet<String> {
     caps.iter().map(|c| c.name.clone()).collect()
 }
 
@@ -106,9 +106,12 @@ fn meshed_caps_are_flat_outward_and_exported() {
         for (f, tri) in mesh.facets.iter().enumerate() {
             if mesh.cap_of(f).map(|x| &x.name) == Some(&cap.name) {
                 let [a, b, cc] = tri.map(|i| v[i as usize]);
-                let n = chdmesh::geom::cross(chdmesh::geom::sub(b, a), chdmesh::geom::sub(cc, a));
+                let n = chdmesh::base::geom::cross(
+                    chdmesh::base::geom::sub(b, a),
+                    chdmesh::base::geom::sub(cc, a),
+                );
                 assert!(
-                    chdmesh::geom::dot(n, cap.normal) > 0.0,
+                    chdmesh::base::geom::dot(n, cap.normal) > 0.0,
                     "{} facet {f} faces in",
                     cap.name
                 );
@@ -123,7 +126,8 @@ fn meshed_caps_are_flat_outward_and_exported() {
     );
     let fluid = domain_mesh(mesh, Domain::Fluid).unwrap();
     assert_eq!(fluid.pieces().len(), 1, "{:?}", fluid.pieces());
-    let q = chdmesh::validate::validate_conforming("capmesh", mesh, &Default::default()).unwrap();
+    let q = chdmesh::volume::validate::validate_conforming("capmesh", mesh, &Default::default())
+        .unwrap();
     let conf = q.conforming.as_ref().unwrap();
     assert_eq!((conf.inverted_tets, conf.complex_crossings), (0, 0));
     assert!(
@@ -132,7 +136,7 @@ fn meshed_caps_are_flat_outward_and_exported() {
         conf.quality.min_dihedral_deg
     );
     let dir = tempfile::tempdir().unwrap();
-    let outputs = chdmesh::meshio::OutputOptions {
+    let outputs = chdmesh::mesh::io::OutputOptions {
         svmp: true,
         gmsh: true,
         ..Default::default()
@@ -172,8 +176,8 @@ fn meshed_caps_are_flat_outward_and_exported() {
 /// `caps::refit` on the mesh as meshed gives back its caps' planes, and on
 /// the mesh moved by a similarity (turned 30 degrees, scaled 1.2, shifted)
 /// gives the moved planes: what a pushed subject's info.json relies on.
-fn refit_follows_a_moved_mesh(mesh: &chdmesh::conforming::ConformingMesh) {
-    use chdmesh::geom::{dot, norm, sub};
+fn refit_follows_a_moved_mesh(mesh: &chdmesh::volume::conforming::ConformingMesh) {
+    use chdmesh::base::geom::{dot, norm, sub};
     let (c, s) = (30f64.to_radians().cos(), 30f64.to_radians().sin());
     let moved = |p: [f64; 3]| {
         [

@@ -4,8 +4,8 @@
 //! sphere and of the real LV (closed, manifold, outward, no
 //! self-intersections, volume kept within 1 %), components, and input
 //! validation.
-use chdmesh::anatomy::{LabelConvention, Structure};
-use chdmesh::cgal;
+use chdmesh::base::anatomy::{LabelConvention, Structure};
+use chdmesh::ffi::cgal;
 use chdmesh::labelmap::nifti::read_label_map;
 use chdmesh::mesh::{extract_level_set, extract_structure, TriMesh};
 use chdmesh::Error;

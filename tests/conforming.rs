@@ -4,11 +4,11 @@
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
 
-use chdmesh::anatomy::{Diagnosis, Structure};
-use chdmesh::conforming::domains::{domain_mesh, Domain};
-use chdmesh::conforming::{mesh_label_map, ConformingMesh, ConformingOptions};
+use chdmesh::base::anatomy::{Diagnosis, Structure};
 use chdmesh::labelmap::{resample, LabelMap};
-use chdmesh::validate;
+use chdmesh::volume::conforming::domains::{domain_mesh, Domain};
+use chdmesh::volume::conforming::{mesh_label_map, ConformingMesh, ConformingOptions};
+use chdmesh::volume::validate;
 
 use crate::util::{self, real_map};
 
@@ -70,7 +70,7 @@ fn assert_simulation_ready(what: &str, voxel_ml: &[f64; 8], mesh: &ConformingMes
     }
     assert!(interfaces > 0, "{what}: no interface between structures");
     assert!(
-        chdmesh::conforming::pinches(&mesh.volume).is_empty(),
+        chdmesh::volume::conforming::pinches(&mesh.volume).is_empty(),
         "{what}: pinches"
     );
     let ml = mesh.structure_volumes_ml();
@@ -176,7 +176,7 @@ fn mesh_writes_a_conforming_volume() {
     chdmesh::labelmap::nifti::write_label_map(
         &input,
         map,
-        chdmesh::anatomy::LabelConvention::ImageChd,
+        chdmesh::base::anatomy::LabelConvention::ImageChd,
     )
     .unwrap();
     let out = dir.join("mesh");
@@ -198,7 +198,7 @@ fn mesh_writes_a_conforming_volume() {
     assert_eq!(report["engine"], "conforming");
     assert_eq!(report["validation"]["passed"], true);
     assert_eq!(report["validation"]["conforming"]["complex_crossings"], 0);
-    let volume = chdmesh::meshio::read_volume(&out.join("volume.vtu")).unwrap();
+    let volume = chdmesh::mesh::io::read_volume(&out.join("volume.vtu")).unwrap();
     let mesh = ConformingMesh::from_volume(volume).unwrap();
     assert_eq!(mesh.structures().len(), 7);
     for s in Structure::ALL {
@@ -233,7 +233,7 @@ fn mesh_writes_a_conforming_volume() {
     // The volume read back has no passages of its own: they are in info.json.
     let info: serde_json::Value =
         serde_json::from_slice(&std::fs::read(out.join("info.json")).unwrap()).unwrap();
-    let passages: chdmesh::conforming::domains::Passages =
+    let passages: chdmesh::volume::conforming::domains::Passages =
         serde_json::from_value(info["fluid_passages"].clone()).unwrap();
     assert_eq!(passages.names(), ["LV|LA", "LV|Ao", "RV|RA", "RV|PA"]);
     write_fluid_laplace_reference(&mesh.with_passages(passages), &out);
@@ -246,7 +246,7 @@ fn mesh_writes_a_conforming_volume() {
 /// (`ao_background`, `pa_background`) 0. The normal heart's fluid is two
 /// pieces (left and right heart, its contacts closed), each with both.
 fn write_fluid_laplace_reference(mesh: &ConformingMesh, out: &Path) {
-    use chdmesh::fibres::laplace::{solve_dirichlet, Stiffness};
+    use chdmesh::export::fibres::laplace::{solve_dirichlet, Stiffness};
     let fluid = domain_mesh(mesh, Domain::Fluid).unwrap();
     assert!(fluid.closed_facets > 0 && fluid.split_nodes > 0);
     let pieces: Vec<Vec<Structure>> = fluid.pieces().into_iter().map(|p| p.0).collect();
@@ -267,11 +267,11 @@ fn write_fluid_laplace_reference(mesh: &ConformingMesh, out: &Path) {
     }
     let k = Stiffness::assemble(&fluid.volume.vertices, &fluid.volume.tets).unwrap();
     let s = solve_dirichlet(&k, &fixed, 1e-10, 100_000).unwrap();
-    let arrays = chdmesh::meshio::VolumeArrays {
+    let arrays = chdmesh::mesh::io::VolumeArrays {
         point_scalars: vec![("u".into(), s.u)],
         ..Default::default()
     };
-    chdmesh::meshio::write_vtu_with(&out.join("fluid-laplace.vtu"), &fluid.volume, &arrays)
+    chdmesh::mesh::io::write_vtu_with(&out.join("fluid-laplace.vtu"), &fluid.volume, &arrays)
         .unwrap();
 }
 
@@ -302,7 +302,7 @@ fn vsd_template_has_an_lv_rv_opening_and_normal_two_separate_sides() {
         for (cap, shape) in mesh
             .caps
             .iter()
-            .zip(chdmesh::conforming::caps::planarity(&mesh))
+            .zip(chdmesh::volume::conforming::caps::planarity(&mesh))
         {
             assert!(shape.facets > 0, "{}: no facet", cap.name);
         }

@@ -2,7 +2,7 @@
 //! a label map, the probe layout, and the two terms against a brute-force
 //! evaluation of the same definitions.
 
-use chdmesh::anatomy::Structure;
+use chdmesh::base::anatomy::Structure;
 use chdmesh::labelmap::LabelMap;
 use chdmesh::model::config::NetworkConfig;
 use chdmesh::model::contacts::{

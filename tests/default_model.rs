@@ -9,9 +9,9 @@
 use std::path::Path;
 
 use crate::util::{chdmesh, chdmesh_ok, real_data, DEFAULT_MODEL as MODEL, WH_MAP};
-use chdmesh::anatomy::{LabelConvention, Structure};
+use chdmesh::base::anatomy::{LabelConvention, Structure};
+use chdmesh::diagnose;
 use chdmesh::labelmap::nifti;
-use chdmesh::topology;
 
 #[test]
 fn interpolating_normal_to_tof_grows_the_ventricular_contact() {
@@ -40,7 +40,7 @@ fn interpolating_normal_to_tof_grows_the_ventricular_contact() {
         .map(|k| {
             let f = out.join(format!("step_{k:02}")).join("labels.nii.gz");
             let map = nifti::read_label_map(&f, LabelConvention::ImageChd).unwrap();
-            topology::contact_areas(&map)[lv][rv]
+            diagnose::contact_areas(&map)[lv][rv]
         })
         .collect();
     eprintln!("LV-RV contact along Normal -> VSD+ToF (mm^2): {areas:?}");
@@ -55,11 +55,11 @@ fn interpolating_normal_to_tof_grows_the_ventricular_contact() {
         "not monotone: {areas:?}"
     );
     assert!(
-        areas[0] < topology::DEFAULT_MIN_CONTACT_MM2,
+        areas[0] < diagnose::DEFAULT_MIN_CONTACT_MM2,
         "the Normal end has a VSD: {areas:?}"
     );
     assert!(
-        areas[4] >= topology::DEFAULT_MIN_CONTACT_MM2,
+        areas[4] >= diagnose::DEFAULT_MIN_CONTACT_MM2,
         "the VSD+ToF end has no VSD: {areas:?}"
     );
     let json: serde_json::Value =

@@ -5,10 +5,10 @@
 //! longitudinal directions, must follow the rule (+60 degrees at the
 //! endocardium to -60 at the epicardium, linear in depth) within 5 degrees.
 
-use chdmesh::anatomy::Structure;
-use chdmesh::conforming::{mesh_label_map, ConformingOptions};
-use chdmesh::fibres::{rule_based_fibres, FibreOptions};
+use chdmesh::base::anatomy::Structure;
+use chdmesh::export::fibres::{rule_based_fibres, FibreOptions};
 use chdmesh::labelmap::LabelMap;
+use chdmesh::volume::conforming::{mesh_label_map, ConformingOptions};
 
 /// Semi-axes (x = y, z) of the endocardium and epicardium, mm; the base
 /// plane is z = BASE_Z, the LA slab above it.

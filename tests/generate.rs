@@ -4,9 +4,9 @@
 use std::path::Path;
 
 use crate::util::tiny_model;
-use chdmesh::anatomy::{Diagnosis, Structure};
+use chdmesh::base::anatomy::{Diagnosis, Structure};
 use chdmesh::generate::{self, flow, CodeSource, GenerateOptions, TemplateOptions};
-use chdmesh::meshing::MeshingOptions;
+use chdmesh::volume::per_structure::MeshingOptions;
 
 fn options() -> TemplateOptions {
     TemplateOptions {
@@ -226,7 +226,7 @@ fn fitting_is_deterministic_and_codes_round_trip() {
             .cohort
             .join("labels")
             .join(format!("{}.nii.gz", m.config.subjects[0])),
-        chdmesh::anatomy::LabelConvention::ImageChd,
+        chdmesh::base::anatomy::LabelConvention::ImageChd,
     )
     .unwrap();
     let samples = chdmesh::model::samples::prepare(&map);
@@ -373,7 +373,7 @@ fn vsd_analysis_finds_hits_and_misses() {
 /// refused, not replaced.
 #[test]
 fn an_interrupted_evaluation_continues_from_its_rows() {
-    use chdmesh::dataset::Split;
+    use chdmesh::labelmap::dataset::Split;
     use chdmesh::model::compare::{self, EvalSettings};
     use chdmesh::model::eval::{EvalSets, SubjectSet};
     use chdmesh::model::fit::FitOptions;
@@ -446,7 +446,7 @@ fn an_interrupted_evaluation_continues_from_its_rows() {
 
 #[test]
 fn evaluation_reports_seen_and_unseen_dice() {
-    use chdmesh::dataset::Split;
+    use chdmesh::labelmap::dataset::Split;
     use chdmesh::model::eval::{self, EvalOptions, SubjectSet};
     use chdmesh::model::fit::FitOptions;
     let model = tiny_model();
@@ -524,7 +524,7 @@ fn evaluation_reports_seen_and_unseen_dice() {
     for r in &rows {
         assert_eq!(
             r.vsd.is_some(),
-            r.diagnosis.has(chdmesh::anatomy::Defect::VSD),
+            r.diagnosis.has(chdmesh::base::anatomy::Defect::VSD),
             "{r:?}"
         );
     }
@@ -543,11 +543,11 @@ fn evaluation_reports_seen_and_unseen_dice() {
                 .cohort
                 .join("labels")
                 .join(format!("{}.nii.gz", r.subject)),
-            chdmesh::anatomy::LabelConvention::ImageChd,
+            chdmesh::base::anatomy::LabelConvention::ImageChd,
         )
         .unwrap();
         let at_grid = eval::subsample(&truth, 2);
-        assert_eq!(r.truth_diagnosed, chdmesh::topology::read_heart(&at_grid));
+        assert_eq!(r.truth_diagnosed, chdmesh::diagnose::read_heart(&at_grid));
     }
     let c = eval::Consistency::of(&rows, SubjectSet::Seen);
     let direct = rows
@@ -591,7 +591,7 @@ fn evaluation_reports_seen_and_unseen_dice() {
             .cohort
             .join("labels")
             .join(format!("{}.nii.gz", row.subject)),
-        chdmesh::anatomy::LabelConvention::ImageChd,
+        chdmesh::base::anatomy::LabelConvention::ImageChd,
     )
     .unwrap();
     let grid = eval::subsample(&truth, 2);
@@ -604,7 +604,7 @@ fn evaluation_reports_seen_and_unseen_dice() {
         grid.dims,
         grid.affine,
     );
-    chdmesh::topology::keep_largest_components(&mut s1);
+    chdmesh::diagnose::keep_largest_components(&mut s1);
     assert_eq!(row.with_correction, eval::dice(&grid.data, &s1.data));
     // One set alone: the same rows of that set, none of the other.
     for (sets, set) in [
@@ -652,7 +652,7 @@ fn diagnosed_row(
         vsd: None,
         diagnosed: [
             reconstruction.parse().unwrap(),
-            chdmesh::anatomy::Reading::Heart(Diagnosis::NORMAL),
+            chdmesh::base::anatomy::Reading::Heart(Diagnosis::NORMAL),
         ],
         truth_diagnosed: diagnosis.parse().unwrap(),
         seconds: 0.0,
@@ -661,7 +661,7 @@ fn diagnosed_row(
 
 #[test]
 fn defect_tallies_count_the_defects_a_reconstruction_keeps_loses_and_adds() {
-    use chdmesh::anatomy::Defect;
+    use chdmesh::base::anatomy::Defect;
     use chdmesh::model::eval::{self, SubjectSet};
     let rows = vec![
         diagnosed_row("unseen", "VSD+PuA", "VSD"), // PuA reconnected
@@ -708,7 +708,7 @@ fn quick_fit(
     map: &chdmesh::labelmap::LabelMap,
     dir: &std::path::Path,
 ) -> (chdmesh::model::fit::FolderFit, chdmesh::labelmap::LabelMap) {
-    use chdmesh::anatomy::LabelConvention;
+    use chdmesh::base::anatomy::LabelConvention;
     use chdmesh::labelmap::nifti;
     use chdmesh::model::fit;
     let opts = fit::FitOptions {
@@ -741,7 +741,7 @@ fn fitting_does_not_depend_on_the_hearts_size() {
     use chdmesh::model::checkpoint;
     let tiny = tiny_model();
     let model = checkpoint::load(&tiny.dir).unwrap();
-    let map = chdmesh::dataset::CohortDir::new(&tiny.cohort)
+    let map = chdmesh::labelmap::dataset::CohortDir::new(&tiny.cohort)
         .read_subject("phantom_0002")
         .unwrap();
     let mut small = map.clone();
@@ -796,11 +796,11 @@ fn fitting_does_not_depend_on_where_the_scanner_put_the_heart() {
     use chdmesh::model::{checkpoint, fit};
     let tiny = tiny_model();
     let model = checkpoint::load(&tiny.dir).unwrap();
-    let map = chdmesh::dataset::CohortDir::new(&tiny.cohort)
+    let map = chdmesh::labelmap::dataset::CohortDir::new(&tiny.cohort)
         .read_subject("phantom_0001")
         .unwrap();
     let centred = fit::centred_on_cube(&map, &model.config.mapping);
-    let (lo, hi) = chdmesh::dataset::foreground_box(&centred).unwrap();
+    let (lo, hi) = chdmesh::labelmap::dataset::foreground_box(&centred).unwrap();
     for a in 0..3 {
         let centre = 0.5 * (lo[a] + hi[a]);
         assert!((centre - model.config.mapping.center_mm[a]).abs() < 1e-9);

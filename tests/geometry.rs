@@ -5,9 +5,9 @@
 //! target/geometry-samples/.
 
 use crate::util::{self, chdmesh, real_arg, real_map, WH_MAP, WH_TEMPLATE};
-use chdmesh::anatomy::{LabelConvention, Structure};
+use chdmesh::base::anatomy::{LabelConvention, Structure};
+use chdmesh::mesh::io;
 use chdmesh::mesh::TriMesh;
-use chdmesh::meshio;
 use std::path::{Path, PathBuf};
 use std::process::Output;
 
@@ -97,7 +97,7 @@ fn the_real_segmentation_meshes_into_valid_solver_files() {
     let tol = spacing.iter().cloned().fold(0.0, f64::max);
     for s in Structure::ALL {
         let (lo, hi) = voxel_box(map, s);
-        let surface = meshio::read_surface(
+        let surface = io::read_surface(
             &out.join(format!("{}.vtp", s.name())),
             LabelConvention::ImageChd,
         )
@@ -173,7 +173,7 @@ fn validate_counts_the_pairs_of_two_overlapping_spheres_with_both_engines() {
     let dir = samples("spheres");
     std::fs::create_dir_all(&dir).unwrap();
     let f = dir.join("two_spheres.vtp");
-    meshio::write_vtp(&f, &overlapping_spheres(), &Default::default()).unwrap();
+    io::write_vtp(&f, &overlapping_spheres(), &Default::default()).unwrap();
     for engine in ["cgal", "tetgen"] {
         let o = chdmesh(&[
             "validate",
@@ -190,7 +190,7 @@ fn validate_counts_the_pairs_of_two_overlapping_spheres_with_both_engines() {
     // Apart, the same spheres pass, and between-structure pairs are counted separately.
     let two = TriMesh::merge(&[sphere([0.0; 3], 1), sphere([0.7, 0.1, 0.05], 2)]);
     let g = dir.join("two_structures.vtp");
-    meshio::write_vtp(&g, &two, &Default::default()).unwrap();
+    io::write_vtp(&g, &two, &Default::default()).unwrap();
     let o = chdmesh(&["validate", g.to_str().unwrap(), "--json"]);
     assert!(o.status.success(), "{}", text(&o));
     let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
@@ -213,7 +213,7 @@ fn validate_counts_the_pairs_of_two_overlapping_spheres_with_both_engines() {
 fn a_tetgen_crash_is_an_error_and_a_failed_gate_not_a_dead_process() {
     let dir = tempfile::tempdir().unwrap();
     let f = dir.path().join("crossing.stl");
-    meshio::write_stl(&f, &overlapping_spheres()).unwrap();
+    io::write_stl(&f, &overlapping_spheres()).unwrap();
     let o = chdmesh(&["validate", f.to_str().unwrap(), "--tetrahedralize"]);
     assert_eq!(o.status.code(), Some(2), "{}", text(&o));
     let t = text(&o);
@@ -264,12 +264,12 @@ fn bad_surfaces_fail_cleanly() {
     let good = sphere([0.0; 3], 1);
     let p = |n: &str| d.join(n);
     std::fs::write(p("empty.vtp"), b"").unwrap();
-    meshio::write_vtp(&p("full.vtp"), &good, &Default::default()).unwrap();
+    io::write_vtp(&p("full.vtp"), &good, &Default::default()).unwrap();
     let bytes = std::fs::read(p("full.vtp")).unwrap();
     std::fs::write(p("truncated.vtp"), &bytes[..bytes.len() / 2]).unwrap();
     let mut nan = good.clone();
     nan.vertices[3][1] = f64::NAN;
-    meshio::write_stl(&p("nan.stl"), &nan).unwrap();
+    io::write_stl(&p("nan.stl"), &nan).unwrap();
     std::fs::write(
         p("none.stl"),
         [vec![0u8; 80], 0u32.to_le_bytes().to_vec()].concat(),
@@ -293,13 +293,13 @@ fn bad_surfaces_fail_cleanly() {
     let mut hole = good.clone();
     hole.triangles.pop();
     hole.labels.pop();
-    meshio::write_vtp(&p("hole.vtp"), &hole, &Default::default()).unwrap();
+    io::write_vtp(&p("hole.vtp"), &hole, &Default::default()).unwrap();
     let mut fin = good.clone();
     let [a, b, _] = fin.triangles[0];
     fin.vertices.push([0.0, 0.0, 3.0]);
     fin.triangles.push([a, b, (fin.vertices.len() - 1) as u32]);
     fin.labels.push(1);
-    meshio::write_vtp(&p("fin.vtp"), &fin, &Default::default()).unwrap();
+    io::write_vtp(&p("fin.vtp"), &fin, &Default::default()).unwrap();
     for f in ["hole.vtp", "fin.vtp"] {
         let o = chdmesh(&["validate", p(f).to_str().unwrap()]);
         let t = text(&o);

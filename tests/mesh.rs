@@ -5,7 +5,7 @@
 use std::f64::consts::PI;
 use std::time::Instant;
 
-use chdmesh::anatomy::{LabelConvention, Structure};
+use chdmesh::base::anatomy::{LabelConvention, Structure};
 use chdmesh::labelmap::{nifti, LabelMap};
 use chdmesh::mesh::{
     extract_level_set, extract_occupancy, extract_structure, keep_largest_component, taubin_smooth,

@@ -6,7 +6,7 @@ use std::path::Path;
 
 use crate::util::*;
 
-use chdmesh::anatomy::{LabelConvention, Structure};
+use chdmesh::base::anatomy::{LabelConvention, Structure};
 use chdmesh::labelmap::nifti::{self, AffineSource, Datatype};
 use chdmesh::labelmap::{resample, LabelMap};
 use nalgebra::{Matrix3, Matrix4, Vector4};

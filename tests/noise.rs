@@ -6,11 +6,11 @@
 //! corpus must hold spurious contacts that an absolute area threshold alone
 //! would have counted (else it would not test the rules).
 
-use chdmesh::anatomy::{Diagnosis, Structure};
+use chdmesh::base::anatomy::{Diagnosis, Structure};
+use chdmesh::base::rng::hashed;
+use chdmesh::diagnose::{analyse, contact_areas, DEFAULT_MIN_CONTACT_MM2};
 use chdmesh::labelmap::messy::{self, add_contact_sheets, Defect};
 use chdmesh::labelmap::{Crop, LabelMap};
-use chdmesh::rng::hashed;
-use chdmesh::topology::{analyse, contact_areas, DEFAULT_MIN_CONTACT_MM2};
 use rayon::prelude::*;
 
 use crate::util::real_map;
@@ -134,7 +134,7 @@ fn an_empty_map_or_a_missing_structure_is_not_a_heart() {
 
 #[test]
 fn diagnose_cli_refuses_an_empty_map_and_explains_its_decisions() {
-    use chdmesh::anatomy::LabelConvention;
+    use chdmesh::base::anatomy::LabelConvention;
     use chdmesh::labelmap::nifti;
     let dir = tempfile::tempdir().unwrap();
     let empty = dir.path().join("empty.nii.gz");

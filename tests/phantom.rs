@@ -1,12 +1,12 @@
 //! The phantom cohort against the topology checker: ground truth recovered,
 //! contacts that follow defect size, determinism, and pictures.
 
-use chdmesh::anatomy::{Defect, Diagnosis, Structure};
-use chdmesh::dataset::Split;
+use chdmesh::base::anatomy::{Defect, Diagnosis, Structure};
+use chdmesh::base::rng::phantom_rng;
+use chdmesh::diagnose::{analyse, DEFAULT_MIN_CONTACT_MM2};
+use chdmesh::labelmap::dataset::Split;
 use chdmesh::phantom::heart::{check_phantom_type, ConnectorKind, HeartParams};
 use chdmesh::phantom::{self, build_label_map, generate_subject, CohortOptions, SubjectPlan};
-use chdmesh::rng::phantom_rng;
-use chdmesh::topology::{analyse, DEFAULT_MIN_CONTACT_MM2};
 
 /// Every binary type the phantom can build (the 14 ImageCHD combinations among them).
 fn buildable_types() -> Vec<Diagnosis> {
@@ -127,7 +127,7 @@ impl Default for Margins {
 }
 
 impl Margins {
-    fn add(&mut self, r: &chdmesh::topology::TopologyReport) {
+    fn add(&mut self, r: &chdmesh::diagnose::TopologyReport) {
         for a in [&r.why.aorta, &r.why.pulmonary] {
             for (v, p, share) in [
                 (Structure::LV, a.lv, a.lv_share),
@@ -361,7 +361,7 @@ fn previews_of_every_cohort_type_show_a_heart() {
             },
         )
         .unwrap();
-        let img = chdmesh::preview::render_preview(&map, t);
+        let img = chdmesh::picture::slices::render_preview(&map, t);
         // Every structure's colour shows, and the heart fills a real part of the picture.
         for s in Structure::ALL {
             let c = s.color();
@@ -378,7 +378,7 @@ fn previews_of_every_cohort_type_show_a_heart() {
             "{t}: heart covers {fg} pixels"
         );
         let file = dir.path().join(format!("{i}.png"));
-        chdmesh::preview::write_preview(&file, &map, t).unwrap();
+        chdmesh::picture::slices::write_preview(&file, &map, t).unwrap();
         assert!(std::fs::metadata(&file).unwrap().len() > 5000);
     }
 }

@@ -2,12 +2,12 @@
 //! determinism, strong deformations, defect sizes in the record, and the
 //! errors for a base that is not a normal whole heart.
 
-use chdmesh::anatomy::{Diagnosis, LabelConvention, Structure};
-use chdmesh::dataset::Split;
+use chdmesh::base::anatomy::{Diagnosis, LabelConvention, Structure};
+use chdmesh::diagnose::{analyse, DEFAULT_MIN_CONTACT_MM2};
+use chdmesh::labelmap::dataset::Split;
 use chdmesh::labelmap::nifti;
 use chdmesh::phantom::real::{BaseChoice, ShapeOptions, VsdSite};
 use chdmesh::phantom::{self, generate_subject, CohortOptions, PhantomParams, SubjectPlan};
-use chdmesh::topology::{analyse, DEFAULT_MIN_CONTACT_MM2};
 
 fn plan(d: &str, index: usize) -> SubjectPlan {
     SubjectPlan {

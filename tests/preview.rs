@@ -3,12 +3,12 @@
 
 use std::path::Path;
 
-use chdmesh::anatomy::Structure;
+use chdmesh::base::anatomy::Structure;
 use chdmesh::labelmap::LabelMap;
-use chdmesh::picture::{encode_png, Image};
-use chdmesh::preview::{
+use chdmesh::picture::slices::{
     outline_color, plan_view, render_preview, sample_panels, write_preview, Panel, Plane,
 };
+use chdmesh::picture::{encode_png, Image};
 use nalgebra::Matrix4;
 
 /// Ellipsoids (centre mm, radii mm, label) painted in order, later ones on top.

@@ -2,7 +2,7 @@
 //! segmentation, and the right volume and shells for analytic shapes.
 
 use crate::util::{self, real_data, WH_MAP};
-use chdmesh::anatomy::{LabelConvention, Structure};
+use chdmesh::base::anatomy::{LabelConvention, Structure};
 use chdmesh::labelmap::{nifti, LabelMap};
 use chdmesh::mesh::{self, rasterize, TriMesh};
 use nalgebra::Matrix4;

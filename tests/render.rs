@@ -6,13 +6,13 @@ use crate::util;
 
 use std::f64::consts::PI;
 
-use chdmesh::anatomy::Structure;
+use chdmesh::base::anatomy::Structure;
 use chdmesh::mesh::TriMesh;
-use chdmesh::picture::{encode_png, text_width, Image};
-use chdmesh::render::{
+use chdmesh::picture::surfaces::{
     contact_sheet, frame_for, render, sheet_layout, write_png, Frame, Tile, Viewpoint, AMBIENT,
     CELL_GAP, DIFFUSE, PAGE_BG, SHEET_MARGIN, TEXT, TILE_BG,
 };
+use chdmesh::picture::{encode_png, text_width, Image};
 
 // ---------------------------------------------------------------------------
 // Test meshes and helpers

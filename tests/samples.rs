@@ -3,8 +3,8 @@
 
 use std::time::Instant;
 
-use chdmesh::anatomy::{CubeMapping, Diagnosis, LabelConvention, Structure};
-use chdmesh::dataset::Split;
+use chdmesh::base::anatomy::{CubeMapping, Diagnosis, LabelConvention, Structure};
+use chdmesh::labelmap::dataset::Split;
 use chdmesh::labelmap::distance::{signed_distance, signed_distances};
 use chdmesh::labelmap::nifti::{read_label_map, write_label_map};
 use chdmesh::labelmap::LabelMap;

@@ -4,8 +4,8 @@
 
 use std::fs;
 
-use chdmesh::anatomy::{Diagnosis, LabelConvention, Structure};
-use chdmesh::dataset::Split;
+use chdmesh::base::anatomy::{Diagnosis, LabelConvention, Structure};
+use chdmesh::labelmap::dataset::Split;
 use chdmesh::labelmap::{nifti, resample, LabelMap};
 use chdmesh::phantom::{generate_subject, imagechd_mix, CohortOptions, SubjectPlan};
 use chdmesh::synth::check::{interior_stats, threshold_blood_pool_dice};
@@ -322,7 +322,7 @@ fn phantom_images_and_the_nnunet_export_share_grids_and_refuse_to_overwrite() {
     for s in Structure::ALL {
         assert_eq!(json["labels"][s.name()], s.label() as u64);
     }
-    let rows = chdmesh::dataset::CohortDir::new(&cohort)
+    let rows = chdmesh::labelmap::dataset::CohortDir::new(&cohort)
         .read_table()
         .unwrap();
     assert_eq!(

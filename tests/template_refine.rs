@@ -3,7 +3,7 @@
 
 use std::cell::Cell;
 
-use chdmesh::anatomy::CubeMapping;
+use chdmesh::base::anatomy::CubeMapping;
 use chdmesh::model::samples::CHANNELS;
 use chdmesh::model::template::{
     decision_margin, occupancy_label, refine_coarse_to_fine, REFINE_MARGIN,

@@ -2,15 +2,14 @@
 //! brute-force count, tetrahedralization guarantees (positive volumes in VTK
 //! order, surface vertices preserved in order, volume), crash isolation, and
 //! the quality metrics.
-use chdmesh::tetgen::{
-    quality_stats, run, self_intersections, tet_quality, tetrahedralize, TetOptions,
-};
+use chdmesh::ffi::tetgen::{run, self_intersections, tetrahedralize, TetOptions};
+use chdmesh::mesh::quality::{quality_stats, tet_quality};
 use chdmesh::Error;
 use std::collections::{BTreeSet, HashMap};
 use std::time::Instant;
 
 use crate::util::{icosphere, two_spheres, V};
-use chdmesh::geom::{cross, dot, sub};
+use chdmesh::base::geom::{cross, dot, sub};
 
 /// Half a radius along x, plus a symmetry-breaking nudge (see `two_spheres`).
 const SHIFT: V = [0.5, 0.01, 0.001];
@@ -365,9 +364,11 @@ fn self_intersecting_input_is_an_error_not_a_crash() {
 }
 
 #[test]
-fn fifty_calls_stay_fast() {
-    // Per-call overhead on an input where TetGen itself is nearly free: one
-    // tetrahedron's surface (fork + pipe + waitpid dominate).
+fn fifty_calls_in_a_row_each_answer() {
+    // Forked children one after another: every call on a trivial input
+    // gives its tetrahedron and every call on the crashing input an error,
+    // with nothing left over between calls. The per-call cost is
+    // `cargo bench --bench tetgen_fork`.
     let v: Vec<V> = vec![
         [0.0, 0.0, 0.0],
         [1.0, 0.0, 0.0],
@@ -376,25 +377,13 @@ fn fifty_calls_stay_fast() {
     ];
     let f: Vec<[u32; 3]> = vec![[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]];
     let opts = TetOptions::default();
-    let t0 = Instant::now();
+    let (cv, cf) = two_spheres(1, SHIFT);
     for _ in 0..50 {
         let m = tetrahedralize(&v, &f, &opts).unwrap();
         assert_eq!(m.tets.len(), 1);
         assert!(tet_quality(m.tets[0].map(|k| m.vertices[k as usize])).signed_volume > 0.0);
-    }
-    let ok_ms = t0.elapsed().as_secs_f64() * 1e3 / 50.0;
-    // The crashing path, 50 times.
-    let (cv, cf) = two_spheres(1, SHIFT);
-    let t0 = Instant::now();
-    for _ in 0..50 {
         assert!(tetrahedralize(&cv, &cf, &opts).is_err());
     }
-    let err_ms = t0.elapsed().as_secs_f64() * 1e3 / 50.0;
-    eprintln!("per call: {ok_ms:.2} ms (one tet), {err_ms:.2} ms (crashing 84-vertex input)");
-    assert!(
-        ok_ms < 100.0 && err_ms < 200.0,
-        "{ok_ms} ms, {err_ms} ms per call"
-    );
 }
 
 #[test]

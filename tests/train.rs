@@ -3,8 +3,8 @@
 use std::path::Path;
 
 use crate::util::{tiny_cohort, torch_rng};
-use chdmesh::anatomy::{Diagnosis, LabelConvention, Structure};
-use chdmesh::dataset::{read_diagnosis_table, Split};
+use chdmesh::base::anatomy::{Diagnosis, LabelConvention, Structure};
+use chdmesh::labelmap::dataset::{read_diagnosis_table, Split};
 use chdmesh::labelmap::nifti;
 use chdmesh::model::checkpoint::{self, CONFIG_FILE, WEIGHTS_FILE};
 use chdmesh::model::config::NetworkConfig;
@@ -380,7 +380,7 @@ fn type_template_is_a_label_map() {
 #[test]
 fn occupancy_to_labels_is_argmax_with_background() {
     let (dims, affine) = template::cube_grid(
-        &chdmesh::anatomy::CubeMapping::new([0.0; 3], 10.0).unwrap(),
+        &chdmesh::base::anatomy::CubeMapping::new([0.0; 3], 10.0).unwrap(),
         2,
     );
     let mut ch: [Vec<f32>; CHANNELS] = std::array::from_fn(|_| vec![0.0; 8]);

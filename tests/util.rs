@@ -9,8 +9,8 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 use std::sync::{Mutex, MutexGuard, OnceLock};
 
-use chdmesh::anatomy::LabelConvention;
-use chdmesh::geom::{cross, dot, sub};
+use chdmesh::base::anatomy::LabelConvention;
+use chdmesh::base::geom::{cross, dot, sub};
 use chdmesh::labelmap::{nifti, LabelMap};
 use chdmesh::model::checkpoint::{self, LoadedModel};
 use chdmesh::model::config::NetworkConfig;
@@ -476,5 +476,5 @@ pub fn two_spheres(subdivisions: u32, d: V) -> (Vec<V>, Vec<[u32; 3]>) {
 
 /// The unit vector of `p` (the icospheres' vertices are never at 0).
 pub fn normalize(p: V) -> V {
-    chdmesh::geom::normalize(p).expect("a non-zero vector")
+    chdmesh::base::geom::normalize(p).expect("a non-zero vector")
 }

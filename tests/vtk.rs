@@ -1,5 +1,5 @@
-//! Mesh file I/O (`chdmesh::meshio`) and svMultiPhysics folders
-//! (`chdmesh::svmp`): round trips, the real template, bad files, and
+//! Mesh file I/O (`chdmesh::mesh::io`) and svMultiPhysics folders
+//! (`chdmesh::export::mesh_complete`): round trips, the real template, bad files, and
 //! mesh-complete parent tets.
 //!
 //! `samples_for_pyvista` also writes deterministic files into
@@ -10,10 +10,12 @@ use std::fs;
 use std::path::{Path, PathBuf};
 
 use crate::util::{real_data, WH_TEMPLATE};
-use chdmesh::anatomy::LabelConvention;
+use chdmesh::base::anatomy::LabelConvention;
+use chdmesh::export::mesh_complete::write_mesh_complete;
+use chdmesh::mesh::io::{
+    read_surface, read_volume, write_stl, write_vtp, write_vtu, SurfaceArrays,
+};
 use chdmesh::mesh::{TetMesh, TriMesh};
-use chdmesh::meshio::{read_surface, read_volume, write_stl, write_vtp, write_vtu, SurfaceArrays};
-use chdmesh::svmp::write_mesh_complete;
 
 /// An n x n x n grid of unit cubes (edge `h` mm, offset so coordinates are
 /// not round numbers), each split into 6 Kuhn tets along its main diagonal
@@ -696,7 +698,7 @@ fn samples_for_pyvista() {
         template.triangles.len(),
         sides.len()
     );
-    chdmesh::fsutil::write_atomic(&out.join("expected.json"), counts.as_bytes()).unwrap();
+    chdmesh::base::fsutil::write_atomic(&out.join("expected.json"), counts.as_bytes()).unwrap();
 }
 
 /// Truncations and byte changes at many places never panic: each read is
@@ -850,7 +852,7 @@ fn validate_refuses_coordinates_no_anatomy_has() {
         .iter_mut()
         .for_each(|v| *v = v.map(|x| x * 1e300));
     let path = dir.path().join("huge.vtp");
-    chdmesh::meshio::write_vtp(&path, &m, &Default::default()).unwrap();
+    chdmesh::mesh::io::write_vtp(&path, &m, &Default::default()).unwrap();
     let out = crate::util::chdmesh(&["validate", path.to_str().unwrap()]);
     let err = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(1), "{err}");

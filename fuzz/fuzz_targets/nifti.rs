@@ -1,7 +1,7 @@
 //! NIfTI-1 label maps, plain or gzip (chosen by the gzip magic, as a user's
 //! file would be named).
 #![no_main]
-use chdmesh::anatomy::LabelConvention;
+use chdmesh::base::anatomy::LabelConvention;
 use chdmesh::labelmap::nifti;
 use libfuzzer_sys::fuzz_target;
 

@@ -1,7 +1,7 @@
 //! STL surfaces, binary or ASCII.
 #![no_main]
-use chdmesh::anatomy::LabelConvention;
-use chdmesh::meshio;
+use chdmesh::base::anatomy::LabelConvention;
+use chdmesh::mesh::io;
 use libfuzzer_sys::fuzz_target;
 
 #[path = "common.rs"]

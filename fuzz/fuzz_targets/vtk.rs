@@ -1,7 +1,7 @@
 //! VTK XML: the same bytes as a `.vtp` surface and as a `.vtu` volume.
 #![no_main]
-use chdmesh::anatomy::LabelConvention;
-use chdmesh::meshio;
+use chdmesh::base::anatomy::LabelConvention;
+use chdmesh::mesh::io;
 use libfuzzer_sys::fuzz_target;
 
 #[path = "common.rs"]

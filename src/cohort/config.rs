@@ -9,10 +9,11 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 
-use crate::anatomy::Diagnosis;
-use crate::error::{Error, Result};
+use crate::base::anatomy::Diagnosis;
+use crate::base::error::{Error, Result};
 use crate::generate::{CodeSource, GenerateOptions, TemplateOptions};
-use crate::meshing::{MeshingOptions, OutputOptions};
+use crate::mesh::io::OutputOptions;
+use crate::volume::per_structure::MeshingOptions;
 
 /// Most subjects one sweep may ask for (its plan and manifest are held in
 /// memory, a few kB each).
@@ -52,7 +53,7 @@ pub struct SweepConfig {
 #[derive(Deserialize, Serialize, Clone, Debug, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct TypeCount {
-    #[serde(rename = "type", with = "crate::anatomy::diagnosis_text")]
+    #[serde(rename = "type", with = "crate::base::anatomy::diagnosis_text")]
     pub type_: Diagnosis,
     pub n: usize,
     #[serde(default)]
@@ -106,7 +107,7 @@ pub struct TemplateSettings {
     pub levels: usize,
     pub target_edge_mm: f64,
     /// `conforming` (one multi-domain mesh, the default) or `per-structure`.
-    pub volume: crate::conforming::VolumeKind,
+    pub volume: crate::volume::conforming::VolumeKind,
     /// Template cache (default: `$XDG_CACHE_HOME/chdmesh/templates`).
     pub cache: Option<PathBuf>,
 }
@@ -118,7 +119,7 @@ impl Default for TemplateSettings {
             coarse: t.coarse,
             levels: t.levels,
             target_edge_mm: t.meshing.target_edge_mm,
-            volume: crate::conforming::VolumeKind::default(),
+            volume: crate::volume::conforming::VolumeKind::default(),
             cache: None,
         }
     }

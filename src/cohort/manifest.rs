@@ -12,23 +12,23 @@ use std::path::Path;
 use serde::{Deserialize, Serialize};
 
 use super::config::Gates;
-use crate::anatomy::Diagnosis;
-use crate::error::{Error, Result};
-use crate::fsutil::write_atomic;
+use crate::base::anatomy::Diagnosis;
+use crate::base::error::{Error, Result};
+use crate::base::fsutil::write_atomic;
 use crate::generate::{StructureRecord, SubjectRecord, SubjectTimes};
 
 #[derive(Serialize, Deserialize, Clone, Debug, PartialEq)]
 pub struct ManifestRow {
     pub subject: String,
     /// Requested type.
-    #[serde(rename = "type", with = "crate::anatomy::diagnosis_text")]
+    #[serde(rename = "type", with = "crate::base::anatomy::diagnosis_text")]
     pub type_: Diagnosis,
     pub index: usize,
     pub passed: bool,
     /// Why the subject failed (gates, or the error that stopped it).
     pub failures: Vec<String>,
     /// `None` when the subject failed before it was diagnosed (`""` in the files).
-    #[serde(with = "crate::anatomy::optional_diagnosis_text")]
+    #[serde(with = "crate::base::anatomy::optional_diagnosis_text")]
     pub diagnosed: Option<Diagnosis>,
     pub diagnosis_matches: bool,
     /// Largest count of intersecting face pairs within one structure.
@@ -343,7 +343,7 @@ pub fn type_table(rows: &[ManifestRow]) -> String {
 /// surface faces that intersect another face of the same structure, over
 /// every subject of the sweep (and per type). Markdown.
 pub fn intersected_faces_table(rows: &[ManifestRow]) -> String {
-    let names: Vec<String> = crate::anatomy::Structure::ALL
+    let names: Vec<String> = crate::base::anatomy::Structure::ALL
         .iter()
         .map(|s| s.name().to_string())
         .collect();

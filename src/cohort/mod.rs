@@ -4,7 +4,7 @@
 //! - **Plan**: the config's types in order, code indices `first..first+n`
 //!   each; position `p` in that list is the subject's place in every
 //!   manifest. A subject's code depends on (seed, index) only
-//!   ([`crate::rng::code_rng`]), so what it looks like does
+//!   ([`crate::base::rng::code_rng`]), so what it looks like does
 //!   not depend on threads, shards or restarts.
 //! - **Shards**: `--shard I/N` (0-based, `I < N`, as a SLURM array's
 //!   `$SLURM_ARRAY_TASK_ID`) takes the positions `p` with `p % N == I`, so
@@ -28,8 +28,8 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::Instant;
 
-use crate::anatomy::Diagnosis;
-use crate::error::{Error, Result};
+use crate::base::anatomy::Diagnosis;
+use crate::base::error::{Error, Result};
 use crate::generate::{self, subject_name, template, SubjectRecord, TypeTemplate};
 use crate::model::checkpoint::{self, LoadedModel};
 

@@ -7,11 +7,11 @@
 use std::path::{Path, PathBuf};
 
 use super::Manifest;
-use crate::anatomy::{CubeMapping, LabelConvention};
-use crate::error::Result;
-use crate::meshio;
-use crate::preview::Image;
-use crate::render::{self, Frame, Tile, Viewpoint};
+use crate::base::anatomy::{CubeMapping, LabelConvention};
+use crate::base::error::Result;
+use crate::mesh::io;
+use crate::picture::slices::Image;
+use crate::picture::surfaces::{self, Frame, Tile, Viewpoint};
 
 /// Pixels per tile side.
 pub const TILE_PX: usize = 160;
@@ -19,13 +19,13 @@ pub const TILE_PX: usize = 160;
 /// The tile of the subject folder `dir` (its `surfaces.vtp`); a blank tile
 /// marked "(no mesh)" when it has none (a failed subject).
 fn tile(dir: &Path, frame: &Frame, caption: &str) -> Tile {
-    match meshio::read_surface(&dir.join("surfaces.vtp"), LabelConvention::ImageChd) {
+    match io::read_surface(&dir.join("surfaces.vtp"), LabelConvention::ImageChd) {
         Ok(mesh) => Tile::new(
-            render::render(&[&mesh], Viewpoint::Anterior, frame, TILE_PX),
+            surfaces::render(&[&mesh], Viewpoint::Anterior, frame, TILE_PX),
             caption,
         ),
         Err(_) => Tile::new(
-            Image::new(TILE_PX, TILE_PX, render::TILE_BG),
+            Image::new(TILE_PX, TILE_PX, surfaces::TILE_BG),
             format!("{caption} (no mesh)"),
         ),
     }
@@ -50,7 +50,10 @@ pub fn write_sheet(
         .map(|(s, c)| tile(&out.join(s), &frame, c))
         .collect();
     let path = out.join(file);
-    render::write_png(&path, &render::contact_sheet(&tiles, columns.max(1), title))?;
+    surfaces::write_png(
+        &path,
+        &surfaces::contact_sheet(&tiles, columns.max(1), title),
+    )?;
     Ok(path)
 }
 

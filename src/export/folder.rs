@@ -2,10 +2,10 @@
 
 use std::collections::BTreeMap;
 
-use crate::anatomy::Structure;
-use crate::conforming::{compact, ConformingMesh};
-use crate::error::{Error, Result};
+use crate::base::anatomy::Structure;
+use crate::base::error::{Error, Result};
 use crate::mesh::TriMesh;
+use crate::volume::conforming::{compact, ConformingMesh};
 
 /// Writes a conforming mesh: `volume.vtu` (cells, `StructureId` = label),
 /// `surfaces.vtp` (the patch complex: every boundary and interface
@@ -20,14 +20,14 @@ use crate::mesh::TriMesh;
 pub fn write_conforming(
     dir: &std::path::Path,
     mesh: &ConformingMesh,
-    outputs: &crate::meshio::OutputOptions,
+    outputs: &crate::mesh::io::OutputOptions,
     provenance: &super::Provenance,
 ) -> Result<Vec<std::path::PathBuf>> {
-    use crate::meshio::{self, SurfaceArrays};
+    use crate::mesh::io::{self, SurfaceArrays};
     std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
     let mut written = Vec::new();
     let f = dir.join("volume.vtu");
-    meshio::write_vtu(&f, &mesh.volume)?;
+    io::write_vtu(&f, &mesh.volume)?;
     written.push(f);
     let face_id = (0..mesh.facets.len()).map(|f| mesh.facet_tag(f)).collect();
     let complex = compact(&mesh.complex());
@@ -36,16 +36,16 @@ pub fn write_conforming(
         model_face_id: Some(face_id),
         ..SurfaceArrays::default()
     };
-    meshio::write_vtp(&f, &complex, &arrays)?;
+    io::write_vtp(&f, &complex, &arrays)?;
     written.push(f);
     for s in mesh.structures() {
         let surface = mesh.structure_surface(s);
         let f = dir.join(format!("{}.vtp", s.name()));
-        meshio::write_vtp(&f, &surface, &SurfaceArrays::default())?;
+        io::write_vtp(&f, &surface, &SurfaceArrays::default())?;
         written.push(f);
         if outputs.stl {
             let f = dir.join(format!("{}.stl", s.name()));
-            meshio::write_stl(&f, &surface)?;
+            io::write_stl(&f, &surface)?;
             written.push(f);
         }
     }
@@ -68,7 +68,7 @@ pub fn write_svmp(dir: &std::path::Path, mesh: &ConformingMesh) -> Result<Vec<st
     for s in mesh.structures() {
         let faces = structure_patch_surfaces(mesh, s);
         let f = dir.join(s.name());
-        crate::svmp::write_mesh_complete(&f, &mesh.structure_volume(s), &faces)?;
+        crate::export::mesh_complete::write_mesh_complete(&f, &mesh.structure_volume(s), &faces)?;
         written.push(f);
     }
     Ok(written)

@@ -1,7 +1,7 @@
 //! Gmsh MSH 4.1 (ASCII) of a conforming mesh: one volume entity per
 //! structure (tag = label) and one surface entity per patch (tag =
-//! [`crate::conforming::Patch::tag`]; a vessel cap is its own entity, tag
-//! [`crate::conforming::caps::CapId::tag`]), each its own physical group
+//! [`crate::volume::conforming::Patch::tag`]; a vessel cap is its own entity, tag
+//! [`crate::volume::conforming::caps::CapId::tag`]), each its own physical group
 //! named after it, so `dolfinx.io.gmshio` gives cell tags by structure and facet
 //! tags by patch. Nodes are one block on the first volume entity, tagged
 //! 1..=N in the volume's order (= `GlobalNodeID`); tets are tagged 1..=M in
@@ -13,8 +13,8 @@ use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::path::Path;
 
-use crate::conforming::ConformingMesh;
-use crate::error::{Error, Result};
+use crate::base::error::{Error, Result};
+use crate::volume::conforming::ConformingMesh;
 
 /// Gmsh element types.
 const TRIANGLE: u32 = 2;
@@ -50,7 +50,7 @@ pub fn write_msh(path: &Path, mesh: &ConformingMesh) -> Result<()> {
     write_entities(&mut s, mesh, &patches);
     write_nodes(&mut s, mesh, i32::from(first.label()));
     write_elements(&mut s, mesh, &patches);
-    crate::fsutil::write_atomic(path, s.as_bytes())
+    crate::base::fsutil::write_atomic(path, s.as_bytes())
 }
 
 fn bounding_box<'a>(points: impl Iterator<Item = &'a [f64; 3]>) -> String {

@@ -6,11 +6,11 @@ use std::path::Path;
 
 use serde::Serialize;
 
-use crate::anatomy::Structure;
-use crate::conforming::caps::Flow;
-use crate::conforming::domains::PatchKind;
-use crate::conforming::ConformingMesh;
-use crate::error::Result;
+use crate::base::anatomy::Structure;
+use crate::base::error::Result;
+use crate::volume::conforming::caps::Flow;
+use crate::volume::conforming::domains::PatchKind;
+use crate::volume::conforming::ConformingMesh;
 
 /// Bumped when the file's meaning changes.
 const INFO_VERSION: u32 = 2;
@@ -53,7 +53,7 @@ struct Info<'a> {
     caps: Vec<CapInfo>,
     /// The pool pairs open to flow in the fluid (`LA|LV`, ...); every
     /// other pool|pool patch is a wall on both sides.
-    fluid_passages: &'a crate::conforming::domains::Passages,
+    fluid_passages: &'a crate::volume::conforming::domains::Passages,
 }
 
 #[derive(Serialize)]
@@ -85,7 +85,7 @@ struct PatchInfo {
     outside: &'static str,
     area_mm2: f64,
     /// For a pool against a pool: open to flow in the fluid, or closed (a
-    /// wall on each side: [`crate::conforming::domains::Passages`]).
+    /// wall on each side: [`crate::volume::conforming::domains::Passages`]).
     #[serde(skip_serializing_if = "Option::is_none")]
     open_in_fluid: Option<bool>,
 }
@@ -122,7 +122,7 @@ pub fn write_info(
     let caps: Vec<CapInfo> = mesh
         .caps
         .iter()
-        .zip(crate::conforming::caps::planarity(mesh))
+        .zip(crate::volume::conforming::caps::planarity(mesh))
         .map(|(c, shape)| CapInfo {
             name: c.name.clone(),
             tag: c.id.tag(),
@@ -160,6 +160,6 @@ pub fn write_info(
         fluid_passages: &mesh.passages,
     };
     let path = dir.join("info.json");
-    crate::fsutil::write_atomic(&path, &serde_json::to_vec_pretty(&info)?)?;
+    crate::base::fsutil::write_atomic(&path, &serde_json::to_vec_pretty(&info)?)?;
     Ok(path)
 }

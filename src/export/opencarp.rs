@@ -13,10 +13,10 @@
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
-use crate::anatomy::Structure;
-use crate::conforming::ConformingMesh;
-use crate::error::{Error, Result};
-use crate::fibres::Fibres;
+use crate::base::anatomy::Structure;
+use crate::base::error::{Error, Result};
+use crate::export::fibres::Fibres;
+use crate::volume::conforming::ConformingMesh;
 
 /// Millimetres to openCARP's micrometres.
 const UM_PER_MM: f64 = 1000.0;
@@ -57,7 +57,7 @@ pub fn write_opencarp(dir: &Path, mesh: &ConformingMesh, fibres: &Fibres) -> Res
     files.push((dir.join("apex.vtx"), format!("1\nintra\n{}\n", fibres.apex)));
     let mut written = Vec::new();
     for (path, text) in files {
-        crate::fsutil::write_atomic(&path, text.as_bytes())?;
+        crate::base::fsutil::write_atomic(&path, text.as_bytes())?;
         written.push(path);
     }
     Ok(written)

@@ -1,7 +1,7 @@
 //! svMultiPhysics inputs of a conforming mesh (`svmp/`), beside the
 //! per-structure folders of [`crate::export::write_svmp`]:
 //! - `fluid/` and `solid/`: mesh-complete folders of the two domains
-//!   ([`crate::conforming::domains`]), face files named as there;
+//!   ([`crate::volume::conforming::domains`]), face files named as there;
 //! - with fibres, `solid/fibre.vtu`, `sheet.vtu`, `normal.vtu`: the solid mesh with the
 //!   per-element `FIB_DIR` (Float64x3) of one fibre family each, in the
 //!   solid's element order, for `<Fiber_direction_file_path>`;
@@ -13,12 +13,12 @@
 
 use std::path::{Path, PathBuf};
 
-use crate::conforming::caps::{Cap, Flow};
-use crate::conforming::domains::{domain_mesh, Domain, DomainMesh};
-use crate::conforming::ConformingMesh;
-use crate::error::{Error, Result};
-use crate::fibres::Fibres;
-use crate::meshio::{write_vtu_with, VolumeArrays};
+use crate::base::error::{Error, Result};
+use crate::export::fibres::Fibres;
+use crate::mesh::io::{write_vtu_with, VolumeArrays};
+use crate::volume::conforming::caps::{Cap, Flow};
+use crate::volume::conforming::domains::{domain_mesh, Domain, DomainMesh};
+use crate::volume::conforming::ConformingMesh;
 
 /// Writes the files above into `dir` (created); returns what it wrote.
 pub fn write_svmp_domains(
@@ -34,7 +34,7 @@ pub fn write_svmp_domains(
             continue;
         };
         let folder = dir.join(domain.name());
-        crate::svmp::write_mesh_complete(&folder, &d.volume, &d.face_surfaces())?;
+        crate::export::mesh_complete::write_mesh_complete(&folder, &d.volume, &d.face_surfaces())?;
         written.push(folder.clone());
         if let (Domain::Solid, Some(f)) = (domain, fibres) {
             written.extend(write_fibre_families(&folder, &d, f)?);
@@ -48,7 +48,7 @@ pub fn write_svmp_domains(
         .volume
         .regions
         .iter()
-        .map(|&r| crate::anatomy::Structure::from_label(r).map_or(0, |s| Domain::of(s).id()))
+        .map(|&r| crate::base::anatomy::Structure::from_label(r).map_or(0, |s| Domain::of(s).id()))
         .collect();
     let f = dir.join("domains.vtu");
     let arrays = VolumeArrays {
@@ -58,7 +58,7 @@ pub fn write_svmp_domains(
     write_vtu_with(&f, &mesh.volume, &arrays)?;
     written.push(f);
     let f = dir.join("solver.xml");
-    crate::fsutil::write_atomic(
+    crate::base::fsutil::write_atomic(
         &f,
         example_input(&names, &mesh.caps, fibres.is_some()).as_bytes(),
     )?;

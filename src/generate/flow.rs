@@ -27,8 +27,8 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
 use tch::{Kind, Tensor};
 
-use crate::anatomy::CubeMapping;
-use crate::error::{Error, Result};
+use crate::base::anatomy::CubeMapping;
+use crate::base::error::{Error, Result};
 use crate::model::checkpoint::LoadedModel;
 use crate::model::network::Sdf4chd;
 
@@ -131,7 +131,7 @@ pub fn shape_code(
         }
         CodeSource::File(path) => Ok(crate::model::fit::load_codes(path, shape[1])?.0),
         CodeSource::Prior { sigma } => {
-            let e = normal(&mut crate::rng::code_rng(seed, index));
+            let e = normal(&mut crate::base::rng::code_rng(seed, index));
             Ok(Tensor::from_slice(&e).view(per.as_slice()) * *sigma)
         }
         CodeSource::TrainingStats { sigma } => {
@@ -147,7 +147,7 @@ pub fn shape_code(
                     flat.std_dim(0, false, false),
                 )
             });
-            let e = Tensor::from_slice(&normal(&mut crate::rng::code_rng(seed, index)));
+            let e = Tensor::from_slice(&normal(&mut crate::base::rng::code_rng(seed, index)));
             Ok((mean + std * e * *sigma).view(per.as_slice()))
         }
     }

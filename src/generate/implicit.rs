@@ -15,15 +15,15 @@ use std::path::Path;
 
 use tch::Tensor;
 
-use crate::anatomy::{Diagnosis, LabelConvention, Reading};
-use crate::error::{Error, Result};
+use crate::base::anatomy::{Diagnosis, LabelConvention, Reading};
+use crate::base::error::{Error, Result};
+use crate::diagnose;
 use crate::generate::flow::{shape_code, CodeSource};
 use crate::labelmap::nifti;
 use crate::labelmap::LabelMap;
 use crate::model::checkpoint::LoadedModel;
 use crate::model::fit::reconstruct_label_maps;
 use crate::model::template::cube_grid;
-use crate::topology;
 
 /// Subject `index` of a run with `seed`: its code from `source`, decoded
 /// on a `size`^3 grid over the model's cube.
@@ -43,7 +43,7 @@ pub fn sample_label_map(
 
 /// `diagnose` on a sampled label map (the checker's default threshold).
 pub fn diagnose(map: &LabelMap) -> Reading {
-    topology::read_heart(map)
+    diagnose::read_heart(map)
 }
 
 /// What `chdmesh sample` decodes: types, count, codes, grid and filter.
@@ -90,7 +90,7 @@ pub fn sample_report(
         for i in 0..run.n {
             let mut map = sample_label_map(model, d, &run.code, run.seed, i, run.size)?;
             if run.largest_component {
-                topology::keep_largest_components(&mut map);
+                diagnose::keep_largest_components(&mut map);
             }
             let diagnosed = diagnose(&map);
             let consistent = diagnosed.is(d);
@@ -110,7 +110,7 @@ pub fn sample_report(
             100.0 * ok as f64 / run.n.max(1) as f64
         ));
     }
-    crate::fsutil::write_atomic(&out.join("samples.csv"), csv.as_bytes())?;
-    crate::fsutil::write_atomic(&out.join("samples.md"), md.as_bytes())?;
+    crate::base::fsutil::write_atomic(&out.join("samples.csv"), csv.as_bytes())?;
+    crate::base::fsutil::write_atomic(&out.join("samples.md"), md.as_bytes())?;
     Ok(md)
 }

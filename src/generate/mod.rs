@@ -1,34 +1,41 @@
-//! The generation pipeline (`chdmesh generate`, `chdmesh interpolate`):
-//! template stage ([`template`]) -> flow stage ([`flow`]) -> validation ->
-//! writers, one subject at a time.
+//! The recipes that make a subject. From the model (`chdmesh generate`,
+//! `interpolate`; this module): template stage ([`template`]) -> flow stage
+//! ([`flow`]) -> validation -> writers, one subject at a time. From a
+//! segmentation (`chdmesh mesh`): [`segmentation`].
 //!
 //! A subject of type T with code index i:
-//! 1. T's template (cached per model, type and options): per structure a
-//!    surface and a tet volume that starts with the surface's vertices.
-//! 2. Every volume vertex is pushed through the forward flow of the code;
-//!    the pushed surface is the first vertices with the template's faces,
-//!    the pushed volume all of them with the template's tets. So every
-//!    subject of T shares T's surface and tet connectivity, vertex for
-//!    vertex. (With `retetrahedralize`, TetGen meshes each pushed surface
-//!    afresh instead; surfaces still correspond, volumes do not.)
+//! 1. T's template (cached per model, type and options): by default one
+//!    conforming multi-domain volume whose structures share their
+//!    interfaces, with named caps ([`crate::volume::conforming`]); or, on
+//!    request, per structure a surface and a tet volume that starts with the
+//!    surface's vertices.
+//! 2. Every volume vertex is pushed through the forward flow of the code
+//!    (from the atanh of its cube coordinates, as training evaluates the
+//!    template). The subject keeps the template's tets, so every subject of
+//!    T shares T's connectivity vertex for vertex. Tets the push inverted
+//!    are repaired by moving interior vertices ([`crate::mesh::untangle`]),
+//!    and the caps' planes are fitted again where the push put them.
+//!    (Per structure, `retetrahedralize` meshes each pushed surface afresh
+//!    instead; surfaces still correspond, volumes do not.)
 //! 3. Jacobians: for each pushed tet, the ratio of its signed volume to the
-//!    template tet's, the determinant of the (piecewise linear) flow's
-//!    gradient; a tet is inverted when it is <= 0. The flow is not
+//!    template tet's; a tet is inverted when it is <= 0. The flow is not
 //!    guaranteed to be a diffeomorphism after 5 Euler steps, so this is
 //!    measured, not assumed; `reject_inverted` turns it into a gate.
-//! 4. Validation: intersecting face pairs within every structure (gate:
-//!    zero) and between every two (reported: neighbouring structures share
-//!    an interface and separately meshed interfaces cross), manifoldness.
+//! 4. Validation ([`crate::volume::validate`]): 0 crossings anywhere in the
+//!    patch complex, 0 inverted tets, closed manifold structure surfaces;
+//!    quality reported.
 //! 5. The surfaces are rasterised to a label map (image-segmentation pair,
 //!    mm affine) and diagnosed by the topology checker; the record says
 //!    whether that gives the requested type.
 //! 6. Outputs go to `<out>/<subject>/` through a temporary folder renamed
 //!    at the end, so a subject folder is either complete or absent:
-//!    `surfaces.vtp`, `<structure>.vtp`, `volume.vtu`, `labels.nii.gz`,
-//!    `record.json` (and STL, svMultiPhysics by option).
+//!    `volume.vtu`, `surfaces.vtp`, `<structure>.vtp`, `labels.nii.gz`,
+//!    `info.json`, `record.json`, and the solver exports asked for
+//!    ([`crate::export`]).
 
 pub mod flow;
 pub mod implicit;
+pub mod segmentation;
 pub mod template;
 
 use std::path::Path;
@@ -36,18 +43,21 @@ use std::time::Instant;
 
 use serde::{Deserialize, Serialize};
 
-use crate::anatomy::{Diagnosis, LabelConvention};
-use crate::conforming::ConformingMesh;
-use crate::error::{Error, Result};
-use crate::fsutil::{write_dir_atomically, ExistingDir};
+use crate::base::anatomy::{Diagnosis, LabelConvention};
+use crate::base::error::{Error, Result};
+use crate::base::fsutil::{write_dir_atomically, ExistingDir};
+use crate::diagnose;
+use crate::export::per_structure::write_outputs;
+use crate::ffi::tetgen;
 use crate::labelmap::{nifti, LabelMap};
+use crate::mesh::io::OutputOptions;
+use crate::mesh::quality::{self, QualityStats};
 use crate::mesh::untangle::{self, UntangleReport};
 use crate::mesh::{rasterize, TetMesh, TriMesh};
-use crate::meshing::{write_outputs, OutputOptions, StageTimes, StructureMesh};
 use crate::model::checkpoint::LoadedModel;
-use crate::tetgen::{self, QualityStats};
-use crate::topology;
-use crate::validate::{self, PairReport, ValidateOptions};
+use crate::volume::conforming::ConformingMesh;
+use crate::volume::per_structure::{StageTimes, StructureMesh};
+use crate::volume::validate::{self, PairReport, ValidateOptions};
 
 pub use flow::CodeSource;
 pub use template::{type_template, TemplateOptions, TypeTemplate};
@@ -126,11 +136,11 @@ pub struct JacobianReport {
     pub tets: usize,
     /// Tets whose determinant is <= 0.
     pub inverted: usize,
-    #[serde(deserialize_with = "crate::json::f64_or_null")]
+    #[serde(deserialize_with = "crate::base::json::f64_or_null")]
     pub min: f64,
-    #[serde(deserialize_with = "crate::json::f64_or_null")]
+    #[serde(deserialize_with = "crate::base::json::f64_or_null")]
     pub mean: f64,
-    #[serde(deserialize_with = "crate::json::f64_or_null")]
+    #[serde(deserialize_with = "crate::base::json::f64_or_null")]
     pub max: f64,
 }
 
@@ -139,8 +149,8 @@ pub struct JacobianReport {
 pub fn jacobian_report(template: &TetMesh, pushed: &[[f64; 3]]) -> JacobianReport {
     let (mut min, mut max, mut sum, mut inverted) = (f64::INFINITY, f64::NEG_INFINITY, 0.0, 0);
     for t in &template.tets {
-        let v0 = tetgen::tet_quality(t.map(|k| template.vertices[k as usize])).signed_volume;
-        let v1 = tetgen::tet_quality(t.map(|k| pushed[k as usize])).signed_volume;
+        let v0 = quality::tet_quality(t.map(|k| template.vertices[k as usize])).signed_volume;
+        let v1 = quality::tet_quality(t.map(|k| pushed[k as usize])).signed_volume;
         let j = v1 / v0;
         min = min.min(j);
         max = max.max(j);
@@ -171,7 +181,7 @@ pub struct StructureRecord {
     #[serde(default)]
     pub intersected_faces: usize,
     pub closed_manifold: bool,
-    #[serde(deserialize_with = "crate::json::f64_or_null")]
+    #[serde(deserialize_with = "crate::base::json::f64_or_null")]
     pub volume_ml: f64,
     pub jacobian: Option<JacobianReport>,
     pub quality: Option<QualityStats>,
@@ -212,14 +222,14 @@ pub struct VolumeRecord {
     pub complex_crossings: usize,
     /// The template's caps as pushed: how far each is from a plane.
     #[serde(default)]
-    pub caps: Vec<crate::conforming::caps::CapShape>,
+    pub caps: Vec<crate::volume::conforming::caps::CapShape>,
 }
 
 /// The per-subject JSON record (`record.json`).
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct SubjectRecord {
     pub subject: String,
-    #[serde(with = "crate::anatomy::diagnosis_text")]
+    #[serde(with = "crate::base::anatomy::diagnosis_text")]
     pub requested: Diagnosis,
     pub diagnosis_vector: [f32; 6],
     pub model_fingerprint: String,
@@ -231,7 +241,7 @@ pub struct SubjectRecord {
     /// Pushed tets with a non-positive Jacobian, all structures.
     pub inverted_tets: usize,
     /// The diagnosis the topology checker gives the rasterised label map.
-    #[serde(with = "crate::anatomy::diagnosis_text")]
+    #[serde(with = "crate::base::anatomy::diagnosis_text")]
     pub diagnosed: Diagnosis,
     pub diagnosis_matches: bool,
     pub passed: bool,
@@ -312,7 +322,7 @@ fn untangle_pushed(
 /// tets that the push inverted repaired by moving interior vertices only
 /// (patch vertices keep their pushed positions, so the surfaces and their
 /// correspondence are the flow's); the caps' planes are fitted again to
-/// where the push put them ([`crate::conforming::caps::refit`]).
+/// where the push put them ([`crate::volume::conforming::caps::refit`]).
 fn push_conforming(
     model: &LoadedModel,
     template: &TypeTemplate,
@@ -321,13 +331,13 @@ fn push_conforming(
 ) -> Anatomy {
     let rest = &mesh.volume.vertices;
     let mut pushed = flow::push_points(&model.model, &model.config.mapping, code, rest);
-    let quality_before = tetgen::quality_stats(&pushed, &mesh.volume.tets);
+    let quality_before = quality::quality_stats(&pushed, &mesh.volume.tets);
     let clock = Instant::now();
     let (untangle, untangle_released) = untangle_pushed(rest, &mut pushed, mesh);
     let untangle_s = clock.elapsed().as_secs_f64();
     let jacobian = jacobian_report(&mesh.volume, &pushed);
     let mut mesh = mesh.with_vertices(pushed);
-    mesh.caps = crate::conforming::caps::refit(&mesh);
+    mesh.caps = crate::volume::conforming::caps::refit(&mesh);
     let structures = template
         .structures
         .iter()
@@ -495,7 +505,7 @@ pub fn generate_subject_with_code(
     let map = anatomy_label_map(&anatomy.structures, opts.raster_spacing_mm)?;
     times.rasterize_s = t.elapsed().as_secs_f64();
     let t = Instant::now();
-    let topo = topology::analyse(&map, topology::DEFAULT_MIN_CONTACT_MM2);
+    let topo = diagnose::analyse(&map, diagnose::DEFAULT_MIN_CONTACT_MM2);
     times.diagnose_s = t.elapsed().as_secs_f64();
     let t = Instant::now();
     let image = subject_image(&map, opts, &name)?;
@@ -606,7 +616,7 @@ fn volume_record(c: &PushedConforming, report: &validate::ValidationReport) -> V
         quality_after: v.quality.clone(),
         jacobian: c.jacobian.clone(),
         complex_crossings: v.complex_crossings,
-        caps: crate::conforming::caps::planarity(&c.mesh),
+        caps: crate::volume::conforming::caps::planarity(&c.mesh),
     }
 }
 
@@ -638,7 +648,7 @@ fn structure_records(
             closed_manifold: sr.closed && sr.edge_manifold && sr.consistently_oriented,
             volume_ml: sr.volume_ml,
             jacobian: jac.clone(),
-            quality: Some(tetgen::quality_stats(&v.vertices, &v.tets)),
+            quality: Some(quality::quality_stats(&v.vertices, &v.tets)),
         });
     }
     (structures, inverted)
@@ -652,7 +662,7 @@ pub fn own_subject_dir(dir: &Path) -> Result<()> {
         .and_then(|b| serde_json::from_slice::<SubjectRecord>(&b).ok())
         .map_or_else(Vec::new, |r| r.files);
     let known = |rel: &Path| listed.iter().any(|f| Path::new(f) == rel);
-    crate::fsutil::refuse_unknown_files(dir, &known, "chdmesh generate")
+    crate::base::fsutil::refuse_unknown_files(dir, &known, "chdmesh generate")
 }
 
 /// What a subject's folder is written from.
@@ -673,7 +683,7 @@ fn write_subject(
     clock: Instant,
 ) -> Result<()> {
     let t = Instant::now();
-    let check: crate::fsutil::DirCheck = &own_subject_dir;
+    let check: crate::base::fsutil::DirCheck = &own_subject_dir;
     write_dir_atomically(
         final_dir,
         ExistingDir::Replace { check: Some(check) },
@@ -710,7 +720,7 @@ fn write_subject(
             record.timings.write_s = t.elapsed().as_secs_f64();
             record.timings.total_s = clock.elapsed().as_secs_f64();
             let json = serde_json::to_string_pretty(record).expect("serialisable");
-            crate::fsutil::write_atomic(&tmp.join("record.json"), json.as_bytes())
+            crate::base::fsutil::write_atomic(&tmp.join("record.json"), json.as_bytes())
         },
     )
 }

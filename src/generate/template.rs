@@ -19,16 +19,16 @@ use std::path::{Path, PathBuf};
 
 use sha2::{Digest, Sha256};
 
-use crate::anatomy::{CubeMapping, Diagnosis, LabelConvention, Structure};
-use crate::conforming::{ConformingMesh, ConformingOptions};
-use crate::error::{Error, Result};
-use crate::fsutil::{write_dir_atomically, ExistingDir};
+use crate::base::anatomy::{CubeMapping, Diagnosis, LabelConvention, Structure};
+use crate::base::error::{Error, Result};
+use crate::base::fsutil::{write_dir_atomically, ExistingDir};
 use crate::labelmap::{nifti, LabelMap};
+use crate::mesh::io;
 use crate::mesh::{TetMesh, TriMesh};
-use crate::meshing::{mesh_label_map, MeshingOptions, StageTimes, StructureMesh};
-use crate::meshio;
 use crate::model::checkpoint::LoadedModel;
 use crate::model::template::type_template_refined;
+use crate::volume::conforming::{ConformingMesh, ConformingOptions};
+use crate::volume::per_structure::{mesh_label_map, MeshingOptions, StageTimes, StructureMesh};
 
 /// Bumped whenever what the cache holds, or how it is made, changes.
 const TEMPLATE_CACHE_VERSION: u32 = 9;
@@ -54,7 +54,7 @@ impl Default for TemplateOptions {
                 target_edge_mm: 2.0,
                 ..MeshingOptions::default()
             },
-            conforming: crate::conforming::VolumeKind::default().template_options(2.0),
+            conforming: crate::volume::conforming::VolumeKind::default().template_options(2.0),
         }
     }
 }
@@ -223,7 +223,7 @@ fn read_or_build(
     let failed =
         |e: Error| Error::Invalid(format!("meshing the type template of {diagnosis}: {e}"));
     if let Some(c) = &opts.conforming {
-        let conformed = crate::conforming::mesh_label_map(&label_map, c).map_err(failed)?;
+        let conformed = crate::volume::conforming::mesh_label_map(&label_map, c).map_err(failed)?;
         if !conformed.lost.is_empty() {
             return Err(failed(Error::Invalid(format!(
                 "the conforming mesher lost {}",
@@ -274,9 +274,9 @@ fn write_cache(
         for s in structures {
             let name = s.structure.name();
             let surface = tmp.join(format!("{name}.vtp"));
-            meshio::write_vtp(&surface, &s.surface, &Default::default())?;
+            io::write_vtp(&surface, &s.surface, &Default::default())?;
             let v = s.volume.as_ref().expect("tetrahedralised");
-            meshio::write_vtu(&tmp.join(format!("{name}.vtu")), v)?;
+            io::write_vtu(&tmp.join(format!("{name}.vtu")), v)?;
         }
         let meta = serde_json::json!({
             "diagnosis": d.to_string(),
@@ -291,7 +291,7 @@ fn write_cache(
             })).collect::<Vec<_>>(),
         });
         let json = serde_json::to_string_pretty(&meta)?;
-        crate::fsutil::write_atomic(&tmp.join("template.json"), json.as_bytes())
+        crate::base::fsutil::write_atomic(&tmp.join("template.json"), json.as_bytes())
     })
 }
 
@@ -337,7 +337,7 @@ fn write_conforming_cache(
     let complete = |d: &Path| d.join("template.json").is_file();
     write_dir_atomically(dir, ExistingDir::KeepIfComplete(&complete), |tmp| {
         nifti::write_label_map(&tmp.join("template.nii.gz"), map, LabelConvention::ImageChd)?;
-        meshio::write_vtu(&tmp.join("volume.vtu"), &mesh.volume)?;
+        io::write_vtu(&tmp.join("volume.vtu"), &mesh.volume)?;
         let meta = serde_json::json!({
             "diagnosis": d.to_string(),
             "diagnosis_vector": d.vector(),
@@ -345,12 +345,12 @@ fn write_conforming_cache(
             "volume": "conforming",
             "vertices": mesh.volume.vertices.len(),
             "tets": mesh.volume.tets.len(),
-            "patches": crate::conforming::patch_table(mesh),
+            "patches": crate::volume::conforming::patch_table(mesh),
             "caps": mesh.caps,
             "passages": mesh.passages,
         });
         let json = serde_json::to_string_pretty(&meta)?;
-        crate::fsutil::write_atomic(&tmp.join("template.json"), json.as_bytes())
+        crate::base::fsutil::write_atomic(&tmp.join("template.json"), json.as_bytes())
     })
 }
 
@@ -360,8 +360,8 @@ fn write_conforming_cache(
 fn cached_caps_and_passages(
     path: &Path,
 ) -> Result<(
-    Vec<crate::conforming::caps::Cap>,
-    crate::conforming::domains::Passages,
+    Vec<crate::volume::conforming::caps::Cap>,
+    crate::volume::conforming::domains::Passages,
 )> {
     let text = std::fs::read(path).map_err(|e| Error::io(path, e))?;
     let meta: serde_json::Value =
@@ -389,7 +389,7 @@ fn read_cached(dir: &Path, diagnosis: &Diagnosis) -> Result<TypeTemplate> {
     }
     let label_map = nifti::read_label_map(&dir.join("template.nii.gz"), LabelConvention::ImageChd)?;
     if dir.join("volume.vtu").is_file() {
-        let volume = meshio::read_volume(&dir.join("volume.vtu"))?;
+        let volume = io::read_volume(&dir.join("volume.vtu"))?;
         let (caps, passages) = cached_caps_and_passages(&dir.join("template.json"))?;
         let mesh = ConformingMesh::from_volume(volume)
             .map_err(|e| Error::format(dir, e.to_string()))?
@@ -405,11 +405,11 @@ fn read_cached(dir: &Path, diagnosis: &Diagnosis) -> Result<TypeTemplate> {
     }
     let mut structures = Vec::new();
     for s in Structure::ALL {
-        let surface: TriMesh = meshio::read_surface(
+        let surface: TriMesh = io::read_surface(
             &dir.join(format!("{}.vtp", s.name())),
             LabelConvention::ImageChd,
         )?;
-        let volume: TetMesh = meshio::read_volume(&dir.join(format!("{}.vtu", s.name())))?;
+        let volume: TetMesh = io::read_volume(&dir.join(format!("{}.vtu", s.name())))?;
         let n = surface.vertices.len();
         if volume.vertices.len() < n || volume.vertices[..n] != surface.vertices[..] {
             return Err(Error::format(

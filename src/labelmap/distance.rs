@@ -25,7 +25,7 @@
 use rayon::prelude::*;
 
 use super::LabelMap;
-use crate::anatomy::Structure;
+use crate::base::anatomy::Structure;
 
 /// Per-line work buffers of the lower-envelope pass.
 struct Line {

@@ -1,9 +1,10 @@
 //! Label maps: a 3-D grid of internal labels (0 background, 1..=7 in
-//! [`crate::anatomy::Structure`] order) with the voxel-to-world affine (mm,
+//! [`crate::base::anatomy::Structure`] order) with the voxel-to-world affine (mm,
 //! NIfTI's RAS+ world frame). Data are stored x fastest (NIfTI order):
 //! `index = i + nx * (j + ny * k)`.
 
 pub mod blur;
+pub mod dataset;
 pub mod distance;
 pub mod messy;
 pub mod nifti;
@@ -11,8 +12,8 @@ pub mod resample;
 
 use nalgebra::{Matrix4, Vector4};
 
-use crate::anatomy::Structure;
-use crate::error::{Error, Result};
+use crate::base::anatomy::Structure;
+use crate::base::error::{Error, Result};
 
 /// Largest grid (voxels) the tool makes a label map for: 2^30, a 1024^3
 /// grid (1 GiB of labels and several times that of working memory), far

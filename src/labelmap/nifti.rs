@@ -61,8 +61,8 @@ use nalgebra::{Matrix3, Matrix4};
 use rayon::prelude::*;
 
 use super::LabelMap;
-use crate::anatomy::{LabelConvention, Structure};
-use crate::error::{Error, Result};
+use crate::base::anatomy::{LabelConvention, Structure};
+use crate::base::error::{Error, Result};
 
 /// `sizeof_hdr` of NIfTI-1.
 const HEADER_SIZE: usize = 348;
@@ -1122,7 +1122,7 @@ fn write_nifti_file(
     let gzip = path
         .file_name()
         .is_some_and(|n| n.to_string_lossy().to_ascii_lowercase().ends_with(".gz"));
-    crate::fsutil::write_atomically(path, |file| {
+    crate::base::fsutil::write_atomically(path, |file| {
         if gzip {
             let gz = GzBuilder::new().mtime(0).operating_system(255);
             let mut w = gz.write(

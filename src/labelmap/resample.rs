@@ -8,7 +8,7 @@
 //! (rotated, flipped, permuted axes) is handled alike.
 //!
 //! Relabelling (e.g. MMWHS -> ImageCHD) is not done here: read the file with
-//! one [`crate::anatomy::LabelConvention`] and write it with another
+//! one [`crate::base::anatomy::LabelConvention`] and write it with another
 //! (`nifti::read_label_map` / `nifti::write_label_map`); maps in memory always
 //! hold internal labels.
 

@@ -33,8 +33,8 @@ use nalgebra::{Matrix4, Vector4};
 use rayon::prelude::*;
 
 use super::TriMesh;
-use crate::anatomy::Structure;
-use crate::error::{Error, Result};
+use crate::base::anatomy::Structure;
+use crate::base::error::{Error, Result};
 use crate::labelmap::LabelMap;
 
 /// Vertices are kept this far (fraction of the edge) from the grid points.

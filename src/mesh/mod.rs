@@ -22,7 +22,9 @@
 //!   equally often in each direction (once each way on a manifold);
 //! - *outward*: the signed enclosed volume is positive.
 
+pub mod io;
 pub(crate) mod marching;
+pub mod quality;
 pub mod rasterize;
 mod smooth;
 pub mod untangle;
@@ -35,7 +37,7 @@ pub use smooth::taubin_smooth;
 
 use serde::Serialize;
 
-use crate::geom::{cross, dot, norm, sub};
+use crate::base::geom::{cross, dot, norm, sub};
 
 /// A triangle surface. Vertices are in world mm; `labels[f]` is the internal
 /// structure label (1..=7, 0 for "none") of face `f`.
@@ -214,7 +216,7 @@ impl TriMesh {
             .iter()
             .map(|t| {
                 let [a, b, c] = t.map(|i| self.vertices[i as usize]);
-                crate::geom::triangle_area(a, b, c)
+                crate::base::geom::triangle_area(a, b, c)
             })
             .sum()
     }

@@ -19,8 +19,8 @@
 use nalgebra::{Matrix4, Vector4};
 use rayon::prelude::*;
 
-use crate::anatomy::Structure;
-use crate::error::{Error, Result};
+use crate::base::anatomy::Structure;
+use crate::base::error::{Error, Result};
 use crate::labelmap::LabelMap;
 use crate::mesh::TriMesh;
 

@@ -39,8 +39,8 @@ use sha2::{Digest, Sha256};
 use tch::nn::{self, VarStore};
 use tch::{Device, Kind, Tensor};
 
-use crate::anatomy::{CubeMapping, Defect, Structure};
-use crate::fsutil::{write_atomic, write_dir_atomically, ExistingDir};
+use crate::base::anatomy::{CubeMapping, Defect, Structure};
+use crate::base::fsutil::{write_atomic, write_dir_atomically, ExistingDir};
 use crate::model::config::{NetworkConfig, PRESETS};
 use crate::model::network::{weight_count_lower_bound, Sdf4chd};
 use crate::model::settings::TrainSettings;

@@ -5,10 +5,10 @@
 
 use std::path::{Path, PathBuf};
 
-use crate::anatomy::Defect;
-use crate::dataset::Split;
-use crate::error::{Error, Result};
-use crate::fsutil::write_atomic;
+use crate::base::anatomy::Defect;
+use crate::base::error::{Error, Result};
+use crate::base::fsutil::write_atomic;
+use crate::labelmap::dataset::Split;
 use crate::model::checkpoint;
 use crate::model::eval::{self, Consistency, EvalOptions, EvalSets, SubjectDice, SubjectSet};
 use crate::model::fit::FitOptions;

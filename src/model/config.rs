@@ -23,7 +23,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::anatomy::{Defect, Structure};
+use crate::base::anatomy::{Defect, Structure};
 use crate::{Error, Result};
 
 /// The names accepted by [`NetworkConfig::from_preset`].

@@ -12,7 +12,7 @@
 //! diagnosed as another type.
 //!
 //! What: every training subject's blood-pool contacts are read from its
-//! label map ([`crate::topology::contact_areas`]): a pair is **touching**
+//! label map ([`crate::diagnose::contact_areas`]): a pair is **touching**
 //! when it shares at least [`DEFAULT_MIN_CONTACT_MM2`] of voxel faces (the
 //! checker's threshold) and **separated** when it shares none. The batch's
 //! points, flowed into type space and *detached* (only the type network
@@ -39,10 +39,10 @@
 
 use tch::{Kind, Tensor};
 
-use crate::anatomy::Structure;
+use crate::base::anatomy::Structure;
+use crate::diagnose::{contact_areas, DEFAULT_MIN_CONTACT_MM2};
 use crate::labelmap::LabelMap;
 use crate::model::network::Sdf4chd;
-use crate::topology::{contact_areas, DEFAULT_MIN_CONTACT_MM2};
 
 /// Distance between the two points of a probe (mm): about one voxel of the
 /// 128^3 template grid the checker reads.

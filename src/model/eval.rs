@@ -20,7 +20,7 @@
 //!   total miss; Dice of that region between the ground truth and the
 //!   reconstruction, the LV-RV contact areas (mm^2), and *missed*: the
 //!   reconstruction's contact is below the topology checker's threshold
-//!   ([`topology::DEFAULT_MIN_CONTACT_MM2`]) while the truth's is not.
+//!   ([`diagnose::DEFAULT_MIN_CONTACT_MM2`]) while the truth's is not.
 //! - **Diagnosis consistency**: `diagnose` (the topology checker, default
 //!   threshold) on every reconstruction, with and without correction,
 //!   against the subject's diagnosis; and, as the ceiling of what the grid
@@ -31,14 +31,14 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
-use crate::anatomy::{Defect, Diagnosis, Reading, Structure};
-use crate::dataset::{CohortDir, CohortRow, Split};
-use crate::error::{Error, Result};
+use crate::base::anatomy::{Defect, Diagnosis, Reading, Structure};
+use crate::base::error::{Error, Result};
+use crate::diagnose;
+use crate::labelmap::dataset::{CohortDir, CohortRow, Split};
 use crate::labelmap::LabelMap;
 use crate::model::checkpoint::{self, LoadedModel};
 use crate::model::fit::{self, FitOptions};
 use crate::model::samples;
-use crate::topology;
 
 /// Index of the whole heart in a Dice row (after the seven structures).
 pub const WHOLE_HEART: usize = Structure::COUNT;
@@ -252,9 +252,9 @@ pub fn vsd_analysis(truth: &LabelMap, pred: &LabelMap) -> VsdResult {
         Structure::LV.label() as usize,
         Structure::RV.label() as usize,
     );
-    let truth_contact_mm2 = topology::contact_areas(truth)[lv][rv];
-    let contact_mm2 = topology::contact_areas(pred)[lv][rv];
-    let threshold = topology::DEFAULT_MIN_CONTACT_MM2;
+    let truth_contact_mm2 = diagnose::contact_areas(truth)[lv][rv];
+    let contact_mm2 = diagnose::contact_areas(pred)[lv][rv];
+    let threshold = diagnose::DEFAULT_MIN_CONTACT_MM2;
     VsdResult {
         dice: region_dice(&vsd_region(truth), &vsd_region(pred)),
         truth_contact_mm2,
@@ -266,7 +266,7 @@ pub fn vsd_analysis(truth: &LabelMap, pred: &LabelMap) -> VsdResult {
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct SubjectDice {
     pub subject: String,
-    #[serde(with = "crate::anatomy::diagnosis_text")]
+    #[serde(with = "crate::base::anatomy::diagnosis_text")]
     pub diagnosis: Diagnosis,
     pub set: SubjectSet,
     pub with_correction: DiceRow,
@@ -306,10 +306,10 @@ fn evaluate_one(
     let (mut s0, mut s1) =
         fit::reconstruct_label_maps(model, d, &codes.0, &codes.1, grid.dims, grid.affine);
     if opts.largest_component {
-        topology::keep_largest_components(&mut s0);
-        topology::keep_largest_components(&mut s1);
+        diagnose::keep_largest_components(&mut s0);
+        diagnose::keep_largest_components(&mut s1);
     }
-    let diagnose = topology::read_heart;
+    let diagnose = diagnose::read_heart;
     SubjectDice {
         subject: name.to_string(),
         diagnosis: *d,

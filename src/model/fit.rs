@@ -18,14 +18,14 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
 use tch::{Kind, Tensor};
 
-use crate::anatomy::{Defect, Diagnosis};
-use crate::error::{Error, Result};
+use crate::base::anatomy::{Defect, Diagnosis};
+use crate::base::error::{Error, Result};
+use crate::base::rng::step_rng;
 use crate::labelmap::LabelMap;
 use crate::model::checkpoint::{LoadedModel, CODES_PATH};
 use crate::model::optim::Adam;
 use crate::model::samples::{sample_points_mixed, SubjectSamples, CHANNELS};
 use crate::model::template::occupancy_label;
-use crate::rng::step_rng;
 
 #[derive(Clone, Debug)]
 pub struct FitOptions {
@@ -363,7 +363,7 @@ pub const FITTING_GRID_VOXELS: f64 = 128.0;
 /// The finest spacing (mm) a map is fitted at: finer maps (a 0.49 mm CT)
 /// are resampled to it first, so the distance fields and the
 /// reconstruction cost what a training subject costs.
-pub fn fitting_spacing_mm(mapping: &crate::anatomy::CubeMapping) -> f64 {
+pub fn fitting_spacing_mm(mapping: &crate::base::anatomy::CubeMapping) -> f64 {
     2.0 * mapping.half_extent_mm / FITTING_GRID_VOXELS
 }
 
@@ -391,7 +391,7 @@ pub fn fit_to_folder(
     out: &std::path::Path,
     progress: &dyn Fn(FitProgress),
 ) -> Result<FolderFit> {
-    use crate::anatomy::Structure;
+    use crate::base::anatomy::Structure;
     if let Some(s) = Structure::ALL.iter().find(|s| map.count(**s) == 0) {
         return Err(Error::Invalid(format!(
             "structure {} ({}) is empty: fitting needs all seven structures",
@@ -489,9 +489,9 @@ fn scaled(map: &LabelMap, factor: f64) -> LabelMap {
 /// centred on the model's cube: a scanner's coordinates put a real heart
 /// anywhere (the real CT's lies 95 mm below the shipped cube's centre,
 /// wholly outside it), and the model knows its cube only.
-pub fn centred_on_cube(map: &LabelMap, mapping: &crate::anatomy::CubeMapping) -> LabelMap {
+pub fn centred_on_cube(map: &LabelMap, mapping: &crate::base::anatomy::CubeMapping) -> LabelMap {
     let mut centred = map.clone();
-    if let Some((lo, hi)) = crate::dataset::foreground_box(map) {
+    if let Some((lo, hi)) = crate::labelmap::dataset::foreground_box(map) {
         for a in 0..3 {
             centred.affine[(a, 3)] += mapping.center_mm[a] - 0.5 * (lo[a] + hi[a]);
         }
@@ -509,7 +509,7 @@ fn write_fit_folder(
     map: &LabelMap,
     out: &std::path::Path,
 ) -> Result<()> {
-    use crate::anatomy::LabelConvention;
+    use crate::base::anatomy::LabelConvention;
     use crate::labelmap::nifti;
     std::fs::create_dir_all(out).map_err(|e| Error::io(out, e))?;
     save_codes(&out.join(FOLDER_FILES[0]), &r.z_s, &r.z_ds)?;
@@ -517,7 +517,7 @@ fn write_fit_folder(
     for (i, (l, lr)) in r.losses.iter().zip(&r.learning_rates).enumerate() {
         log.push_str(&format!("{i},{lr:e},{l:e}\n"));
     }
-    crate::fsutil::write_atomic(&out.join(FOLDER_FILES[1]), log.as_bytes())?;
+    crate::base::fsutil::write_atomic(&out.join(FOLDER_FILES[1]), log.as_bytes())?;
     // The model knows its cube only; outside it the map is background.
     let mapping = model.config.mapping;
     let in_cube = |p: &[f64; 3]| mapping.to_cube(*p).iter().all(|c| c.abs() <= 1.0);

@@ -11,7 +11,7 @@
 //!
 //! Conventions:
 //! - **Points** are `[.., 3]` tensors in the network cube [-1, 1]^3 (see
-//!   [`crate::anatomy::CubeMapping`]). Component 0 is sampled along the
+//!   [`crate::base::anatomy::CubeMapping`]). Component 0 is sampled along the
 //!   latent grid's *last* axis (W), component 1 along H, component 2 along
 //!   D, exactly as `torch.nn.functional.grid_sample`: a grid stored as
 //!   `[C, D, H, W]` is indexed `grid[c, z, y, x]` by a point `(x, y, z)`.
@@ -95,14 +95,14 @@ pub fn output_activation(x: &Tensor) -> Tensor {
 
 /// Leaky ReLU with any slope: tch's `leaky_relu` is fixed at 0.01 (used as
 /// is for 0.01); other slopes call `at::leaky_relu(x, slope)` through the
-/// C++ shim in [`crate::torch_ops`], the same fused kernel. (Composites were
+/// C++ shim in [`crate::ffi::torch_ops`], the same fused kernel. (Composites were
 /// measured slower on 2 cores, 16,384 x 128, forward + backward: about 15 ms
 /// for `maximum(x, a x)`, 4 ms for `(1-a) relu(x) + a x`, 0.5 ms fused.)
 pub fn leaky_relu(x: &Tensor, slope: f64) -> Tensor {
     if slope == 0.01 {
         x.leaky_relu()
     } else {
-        crate::torch_ops::leaky_relu(x, slope)
+        crate::ffi::torch_ops::leaky_relu(x, slope)
     }
 }
 

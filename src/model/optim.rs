@@ -6,7 +6,7 @@ use std::collections::HashMap;
 
 use tch::Tensor;
 
-use crate::error::{Error, Result};
+use crate::base::error::{Error, Result};
 use crate::model::checkpoint::CODES_PATH;
 use crate::model::network::{SHAPE_PATH, TYPE_PATH};
 

@@ -91,9 +91,9 @@ use rand_distr::StandardNormal;
 use rayon::prelude::*;
 use sha2::{Digest, Sha256};
 
-use crate::anatomy::{CubeMapping, Structure};
-use crate::error::{Error, Result};
-use crate::fsutil::write_atomic;
+use crate::base::anatomy::{CubeMapping, Structure};
+use crate::base::error::{Error, Result};
+use crate::base::fsutil::write_atomic;
 use crate::labelmap::distance::signed_distances;
 use crate::labelmap::LabelMap;
 
@@ -682,7 +682,7 @@ fn cache_name(file_bytes: &[u8], map: &LabelMap) -> String {
 /// entry). The file `<key>.sdf` holds a header (magic, version, channel
 /// count, dims, affine), the seven channels as f32 little-endian in grid
 /// layout, and a checksum; it is written atomically
-/// ([`crate::fsutil::write_atomic`]). A cache file that is truncated,
+/// ([`crate::base::fsutil::write_atomic`]). A cache file that is truncated,
 /// corrupt, of another version or inconsistent with `map` is never
 /// trusted: it is rebuilt and replaced.
 pub fn prepare_cached(map_path: &Path, map: &LabelMap, cache_dir: &Path) -> Result<SubjectSamples> {

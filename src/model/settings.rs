@@ -8,7 +8,7 @@ use std::str::FromStr;
 
 use serde::{Deserialize, Serialize};
 
-use crate::error::{Error, Result};
+use crate::base::error::{Error, Result};
 use crate::model::config::{Architecture, NetworkConfig};
 
 /// Loss weights (the reference's; the Lipschitz one is the default of

@@ -8,7 +8,7 @@
 use nalgebra::{Matrix4, Vector4};
 use tch::{Kind, Tensor};
 
-use crate::anatomy::{CubeMapping, Defect, Diagnosis};
+use crate::base::anatomy::{CubeMapping, Defect, Diagnosis};
 use crate::labelmap::LabelMap;
 use crate::model::network::Sdf4chd;
 use crate::model::samples::CHANNELS;

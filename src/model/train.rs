@@ -85,8 +85,9 @@ use rayon::prelude::*;
 use sha2::{Digest, Sha256};
 use tch::{Kind, Tensor};
 
-use crate::anatomy::{CubeMapping, Defect, Diagnosis, LabelConvention, Structure};
-use crate::dataset::{cohort_mapping, foreground_box, CohortDir, CohortRow, Split};
+use crate::base::anatomy::{CubeMapping, Defect, Diagnosis, LabelConvention, Structure};
+use crate::base::rng::step_rng;
+use crate::labelmap::dataset::{cohort_mapping, foreground_box, CohortDir, CohortRow, Split};
 use crate::labelmap::{nifti, LabelMap};
 use crate::model::checkpoint::{self, LoadedModel, ModelConfig};
 use crate::model::config::NetworkConfig;
@@ -99,7 +100,6 @@ use crate::model::samples::{prepare_cached, sample_points_mixed, SubjectSamples,
 use crate::model::settings::{
     learning_rate, Phase, TouchingPairs, TrainSettings, CODE_INIT_STD, W_CODE, W_OCC,
 };
-use crate::rng::step_rng;
 use crate::{Error, Result};
 
 static INIT_LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
@@ -708,7 +708,7 @@ impl State {
         config.adam_steps = self.adam.steps;
         checkpoint::save(&opts.out, &self.vs, config, &self.adam.state(), &self.log)?;
         if let Some(extra) = &opts.log {
-            crate::fsutil::write_atomic(extra, self.log.as_bytes())?;
+            crate::base::fsutil::write_atomic(extra, self.log.as_bytes())?;
         }
         Ok(())
     }

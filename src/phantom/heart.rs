@@ -16,8 +16,8 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use super::shapes::{cylinder, Ellipsoid, Tube, V3};
-use crate::anatomy::{Defect, Diagnosis, Structure};
-use crate::error::{Error, Result};
+use crate::base::anatomy::{Defect, Diagnosis, Structure};
+use crate::base::error::{Error, Result};
 use crate::labelmap::LabelMap;
 
 /// Apex->base, LV->RV and their cross product in world RAS+ coordinates,

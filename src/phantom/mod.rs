@@ -13,11 +13,11 @@ use serde::Serialize;
 use std::collections::BTreeSet;
 use std::path::Path;
 
-use crate::anatomy::{Diagnosis, LabelConvention, Structure};
-use crate::dataset::{self, Split};
-use crate::error::{Error, Result};
+use crate::base::anatomy::{Diagnosis, LabelConvention, Structure};
+use crate::base::error::{Error, Result};
+use crate::diagnose;
+use crate::labelmap::dataset::{self, Split};
 use crate::labelmap::{nifti, LabelMap};
-use crate::topology;
 pub use heart::HeartParams;
 
 /// The ImageCHD composition (sdf4chd-reference.md section 6): 111 subjects.
@@ -351,7 +351,7 @@ pub(crate) fn rasterize_centred(
 pub(crate) fn clean_contacts(map: &mut LabelMap, allowed: &BTreeSet<(u8, u8)>) {
     widen_unintended_gaps(map, allowed);
     separate_unintended_contacts(map, allowed);
-    topology::keep_largest_components(map);
+    diagnose::keep_largest_components(map);
 }
 
 /// Builds one subject's label map from its parameters.
@@ -420,7 +420,7 @@ fn build_subject(
         )?;
         return Ok((PhantomParams::Real(Box::new(params)), map));
     }
-    let mut rng = crate::rng::phantom_rng(opts.seed, plan.index);
+    let mut rng = crate::base::rng::phantom_rng(opts.seed, plan.index);
     let params = HeartParams::sample(&plan.diagnosis, &mut rng)?;
     let map = build_label_map(&params, opts)?;
     Ok((PhantomParams::Ellipsoid(Box::new(params)), map))
@@ -450,7 +450,7 @@ struct CohortRecord<'a> {
     subjects: Vec<SubjectRecord<'a>>,
 }
 
-/// The diagnosis table of the planned subjects ([`crate::dataset`]).
+/// The diagnosis table of the planned subjects ([`crate::labelmap::dataset`]).
 pub fn diagnosis_csv(plans: &[SubjectPlan]) -> String {
     dataset::diagnosis_csv(
         plans
@@ -486,7 +486,7 @@ fn refuse_foreign_cohort_files(folder: &dataset::CohortDir) -> Result<()> {
     }
     let earlier = record.is_some();
     let known = |rel: &Path| earlier && written.contains(&folder.root().join(rel));
-    crate::fsutil::refuse_unknown_files(folder.root(), &known, "chdmesh phantom")
+    crate::base::fsutil::refuse_unknown_files(folder.root(), &known, "chdmesh phantom")
 }
 
 /// What [`write_cohort`] wrote: the subjects, and the real style's
@@ -588,8 +588,8 @@ pub fn write_cohort(
     };
     let json = serde_json::to_vec_pretty(&record)
         .map_err(|e| Error::Invalid(format!("serialising subjects.json: {e}")))?;
-    crate::fsutil::write_atomic(&out.join("subjects.json"), &json)?;
-    crate::fsutil::write_atomic(&folder.table_path(), diagnosis_csv(&plans).as_bytes())?;
+    crate::base::fsutil::write_atomic(&out.join("subjects.json"), &json)?;
+    crate::base::fsutil::write_atomic(&folder.table_path(), diagnosis_csv(&plans).as_bytes())?;
     Ok(WrittenCohort {
         plans,
         redrawn: total_redraws(&params),
@@ -620,7 +620,7 @@ fn write_appearances(
         by_subject.insert(p.name.clone(), serde_json::to_value(a)?);
     }
     let path = folder.images_dir().join("appearance.json");
-    crate::fsutil::write_atomic(&path, &serde_json::to_vec_pretty(&by_subject)?)
+    crate::base::fsutil::write_atomic(&path, &serde_json::to_vec_pretty(&by_subject)?)
 }
 
 #[cfg(test)]

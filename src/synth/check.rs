@@ -6,7 +6,7 @@ use serde::Serialize;
 
 use super::tissue::Tissue;
 use super::{Appearance, SynthImage};
-use crate::anatomy::Structure;
+use crate::base::anatomy::Structure;
 use crate::labelmap::LabelMap;
 
 /// Voxels of a structure at least this many voxels (Chebyshev) from any
@@ -83,7 +83,7 @@ pub fn threshold_blood_pool_dice(map: &LabelMap, image: &SynthImage) -> f64 {
     for (m, &v) in mask.data.iter_mut().zip(&image.data) {
         *m = u8::from(v as f64 > t);
     }
-    let comp = crate::topology::components(&mask);
+    let comp = crate::diagnose::components(&mask);
     let n = comp.info.len();
     let mut bony = vec![false; n + 1];
     for (v, &c) in comp.ids.iter().enumerate() {

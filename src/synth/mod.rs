@@ -22,7 +22,7 @@
 //!   a network trained on them learns shape, not one scanner's contrast.
 //!
 //! The image has the label map's grid and affine. Everything random comes
-//! from [`crate::rng::hashed`] with the seed and the case name, so the same
+//! from [`crate::base::rng::hashed`] with the seed and the case name, so the same
 //! map, options, seed and case give the same bytes.
 
 pub mod check;
@@ -36,7 +36,7 @@ use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 use serde::Serialize;
 
-use crate::error::{Error, Result};
+use crate::base::error::{Error, Result};
 use crate::labelmap::LabelMap;
 use tissue::{ContrastPhase, Tissue};
 
@@ -207,7 +207,7 @@ impl SynthImage {
 
 /// The stream of one image: its seed and its case name.
 fn image_rng(opts: &SynthOptions, case: &str) -> ChaCha8Rng {
-    crate::rng::hashed(b"chdmesh-image", opts.seed, case, &[opts.mode as u64])
+    crate::base::rng::hashed(b"chdmesh-image", opts.seed, case, &[opts.mode as u64])
 }
 
 /// Checks that `map` can get an image: 3-D, not too large, a heart in it.

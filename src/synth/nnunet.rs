@@ -26,10 +26,10 @@ use rayon::prelude::*;
 use serde::Serialize;
 
 use super::{synthesize, Appearance, ImageMode, SynthOptions};
-use crate::anatomy::{Diagnosis, LabelConvention, Structure};
-use crate::dataset::CohortDir;
-use crate::error::{Error, Result};
-use crate::fsutil::{write_atomic, write_dir_atomically, ExistingDir};
+use crate::base::anatomy::{Diagnosis, LabelConvention, Structure};
+use crate::base::error::{Error, Result};
+use crate::base::fsutil::{write_atomic, write_dir_atomically, ExistingDir};
+use crate::labelmap::dataset::CohortDir;
 use crate::labelmap::{nifti, LabelMap};
 
 /// Where a case's label map comes from.
@@ -64,6 +64,18 @@ pub fn phantom_cases(dir: &Path) -> Result<Vec<Case>> {
         .collect())
 }
 
+/// What the export reads from a generated subject's `record.json`: the
+/// diagnosis asked for and the one its label map shows. The file, not the
+/// generate stage's type, is the contract, so `synth` stays below `generate`.
+#[derive(serde::Deserialize)]
+struct RecordDiagnosis {
+    #[serde(with = "crate::base::anatomy::diagnosis_text")]
+    requested: Diagnosis,
+    #[serde(with = "crate::base::anatomy::diagnosis_text")]
+    diagnosed: Diagnosis,
+    diagnosis_matches: bool,
+}
+
 /// A subject left out of an export, and why.
 pub type Skipped = (String, String);
 
@@ -87,7 +99,7 @@ pub fn generated_cases(dir: &Path) -> Result<(Vec<Case>, Vec<Skipped>)> {
     for name in names {
         let record_path = dir.join(&name).join("record.json");
         let bytes = std::fs::read(&record_path).map_err(|e| Error::io(&record_path, e))?;
-        let record: crate::generate::SubjectRecord = serde_json::from_slice(&bytes)
+        let record: RecordDiagnosis = serde_json::from_slice(&bytes)
             .map_err(|e| Error::format(&record_path, format!("not a subject record: {e}")))?;
         if !record.diagnosis_matches {
             skipped.push((

@@ -26,7 +26,7 @@
 use rayon::prelude::*;
 
 use super::tissue::Tissue;
-use crate::anatomy::Structure;
+use crate::base::anatomy::Structure;
 use crate::labelmap::distance::signed_distance;
 use crate::labelmap::LabelMap;
 

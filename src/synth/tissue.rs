@@ -33,7 +33,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::anatomy::Structure;
+use crate::base::anatomy::Structure;
 
 /// What a voxel of a synthetic image is made of: one of the seven heart
 /// structures of the label map, or a tissue of the body around it.

@@ -1,4 +1,4 @@
-"""Independent checks of the conforming volumes (src/conforming.rs).
+"""Independent checks of the conforming volumes (src/volume/conforming/).
 
 pyvista (VTK's cell quality) must find no inverted tet and the same
 smallest scaled Jacobian as our validation; pymeshlab must find no

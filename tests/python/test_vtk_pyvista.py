@@ -1,4 +1,4 @@
-"""Cross-checks chdmesh's VTK/STL writers (src/meshio.rs, src/svmp.rs) with pyvista (VTK 9).
+"""Cross-checks chdmesh's VTK/STL writers (src/mesh/io/, src/export/mesh_complete.rs) with pyvista (VTK 9).
 
 The files are written by the Rust test `samples_for_pyvista` in tests/vtk.rs
 into <repo>/target/vtk-samples/ (deterministic content). Run `cargo test

@@ -4,10 +4,24 @@
 //! ascending aorta beyond the cut and the pulmonary branches stay the real
 //! ones.
 
-use super::surgery::{Refusal, Reroute};
 use super::voxels::{self, Opening, V3};
-use crate::anatomy::Structure::{self, *};
+use crate::base::anatomy::Structure::{self, *};
 use crate::labelmap::LabelMap;
+use serde::Serialize;
+
+/// Why a defect could not be cut into this heart (the subject is redrawn).
+pub type Refusal = String;
+
+/// Great arteries cut near their roots and joined to new origins.
+#[derive(Clone, Debug, Serialize)]
+pub struct Reroute {
+    pub aorta_from: Structure,
+    pub pulmonary_from: Structure,
+    /// Length of each root kept on its valve (mm, geodesic from it; the
+    /// sinus), and of the artery removed above it.
+    pub root_keep_mm: f64,
+    pub root_cut_mm: f64,
+}
 
 /// Clearance (mm) kept between the walls of two new roots.
 const ROOT_CLEARANCE_MM: f64 = 4.0;

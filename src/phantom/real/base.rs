@@ -7,10 +7,10 @@ use std::sync::OnceLock;
 
 use nalgebra::Vector3;
 
-use crate::anatomy::{Diagnosis, LabelConvention, Structure};
-use crate::error::{Error, Result};
+use crate::base::anatomy::{Diagnosis, LabelConvention, Structure};
+use crate::base::error::{Error, Result};
+use crate::diagnose;
 use crate::labelmap::{nifti, resample, Crop, LabelMap};
-use crate::topology;
 
 type V3 = Vector3<f64>;
 
@@ -27,7 +27,7 @@ pub const SHIPPED_NAME: &str = "templates/anatomy/wh-1.25mm.nii.gz";
 /// blind pouch, not an opening). Every real-style phantom keeps them (the
 /// surgery re-routes arteries to the same arch and branches, and PuA cuts
 /// the trunk, not the branches), so they are the caps
-/// [`crate::conforming::caps`] must find on every subject, named as here.
+/// [`crate::volume::conforming::caps`] must find on every subject, named as here.
 pub const SHIPPED_OPENINGS: [&str; 9] = [
     "Ao_outlet",
     "PA_left",
@@ -110,7 +110,7 @@ impl Base {
         let mut map = crop.extract(&map);
         let voxel_ml = map.voxel_volume() / 1000.0;
         let volumes_ml = Structure::ALL.map(|s| map.count(s) as f64 * voxel_ml);
-        let reading = topology::read_heart(&map);
+        let reading = diagnose::read_heart(&map);
         if !reading.is(&Diagnosis::NORMAL) {
             return fail(format!(
                 "a base anatomy must be a normal heart; at {BASE_SPACING_MM} mm it reads as {reading}"

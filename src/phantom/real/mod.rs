@@ -21,10 +21,10 @@ use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
-use crate::anatomy::{Diagnosis, LabelConvention, Structure};
-use crate::error::{Error, Result};
+use crate::base::anatomy::{Diagnosis, LabelConvention, Structure};
+use crate::base::error::{Error, Result};
+use crate::diagnose;
 use crate::labelmap::LabelMap;
-use crate::topology;
 pub use base::Base;
 use deform::{DeformParams, Deformation};
 pub use surgery::VsdSite;
@@ -210,7 +210,7 @@ pub fn build_subject(
     shape: &ShapeOptions,
     base: &Base,
 ) -> Result<(RealParams, LabelMap)> {
-    let mut rng = crate::rng::phantom_rng(seed, index);
+    let mut rng = crate::base::rng::phantom_rng(seed, index);
     let half_extent = grid.0[0].max(grid.0[1]).max(grid.0[2]) as f64 * grid.1 / 2.0 + 10.0;
     let mut redrawn = Redraws::default();
     for _ in 0..MAX_DRAWS {
@@ -248,7 +248,7 @@ fn try_build(
     base: &Base,
 ) -> std::result::Result<LabelMap, Rejection> {
     let mut map = deformed(base, draw, dims, spacing);
-    let reading = topology::read_heart(&map);
+    let reading = diagnose::read_heart(&map);
     if !reading.is(&Diagnosis::NORMAL) {
         return Err(Rejection::Merged(format!(
             "the deformed heart reads as {reading}"
@@ -258,7 +258,7 @@ fn try_build(
     check_volumes(&map, base).map_err(Rejection::Volume)?;
     surgery::operate(&mut map, &mut draw.defects).map_err(Rejection::Defect)?;
     super::clean_contacts(&mut map, &surgery::designed_contacts(d));
-    let report = topology::analyse(&map, topology::DEFAULT_MIN_CONTACT_MM2);
+    let report = diagnose::analyse(&map, diagnose::DEFAULT_MIN_CONTACT_MM2);
     if !report.is(d) {
         return Err(Rejection::Defect(misread(d, &report)));
     }
@@ -267,7 +267,7 @@ fn try_build(
 
 /// Why a built subject does not read as its type, with the contacts
 /// (mm^2) the rules decided on.
-fn misread(d: &Diagnosis, r: &topology::TopologyReport) -> String {
+fn misread(d: &Diagnosis, r: &diagnose::TopologyReport) -> String {
     let w = &r.why;
     format!(
         "built as {d}, reads as {} (LV-RV {:.0}, LA-RA {:.0}, Ao-LV {:.0}, Ao-RV {:.0}, PA-LV {:.0}, PA-RV {:.0})",

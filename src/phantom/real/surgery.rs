@@ -14,8 +14,9 @@ use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
+pub use super::arteries::{Refusal, Reroute};
 use super::voxels::{self, Opening, V3};
-use crate::anatomy::{Defect, Diagnosis, Structure};
+use crate::base::anatomy::{Defect, Diagnosis, Structure};
 use crate::labelmap::LabelMap;
 use crate::phantom::heart::{outlets, Outlets};
 use Structure::*;
@@ -49,17 +50,6 @@ pub struct Override {
     pub fraction: f64,
     /// How far the root's centre moved (mm).
     pub shift_mm: Option<f64>,
-}
-
-/// Great arteries cut near their roots and joined to new origins.
-#[derive(Clone, Debug, Serialize)]
-pub struct Reroute {
-    pub aorta_from: Structure,
-    pub pulmonary_from: Structure,
-    /// Length of each root kept on its valve (mm, geodesic from it; the
-    /// sinus), and of the artery removed above it.
-    pub root_keep_mm: f64,
-    pub root_cut_mm: f64,
 }
 
 /// The defect sizes of one subject; `None` for a defect it does not have.
@@ -161,9 +151,6 @@ pub fn designed_contacts(d: &Diagnosis) -> BTreeSet<(u8, u8)> {
     }
     pairs.into_iter().map(|(a, b)| pair(a, b)).collect()
 }
-
-/// Why a defect could not be cut into this heart (the subject is redrawn).
-pub type Refusal = String;
 
 /// Cuts every defect of `p` into `map`, a deformed normal heart.
 pub fn operate(map: &mut LabelMap, p: &mut DefectParams) -> Result<(), Refusal> {

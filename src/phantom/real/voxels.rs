@@ -7,7 +7,7 @@ use std::collections::BinaryHeap;
 
 use nalgebra::Vector3;
 
-use crate::anatomy::Structure;
+use crate::base::anatomy::Structure;
 use crate::labelmap::LabelMap;
 
 pub type V3 = Vector3<f64>;

@@ -1,0 +1,571 @@
+//! The topology checker behind `chdmesh diagnose`: which structures touch
+//! (contact areas in mm^2 of shared voxel faces), the 6-connected components
+//! of each structure, and the CHD diagnosis that follows from the contacts.
+//!
+//! Rules (blood-pool contacts only; a contact *counts* when its area is at
+//! least [`DEFAULT_MIN_CONTACT_MM2`] and part of it lies in the bulk of both
+//! pools, not in a thin sheet or a bridge of a few voxels: see [`core`]):
+//! - VSD: LV touches RV.  ASD: LA touches RA.
+//! - A great artery's origin is the ventricle, or the two ventricles, that
+//!   hold a substantial share ([`MIN_ORIGIN_SHARE`]) of its contact with the
+//!   ventricles: a few mm^2 of spurious contact beside a valve of hundreds
+//!   does not make an artery override the septum.
+//! - The great arteries are classified by their origins:
+//!   Ao on LV only and PA on RV only is the normal relation;
+//!   Ao on both ventricles is an overriding aorta, called ToF;
+//!   Ao on RV only with PA on LV only is TGA;
+//!   Ao on RV only with PA on RV only (or atretic) is DORV;
+//!   Ao on RV only with PA on both (a PA overriding the septum, Taussig-Bing) is DORV+TGA;
+//!   PA touching no ventricle is PuA.
+//!   Anything else (an artery on no ventricle, both arteries on the LV) is
+//!   reported in `notes` and adds no flag.
+//! - A map without one of the seven structures is not a heart: it gets no
+//!   diagnosis that [`TopologyReport::is`] accepts.
+//!
+//! Every decision, with the contacts and shares it used, is in the report's
+//! `why`.
+
+pub mod cohort;
+mod core;
+
+use serde::Serialize;
+use std::collections::BTreeMap;
+
+use crate::base::anatomy::{Defect, Diagnosis, Reading, Structure};
+use crate::labelmap::LabelMap;
+pub use core::{core_contact_areas, MIN_CONTACT_DEPTH_MM};
+
+/// Smallest contact area (mm^2) that counts as a connection. Segmentation
+/// noise between structures stays well below it (the real map's stray
+/// Myo-RA contact is 5 voxel faces, about 1.3 mm^2), while a defect of
+/// 3.2 mm diameter, about the smallest visible at CT resolution, has 8 mm^2.
+pub const DEFAULT_MIN_CONTACT_MM2: f64 = 8.0;
+
+/// Share of an artery's ventricular contact area a ventricle must hold to
+/// be its origin. An overriding aorta holds a third or more on each side;
+/// spurious contact through noise a few per cent.
+pub const MIN_ORIGIN_SHARE: f64 = 0.15;
+
+/// Number of label values handled (background + 7 structures).
+const NL: usize = 8;
+
+/// Area (mm^2) of a voxel face normal to each index axis: |col_b x col_c|.
+fn face_areas(map: &LabelMap) -> [f64; 3] {
+    let col = |a: usize| map.affine.fixed_view::<3, 1>(0, a).into_owned();
+    [
+        col(1).cross(&col(2)).norm(),
+        col(0).cross(&col(2)).norm(),
+        col(0).cross(&col(1)).norm(),
+    ]
+}
+
+/// Areas (mm^2) of shared voxel faces between every pair of label values;
+/// symmetric, diagonal zero. Faces on the volume's border are not counted.
+pub fn contact_areas(map: &LabelMap) -> [[f64; NL]; NL] {
+    use rayon::prelude::*;
+    let [nx, ny, nz] = map.dims;
+    let face_area = face_areas(map);
+    let strides = [1, nx, nx * ny];
+    let counts = (0..nz)
+        .into_par_iter()
+        .map(|k| {
+            let mut c = [[[0u64; NL]; NL]; 3];
+            for j in 0..ny {
+                for i in 0..nx {
+                    let idx = map.index(i, j, k);
+                    let a = map.data[idx] as usize;
+                    let next = [(i + 1 < nx), (j + 1 < ny), (k + 1 < nz)];
+                    for ax in 0..3 {
+                        if next[ax] {
+                            let b = map.data[idx + strides[ax]] as usize;
+                            if a != b {
+                                c[ax][a.min(b)][a.max(b)] += 1;
+                            }
+                        }
+                    }
+                }
+            }
+            c
+        })
+        .reduce(
+            || [[[0u64; NL]; NL]; 3],
+            |mut x, y| {
+                for ax in 0..3 {
+                    for a in 0..NL {
+                        for b in 0..NL {
+                            x[ax][a][b] += y[ax][a][b];
+                        }
+                    }
+                }
+                x
+            },
+        );
+    let mut area = [[0.0; NL]; NL];
+    for a in 0..NL {
+        for b in a + 1..NL {
+            let s: f64 = (0..3)
+                .map(|ax| counts[ax][a][b] as f64 * face_area[ax])
+                .sum();
+            area[a][b] = s;
+            area[b][a] = s;
+        }
+    }
+    area
+}
+
+/// 6-connected components of every structure: a component id per voxel
+/// (0 for background) and, per id - 1, (label, voxel count).
+pub struct Components {
+    pub ids: Vec<u32>,
+    pub info: Vec<(u8, usize)>,
+}
+
+pub fn components(map: &LabelMap) -> Components {
+    let [nx, ny, nz] = map.dims;
+    let mut ids = vec![0u32; map.len()];
+    let mut info = Vec::new();
+    let mut stack = Vec::new();
+    for seed in 0..map.len() {
+        let label = map.data[seed];
+        if label == 0 || ids[seed] != 0 {
+            continue;
+        }
+        info.push((label, 0usize));
+        let id = info.len() as u32;
+        ids[seed] = id;
+        stack.push(seed);
+        let mut size = 0;
+        while let Some(v) = stack.pop() {
+            size += 1;
+            let (i, j, k) = (v % nx, (v / nx) % ny, v / (nx * ny));
+            let mut visit = |w: usize| {
+                if ids[w] == 0 && map.data[w] == label {
+                    ids[w] = id;
+                    stack.push(w);
+                }
+            };
+            if i > 0 {
+                visit(v - 1);
+            }
+            if i + 1 < nx {
+                visit(v + 1);
+            }
+            if j > 0 {
+                visit(v - nx);
+            }
+            if j + 1 < ny {
+                visit(v + nx);
+            }
+            if k > 0 {
+                visit(v - nx * ny);
+            }
+            if k + 1 < nz {
+                visit(v + nx * ny);
+            }
+        }
+        info[id as usize - 1].1 = size;
+    }
+    Components { ids, info }
+}
+
+impl Components {
+    /// Component sizes of one label, largest first.
+    pub fn sizes(&self, label: u8) -> Vec<usize> {
+        let mut s: Vec<usize> = self
+            .info
+            .iter()
+            .filter(|c| c.0 == label)
+            .map(|c| c.1)
+            .collect();
+        s.sort_unstable_by(|a, b| b.cmp(a));
+        s
+    }
+}
+
+/// Sets to background every voxel outside its structure's largest component.
+pub fn keep_largest_components(map: &mut LabelMap) {
+    let cc = components(map);
+    let mut best = [0u32; NL];
+    let mut best_size = [0usize; NL];
+    for (n, &(label, size)) in cc.info.iter().enumerate() {
+        if size > best_size[label as usize] {
+            best_size[label as usize] = size;
+            best[label as usize] = n as u32 + 1;
+        }
+    }
+    for (v, id) in map.data.iter_mut().zip(&cc.ids) {
+        if *id != 0 && best[*v as usize] != *id {
+            *v = 0;
+        }
+    }
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct StructureComponents {
+    pub count: usize,
+    /// Voxel counts, largest first.
+    pub sizes: Vec<usize>,
+    pub volume_ml: f64,
+}
+
+/// Everything `diagnose` reports.
+#[derive(Clone, Debug, Serialize)]
+pub struct TopologyReport {
+    /// The type the contacts give; [`Self::is`] also requires a heart.
+    #[serde(skip)]
+    pub diagnosis: Diagnosis,
+    /// In JSON as `diagnosis`: the type, or "not a heart (X absent)".
+    #[serde(rename = "diagnosis")]
+    pub diagnosis_label: String,
+    pub diagnosis_vector: [f32; Defect::COUNT],
+    pub min_contact_mm2: f64,
+    /// Ventricles each great artery touches.
+    pub aorta_from: Vec<Structure>,
+    pub pulmonary_from: Vec<Structure>,
+    pub overriding_aorta: bool,
+    /// All seven structures are present; otherwise the map is not a heart
+    /// and [`TopologyReport::is`] is false for every type.
+    pub heart: bool,
+    pub missing: Vec<Structure>,
+    pub notes: Vec<String>,
+    /// The contacts and shares each decision used.
+    pub why: Why,
+    /// Contact areas (mm^2) between every two of background and the structures.
+    pub contact_mm2: BTreeMap<String, BTreeMap<String, f64>>,
+    pub components: BTreeMap<String, StructureComponents>,
+}
+
+/// One pair's contact as the rules saw it.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+pub struct PairWhy {
+    pub contact_mm2: f64,
+    /// Area of the faces in the bulk of both pools.
+    pub core_mm2: f64,
+    pub counts: bool,
+}
+
+/// A great artery's contacts with the ventricles and its origins.
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub struct ArteryWhy {
+    pub lv: PairWhy,
+    pub rv: PairWhy,
+    /// Shares of the artery's ventricular contact area.
+    pub lv_share: f64,
+    pub rv_share: f64,
+    pub from: Vec<Structure>,
+}
+
+/// The thresholds and every decision's inputs.
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub struct Why {
+    pub min_contact_mm2: f64,
+    pub min_contact_depth_mm: f64,
+    pub min_origin_share: f64,
+    pub vsd: PairWhy,
+    pub asd: PairWhy,
+    pub aorta: ArteryWhy,
+    pub pulmonary: ArteryWhy,
+}
+
+impl TopologyReport {
+    /// Whether the map is a heart of type `d` (never for a map missing a
+    /// structure, whatever its contacts say).
+    pub fn is(&self, d: &Diagnosis) -> bool {
+        self.heart && self.diagnosis == *d
+    }
+
+    /// The diagnosis as text: the type, or "not a heart (X absent)".
+    pub fn diagnosis_text(&self) -> String {
+        self.diagnosis_label.clone()
+    }
+
+    /// A heart of its type, or not a heart.
+    pub fn reading(&self) -> Reading {
+        reading_of(self.diagnosis, &self.missing)
+    }
+
+    /// The contact area (mm^2) between two structures.
+    pub fn contact(&self, a: Structure, b: Structure) -> f64 {
+        self.contact_mm2[a.name()][b.name()]
+    }
+}
+
+fn label_name(l: usize) -> String {
+    Structure::from_label(l as u8).map_or("background".to_string(), |s| s.name().to_string())
+}
+
+/// Runs the checker with the given contact threshold.
+pub fn analyse(map: &LabelMap, min_contact_mm2: f64) -> TopologyReport {
+    let area = contact_areas(map);
+    let core = core_contact_areas(map, MIN_CONTACT_DEPTH_MM);
+    let cc = components(map);
+    let pair = |a: Structure, b: Structure| {
+        let (x, y) = (a.label() as usize, b.label() as usize);
+        PairWhy {
+            contact_mm2: area[x][y],
+            core_mm2: core[x][y],
+            counts: area[x][y] >= min_contact_mm2 && core[x][y] > 0.0,
+        }
+    };
+    let present = |s: Structure| map.data.contains(&s.label());
+    let missing: Vec<Structure> = Structure::ALL
+        .into_iter()
+        .filter(|&s| !present(s))
+        .collect();
+    let (diagnosis, mut why, notes) = diagnose_from_contacts(&pair, &present);
+    why.min_contact_mm2 = min_contact_mm2;
+    let mut contact_mm2 = BTreeMap::new();
+    for (a, areas) in area.iter().enumerate() {
+        let row = (0..NL)
+            .filter(|&b| b != a)
+            .map(|b| (label_name(b), areas[b]))
+            .collect();
+        contact_mm2.insert(label_name(a), row);
+    }
+    let voxel_ml = map.voxel_volume() / 1000.0;
+    let components = Structure::ALL
+        .iter()
+        .map(|s| {
+            let sizes = cc.sizes(s.label());
+            let total: usize = sizes.iter().sum();
+            (
+                s.name().to_string(),
+                StructureComponents {
+                    count: sizes.len(),
+                    sizes,
+                    volume_ml: total as f64 * voxel_ml,
+                },
+            )
+        })
+        .collect();
+    let diagnosis_label = reading_of(diagnosis, &missing).to_string();
+    TopologyReport {
+        diagnosis,
+        diagnosis_label,
+        diagnosis_vector: diagnosis.vector(),
+        min_contact_mm2,
+        overriding_aorta: why.aorta.from.len() == 2,
+        aorta_from: why.aorta.from.clone(),
+        pulmonary_from: why.pulmonary.from.clone(),
+        heart: missing.is_empty(),
+        missing,
+        notes,
+        why,
+        contact_mm2,
+        components,
+    }
+}
+
+type Findings = (Diagnosis, Why, Vec<String>);
+
+/// A heart of type `diagnosis` when nothing is missing, else not a heart.
+fn reading_of(diagnosis: Diagnosis, missing: &[Structure]) -> Reading {
+    if missing.is_empty() {
+        Reading::Heart(diagnosis)
+    } else {
+        Reading::NotAHeart(missing.to_vec())
+    }
+}
+
+/// `diagnose` at its default threshold, as a [`Reading`].
+pub fn read_heart(map: &LabelMap) -> Reading {
+    analyse(map, DEFAULT_MIN_CONTACT_MM2).reading()
+}
+
+/// An artery's origins: the ventricles whose contact counts and holds at
+/// least [`MIN_ORIGIN_SHARE`] of its ventricular contact area.
+fn artery_origins(artery: Structure, pair: &dyn Fn(Structure, Structure) -> PairWhy) -> ArteryWhy {
+    let (lv, rv) = (pair(artery, Structure::LV), pair(artery, Structure::RV));
+    let total = lv.contact_mm2 + rv.contact_mm2;
+    let share = |p: &PairWhy| {
+        if total > 0.0 {
+            p.contact_mm2 / total
+        } else {
+            0.0
+        }
+    };
+    let (lv_share, rv_share) = (share(&lv), share(&rv));
+    let from = [(Structure::LV, lv, lv_share), (Structure::RV, rv, rv_share)]
+        .into_iter()
+        .filter(|(_, p, sh)| p.counts && *sh >= MIN_ORIGIN_SHARE)
+        .map(|(v, _, _)| v)
+        .collect();
+    ArteryWhy {
+        lv,
+        rv,
+        lv_share,
+        rv_share,
+        from,
+    }
+}
+
+/// The diagnosis rules of the module header, on the pairs' contacts.
+fn diagnose_from_contacts(
+    pair: &dyn Fn(Structure, Structure) -> PairWhy,
+    present: &dyn Fn(Structure) -> bool,
+) -> Findings {
+    use Structure::*;
+    let mut defects = Vec::new();
+    let mut notes = Vec::new();
+    for s in Structure::ALL {
+        if !present(s) {
+            notes.push(format!("{} ({}) is absent", s.name(), s.long_name()));
+        }
+    }
+    let why = Why {
+        min_contact_depth_mm: MIN_CONTACT_DEPTH_MM,
+        min_origin_share: MIN_ORIGIN_SHARE,
+        vsd: pair(LV, RV),
+        asd: pair(LA, RA),
+        aorta: artery_origins(Ao, pair),
+        pulmonary: artery_origins(PA, pair),
+        ..Why::default()
+    };
+    if why.vsd.counts {
+        defects.push(Defect::VSD);
+    }
+    if why.asd.counts {
+        defects.push(Defect::ASD);
+    }
+    let (ao, pa) = (&why.aorta.from, &why.pulmonary.from);
+    let (ao_lv, ao_rv) = (ao.contains(&LV), ao.contains(&RV));
+    let (pa_lv, pa_rv) = (pa.contains(&LV), pa.contains(&RV));
+    if present(PA) && pa.is_empty() {
+        defects.push(Defect::PuA);
+    }
+    match (ao_lv, ao_rv) {
+        (true, true) => defects.push(Defect::ToF),
+        (false, true) => match (pa_lv, pa_rv) {
+            (true, false) => defects.push(Defect::TGA),
+            (true, true) => defects.extend([Defect::DORV, Defect::TGA]),
+            (false, _) => defects.push(Defect::DORV),
+        },
+        (true, false) => {
+            if pa_lv {
+                notes.push("the pulmonary artery touches the LV while the aorta leaves the LV (unclassified outlet)".into());
+            }
+        }
+        (false, false) => {
+            if present(Ao) {
+                notes.push("the aorta touches no ventricle (unclassified)".into());
+            }
+        }
+    }
+    (Diagnosis::from_defects(&defects), why, notes)
+}
+
+/// A short human summary of a report.
+pub fn summary(r: &TopologyReport) -> String {
+    use std::fmt::Write;
+    let mut s = String::new();
+    let _ = writeln!(s, "diagnosis: {}", r.diagnosis_text());
+    let names = |v: &[Structure]| {
+        if v.is_empty() {
+            "none".to_string()
+        } else {
+            v.iter().map(|x| x.name()).collect::<Vec<_>>().join("+")
+        }
+    };
+    let _ = writeln!(
+        s,
+        "aorta from: {}; pulmonary artery from: {}",
+        names(&r.aorta_from),
+        names(&r.pulmonary_from)
+    );
+    let _ = writeln!(
+        s,
+        "blood-pool contacts (mm^2, >= {} counts):",
+        r.min_contact_mm2
+    );
+    for (i, a) in Structure::ALL.iter().enumerate() {
+        for b in &Structure::ALL[i + 1..] {
+            let v = r.contact_mm2[a.name()][b.name()];
+            if v > 0.0 {
+                let _ = writeln!(s, "  {:>3}-{:<3} {:>9.1}", a.name(), b.name(), v);
+            }
+        }
+    }
+    let _ = writeln!(s, "components:");
+    for st in Structure::ALL {
+        let c = &r.components[st.name()];
+        let _ = writeln!(
+            s,
+            "  {:<3} {} component(s), {:.1} mL",
+            st.name(),
+            c.count,
+            c.volume_ml
+        );
+    }
+    for n in &r.notes {
+        let _ = writeln!(s, "note: {n}");
+    }
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn rules(pairs: &[(Structure, Structure)]) -> String {
+        let t = |a: Structure, b: Structure| {
+            let on = pairs
+                .iter()
+                .any(|&(x, y)| (x, y) == (a, b) || (y, x) == (a, b));
+            let area = if on { 100.0 } else { 0.0 };
+            PairWhy {
+                contact_mm2: area,
+                core_mm2: area,
+                counts: on,
+            }
+        };
+        diagnose_from_contacts(&t, &|_| true).0.to_string()
+    }
+
+    #[test]
+    fn contact_rules_give_every_arrangement() {
+        use Structure::*;
+        let base = [(LA, LV), (RA, RV)];
+        let with = |extra: &[(Structure, Structure)]| [&base[..], extra].concat();
+        assert_eq!(rules(&with(&[(Ao, LV), (PA, RV)])), "Normal");
+        assert_eq!(
+            rules(&with(&[(Ao, LV), (PA, RV), (LV, RV), (LA, RA)])),
+            "ASD+VSD"
+        );
+        assert_eq!(
+            rules(&with(&[(Ao, LV), (Ao, RV), (PA, RV), (LV, RV)])),
+            "VSD+ToF"
+        );
+        assert_eq!(rules(&with(&[(Ao, RV), (PA, LV)])), "TGA");
+        assert_eq!(rules(&with(&[(Ao, RV), (PA, RV), (LV, RV)])), "VSD+DORV");
+        assert_eq!(
+            rules(&with(&[(Ao, RV), (PA, RV), (PA, LV), (LV, RV)])),
+            "VSD+DORV+TGA"
+        );
+        assert_eq!(rules(&with(&[(Ao, LV), (LV, RV)])), "VSD+PuA");
+    }
+
+    #[test]
+    fn contacts_count_shared_faces_with_their_area() {
+        // Two touching blocks on an anisotropic grid.
+        let mut a = nalgebra::Matrix4::identity();
+        a[(0, 0)] = 0.5;
+        a[(1, 1)] = 2.0;
+        a[(2, 2)] = 3.0;
+        let mut m = LabelMap::new([4, 3, 2], a);
+        for k in 0..2 {
+            for j in 0..3 {
+                for i in 0..4 {
+                    let idx = m.index(i, j, k);
+                    m.data[idx] = if i < 2 { 1 } else { 2 };
+                }
+            }
+        }
+        let area = contact_areas(&m);
+        // 3 x 2 faces normal to x, each 2 mm x 3 mm.
+        assert!((area[1][2] - 36.0).abs() < 1e-9);
+        assert_eq!(area[2][1], area[1][2]);
+        assert_eq!(area[0][1], 0.0);
+        let cc = components(&m);
+        assert_eq!(cc.sizes(1), vec![12]);
+    }
+}

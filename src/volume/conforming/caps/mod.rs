@@ -1,0 +1,695 @@
+//! Vessel caps: each free end of a great artery and each venous inflow is
+//! cut by a plane normal to the vessel near its end, and the flat face the
+//! cut leaves is a named cap (`Ao_outlet`, `PA_left`, `SVC`, `RSPV`), as
+//! SimVascular and HeartDeformNets cap their vessels.
+//!
+//! 1. **Ends** ([`ends::find_ends`]): on the label map, per structure that
+//!    carries vessels (Ao, PA, LA, RA), the tips of the geodesic distance
+//!    from the structure's root (the arterial valve, else its deepest
+//!    voxel) that persist over `MIN_PERSISTENCE_MM`: branches, not bumps.
+//!    Each end gets an axis (from the centroids of its last few
+//!    centimetres), a cut plane where its cross-section is still full,
+//!    and the checks: nothing of another structure beyond the plane (a
+//!    free end) or in it (the plane would cut that structure).
+//! 2. **Names** ([`name_ends`]) by anatomy, in the world frame of NIfTI
+//!    (RAS: +x the patient's left-to-right, +y anterior, +z superior): the
+//!    widest aortic end is `Ao_outlet`, others `Ao_branch_k`; the PA's
+//!    leftmost and rightmost ends are `PA_left`, `PA_right` (one end:
+//!    `PA_outlet`); an RA end above the RA's centroid (more up than
+//!    forward) is the `SVC`, below it the `IVC`, any other the appendage
+//!    (not capped); the LA's ends are pulmonary veins unless they point or
+//!    lie anteriorly (the appendage); an atrial end as wide as the atrium
+//!    is a lobe of it, not a vein;
+//!    `LSPV`/`LIPV` on the left (by height; one vein: `LPV`), the same on
+//!    the right. Two ends that get the same name are numbered (`SVC`,
+//!    `SVC_2`) and the report says so. A PA end within
+//!    `ATRETIC_STUMP_MM` of a ventricle is an atretic trunk's blind end
+//!    (PuA), not an outlet.
+//! 3. **The cut** ([`cut_channels`]): in the mesher's label channels, the
+//!    structure's channel is capped by a linear ramp across the plane and
+//!    background's raised by it, inside a cylinder around the end. The
+//!    trilinear interpolation Mesh_3 reads reproduces a linear ramp
+//!    exactly, so the cap is a plane, not a blurred voxel staircase.
+//! 4. **Tags** ([`tag_facets`]): the structure's background facets whose
+//!    corners all lie on the plane inside the cylinder.
+//!
+//! A subject generated from a template keeps the template's caps facet for
+//! facet (same connectivity), so every subject of a type has the same
+//! named caps; after the push a cap is no longer exactly planar and
+//! [`planarity`] reports how far.
+
+mod ends;
+
+use serde::{Deserialize, Serialize};
+
+use crate::base::anatomy::Structure;
+use crate::labelmap::LabelMap;
+use crate::volume::conforming::ConformingMesh;
+
+pub use ends::{EndSkip, SkippedEnd};
+
+/// What a cap is an opening of. The numbering is part of the tags
+/// ([`CapId::tag`]), so new vessels go at the end.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+pub enum Vessel {
+    AoOutlet,
+    AoBranch,
+    PaLeft,
+    PaRight,
+    PaOutlet,
+    PaBranch,
+    Svc,
+    Ivc,
+    Lspv,
+    Lipv,
+    Lpv,
+    Rspv,
+    Ripv,
+    Rpv,
+}
+
+/// Which way blood crosses a cap.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Flow {
+    /// Venous return (SVC, IVC, pulmonary veins).
+    Inflow,
+    /// Arterial outflow (aorta, pulmonary arteries).
+    Outflow,
+}
+
+impl Vessel {
+    fn base_name(self) -> &'static str {
+        match self {
+            Vessel::AoOutlet => "Ao_outlet",
+            Vessel::AoBranch => "Ao_branch",
+            Vessel::PaLeft => "PA_left",
+            Vessel::PaRight => "PA_right",
+            Vessel::PaOutlet => "PA_outlet",
+            Vessel::PaBranch => "PA_branch",
+            Vessel::Svc => "SVC",
+            Vessel::Ivc => "IVC",
+            Vessel::Lspv => "LSPV",
+            Vessel::Lipv => "LIPV",
+            Vessel::Lpv => "LPV",
+            Vessel::Rspv => "RSPV",
+            Vessel::Ripv => "RIPV",
+            Vessel::Rpv => "RPV",
+        }
+    }
+
+    /// The structure whose end it is.
+    pub fn structure(self) -> Structure {
+        match self {
+            Vessel::AoOutlet | Vessel::AoBranch => Structure::Ao,
+            Vessel::PaLeft | Vessel::PaRight | Vessel::PaOutlet | Vessel::PaBranch => Structure::PA,
+            Vessel::Svc | Vessel::Ivc => Structure::RA,
+            _ => Structure::LA,
+        }
+    }
+
+    pub fn flow(self) -> Flow {
+        match self.structure() {
+            Structure::Ao | Structure::PA => Flow::Outflow,
+            _ => Flow::Inflow,
+        }
+    }
+
+    /// Branches are numbered from 1 even when alone.
+    fn always_numbered(self) -> bool {
+        matches!(self, Vessel::AoBranch | Vessel::PaBranch)
+    }
+}
+
+/// A cap's identity: its vessel and, when several ends share the vessel's
+/// name, its number (1 for the first).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+pub struct CapId {
+    pub vessel: Vessel,
+    pub index: u8,
+}
+
+impl CapId {
+    /// `Ao_outlet`, `PA_left`, `SVC_2`, `Ao_branch_1`.
+    pub fn name(&self) -> String {
+        let base = self.vessel.base_name();
+        if self.index > 1 || self.vessel.always_numbered() {
+            format!("{base}_{}", self.index)
+        } else {
+            base.to_string()
+        }
+    }
+
+    /// The cap's number in every exported file, the same for every mesh:
+    /// 100 + 10 x the vessel's position in [`Vessel`] + its index (patch
+    /// tags are below 80).
+    pub fn tag(&self) -> i32 {
+        100 + 10 * self.vessel as i32 + i32::from(self.index)
+    }
+}
+
+/// One cap: its plane (world mm, the normal pointing out of the structure)
+/// and the cylinder around the vessel's axis that holds it.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Cap {
+    pub id: CapId,
+    pub name: String,
+    pub origin: [f64; 3],
+    pub normal: [f64; 3],
+    /// Radius of the vessel's cross-section at the plane (mm).
+    pub radius_mm: f64,
+    /// Radius of the cylinder in which the cut is made and facets tagged.
+    pub zone_radius_mm: f64,
+    /// How far the cylinder reaches beyond the plane (the end cut away).
+    pub cut_depth_mm: f64,
+}
+
+impl Cap {
+    pub fn structure(&self) -> Structure {
+        self.id.vessel.structure()
+    }
+
+    /// Whether the cut removes what is at `p`: beyond the plane, inside the
+    /// cylinder.
+    fn cuts(&self, p: [f64; 3]) -> bool {
+        let (t, r) = self.place(p);
+        t > 0.0 && t <= self.cut_depth_mm && r <= self.zone_radius_mm
+    }
+
+    /// Signed distance of `p` from the plane (positive: cut away), and its
+    /// distance from the axis.
+    fn place(&self, p: [f64; 3]) -> (f64, f64) {
+        let d: [f64; 3] = std::array::from_fn(|a| p[a] - self.origin[a]);
+        let t: f64 = (0..3).map(|a| d[a] * self.normal[a]).sum();
+        let r2: f64 = (0..3).map(|a| (d[a] - t * self.normal[a]).powi(2)).sum();
+        (t, r2.sqrt())
+    }
+}
+
+/// What the cap search found on one label map.
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub struct CapReport {
+    pub caps: Vec<Cap>,
+    /// Ends found but not capped, with the reason.
+    pub skipped: Vec<SkippedEnd>,
+    /// Vessel structures with no cap, and renamed duplicates.
+    pub notes: Vec<String>,
+    /// Voxel volume (mL) the caps cut away, per label 0..=7.
+    pub cut_ml: [f64; 8],
+}
+
+/// Finds and names the vessel ends of `map` (module docs).
+pub fn find_caps(map: &LabelMap) -> CapReport {
+    let (ends, skipped) = ends::find_ends(map);
+    let (caps, mut notes) = name_ends(map, ends);
+    for s in [Structure::Ao, Structure::PA, Structure::LA, Structure::RA] {
+        if map.count(s) > 0 && !caps.iter().any(|c| c.structure() == s) {
+            notes.push(format!("{}: no free vessel end found, so no cap", s.name()));
+        }
+    }
+    let mut cut_ml = [0.0; 8];
+    for cap in &caps {
+        let label = cap.structure().label();
+        let cut = (0..map.data.len())
+            .filter(|&v| map.data[v] == label && cap.cuts(map.voxel_world(v)))
+            .count();
+        cut_ml[label as usize] += cut as f64 * map.voxel_volume() / 1000.0;
+    }
+    CapReport {
+        caps,
+        skipped,
+        notes,
+        cut_ml,
+    }
+}
+
+/// Drops the caps of `mesh` that no facet lies on (their end was on a
+/// piece of the structure that the mesher did not keep: a floating island,
+/// [`crate::volume::conforming::drop_floating_islands`]), from the mesh and from
+/// `report`, each with a note.
+pub fn drop_lost_caps(mesh: &mut ConformingMesh, report: &mut CapReport) {
+    let tagged: std::collections::BTreeSet<u8> =
+        mesh.facet_caps.iter().flatten().copied().collect();
+    let lost: Vec<String> = (0..mesh.caps.len())
+        .filter(|&k| !tagged.contains(&(k as u8)))
+        .map(|k| mesh.caps[k].name.clone())
+        .collect();
+    if lost.is_empty() {
+        return;
+    }
+    for name in &lost {
+        report.notes.push(format!(
+            "{name}: its end lies on a piece of the structure that the meshing cut off and dropped, so no cap"
+        ));
+    }
+    report.caps.retain(|c| !lost.contains(&c.name));
+    let kept = mesh
+        .caps
+        .iter()
+        .filter(|c| !lost.contains(&c.name))
+        .cloned()
+        .collect();
+    *mesh = std::mem::take(mesh).with_caps(kept);
+}
+
+/// Names the ends (module docs) and numbers repeated names.
+fn name_ends(map: &LabelMap, ends: Vec<ends::End>) -> (Vec<Cap>, Vec<String>) {
+    let mut named: Vec<(Vessel, ends::End)> = Vec::new();
+    for s in [Structure::Ao, Structure::PA, Structure::RA, Structure::LA] {
+        let mine: Vec<ends::End> = ends.iter().filter(|e| e.structure == s).cloned().collect();
+        named.extend(vessels_of(map, s, mine));
+    }
+    let mut caps: Vec<Cap> = Vec::new();
+    let mut notes = Vec::new();
+    for (vessel, end) in named {
+        let index = 1 + caps.iter().filter(|c| c.id.vessel == vessel).count() as u8;
+        let id = CapId { vessel, index };
+        if index == 2 && !vessel.always_numbered() {
+            notes.push(format!(
+                "two or more {} ends would be named {}: numbered {}, {}_2, ...",
+                vessel.structure().name(),
+                vessel.base_name(),
+                vessel.base_name(),
+                vessel.base_name()
+            ));
+        }
+        caps.push(end.into_cap(id));
+    }
+    caps.sort_by_key(|c| c.id);
+    (caps, notes)
+}
+
+/// The vessel each end of structure `s` is, by the rules of the module
+/// docs, widest first where the rank decides.
+fn vessels_of(map: &LabelMap, s: Structure, mut ends: Vec<ends::End>) -> Vec<(Vessel, ends::End)> {
+    ends.sort_by(|a, b| b.radius_mm.total_cmp(&a.radius_mm));
+    let x = |e: &ends::End| e.origin[0];
+    match s {
+        Structure::Ao => ends
+            .into_iter()
+            .enumerate()
+            .map(|(i, e)| {
+                let v = if i == 0 {
+                    Vessel::AoOutlet
+                } else {
+                    Vessel::AoBranch
+                };
+                (v, e)
+            })
+            .collect(),
+        Structure::PA if ends.len() == 1 => {
+            ends.into_iter().map(|e| (Vessel::PaOutlet, e)).collect()
+        }
+        Structure::PA => {
+            let left = (0..ends.len()).min_by(|&a, &b| x(&ends[a]).total_cmp(&x(&ends[b])));
+            let right = (0..ends.len()).max_by(|&a, &b| x(&ends[a]).total_cmp(&x(&ends[b])));
+            let v = |i| match (Some(i) == left, Some(i) == right) {
+                (true, _) => Vessel::PaLeft,
+                (_, true) => Vessel::PaRight,
+                _ => Vessel::PaBranch,
+            };
+            ends.into_iter()
+                .enumerate()
+                .map(|(i, e)| (v(i), e))
+                .collect()
+        }
+        Structure::RA => {
+            let centre = ends::centroid(map, Structure::RA);
+            let cava = |e: &ends::End| {
+                if e.origin[2] > centre[2] {
+                    Vessel::Svc
+                } else {
+                    Vessel::Ivc
+                }
+            };
+            ends.into_iter().map(|e| (cava(&e), e)).collect()
+        }
+        _ => pulmonary_veins(map, ends),
+    }
+}
+
+/// The LA's ends as pulmonary veins: by side of the LA's centroid, and by
+/// height where a side has two or more.
+fn pulmonary_veins(map: &LabelMap, ends: Vec<ends::End>) -> Vec<(Vessel, ends::End)> {
+    let centre = ends::centroid(map, Structure::LA);
+    let (mut left, mut right): (Vec<ends::End>, Vec<ends::End>) =
+        ends.into_iter().partition(|e| e.origin[0] < centre[0]);
+    let mut out = Vec::new();
+    for (side, one, upper, lower) in [
+        (&mut left, Vessel::Lpv, Vessel::Lspv, Vessel::Lipv),
+        (&mut right, Vessel::Rpv, Vessel::Rspv, Vessel::Ripv),
+    ] {
+        side.sort_by(|a, b| b.origin[2].total_cmp(&a.origin[2]));
+        let n = side.len();
+        for (i, e) in side.drain(..).enumerate() {
+            let v = match (n, i) {
+                (1, _) => one,
+                (_, 0) => upper,
+                _ if i == n - 1 => lower,
+                _ => one,
+            };
+            out.push((v, e));
+        }
+    }
+    out
+}
+
+/// Lowers each cap's structure beyond the cap's plane and raises background
+/// there in
+/// the mesher's channels (module docs). `world(v)` is the world position
+/// of channel voxel `v`; `labels` the channel order (background first).
+pub(crate) fn cut_channels(
+    caps: &[Cap],
+    channels: &mut [u8],
+    labels: &[u8],
+    world: impl Fn(usize) -> [f64; 3],
+    ramp_mm: f64,
+) {
+    let k = labels.len();
+    for cap in caps {
+        let Some(c) = labels.iter().position(|&l| l == cap.structure().label()) else {
+            continue;
+        };
+        for (v, ch) in channels.chunks_exact_mut(k).enumerate() {
+            let (t, r) = cap.place(world(v));
+            if r > cap.zone_radius_mm || t < -2.0 * ramp_mm || t > cap.cut_depth_mm {
+                continue;
+            }
+            // Background takes only what the structure gives up, so other
+            // structures in the cylinder keep their boundaries.
+            let ramp = |t: f64| (127.5 + 127.5 * t / ramp_mm).round().clamp(0.0, 255.0) as u8;
+            let own = ch[c];
+            ch[c] = own.min(ramp(-t));
+            ch[0] = ch[0].max(ramp(t).min(own));
+        }
+    }
+}
+
+/// The cap of each facet (index into `caps`): a background facet of the
+/// cap's structure whose three corners lie within `tol_mm` of its plane,
+/// inside its cylinder.
+pub fn tag_facets(mesh: &ConformingMesh, caps: &[Cap], tol_mm: f64) -> Vec<Option<u8>> {
+    let v = &mesh.volume.vertices;
+    mesh.facets
+        .iter()
+        .zip(&mesh.patches)
+        .map(|(f, p)| {
+            if p.outside.is_some() {
+                return None;
+            }
+            caps.iter().position(|cap| {
+                cap.structure() == p.inside
+                    && f.iter().all(|&i| {
+                        let (t, r) = cap.place(v[i as usize]);
+                        t.abs() <= tol_mm && r <= cap.zone_radius_mm
+                    })
+            })
+        })
+        .map(|c| c.map(|c| c as u8))
+        .collect()
+}
+
+/// How flat each cap of `mesh` is: the largest distance (mm) of its
+/// vertices from their least-squares plane, and its area, in cap order.
+pub fn planarity(mesh: &ConformingMesh) -> Vec<CapShape> {
+    let v = &mesh.volume.vertices;
+    let mut out = Vec::new();
+    for (k, cap) in mesh.caps.iter().enumerate() {
+        let mut corners = Vec::new();
+        let mut area = 0.0;
+        for (f, c) in mesh.facets.iter().zip(&mesh.facet_caps) {
+            if *c == Some(k as u8) {
+                corners.extend(f.iter().map(|&i| v[i as usize]));
+                area += crate::base::geom::triangle_area(
+                    v[f[0] as usize],
+                    v[f[1] as usize],
+                    v[f[2] as usize],
+                );
+            }
+        }
+        out.push(CapShape {
+            name: cap.name.clone(),
+            tag: cap.id.tag(),
+            facets: corners.len() / 3,
+            area_mm2: area,
+            max_plane_deviation_mm: plane_deviation(&corners),
+        });
+    }
+    out
+}
+
+/// A cap as meshed (or pushed).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct CapShape {
+    pub name: String,
+    pub tag: i32,
+    pub facets: usize,
+    pub area_mm2: f64,
+    pub max_plane_deviation_mm: f64,
+}
+
+/// Largest distance of `points` from their least-squares plane (0 for
+/// fewer than 3 points).
+fn plane_deviation(points: &[[f64; 3]]) -> f64 {
+    let Some((c, normal)) = least_squares_plane(points) else {
+        return 0.0;
+    };
+    points
+        .iter()
+        .map(|p| crate::base::geom::dot(crate::base::geom::sub(*p, c), normal).abs())
+        .fold(0.0, f64::max)
+}
+
+/// The least-squares plane of `points`: their centroid and a unit normal
+/// (of either sign); None for fewer than 3 points.
+fn least_squares_plane(points: &[[f64; 3]]) -> Option<([f64; 3], [f64; 3])> {
+    use nalgebra::{Matrix3, Vector3};
+    if points.len() < 3 {
+        return None;
+    }
+    let n = points.len() as f64;
+    let c = points
+        .iter()
+        .fold(Vector3::zeros(), |a, p| a + Vector3::from(*p))
+        / n;
+    let mut cov = Matrix3::zeros();
+    for p in points {
+        let d = Vector3::from(*p) - c;
+        cov += d * d.transpose();
+    }
+    let eig = cov.symmetric_eigen();
+    let normal = eig.eigenvectors.column(eig.eigenvalues.imin()).into_owned();
+    Some((c.into(), normal.into()))
+}
+
+/// The caps of `mesh` fitted again to where its vertices now are. After a
+/// push the template's planes no longer lie at the caps (measured on the
+/// shipped model's sweep: up to 11 mm off and 20 degrees turned), and
+/// `info.json` hands them to solver users. Per cap: the normal of the
+/// least-squares plane of its facets' corners, pointing out of the
+/// structure as its facets do; the origin, its facets' area-weighted
+/// centroid on that plane; the radius, the farthest corner from the origin
+/// within the plane; the tagging cylinder scaled with the radius. Which
+/// facets are the cap does not change. A cap without facets is kept.
+pub fn refit(mesh: &ConformingMesh) -> Vec<Cap> {
+    use crate::base::geom::{add, cross, dot, norm, sub};
+    let v = &mesh.volume.vertices;
+    let mut out = mesh.caps.clone();
+    for (k, cap) in out.iter_mut().enumerate() {
+        let facets: Vec<[[f64; 3]; 3]> = mesh
+            .facets
+            .iter()
+            .zip(&mesh.facet_caps)
+            .filter(|(_, c)| **c == Some(k as u8))
+            .map(|(f, _)| f.map(|i| v[i as usize]))
+            .collect();
+        let corners: Vec<[f64; 3]> = facets.iter().flatten().copied().collect();
+        let Some((centre, normal)) = least_squares_plane(&corners) else {
+            continue;
+        };
+        let (mut area_normal, mut moment, mut area) = ([0.0; 3], [0.0; 3], 0.0);
+        for [a, b, c] in &facets {
+            let n = cross(sub(*b, *a), sub(*c, *a));
+            let w = 0.5 * norm(n);
+            area_normal = add(area_normal, n);
+            moment = add(
+                moment,
+                std::array::from_fn(|i| w * (a[i] + b[i] + c[i]) / 3.0),
+            );
+            area += w;
+        }
+        if area <= 0.0 {
+            continue;
+        }
+        let sign = if dot(area_normal, normal) < 0.0 {
+            -1.0
+        } else {
+            1.0
+        };
+        let normal = normal.map(|x| sign * x);
+        let centroid = moment.map(|x| x / area);
+        let lift = dot(sub(centroid, centre), normal);
+        let origin = std::array::from_fn(|i| centroid[i] - lift * normal[i]);
+        (cap.origin, cap.normal) = (origin, normal);
+        let radius = corners.iter().fold(0.0, |r: f64, p| r.max(cap.place(*p).1));
+        if cap.radius_mm > 0.0 {
+            cap.zone_radius_mm *= radius / cap.radius_mm;
+        }
+        cap.radius_mm = radius;
+    }
+    out
+}
+
+/// Flattens each cap's rim onto its plane. Mesh_3 rounds the edge where a
+/// cap meets the vessel's wall (it does not protect creases), so only the
+/// middle of the cross-section is exactly planar. Here the corners of the
+/// structure's background facets that face along the cap's normal (within
+/// 37 degrees) and lie at most `reach_mm` inside its plane, in its
+/// cylinder, are projected onto the plane one at a time, on no other patch;
+/// a move is kept only if every cell around the vertex keeps a positive
+/// volume and a smallest dihedral angle of at least `min_deg` (or what it
+/// had). Returns the vertices moved; then the caps are tagged again.
+pub fn flatten_rims(mesh: &mut ConformingMesh, reach_mm: f64, min_deg: f64) -> usize {
+    let n = mesh.volume.vertices.len();
+    let mut other_patch = vec![false; n];
+    let mut facets_of: Vec<Vec<u32>> = vec![Vec::new(); n];
+    for (i, (f, p)) in mesh.facets.iter().zip(&mesh.patches).enumerate() {
+        for &v in f {
+            facets_of[v as usize].push(i as u32);
+            other_patch[v as usize] |= p.outside.is_some();
+        }
+    }
+    let mut cells_of: Vec<Vec<u32>> = vec![Vec::new(); n];
+    for (t, tet) in mesh.volume.tets.iter().enumerate() {
+        tet.iter()
+            .for_each(|&v| cells_of[v as usize].push(t as u32));
+    }
+    let mut moved = 0;
+    for (k, cap) in mesh.caps.clone().iter().enumerate() {
+        for v in rim_vertices(mesh, k, reach_mm, &other_patch) {
+            let old = mesh.volume.vertices[v];
+            let (t, _) = cap.place(old);
+            let before = worst_cell(mesh, &cells_of[v]);
+            let normals: Vec<Option<[f64; 3]>> = facets_of[v]
+                .iter()
+                .map(|&f| facet_normal(mesh, f))
+                .collect();
+            mesh.volume.vertices[v] = std::array::from_fn(|a| old[a] - t * cap.normal[a]);
+            let after = worst_cell(mesh, &cells_of[v]);
+            let cells_ok = after.0 > 0.0 && after.1 >= min_deg.min(before.1);
+            if cells_ok && surface_unfolded(mesh, cap, &facets_of[v], &normals) {
+                moved += 1;
+            } else {
+                mesh.volume.vertices[v] = old;
+            }
+        }
+    }
+    let caps = std::mem::take(&mut mesh.caps);
+    *mesh = std::mem::take(mesh).with_caps(caps);
+    moved
+}
+
+/// Unit normal of facet `f`, None when degenerate.
+fn facet_normal(mesh: &ConformingMesh, f: u32) -> Option<[f64; 3]> {
+    use crate::base::geom::{cross, normalize, sub};
+    let [a, b, c] = mesh.facets[f as usize].map(|i| mesh.volume.vertices[i as usize]);
+    normalize(cross(sub(b, a), sub(c, a)))
+}
+
+/// Whether a move left the facets around the vertex unfolded: none
+/// degenerate or turned by more than 60 degrees, and none lying in the
+/// cap's plane facing into the structure (coplanar facets overlapping).
+fn surface_unfolded(
+    mesh: &ConformingMesh,
+    cap: &Cap,
+    facets: &[u32],
+    before: &[Option<[f64; 3]>],
+) -> bool {
+    use crate::base::geom::dot;
+    facets.iter().zip(before).all(|(&f, old)| {
+        let Some(new) = facet_normal(mesh, f) else {
+            return false;
+        };
+        let on_plane = mesh.facets[f as usize]
+            .iter()
+            .all(|&i| cap.place(mesh.volume.vertices[i as usize]).0.abs() <= 1e-9);
+        old.is_some_and(|o| dot(o, new) > 0.5) && (!on_plane || dot(new, cap.normal) > 0.0)
+    })
+}
+
+/// The vertices [`flatten_rims`] tries for cap `k`, nearest the plane
+/// first: corners of the rim, the facets reached from the cap's own facets
+/// across edges through facets of its structure's background patch that
+/// face along its normal and lie at most `reach_mm` inside its plane, in
+/// its cylinder (so no other part of the surface is drawn onto the cap).
+fn rim_vertices(
+    mesh: &ConformingMesh,
+    k: usize,
+    reach_mm: f64,
+    other_patch: &[bool],
+) -> Vec<usize> {
+    let cap = &mesh.caps[k];
+    let v = &mesh.volume.vertices;
+    let rim = |i: usize| {
+        let (f, p) = (mesh.facets[i], mesh.patches[i]);
+        if p.inside != cap.structure() || p.outside.is_some() {
+            return false;
+        }
+        let near = f.iter().all(|&c| {
+            let (t, r) = cap.place(v[c as usize]);
+            t >= -reach_mm && t <= 0.01 && r <= cap.zone_radius_mm
+        });
+        near && facet_normal(mesh, i as u32)
+            .is_some_and(|n| crate::base::geom::dot(n, cap.normal) >= 0.8)
+    };
+    let mut by_edge: std::collections::HashMap<(u32, u32), Vec<usize>> =
+        std::collections::HashMap::new();
+    for i in (0..mesh.facets.len()).filter(|&i| rim(i)) {
+        let f = mesh.facets[i];
+        for e in 0..3 {
+            let (a, b) = (f[e], f[(e + 1) % 3]);
+            by_edge.entry((a.min(b), a.max(b))).or_default().push(i);
+        }
+    }
+    let mut reached: std::collections::BTreeSet<usize> = (0..mesh.facets.len())
+        .filter(|&i| mesh.facet_caps.get(i) == Some(&Some(k as u8)))
+        .collect();
+    let mut queue: Vec<usize> = reached.iter().copied().collect();
+    while let Some(i) = queue.pop() {
+        let f = mesh.facets[i];
+        for e in 0..3 {
+            let (a, b) = (f[e], f[(e + 1) % 3]);
+            for &j in by_edge.get(&(a.min(b), a.max(b))).into_iter().flatten() {
+                if reached.insert(j) {
+                    queue.push(j);
+                }
+            }
+        }
+    }
+    let mut out: Vec<(f64, usize)> = reached
+        .iter()
+        .flat_map(|&i| mesh.facets[i])
+        .filter(|&c| !other_patch[c as usize])
+        .map(|c| (cap.place(v[c as usize]).0.abs(), c as usize))
+        .collect();
+    out.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+    let mut seen = std::collections::BTreeSet::new();
+    out.into_iter()
+        .filter(|x| seen.insert(x.1))
+        .map(|x| x.1)
+        .collect()
+}
+
+/// Smallest signed volume and smallest dihedral angle of `cells`.
+fn worst_cell(mesh: &ConformingMesh, cells: &[u32]) -> (f64, f64) {
+    let v = &mesh.volume.vertices;
+    cells
+        .iter()
+        .fold((f64::INFINITY, f64::INFINITY), |(vol, deg), &t| {
+            let p = mesh.volume.tets[t as usize].map(|i| v[i as usize]);
+            (
+                vol.min(crate::mesh::untangle::signed_volume(p)),
+                deg.min(crate::mesh::quality::min_dihedral_deg(&p)),
+            )
+        })
+}
