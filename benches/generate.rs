@@ -178,7 +178,7 @@ fn paper_template(base: &Option<serde_json::Value>) {
 }
 
 fn shipped_template(root: &str) {
-    let model = match checkpoint::load(&Path::new(root).join("templates/default-model")) {
+    let model = match checkpoint::load(&Path::new(root).join("models/default-model")) {
         Ok(m) => m,
         Err(e) => return println!("shipped model not loaded: {e}"),
     };

@@ -15,7 +15,7 @@ use chdmesh::phantom::{generate_subject, CohortOptions, SubjectPlan};
 
 fn shipped_base() -> LabelMap {
     let path =
-        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("templates/anatomy/wh-1.25mm.nii.gz");
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/anatomy/wh-1.25mm.nii.gz");
     nifti::read_label_map(&path, LabelConvention::ImageChd).unwrap()
 }
 

@@ -120,7 +120,7 @@ fn unknown_type_names_are_rejected_with_the_cause() {
 #[test]
 fn generate_refuses_unknown_types_and_bad_sigmas_before_writing_anything() {
     let dir = tempfile::tempdir().unwrap();
-    let model = concat!(env!("CARGO_MANIFEST_DIR"), "/templates/default-model");
+    let model = concat!(env!("CARGO_MANIFEST_DIR"), "/models/default-model");
     let out_dir = dir.path().join("out");
     let out = out_dir.to_str().unwrap();
     let run = |extra: &[&str]| {

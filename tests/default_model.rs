@@ -1,4 +1,4 @@
-//! The shipped default model (templates/default-model) through the binary:
+//! The shipped default model (models/default-model) through the binary:
 //! it loads, its type templates mesh, and interpolating Normal -> VSD+ToF
 //! with one fixed shape code grows the LV-RV contact monotonically (the
 //! paper's Figure 4 as a number), and every training type's template is

@@ -111,7 +111,7 @@ fn same_seed_gives_byte_identical_real_cohorts_and_another_seed_differs() {
     let first = &json["subjects"][0]["params"];
     assert!(first["defects"]["vsd"]["radius_mm"].as_f64().unwrap() >= 4.0);
     assert_eq!(first["defects"]["reroute"]["aorta_from"], "RV");
-    assert_eq!(first["base"], "templates/anatomy/wh-1.25mm.nii.gz");
+    assert_eq!(first["base"], "assets/anatomy/wh-1.25mm.nii.gz");
 }
 
 /// Strong deformations (three times the cohort's rotation and field

@@ -23,8 +23,8 @@ use chdmesh::phantom::{self, CohortOptions};
 /// The `chdmesh` binary that Cargo built for these tests.
 pub const BIN: &str = env!("CARGO_BIN_EXE_chdmesh");
 
-/// The shipped model (`templates/default-model`).
-pub const DEFAULT_MODEL: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/templates/default-model");
+/// The shipped model (`models/default-model`).
+pub const DEFAULT_MODEL: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/models/default-model");
 
 /// Runs `chdmesh args...` to completion and captures its output.
 pub fn chdmesh(args: &[&str]) -> Output {

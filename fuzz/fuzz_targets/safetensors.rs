@@ -8,7 +8,7 @@ use libfuzzer_sys::fuzz_target;
 #[path = "common.rs"]
 mod common;
 
-const CONFIG: &[u8] = include_bytes!("../../templates/default-model/config.json");
+const CONFIG: &[u8] = include_bytes!("../../models/default-model/config.json");
 
 fuzz_target!(|data: &[u8]| {
     let dir = common::scratch().join("model");

@@ -34,7 +34,7 @@ import sys
 import zlib
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-MODEL = os.path.join(ROOT, "templates", "default-model")
+MODEL = os.path.join(ROOT, "models", "default-model")
 
 CASES = []
 
