@@ -1,6 +1,6 @@
 //! Extraction throughput on a 256^3 grid against skimage's marching cubes on
 //! the same grid, in the same run (`cargo bench --bench extract`, or
-//! `scripts/bench-extract`, which also installs scikit-image).
+//! `scripts/bench/bench-extract`, which also installs scikit-image).
 //! Prints times, triangles per second and the ratio; asserts nothing.
 
 use std::process::Command;
@@ -93,6 +93,6 @@ fn main() {
             "skimage baseline failed: {}",
             String::from_utf8_lossy(&out.stderr)
         ),
-        Err(e) => println!("skimage baseline not run ({python}: {e}); run scripts/bench-extract"),
+        Err(e) => println!("skimage baseline not run ({python}: {e}); run scripts/bench/bench-extract"),
     }
 }

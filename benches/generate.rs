@@ -1,6 +1,6 @@
 //! The generation stages' network work, against the reference pipeline's
 //! PyTorch baseline (`../shared/bench/ref_pipeline.py`) in the same run
-//! (`scripts/bench-generate` sets up its venv). Prints times, evaluation
+//! (`scripts/bench/bench-generate` sets up its venv). Prints times, evaluation
 //! counts and ratios; asserts nothing.
 //!
 //! 1. Template evaluation, paper-preset network with random weights: the
@@ -102,7 +102,7 @@ fn baseline(python: &str, root: &str, threads: usize) -> Option<serde_json::Valu
             None
         }
         Err(e) => {
-            println!("baseline not run ({python}: {e}); run scripts/bench-generate");
+            println!("baseline not run ({python}: {e}); run scripts/bench/bench-generate");
             None
         }
     }

@@ -1,5 +1,5 @@
 //! Synthetic image time per 128^3 map (`cargo bench --bench synth`, or
-//! `scripts/bench-synth`): `ct` and `random` with all cores and with one,
+//! `scripts/bench/bench-synth`): `ct` and `random` with all cores and with one,
 //! against two baselines measured in the same run on the same map: building
 //! the phantom's label map, and writing it as `.nii.gz`. Prints times and
 //! ratios (and the ratio to the 1 s target); the only check is that the

@@ -1,6 +1,6 @@
 //! One SDF4CHD training step (forward, the reference's loss, backward, Adam)
 //! on the small and the paper preset, against the same network and batch in
-//! PyTorch in the same run (`scripts/bench-train` sets up the PyTorch side).
+//! PyTorch in the same run (`scripts/bench/bench-train` sets up the PyTorch side).
 //! Prints seconds per step and the ratio; asserts nothing.
 
 use std::process::Command;
@@ -81,7 +81,7 @@ fn main() {
         let ours = step_time(&cfg, batch, points, steps);
         println!("chdmesh (tch) {} preset, {batch} x {points} points, {threads} threads: {ours:.3} s/step", cfg.preset);
         let out = Command::new(&python)
-            .arg(format!("{root}/scripts/bench_train_ref.py"))
+            .arg(format!("{root}/scripts/bench/bench_train_ref.py"))
             .args([
                 "--width",
                 &cfg.width.to_string(),
@@ -114,7 +114,7 @@ fn main() {
                 "PyTorch baseline failed: {}",
                 String::from_utf8_lossy(&o.stderr)
             ),
-            Err(e) => println!("PyTorch baseline not run ({python}: {e}); run scripts/bench-train"),
+            Err(e) => println!("PyTorch baseline not run ({python}: {e}); run scripts/bench/bench-train"),
         }
     }
 }

@@ -1,5 +1,5 @@
 //! Dev tool: a corpus of messy variants of a label map (MMWHS labels) for
-//! `scripts/check-messy`: `N` variants, the defects in turn
+//! `scripts/checks/check-messy`: `N` variants, the defects in turn
 //! (`chdmesh::labelmap::messy`), variant `i` drawn from seed `i`, resampled
 //! to SPACING_MM first, written as ImageCHD-labelled `.nii.gz`.
 //! Usage: messy_corpus MAP SPACING_MM N OUT_DIR

@@ -1,5 +1,5 @@
 //! The figures an nnU-Net export of synthetic pairs is judged by
-//! (`scripts/synth-report DATASET`): per structure, the interior HU mean and
+//! (`scripts/checks/synth-report DATASET`): per structure, the interior HU mean and
 //! standard deviation over all cases against the stated ranges; the blood
 //! pool recovered by the half-contrast threshold (Dice); and whether image
 //! and label map have the same grid and affine bytes. Exits 1 when any

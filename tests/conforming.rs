@@ -126,7 +126,7 @@ fn the_real_map_meshes_into_one_conforming_volume() {
 /// One variant of the real map per defect (islands, bridges, fragments
 /// joined through voxel edges, boundary noise, a vessel cut by the field of
 /// view), each meshed into a valid conforming volume within 2 % of its
-/// cleaned voxels (`scripts/check-messy` runs 20 with independent checks).
+/// cleaned voxels (`scripts/checks/check-messy` runs 20 with independent checks).
 #[test]
 fn messy_variants_of_the_real_map_mesh_into_valid_volumes() {
     use chdmesh::labelmap::messy::{messy_variant, Defect};

@@ -18,7 +18,7 @@ import pyvista as pv
 import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
-# scripts/check-messy points this at its own folder of `chdmesh mesh` outputs.
+# scripts/checks/check-messy points this at its own folder of `chdmesh mesh` outputs.
 OTHER = os.environ.get("CHDMESH_CONFORMING_SAMPLES")
 SAMPLES = Path(OTHER) if OTHER else ROOT / "target" / "conforming-samples"
 DEFECTS = ["boundary_flips", "bridges", "edge_fragments", "islands", "vessel_crop"]
