@@ -93,6 +93,8 @@ fn main() {
             "skimage baseline failed: {}",
             String::from_utf8_lossy(&out.stderr)
         ),
-        Err(e) => println!("skimage baseline not run ({python}: {e}); run scripts/bench/bench-extract"),
+        Err(e) => {
+            println!("skimage baseline not run ({python}: {e}); run scripts/bench/bench-extract")
+        }
     }
 }

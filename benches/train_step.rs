@@ -114,7 +114,9 @@ fn main() {
                 "PyTorch baseline failed: {}",
                 String::from_utf8_lossy(&o.stderr)
             ),
-            Err(e) => println!("PyTorch baseline not run ({python}: {e}); run scripts/bench/bench-train"),
+            Err(e) => {
+                println!("PyTorch baseline not run ({python}: {e}); run scripts/bench/bench-train")
+            }
         }
     }
 }

@@ -454,7 +454,7 @@ pub const MAX_SIZE_FACTOR: f64 = 2.0;
 /// within [`MAX_SIZE_FACTOR`]. The template is a fixed reference per type,
 /// so the same anatomy at any size is fitted alike; it lives in the flow's
 /// type space, so the factor is not 1 for a heart of the training size
-/// (1.106 for the real CT heart under `templates/default-model`).
+/// (1.106 for the real CT heart under `models/default-model`).
 fn size_to_template(model: &LoadedModel, map: &LabelMap, diagnosis: &Diagnosis) -> f64 {
     let template = crate::model::template::type_template_label_map(
         &model.model,

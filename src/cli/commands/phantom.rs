@@ -39,7 +39,7 @@ pub(crate) struct PhantomArgs {
     #[arg(long, value_enum, default_value_t = phantom::PhantomStyle::default())]
     style: phantom::PhantomStyle,
     /// The real style's base anatomy: a normal whole-heart label map (default: the
-    /// shipped real CT heart, templates/anatomy/wh-1.25mm.nii.gz).
+    /// shipped real CT heart, assets/anatomy/wh-1.25mm.nii.gz).
     #[arg(long, value_name = "MAP")]
     base: Option<PathBuf>,
     /// Label convention of --base.

@@ -15,13 +15,13 @@ use crate::labelmap::{nifti, resample, Crop, LabelMap};
 type V3 = Vector3<f64>;
 
 /// The shipped base: the real CT segmentation at 1.25 mm (see
-/// `templates/anatomy/PROVENANCE.md`).
-const SHIPPED: &[u8] = include_bytes!("../../../templates/anatomy/wh-1.25mm.nii.gz");
+/// `assets/anatomy/PROVENANCE.md`).
+const SHIPPED: &[u8] = include_bytes!("../../../assets/anatomy/wh-1.25mm.nii.gz");
 /// How the shipped base is named in messages and records.
-pub const SHIPPED_NAME: &str = "templates/anatomy/wh-1.25mm.nii.gz";
+pub const SHIPPED_NAME: &str = "assets/anatomy/wh-1.25mm.nii.gz";
 
 /// The vessel openings of the shipped base, by inspection of the
-/// segmentation (`scripts/make-real-base`'s map seen from every side): the
+/// segmentation (`scripts/checks/make-real-base`'s map seen from every side): the
 /// ascending aorta cut above the root, the two pulmonary branches, both
 /// venae cavae and four pulmonary veins (the left atrial appendage is a
 /// blind pouch, not an opening). Every real-style phantom keeps them (the
