@@ -480,3 +480,110 @@ fn a_config_json_with_absurd_sizes_is_refused_before_the_network_is_built() {
         assert_clean_failure(&out, &["config.json", key, "more than"]);
     }
 }
+
+/// Every combination of `mesh`'s five exports with each volume choice:
+/// a combination the volume cannot give fails before any work (exit 1, no
+/// folder); the others write every file asked for and none that was not
+/// (run for a sample of them: meshing each of the 96 would take minutes).
+#[test]
+fn mesh_writes_every_export_asked_for_or_refuses_before_work() {
+    let dir = tempfile::tempdir().unwrap();
+    let cohort = dir.path().join("c");
+    crate::util::chdmesh_ok(&[
+        "phantom",
+        "--out",
+        cohort.to_str().unwrap(),
+        "--n",
+        "1",
+        "--size",
+        "48",
+        "--spacing",
+        "3",
+        "--style",
+        "ellipsoid",
+    ]);
+    let map = cohort.join("labels/phantom_0001.nii.gz");
+    let exports = ["--stl", "--svmp", "--gmsh", "--fibres", "--opencarp"];
+    let volumes: [(&str, &[&str]); 3] = [
+        ("conforming", &[]),
+        ("per-structure", &["--volume", "per-structure"]),
+        ("surfaces", &["--volume", "per-structure", "--no-volume"]),
+    ];
+    // Run in full: none and all for each volume, and what each can give.
+    let run_full = |volume: &str, bits: u32| {
+        bits == 0
+            || bits == 31
+            || (volume, bits) == ("per-structure", 3)
+            || (volume, bits) == ("surfaces", 1)
+    };
+    for (volume, flags) in volumes {
+        for bits in 0..32u32 {
+            let asked: Vec<&str> = (0..5)
+                .filter(|b| bits >> b & 1 == 1)
+                .map(|b| exports[b])
+                .collect();
+            let needs_conforming = asked
+                .iter()
+                .any(|a| ["--gmsh", "--fibres", "--opencarp"].contains(a));
+            let refused = match volume {
+                "conforming" => false,
+                "per-structure" => needs_conforming,
+                _ => needs_conforming || asked.contains(&"--svmp"),
+            };
+            if !refused && !run_full(volume, bits) {
+                continue;
+            }
+            let out = dir.path().join(format!("{volume}-{bits}"));
+            let mut args = vec![
+                "mesh",
+                map.to_str().unwrap(),
+                "-o",
+                out.to_str().unwrap(),
+                "--target-edge",
+                "3",
+            ];
+            args.extend_from_slice(flags);
+            args.extend(asked.iter().copied());
+            let o = chdmesh(&args);
+            let what = format!("{volume} {asked:?}");
+            if refused {
+                assert_clean_failure(&o, &["needs"]);
+                assert!(
+                    !out.exists(),
+                    "{what}: refused, yet {} exists",
+                    out.display()
+                );
+                continue;
+            }
+            assert!(
+                o.status.success(),
+                "{what}: {}",
+                String::from_utf8_lossy(&o.stderr)
+            );
+            let has = |f: &str| out.join(f).exists();
+            assert!(
+                has("report.json") && has("surfaces.vtp") && has("LV.vtp"),
+                "{what}"
+            );
+            assert_eq!(
+                has("volume.vtu"),
+                volume != "surfaces",
+                "{what}: volume.vtu"
+            );
+            assert_eq!(
+                has("info.json"),
+                volume == "conforming",
+                "{what}: info.json"
+            );
+            for (flag, file) in [
+                ("--stl", "LV.stl"),
+                ("--svmp", "svmp"),
+                ("--gmsh", "mesh.msh"),
+                ("--fibres", "fibres.vtu"),
+                ("--opencarp", "opencarp"),
+            ] {
+                assert_eq!(has(file), asked.contains(&flag), "{what}: {file}");
+            }
+        }
+    }
+}

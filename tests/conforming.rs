@@ -151,6 +151,7 @@ fn messy_variants_of_the_real_map_mesh_into_valid_volumes() {
         let provenance = chdmesh::export::Provenance::Segmentation {
             input: format!("messy variant of wh.nii.gz ({})", defect.name()),
             labels: "imagechd".into(),
+            missing: vec![],
         };
         chdmesh::export::write_conforming(&dir, &c.mesh, &Default::default(), &provenance).unwrap();
         let report = validate::validate_conforming("messy", &c.mesh, &Default::default()).unwrap();

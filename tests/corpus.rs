@@ -32,6 +32,9 @@ struct Case {
     keep: Vec<String>,
     #[serde(default)]
     exists: Vec<String>,
+    /// Paths the case must not leave behind (a refused command writes nothing).
+    #[serde(default)]
+    absent: Vec<String>,
 }
 
 /// What one run did.
@@ -132,6 +135,11 @@ fn faults(case: &Case, got: &Outcome, before: &[(PathBuf, Vec<u8>)], dir: &Path)
     for rel in &case.exists {
         if !dir.join(rel).is_file() {
             f.push(format!("{rel} was not written"));
+        }
+    }
+    for rel in &case.absent {
+        if dir.join(rel).exists() {
+            f.push(format!("{rel} was left behind"));
         }
     }
     f

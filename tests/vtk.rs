@@ -263,6 +263,20 @@ fn stl_round_trip() {
             "{e}"
         );
     }
+    // Exporters often start a binary header with "solid": read as binary,
+    // and a lying count is still an error.
+    let mut solid = fs::read(&path).unwrap();
+    solid[..80].copy_from_slice(&[b"solid exported".as_slice(), &[b' '; 66]].concat());
+    let named = dir.path().join("solid-header.stl");
+    fs::write(&named, &solid).unwrap();
+    let back = read_surface(&named, LabelConvention::ImageChd).unwrap();
+    assert_eq!(back.triangles.len(), m.triangles.len());
+    solid[80..84].copy_from_slice(&(n - 1).to_le_bytes());
+    fs::write(&named, &solid).unwrap();
+    let e = read_surface(&named, LabelConvention::ImageChd)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("header says"), "{e}");
 }
 
 #[test]

@@ -21,6 +21,24 @@ pub enum Error {
     /// Arguments or data that are well-formed but cannot be used.
     #[error("{0}")]
     Invalid(String),
+    /// An option's value outside its one range. `option` is the library's
+    /// name for it (an options field or a sweep config key); the CLI names
+    /// its flag instead.
+    #[error("{option} must be {} to {} {unit} (got {value})", range.0, range.1)]
+    OutOfRange {
+        option: &'static str,
+        value: f64,
+        range: (f64, f64),
+        unit: &'static str,
+    },
+    /// An export was asked for that the run's volume cannot give (`export`
+    /// is the output option's name).
+    #[error("the {export} export needs {needs}, and this run builds {builds}")]
+    ExportNeedsVolume {
+        export: &'static str,
+        needs: &'static str,
+        builds: &'static str,
+    },
 }
 
 pub type Result<T, E = Error> = std::result::Result<T, E>;
@@ -44,5 +62,24 @@ impl Error {
             path: path.to_path_buf(),
             reason: reason.into(),
         }
+    }
+
+    /// `Ok` when `value` is finite and within `range` (both ends included),
+    /// else [`Error::OutOfRange`].
+    pub fn check_range(
+        option: &'static str,
+        value: f64,
+        range: (f64, f64),
+        unit: &'static str,
+    ) -> Result<()> {
+        if value.is_finite() && value >= range.0 && value <= range.1 {
+            return Ok(());
+        }
+        Err(Error::OutOfRange {
+            option,
+            value,
+            range,
+            unit,
+        })
     }
 }

@@ -211,3 +211,24 @@ pub fn refuse_unknown_files(dir: &Path, known: &dyn Fn(&Path) -> bool, what: &st
         if unknown.len() > 3 { ", ..." } else { "" }
     )))
 }
+
+/// Refuses an output that is one of the inputs: the same path, or another
+/// name (a hard or symbolic link) of the same file. Writing it would
+/// replace what the command reads.
+pub fn refuse_input_as_output(inputs: &[&Path], output: &Path) -> Result<()> {
+    use std::os::unix::fs::MetadataExt;
+    let Ok(out) = fs::metadata(output) else {
+        return Ok(()); // not there yet: nothing to lose
+    };
+    for input in inputs {
+        let same = fs::metadata(input).is_ok_and(|i| i.dev() == out.dev() && i.ino() == out.ino());
+        if same {
+            return Err(Error::Invalid(format!(
+                "{}: this output is the input {} (the same file), which it would overwrite: write to another file",
+                output.display(),
+                input.display()
+            )));
+        }
+    }
+    Ok(())
+}

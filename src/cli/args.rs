@@ -20,3 +20,52 @@ impl LabelsArg {
         Ok(nifti::read_label_map(path, self.labels)?)
     }
 }
+
+/// The flag of each library option name a command takes under another
+/// name (an options field or a sweep key); the others are the flag's own.
+const FLAGS: &[(&str, &str)] = &[
+    ("target_edge_mm", "--target-edge"),
+    ("smooth_mm", "--smooth-mm"),
+    ("taubin_iterations", "--taubin"),
+    ("coarse", "--coarse"),
+    ("levels", "--levels"),
+    ("svmp", "--svmp"),
+    ("gmsh", "--gmsh"),
+    ("fibres", "--fibres"),
+    ("opencarp", "--opencarp"),
+];
+
+fn flag(option: &str) -> String {
+    FLAGS.iter().find(|(o, _)| *o == option).map_or_else(
+        || format!("--{}", option.replace('_', "-")),
+        |f| f.1.to_string(),
+    )
+}
+
+/// A library error as the command line says it: an option's or export's
+/// library name becomes its flag.
+pub fn in_flags(e: crate::Error) -> anyhow::Error {
+    use crate::Error::*;
+    match e {
+        OutOfRange {
+            option,
+            value,
+            range,
+            unit,
+        } => anyhow::anyhow!(
+            "{} must be {} to {} {unit} (got {value})",
+            flag(option),
+            range.0,
+            range.1
+        ),
+        ExportNeedsVolume {
+            export,
+            needs,
+            builds,
+        } => anyhow::anyhow!(
+            "{} needs {needs} (--volume conforming), and this run builds {builds}",
+            flag(export)
+        ),
+        e => e.into(),
+    }
+}

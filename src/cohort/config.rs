@@ -223,17 +223,9 @@ impl SweepConfig {
                 "outputs: contact_sheet_columns must be at least 1".into(),
             ));
         }
-        let t = &self.template;
-        if !(4..=256).contains(&t.coarse)
-            || t.levels > 3
-            || !(t.target_edge_mm.is_finite() && t.target_edge_mm > 0.0)
-        {
-            return Err(Error::Invalid(format!(
-                "template: coarse must be 4..=256, levels at most 3 and target_edge_mm positive (got {}, {}, {})",
-                t.coarse, t.levels, t.target_edge_mm
-            )));
-        }
-        Ok(())
+        self.template_options().check()?;
+        let outputs = self.generate_options("").outputs;
+        crate::volume::check_exports(&outputs, Some(self.template.volume))
     }
 
     pub fn diagnoses(&self) -> Vec<Diagnosis> {

@@ -237,15 +237,20 @@ pub fn run_sweep(
     // The codes are checked against the model once, before any work: a
     // training subject the model does not have fails the config, not every
     // subject one by one.
-    let _ = crate::generate::flow::shape_code(&model, &opts.code, opts.seed, 0)
+    opts.code
+        .check(&model)
         .map_err(|e| Error::Invalid(format!("code = \"{}\": {e}", cfg.code)))?;
-    std::fs::create_dir_all(&cfg.out).map_err(|e| Error::io(&cfg.out, e))?;
-
     let all = plan(cfg);
     let mine: Vec<&Planned> = all
         .iter()
         .filter(|p| shard.is_none_or(|s| s.takes(p.position)))
         .collect();
+    // A subject folder holding files this tool did not write stops the
+    // sweep before it writes anything (subjects, manifest, report, sheet).
+    for p in &mine {
+        crate::generate::own_subject_dir(&cfg.out.join(&p.name))?;
+    }
+    std::fs::create_dir_all(&cfg.out).map_err(|e| Error::io(&cfg.out, e))?;
     let mut rows: Vec<Option<ManifestRow>> = vec![None; mine.len()];
     let mut todo = Vec::new();
     for (k, p) in mine.iter().enumerate() {

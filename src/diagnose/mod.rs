@@ -20,7 +20,10 @@
 //!   Anything else (an artery on no ventricle, both arteries on the LV) is
 //!   reported in `notes` and adds no flag.
 //! - A map without one of the seven structures is not a heart: it gets no
-//!   diagnosis that [`TopologyReport::is`] accepts.
+//!   diagnosis that [`TopologyReport::is`] accepts. A structure of fewer
+//!   than [`MIN_STRUCTURE_VOXELS`] voxels, or one spanning fewer than
+//!   [`MIN_STRUCTURE_SPAN_VOXELS`] along an axis (a slab, a slice, stray
+//!   voxels), counts as absent, with a note saying so.
 //!
 //! Every decision, with the contacts and shares it used, is in the report's
 //! `why`.
@@ -294,6 +297,52 @@ fn label_name(l: usize) -> String {
     Structure::from_label(l as u8).map_or("background".to_string(), |s| s.name().to_string())
 }
 
+/// The fewest voxels a structure needs to count as present.
+pub const MIN_STRUCTURE_VOXELS: usize = 8;
+/// The fewest voxels a structure must span along every axis to count as
+/// present (a one-voxel slab is no chamber or vessel).
+pub const MIN_STRUCTURE_SPAN_VOXELS: usize = 2;
+
+/// How many voxels a label has and how far its voxels span per axis.
+#[derive(Clone, Copy, Debug)]
+struct Extent {
+    voxels: usize,
+    span: [usize; 3],
+}
+
+impl Extent {
+    fn degenerate(&self) -> bool {
+        self.voxels < MIN_STRUCTURE_VOXELS
+            || self.span.iter().any(|&s| s < MIN_STRUCTURE_SPAN_VOXELS)
+    }
+}
+
+/// Each label's [`Extent`] (`None` for a label with no voxel), in one pass.
+fn label_extents(map: &LabelMap) -> [Option<Extent>; NL] {
+    let mut lo = [[usize::MAX; 3]; NL];
+    let mut hi = [[0usize; 3]; NL];
+    let mut count = [0usize; NL];
+    let [nx, ny, _] = map.dims;
+    for (n, &l) in map.data.iter().enumerate() {
+        let l = l as usize;
+        if l == 0 || l >= NL {
+            continue;
+        }
+        let ijk = [n % nx, (n / nx) % ny, n / (nx * ny)];
+        count[l] += 1;
+        for a in 0..3 {
+            lo[l][a] = lo[l][a].min(ijk[a]);
+            hi[l][a] = hi[l][a].max(ijk[a]);
+        }
+    }
+    std::array::from_fn(|l| {
+        (count[l] > 0).then(|| Extent {
+            voxels: count[l],
+            span: std::array::from_fn(|a| hi[l][a] - lo[l][a] + 1),
+        })
+    })
+}
+
 /// Runs the checker with the given contact threshold.
 pub fn analyse(map: &LabelMap, min_contact_mm2: f64) -> TopologyReport {
     let area = contact_areas(map);
@@ -308,11 +357,26 @@ pub fn analyse(map: &LabelMap, min_contact_mm2: f64) -> TopologyReport {
         }
     };
     let present = |s: Structure| map.data.contains(&s.label());
+    let extents = label_extents(map);
     let missing: Vec<Structure> = Structure::ALL
         .into_iter()
-        .filter(|&s| !present(s))
+        .filter(|&s| extents[s.label() as usize].is_none_or(|e| e.degenerate()))
         .collect();
-    let (diagnosis, mut why, notes) = diagnose_from_contacts(&pair, &present);
+    let (diagnosis, mut why, mut notes) = diagnose_from_contacts(&pair, &present);
+    notes.extend(Structure::ALL.into_iter().filter_map(|s| {
+        let e = extents[s.label() as usize]?;
+        e.degenerate().then(|| {
+            format!(
+                "{}: {} voxels spanning {}x{}x{}, too small to be the structure (at least {MIN_STRUCTURE_VOXELS} \
+                 voxels spanning {MIN_STRUCTURE_SPAN_VOXELS} along each axis): counted as absent",
+                s.name(),
+                e.voxels,
+                e.span[0],
+                e.span[1],
+                e.span[2]
+            )
+        })
+    }));
     why.min_contact_mm2 = min_contact_mm2;
     let mut contact_mm2 = BTreeMap::new();
     for (a, areas) in area.iter().enumerate() {

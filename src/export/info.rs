@@ -19,8 +19,14 @@ const INFO_VERSION: u32 = 2;
 #[derive(Clone, Debug, Serialize)]
 #[serde(tag = "kind", rename_all = "kebab-case")]
 pub enum Provenance {
-    /// `chdmesh mesh` on a segmentation.
-    Segmentation { input: String, labels: String },
+    /// `chdmesh mesh` on a segmentation; `missing`: the structures it lacks
+    /// (absent or degenerate by `diagnose`), meshed anyway on request.
+    Segmentation {
+        input: String,
+        labels: String,
+        #[serde(skip_serializing_if = "Vec::is_empty")]
+        missing: Vec<String>,
+    },
     /// A type template of a model (`chdmesh template`).
     Template {
         model_fingerprint: String,

@@ -96,6 +96,16 @@ impl std::str::FromStr for CodeSource {
     }
 }
 
+impl CodeSource {
+    /// Whether this model can give codes from this source (a training
+    /// subject it has, a code file of its shape, two subjects for the
+    /// training statistics): checked once the model is loaded and before
+    /// the template stage or any output folder.
+    pub fn check(&self, model: &LoadedModel) -> Result<()> {
+        shape_code(model, self, 0, 0).map(|_| ())
+    }
+}
+
 /// The shape code `[1, C, R, R, R]` of subject `index` (see the module docs).
 pub fn shape_code(
     model: &LoadedModel,

@@ -1,12 +1,15 @@
 //! The `chdmesh mesh` recipe: a segmentation meshed (conforming or per
 //! structure), validated and written with `report.json`.
 
+use std::path::Path;
+
 use crate::base::anatomy::Structure;
 use crate::base::error::Result;
 use crate::export::per_structure::write_outputs;
 use crate::labelmap::LabelMap;
 use crate::mesh::io::OutputOptions;
 use crate::mesh::TriMesh;
+use crate::volume::conforming::{Conformed, Kept, LOST_SHARE_GATE};
 use crate::volume::per_structure::{check_mesh_budget, mesh_label_map, MeshingOptions};
 
 /// How `chdmesh mesh` builds the volume.
@@ -24,25 +27,55 @@ pub struct SegmentationMeshing<'a> {
     pub labels: crate::base::anatomy::LabelConvention,
     pub engine: VolumeEngine,
     pub outputs: OutputOptions,
+    /// The structures the map lacks (absent or degenerate by `diagnose`),
+    /// meshed anyway on request; recorded in `report.json` and `info.json`.
+    pub missing: Vec<Structure>,
     /// When the command started (the report's `seconds`).
     pub started: std::time::Instant,
 }
 
+/// What [`mesh_segmentation`] made: the validation (with the gates of
+/// what the mesh kept of the map), how many files it wrote, and the
+/// warnings the command says on stderr.
+pub struct MeshedSegmentation {
+    pub report: crate::volume::validate::ValidationReport,
+    pub files: usize,
+    pub warnings: Vec<String>,
+}
+
+/// Where [`mesh_segmentation`] writes (`dir`) and the folder its records
+/// name (`shown`): the output folder itself, or a temporary folder that
+/// becomes it when complete.
+pub struct Place<'a> {
+    pub dir: &'a Path,
+    pub shown: &'a Path,
+}
+
+impl Place<'_> {
+    /// A path under `dir` as it will be named under `shown`.
+    fn name(&self, p: &Path) -> String {
+        self.shown
+            .join(p.strip_prefix(self.dir).unwrap_or(p))
+            .display()
+            .to_string()
+    }
+}
+
 /// Meshes a segmentation into `out`: the files of [`write_outputs`], the
 /// validation of all its surfaces together, and `report.json` (inputs,
-/// per-structure volumes and counts, the validation, the files). Returns
-/// the validation and how many files were written.
+/// per-structure volumes and counts, the validation, the files).
 pub fn mesh_segmentation(
     map: &LabelMap,
     req: &SegmentationMeshing,
-    out: &std::path::Path,
-) -> Result<(crate::volume::validate::ValidationReport, usize)> {
+    place: &Place,
+) -> Result<MeshedSegmentation> {
+    let out = place.dir;
     use crate::volume::validate;
     let options = match &req.engine {
         VolumeEngine::PerStructure(o) => o,
         VolumeEngine::Conforming(o) => {
             check_mesh_budget(map, o.edge_mm, 0.0)?;
-            return mesh_segmentation_conforming(map, req, o, out);
+            return mesh_segmentation_conforming(map, req, o, place);
         }
     };
     check_mesh_budget(map, options.target_edge_mm, options.smooth_mm)?;
@@ -54,10 +87,11 @@ pub fn mesh_segmentation(
         ..validate::ValidateOptions::default()
     };
     let report = validate::validate_surface(
-        &out.join("surfaces.vtp").display().to_string(),
+        &place.name(&out.join("surfaces.vtp")),
         &TriMesh::merge(&surfaces),
         &vopts,
     )?;
+    let warnings = Vec::new();
     let volumes: Vec<serde_json::Value> = meshes
         .iter()
         .map(|m| {
@@ -76,18 +110,23 @@ pub fn mesh_segmentation(
         "input": req.input.display().to_string(),
         "labels": req.labels.to_string(),
         "engine": "per-structure",
+        "missing": req.missing.iter().map(|s| s.name()).collect::<Vec<_>>(),
         "smooth_mm": options.smooth_mm,
         "target_edge_mm": options.target_edge_mm,
         "structures": volumes,
         "validation": report,
-        "files": written.iter().map(|p| p.display().to_string()).collect::<Vec<_>>(),
+        "files": written.iter().map(|p| place.name(p)).collect::<Vec<_>>(),
         "seconds": req.started.elapsed().as_secs_f64(),
     });
     crate::base::fsutil::write_atomic(
         &out.join("report.json"),
         &serde_json::to_vec_pretty(&json)?,
     )?;
-    Ok((report, written.len() + 1))
+    Ok(MeshedSegmentation {
+        report,
+        files: written.len() + 1,
+        warnings,
+    })
 }
 
 /// [`mesh_segmentation`] with the conforming mesher: the files of
@@ -98,20 +137,26 @@ fn mesh_segmentation_conforming(
     map: &LabelMap,
     req: &SegmentationMeshing,
     opts: &crate::volume::conforming::ConformingOptions,
-    out: &std::path::Path,
-) -> Result<(crate::volume::validate::ValidationReport, usize)> {
+    place: &Place,
+) -> Result<MeshedSegmentation> {
+    let out = place.dir;
     use crate::volume::conforming;
     let c = conforming::mesh_label_map(map, opts)?;
     let provenance = crate::export::Provenance::Segmentation {
         input: req.input.display().to_string(),
         labels: req.labels.to_string(),
+        missing: req.missing.iter().map(|s| s.name().to_string()).collect(),
     };
     let written = crate::export::write_conforming(out, &c.mesh, &req.outputs, &provenance)?;
-    let report = crate::volume::validate::validate_conforming(
-        &out.join("volume.vtu").display().to_string(),
+    let mut report = crate::volume::validate::validate_conforming(
+        &place.name(&out.join("volume.vtu")),
         &c.mesh,
         &crate::volume::validate::ValidateOptions::default(),
     )?;
+    let kept = c.kept();
+    report.gates.push(kept_gate(&kept));
+    report.passed &= report.gates.last().is_some_and(|g| g.passed);
+    let warnings = kept_warnings(&kept, &c);
     let mesh_ml = c.mesh.structure_volumes_ml();
     let volumes: Vec<serde_json::Value> = Structure::ALL
         .iter()
@@ -125,6 +170,7 @@ fn mesh_segmentation_conforming(
                 "cut_by_caps_ml": c.caps.cut_ml[l],
                 "floating_islands_ml": c.islands.ml[l],
                 "mesh_volume_ml": mesh_ml[l],
+                "kept": kept.iter().find(|k| k.structure == *s),
                 "relative_difference": mesh_ml[l] / c.voxel_ml[l] - 1.0,
                 "tets": c.mesh.volume.regions.iter().filter(|&&r| r as usize == l).count(),
             })
@@ -137,6 +183,8 @@ fn mesh_segmentation_conforming(
         "options": opts.key_text(),
         "structures": volumes,
         "lost": c.lost.iter().map(|s| s.name()).collect::<Vec<_>>(),
+        "warnings": warnings,
+        "missing": req.missing.iter().map(|s| s.name()).collect::<Vec<_>>(),
         "pinches_repaired": c.pinches,
         "slivers": c.slivers,
         "floating_islands": c.islands,
@@ -145,12 +193,83 @@ fn mesh_segmentation_conforming(
         "cap_shapes": c.cap_shapes,
         "mesh_3": c.log,
         "validation": report,
-        "files": written.iter().map(|p| p.display().to_string()).collect::<Vec<_>>(),
+        "files": written.iter().map(|p| place.name(p)).collect::<Vec<_>>(),
         "seconds": req.started.elapsed().as_secs_f64(),
     });
     crate::base::fsutil::write_atomic(
         &out.join("report.json"),
         &serde_json::to_vec_pretty(&json)?,
     )?;
-    Ok((report, written.len() + 1))
+    Ok(MeshedSegmentation {
+        report,
+        files: written.len() + 1,
+        warnings,
+    })
+}
+
+/// The gate of what the mesh kept: no structure loses more than
+/// [`LOST_SHARE_GATE`] of its voxels.
+fn kept_gate(kept: &[Kept]) -> crate::volume::validate::Gate {
+    let over: Vec<String> = kept
+        .iter()
+        .filter(|k| k.lost_share() > LOST_SHARE_GATE)
+        .map(|k| {
+            format!(
+                "{} lost {:.1} %",
+                k.structure.name(),
+                100.0 * k.lost_share()
+            )
+        })
+        .collect();
+    crate::volume::validate::Gate {
+        name: format!(
+            "every structure keeps >= {:.0} % of its voxels",
+            100.0 * (1.0 - LOST_SHARE_GATE)
+        ),
+        passed: over.is_empty(),
+        detail: if over.is_empty() {
+            "all kept".into()
+        } else {
+            over.join(", ")
+        },
+    }
+}
+
+/// A warning for each structure that dropped or fell short of its voxels
+/// beyond the warning shares, with where the volume went.
+fn kept_warnings(kept: &[Kept], c: &Conformed) -> Vec<String> {
+    kept.iter()
+        .filter(|k| k.warned())
+        .map(|k| {
+            let l = k.structure.label() as usize;
+            format!(
+                "{}: the mesh lacks {:.1} % of its {:.1} mL of voxels: {:.1} mL in parts apart from its \
+                 largest component, {:.1} mL of floating islands dropped after meshing, and a \
+                 {:.1} % shortfall of the meshed surface against the voxels kept",
+                k.structure.name(),
+                100.0 * k.lost_share(),
+                c.voxel_ml[l] + c.cleaned_ml[l],
+                c.cleaned_ml[l],
+                c.islands.ml[l],
+                100.0 * k.shortfall_share
+            )
+        })
+        .collect()
+}
+
+/// A folder `mesh` may replace: empty, new, or an earlier `mesh` output
+/// (its `report.json` lists every file in it).
+pub fn own_mesh_dir(out: &Path) -> Result<()> {
+    let listed: Vec<std::path::PathBuf> = std::fs::read(out.join("report.json"))
+        .ok()
+        .and_then(|b| serde_json::from_slice::<serde_json::Value>(&b).ok())
+        .and_then(|v| v["files"].as_array().cloned())
+        .map_or_else(Vec::new, |f| {
+            f.iter()
+                .filter_map(|x| x.as_str().map(std::path::PathBuf::from))
+                .collect()
+        });
+    let known =
+        |rel: &Path| rel == Path::new("report.json") || listed.iter().any(|f| f.ends_with(rel));
+    crate::base::fsutil::refuse_unknown_files(out, &known, "chdmesh mesh")
 }

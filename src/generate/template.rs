@@ -59,7 +59,40 @@ impl Default for TemplateOptions {
     }
 }
 
+/// The template stage's grids: the coarse grid per axis, and how many times
+/// it is refined by 2 near the level sets.
+pub const TEMPLATE_COARSE: (usize, usize) = (4, 256);
+pub const TEMPLATE_MAX_LEVELS: usize = 3;
+
 impl TemplateOptions {
+    /// The one check of the template stage's options (the edge has
+    /// `mesh`'s range), for the CLI and sweep configs alike.
+    pub fn check(&self) -> Result<()> {
+        let (lo, hi) = TEMPLATE_COARSE;
+        Error::check_range(
+            "coarse",
+            self.coarse as f64,
+            (lo as f64, hi as f64),
+            "voxels",
+        )?;
+        Error::check_range(
+            "levels",
+            self.levels as f64,
+            (0.0, TEMPLATE_MAX_LEVELS as f64),
+            "refinements",
+        )?;
+        let edge = match &self.conforming {
+            Some(c) => c.edge_mm,
+            None => self.meshing.target_edge_mm,
+        };
+        Error::check_range(
+            "target_edge_mm",
+            edge,
+            crate::volume::per_structure::MESH_EDGE_MM,
+            "mm",
+        )
+    }
+
     /// Everything that changes the result, as one line (part of the cache key).
     pub fn key_text(&self) -> String {
         let m = &self.meshing;

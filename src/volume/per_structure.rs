@@ -123,22 +123,17 @@ pub const MESH_SMOOTH_MM: (f64, f64) = (0.0, 20.0);
 /// Taubin passes: past a few hundred the surface stops changing.
 pub const MESH_MAX_TAUBIN: usize = 1000;
 
-/// The one check of `mesh`'s options (`--target-edge`, `--smooth-mm`,
-/// `--taubin`), before anything is read.
+/// The one check of the per-structure mesher's sizes (the template stage
+/// shares the edge's range), before anything is read.
 pub fn check_mesh_options(edge_mm: f64, smooth_mm: f64, taubin: usize) -> Result<()> {
-    let within = |v: f64, (lo, hi): (f64, f64)| v.is_finite() && v >= lo && v <= hi;
-    if !within(edge_mm, MESH_EDGE_MM) || !within(smooth_mm, MESH_SMOOTH_MM) {
-        return Err(Error::Invalid(format!(
-            "--target-edge must be {} to {} mm and --smooth-mm {} to {} mm (got {edge_mm} and {smooth_mm})",
-            MESH_EDGE_MM.0, MESH_EDGE_MM.1, MESH_SMOOTH_MM.0, MESH_SMOOTH_MM.1
-        )));
-    }
-    if taubin > MESH_MAX_TAUBIN {
-        return Err(Error::Invalid(format!(
-            "--taubin must be at most {MESH_MAX_TAUBIN} passes (got {taubin})"
-        )));
-    }
-    Ok(())
+    Error::check_range("target_edge_mm", edge_mm, MESH_EDGE_MM, "mm")?;
+    Error::check_range("smooth_mm", smooth_mm, MESH_SMOOTH_MM, "mm")?;
+    Error::check_range(
+        "taubin_iterations",
+        taubin as f64,
+        (0.0, MESH_MAX_TAUBIN as f64),
+        "passes",
+    )
 }
 
 /// The most surface triangles one `mesh` run may make: 2^24 (16.8 million,

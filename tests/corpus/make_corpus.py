@@ -260,6 +260,9 @@ def stl_cases():
         "nan-vertex.stl": (b"\0" * 80 + struct.pack("<I", 1)
                            + struct.pack("<12fH", 0, 0, 1, float("nan"), 0, 0, 1, 0, 0, 0, 1, 0, 0), ["finite"]),
         "ascii-garbage.stl": (b"solid x\nfacet normal banana\nendsolid\n", ["stl"]),
+        # Many exporters start a binary header with "solid"; its count still decides.
+        "solid-header-count-lies.stl": (b"solid exported".ljust(80, b" ") + struct.pack("<I", 5) + tri * 320,
+                                        ["5 triangles", "320 triangles"]),
     }
     for name, (data, why) in sorted(bad.items()):
         put(f"stl/{name}", data)
@@ -362,6 +365,9 @@ def sweep_cases():
     sweep("jacobian-nan", extra="[gates]\nmin_scaled_jacobian = nan\n", why=["min_scaled_jacobian"])
     sweep("raster-spacing-tiny", extra="[outputs]\nraster_spacing_mm = 0.0001\n", why=["raster"])
     sweep("edge-negative", extra="[template]\ntarget_edge_mm = -2.0\n", why=["target_edge_mm"])
+    sweep("edge-0.05", extra="[template]\ntarget_edge_mm = 0.05\n", why=["target_edge_mm", "0.1 to 50"])
+    sweep("gmsh-per-structure", extra='[template]\nvolume = "per-structure"\n[outputs]\ngmsh = true\n',
+          why=["gmsh", "per-structure"])
     sweep("type-twice", body=SWEEP.format(model=MODEL, name="t", code="prior", extra="", n=1)
           + '[[types]]\ntype = "Normal"\nn = 1\n', why=["twice"])
     sweep("type-unknown", body=SWEEP.format(model=MODEL, name="t", code="prior", extra="", n=1)
@@ -406,6 +412,22 @@ def option_cases():
         ("type-template-size-huge", ["type-template", "--model", "{model}", "--type", "Normal",
                                      "-o", "{dir}/out/t.nii.gz", "--size", "100000"], ["--size"]),
         ("synth-noise-negative", ["synth-image", g, "-o", "{dir}/out/i.nii.gz", "--noise=-5"], ["noise"]),
+        # Exports the chosen volume cannot give are refused before any work.
+        ("mesh-fibres-no-volume", ["mesh", g, "-o", "{dir}/out/m", "--volume", "per-structure", "--no-volume",
+                                   "--fibres", "--opencarp"], ["--fibres", "conforming volume", "surfaces only"]),
+        ("mesh-svmp-no-volume", ["mesh", g, "-o", "{dir}/out/m", "--volume", "per-structure", "--no-volume",
+                                 "--svmp"], ["--svmp", "a volume"]),
+        ("mesh-gmsh-per-structure", ["mesh", g, "-o", "{dir}/out/m", "--volume", "per-structure", "--gmsh",
+                                     "--fibres"], ["--gmsh", "per-structure volumes"]),
+        ("generate-gmsh-per-structure", ["generate", "--model", "{model}", "--type", "Normal", "--volume",
+                                         "per-structure", "--gmsh", "-o", "{dir}/out/g5"], ["--gmsh", "per-structure"]),
+        # The template stage's edge has mesh's one range.
+        ("generate-edge-0.05", ["generate", "--model", "{model}", "--type", "Normal", "--target-edge", "0.05",
+                                "-o", "{dir}/out/g6"], ["--target-edge", "0.1 to 50"]),
+        ("template-edge-1e-9", ["template", "--model", "{model}", "--type", "Normal", "--target-edge", "1e-9",
+                                "-o", "{dir}/out/t6"], ["--target-edge", "0.1 to 50"]),
+        ("generate-coarse-1e6", ["generate", "--model", "{model}", "--type", "Normal", "--coarse", "1000000",
+                                 "-o", "{dir}/out/g7"], ["--coarse"]),
     ]
     fit = ["fit", "--model", "{model}", "--diagnosis", "Normal", "--out", "{dir}/out/fit", g]
     train = ["train", "--data", "{dir}/cohort", "--out", "{dir}/out/train"]
@@ -424,9 +446,48 @@ def option_cases():
         ("train-pad-1e8", train + ["--pad-per-type", "100000000"], ["pad_per_type"]),
         ("train-lr-nan", train + ["--lr", "nan"], ["learning rate"]),
     ]
+    # Refused before any work leaves no output folder behind.
+    absent = {"generate-gmsh-per-structure": ["out/g5"], "generate-edge-0.05": ["out/g6"],
+              "generate-coarse-1e6": ["out/g7"]}
     for name, args, why in cases:
         once = ["No such file or directory"] if name == "no-such-file" else []
-        case(f"option-{name}", "options", args, 1, why, once=once)
+        case(f"option-{name}", "options", args, 1, why, once=once, absent=absent.get(name, []))
+    case("option-generate-subject-unknown", "options", ["generate", "--model", "{model}", "--type", "Normal",
+                                                         "--code", "subject:nobody", "-o", "{dir}/out/g8"], 1,
+         ["nobody"], absent=["out/g8"])
+    # An output that is an input (the same path or a hard link) is refused.
+    put("out/own.nii.gz", gz(nifti()))
+    os.link(os.path.join(OUT, "out/own.nii.gz"), os.path.join(OUT, "out/own-link.nii.gz"))
+    own = "{dir}/out/own.nii.gz"
+    for name, args in [
+        ("synth-image-onto-input", ["synth-image", own, "-o", own]),
+        ("synth-image-onto-hard-link", ["synth-image", own, "-o", "{dir}/out/own-link.nii.gz"]),
+        ("synth-record-onto-input", ["synth-image", own, "-o", "{dir}/out/own-image.nii.gz", "--record", own]),
+        ("relabel-onto-input", ["relabel", "--from", "imagechd", "--to", "mmwhs", own, own]),
+        ("resample-onto-input", ["resample", own, own, "--spacing", "2"]),
+    ]:
+        case(f"output-{name}", "outputs", args, 1, ["own", "is the input"],
+             keep=["out/own.nii.gz", "out/own-link.nii.gz"])
+    # A map that is not a heart is a failed gate for mesh, before any meshing;
+    # --allow-partial meshes it and says what it lacks.
+    put("nifti/slab.nii.gz", gz(nifti(dims=(16, 16, 1))))
+    case("mesh-not-a-heart", "nifti", ["mesh", g, "-o", "{dir}/out/m-nh"], 2,
+         ["good.nii.gz", "not a heart", "--allow-partial"], absent=["out/m-nh"])
+    case("mesh-a-slab", "nifti", ["mesh", "{dir}/nifti/slab.nii.gz", "-o", "{dir}/out/m-slab"], 2,
+         ["slab.nii.gz", "not a heart"], absent=["out/m-slab"])
+    # An LV in two equal pieces: the mesh keeps one, which a gate says.
+    vox = bytearray(24 * 16 * 16)
+    for k in range(4, 12):
+        for j in range(4, 12):
+            for i in list(range(2, 9)) + list(range(14, 21)):
+                vox[i + 24 * (j + 16 * k)] = 1
+    put("nifti/lv-halved.nii.gz", gz(nifti(dims=(24, 16, 16), data=bytes(vox))))
+    case("mesh-structure-halved", "nifti", ["mesh", "{dir}/nifti/lv-halved.nii.gz", "-o", "{dir}/out/m-half",
+                                            "--allow-partial", "--target-edge", "2"], 2,
+         ["LV: the mesh lacks", "largest component"], exists=["out/m-half/report.json"])
+    case("mesh-not-a-heart-allowed", "nifti", ["mesh", g, "-o", "{dir}/out/m-nh2", "--allow-partial",
+                                               "--target-edge", "2"], 0,
+         ["not a heart", "allow-partial"], exists=["out/m-nh2/report.json", "out/m-nh2/info.json"])
     # A closed stdout ends the run quietly and whole.
     case("stdout-closed-diagnose", "outputs", ["diagnose", g, "--json"], 141, [], stdout_closed=True)
     case("stdout-closed-info", "outputs", ["info", g], 141, [], stdout_closed=True)

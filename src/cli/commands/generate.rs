@@ -8,6 +8,7 @@ use std::process::ExitCode;
 use std::time::Instant;
 
 use crate::base::anatomy::Diagnosis;
+use crate::cli::in_flags;
 use crate::cohort::{manifest, sheet, ManifestRow};
 use crate::export::per_structure::write_outputs;
 use crate::generate::{
@@ -43,17 +44,7 @@ pub struct TemplateArgs {
 
 impl TemplateArgs {
     fn options(&self) -> Result<TemplateOptions> {
-        if !(4..=256).contains(&self.coarse) || self.levels > 3 {
-            bail!(
-                "--coarse must be 4..=256 and --levels at most 3 (got {} and {})",
-                self.coarse,
-                self.levels
-            );
-        }
-        if !(self.target_edge.is_finite() && self.target_edge > 0.0) {
-            bail!("--target-edge must be positive (got {})", self.target_edge);
-        }
-        Ok(TemplateOptions {
+        let o = TemplateOptions {
             coarse: self.coarse,
             levels: self.levels,
             meshing: MeshingOptions {
@@ -61,7 +52,20 @@ impl TemplateArgs {
                 ..MeshingOptions::default()
             },
             conforming: self.volume.template_options(self.target_edge),
-        })
+        };
+        o.check().map_err(in_flags)?;
+        Ok(o)
+    }
+
+    /// The options and the model, checked before any work: the template
+    /// options, the exports against the template's volume, and the code
+    /// source against the model.
+    fn load_checked(&self, subject: &GenerateOptions) -> Result<LoadedModel> {
+        self.options()?;
+        crate::volume::check_exports(&subject.outputs, Some(self.volume)).map_err(in_flags)?;
+        let m = self.load()?;
+        subject.code.check(&m)?;
+        Ok(m)
     }
 
     fn cache_root(&self) -> PathBuf {
@@ -236,6 +240,7 @@ pub struct InterpolateArgs {
 
 pub fn run_template(a: TemplateCmdArgs) -> Result<ExitCode> {
     let d = a.type_;
+    a.template.options()?;
     let m = a.template.load()?;
     let tt = a.template.template(&m, &d)?;
     let written = match &tt.conforming {
@@ -332,7 +337,12 @@ pub fn run_generate(a: GenerateArgs) -> Result<ExitCode> {
         );
     }
     let opts = a.subject.options(a.seed)?;
-    let m = a.template.load()?;
+    let m = a.template.load_checked(&opts)?;
+    for d in types {
+        for i in a.first..a.first + a.n {
+            generate::own_subject_dir(&a.out.join(generate::subject_name(d, i)))?;
+        }
+    }
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
     let clock = Instant::now();
     let mut records = Vec::new();
@@ -372,7 +382,7 @@ pub fn run_interpolate(a: InterpolateArgs) -> Result<ExitCode> {
     }
     let from = a.from_type;
     let opts = a.subject.options(a.seed)?;
-    let m = a.template.load()?;
+    let m = a.template.load_checked(&opts)?;
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
     let code_a = flow::shape_code(&m, &opts.code, a.seed, a.from_code)?;
     let mut records = Vec::new();

@@ -1,6 +1,7 @@
 //! `chdmesh info`, `relabel` and `resample`: label-map utilities.
 
 use crate::base::anatomy::LabelConvention;
+use crate::base::fsutil::refuse_input_as_output;
 use crate::cli::LabelsArg;
 use crate::labelmap::{nifti, resample};
 use anyhow::{bail, Result};
@@ -79,6 +80,7 @@ pub(crate) fn run_info(a: InfoArgs) -> Result<ExitCode> {
 }
 
 pub(crate) fn run_relabel(a: RelabelArgs) -> Result<ExitCode> {
+    refuse_input_as_output(&[&a.input], &a.output)?;
     let map = nifti::read_label_map(&a.input, a.from)?;
     nifti::write_label_map(&a.output, &map, a.to)?;
     outln!("wrote {} ({} -> {})", a.output.display(), a.from, a.to);
@@ -89,6 +91,7 @@ pub(crate) fn run_resample(a: ResampleArgs) -> Result<ExitCode> {
     if a.spacing.is_nan() || a.spacing <= 0.0 {
         bail!("--spacing must be positive (got {})", a.spacing);
     }
+    refuse_input_as_output(&[&a.input], &a.output)?;
     let map = a.labels.read(&a.input)?;
     let (dims, _) = resample::isotropic_grid(&map, a.spacing);
     crate::labelmap::check_grid(

@@ -1,12 +1,13 @@
 //! `chdmesh mesh`: a segmentation meshed, validated and written.
 
-use crate::cli::LabelsArg;
-use crate::generate::segmentation::{self, VolumeEngine};
+use crate::base::fsutil::{write_dir_atomically, ExistingDir};
+use crate::cli::{in_flags, LabelsArg};
+use crate::generate::segmentation::{self, Place, VolumeEngine};
 use crate::mesh;
 use crate::volume::{per_structure, validate};
 use anyhow::{bail, Context, Result};
 use clap::Args;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Instant;
 
@@ -56,34 +57,19 @@ pub(crate) struct MeshArgs {
     /// .surf per patch, apex.vtx; computes the fibres; conforming volumes).
     #[arg(long)]
     opencarp: bool,
+    /// Mesh a map that `diagnose` calls "not a heart" (a structure absent or
+    /// degenerate) anyway; report.json and info.json say what it lacks.
+    #[arg(long)]
+    allow_partial: bool,
     /// Write into --out even if it holds files an earlier `mesh` did not write
     /// (they may be overwritten).
     #[arg(long)]
     force: bool,
 }
 
-/// `mesh` writes into a folder only when it is empty, new, or an earlier
-/// `mesh` output (its `report.json` lists every file in it).
-fn refuse_foreign_mesh_files(out: &Path) -> Result<()> {
-    let listed: Vec<PathBuf> = std::fs::read(out.join("report.json"))
-        .ok()
-        .and_then(|b| serde_json::from_slice::<serde_json::Value>(&b).ok())
-        .and_then(|v| v["files"].as_array().cloned())
-        .map_or_else(Vec::new, |f| {
-            f.iter()
-                .filter_map(|x| x.as_str().map(PathBuf::from))
-                .collect()
-        });
-    let known =
-        |rel: &Path| rel == Path::new("report.json") || listed.iter().any(|f| f.ends_with(rel));
-    crate::base::fsutil::refuse_unknown_files(out, &known, "chdmesh mesh")
-        .map_err(|e| anyhow::anyhow!("{e} (or pass --force)"))
-}
-
 pub(crate) fn run_mesh(a: MeshArgs) -> Result<ExitCode> {
-    per_structure::check_mesh_options(a.target_edge, a.smooth_mm, a.taubin)?;
+    per_structure::check_mesh_options(a.target_edge, a.smooth_mm, a.taubin).map_err(in_flags)?;
     let started = Instant::now();
-    let map = a.labels.read(&a.file)?;
     use crate::volume::conforming::VolumeKind;
     let kind = a.volume.unwrap_or(if a.no_volume {
         VolumeKind::PerStructure
@@ -110,24 +96,74 @@ pub(crate) fn run_mesh(a: MeshArgs) -> Result<ExitCode> {
             })
         }
     };
+    let outputs = mesh::io::OutputOptions {
+        stl: a.stl,
+        svmp: a.svmp,
+        gmsh: a.gmsh,
+        opencarp: a.opencarp,
+        fibres: a.fibres,
+    };
+    crate::volume::check_exports(&outputs, (!a.no_volume).then_some(kind)).map_err(in_flags)?;
+    if !a.force {
+        segmentation::own_mesh_dir(&a.out).map_err(|e| anyhow::anyhow!("{e} (or pass --force)"))?;
+    }
+    let map = a.labels.read(&a.file)?;
+    let (edge_mm, smooth_mm) = match &engine {
+        VolumeEngine::Conforming(o) => (o.edge_mm, 0.0),
+        VolumeEngine::PerStructure(o) => (o.target_edge_mm, o.smooth_mm),
+    };
+    per_structure::check_mesh_budget(&map, edge_mm, smooth_mm)
+        .with_context(|| format!("meshing {}", a.file.display()))?;
+    let missing = match crate::diagnose::read_heart(&map) {
+        crate::base::anatomy::Reading::Heart(_) => Vec::new(),
+        not_a_heart @ crate::base::anatomy::Reading::NotAHeart(_) if !a.allow_partial => {
+            eprintln!(
+                "gate failed: {} is {not_a_heart} by `chdmesh diagnose` (see its notes): nothing meshed; \
+                 --allow-partial meshes it anyway",
+                a.file.display()
+            );
+            return Ok(ExitCode::from(2));
+        }
+        crate::base::anatomy::Reading::NotAHeart(missing) => {
+            let names: Vec<&str> = missing.iter().map(|s| s.name()).collect();
+            eprintln!(
+                "warning: {}: not a heart ({} absent or degenerate), meshed as asked (--allow-partial)",
+                a.file.display(),
+                names.join(", ")
+            );
+            missing
+        }
+    };
     let request = segmentation::SegmentationMeshing {
         input: &a.file,
         labels: a.labels.labels,
         engine,
-        outputs: mesh::io::OutputOptions {
-            stl: a.stl,
-            svmp: a.svmp,
-            gmsh: a.gmsh,
-            opencarp: a.opencarp,
-            fibres: a.fibres,
-        },
+        outputs,
+        missing,
         started,
     };
-    if !a.force {
-        refuse_foreign_mesh_files(&a.out)?;
+    let shown = a.out.as_path();
+    let meshed = if a.force {
+        // In place: files of an earlier run may be overwritten, others kept.
+        segmentation::mesh_segmentation(&map, &request, &Place { dir: shown, shown })
+    } else {
+        // Written whole: a failure leaves the folder as it was.
+        write_dir_atomically(
+            shown,
+            ExistingDir::Replace {
+                check: Some(&segmentation::own_mesh_dir),
+            },
+            |dir| segmentation::mesh_segmentation(&map, &request, &Place { dir, shown }),
+        )
+    };
+    let segmentation::MeshedSegmentation {
+        report,
+        files,
+        warnings,
+    } = meshed.with_context(|| format!("meshing {}", a.file.display()))?;
+    for w in &warnings {
+        eprintln!("warning: {}: {w}", a.file.display());
     }
-    let (report, files) = segmentation::mesh_segmentation(&map, &request, &a.out)
-        .with_context(|| format!("meshing {}", a.file.display()))?;
     out!("{}", validate::table(&report));
     outln!(
         "wrote {files} files to {} in {:.1} s (report.json)",

@@ -41,6 +41,10 @@ pub(crate) fn run_preview(a: PreviewArgs) -> Result<ExitCode> {
             a.output.display()
         );
     }
+    let inputs: Vec<&std::path::Path> = std::iter::once(a.file.as_path())
+        .chain(a.image.as_deref())
+        .collect();
+    crate::base::fsutil::refuse_input_as_output(&inputs, &a.output)?;
     let map = a.labels.read(&a.file)?;
     let title = match a.title {
         Some(t) => t,

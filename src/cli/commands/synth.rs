@@ -85,8 +85,10 @@ pub fn check_output_folder(path: &Path) -> Result<()> {
 pub fn run_synth_image(a: SynthImageArgs) -> Result<ExitCode> {
     let opts = a.appearance.options()?;
     check_output_folder(&a.output)?;
+    crate::base::fsutil::refuse_input_as_output(&[&a.file], &a.output)?;
     if let Some(r) = &a.record {
         check_output_folder(r)?;
+        crate::base::fsutil::refuse_input_as_output(&[&a.file, &a.output], r)?;
     }
     let map = a.labels.read(&a.file)?;
     let t = Instant::now();

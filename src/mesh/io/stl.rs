@@ -46,9 +46,10 @@ pub fn write_stl(path: &Path, mesh: &TriMesh) -> Result<()> {
 /// A binary STL's triangle count must match its size exactly (84 bytes of
 /// header and count, 50 per triangle): a file longer or shorter than its
 /// count says is damaged, and reading it by the count would drop data
-/// silently. Files that start with `solid` and do not match are ASCII.
+/// silently. ASCII files are told apart by their bytes, not by a leading
+/// `solid`: many exporters start a binary header with that word too.
 fn check_binary_size(path: &Path, bytes: &[u8]) -> Result<()> {
-    if bytes.len() < 84 || bytes.starts_with(b"solid") {
+    if bytes.len() < 84 || is_ascii_stl(bytes) {
         return Ok(());
     }
     let count = u32::from_le_bytes(bytes[80..84].try_into().expect("4 bytes")) as u64;
@@ -64,6 +65,15 @@ fn check_binary_size(path: &Path, bytes: &[u8]) -> Result<()> {
         ));
     }
     Ok(())
+}
+
+/// An ASCII STL: `solid` first, then text only (binary triangles hold
+/// float bytes outside printable ASCII).
+fn is_ascii_stl(bytes: &[u8]) -> bool {
+    bytes.starts_with(b"solid")
+        && bytes
+            .iter()
+            .all(|&b| b.is_ascii_graphic() || b.is_ascii_whitespace())
 }
 
 pub(super) fn read_stl(path: &Path) -> Result<TriMesh> {

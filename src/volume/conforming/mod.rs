@@ -575,6 +575,65 @@ pub struct Conformed {
     pub cap_shapes: Vec<caps::CapShape>,
 }
 
+/// What a structure of the map lost on its way into the mesh, as shares
+/// of its voxel volume (after the caps' cuts).
+#[derive(Clone, Copy, Debug, serde::Serialize)]
+pub struct Kept {
+    pub structure: Structure,
+    /// Dropped whole: parts apart from its largest component (the cleaning)
+    /// and floating islands after meshing.
+    pub dropped_share: f64,
+    /// The meshed surface's shortfall against the voxels it kept (Mesh_3
+    /// rounds the voxel staircase off: a few % on 3 mm voxels).
+    pub shortfall_share: f64,
+}
+
+/// A dropped share above which `mesh` warns: stray voxels of a
+/// segmentation stay below it (0 on the real CT map).
+pub const DROPPED_SHARE_WARNING: f64 = 0.01;
+/// A shortfall above which `mesh` warns (0.3 % at most on the real CT map
+/// at 1.5 mm, up to 5 % on 3 mm phantoms).
+pub const SHORTFALL_SHARE_WARNING: f64 = 0.10;
+/// The share lost in all above which the mesh is no longer the map's
+/// structure (one in pieces of similar size, or lost): a gate failure.
+pub const LOST_SHARE_GATE: f64 = 0.25;
+
+impl Kept {
+    pub fn lost_share(&self) -> f64 {
+        (self.dropped_share + self.shortfall_share).min(1.0)
+    }
+
+    pub fn warned(&self) -> bool {
+        self.dropped_share > DROPPED_SHARE_WARNING || self.shortfall_share > SHORTFALL_SHARE_WARNING
+    }
+}
+
+impl Conformed {
+    /// What each structure of the map kept in the mesh.
+    pub fn kept(&self) -> Vec<Kept> {
+        let mesh_ml = self.mesh.structure_volumes_ml();
+        Structure::ALL
+            .into_iter()
+            .filter_map(|s| {
+                let l = s.label() as usize;
+                let had = self.voxel_ml[l] + self.cleaned_ml[l];
+                (had > 0.0).then(|| {
+                    let meshed = mesh_ml[l] + self.islands.ml[l];
+                    Kept {
+                        structure: s,
+                        dropped_share: (self.cleaned_ml[l] + self.islands.ml[l]) / had,
+                        shortfall_share: if self.voxel_ml[l] > 0.0 {
+                            (1.0 - meshed / self.voxel_ml[l]).max(0.0)
+                        } else {
+                            0.0
+                        },
+                    }
+                })
+            })
+            .collect()
+    }
+}
+
 /// Largest channel array the mesher allocates (bytes): a 0.5 mm CT crop of
 /// a whole heart needs about 0.3 GB.
 const MAX_CHANNEL_BYTES: usize = 3 << 30;
