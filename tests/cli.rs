@@ -584,6 +584,33 @@ fn mesh_writes_every_export_asked_for_or_refuses_before_work() {
             ] {
                 assert_eq!(has(file), asked.contains(&flag), "{what}: {file}");
             }
+            if bits == 31 || (volume, bits) == ("per-structure", 3) {
+                validate_what_mesh_wrote(&out);
+            }
         }
+    }
+}
+
+/// `chdmesh validate` passes every mesh file `mesh` writes at the top of its
+/// folder: each structure's surface, the patch complex, the volume, the
+/// fibres' myocardium. (Under `svmp/`, the face files are open patches by
+/// design, and the fluid domain's exterior is edge-non-manifold where two
+/// pools' walls meet; solvers read them as they are.)
+fn validate_what_mesh_wrote(out: &Path) {
+    let files: Vec<std::path::PathBuf> = std::fs::read_dir(out)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|e| e == "vtp" || e == "vtu"))
+        .collect();
+    assert!(files.len() >= 9, "{files:?}");
+    for f in &files {
+        let o = chdmesh(&["validate", f.to_str().unwrap()]);
+        assert!(
+            o.status.success(),
+            "validate {}: {}{}",
+            f.display(),
+            String::from_utf8_lossy(&o.stdout),
+            String::from_utf8_lossy(&o.stderr)
+        );
     }
 }

@@ -175,11 +175,13 @@ pub fn validate_conforming(
             report.complex_crossings, report.complex_faces
         ),
     });
-    gates.push(Gate {
-        name: "volume: 0 inverted tets".into(),
-        passed: report.inverted_tets == 0,
-        detail: format!("{} of {} tets", report.inverted_tets, report.quality.tets),
-    });
+    if !mesh.volume.tets.is_empty() {
+        gates.push(Gate {
+            name: "volume: 0 inverted tets".into(),
+            passed: report.inverted_tets == 0,
+            detail: format!("{} of {} tets", report.inverted_tets, report.quality.tets),
+        });
+    }
     Ok(ValidationReport {
         file: file.to_string(),
         engine: opts.engine,
@@ -398,6 +400,64 @@ fn check_coordinates(file: &str, vertices: &[[f64; 3]]) -> Result<()> {
         ))),
         None => Ok(()),
     }
+}
+
+/// Validates a file as what it holds: a conforming mesh's patch complex
+/// (`surfaces.vtp`: each structure's closed surface assembled from the
+/// patches on both its sides, and 0 crossings in the complex) or its volume
+/// (`volume.vtu` whose structures share interfaces: those gates and 0
+/// inverted tets); otherwise a labelled surface, or a volume's boundary per
+/// region, by [`validate_surface`].
+pub fn validate_file(
+    path: &std::path::Path,
+    convention: crate::base::anatomy::LabelConvention,
+    opts: &ValidateOptions,
+) -> Result<ValidationReport> {
+    use crate::mesh::io;
+    use crate::volume::conforming::{ConformingMesh, Patch};
+    let name = path.display().to_string();
+    if let Some((complex, outside)) = io::read_patch_complex(path)? {
+        check_coordinates(&name, &complex.vertices)?;
+        let patches = complex
+            .labels
+            .iter()
+            .zip(&outside)
+            .map(|(&i, &o)| {
+                Ok(Patch {
+                    inside: Structure::from_label(i).ok_or_else(|| {
+                        Error::format(path, format!("StructureId {i} is not a structure"))
+                    })?,
+                    outside: Structure::from_label(o),
+                })
+            })
+            .collect::<Result<Vec<_>>>()?;
+        let mesh = ConformingMesh::from_complex(complex.vertices, complex.triangles, patches);
+        return validate_conforming(&name, &mesh, opts);
+    }
+    if io::ext_of(path) == "vtu" {
+        if let Ok(v) = io::read_volume(path) {
+            check_coordinates(&name, &v.vertices)?;
+            let boundary = boundary_surface(&v);
+            if let Ok(mesh) = ConformingMesh::from_volume(v) {
+                if mesh.patches.iter().any(|p| p.outside.is_some()) {
+                    return validate_conforming(&name, &mesh, opts);
+                }
+            }
+            return validate_nonempty(path, &boundary, opts);
+        }
+    }
+    validate_nonempty(path, &io::read_surface(path, convention)?, opts)
+}
+
+fn validate_nonempty(
+    path: &std::path::Path,
+    surface: &TriMesh,
+    opts: &ValidateOptions,
+) -> Result<ValidationReport> {
+    if surface.triangles.is_empty() {
+        return Err(Error::format(path, "the file holds no triangles"));
+    }
+    validate_surface(&path.display().to_string(), surface, opts)
 }
 
 /// Validates a labelled surface (one closed surface per label).

@@ -1,12 +1,10 @@
 //! `chdmesh validate`: the validation gates on surface and volume files.
 
-use crate::base::anatomy::LabelConvention;
 use crate::cli::LabelsArg;
-use crate::mesh;
 use crate::volume::validate;
-use anyhow::{bail, Result};
+use anyhow::Result;
 use clap::Args;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::process::ExitCode;
 
 #[derive(Args)]
@@ -48,28 +46,11 @@ fn validate_options(a: &ValidateArgs) -> Result<validate::ValidateOptions> {
     })
 }
 
-/// A file's surface: a surface file as it is, a volume's boundary per region.
-fn read_for_validation(path: &Path, conv: LabelConvention) -> Result<crate::mesh::TriMesh> {
-    let is_vtu = path
-        .extension()
-        .is_some_and(|e| e.eq_ignore_ascii_case("vtu"));
-    if is_vtu {
-        if let Ok(v) = mesh::io::read_volume(path) {
-            return Ok(validate::boundary_surface(&v));
-        }
-    }
-    Ok(mesh::io::read_surface(path, conv)?)
-}
-
 pub(crate) fn run_validate(a: ValidateArgs) -> Result<ExitCode> {
     let opts = validate_options(&a)?;
     let mut reports = Vec::new();
     for f in &a.files {
-        let mesh = read_for_validation(f, a.labels.labels)?;
-        if mesh.triangles.is_empty() {
-            bail!("{}: the file holds no triangles", f.display());
-        }
-        let r = validate::validate_surface(&f.display().to_string(), &mesh, &opts)?;
+        let r = validate::validate_file(f, a.labels.labels, &opts)?;
         if !a.json {
             out!("{}", validate::table(&r));
         }

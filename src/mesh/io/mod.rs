@@ -63,7 +63,7 @@ pub struct OutputOptions {
     /// files in `svmp/solid/`; conforming volumes only).
     pub fibres: bool,
 }
-pub use vtk_read::read_volume;
+pub use vtk_read::{read_patch_complex, read_volume};
 pub use vtk_write::{write_vtp, write_vtu, write_vtu_with};
 
 /// More arrays for a volume file ([`write_vtu_with`]): Float64 point
@@ -129,7 +129,8 @@ pub fn vertex_labels(mesh: &TriMesh) -> Vec<u8> {
     out
 }
 
-fn ext_of(path: &Path) -> String {
+/// A file name's extension, lower case (`""` for none).
+pub fn ext_of(path: &Path) -> String {
     path.extension()
         .and_then(|e| e.to_str())
         .unwrap_or("")

@@ -37,6 +37,54 @@ pub(super) fn read_vtk_surface(path: &Path, convention: LabelConvention) -> Resu
     surface_from_xml(path, &file, convention)
 }
 
+/// The patch complex of a conforming mesh as `chdmesh` writes it
+/// (`surfaces.vtp`): every boundary and interface face once, labelled with
+/// the structure inside it (`StructureId`), and the label outside it (0:
+/// background) from `ModelFaceID`, which is 10 x inside + outside for a
+/// patch and 100 or more for a cap (background outside). `None` when the
+/// file is no such complex (a face whose `ModelFaceID` follows neither
+/// rule, as in svMultiPhysics' face-numbered files).
+pub fn read_patch_complex(path: &Path) -> Result<Option<(TriMesh, Vec<u8>)>> {
+    if ext_of(path) != "vtp" {
+        return Ok(None);
+    }
+    let bytes = read_all(path)?;
+    let file = parse_vtk_xml(path, &bytes)?;
+    let (Some(_), Some(ids)) = (
+        file.cell_array("StructureId"),
+        file.cell_array("ModelFaceID"),
+    ) else {
+        return Ok(None);
+    };
+    let ids = ids.integers(path, &file)?;
+    if !ids.iter().any(|&v| v >= 10) {
+        return Ok(None);
+    }
+    let mesh = surface_from_xml(path, &file, LabelConvention::ImageChd)?;
+    // Each face's outside label, or None for a face that follows neither rule
+    // (then the file is some other labelled surface, read as such).
+    let outside: Option<Vec<u8>> = ids
+        .iter()
+        .zip(&mesh.labels)
+        .map(|(&id, &inside)| match id {
+            100.. if inside != 0 => Some(0),
+            10..=79
+                if inside != 0
+                    && id / 10 == i64::from(inside)
+                    && id % 10 <= 7
+                    && id % 10 != id / 10 =>
+            {
+                Some((id % 10) as u8)
+            }
+            _ => None,
+        })
+        .collect();
+    let Some(outside) = outside else {
+        return Ok(None);
+    };
+    Ok(Some((mesh, outside)))
+}
+
 /// Reads a tetrahedral volume from `.vtu` (tetrahedra only). Regions come from
 /// the cell array `StructureId`, else `ModelRegionID`, else 0.
 pub fn read_volume(path: &Path) -> Result<TetMesh> {

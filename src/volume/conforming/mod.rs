@@ -357,11 +357,37 @@ impl ConformingMesh {
         })
     }
 
-    /// The structures that have cells, in label order.
+    /// A patch complex read without its volume (`surfaces.vtp`): the
+    /// faces, each with the structure inside and the one outside (`None`:
+    /// background), over `vertices`; no cells.
+    pub fn from_complex(
+        vertices: Vec<[f64; 3]>,
+        facets: Vec<[u32; 3]>,
+        patches: Vec<Patch>,
+    ) -> ConformingMesh {
+        ConformingMesh {
+            volume: TetMesh {
+                vertices,
+                ..TetMesh::default()
+            },
+            facets,
+            patches,
+            ..ConformingMesh::default()
+        }
+    }
+
+    /// The structures that have cells or, read without cells, patches, in
+    /// label order.
     pub fn structures(&self) -> Vec<Structure> {
         let mut seen = [false; 8];
         for &r in &self.volume.regions {
             seen[r as usize & 7] = true;
+        }
+        for p in &self.patches {
+            seen[p.inside.label() as usize] = true;
+            if let Some(o) = p.outside {
+                seen[o.label() as usize] = true;
+            }
         }
         Structure::ALL
             .into_iter()
