@@ -225,6 +225,14 @@ impl Work<'_> {
     }
 }
 
+/// A subject folder holding files this tool did not write stops the sweep
+/// before it writes anything (subjects, manifest, report, sheet).
+fn own_subject_dirs(cfg: &SweepConfig, planned: &[&Planned]) -> Result<()> {
+    planned
+        .iter()
+        .try_for_each(|p| crate::generate::own_subject_dir(&cfg.out.join(&p.name)))
+}
+
 /// Runs the sweep (or one shard of it); see the module docs. `progress` is
 /// called with (done, total) as subjects finish.
 pub fn run_sweep(
@@ -245,11 +253,7 @@ pub fn run_sweep(
         .iter()
         .filter(|p| shard.is_none_or(|s| s.takes(p.position)))
         .collect();
-    // A subject folder holding files this tool did not write stops the
-    // sweep before it writes anything (subjects, manifest, report, sheet).
-    for p in &mine {
-        crate::generate::own_subject_dir(&cfg.out.join(&p.name))?;
-    }
+    own_subject_dirs(cfg, &mine)?;
     std::fs::create_dir_all(&cfg.out).map_err(|e| Error::io(&cfg.out, e))?;
     let mut rows: Vec<Option<ManifestRow>> = vec![None; mine.len()];
     let mut todo = Vec::new();

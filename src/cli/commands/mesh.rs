@@ -1,9 +1,12 @@
 //! `chdmesh mesh`: a segmentation meshed, validated and written.
 
+use crate::base::anatomy::{Reading, Structure};
 use crate::base::fsutil::{write_dir_atomically, ExistingDir};
 use crate::cli::{in_flags, LabelsArg};
 use crate::generate::segmentation::{self, Place, VolumeEngine};
+use crate::labelmap::LabelMap;
 use crate::mesh;
+use crate::volume::conforming::{ConformingOptions, VolumeKind};
 use crate::volume::{per_structure, validate};
 use anyhow::{bail, Context, Result};
 use clap::Args;
@@ -35,7 +38,7 @@ pub(crate) struct MeshArgs {
     /// on its own by TetGen; surfaces may cross between structures) [default: conforming,
     /// per-structure with --no-volume].
     #[arg(long)]
-    volume: Option<crate::volume::conforming::VolumeKind>,
+    volume: Option<VolumeKind>,
     /// Surfaces only (per-structure surfaces, no volume meshes).
     #[arg(long)]
     no_volume: bool,
@@ -67,43 +70,100 @@ pub(crate) struct MeshArgs {
     force: bool,
 }
 
+impl MeshArgs {
+    /// The volume asked for (`None`: surfaces only) and how to build it.
+    fn engine(&self) -> Result<(Option<VolumeKind>, VolumeEngine)> {
+        let kind = self.volume.unwrap_or(if self.no_volume {
+            VolumeKind::PerStructure
+        } else {
+            VolumeKind::Conforming
+        });
+        let engine = match (kind, self.no_volume) {
+            (VolumeKind::Conforming, true) => {
+                bail!("--no-volume needs --volume per-structure (the conforming mesher meshes volumes)")
+            }
+            (VolumeKind::Conforming, false) => VolumeEngine::Conforming(ConformingOptions {
+                edge_mm: self.target_edge,
+                ..Default::default()
+            }),
+            (VolumeKind::PerStructure, _) => {
+                VolumeEngine::PerStructure(per_structure::MeshingOptions {
+                    smooth_mm: self.smooth_mm,
+                    taubin_iterations: self.taubin,
+                    target_edge_mm: self.target_edge,
+                    tetrahedralize: !self.no_volume,
+                    ..per_structure::MeshingOptions::default()
+                })
+            }
+        };
+        Ok(((!self.no_volume).then_some(kind), engine))
+    }
+
+    fn outputs(&self) -> mesh::io::OutputOptions {
+        mesh::io::OutputOptions {
+            stl: self.stl,
+            svmp: self.svmp,
+            gmsh: self.gmsh,
+            opencarp: self.opencarp,
+            fibres: self.fibres,
+        }
+    }
+
+    /// The heart gate: what the map lacks (empty for a heart), or `None`
+    /// when it is not a heart and meshing it was not asked for (said here).
+    fn heart_gate(&self, map: &LabelMap) -> Option<Vec<Structure>> {
+        match crate::diagnose::read_heart(map) {
+            Reading::Heart(_) => Some(Vec::new()),
+            not_a_heart @ Reading::NotAHeart(_) if !self.allow_partial => {
+                eprintln!(
+                    "gate failed: {} is {not_a_heart} by `chdmesh diagnose` (see its notes): nothing meshed; \
+                     --allow-partial meshes it anyway",
+                    self.file.display()
+                );
+                None
+            }
+            Reading::NotAHeart(missing) => {
+                let names: Vec<&str> = missing.iter().map(|s| s.name()).collect();
+                eprintln!(
+                    "warning: {}: not a heart ({} absent or degenerate), meshed as asked (--allow-partial)",
+                    self.file.display(),
+                    names.join(", ")
+                );
+                Some(missing)
+            }
+        }
+    }
+}
+
+/// Meshes into `--out`: written whole (a failure leaves the folder as it
+/// was), or in place with `--force` (files of an earlier run may be
+/// overwritten, others kept).
+fn write_mesh(
+    a: &MeshArgs,
+    map: &LabelMap,
+    request: &segmentation::SegmentationMeshing,
+) -> Result<segmentation::MeshedSegmentation> {
+    let shown = a.out.as_path();
+    let meshed = if a.force {
+        segmentation::mesh_segmentation(map, request, &Place { dir: shown, shown })
+    } else {
+        write_dir_atomically(
+            shown,
+            ExistingDir::Replace {
+                check: Some(&segmentation::own_mesh_dir),
+            },
+            |dir| segmentation::mesh_segmentation(map, request, &Place { dir, shown }),
+        )
+    };
+    meshed.with_context(|| format!("meshing {}", a.file.display()))
+}
+
 pub(crate) fn run_mesh(a: MeshArgs) -> Result<ExitCode> {
     per_structure::check_mesh_options(a.target_edge, a.smooth_mm, a.taubin).map_err(in_flags)?;
     let started = Instant::now();
-    use crate::volume::conforming::VolumeKind;
-    let kind = a.volume.unwrap_or(if a.no_volume {
-        VolumeKind::PerStructure
-    } else {
-        VolumeKind::Conforming
-    });
-    let engine = match (kind, a.no_volume) {
-        (VolumeKind::Conforming, true) => {
-            bail!("--no-volume needs --volume per-structure (the conforming mesher meshes volumes)")
-        }
-        (VolumeKind::Conforming, false) => {
-            VolumeEngine::Conforming(crate::volume::conforming::ConformingOptions {
-                edge_mm: a.target_edge,
-                ..Default::default()
-            })
-        }
-        (VolumeKind::PerStructure, _) => {
-            VolumeEngine::PerStructure(per_structure::MeshingOptions {
-                smooth_mm: a.smooth_mm,
-                taubin_iterations: a.taubin,
-                target_edge_mm: a.target_edge,
-                tetrahedralize: !a.no_volume,
-                ..per_structure::MeshingOptions::default()
-            })
-        }
-    };
-    let outputs = mesh::io::OutputOptions {
-        stl: a.stl,
-        svmp: a.svmp,
-        gmsh: a.gmsh,
-        opencarp: a.opencarp,
-        fibres: a.fibres,
-    };
-    crate::volume::check_exports(&outputs, (!a.no_volume).then_some(kind)).map_err(in_flags)?;
+    let (builds, engine) = a.engine()?;
+    let outputs = a.outputs();
+    crate::volume::check_exports(&outputs, builds).map_err(in_flags)?;
     if !a.force {
         segmentation::own_mesh_dir(&a.out).map_err(|e| anyhow::anyhow!("{e} (or pass --force)"))?;
     }
@@ -114,25 +174,8 @@ pub(crate) fn run_mesh(a: MeshArgs) -> Result<ExitCode> {
     };
     per_structure::check_mesh_budget(&map, edge_mm, smooth_mm)
         .with_context(|| format!("meshing {}", a.file.display()))?;
-    let missing = match crate::diagnose::read_heart(&map) {
-        crate::base::anatomy::Reading::Heart(_) => Vec::new(),
-        not_a_heart @ crate::base::anatomy::Reading::NotAHeart(_) if !a.allow_partial => {
-            eprintln!(
-                "gate failed: {} is {not_a_heart} by `chdmesh diagnose` (see its notes): nothing meshed; \
-                 --allow-partial meshes it anyway",
-                a.file.display()
-            );
-            return Ok(ExitCode::from(2));
-        }
-        crate::base::anatomy::Reading::NotAHeart(missing) => {
-            let names: Vec<&str> = missing.iter().map(|s| s.name()).collect();
-            eprintln!(
-                "warning: {}: not a heart ({} absent or degenerate), meshed as asked (--allow-partial)",
-                a.file.display(),
-                names.join(", ")
-            );
-            missing
-        }
+    let Some(missing) = a.heart_gate(&map) else {
+        return Ok(ExitCode::from(2));
     };
     let request = segmentation::SegmentationMeshing {
         input: &a.file,
@@ -142,35 +185,18 @@ pub(crate) fn run_mesh(a: MeshArgs) -> Result<ExitCode> {
         missing,
         started,
     };
-    let shown = a.out.as_path();
-    let meshed = if a.force {
-        // In place: files of an earlier run may be overwritten, others kept.
-        segmentation::mesh_segmentation(&map, &request, &Place { dir: shown, shown })
-    } else {
-        // Written whole: a failure leaves the folder as it was.
-        write_dir_atomically(
-            shown,
-            ExistingDir::Replace {
-                check: Some(&segmentation::own_mesh_dir),
-            },
-            |dir| segmentation::mesh_segmentation(&map, &request, &Place { dir, shown }),
-        )
-    };
-    let segmentation::MeshedSegmentation {
-        report,
-        files,
-        warnings,
-    } = meshed.with_context(|| format!("meshing {}", a.file.display()))?;
-    for w in &warnings {
+    let meshed = write_mesh(&a, &map, &request)?;
+    for w in &meshed.warnings {
         eprintln!("warning: {}: {w}", a.file.display());
     }
-    out!("{}", validate::table(&report));
+    out!("{}", validate::table(&meshed.report));
     outln!(
-        "wrote {files} files to {} in {:.1} s (report.json)",
+        "wrote {} files to {} in {:.1} s (report.json)",
+        meshed.files,
         a.out.display(),
         started.elapsed().as_secs_f64()
     );
-    Ok(if report.passed {
+    Ok(if meshed.report.passed {
         ExitCode::SUCCESS
     } else {
         ExitCode::from(2)
