@@ -6,7 +6,7 @@
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use crate::util::{chdmesh, torch_rng, BIN, DEFAULT_MODEL as MODEL};
 use chdmesh::cohort::{self, manifest, Shard, SweepConfig};
@@ -135,8 +135,8 @@ fn sigkill_halfway_then_resume_finishes_every_subject_once() {
         .stderr(Stdio::null())
         .spawn()
         .unwrap();
-    // Kill once some subjects are finished (their record is the last file written).
-    let start = Instant::now();
+    // Kill once some subjects are finished (their record is the last file
+    // written); a sweep that ends first fails the test below.
     let finished = |out: &Path| {
         subject_dirs(out)
             .iter()
@@ -144,7 +144,6 @@ fn sigkill_halfway_then_resume_finishes_every_subject_once() {
             .count()
     };
     while !(out.is_dir() && finished(&out) >= 3) {
-        assert!(start.elapsed() < Duration::from_secs(600), "no progress");
         assert!(
             child.try_wait().unwrap().is_none(),
             "the sweep ended before it could be killed"

@@ -118,15 +118,7 @@ pub fn mesh_segmentation(
         "files": written.iter().map(|p| place.name(p)).collect::<Vec<_>>(),
         "seconds": req.started.elapsed().as_secs_f64(),
     });
-    crate::base::fsutil::write_atomic(
-        &out.join("report.json"),
-        &serde_json::to_vec_pretty(&json)?,
-    )?;
-    Ok(MeshedSegmentation {
-        report,
-        files: written.len() + 1,
-        warnings,
-    })
+    finish(out, &json, report, written.len(), warnings)
 }
 
 /// [`mesh_segmentation`] with the conforming mesher: the files of
@@ -196,15 +188,7 @@ fn mesh_segmentation_conforming(
         "files": written.iter().map(|p| place.name(p)).collect::<Vec<_>>(),
         "seconds": req.started.elapsed().as_secs_f64(),
     });
-    crate::base::fsutil::write_atomic(
-        &out.join("report.json"),
-        &serde_json::to_vec_pretty(&json)?,
-    )?;
-    Ok(MeshedSegmentation {
-        report,
-        files: written.len() + 1,
-        warnings,
-    })
+    finish(out, &json, report, written.len(), warnings)
 }
 
 /// The gate of what the mesh kept: no structure loses more than
@@ -255,6 +239,22 @@ fn kept_warnings(kept: &[Kept], c: &Conformed) -> Vec<String> {
             )
         })
         .collect()
+}
+
+/// Writes `report.json` beside the `written` files and says what was made.
+fn finish(
+    out: &Path,
+    json: &serde_json::Value,
+    report: crate::volume::validate::ValidationReport,
+    written: usize,
+    warnings: Vec<String>,
+) -> Result<MeshedSegmentation> {
+    crate::base::fsutil::write_atomic(&out.join("report.json"), &serde_json::to_vec_pretty(json)?)?;
+    Ok(MeshedSegmentation {
+        report,
+        files: written + 1,
+        warnings,
+    })
 }
 
 /// A folder `mesh` may replace: empty, new, or an earlier `mesh` output
