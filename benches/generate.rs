@@ -242,9 +242,11 @@ fn vertex_push(base: &Option<serde_json::Value>, ceiling: f64, allocator: &str) 
         .collect();
     let d_macs = macs(&layer_dims(cfg.z_s_dim, cfg.width, cfg.flow_mlp_layers, 3));
     let gflop = 2.0 * d_macs * 5.0 * points.len() as f64 / 1e9;
-    push_points(&net, &mapping, &z, &points[..1000]); // warm-up
+    // An untrained flow may push beyond the cube's reach: an error after the
+    // whole push, which is what is timed.
+    let _ = push_points(&net, &mapping, &z, &points[..1000]); // warm-up
     let times: Vec<f64> = (0..5)
-        .map(|_| seconds(|| push_points(&net, &mapping, &z, &points).len()).1)
+        .map(|_| seconds(|| push_points(&net, &mapping, &z, &points).map_or(0, |v| v.len())).1)
         .collect();
     let ours = median(times);
     let theirs = get(base, &["flow", "t_20k"]);

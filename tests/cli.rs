@@ -614,3 +614,85 @@ fn validate_what_mesh_wrote(out: &Path) {
         );
     }
 }
+
+/// `generate`'s five exports against each template volume: a combination
+/// the volume cannot give fails before the template stage (exit 1, no
+/// folder); one subject with every export a volume can give has each file
+/// asked for (the others are the same writers as `mesh`'s, run above).
+#[test]
+fn generate_writes_every_export_asked_for_or_refuses_before_work() {
+    let dir = tempfile::tempdir().unwrap();
+    let cache = concat!(env!("CARGO_MANIFEST_DIR"), "/target/conforming-cache");
+    let exports = ["--stl", "--svmp", "--gmsh", "--fibres", "--opencarp"];
+    let volumes: [(&str, &[&str], u32); 2] = [
+        ("conforming", &[], 31),
+        ("per-structure", &["--volume", "per-structure"], 3),
+    ];
+    for (volume, flags, full) in volumes {
+        for bits in 0..32u32 {
+            let asked: Vec<&str> = (0..5)
+                .filter(|b| bits >> b & 1 == 1)
+                .map(|b| exports[b])
+                .collect();
+            let refused = volume == "per-structure"
+                && asked
+                    .iter()
+                    .any(|a| ["--gmsh", "--fibres", "--opencarp"].contains(a));
+            if !refused && bits != full {
+                continue;
+            }
+            let out = dir.path().join(format!("{volume}-{bits}"));
+            let mut args = vec![
+                "generate",
+                "--model",
+                crate::util::DEFAULT_MODEL,
+                "--type",
+                "Normal",
+                "--n",
+                "1",
+                "--cache",
+                cache,
+                "-o",
+                out.to_str().unwrap(),
+            ];
+            args.extend_from_slice(flags);
+            args.extend(asked.iter().copied());
+            let o = chdmesh(&args);
+            let what = format!("{volume} {asked:?}");
+            if refused {
+                assert_clean_failure(&o, &["needs"]);
+                assert!(
+                    !out.exists(),
+                    "{what}: refused, yet {} exists",
+                    out.display()
+                );
+                continue;
+            }
+            assert!(
+                o.status.success(),
+                "{what}: {}",
+                String::from_utf8_lossy(&o.stderr)
+            );
+            let subjects: Vec<std::path::PathBuf> = std::fs::read_dir(&out)
+                .unwrap()
+                .map(|e| e.unwrap().path())
+                .filter(|p| p.is_dir())
+                .collect();
+            assert_eq!(subjects.len(), 1, "{what}: {subjects:?}");
+            let has = |f: &str| subjects[0].join(f).exists();
+            for (flag, file) in [
+                ("--stl", "LV.stl"),
+                ("--svmp", "svmp"),
+                ("--gmsh", "mesh.msh"),
+                ("--fibres", "fibres.vtu"),
+                ("--opencarp", "opencarp"),
+            ] {
+                assert_eq!(has(file), asked.contains(&flag), "{what}: {file}");
+            }
+            assert!(
+                has("record.json") && has("labels.nii.gz") && has("volume.vtu"),
+                "{what}"
+            );
+        }
+    }
+}

@@ -212,7 +212,7 @@ fn the_push_inverts_the_trained_map() {
         .map(|n| [t(n % 10), t(n / 10 % 10), t(n / 100)])
         .collect();
     let type_mm: Vec<[f64; 3]> = cube.iter().map(|p| map.to_mm(*p)).collect();
-    let ours = flow::push_points(&m.model, map, &code, &type_mm);
+    let ours = flow::push_points(&m.model, map, &code, &type_mm).unwrap();
     let reference = cube_flow(&m.model, &code, &cube, false)
         .iter()
         .map(|p| map.to_mm(*p))
@@ -242,6 +242,42 @@ fn the_push_inverts_the_trained_map() {
         reference.0 > 5.0 * ours.0,
         "the atanh should matter: {reference:.3?} against {ours:.3?}"
     );
+}
+
+/// A flow whose weights are scaled by 1e6 (a broken checkpoint) sends
+/// vertices far beyond the model's cube: the push says so at once, with a
+/// typed error, instead of the later stages spinning on absurd grids.
+#[test]
+fn a_diverging_flow_is_an_error_at_the_push() {
+    use chdmesh::generate::{flow, CodeSource};
+    let _rng = crate::util::torch_rng();
+    let m = chdmesh::model::checkpoint::load(Path::new(MODEL)).unwrap();
+    let map = &m.config.mapping;
+    let code =
+        flow::shape_code(&m, &CodeSource::Subject(m.config.subjects[0].clone()), 0, 0).unwrap();
+    let points: Vec<[f64; 3]> = (0..64)
+        .map(|n| {
+            map.to_mm([
+                0.1 * (n % 4) as f64,
+                0.1 * (n / 4 % 4) as f64,
+                0.1 * (n / 16) as f64,
+            ])
+        })
+        .collect();
+    assert!(flow::push_points(&m.model, map, &code, &points).is_ok());
+    tch::no_grad(|| {
+        for (name, mut t) in m.vs.variables() {
+            if name.starts_with("shape.flow") {
+                let _ = t.g_mul_scalar_(1e6);
+            }
+        }
+    });
+    match flow::push_points(&m.model, map, &code, &points) {
+        Err(chdmesh::Error::FlowDiverged { beyond, of, .. }) => {
+            assert!(beyond > 0 && of == points.len(), "{beyond} of {of}")
+        }
+        other => panic!("expected FlowDiverged, got {:?}", other.map(|v| v.len())),
+    }
 }
 
 /// `model.flow` of cube points (no tanh, no atanh).

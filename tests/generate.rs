@@ -732,59 +732,90 @@ fn quick_fit(
 }
 
 /// With the similarity placement (the default), `fit` scales a map to the
-/// volume of the model's type template first, so the same anatomy at
-/// another size (a smaller heart: every voxel 0.8 times as large) is fitted
-/// as the original: the size factors differ by exactly 1/0.8, the losses
-/// agree, and each reconstruction is written on its own grid.
+/// volume of the model's type template before it resamples and centres it,
+/// so the same anatomy at a third of its size (a child's heart, every voxel
+/// 0.3 times as large) or three times it is fitted as the original: the
+/// size factors go as the inverse sizes, the losses agree, each
+/// reconstruction is written on its own map's grid with the same Dice
+/// against it (within 0.02), and `placement.json` records the similarity
+/// that takes the map's foreground centre to the cube's centre. A tenth of
+/// the size is beyond the placement's bounds: an error that says so.
 #[test]
 fn fitting_does_not_depend_on_the_hearts_size() {
-    use chdmesh::model::checkpoint;
+    use chdmesh::model::{checkpoint, eval, fit};
     let tiny = tiny_model();
     let model = checkpoint::load(&tiny.dir).unwrap();
     let map = chdmesh::labelmap::dataset::CohortDir::new(&tiny.cohort)
         .read_subject("phantom_0002")
         .unwrap();
-    let mut small = map.clone();
-    for r in 0..3 {
-        for c in 0..3 {
-            small.affine[(r, c)] *= 0.8;
+    let sized = |k: f64| {
+        let mut m = map.clone();
+        for r in 0..3 {
+            for c in 0..4 {
+                m.affine[(r, c)] *= k;
+            }
         }
-    }
+        m
+    };
     let tmp = tempfile::tempdir().unwrap();
     let mut fits = Vec::new();
-    for (name, m) in [("as is", &map), ("small", &small)] {
-        let (f, recon) = quick_fit(&model, m, &tmp.path().join(name));
-        // NIfTI holds the affine in f32: 0.8 x 3.5 mm comes back as 2.7999999.
+    for k in [1.0, 0.3, 3.0] {
+        let m = sized(k);
+        let dir = tmp.path().join(format!("x{k}"));
+        let (f, recon) = quick_fit(&model, &m, &dir);
+        // NIfTI holds the affine in f32.
         let off = (recon.affine - m.affine).abs().max();
-        assert!(off < 1e-5, "written on the input's own grid (off by {off})");
-        fits.push((f.size_factor, f.result.losses, recon.data));
+        let tol = 1e-6 * m.affine.abs().max();
+        assert!(off < tol, "written on the input's own grid (off by {off})");
+        let dice = eval::dice(&m.data, &recon.data)[eval::WHOLE_HEART];
+        let record: fit::PlacementRecord =
+            serde_json::from_slice(&std::fs::read(dir.join(fit::PLACEMENT_FILE)).unwrap()).unwrap();
+        assert_eq!(record, f.placement);
+        let (lo, hi) = chdmesh::labelmap::dataset::foreground_box(&m).unwrap();
+        let centre = record.to_model(std::array::from_fn(|a| 0.5 * (lo[a] + hi[a])));
+        for a in 0..3 {
+            assert!((centre[a] - model.config.mapping.center_mm[a]).abs() < 1e-6);
+        }
+        eprintln!(
+            "x{k}: scale {:.4}, whole-heart Dice {dice:.4}",
+            record.scale
+        );
+        fits.push((k, record.scale, f.result.losses, dice));
     }
-    let ratio = fits[1].0 / fits[0].0;
-    assert!(
-        (ratio - 1.25).abs() < 1e-9,
-        "size factors {} and {}",
-        fits[0].0,
-        fits[1].0
-    );
-    for (a, b) in fits[0].1.iter().zip(&fits[1].1) {
+    for (k, scale, losses, dice) in &fits[1..] {
+        let (_, scale0, losses0, dice0) = &fits[0];
         assert!(
-            (a - b).abs() <= 1e-3 * a.abs(),
-            "losses {:?} and {:?}",
-            fits[0].1,
-            fits[1].1
+            (scale * k / scale0 - 1.0).abs() < 1e-9,
+            "x{k}: scale {scale} against {scale0}"
+        );
+        for (a, b) in losses0.iter().zip(losses) {
+            assert!(
+                (a - b).abs() <= 1e-3 * a.abs(),
+                "x{k}: losses {losses0:?} and {losses:?}"
+            );
+        }
+        assert!(
+            (dice - dice0).abs() <= 0.02,
+            "x{k}: Dice {dice} against {dice0}"
         );
     }
-    let same = fits[0]
-        .2
-        .iter()
-        .zip(&fits[1].2)
-        .filter(|(a, b)| a == b)
-        .count();
+    let e = chdmesh::model::fit::fit_to_folder(
+        &model,
+        &sized(0.02),
+        &Diagnosis::NORMAL,
+        &fit::FitOptions::default(),
+        fit::Placement::Similarity,
+        &tmp.path().join("tiny"),
+        &|_| {},
+    )
+    .err()
+    .expect("a heart 50 times too small is refused")
+    .to_string();
     assert!(
-        same as f64 >= 0.999 * fits[0].2.len() as f64,
-        "{same} of {} voxels agree",
-        fits[0].2.len()
+        e.contains("x0.2 to x5") && e.contains("voxel spacing"),
+        "{e}"
     );
+    assert!(!tmp.path().join("tiny").exists());
 }
 
 /// `fit` centres a map's foreground on the model's cube, so a map in

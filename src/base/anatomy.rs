@@ -460,12 +460,24 @@ impl TryFrom<CubeMappingFields> for CubeMapping {
 }
 
 impl CubeMapping {
+    /// Half extents (mm) a model's cube may have: a foetal heart (10-20 mm
+    /// across) fills a 5-10 mm one, and a 1 m cube holds any adult torso. Grids and meshes are sized from it, so a cube beyond would
+    /// ask for absurd grids.
+    pub const HALF_EXTENT_RANGE_MM: (f64, f64) = (5.0, 1000.0);
+    /// Largest |centre coordinate| (mm): 10 m from the scanner's origin.
+    pub const MAX_CENTRE_MM: f64 = 1e4;
+
     pub fn new(center_mm: [f64; 3], half_extent_mm: f64) -> Result<CubeMapping> {
-        if !(half_extent_mm.is_finite() && half_extent_mm > 0.0)
-            || center_mm.iter().any(|c| !c.is_finite())
+        let (lo, hi) = Self::HALF_EXTENT_RANGE_MM;
+        if !(half_extent_mm.is_finite() && (lo..=hi).contains(&half_extent_mm))
+            || center_mm
+                .iter()
+                .any(|c| !(c.is_finite() && c.abs() <= Self::MAX_CENTRE_MM))
         {
             return Err(Error::Parse(format!(
-                "invalid cube mapping: centre {center_mm:?}, half extent {half_extent_mm} mm"
+                "invalid cube mapping: centre {center_mm:?} (at most {} mm from the origin), \
+                 half extent {half_extent_mm} mm (must be {lo} to {hi} mm)",
+                Self::MAX_CENTRE_MM
             )));
         }
         Ok(CubeMapping {
@@ -512,7 +524,7 @@ mod tests {
         let good: CubeMapping =
             serde_json::from_str(r#"{"center_mm":[1,2,3],"half_extent_mm":80}"#).unwrap();
         assert_eq!(good, CubeMapping::new([1.0, 2.0, 3.0], 80.0).unwrap());
-        for bad in ["-80", "0"] {
+        for bad in ["-80", "0", "1e30", "4"] {
             let text = format!(r#"{{"center_mm":[1,2,3],"half_extent_mm":{bad}}}"#);
             let e = serde_json::from_str::<CubeMapping>(&text).unwrap_err();
             assert!(e.to_string().contains("half extent"), "{e}");

@@ -31,6 +31,19 @@ pub enum Error {
         range: (f64, f64),
         unit: &'static str,
     },
+    /// The flow pushed points far outside the model's cube (in half
+    /// extents from its centre): the checkpoint or the code is broken.
+    #[error(
+        "the flow pushed {beyond} of {of} vertices beyond {limit} half extents of the model's cube \
+         (farthest {farthest:e}): its weights are not a trained flow, or the shape code is far \
+         outside the training codes"
+    )]
+    FlowDiverged {
+        beyond: usize,
+        of: usize,
+        farthest: f64,
+        limit: f64,
+    },
     /// An export was asked for that the run's volume cannot give (`export`
     /// is the output option's name).
     #[error("the {export} export needs {needs}, and this run builds {builds}")]

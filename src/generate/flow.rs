@@ -174,14 +174,22 @@ pub fn to_flow_space(p_t: [f64; 3]) -> [f64; 3] {
     p_t.map(|x| x.clamp(-TANH_LIMIT, TANH_LIMIT).atanh())
 }
 
+/// How far (in half extents of the model's cube, per axis) a pushed point
+/// may land from the cube's centre. Trained flows keep the heart inside
+/// the cube; a point beyond this comes from a broken checkpoint (weights
+/// scaled by 1e6 send vertices 1e7 half extents away) or a code far
+/// outside the prior, and would make every later stage's grids absurd.
+pub const MAX_PUSHED_REACH: f64 = 4.0;
+
 /// Pushes points (mm) from type space to patient space with the shape code
-/// `z_s` `[1, C, R, R, R]` (see the module docs).
+/// `z_s` `[1, C, R, R, R]` (see the module docs). An error if any point
+/// lands beyond [`MAX_PUSHED_REACH`] or is not finite.
 pub fn push_points(
     model: &Sdf4chd,
     mapping: &CubeMapping,
     z_s: &Tensor,
     points_mm: &[[f64; 3]],
-) -> Vec<[f64; 3]> {
+) -> Result<Vec<[f64; 3]>> {
     let mut out = Vec::with_capacity(points_mm.len());
     tch::no_grad(|| {
         for chunk in points_mm.chunks(FLOW_BATCH) {
@@ -200,5 +208,34 @@ pub fn push_points(
             out.extend(v.chunks_exact(3).map(|c| mapping.to_mm([c[0], c[1], c[2]])));
         }
     });
-    out
+    check_pushed_reach(mapping, &out)?;
+    Ok(out)
+}
+
+/// [`MAX_PUSHED_REACH`] over pushed points (mm).
+fn check_pushed_reach(mapping: &CubeMapping, pushed: &[[f64; 3]]) -> Result<()> {
+    let reach = |p: &[f64; 3]| {
+        let c = mapping.to_cube(*p);
+        c.iter().fold(0.0f64, |m, x| {
+            if x.is_finite() {
+                m.max(x.abs())
+            } else {
+                f64::INFINITY
+            }
+        })
+    };
+    let beyond = pushed
+        .iter()
+        .filter(|p| reach(p) > MAX_PUSHED_REACH)
+        .count();
+    if beyond == 0 {
+        return Ok(());
+    }
+    let farthest = pushed.iter().map(reach).fold(0.0f64, f64::max);
+    Err(Error::FlowDiverged {
+        beyond,
+        of: pushed.len(),
+        farthest,
+        limit: MAX_PUSHED_REACH,
+    })
 }

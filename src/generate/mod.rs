@@ -328,9 +328,9 @@ fn push_conforming(
     template: &TypeTemplate,
     mesh: &ConformingMesh,
     code: &tch::Tensor,
-) -> Anatomy {
+) -> Result<Anatomy> {
     let rest = &mesh.volume.vertices;
-    let mut pushed = flow::push_points(&model.model, &model.config.mapping, code, rest);
+    let mut pushed = flow::push_points(&model.model, &model.config.mapping, code, rest)?;
     let quality_before = quality::quality_stats(&pushed, &mesh.volume.tets);
     let clock = Instant::now();
     let (untangle, untangle_released) = untangle_pushed(rest, &mut pushed, mesh);
@@ -346,10 +346,11 @@ fn push_conforming(
             surface: mesh.structure_surface(s.structure),
             volume: Some(mesh.structure_volume(s.structure)),
             mask_volume_ml: 0.0,
+            cleaned_mask_ml: 0.0,
             timings: StageTimes::default(),
         })
         .collect::<Vec<_>>();
-    Anatomy {
+    Ok(Anatomy {
         jacobians: vec![None; structures.len()],
         structures,
         conforming: Some(PushedConforming {
@@ -360,7 +361,7 @@ fn push_conforming(
             quality_before,
             jacobian,
         }),
-    }
+    })
 }
 
 /// Pushes a template through the flow of `code` (steps 2-3 of the module docs).
@@ -376,7 +377,7 @@ pub fn push_template(
                 "--retetrahedralize applies to per-structure templates (the conforming mesh is pushed whole)".into(),
             ));
         }
-        return Ok(push_conforming(model, template, mesh, code));
+        return push_conforming(model, template, mesh, code);
     }
     let mut all = Vec::new();
     let mut offsets = Vec::new();
@@ -388,7 +389,7 @@ pub fn push_template(
         offsets.push(all.len());
         all.extend_from_slice(&v.vertices);
     }
-    let pushed = flow::push_points(&model.model, &model.config.mapping, code, &all);
+    let pushed = flow::push_points(&model.model, &model.config.mapping, code, &all)?;
     let mut structures = Vec::new();
     let mut jacobians = Vec::new();
     for (s, &o) in template.structures.iter().zip(&offsets) {
@@ -428,6 +429,7 @@ pub fn push_template(
             surface,
             volume: Some(volume),
             mask_volume_ml: 0.0,
+            cleaned_mask_ml: 0.0,
             timings: StageTimes::default(),
         });
         jacobians.push(jac);

@@ -86,19 +86,41 @@ pub fn mesh_segmentation(
         tetrahedralize: options.tetrahedralize,
         ..validate::ValidateOptions::default()
     };
-    let report = validate::validate_surface(
+    let mut report = validate::validate_surface(
         &place.name(&out.join("surfaces.vtp")),
         &TriMesh::merge(&surfaces),
         &vopts,
     )?;
-    let warnings = Vec::new();
+    let kept: Vec<Kept> = meshes
+        .iter()
+        .map(|m| {
+            let meshed = m.surface.signed_volume() / 1000.0;
+            Kept::of(m.structure, m.mask_volume_ml, m.cleaned_mask_ml, meshed)
+        })
+        .collect();
+    report.gates.push(kept_gate(&kept));
+    report.passed &= report.gates.last().is_some_and(|g| g.passed);
+    let warnings = kept.iter().filter(|k| k.warned()).map(|k| {
+        let m = meshes.iter().find(|m| m.structure == k.structure).expect("one mesh per Kept");
+        format!(
+            "{}: the mesh lacks {:.1} % of its {:.1} mL of voxels: {:.1} mL in parts apart from its \
+             largest component, and a {:.1} % shortfall of the meshed surface against the voxels kept",
+            k.structure.name(),
+            100.0 * k.lost_share(),
+            m.mask_volume_ml,
+            (m.mask_volume_ml - m.cleaned_mask_ml).max(0.0),
+            100.0 * k.shortfall_share
+        )
+    }).collect();
     let volumes: Vec<serde_json::Value> = meshes
         .iter()
         .map(|m| {
             serde_json::json!({
                 "structure": m.structure.name(),
                 "mask_volume_ml": m.mask_volume_ml,
+                "cleaned_mask_ml": m.cleaned_mask_ml,
                 "surface_volume_ml": m.surface.signed_volume() / 1000.0,
+                "kept": kept.iter().find(|k| k.structure == m.structure),
                 "vertices": m.surface.vertices.len(),
                 "faces": m.surface.triangles.len(),
                 "tets": m.volume.as_ref().map(|v| v.tets.len()),
@@ -114,6 +136,7 @@ pub fn mesh_segmentation(
         "smooth_mm": options.smooth_mm,
         "target_edge_mm": options.target_edge_mm,
         "structures": volumes,
+        "warnings": warnings,
         "validation": report,
         "files": written.iter().map(|p| place.name(p)).collect::<Vec<_>>(),
         "seconds": req.started.elapsed().as_secs_f64(),

@@ -336,7 +336,6 @@ fn conforming_template(
     cache_dir: PathBuf,
     from_cache: bool,
 ) -> TypeTemplate {
-    let voxel_ml = label_map.voxel_volume() / 1000.0;
     let structures = mesh
         .structures()
         .into_iter()
@@ -344,7 +343,8 @@ fn conforming_template(
             structure: s,
             surface: mesh.structure_surface(s),
             volume: None,
-            mask_volume_ml: label_map.count(s) as f64 * voxel_ml,
+            mask_volume_ml: voxels_ml(&label_map, s),
+            cleaned_mask_ml: voxels_ml(&label_map, s),
             timings: StageTimes::default(),
         })
         .collect();
@@ -455,7 +455,8 @@ fn read_cached(dir: &Path, diagnosis: &Diagnosis) -> Result<TypeTemplate> {
         }
         structures.push(StructureMesh {
             structure: s,
-            mask_volume_ml: label_map.count(s) as f64 * label_map.voxel_volume() / 1000.0,
+            mask_volume_ml: voxels_ml(&label_map, s),
+            cleaned_mask_ml: voxels_ml(&label_map, s),
             surface,
             volume: Some(volume),
             timings: StageTimes::default(),
@@ -469,6 +470,11 @@ fn read_cached(dir: &Path, diagnosis: &Diagnosis) -> Result<TypeTemplate> {
         cache_dir: dir.to_path_buf(),
         from_cache: true,
     })
+}
+
+/// The voxel volume (mL) of structure `s` in `map`.
+fn voxels_ml(map: &LabelMap, s: Structure) -> f64 {
+    map.count(s) as f64 * map.voxel_volume() / 1000.0
 }
 
 #[cfg(test)]

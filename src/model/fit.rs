@@ -368,20 +368,30 @@ pub fn fitting_spacing_mm(mapping: &crate::base::anatomy::CubeMapping) -> f64 {
 }
 
 /// What [`fit_to_folder`] writes, in order.
-pub const FOLDER_FILES: [&str; 4] = [
+pub const FOLDER_FILES: [&str; 5] = [
     "codes.safetensors",
     "fit_log.csv",
     "reconstruction.nii.gz",
     "reconstruction_s0.nii.gz",
+    PLACEMENT_FILE,
 ];
+
+/// The fit folder's record of how the map was placed in the model's cube.
+pub const PLACEMENT_FILE: &str = "placement.json";
 
 /// `chdmesh fit`: fits the codes of `map` (all seven structures needed)
 /// and writes [`FOLDER_FILES`] into `out`: the codes, the per-iteration
-/// log, and the reconstructions with and without correction (ImageCHD
-/// labels) on the grid the codes were fitted on: the map's, or, for a map
-/// finer than [`fitting_spacing_mm`], the isotropic grid it was resampled
-/// to; voxels outside the model's cube are background. `progress` hears
-/// of each stage and iteration.
+/// log, the reconstructions with and without correction (ImageCHD labels)
+/// on the map's own grid, and the placement that takes the map's world
+/// frame to the model's.
+///
+/// The map is placed first (scaled, for [`Placement::Similarity`], then
+/// moved onto the cube), then resampled to [`fitting_spacing_mm`] if it is
+/// finer: so the same anatomy at any size and position is fitted on the
+/// same grid. The reconstructions are decoded on that grid, where the
+/// model's cube holds them (outside it they are background), and taken
+/// back to the map's grid by nearest neighbour. `progress` hears of each
+/// stage and iteration.
 pub fn fit_to_folder(
     model: &LoadedModel,
     map: &LabelMap,
@@ -399,63 +409,126 @@ pub fn fit_to_folder(
             s.long_name()
         )));
     }
-    let spacing = fitting_spacing_mm(&model.config.mapping);
-    let resampled;
-    let map = if map.spacing().iter().any(|&h| h < spacing - 1e-9) {
-        progress(FitProgress::Stage("resampling to the model's grid"));
-        resampled = crate::labelmap::resample::resample_isotropic(map, spacing);
-        &resampled
-    } else {
-        map
-    };
-    let size_factor = match placement {
+    let scale = match placement {
         Placement::Translate => 1.0,
         Placement::Similarity => {
             progress(FitProgress::Stage("sizing to the type template"));
-            size_to_template(model, map, diagnosis)
+            size_to_template(model, map, diagnosis)?
         }
     };
-    let centred = centred_on_cube(&scaled(map, size_factor), &model.config.mapping);
+    let scaled = scaled(map, scale);
+    let spacing = fitting_spacing_mm(&model.config.mapping);
+    let resampled;
+    let grid = if scaled.spacing().iter().any(|&h| h < spacing - 1e-9) {
+        progress(FitProgress::Stage("resampling to the model's grid"));
+        resampled = crate::labelmap::resample::resample_isotropic(&scaled, spacing);
+        &resampled
+    } else {
+        &scaled
+    };
+    let shift = cube_shift(grid, &model.config.mapping);
+    let centred = shifted(grid, shift);
+    let record = PlacementRecord {
+        placement,
+        scale,
+        translation_mm: shift,
+        map_dims: map.dims,
+        map_affine: std::array::from_fn(|r| std::array::from_fn(|c| map.affine[(r, c)])),
+    };
     progress(FitProgress::Stage("signed distance fields"));
     let samples = crate::model::samples::prepare(&centred);
     let r = fit_with_progress(model, &samples, diagnosis, opts, progress)?;
     progress(FitProgress::Stage("reconstruction"));
-    write_fit_folder(model, diagnosis, &r, &centred, map, out)?;
+    write_fit_folder(model, diagnosis, &r, &centred, map, &record, out)?;
     Ok(FolderFit {
         result: r,
-        size_factor,
+        placement: record,
     })
 }
 
 /// How a map is placed in the model's cube before its codes are fitted.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum)]
+#[derive(
+    Clone,
+    Copy,
+    Debug,
+    Default,
+    PartialEq,
+    Eq,
+    clap::ValueEnum,
+    serde::Serialize,
+    serde::Deserialize,
+)]
+#[serde(rename_all = "lowercase")]
 pub enum Placement {
     /// Moved so that its heart's bounding box is centred on the cube.
     Translate,
-    /// Also scaled about its centre so that its heart has the volume of
-    /// the model's type template: hearts come in many sizes (children to
-    /// adults), the codes model their shape.
+    /// Also scaled about the world origin so that its heart has the volume
+    /// of the model's type template: hearts come in many sizes (a
+    /// neonate's to an adult's), the codes model their shape.
     #[default]
     Similarity,
 }
 
-/// What [`fit_to_folder`] found: the fit, and the factor the map was
-/// scaled by before it (1 for [`Placement::Translate`]).
-pub struct FolderFit {
-    pub result: FitResult,
-    pub size_factor: f64,
+/// The similarity that took a fitted map's world frame (mm) to the
+/// model's: `p_model = scale * p_map + translation_mm`. Written as
+/// [`PLACEMENT_FILE`] beside the codes, so that what is made from them can
+/// be taken back to the patient's frame ([`PlacementRecord::to_map`]).
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PlacementRecord {
+    pub placement: Placement,
+    pub scale: f64,
+    pub translation_mm: [f64; 3],
+    /// The fitted map's grid: what is made from the codes can be written
+    /// back on it.
+    pub map_dims: [usize; 3],
+    /// Its voxel-to-world affine (mm), rows.
+    pub map_affine: [[f64; 4]; 4],
 }
 
-/// Largest change of size [`Placement::Similarity`] makes (either way).
-pub const MAX_SIZE_FACTOR: f64 = 2.0;
+impl PlacementRecord {
+    /// A point of the map's frame in the model's.
+    pub fn to_model(&self, p: [f64; 3]) -> [f64; 3] {
+        std::array::from_fn(|a| self.scale * p[a] + self.translation_mm[a])
+    }
+    /// A point of the model's frame in the map's.
+    pub fn to_map(&self, p: [f64; 3]) -> [f64; 3] {
+        std::array::from_fn(|a| (p[a] - self.translation_mm[a]) / self.scale)
+    }
+    /// A voxel-to-world affine of the model's frame in the map's.
+    fn affine_to_map(&self, affine: &nalgebra::Matrix4<f64>) -> nalgebra::Matrix4<f64> {
+        let mut out = *affine;
+        for r in 0..3 {
+            out[(r, 3)] -= self.translation_mm[r];
+            for c in 0..4 {
+                out[(r, c)] /= self.scale;
+            }
+        }
+        out
+    }
+}
+
+/// What [`fit_to_folder`] found: the fit, and how the map was placed.
+pub struct FolderFit {
+    pub result: FitResult,
+    pub placement: PlacementRecord,
+}
+
+/// The scales [`Placement::Similarity`] may apply: from 1/5 (a heart five
+/// times the type template's size, beyond any adult's dilated one) to 5
+/// (a fifth of its size, below a neonate's: a neonate's heart is about a
+/// quarter of an adult's in each dimension). A map needing more is
+/// refused, as its voxel spacing is most likely wrong.
+pub const SIZE_FACTOR_RANGE: (f64, f64) = (0.2, 5.0);
 
 /// The factor that gives `map`'s heart (all structures) the volume of the
 /// type template of `diagnosis` (decoded on a 64^3 grid over the cube),
-/// within [`MAX_SIZE_FACTOR`]. The template is a fixed reference per type,
-/// so the same anatomy at any size is fitted alike; it lives in the flow's
-/// type space, so the factor is not 1 for a heart of the training size
-/// (1.106 for the real CT heart under `models/default-model`).
-fn size_to_template(model: &LoadedModel, map: &LabelMap, diagnosis: &Diagnosis) -> f64 {
+/// an error outside [`SIZE_FACTOR_RANGE`]. The template is a fixed
+/// reference per type, so the same anatomy at any size is fitted alike;
+/// it lives in the flow's type space, so the factor is not 1 for a heart
+/// of the training size (1.106 for the real CT heart under
+/// `models/default-model`).
+fn size_to_template(model: &LoadedModel, map: &LabelMap, diagnosis: &Diagnosis) -> Result<f64> {
     let template = crate::model::template::type_template_label_map(
         &model.model,
         &model.config.mapping,
@@ -465,16 +538,27 @@ fn size_to_template(model: &LoadedModel, map: &LabelMap, diagnosis: &Diagnosis) 
     let volume =
         |m: &LabelMap| m.data.iter().filter(|&&l| l != 0).count() as f64 * m.voxel_volume();
     let (want, have) = (volume(&template), volume(map));
-    if want <= 0.0 || have <= 0.0 {
-        return 1.0;
+    if want <= 0.0 {
+        return Err(Error::Invalid(format!(
+            "the model's {diagnosis} template is empty: nothing to size the map to"
+        )));
     }
-    (want / have)
-        .cbrt()
-        .clamp(1.0 / MAX_SIZE_FACTOR, MAX_SIZE_FACTOR)
+    let factor = (want / have).cbrt();
+    let (lo, hi) = SIZE_FACTOR_RANGE;
+    if !(lo..=hi).contains(&factor) {
+        return Err(Error::Invalid(format!(
+            "the map's heart ({:.1} mL) would need scaling by x{factor:.3} to the model's {diagnosis} \
+             template ({:.1} mL), outside the x{lo} to x{hi} that similarity placement allows \
+             (a neonate's heart to an adult's dilated one): check the map's voxel spacing",
+            have / 1000.0,
+            want / 1000.0
+        )));
+    }
+    Ok(factor)
 }
 
 /// `map` with its world coordinates scaled by `factor` (about the origin;
-/// [`centred_on_cube`] then places it).
+/// [`cube_shift`] then places it).
 fn scaled(map: &LabelMap, factor: f64) -> LabelMap {
     let mut out = map.clone();
     for r in 0..3 {
@@ -485,28 +569,40 @@ fn scaled(map: &LabelMap, factor: f64) -> LabelMap {
     out
 }
 
-/// `map` moved (its affine translated) so that its foreground box is
-/// centred on the model's cube: a scanner's coordinates put a real heart
-/// anywhere (the real CT's lies 95 mm below the shipped cube's centre,
-/// wholly outside it), and the model knows its cube only.
-pub fn centred_on_cube(map: &LabelMap, mapping: &crate::base::anatomy::CubeMapping) -> LabelMap {
-    let mut centred = map.clone();
-    if let Some((lo, hi)) = crate::labelmap::dataset::foreground_box(map) {
-        for a in 0..3 {
-            centred.affine[(a, 3)] += mapping.center_mm[a] - 0.5 * (lo[a] + hi[a]);
-        }
+/// The translation (mm) that centres `map`'s foreground box on the model's
+/// cube: a scanner's coordinates put a real heart anywhere (the real CT's
+/// lies 95 mm below the shipped cube's centre, wholly outside it), and the
+/// model knows its cube only. Zero for an empty map.
+fn cube_shift(map: &LabelMap, mapping: &crate::base::anatomy::CubeMapping) -> [f64; 3] {
+    match crate::labelmap::dataset::foreground_box(map) {
+        Some((lo, hi)) => std::array::from_fn(|a| mapping.center_mm[a] - 0.5 * (lo[a] + hi[a])),
+        None => [0.0; 3],
     }
-    centred
 }
 
-/// The files of [`fit_to_folder`]: codes, log, and the reconstructions,
-/// run on the centred grid and written on `map`'s own.
+fn shifted(map: &LabelMap, shift: [f64; 3]) -> LabelMap {
+    let mut out = map.clone();
+    for (a, d) in shift.iter().enumerate() {
+        out.affine[(a, 3)] += d;
+    }
+    out
+}
+
+/// `map` moved (its affine translated) so that its foreground box is
+/// centred on the model's cube (see [`cube_shift`]).
+pub fn centred_on_cube(map: &LabelMap, mapping: &crate::base::anatomy::CubeMapping) -> LabelMap {
+    shifted(map, cube_shift(map, mapping))
+}
+
+/// The files of [`fit_to_folder`]: codes, log, placement, and the
+/// reconstructions, decoded on the centred grid and written on `map`'s own.
 fn write_fit_folder(
     model: &LoadedModel,
     diagnosis: &Diagnosis,
     r: &FitResult,
     centred: &LabelMap,
     map: &LabelMap,
+    placement: &PlacementRecord,
     out: &std::path::Path,
 ) -> Result<()> {
     use crate::base::anatomy::LabelConvention;
@@ -522,9 +618,27 @@ fn write_fit_folder(
     let mapping = model.config.mapping;
     let in_cube = |p: &[f64; 3]| mapping.to_cube(*p).iter().all(|c| c.abs() <= 1.0);
     let grid = (centred.dims, centred.affine);
-    let (mut s0, mut s1) = reconstruct_where(model, diagnosis, &r.z_s, &r.z_ds, grid, in_cube);
-    s0.affine = map.affine;
-    s1.affine = map.affine;
-    nifti::write_label_map(&out.join(FOLDER_FILES[2]), &s1, LabelConvention::ImageChd)?;
-    nifti::write_label_map(&out.join(FOLDER_FILES[3]), &s0, LabelConvention::ImageChd)
+    let (s0, s1) = reconstruct_where(model, diagnosis, &r.z_s, &r.z_ds, grid, in_cube);
+    let on_map = |mut s: LabelMap| {
+        s.affine = placement.affine_to_map(&s.affine);
+        let same_grid = s.dims == map.dims && (s.affine - map.affine).abs().max() < 1e-9;
+        if same_grid {
+            s.affine = map.affine;
+            s
+        } else {
+            crate::labelmap::resample::resample_to_grid(&s, map.dims, map.affine)
+        }
+    };
+    nifti::write_label_map(
+        &out.join(FOLDER_FILES[2]),
+        &on_map(s1),
+        LabelConvention::ImageChd,
+    )?;
+    nifti::write_label_map(
+        &out.join(FOLDER_FILES[3]),
+        &on_map(s0),
+        LabelConvention::ImageChd,
+    )?;
+    let json = serde_json::to_string_pretty(placement)? + "\n";
+    crate::base::fsutil::write_atomic(&out.join(FOLDER_FILES[4]), json.as_bytes())
 }

@@ -66,6 +66,9 @@ pub struct StructureMesh {
     pub volume: Option<TetMesh>,
     /// Voxel-mask volume (mL) before any processing, for comparison.
     pub mask_volume_ml: f64,
+    /// Voxel volume (mL) of the cleaned mask that was meshed: its largest
+    /// component, cavities filled.
+    pub cleaned_mask_ml: f64,
     /// Seconds spent in each stage.
     pub timings: StageTimes,
 }
@@ -220,8 +223,9 @@ fn structure_face_area(map: &LabelMap) -> f64 {
     (0..3).map(|a| faces[a] as f64 * face[a]).sum()
 }
 
-/// The extracted (not yet remeshed) surface of one structure, labelled with it.
-pub fn raw_surface(map: &LabelMap, s: Structure, smooth_mm: f64) -> Result<TriMesh> {
+/// The extracted (not yet remeshed) surface of one structure, labelled
+/// with it, and the voxel volume (mL) of the cleaned mask it came from.
+pub fn raw_surface(map: &LabelMap, s: Structure, smooth_mm: f64) -> Result<(TriMesh, f64)> {
     let spacing = map.spacing();
     let margin = spacing.map(|h| ((3.0 * smooth_mm / h).ceil() as usize) + 2);
     let crop = Crop::around(map, |l| l == s.label(), margin).ok_or_else(|| {
@@ -233,6 +237,8 @@ pub fn raw_surface(map: &LabelMap, s: Structure, smooth_mm: f64) -> Result<TriMe
     })?;
     let affine = crop.affine(map);
     let mask = clean_mask(map, s.label(), &crop, affine);
+    let cleaned_ml =
+        mask.data.iter().filter(|&&x| x == 1).count() as f64 * map.voxel_volume() / 1000.0;
     let mut field: Vec<f32> = mask.data.iter().map(|&x| x as f32).collect();
     gaussian_blur(&mut field, crop.dims, spacing.map(|h| smooth_mm / h));
     let mut surface = mesh::extract_level_set(&field, crop.dims, &affine, 0.5, true)?;
@@ -243,7 +249,7 @@ pub fn raw_surface(map: &LabelMap, s: Structure, smooth_mm: f64) -> Result<TriMe
         )));
     }
     surface.labels.fill(s.label());
-    Ok(mesh::keep_largest_component(&surface))
+    Ok((mesh::keep_largest_component(&surface), cleaned_ml))
 }
 
 /// Remeshes a closed surface with CGAL and checks it has no self-intersections.
@@ -294,7 +300,7 @@ pub fn mesh_label_map(map: &LabelMap, opts: &MeshingOptions) -> Result<Vec<Struc
         .par_iter()
         .map(|&s| {
             let clock = std::time::Instant::now();
-            let mut raw = raw_surface(map, s, opts.smooth_mm)?;
+            let (mut raw, cleaned_mask_ml) = raw_surface(map, s, opts.smooth_mm)?;
             mesh::taubin_smooth(&mut raw, opts.taubin_iterations);
             let extract_s = clock.elapsed().as_secs_f64();
             let surface = remesh_checked(&raw, opts, s.name())?;
@@ -326,6 +332,7 @@ pub fn mesh_label_map(map: &LabelMap, opts: &MeshingOptions) -> Result<Vec<Struc
                 surface,
                 volume,
                 mask_volume_ml: map.count(s) as f64 * voxel_ml,
+                cleaned_mask_ml,
                 timings,
             })
         })

@@ -320,6 +320,9 @@ def model_cases():
         "layers-negative": (set_net("type_mlp_layers", -3), ["type_mlp_layers"]),
         "half-extent-negative": (lambda c: c["mapping"].update(half_extent_mm=-80.0), ["half extent"]),
         "half-extent-nan": (lambda c: c["mapping"].update(half_extent_mm=None), ["config.json"]),
+        # A cube of 1e30 mm once sized the template stage's grids: 150 s without a word.
+        "half-extent-1e30": (lambda c: c["mapping"].update(half_extent_mm=1e30), ["half extent", "5 to 1000 mm"]),
+        "centre-1e20": (lambda c: c["mapping"].update(center_mm=[1e20, 0.0, 0.0]), ["centre", "from the origin"]),
         "not-a-model": (lambda c: c.clear(), ["config.json"]),
     }
     for name, (edit, why) in sorted(configs.items()):
@@ -468,6 +471,18 @@ def option_cases():
     ]:
         case(f"output-{name}", "outputs", args, 1, ["own", "is the input"],
              keep=["out/own.nii.gz", "out/own-link.nii.gz"])
+    # fit's similarity placement scales x0.2 to x5; a heart beyond (a wrong
+    # pixdim) is refused, not capped: seven boxes of labels at 0.05 mm and 60 mm.
+    vox = bytearray(16 ** 3)
+    for k in range(4, 12):
+        for j in range(4, 12):
+            for i in range(1, 15):
+                vox[i + 16 * (j + 16 * k)] = 1 + (i - 1) // 2
+    for name, h in [("fit-heart-0.05mm", 0.05), ("fit-heart-60mm", 60.0)]:
+        put(f"nifti/{name}.nii.gz", gz(nifti(pixdim=(h, h, h), data=bytes(vox))))
+        case(name, "options", ["fit", "--model", "{model}", f"{{dir}}/nifti/{name}.nii.gz", "--diagnosis",
+                                "Normal", "-o", f"{{dir}}/out/{name}"], 1,
+             [f"{name}.nii.gz", "x0.2 to x5", "voxel spacing"], absent=[f"out/{name}"])
     # A map that is not a heart is a failed gate for mesh, before any meshing;
     # --allow-partial meshes it and says what it lacks.
     put("nifti/slab.nii.gz", gz(nifti(dims=(16, 16, 1))))
@@ -485,6 +500,10 @@ def option_cases():
     case("mesh-structure-halved", "nifti", ["mesh", "{dir}/nifti/lv-halved.nii.gz", "-o", "{dir}/out/m-half",
                                             "--allow-partial", "--target-edge", "2"], 2,
          ["LV: the mesh lacks", "largest component"], exists=["out/m-half/report.json"])
+    case("mesh-structure-halved-per-structure", "nifti", ["mesh", "{dir}/nifti/lv-halved.nii.gz", "-o",
+                                                          "{dir}/out/m-half-ps", "--allow-partial", "--target-edge",
+                                                          "2", "--volume", "per-structure"], 2,
+         ["LV: the mesh lacks", "largest component"], exists=["out/m-half-ps/report.json"])
     case("mesh-not-a-heart-allowed", "nifti", ["mesh", g, "-o", "{dir}/out/m-nh2", "--allow-partial",
                                                "--target-edge", "2"], 0,
          ["not a heart", "allow-partial"], exists=["out/m-nh2/report.json", "out/m-nh2/info.json"])

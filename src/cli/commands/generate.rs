@@ -462,8 +462,8 @@ pub struct FitArgs {
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
     /// translate: the map's heart centred on the model's cube; similarity: also scaled
-    /// to the volume of the model's type template (the reconstruction is written on
-    /// the map's own grid either way).
+    /// to the volume of the model's type template, by x0.2 to x5 (the reconstruction is
+    /// written on the map's own grid either way, and placement.json records the placement).
     #[arg(long, value_enum, default_value_t = crate::model::fit::Placement::default())]
     pub placement: crate::model::fit::Placement,
 }
@@ -504,12 +504,15 @@ pub fn run_fit(a: FitArgs) -> Result<ExitCode> {
         &progress,
     )
     .with_context(|| format!("fitting {}", a.file.display()))?;
-    let r = &fitted.result;
+    let (r, p) = (&fitted.result, &fitted.placement);
+    let placed = match p.placement {
+        fit::Placement::Similarity => format!("scaled x{:.3} to the type template", p.scale),
+        fit::Placement::Translate => "moved, not scaled".to_string(),
+    };
     outln!(
-        "fitted {} ({}, scaled x{:.3} to the type template) in {:.1} s: loss {:.5} -> {:.5}; wrote {}/{}",
+        "fitted {} ({}, {placed}) in {:.1} s: loss {:.5} -> {:.5}; wrote {}/{}",
         a.file.display(),
         a.diagnosis,
-        fitted.size_factor,
         clock.elapsed().as_secs_f64(),
         r.losses.first().copied().unwrap_or(f64::NAN),
         r.losses.last().copied().unwrap_or(f64::NAN),

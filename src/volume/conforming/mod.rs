@@ -625,6 +625,23 @@ pub const SHORTFALL_SHARE_WARNING: f64 = 0.10;
 pub const LOST_SHARE_GATE: f64 = 0.25;
 
 impl Kept {
+    /// From volumes (mL): what the map had, the voxels kept for meshing
+    /// (the rest dropped whole) and what the mesh holds of them.
+    pub fn of(structure: Structure, had_ml: f64, kept_ml: f64, meshed_ml: f64) -> Kept {
+        let share = |part: f64, whole: f64| {
+            if whole > 0.0 {
+                (part / whole).clamp(0.0, 1.0)
+            } else {
+                0.0
+            }
+        };
+        Kept {
+            structure,
+            dropped_share: share(had_ml - kept_ml, had_ml),
+            shortfall_share: share(kept_ml - meshed_ml, kept_ml),
+        }
+    }
+
     pub fn lost_share(&self) -> f64 {
         (self.dropped_share + self.shortfall_share).min(1.0)
     }
@@ -643,18 +660,9 @@ impl Conformed {
             .filter_map(|s| {
                 let l = s.label() as usize;
                 let had = self.voxel_ml[l] + self.cleaned_ml[l];
-                (had > 0.0).then(|| {
-                    let meshed = mesh_ml[l] + self.islands.ml[l];
-                    Kept {
-                        structure: s,
-                        dropped_share: (self.cleaned_ml[l] + self.islands.ml[l]) / had,
-                        shortfall_share: if self.voxel_ml[l] > 0.0 {
-                            (1.0 - meshed / self.voxel_ml[l]).max(0.0)
-                        } else {
-                            0.0
-                        },
-                    }
-                })
+                // Islands are dropped whole, after meshing.
+                let kept = self.voxel_ml[l] - self.islands.ml[l];
+                (had > 0.0).then(|| Kept::of(s, had, kept, mesh_ml[l]))
             })
             .collect()
     }
