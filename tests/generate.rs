@@ -848,3 +848,95 @@ fn fitting_does_not_depend_on_where_the_scanner_put_the_heart() {
     }
     assert_eq!(out[0], out[1]);
 }
+
+/// A subject made from a fit's codes is written in the fitted map's frame:
+/// its label map on the map's grid, every vertex the model-frame subject's
+/// taken back by the fit's placement (`p_map = (p_model - t) / s`), its
+/// volumes in the map's millimetres; `--model-frame` (placement `None`)
+/// keeps the model's. The map is the phantom shrunk to 0.6 and moved 130 mm
+/// away, as a child's scan would put it.
+#[test]
+fn a_fitted_subject_is_written_in_the_fitted_maps_frame() {
+    use chdmesh::base::anatomy::LabelConvention;
+    use chdmesh::labelmap::{nifti, resample};
+    use chdmesh::model::{eval, fit};
+    let tmp = tempfile::tempdir().unwrap();
+    let model = tiny_model();
+    let m = model.load();
+    let mut map = chdmesh::labelmap::dataset::CohortDir::new(&model.cohort)
+        .read_subject("phantom_0003")
+        .unwrap();
+    for r in 0..3 {
+        for c in 0..4 {
+            map.affine[(r, c)] *= 0.6;
+        }
+    }
+    map.affine[(0, 3)] -= 40.0;
+    map.affine[(2, 3)] -= 120.0;
+    let (fitted, _) = quick_fit(&m, &map, &tmp.path().join("fit"));
+    let codes = CodeSource::File(tmp.path().join("fit").join(fit::FOLDER_FILES[0]));
+    let placement = codes
+        .placement(false)
+        .unwrap()
+        .expect("a fit's codes have a placement");
+    assert_eq!(placement, fitted.placement);
+    assert_eq!(
+        codes.placement(true).unwrap(),
+        None,
+        "the model's frame on request"
+    );
+
+    let d = Diagnosis::NORMAL;
+    let t = generate::type_template(&m, &d, &options(), &tmp.path().join("cache")).unwrap();
+    let mut made = Vec::new();
+    for (name, placement) in [("model", None), ("patient", Some(placement))] {
+        let opts = GenerateOptions {
+            code: codes.clone(),
+            placement,
+            ..GenerateOptions::default()
+        };
+        let out = tmp.path().join(name);
+        let record = generate::generate_subject(&m, &t, &opts, 0, &out).unwrap();
+        assert_eq!(record.placement, placement);
+        let dir = out.join(&record.subject);
+        let labels =
+            nifti::read_label_map(&dir.join("labels.nii.gz"), LabelConvention::ImageChd).unwrap();
+        let lv = chdmesh::mesh::io::read_surface(&dir.join("LV.vtp"), LabelConvention::ImageChd)
+            .unwrap();
+        made.push((record, labels, lv));
+    }
+    let (model_frame, patient) = (&made[0], &made[1]);
+    // On the map's grid (NIfTI keeps the affine in f32).
+    assert_eq!(patient.1.dims, map.dims);
+    assert!((patient.1.affine - map.affine).abs().max() < 1e-4);
+    // Every vertex taken back by the placement.
+    let s = placement.scale;
+    for (a, b) in model_frame.2.vertices.iter().zip(&patient.2.vertices) {
+        let back = placement.to_map(*a);
+        for k in 0..3 {
+            // The VTK files hold f32 coordinates.
+            assert!(
+                (back[k] - b[k]).abs() < 1e-4 * (1.0 + b[k].abs()),
+                "{a:?} -> {back:?}, written {b:?}"
+            );
+        }
+    }
+    for (a, b) in model_frame.0.structures.iter().zip(&patient.0.structures) {
+        let ratio = b.volume_ml / a.volume_ml;
+        assert!(
+            (ratio * s.powi(3) - 1.0).abs() < 1e-3,
+            "{}: volume ratio {ratio}, scale {s}",
+            a.name
+        );
+    }
+    // Against the map where it lies: the model-frame subject misses it.
+    let dice = |labels: &chdmesh::labelmap::LabelMap| {
+        let on_map = resample::resample_to_grid(labels, map.dims, map.affine);
+        eval::dice(&map.data, &on_map.data)[eval::WHOLE_HEART]
+    };
+    let (d_model, d_patient) = (dice(&model_frame.1), dice(&patient.1));
+    eprintln!(
+        "whole-heart Dice against the map: model frame {d_model:.3}, patient frame {d_patient:.3}"
+    );
+    assert!(d_model < 0.05 && d_patient > 0.3, "{d_model} {d_patient}");
+}

@@ -35,6 +35,10 @@ pub struct SweepConfig {
     pub code: String,
     #[serde(default = "one")]
     pub sigma: f64,
+    /// With a `file:` code: write the subjects in the model's frame, not
+    /// the fitted map's (see `generate --model-frame`).
+    #[serde(default)]
+    pub model_frame: bool,
     /// Subjects generated at once (0: one per core). The network runs with
     /// `cores / threads` torch threads per subject, so the two together fill
     /// the machine without oversubscribing it.
@@ -224,7 +228,7 @@ impl SweepConfig {
             ));
         }
         self.template_options().check()?;
-        let outputs = self.generate_options("").outputs;
+        let outputs = self.generate_options("")?.outputs;
         crate::volume::check_exports(&outputs, Some(self.template.volume))
     }
 
@@ -256,10 +260,19 @@ impl SweepConfig {
     }
 
     /// The generation options of every subject, with `run_key` set to
-    /// [`Self::run_key`] for `model_fingerprint`.
-    pub fn generate_options(&self, model_fingerprint: &str) -> GenerateOptions {
-        GenerateOptions {
+    /// [`Self::run_key`] for `model_fingerprint` (an error: a `file:` code
+    /// without its fit's placement, see [`CodeSource::placement`]).
+    pub fn generate_options(&self, model_fingerprint: &str) -> Result<GenerateOptions> {
+        if self.model_frame && !matches!(self.code_source(), CodeSource::File(_)) {
+            return Err(Error::Invalid(
+                "model_frame applies to a file: code only (other codes have no patient frame)"
+                    .into(),
+            ));
+        }
+        let placement = self.code_source().placement(self.model_frame)?;
+        Ok(GenerateOptions {
             code: self.code_source(),
+            placement,
             seed: self.seed,
             raster_spacing_mm: self.outputs.raster_spacing_mm,
             outputs: OutputOptions {
@@ -271,16 +284,20 @@ impl SweepConfig {
             },
             retetrahedralize: self.outputs.retetrahedralize,
             image: self.outputs.image,
-            run_key: self.run_key(model_fingerprint),
+            run_key: self.run_key(model_fingerprint, placement.as_ref()),
             ..GenerateOptions::default()
-        }
+        })
     }
 
     /// SHA-256 of everything that decides a subject's files besides its type
     /// and index (which its folder name holds): the model, the codes, the
     /// template and output options. Gates, threads and shards are not in
     /// it: changing a gate re-judges finished subjects without redoing them.
-    pub fn run_key(&self, model_fingerprint: &str) -> String {
+    pub fn run_key(
+        &self,
+        model_fingerprint: &str,
+        placement: Option<&crate::model::fit::PlacementRecord>,
+    ) -> String {
         let o = &self.outputs;
         let mut text = format!(
             "chdmesh-sweep-v1\nmodel={model_fingerprint}\nseed={}\ncode={}\ntemplate={}\nstl={} svmp={} raster={} retet={}\n",
@@ -304,6 +321,10 @@ impl SweepConfig {
         }
         if let Some(mode) = o.image {
             text.push_str(&format!("image={mode}\n"));
+        }
+        if let Some(p) = placement {
+            let json = serde_json::to_string(p).expect("a placement serialises");
+            text.push_str(&format!("placement={json}\n"));
         }
         format!("{:x}", Sha256::digest(text.as_bytes()))
     }

@@ -241,7 +241,7 @@ pub fn run_sweep(
     progress: &(dyn Fn(usize, usize) + Sync),
 ) -> Result<SweepReport> {
     let model = checkpoint::load(&cfg.model)?;
-    let opts = cfg.generate_options(&model.fingerprint);
+    let opts = cfg.generate_options(&model.fingerprint)?;
     // The codes are checked against the model once, before any work: a
     // training subject the model does not have fails the config, not every
     // subject one by one.

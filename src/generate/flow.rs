@@ -97,6 +97,34 @@ impl std::str::FromStr for CodeSource {
 }
 
 impl CodeSource {
+    /// Where a subject of this code is written: for a code file of
+    /// `chdmesh fit`, the fitted map's frame, from the `placement.json`
+    /// beside it (an error if it has none), unless `model_frame`; for any
+    /// other code, and with `model_frame`, the model's (`None`).
+    pub fn placement(
+        &self,
+        model_frame: bool,
+    ) -> Result<Option<crate::model::fit::PlacementRecord>> {
+        use crate::model::fit::{PlacementRecord, PLACEMENT_FILE};
+        match self {
+            CodeSource::File(codes) if !model_frame => {
+                let path = codes.with_file_name(PLACEMENT_FILE);
+                if !path.exists() {
+                    return Err(Error::format(
+                        codes,
+                        format!(
+                            "no {PLACEMENT_FILE} beside it, so the fitted map's frame is unknown \
+                             (fitted before chdmesh recorded placements?): fit again, or keep the \
+                             mesh in the model's frame"
+                        ),
+                    ));
+                }
+                PlacementRecord::read(&path).map(Some)
+            }
+            _ => Ok(None),
+        }
+    }
+
     /// Whether this model can give codes from this source (a training
     /// subject it has, a code file of its shape, two subjects for the
     /// training statistics): checked once the model is loaded and before
@@ -175,11 +203,14 @@ pub fn to_flow_space(p_t: [f64; 3]) -> [f64; 3] {
 }
 
 /// How far (in half extents of the model's cube, per axis) a pushed point
-/// may land from the cube's centre. Trained flows keep the heart inside
-/// the cube; a point beyond this comes from a broken checkpoint (weights
-/// scaled by 1e6 send vertices 1e7 half extents away) or a code far
-/// outside the prior, and would make every later stage's grids absurd.
-pub const MAX_PUSHED_REACH: f64 = 4.0;
+/// may land from the cube's centre. The flow starts from atanh of the
+/// template's coordinates, up to 7.25 for a template vertex at the cube's
+/// boundary (a poorly trained model's template reaches it), and a trained
+/// flow moves points by a fraction of the cube; a point beyond twice that
+/// comes from a broken checkpoint (weights scaled by 1e6 send vertices
+/// about 1e7 half extents away) or a code far outside the prior, and would
+/// make every later stage's grids absurd.
+pub const MAX_PUSHED_REACH: f64 = 16.0;
 
 /// Pushes points (mm) from type space to patient space with the shape code
 /// `z_s` `[1, C, R, R, R]` (see the module docs). An error if any point

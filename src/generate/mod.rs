@@ -112,6 +112,10 @@ pub struct GenerateOptions {
     /// subject's files, so a resumed sweep can tell a finished subject of
     /// the same settings from a stale one (empty outside sweeps).
     pub run_key: String,
+    /// The fitted map's frame a subject is written in (its mesh moved by
+    /// the inverse of the fit's placement, its label map on the map's
+    /// grid), from [`CodeSource::placement`]; `None`: the model's frame.
+    pub placement: Option<crate::model::fit::PlacementRecord>,
 }
 
 impl Default for GenerateOptions {
@@ -126,6 +130,7 @@ impl Default for GenerateOptions {
             validate: ValidateOptions::default(),
             image: None,
             run_key: String::new(),
+            placement: None,
         }
     }
 }
@@ -259,6 +264,12 @@ pub struct SubjectRecord {
     /// What was drawn for `image.nii.gz` (absent without an image).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub image: Option<crate::synth::Appearance>,
+    /// The fit's placement whose inverse put the subject in the fitted
+    /// map's frame (absent: the model's frame). `volume`'s quality and
+    /// Jacobians describe the push, in the model's frame; the structures'
+    /// volumes are those of the files written.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub placement: Option<crate::model::fit::PlacementRecord>,
 }
 
 /// A file-system friendly name of a diagnosis: `VSD+ToF` -> `VSD_ToF`.
@@ -277,6 +288,29 @@ pub struct Anatomy {
     pub jacobians: Vec<Option<JacobianReport>>,
     /// The pushed and untangled conforming mesh, when the template has one.
     pub conforming: Option<PushedConforming>,
+}
+
+impl Anatomy {
+    /// Moves every vertex by `to`, a similarity of positive scale (so
+    /// orientation, correspondence and every validation's outcome hold),
+    /// and refits the caps' planes to their moved facets. The push's
+    /// records (untangling, quality, Jacobians) stay those of the push.
+    pub fn move_by(&mut self, to: impl Fn([f64; 3]) -> [f64; 3] + Sync) {
+        use rayon::prelude::*;
+        let moved = |v: &mut Vec<[f64; 3]>| v.par_iter_mut().for_each(|p| *p = to(*p));
+        for s in &mut self.structures {
+            moved(&mut s.surface.vertices);
+            if let Some(v) = &mut s.volume {
+                moved(&mut v.vertices);
+            }
+        }
+        if let Some(c) = &mut self.conforming {
+            let mut vertices = c.mesh.volume.vertices.clone();
+            moved(&mut vertices);
+            c.mesh = c.mesh.with_vertices(vertices);
+            c.mesh.caps = crate::volume::conforming::caps::refit(&c.mesh);
+        }
+    }
 }
 
 /// A conforming template pushed through the flow and untangled.
@@ -454,6 +488,23 @@ pub fn anatomy_label_map(structures: &[StructureMesh], spacing_mm: f64) -> Resul
     rasterize(&merged, dims, affine)
 }
 
+/// The structures rasterised on a given grid (a fitted map's), its size
+/// checked before anything is allocated.
+pub fn label_map_on_grid(
+    structures: &[StructureMesh],
+    dims: [usize; 3],
+    affine: nalgebra::Matrix4<f64>,
+) -> Result<LabelMap> {
+    crate::labelmap::check_grid(dims, "the fitted map's grid", "placement.json")?;
+    let merged = TriMesh::merge(
+        &structures
+            .iter()
+            .map(|s| s.surface.clone())
+            .collect::<Vec<_>>(),
+    );
+    rasterize(&merged, dims, affine)
+}
+
 /// Generates, validates and writes one subject (see the module docs).
 pub fn generate_subject(
     model: &LoadedModel,
@@ -495,7 +546,10 @@ pub fn generate_subject_with_code(
     // Refused before the work, not only when the new folder is placed.
     own_subject_dir(&out.join(&name))?;
     let template = subject.template;
-    let anatomy = push_template(model, template, subject.code, opts.retetrahedralize)?;
+    let mut anatomy = push_template(model, template, subject.code, opts.retetrahedralize)?;
+    if let Some(p) = &opts.placement {
+        anatomy.move_by(|x| p.to_map(x));
+    }
     times.untangle_s = anatomy.conforming.as_ref().map_or(0.0, |c| c.untangle_s);
     times.flow_s = clock.elapsed().as_secs_f64() - times.untangle_s;
 
@@ -504,7 +558,10 @@ pub fn generate_subject_with_code(
     times.validate_s = t.elapsed().as_secs_f64();
 
     let t = Instant::now();
-    let map = anatomy_label_map(&anatomy.structures, opts.raster_spacing_mm)?;
+    let map = match &opts.placement {
+        Some(p) => label_map_on_grid(&anatomy.structures, p.map_dims, p.map_affine_matrix())?,
+        None => anatomy_label_map(&anatomy.structures, opts.raster_spacing_mm)?,
+    };
     times.rasterize_s = t.elapsed().as_secs_f64();
     let t = Instant::now();
     let topo = diagnose::analyse(&map, diagnose::DEFAULT_MIN_CONTACT_MM2);
@@ -546,6 +603,7 @@ pub fn generate_subject_with_code(
         run_key: opts.run_key.clone(),
         volume,
         image: image.as_ref().map(|i| i.appearance.clone()),
+        placement: opts.placement,
     };
     let written = Written {
         anatomy: &anatomy,

@@ -487,6 +487,35 @@ pub struct PlacementRecord {
 }
 
 impl PlacementRecord {
+    /// The [`PLACEMENT_FILE`] of a fit folder, checked: a positive finite
+    /// scale within [`SIZE_FACTOR_RANGE`], a finite translation and an
+    /// invertible affine.
+    pub fn read(path: &std::path::Path) -> Result<PlacementRecord> {
+        let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+        let r: PlacementRecord = serde_json::from_slice(&bytes)
+            .map_err(|e| Error::format(path, format!("not a placement record: {e}")))?;
+        let (lo, hi) = SIZE_FACTOR_RANGE;
+        let affine = r.map_affine_matrix();
+        let bad = if !(lo..=hi).contains(&r.scale) {
+            Some(format!("scale {} outside x{lo} to x{hi}", r.scale))
+        } else if r.translation_mm.iter().any(|t| !t.is_finite()) {
+            Some(format!("translation {:?} not finite", r.translation_mm))
+        } else if affine.iter().any(|x| !x.is_finite()) || affine.try_inverse().is_none() {
+            Some("the map's affine is not invertible".into())
+        } else {
+            None
+        };
+        match bad {
+            Some(why) => Err(Error::format(path, why)),
+            None => Ok(r),
+        }
+    }
+
+    /// [`Self::map_affine`] as a matrix.
+    pub fn map_affine_matrix(&self) -> nalgebra::Matrix4<f64> {
+        nalgebra::Matrix4::from_fn(|r, c| self.map_affine[r][c])
+    }
+
     /// A point of the map's frame in the model's.
     pub fn to_model(&self, p: [f64; 3]) -> [f64; 3] {
         std::array::from_fn(|a| self.scale * p[a] + self.translation_mm[a])

@@ -455,6 +455,16 @@ def option_cases():
     for name, args, why in cases:
         once = ["No such file or directory"] if name == "no-such-file" else []
         case(f"option-{name}", "options", args, 1, why, once=once, absent=absent.get(name, []))
+    # A fit's codes put the subject in the fitted map's frame, from the
+    # placement.json beside them; codes without one are refused, not meshed
+    # in the model's frame without a word.
+    put("fit-old/codes.safetensors", b"\0" * 16)
+    case("option-generate-codes-without-placement", "options",
+         ["generate", "--model", "{model}", "--type", "Normal", "--code", "file:{dir}/fit-old/codes.safetensors",
+          "-o", "{dir}/out/g9"], 1, ["codes.safetensors", "placement.json", "--model-frame"], absent=["out/g9"])
+    case("option-generate-model-frame-without-file", "options",
+         ["generate", "--model", "{model}", "--type", "Normal", "--model-frame", "-o", "{dir}/out/g10"], 1,
+         ["--model-frame", "file:"], absent=["out/g10"])
     case("option-generate-subject-unknown", "options", ["generate", "--model", "{model}", "--type", "Normal",
                                                          "--code", "subject:nobody", "-o", "{dir}/out/g8"], 1,
          ["nobody"], absent=["out/g8"])

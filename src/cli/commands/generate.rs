@@ -155,6 +155,10 @@ pub struct SubjectArgs {
     /// and affine; seeded by --seed and the subject's name): ct or random.
     #[arg(long, value_name = "MODE")]
     pub image: Option<crate::synth::ImageMode>,
+    /// With --code file:: write the subject in the model's frame and at its scale, not
+    /// on the fitted map's grid and in its frame (placement.json beside the codes).
+    #[arg(long)]
+    pub model_frame: bool,
 }
 
 impl SubjectArgs {
@@ -166,8 +170,17 @@ impl SubjectArgs {
             CodeSource::Prior { .. } => CodeSource::Prior { sigma: self.sigma },
             c => c,
         };
+        if self.model_frame && !matches!(code, CodeSource::File(_)) {
+            anyhow::bail!(
+                "--model-frame applies to --code file: only (other codes have no patient frame)"
+            );
+        }
+        let placement = code
+            .placement(self.model_frame)
+            .map_err(|e| anyhow::anyhow!("{e} (--model-frame)"))?;
         Ok(GenerateOptions {
             code,
+            placement,
             seed,
             raster_spacing_mm: self.raster_spacing,
             outputs: OutputOptions {
