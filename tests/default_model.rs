@@ -132,63 +132,65 @@ fn fit_refuses_a_map_with_an_empty_structure() {
 }
 
 /// Issue 4's check on the shipped model: the type template of every CHD
-/// type in its training data, turned into a label map as the template stage
-/// meshes it (128^3, argmax channel, background below 0.5, the largest
-/// component of each structure), is diagnosed as its own type.
+/// type in its training data, turned into the label map the template stage
+/// meshes (the default coarse-to-fine evaluation to 128^3, argmax channel,
+/// background below 0.5, the largest component of each structure), is
+/// diagnosed as its own type. The `type-template` command's full
+/// evaluation of one type (64^3) reads the same, through the binary.
 #[test]
 fn every_training_type_template_is_diagnosed_as_its_own_type() {
-    let config: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(Path::new(MODEL).join("config.json")).unwrap())
-            .unwrap();
-    let mut types: Vec<&str> = config["diagnoses"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|d| d.as_str().unwrap())
-        .collect();
-    types.sort();
-    types.dedup();
+    use chdmesh::base::anatomy::Diagnosis;
+    use chdmesh::generate::TemplateOptions;
+    let _rng = crate::util::torch_rng();
+    let m = chdmesh::model::checkpoint::load(Path::new(MODEL)).unwrap();
+    let mut names = m.config.diagnoses.clone();
+    names.sort();
+    names.dedup();
+    let types: Vec<Diagnosis> = names.iter().map(|t| t.parse().unwrap()).collect();
     assert!(
         types.len() >= 7,
         "the default cohort has 14 types in training: {types:?}"
     );
-    let tmp = tempfile::tempdir().unwrap();
+    let grid = TemplateOptions::default();
     let mut wrong = Vec::new();
     for t in &types {
-        let f = tmp.path().join(format!("{}.nii.gz", t.replace('+', "_")));
-        let f = f.to_str().unwrap();
-        let o = chdmesh(&[
-            "type-template",
-            "--model",
-            MODEL,
-            "--type",
+        let mut map = chdmesh::model::template::type_template_refined(
+            &m.model,
+            &m.config.mapping,
             t,
-            "-o",
-            f,
-            "--size",
-            "128",
-            "--largest-component",
-        ]);
-        assert!(
-            o.status.success(),
-            "{t}: {}",
-            String::from_utf8_lossy(&o.stderr)
-        );
-        let o = chdmesh(&["diagnose", f, "--json"]);
-        assert!(
-            o.status.success(),
-            "{t}: {}",
-            String::from_utf8_lossy(&o.stderr)
-        );
-        let got: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
-        let got = got["diagnosis"].as_str().unwrap().to_string();
-        if chdmesh(&["diagnose", f, "--expect", t]).status.code() != Some(0) {
-            wrong.push(format!("{t} read as {got}"));
+            grid.coarse,
+            grid.levels,
+        )
+        .map;
+        diagnose::keep_largest_components(&mut map);
+        let r = diagnose::analyse(&map, diagnose::DEFAULT_MIN_CONTACT_MM2);
+        if !r.is(t) {
+            wrong.push(format!("{t} read as {}", r.reading()));
         }
     }
     assert!(
         wrong.is_empty(),
         "type templates diagnosed as another type: {wrong:?}"
+    );
+    let tmp = tempfile::tempdir().unwrap();
+    let f = tmp.path().join("VSD_ToF.nii.gz");
+    let f = f.to_str().unwrap();
+    let args = [
+        "--type",
+        "VSD+ToF",
+        "-o",
+        f,
+        "--size",
+        "128",
+        "--largest-component",
+    ];
+    chdmesh_ok(&[&["type-template", "--model", MODEL][..], &args[..]].concat());
+    let o = chdmesh(&["diagnose", f, "--expect", "VSD+ToF"]);
+    assert_eq!(
+        o.status.code(),
+        Some(0),
+        "{}",
+        String::from_utf8_lossy(&o.stdout)
     );
 }
 

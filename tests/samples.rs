@@ -120,6 +120,24 @@ fn distance_transform_equals_brute_force_on_anisotropic_random_blobs() {
                 all[s.index()],
                 "seed {seed} {s}: single and batched fields differ"
             );
+            // The band: the outside distance where it is at most max_mm, bit for bit.
+            let present = map.count(s) > 0;
+            for max_mm in [0.5, 2.0, 4.0] {
+                let band = chdmesh::labelmap::distance::distance_within(&map, s, max_mm);
+                for v in 0..map.len() {
+                    let e = expected[v].max(0.0);
+                    let want = if present && f64::from(e) <= max_mm {
+                        e
+                    } else {
+                        f32::INFINITY
+                    };
+                    assert_eq!(
+                        band[v].to_bits(),
+                        want.to_bits(),
+                        "seed {seed} {s} voxel {v} within {max_mm}"
+                    );
+                }
+            }
             for v in 0..map.len() {
                 assert_eq!(
                     got[v].to_bits(),

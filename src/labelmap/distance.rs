@@ -330,6 +330,51 @@ pub fn signed_distance(map: &LabelMap, s: Structure) -> Vec<f32> {
     sdf
 }
 
+/// Distance (mm) from every voxel centre to the nearest voxel of `s`, as
+/// [`signed_distance`] gives it outside `s` (0 on `s`), but only where it
+/// is at most `max_mm`: the transform runs on the structure's bounding box
+/// grown by `max_mm` (every site lies in it, so it is exact there), and
+/// voxels beyond it are infinite. For a band around a structure at a
+/// fraction of a whole-grid transform's cost; infinite everywhere if `s`
+/// is absent.
+pub fn distance_within(map: &LabelMap, s: Structure, max_mm: f64) -> Vec<f32> {
+    let label = s.label();
+    let dims = map.dims;
+    let spacing = map.spacing();
+    let [nx, ny, _] = dims;
+    let mut out = vec![f32::INFINITY; map.data.len()];
+    let Some(bbox) = bounding_box(map, label) else {
+        return out;
+    };
+    let margin: [usize; 3] = std::array::from_fn(|a| (max_mm / spacing[a]).ceil() as usize + 1);
+    let lo: [usize; 3] = std::array::from_fn(|a| bbox.lo[a].saturating_sub(margin[a]));
+    let band = Region {
+        lo,
+        len: std::array::from_fn(|a| (bbox.lo[a] + bbox.len[a] + margin[a]).min(dims[a]) - lo[a]),
+    };
+    let sites = Region {
+        lo: std::array::from_fn(|a| bbox.lo[a] - lo[a]),
+        len: bbox.len,
+    };
+    let sq = squared_edt(&map.data, dims, band, sites, spacing, |l| l == label);
+    let [bx, _, bz] = band.len;
+    out.par_chunks_mut(nx * ny)
+        .enumerate()
+        .filter(|(k, _)| (band.lo[2]..band.lo[2] + band.len[2]).contains(k))
+        .for_each(|(k, slab)| {
+            let p = k - band.lo[2];
+            for q in 0..band.len[1] {
+                for r in 0..bx {
+                    let d = sq[r + bx * (p + bz * q)];
+                    if d.is_finite() && d.sqrt() <= max_mm {
+                        slab[(band.lo[0] + r) + nx * (band.lo[1] + q)] = d.sqrt() as f32;
+                    }
+                }
+            }
+        });
+    out
+}
+
 /// [`signed_distance`] for all seven structures, in [`Structure::ALL`]
 /// order, computed in parallel.
 pub fn signed_distances(map: &LabelMap) -> [Vec<f32>; Structure::COUNT] {

@@ -295,7 +295,7 @@ fn widen_unintended_gaps(map: &mut LabelMap, allowed: &BTreeSet<(u8, u8)>) {
         if losers.is_empty() || map.count(s) == 0 {
             continue;
         }
-        let d = crate::labelmap::distance::signed_distance(map, s);
+        let d = crate::labelmap::distance::distance_within(map, s, MIN_POOL_GAP_MM as f64);
         let ventricles = [Structure::LV.label(), Structure::RV.label()];
         for (v, l) in map.data.iter_mut().enumerate() {
             if losers.contains(l) && d[v] <= MIN_POOL_GAP_MM {
