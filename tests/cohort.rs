@@ -16,9 +16,11 @@ fn write_config(dir: &Path, out: &str, types: &[(&str, usize)], extra: &str) -> 
     for (t, n) in types {
         s.push_str(&format!("[[types]]\ntype = \"{t}\"\nn = {n}\n\n"));
     }
+    // The templates cache the other tests of the shipped model share: a
+    // template is built once per run, whichever test needs it first.
     s.push_str(&format!(
         "[template]\ncache = \"{}\"\n\n",
-        dir.join("cache").display()
+        concat!(env!("CARGO_MANIFEST_DIR"), "/target/conforming-cache")
     ));
     s.push_str(extra);
     let p = dir.join(format!("{out}.toml"));
@@ -289,11 +291,13 @@ fn table4_is_the_share_of_intersected_faces_per_structure() {
                 name: "LV".into(),
                 faces: lv.0,
                 intersected_faces: lv.1,
+                genus: Some(0),
             },
             StructureFaces {
                 name: "PA".into(),
                 faces: pa.0,
                 intersected_faces: pa.1,
+                genus: Some(0),
             },
         ];
         r
@@ -322,5 +326,23 @@ fn table4_is_the_share_of_intersected_faces_per_structure() {
     assert_eq!(
         line("all"),
         "| all | 3 | 0.25 % | - | - | - | - | - | 0.20 % |"
+    );
+    // The type table's last column: the largest myocardial genus per type.
+    let mut riddled = rows.clone();
+    riddled[1].structures.push(StructureFaces {
+        name: "Myo".into(),
+        faces: 500,
+        intersected_faces: 0,
+        genus: Some(19),
+    });
+    let types = cohort::manifest::type_table(&riddled);
+    let genus = |t: &str| {
+        let l = types.lines().find(|l| l.starts_with(t)).unwrap();
+        l.split_whitespace().last().unwrap().to_string()
+    };
+    assert_eq!(
+        (genus("Normal "), genus("VSD ")),
+        ("19".into(), "-".into()),
+        "{types}"
     );
 }

@@ -59,6 +59,10 @@ pub struct StructureFaces {
     pub name: String,
     pub faces: usize,
     pub intersected_faces: usize,
+    /// The surface's genus (a wall's holes); absent in manifests older
+    /// than this field and for a surface that is not a closed manifold.
+    #[serde(default)]
+    pub genus: Option<u32>,
 }
 
 /// Smallest finite value of `of` over the record's structures (a value
@@ -116,6 +120,7 @@ impl ManifestRow {
                     name: s.name.clone(),
                     faces: s.faces,
                     intersected_faces: s.intersected_faces,
+                    genus: s.genus,
                 })
                 .collect(),
             files: record
@@ -316,8 +321,8 @@ fn types_in_order(rows: &[ManifestRow]) -> Vec<Diagnosis> {
 pub fn type_table(rows: &[ManifestRow]) -> String {
     let types = types_in_order(rows);
     let mut s = format!(
-        "{:<16} {:>4} {:>7} {:>10} {:>9} {:>15} {:>9}\n",
-        "type", "n", "passed", "diagnosed", "inverted", "max pairs/str.", "min J"
+        "{:<16} {:>4} {:>7} {:>10} {:>9} {:>15} {:>9} {:>14}\n",
+        "type", "n", "passed", "diagnosed", "inverted", "max pairs/str.", "min J", "max Myo genus"
     );
     for t in types {
         let rs: Vec<&ManifestRow> = rows.iter().filter(|r| r.type_ == t).collect();
@@ -329,8 +334,16 @@ pub fn type_table(rows: &[ManifestRow]) -> String {
             .iter()
             .filter_map(|r| r.min_flow_jacobian)
             .fold(f64::INFINITY, f64::min);
+        // A myocardium without holes has genus 0 (the wall a perforated
+        // free wall would make riddled); "-" where no genus is known.
+        let genus = rs
+            .iter()
+            .flat_map(|r| r.structures.iter().filter(|s| s.name == "Myo"))
+            .filter_map(|s| s.genus)
+            .max()
+            .map_or("-".to_string(), |g| g.to_string());
         s.push_str(&format!(
-            "{t:<16} {n:>4} {:>7} {:>9.0}% {:>9} {max_pairs:>15} {min_j:>9.3}\n",
+            "{t:<16} {n:>4} {:>7} {:>9.0}% {:>9} {max_pairs:>15} {min_j:>9.3} {genus:>14}\n",
             count(&|r| r.passed),
             100.0 * count(&|r| r.diagnosis_matches) as f64 / n as f64,
             count(&|r| r.inverted_tets > 0),

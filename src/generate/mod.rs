@@ -186,6 +186,11 @@ pub struct StructureRecord {
     #[serde(default)]
     pub intersected_faces: usize,
     pub closed_manifold: bool,
+    /// The surface's genus ([`validate::StructureReport::genus`]): 0 for a
+    /// wall without holes; absent for records older than this field or a
+    /// surface that is not a closed manifold.
+    #[serde(default)]
+    pub genus: Option<u32>,
     #[serde(deserialize_with = "crate::base::json::f64_or_null")]
     pub volume_ml: f64,
     pub jacobian: Option<JacobianReport>,
@@ -706,6 +711,7 @@ fn structure_records(
             intersecting_pairs: sr.intersecting_pairs,
             intersected_faces: sr.faces_involved,
             closed_manifold: sr.closed && sr.edge_manifold && sr.consistently_oriented,
+            genus: sr.genus(),
             volume_ml: sr.volume_ml,
             jacobian: jac.clone(),
             quality: Some(quality::quality_stats(&v.vertices, &v.tets)),

@@ -92,6 +92,17 @@ pub struct StructureReport {
     pub errors: Vec<String>,
 }
 
+impl StructureReport {
+    /// The surface's genus (summed over its components, `(2 c - chi) / 2`):
+    /// 0 for a structure bounded by spheres; a perforated wall adds one per
+    /// hole. `None` unless the surface is closed and edge-manifold.
+    pub fn genus(&self) -> Option<u32> {
+        let twice = 2 * self.components as i64 - self.euler_characteristic;
+        (self.closed && self.edge_manifold && twice >= 0 && twice % 2 == 0)
+            .then_some((twice / 2) as u32)
+    }
+}
+
 #[derive(Clone, Debug, Serialize, serde::Deserialize)]
 pub struct PairReport {
     pub a: String,
