@@ -537,6 +537,29 @@ pub struct Subject<'a> {
     pub name: &'a str,
 }
 
+/// The subject's anatomy: its template pushed by its code, in the fitted
+/// map's frame when the options have a placement.
+fn pushed_subject(
+    model: &LoadedModel,
+    subject: &Subject,
+    opts: &GenerateOptions,
+) -> Result<Anatomy> {
+    let mut anatomy = push_template(model, subject.template, subject.code, opts.retetrahedralize)?;
+    if let Some(p) = &opts.placement {
+        anatomy.move_by(|x| p.to_map(x));
+    }
+    Ok(anatomy)
+}
+
+/// The subject's rasterised label map: on the fitted map's grid when the
+/// options have a placement, else on a grid of `raster_spacing_mm` around it.
+fn subject_label_map(anatomy: &Anatomy, opts: &GenerateOptions) -> Result<LabelMap> {
+    match &opts.placement {
+        Some(p) => label_map_on_grid(&anatomy.structures, p.map_dims, p.map_affine_matrix()),
+        None => anatomy_label_map(&anatomy.structures, opts.raster_spacing_mm),
+    }
+}
+
 /// [`generate_subject`] with a given shape code, written to
 /// `<out>/<subject.name>/`.
 pub fn generate_subject_with_code(
@@ -551,10 +574,7 @@ pub fn generate_subject_with_code(
     // Refused before the work, not only when the new folder is placed.
     own_subject_dir(&out.join(&name))?;
     let template = subject.template;
-    let mut anatomy = push_template(model, template, subject.code, opts.retetrahedralize)?;
-    if let Some(p) = &opts.placement {
-        anatomy.move_by(|x| p.to_map(x));
-    }
+    let anatomy = pushed_subject(model, subject, opts)?;
     times.untangle_s = anatomy.conforming.as_ref().map_or(0.0, |c| c.untangle_s);
     times.flow_s = clock.elapsed().as_secs_f64() - times.untangle_s;
 
@@ -563,10 +583,7 @@ pub fn generate_subject_with_code(
     times.validate_s = t.elapsed().as_secs_f64();
 
     let t = Instant::now();
-    let map = match &opts.placement {
-        Some(p) => label_map_on_grid(&anatomy.structures, p.map_dims, p.map_affine_matrix())?,
-        None => anatomy_label_map(&anatomy.structures, opts.raster_spacing_mm)?,
-    };
+    let map = subject_label_map(&anatomy, opts)?;
     times.rasterize_s = t.elapsed().as_secs_f64();
     let t = Instant::now();
     let topo = diagnose::analyse(&map, diagnose::DEFAULT_MIN_CONTACT_MM2);
