@@ -53,8 +53,8 @@ pub enum ExistingDir<'a> {
     /// moved aside to `.old-<name>`, the new one renamed into place, then the
     /// old one removed (it is put back if the rename fails).
     Replace { check: Option<DirCheck<'a>> },
-    /// Several processes may write the same folder at once: the temporary
-    /// folder is per process, and if the rename fails while `complete(dir)`
+    /// Several processes or threads may write the same folder at once: the
+    /// temporary folder is per writer, and if the rename fails while `complete(dir)`
     /// holds, another writer won: theirs is kept, ours dropped, no error.
     KeepIfComplete(&'a dyn Fn(&Path) -> bool),
 }
@@ -62,7 +62,7 @@ pub enum ExistingDir<'a> {
 /// Writes the folder `dir` as a whole: creates its parent, runs `write` on a
 /// fresh temporary sibling folder, then moves the result into place as
 /// `existing` says. The temporary folder is `.tmp-<name>` (so the next run
-/// clears what a killed one left), or `.tmp-<pid>-<name>` for
+/// clears what a killed one left), or `.tmp-<pid>-<n>-<name>` for
 /// [`ExistingDir::KeepIfComplete`]. On any error it is removed and `dir` is
 /// left as it was.
 pub fn write_dir_atomically<T>(
@@ -71,7 +71,14 @@ pub fn write_dir_atomically<T>(
     write: impl FnOnce(&Path) -> Result<T>,
 ) -> Result<T> {
     let tmp = match existing {
-        ExistingDir::KeepIfComplete(_) => sibling(dir, &format!(".tmp-{}-", std::process::id()))?,
+        ExistingDir::KeepIfComplete(_) => {
+            // Per process and per call: threads of one process may write
+            // the same folder at once too (a sweep's templates beside a
+            // test's).
+            static WRITER: AtomicU64 = AtomicU64::new(0);
+            let n = WRITER.fetch_add(1, Ordering::Relaxed);
+            sibling(dir, &format!(".tmp-{}-{n}-", std::process::id()))?
+        }
         _ => sibling(dir, ".tmp-")?,
     };
     if let Some(parent) = tmp.parent().filter(|p| !p.as_os_str().is_empty()) {
@@ -231,4 +238,42 @@ pub fn refuse_input_as_output(inputs: &[&Path], output: &Path) -> Result<()> {
         }
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Eight threads of one process writing the same cache folder at once
+    /// (slowly, so they overlap): every one succeeds, the folder is one
+    /// writer's whole content, and no temporary folder is left.
+    #[test]
+    fn threads_writing_one_folder_keep_one_complete_copy() {
+        let root = tempfile::tempdir().unwrap();
+        let dir = root.path().join("entry");
+        let complete = |d: &Path| d.join("b").is_file();
+        std::thread::scope(|s| {
+            for t in 0..8u8 {
+                let dir = &dir;
+                s.spawn(move || {
+                    write_dir_atomically(dir, ExistingDir::KeepIfComplete(&complete), |tmp| {
+                        write_atomic(&tmp.join("a"), &[t])?;
+                        std::thread::sleep(std::time::Duration::from_millis(20));
+                        write_atomic(&tmp.join("b"), &[t])
+                    })
+                    .unwrap()
+                });
+            }
+        });
+        let (a, b) = (
+            fs::read(dir.join("a")).unwrap(),
+            fs::read(dir.join("b")).unwrap(),
+        );
+        assert_eq!(a, b, "one writer's files");
+        let left: Vec<_> = fs::read_dir(root.path())
+            .unwrap()
+            .map(|e| e.unwrap().file_name())
+            .collect();
+        assert_eq!(left, vec![std::ffi::OsString::from("entry")]);
+    }
 }
