@@ -809,12 +809,17 @@ fn fitting_does_not_depend_on_the_hearts_size() {
         &|_| {},
     )
     .err()
-    .expect("a heart 50 times too small is refused")
-    .to_string();
-    assert!(
-        e.contains("x0.2 to x5") && e.contains("voxel spacing"),
-        "{e}"
-    );
+    .expect("a heart 50 times too small is refused");
+    match e {
+        chdmesh::Error::ScaleOutOfReach { needed, range, .. } => {
+            let expected = fits[0].1 / 0.02;
+            assert!(
+                (needed / expected - 1.0).abs() < 1e-9 && needed > range.1,
+                "{needed} {range:?}"
+            )
+        }
+        other => panic!("expected ScaleOutOfReach, got {other}"),
+    }
     assert!(!tmp.path().join("tiny").exists());
 }
 

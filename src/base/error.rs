@@ -31,6 +31,23 @@ pub enum Error {
         range: (f64, f64),
         unit: &'static str,
     },
+    /// A map whose heart the similarity placement would have to scale
+    /// beyond its range to the model's type template (a wrong voxel
+    /// spacing, most likely). Volumes in mL.
+    #[error(
+        "the map's heart ({have_ml:.1} mL) would need scaling by x{needed:.3} to the model's \
+         {diagnosis} template ({want_ml:.1} mL), outside the x{} to x{} that similarity placement \
+         allows (a neonate's heart to an adult's dilated one): check the map's voxel spacing",
+        range.0,
+        range.1
+    )]
+    ScaleOutOfReach {
+        have_ml: f64,
+        want_ml: f64,
+        needed: f64,
+        range: (f64, f64),
+        diagnosis: String,
+    },
     /// The flow pushed points far outside the model's cube (in half
     /// extents from its centre): the checkpoint or the code is broken.
     #[error(

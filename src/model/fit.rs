@@ -575,13 +575,13 @@ fn size_to_template(model: &LoadedModel, map: &LabelMap, diagnosis: &Diagnosis) 
     let factor = (want / have).cbrt();
     let (lo, hi) = SIZE_FACTOR_RANGE;
     if !(lo..=hi).contains(&factor) {
-        return Err(Error::Invalid(format!(
-            "the map's heart ({:.1} mL) would need scaling by x{factor:.3} to the model's {diagnosis} \
-             template ({:.1} mL), outside the x{lo} to x{hi} that similarity placement allows \
-             (a neonate's heart to an adult's dilated one): check the map's voxel spacing",
-            have / 1000.0,
-            want / 1000.0
-        )));
+        return Err(Error::ScaleOutOfReach {
+            have_ml: have / 1000.0,
+            want_ml: want / 1000.0,
+            needed: factor,
+            range: SIZE_FACTOR_RANGE,
+            diagnosis: diagnosis.to_string(),
+        });
     }
     Ok(factor)
 }
