@@ -303,3 +303,65 @@ fn cube_flow(
         .map(|c| [c[0], c[1], c[2]])
         .collect()
 }
+
+/// `fit --mesh` fits a map and writes its patient-specific mesh in one
+/// command: `OUT/mesh/Normal_0000/` with the exports asked for, its label
+/// map on the fitted map's grid and the fit's placement in its record. An
+/// export flag without `--mesh` is refused before any work.
+#[test]
+fn fit_with_mesh_writes_the_patients_mesh_in_its_frame() {
+    let tmp = tempfile::tempdir().unwrap();
+    let map = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/assets/anatomy/wh-1.25mm.nii.gz"
+    );
+    let cache = concat!(env!("CARGO_MANIFEST_DIR"), "/target/conforming-cache");
+    let out = tmp.path().join("fit");
+    let o = out.to_str().unwrap();
+    let fit = |extra: &[&str]| {
+        let mut args = vec![
+            "fit",
+            "--model",
+            MODEL,
+            map,
+            "--diagnosis",
+            "Normal",
+            "-o",
+            o,
+            "--iterations",
+            "3",
+            "--points",
+            "512",
+            "--cache",
+            cache,
+        ];
+        args.extend_from_slice(extra);
+        chdmesh(&args)
+    };
+    let refused = fit(&["--svmp"]);
+    assert_eq!(refused.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&refused.stderr).contains("--mesh"));
+    assert!(!out.exists(), "refused before any work");
+    let done = fit(&["--mesh", "--svmp"]);
+    assert!(
+        done.status.success(),
+        "{}",
+        String::from_utf8_lossy(&done.stderr)
+    );
+    let subject = out.join("mesh/Normal_0000");
+    for f in ["labels.nii.gz", "record.json", "volume.vtu", "svmp"] {
+        assert!(subject.join(f).exists(), "{f} missing");
+    }
+    let labels =
+        nifti::read_label_map(&subject.join("labels.nii.gz"), LabelConvention::ImageChd).unwrap();
+    let input = nifti::read_label_map(Path::new(map), LabelConvention::ImageChd).unwrap();
+    assert_eq!(labels.dims, input.dims);
+    assert!((labels.affine - input.affine).abs().max() < 1e-4);
+    let record: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(subject.join("record.json")).unwrap()).unwrap();
+    assert!(
+        record["placement"]["scale"].as_f64().unwrap() > 0.0,
+        "{}",
+        record["placement"]
+    );
+}

@@ -21,6 +21,42 @@ impl LabelsArg {
     }
 }
 
+/// The solver exports `mesh`, `generate`, `interpolate` and `fit --mesh`
+/// take, one set of flags (sweeps: the `[outputs]` keys of the same names).
+#[derive(Args, Clone, Debug, Default)]
+pub struct ExportArgs {
+    /// Also write one binary STL per structure.
+    #[arg(long)]
+    pub stl: bool,
+    /// Also write the svMultiPhysics mesh-complete layout per structure.
+    #[arg(long)]
+    pub svmp: bool,
+    /// Also write `mesh.msh` (Gmsh 4.1, physical groups by structure and
+    /// patch; conforming volumes).
+    #[arg(long)]
+    pub gmsh: bool,
+    /// Also write rule-based fibres on the myocardium (`fibres.vtu`, and
+    /// `FIB_DIR` files under `svmp/solid/` with --svmp; conforming volumes).
+    #[arg(long)]
+    pub fibres: bool,
+    /// Also write openCARP files (`opencarp/`: .pts in um, .elem, .lon,
+    /// .surf per patch, apex.vtx; computes the fibres; conforming volumes).
+    #[arg(long)]
+    pub opencarp: bool,
+}
+
+impl ExportArgs {
+    pub fn outputs(&self) -> crate::mesh::io::OutputOptions {
+        crate::mesh::io::OutputOptions {
+            stl: self.stl,
+            svmp: self.svmp,
+            gmsh: self.gmsh,
+            opencarp: self.opencarp,
+            fibres: self.fibres,
+        }
+    }
+}
+
 /// The flag of each library option name a command takes under another
 /// name (an options field or a sweep key); the others are the flag's own.
 const FLAGS: &[(&str, &str)] = &[

@@ -126,24 +126,8 @@ pub struct SubjectArgs {
     /// Voxel size of each subject's rasterised label map (mm).
     #[arg(long, default_value_t = 1.25)]
     pub raster_spacing: f64,
-    /// Also write one binary STL per structure.
-    #[arg(long)]
-    pub stl: bool,
-    /// Also write the svMultiPhysics mesh-complete layout per structure.
-    #[arg(long)]
-    pub svmp: bool,
-    /// Also write `mesh.msh` (Gmsh 4.1, physical groups by structure and
-    /// patch; conforming volumes).
-    #[arg(long)]
-    pub gmsh: bool,
-    /// Also write rule-based fibres on the myocardium (`fibres.vtu`, and
-    /// `FIB_DIR` files under `svmp/solid/` with --svmp; conforming volumes).
-    #[arg(long)]
-    pub fibres: bool,
-    /// Also write openCARP files (`opencarp/`: .pts in um, .elem, .lon,
-    /// .surf per patch, apex.vtx; computes the fibres; conforming volumes).
-    #[arg(long)]
-    pub opencarp: bool,
+    #[command(flatten)]
+    pub exports: crate::cli::args::ExportArgs,
     /// Fail subjects whose pushed volume has an inverted tet.
     #[arg(long)]
     pub reject_inverted: bool,
@@ -183,13 +167,7 @@ impl SubjectArgs {
             placement,
             seed,
             raster_spacing_mm: self.raster_spacing,
-            outputs: OutputOptions {
-                stl: self.stl,
-                svmp: self.svmp,
-                gmsh: self.gmsh,
-                opencarp: self.opencarp,
-                fibres: self.fibres,
-            },
+            outputs: self.exports.outputs(),
             reject_inverted: self.reject_inverted,
             retetrahedralize: self.retetrahedralize,
             image: self.image,
@@ -479,6 +457,49 @@ pub struct FitArgs {
     /// written on the map's own grid either way, and placement.json records the placement).
     #[arg(long, value_enum, default_value_t = crate::model::fit::Placement::default())]
     pub placement: crate::model::fit::Placement,
+    /// Also write the fitted heart's patient-specific mesh into OUT/mesh/: its type's
+    /// template pushed by the fitted codes, in the map's frame and on its grid (what
+    /// `generate --code file:OUT/codes.safetensors` writes), with the exports asked for.
+    #[arg(long)]
+    pub mesh: bool,
+    #[command(flatten)]
+    pub exports: crate::cli::args::ExportArgs,
+    /// Template cache folder for --mesh (default: generate's).
+    #[arg(long)]
+    pub cache: Option<PathBuf>,
+}
+
+impl FitArgs {
+    /// The `generate` run of `--mesh`: one subject of the fitted type from the
+    /// fit's codes, with the template stage's defaults, into `OUT/mesh`.
+    fn mesh_run(&self) -> GenerateArgs {
+        let codes = self.out.join(crate::model::fit::FOLDER_FILES[0]);
+        GenerateArgs {
+            template: TemplateArgs {
+                model: self.model.clone(),
+                coarse: 32,
+                levels: 2,
+                target_edge: 2.0,
+                volume: crate::volume::conforming::VolumeKind::Conforming,
+                cache: self.cache.clone(),
+            },
+            types: vec![self.diagnosis],
+            n: 1,
+            seed: 0,
+            first: 0,
+            out: self.out.join("mesh"),
+            subject: SubjectArgs {
+                code: CodeSource::File(codes),
+                sigma: 1.0,
+                raster_spacing: 1.25,
+                exports: self.exports.clone(),
+                reject_inverted: false,
+                retetrahedralize: false,
+                image: None,
+                model_frame: false,
+            },
+        }
+    }
 }
 
 pub fn run_fit(a: FitArgs) -> Result<ExitCode> {
@@ -492,6 +513,20 @@ pub fn run_fit(a: FitArgs) -> Result<ExitCode> {
         seed: a.seed,
     };
     opts.check()?;
+    let exports = a.exports.outputs();
+    if !a.mesh && exports != Default::default() {
+        bail!("the export flags of fit apply to its mesh: add --mesh");
+    }
+    crate::volume::check_exports(
+        &exports,
+        Some(crate::volume::conforming::VolumeKind::Conforming),
+    )
+    .map_err(in_flags)?;
+    if a.mesh {
+        // Refused now, not after the fit.
+        let run = a.mesh_run();
+        generate::own_subject_dir(&run.out.join(generate::subject_name(&a.diagnosis, 0)))?;
+    }
     let map = crate::labelmap::nifti::read_label_map(&a.file, a.labels)?;
     let m = checkpoint::load(&a.model)?;
     let every = (opts.iterations / 10).max(1);
@@ -532,5 +567,8 @@ pub fn run_fit(a: FitArgs) -> Result<ExitCode> {
         a.out.display(),
         fit::FOLDER_FILES.join(", ")
     );
+    if a.mesh {
+        return run_generate(a.mesh_run());
+    }
     Ok(ExitCode::SUCCESS)
 }

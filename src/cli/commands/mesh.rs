@@ -42,24 +42,8 @@ pub(crate) struct MeshArgs {
     /// Surfaces only (per-structure surfaces, no volume meshes).
     #[arg(long)]
     no_volume: bool,
-    /// Also write one binary STL per structure.
-    #[arg(long)]
-    stl: bool,
-    /// Also write the svMultiPhysics mesh-complete layout per structure.
-    #[arg(long)]
-    svmp: bool,
-    /// Also write `mesh.msh` (Gmsh 4.1, physical groups by structure and
-    /// patch; conforming volumes).
-    #[arg(long)]
-    gmsh: bool,
-    /// Also write rule-based fibres on the myocardium (`fibres.vtu`, and
-    /// `FIB_DIR` files under `svmp/solid/` with --svmp; conforming volumes).
-    #[arg(long)]
-    fibres: bool,
-    /// Also write openCARP files (`opencarp/`: .pts in um, .elem, .lon,
-    /// .surf per patch, apex.vtx; computes the fibres; conforming volumes).
-    #[arg(long)]
-    opencarp: bool,
+    #[command(flatten)]
+    exports: crate::cli::args::ExportArgs,
     /// Mesh a map that `diagnose` calls "not a heart" (a structure absent or
     /// degenerate) anyway; report.json and info.json say what it lacks.
     #[arg(long)]
@@ -100,13 +84,7 @@ impl MeshArgs {
     }
 
     fn outputs(&self) -> mesh::io::OutputOptions {
-        mesh::io::OutputOptions {
-            stl: self.stl,
-            svmp: self.svmp,
-            gmsh: self.gmsh,
-            opencarp: self.opencarp,
-            fibres: self.fibres,
-        }
+        self.exports.outputs()
     }
 
     /// The heart gate: what the map lacks (empty for a heart), or `None`

@@ -49,7 +49,7 @@ mod vtk_write;
 pub use stl::write_stl;
 
 /// Which optional files a mesh is also written as.
-#[derive(Clone, Debug, Default)]
+#[derive(Clone, Debug, Default, PartialEq)]
 pub struct OutputOptions {
     /// One binary STL per structure.
     pub stl: bool,
