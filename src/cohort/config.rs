@@ -19,6 +19,22 @@ use crate::volume::per_structure::MeshingOptions;
 /// memory, a few kB each).
 pub use crate::generate::MAX_SUBJECTS;
 
+/// Config keys (`table.key` for a table's) that decide no subject's files,
+/// left out of [`SweepConfig::run_key`]: where the sweep and its template
+/// cache live, how many run at once, which types (a subject's folder name
+/// holds its type and index), the gates (they judge, not make), and the
+/// contact sheet (a sweep-level picture).
+pub const NOT_IN_RUN_KEY: &[&str] = &[
+    "model",
+    "out",
+    "threads",
+    "types",
+    "gates",
+    "template.cache",
+    "outputs.contact_sheet",
+    "outputs.contact_sheet_columns",
+];
+
 #[derive(Deserialize, Serialize, Clone, Debug, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct SweepConfig {
@@ -290,42 +306,87 @@ impl SweepConfig {
     }
 
     /// SHA-256 of everything that decides a subject's files besides its type
-    /// and index (which its folder name holds): the model, the codes, the
-    /// template and output options. Gates, threads and shards are not in
-    /// it: changing a gate re-judges finished subjects without redoing them.
+    /// and index (which its folder name holds): the config as serialised,
+    /// less [`NOT_IN_RUN_KEY`], with the model's fingerprint for its path,
+    /// the template options as the library resolves them (defaults the
+    /// config does not name included) and the fit's placement of a `file:`
+    /// code. A new config field is in the key unless it is listed there, so
+    /// none can be forgotten; changing a gate re-judges finished subjects
+    /// without redoing them.
     pub fn run_key(
         &self,
         model_fingerprint: &str,
         placement: Option<&crate::model::fit::PlacementRecord>,
     ) -> String {
-        let o = &self.outputs;
-        let mut text = format!(
-            "chdmesh-sweep-v1\nmodel={model_fingerprint}\nseed={}\ncode={}\ntemplate={}\nstl={} svmp={} raster={} retet={}\n",
-            self.seed,
-            self.code_source().describe(),
-            self.template_options().key_text(),
-            o.stl,
-            o.svmp,
-            o.raster_spacing_mm,
-            o.retetrahedralize
-        );
-        // Only when set, so the keys of sweeps without them stay as they were.
-        for (set, name) in [
-            (o.gmsh, "gmsh"),
-            (o.opencarp, "opencarp"),
-            (o.fibres, "fibres"),
-        ] {
-            if set {
-                text.push_str(&format!("{name}=true\n"));
+        let mut config = serde_json::to_value(self).expect("a sweep config serialises");
+        for path in NOT_IN_RUN_KEY {
+            let (parent, key) = match path.split_once('.') {
+                Some((table, key)) => (config.get_mut(table), key),
+                None => (Some(&mut config), *path),
+            };
+            if let Some(serde_json::Value::Object(m)) = parent {
+                m.remove(key);
             }
         }
-        if let Some(mode) = o.image {
-            text.push_str(&format!("image={mode}\n"));
-        }
-        if let Some(p) = placement {
-            let json = serde_json::to_string(p).expect("a placement serialises");
-            text.push_str(&format!("placement={json}\n"));
-        }
+        let key = serde_json::json!({
+            "config": config,
+            "model_fingerprint": model_fingerprint,
+            "template_options": self.template_options().key_text(),
+            "placement": placement,
+        });
+        let text = format!("chdmesh-sweep-v2\n{key}");
         format!("{:x}", Sha256::digest(text.as_bytes()))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn config(extra: &str) -> SweepConfig {
+        let text =
+            format!("model = \"m\"\nout = \"o\"\n{extra}\n[[types]]\ntype = \"Normal\"\nn = 1\n");
+        toml::from_str(&text).unwrap()
+    }
+
+    /// Every setting that decides a subject's files changes the run key;
+    /// the ones listed in NOT_IN_RUN_KEY do not.
+    #[test]
+    fn the_run_key_holds_every_setting_that_makes_files() {
+        let base = config("").run_key("fp", None);
+        assert_eq!(base, config("").run_key("fp", None), "deterministic");
+        assert_ne!(base, config("").run_key("other model", None));
+        for changed in [
+            "seed = 1",
+            "code = \"prior\"",
+            "sigma = 0.5",
+            "[template]\ncoarse = 16",
+            "[template]\nlevels = 1",
+            "[template]\ntarget_edge_mm = 3.0",
+            "[template]\nvolume = \"per-structure\"",
+            "[outputs]\nstl = true",
+            "[outputs]\nsvmp = true",
+            "[outputs]\ngmsh = true",
+            "[outputs]\nopencarp = true",
+            "[outputs]\nfibres = true",
+            "[outputs]\nraster_spacing_mm = 2.0",
+            "[outputs]\nretetrahedralize = true",
+            "[outputs]\nimage = \"ct\"",
+        ] {
+            assert_ne!(config(changed).run_key("fp", None), base, "{changed}");
+        }
+        for same in [
+            "threads = 3",
+            "[template]\ncache = \"elsewhere\"",
+            "[outputs]\ncontact_sheet = false",
+            "[outputs]\ncontact_sheet_columns = 3",
+            "[gates]\nrequire_diagnosis = true",
+        ] {
+            assert_eq!(config(same).run_key("fp", None), base, "{same}");
+        }
+        let mut more = config("");
+        more.types[0].n = 5;
+        more.out = "elsewhere".into();
+        assert_eq!(more.run_key("fp", None), base);
     }
 }
