@@ -100,7 +100,7 @@ pub fn mesh_segmentation(
         .collect();
     report.gates.push(kept_gate(&kept));
     report.passed &= report.gates.last().is_some_and(|g| g.passed);
-    let warnings = kept.iter().filter(|k| k.warned()).map(|k| {
+    let warnings: Vec<String> = kept.iter().filter(|k| k.warned()).map(|k| {
         let m = meshes.iter().find(|m| m.structure == k.structure).expect("one mesh per Kept");
         format!(
             "{}: the mesh lacks {:.1} % of its {:.1} mL of voxels: {:.1} mL in parts apart from its \
@@ -112,36 +112,30 @@ pub fn mesh_segmentation(
             100.0 * k.shortfall_share
         )
     }).collect();
-    let volumes: Vec<serde_json::Value> = meshes
+    let structures = meshes
         .iter()
-        .map(|m| {
-            serde_json::json!({
-                "structure": m.structure.name(),
-                "mask_volume_ml": m.mask_volume_ml,
-                "cleaned_mask_ml": m.cleaned_mask_ml,
-                "surface_volume_ml": m.surface.signed_volume() / 1000.0,
-                "kept": kept.iter().find(|k| k.structure == m.structure),
-                "vertices": m.surface.vertices.len(),
-                "faces": m.surface.triangles.len(),
-                "tets": m.volume.as_ref().map(|v| v.tets.len()),
-                "timings": m.timings,
-            })
+        .map(|m| PerStructureEntry {
+            structure: m.structure.name(),
+            mask_volume_ml: m.mask_volume_ml,
+            cleaned_mask_ml: m.cleaned_mask_ml,
+            surface_volume_ml: m.surface.signed_volume() / 1000.0,
+            kept: kept.iter().find(|k| k.structure == m.structure).copied(),
+            vertices: m.surface.vertices.len(),
+            faces: m.surface.triangles.len(),
+            tets: m.volume.as_ref().map(|v| v.tets.len()),
+            timings: m.timings,
         })
         .collect();
-    let json = serde_json::json!({
-        "input": req.input.display().to_string(),
-        "labels": req.labels.to_string(),
-        "engine": "per-structure",
-        "missing": req.missing.iter().map(|s| s.name()).collect::<Vec<_>>(),
-        "smooth_mm": options.smooth_mm,
-        "target_edge_mm": options.target_edge_mm,
-        "structures": volumes,
-        "warnings": warnings,
-        "validation": report,
-        "files": written.iter().map(|p| place.name(p)).collect::<Vec<_>>(),
-        "seconds": req.started.elapsed().as_secs_f64(),
-    });
-    finish(out, &json, report, written.len(), warnings)
+    let detail = PerStructureDetail {
+        smooth_mm: options.smooth_mm,
+        target_edge_mm: options.target_edge_mm,
+    };
+    let made = Made {
+        report,
+        warnings,
+        written,
+    };
+    finish(req, place, "per-structure", structures, detail, made)
 }
 
 /// [`mesh_segmentation`] with the conforming mesher: the files of
@@ -173,45 +167,47 @@ fn mesh_segmentation_conforming(
     report.passed &= report.gates.last().is_some_and(|g| g.passed);
     let warnings = kept_warnings(&kept, &c);
     let mesh_ml = c.mesh.structure_volumes_ml();
-    let volumes: Vec<serde_json::Value> = Structure::ALL
+    let structures = Structure::ALL
         .iter()
         .filter(|s| c.voxel_ml[s.label() as usize] + c.cleaned_ml[s.label() as usize] > 0.0)
         .map(|s| {
             let l = s.label() as usize;
-            serde_json::json!({
-                "structure": s.name(),
-                "mask_volume_ml": c.voxel_ml[l],
-                "removed_by_cleaning_ml": c.cleaned_ml[l],
-                "cut_by_caps_ml": c.caps.cut_ml[l],
-                "floating_islands_ml": c.islands.ml[l],
-                "mesh_volume_ml": mesh_ml[l],
-                "kept": kept.iter().find(|k| k.structure == *s),
-                "relative_difference": mesh_ml[l] / c.voxel_ml[l] - 1.0,
-                "tets": c.mesh.volume.regions.iter().filter(|&&r| r as usize == l).count(),
-            })
+            ConformingEntry {
+                structure: s.name(),
+                mask_volume_ml: c.voxel_ml[l],
+                removed_by_cleaning_ml: c.cleaned_ml[l],
+                cut_by_caps_ml: c.caps.cut_ml[l],
+                floating_islands_ml: c.islands.ml[l],
+                mesh_volume_ml: mesh_ml[l],
+                kept: kept.iter().find(|k| k.structure == *s).copied(),
+                relative_difference: mesh_ml[l] / c.voxel_ml[l] - 1.0,
+                tets: c
+                    .mesh
+                    .volume
+                    .regions
+                    .iter()
+                    .filter(|&&r| r as usize == l)
+                    .count(),
+            }
         })
         .collect();
-    let json = serde_json::json!({
-        "input": req.input.display().to_string(),
-        "labels": req.labels.to_string(),
-        "engine": "conforming",
-        "options": opts.key_text(),
-        "structures": volumes,
-        "lost": c.lost.iter().map(|s| s.name()).collect::<Vec<_>>(),
-        "warnings": warnings,
-        "missing": req.missing.iter().map(|s| s.name()).collect::<Vec<_>>(),
-        "pinches_repaired": c.pinches,
-        "slivers": c.slivers,
-        "floating_islands": c.islands,
-        "patches": conforming::patch_table(&c.mesh),
-        "caps": c.caps,
-        "cap_shapes": c.cap_shapes,
-        "mesh_3": c.log,
-        "validation": report,
-        "files": written.iter().map(|p| place.name(p)).collect::<Vec<_>>(),
-        "seconds": req.started.elapsed().as_secs_f64(),
-    });
-    finish(out, &json, report, written.len(), warnings)
+    let detail = ConformingDetail {
+        options: opts.key_text(),
+        lost: c.lost.iter().map(|s| s.name()).collect(),
+        pinches_repaired: &c.pinches,
+        slivers: &c.slivers,
+        floating_islands: &c.islands,
+        patches: conforming::patch_table(&c.mesh),
+        caps: &c.caps,
+        cap_shapes: &c.cap_shapes,
+        mesh_3: &c.log,
+    };
+    let made = Made {
+        report,
+        warnings,
+        written,
+    };
+    finish(req, place, "conforming", structures, detail, made)
 }
 
 /// The gate of what the mesh kept: no structure loses more than
@@ -264,20 +260,109 @@ fn kept_warnings(kept: &[Kept], c: &Conformed) -> Vec<String> {
         .collect()
 }
 
-/// Writes `report.json` beside the `written` files and says what was made.
-fn finish(
-    out: &Path,
-    json: &serde_json::Value,
+/// What a mesher made: the validation, the warnings and the files written.
+struct Made {
     report: crate::volume::validate::ValidationReport,
-    written: usize,
     warnings: Vec<String>,
+    written: Vec<std::path::PathBuf>,
+}
+
+/// Writes `report.json` beside the files made and says what was made.
+fn finish<S: serde::Serialize, D: serde::Serialize>(
+    req: &SegmentationMeshing,
+    place: &Place,
+    engine: &'static str,
+    structures: Vec<S>,
+    detail: D,
+    made: Made,
 ) -> Result<MeshedSegmentation> {
-    crate::base::fsutil::write_atomic(&out.join("report.json"), &serde_json::to_vec_pretty(json)?)?;
+    let report = MeshReport {
+        input: req.input.display().to_string(),
+        labels: req.labels.to_string(),
+        engine,
+        missing: req.missing.iter().map(|s| s.name()).collect(),
+        structures,
+        detail,
+        warnings: &made.warnings,
+        validation: &made.report,
+        files: made.written.iter().map(|p| place.name(p)).collect(),
+        seconds: req.started.elapsed().as_secs_f64(),
+    };
+    let json = serde_json::to_vec_pretty(&report)?;
+    crate::base::fsutil::write_atomic(&place.dir.join("report.json"), &json)?;
     Ok(MeshedSegmentation {
-        report,
-        files: written + 1,
-        warnings,
+        files: made.written.len() + 1,
+        report: made.report,
+        warnings: made.warnings,
     })
+}
+
+/// `report.json` of `chdmesh mesh`: what was read, the structures, what
+/// the engine did (`detail`, flattened), the warnings, the validation and
+/// the files written.
+#[derive(serde::Serialize)]
+struct MeshReport<'a, S, D> {
+    input: String,
+    labels: String,
+    engine: &'static str,
+    missing: Vec<&'static str>,
+    structures: Vec<S>,
+    #[serde(flatten)]
+    detail: D,
+    warnings: &'a [String],
+    validation: &'a crate::volume::validate::ValidationReport,
+    files: Vec<String>,
+    seconds: f64,
+}
+
+/// A structure of the per-structure mesher's report.
+#[derive(serde::Serialize)]
+struct PerStructureEntry {
+    structure: &'static str,
+    mask_volume_ml: f64,
+    cleaned_mask_ml: f64,
+    surface_volume_ml: f64,
+    kept: Option<Kept>,
+    vertices: usize,
+    faces: usize,
+    tets: Option<usize>,
+    timings: crate::volume::per_structure::StageTimes,
+}
+
+/// The per-structure mesher's options.
+#[derive(serde::Serialize)]
+struct PerStructureDetail {
+    smooth_mm: f64,
+    target_edge_mm: f64,
+}
+
+/// A structure of the conforming mesher's report (volumes in mL).
+#[derive(serde::Serialize)]
+struct ConformingEntry {
+    structure: &'static str,
+    mask_volume_ml: f64,
+    removed_by_cleaning_ml: f64,
+    cut_by_caps_ml: f64,
+    floating_islands_ml: f64,
+    mesh_volume_ml: f64,
+    kept: Option<Kept>,
+    relative_difference: f64,
+    tets: usize,
+}
+
+/// What the conforming mesher did: its options, the structures lost, its
+/// repairs, the patches and caps, Mesh_3's stages.
+#[derive(serde::Serialize)]
+struct ConformingDetail<'a> {
+    options: String,
+    lost: Vec<&'static str>,
+    pinches_repaired: &'a crate::volume::conforming::PinchRepair,
+    slivers: &'a crate::volume::conforming::SliverRemoval,
+    floating_islands: &'a crate::volume::conforming::Islands,
+    patches: Vec<serde_json::Value>,
+    caps: &'a crate::volume::conforming::caps::CapReport,
+    cap_shapes: &'a [crate::volume::conforming::caps::CapShape],
+    mesh_3: &'a str,
 }
 
 /// A folder `mesh` may replace: empty, new, or an earlier `mesh` output
