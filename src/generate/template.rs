@@ -185,6 +185,54 @@ impl TypeTemplate {
     }
 }
 
+/// `report.json` of `chdmesh template` (fields in the order it has always
+/// written them).
+#[derive(Debug, serde::Serialize)]
+pub struct TemplateReport {
+    /// Where the template is cached.
+    pub cache: String,
+    /// The largest |cube coordinate| of its vertices (warned above
+    /// [`CUBE_REACH_WARNING`]).
+    pub cube_reach: f64,
+    /// Its label map's diagnosis, as meshed (each structure's largest
+    /// component: the model's argmax has stray voxels the meshers drop).
+    pub diagnosis_of_template: String,
+    pub model: String,
+    pub model_fingerprint: String,
+    #[serde(rename = "type")]
+    pub type_: String,
+    pub validation: crate::volume::validate::ValidationReport,
+}
+
+impl TypeTemplate {
+    /// The template validated (as one conforming volume, or as the
+    /// per-structure surfaces together) and diagnosed as meshed.
+    pub fn report(&self, model: &LoadedModel) -> Result<TemplateReport> {
+        use crate::volume::validate;
+        let name = format!("template {}", self.diagnosis);
+        let validation = match &self.conforming {
+            Some(c) => validate::validate_conforming(&name, c, &Default::default())?,
+            None => {
+                let surfaces: Vec<TriMesh> =
+                    self.structures.iter().map(|s| s.surface.clone()).collect();
+                validate::validate_surface(&name, &TriMesh::merge(&surfaces), &Default::default())?
+            }
+        };
+        let mut meshed = self.label_map.clone();
+        crate::diagnose::keep_largest_components(&mut meshed);
+        let topo = crate::diagnose::analyse(&meshed, crate::diagnose::DEFAULT_MIN_CONTACT_MM2);
+        Ok(TemplateReport {
+            cache: self.cache_dir.display().to_string(),
+            cube_reach: self.cube_reach(&model.config.mapping),
+            diagnosis_of_template: topo.diagnosis_text(),
+            model: model.dir.display().to_string(),
+            model_fingerprint: model.fingerprint.clone(),
+            type_: self.diagnosis.to_string(),
+            validation,
+        })
+    }
+}
+
 /// The warning for a template of `diagnosis` reaching `reach` (see
 /// [`CUBE_REACH_WARNING`]), None below it.
 pub fn cube_reach_warning(diagnosis: &Diagnosis, reach: f64) -> Option<String> {

@@ -249,45 +249,19 @@ pub fn run_template(a: TemplateCmdArgs) -> Result<ExitCode> {
         &tt.label_map,
         crate::base::anatomy::LabelConvention::ImageChd,
     )?;
-    let merged = crate::mesh::TriMesh::merge(
-        &tt.structures
-            .iter()
-            .map(|s| s.surface.clone())
-            .collect::<Vec<_>>(),
-    );
-    let name = format!("template {d}");
-    let report = match &tt.conforming {
-        Some(c) => crate::volume::validate::validate_conforming(&name, c, &Default::default())?,
-        None => crate::volume::validate::validate_surface(&name, &merged, &Default::default())?,
-    };
-    // Diagnosed as meshed: each structure's largest component (the model's
-    // argmax has stray voxels the meshers drop).
-    let mut meshed_map = tt.label_map.clone();
-    crate::diagnose::keep_largest_components(&mut meshed_map);
-    let topo = crate::diagnose::analyse(&meshed_map, crate::diagnose::DEFAULT_MIN_CONTACT_MM2);
-    let json = serde_json::json!({
-        "model": a.template.model.display().to_string(),
-        "model_fingerprint": m.fingerprint,
-        "type": d.to_string(),
-        "diagnosis_of_template": topo.diagnosis_text(),
-        "cache": tt.cache_dir.display().to_string(),
-        // The largest |cube coordinate| of its vertices (warned above
-        // template::CUBE_REACH_WARNING).
-        "cube_reach": tt.cube_reach(&m.config.mapping),
-        "validation": report,
-    });
+    let report = tt.report(&m)?;
     crate::base::fsutil::write_atomic(
         &a.out.join("report.json"),
-        &serde_json::to_vec_pretty(&json)?,
+        &serde_json::to_vec_pretty(&report)?,
     )?;
-    out!("{}", crate::volume::validate::table(&report));
+    out!("{}", crate::volume::validate::table(&report.validation));
     outln!(
         "template {d} (its label map, largest components, is diagnosed {}): wrote {} files to {} (report.json, template.nii.gz)",
-        topo.diagnosis_text(),
+        report.diagnosis_of_template,
         written.len() + 2,
         a.out.display()
     );
-    Ok(if report.passed {
+    Ok(if report.validation.passed {
         ExitCode::SUCCESS
     } else {
         ExitCode::from(2)
