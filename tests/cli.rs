@@ -481,6 +481,59 @@ fn a_config_json_with_absurd_sizes_is_refused_before_the_network_is_built() {
     }
 }
 
+/// Each export flag and the file or folder it writes in a folder.
+const EXPORTS: [(&str, &str); 5] = [
+    ("--stl", "LV.stl"),
+    ("--svmp", "svmp"),
+    ("--gmsh", "mesh.msh"),
+    ("--fibres", "fibres.vtu"),
+    ("--opencarp", "opencarp"),
+];
+
+/// The export flags of combination `bits` (one bit per [`EXPORTS`] entry).
+fn exports_of(bits: u32) -> Vec<&'static str> {
+    (0..EXPORTS.len())
+        .filter(|b| bits >> b & 1 == 1)
+        .map(|b| EXPORTS[b].0)
+        .collect()
+}
+
+/// Whether the exports need the conforming volume.
+fn need_conforming(asked: &[&str]) -> bool {
+    asked
+        .iter()
+        .any(|a| ["--gmsh", "--fibres", "--opencarp"].contains(a))
+}
+
+/// Runs `args`: a `refused` combination must fail before any work and leave
+/// no `out`; any other must succeed. True when it ran (its files are the
+/// caller's to check).
+fn run_export_combination(args: &[&str], refused: bool, out: &Path, what: &str) -> bool {
+    let o = chdmesh(args);
+    if refused {
+        assert_clean_failure(&o, &["needs"]);
+        assert!(
+            !out.exists(),
+            "{what}: refused, yet {} exists",
+            out.display()
+        );
+        return false;
+    }
+    assert!(
+        o.status.success(),
+        "{what}: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    true
+}
+
+/// Every export asked for is in the folder `has` looks into, and none other.
+fn assert_exports_written(has: &dyn Fn(&str) -> bool, asked: &[&str], what: &str) {
+    for (flag, file) in EXPORTS {
+        assert_eq!(has(file), asked.contains(&flag), "{what}: {file}");
+    }
+}
+
 /// Every combination of `mesh`'s five exports with each volume choice:
 /// a combination the volume cannot give fails before any work (exit 1, no
 /// folder); the others write every file asked for and none that was not
@@ -503,7 +556,6 @@ fn mesh_writes_every_export_asked_for_or_refuses_before_work() {
         "ellipsoid",
     ]);
     let map = cohort.join("labels/phantom_0001.nii.gz");
-    let exports = ["--stl", "--svmp", "--gmsh", "--fibres", "--opencarp"];
     let volumes: [(&str, &[&str]); 3] = [
         ("conforming", &[]),
         ("per-structure", &["--volume", "per-structure"]),
@@ -518,13 +570,8 @@ fn mesh_writes_every_export_asked_for_or_refuses_before_work() {
     };
     for (volume, flags) in volumes {
         for bits in 0..32u32 {
-            let asked: Vec<&str> = (0..5)
-                .filter(|b| bits >> b & 1 == 1)
-                .map(|b| exports[b])
-                .collect();
-            let needs_conforming = asked
-                .iter()
-                .any(|a| ["--gmsh", "--fibres", "--opencarp"].contains(a));
+            let asked = exports_of(bits);
+            let needs_conforming = need_conforming(&asked);
             let refused = match volume {
                 "conforming" => false,
                 "per-structure" => needs_conforming,
@@ -544,22 +591,10 @@ fn mesh_writes_every_export_asked_for_or_refuses_before_work() {
             ];
             args.extend_from_slice(flags);
             args.extend(asked.iter().copied());
-            let o = chdmesh(&args);
             let what = format!("{volume} {asked:?}");
-            if refused {
-                assert_clean_failure(&o, &["needs"]);
-                assert!(
-                    !out.exists(),
-                    "{what}: refused, yet {} exists",
-                    out.display()
-                );
+            if !run_export_combination(&args, refused, &out, &what) {
                 continue;
             }
-            assert!(
-                o.status.success(),
-                "{what}: {}",
-                String::from_utf8_lossy(&o.stderr)
-            );
             let has = |f: &str| out.join(f).exists();
             assert!(
                 has("report.json") && has("surfaces.vtp") && has("LV.vtp"),
@@ -575,15 +610,7 @@ fn mesh_writes_every_export_asked_for_or_refuses_before_work() {
                 volume == "conforming",
                 "{what}: info.json"
             );
-            for (flag, file) in [
-                ("--stl", "LV.stl"),
-                ("--svmp", "svmp"),
-                ("--gmsh", "mesh.msh"),
-                ("--fibres", "fibres.vtu"),
-                ("--opencarp", "opencarp"),
-            ] {
-                assert_eq!(has(file), asked.contains(&flag), "{what}: {file}");
-            }
+            assert_exports_written(&has, &asked, &what);
             if bits == 31 || (volume, bits) == ("per-structure", 3) {
                 validate_what_mesh_wrote(&out);
             }
@@ -623,21 +650,14 @@ fn validate_what_mesh_wrote(out: &Path) {
 fn generate_writes_every_export_asked_for_or_refuses_before_work() {
     let dir = tempfile::tempdir().unwrap();
     let cache = concat!(env!("CARGO_MANIFEST_DIR"), "/target/conforming-cache");
-    let exports = ["--stl", "--svmp", "--gmsh", "--fibres", "--opencarp"];
     let volumes: [(&str, &[&str], u32); 2] = [
         ("conforming", &[], 31),
         ("per-structure", &["--volume", "per-structure"], 3),
     ];
     for (volume, flags, full) in volumes {
         for bits in 0..32u32 {
-            let asked: Vec<&str> = (0..5)
-                .filter(|b| bits >> b & 1 == 1)
-                .map(|b| exports[b])
-                .collect();
-            let refused = volume == "per-structure"
-                && asked
-                    .iter()
-                    .any(|a| ["--gmsh", "--fibres", "--opencarp"].contains(a));
+            let asked = exports_of(bits);
+            let refused = volume == "per-structure" && need_conforming(&asked);
             if !refused && bits != full {
                 continue;
             }
@@ -657,22 +677,10 @@ fn generate_writes_every_export_asked_for_or_refuses_before_work() {
             ];
             args.extend_from_slice(flags);
             args.extend(asked.iter().copied());
-            let o = chdmesh(&args);
             let what = format!("{volume} {asked:?}");
-            if refused {
-                assert_clean_failure(&o, &["needs"]);
-                assert!(
-                    !out.exists(),
-                    "{what}: refused, yet {} exists",
-                    out.display()
-                );
+            if !run_export_combination(&args, refused, &out, &what) {
                 continue;
             }
-            assert!(
-                o.status.success(),
-                "{what}: {}",
-                String::from_utf8_lossy(&o.stderr)
-            );
             let subjects: Vec<std::path::PathBuf> = std::fs::read_dir(&out)
                 .unwrap()
                 .map(|e| e.unwrap().path())
@@ -680,15 +688,7 @@ fn generate_writes_every_export_asked_for_or_refuses_before_work() {
                 .collect();
             assert_eq!(subjects.len(), 1, "{what}: {subjects:?}");
             let has = |f: &str| subjects[0].join(f).exists();
-            for (flag, file) in [
-                ("--stl", "LV.stl"),
-                ("--svmp", "svmp"),
-                ("--gmsh", "mesh.msh"),
-                ("--fibres", "fibres.vtu"),
-                ("--opencarp", "opencarp"),
-            ] {
-                assert_eq!(has(file), asked.contains(&flag), "{what}: {file}");
-            }
+            assert_exports_written(&has, &asked, &what);
             assert!(
                 has("record.json") && has("labels.nii.gz") && has("volume.vtu"),
                 "{what}"
