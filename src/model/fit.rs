@@ -416,18 +416,17 @@ pub fn fit_to_folder(
             size_to_template(model, map, diagnosis)?
         }
     };
+    // One copy of the map: scaled, resampled if finer, then moved in place.
     let scaled = scaled(map, scale);
     let spacing = fitting_spacing_mm(&model.config.mapping);
-    let resampled;
-    let grid = if scaled.spacing().iter().any(|&h| h < spacing - 1e-9) {
+    let mut centred = if scaled.spacing().iter().any(|&h| h < spacing - 1e-9) {
         progress(FitProgress::Stage("resampling to the model's grid"));
-        resampled = crate::labelmap::resample::resample_isotropic(&scaled, spacing);
-        &resampled
+        crate::labelmap::resample::resample_isotropic(&scaled, spacing)
     } else {
-        &scaled
+        scaled
     };
-    let shift = cube_shift(grid, &model.config.mapping);
-    let centred = shifted(grid, shift);
+    let shift = cube_shift(&centred, &model.config.mapping);
+    shift_affine(&mut centred, shift);
     let record = PlacementRecord {
         placement,
         scale,
@@ -609,18 +608,18 @@ fn cube_shift(map: &LabelMap, mapping: &crate::base::anatomy::CubeMapping) -> [f
     }
 }
 
-fn shifted(map: &LabelMap, shift: [f64; 3]) -> LabelMap {
-    let mut out = map.clone();
+fn shift_affine(map: &mut LabelMap, shift: [f64; 3]) {
     for (a, d) in shift.iter().enumerate() {
-        out.affine[(a, 3)] += d;
+        map.affine[(a, 3)] += d;
     }
-    out
 }
 
 /// `map` moved (its affine translated) so that its foreground box is
 /// centred on the model's cube (see [`cube_shift`]).
 pub fn centred_on_cube(map: &LabelMap, mapping: &crate::base::anatomy::CubeMapping) -> LabelMap {
-    shifted(map, cube_shift(map, mapping))
+    let mut centred = map.clone();
+    shift_affine(&mut centred, cube_shift(map, mapping));
+    centred
 }
 
 /// The files of [`fit_to_folder`]: codes, log, placement, and the
