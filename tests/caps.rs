@@ -397,3 +397,102 @@ fn a_cap_plane_never_cuts_another_structure() {
         "{report:#?}"
     );
 }
+
+/// After the push, every cap of the shipped model's Normal, VSD+ToF and
+/// VSD+TGA subjects is moved onto its plane (`CapPlanes::Flat`, the default):
+/// within 0.01 mm of it where the push leaves caps up to about 2 mm off
+/// (`AsPushed`, measured here too, so the check can fail). Only the caps,
+/// the walls of the capped structures and interior vertices differ between
+/// the two; cap vertices move along their cap's normal (the rim slides along
+/// the wall); the complex keeps 0 inverted tets and 0 crossings, and no
+/// cell is left flat (VSD+TGA's template has a cell with all four corners
+/// on its LPV cap, which the flattening lifts off the plane by 0.005 mm).
+#[test]
+fn pushed_caps_are_moved_onto_their_planes_and_nothing_else_is() {
+    use chdmesh::base::geom::{cross, norm, sub};
+    use chdmesh::generate::{flow, push_template, PushOptions};
+    use chdmesh::volume::conforming::caps::CapPlanes;
+    let model =
+        chdmesh::model::checkpoint::load(std::path::Path::new(crate::util::DEFAULT_MODEL)).unwrap();
+    let cache =
+        std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("target/conforming-cache");
+    let opts = chdmesh::generate::TemplateOptions {
+        conforming: Some(ConformingOptions::template(2.0)),
+        ..Default::default()
+    };
+    for d in ["Normal", "VSD+ToF", "VSD+TGA"] {
+        let d: Diagnosis = d.parse().unwrap();
+        let t = chdmesh::generate::type_template(&model, &d, &opts, &cache).unwrap();
+        let template = t.conforming.as_ref().unwrap();
+        let source = chdmesh::generate::GenerateOptions::default().code;
+        let code = flow::shape_code(&model, &source, 0, 0).unwrap();
+        let push = |cap_planes| {
+            let o = PushOptions {
+                cap_planes,
+                ..Default::default()
+            };
+            push_template(&model, &t, &code, &o)
+                .unwrap()
+                .conforming
+                .unwrap()
+                .mesh
+        };
+        let (flat, pushed) = (push(CapPlanes::Flat), push(CapPlanes::AsPushed));
+        let worst = |m| {
+            planarity(m)
+                .iter()
+                .map(|s| s.max_plane_deviation_mm)
+                .fold(0.0, f64::max)
+        };
+        assert!(
+            worst(&pushed) > 0.2,
+            "{d}: the push left the caps flat already"
+        );
+        assert!(worst(&flat) <= 0.01, "{d}: {:?}", planarity(&flat));
+        let mut may_move = vec![true; template.volume.vertices.len()];
+        let capped: BTreeSet<Structure> = flat.caps.iter().map(|c| c.structure()).collect();
+        for ((f, p), cap) in template
+            .facets
+            .iter()
+            .zip(&template.patches)
+            .zip(&template.facet_caps)
+        {
+            let wall = p.outside.is_none() && capped.contains(&p.inside);
+            if cap.is_none() && !wall {
+                f.iter().for_each(|&v| may_move[v as usize] = false);
+            }
+        }
+        for (k, cap) in flat.caps.iter().enumerate() {
+            for (f, c) in template.facets.iter().zip(&template.facet_caps) {
+                if *c != Some(k as u8) {
+                    continue;
+                }
+                for &v in f {
+                    let step = sub(
+                        flat.volume.vertices[v as usize],
+                        pushed.volume.vertices[v as usize],
+                    );
+                    assert!(
+                        norm(cross(step, cap.normal)) <= 1e-3 * norm(step) + 1e-9,
+                        "{d} {}: vertex {v} moved across the normal by {step:?}",
+                        cap.name
+                    );
+                    may_move[v as usize] = true;
+                }
+            }
+        }
+        let moved_elsewhere = (0..may_move.len())
+            .filter(|&v| !may_move[v] && flat.volume.vertices[v] != pushed.volume.vertices[v])
+            .count();
+        assert_eq!(
+            moved_elsewhere, 0,
+            "{d}: surface vertices off the caps and walls moved"
+        );
+        let q = chdmesh::volume::validate::validate_conforming("flat", &flat, &Default::default())
+            .unwrap();
+        let conf = q.conforming.unwrap();
+        assert_eq!((conf.inverted_tets, conf.complex_crossings), (0, 0), "{d}");
+        let j = chdmesh::generate::jacobian_report(&template.volume, &flat.volume.vertices);
+        assert!(j.min > 1e-3, "{d}: a cell left nearly flat, J {}", j.min);
+    }
+}

@@ -100,14 +100,14 @@ fn template_stage_flow_stage_and_records() {
         &m,
         &t,
         &flow::shape_code(&m, &opts.code, 0, 0).unwrap(),
-        false,
+        &Default::default(),
     )
     .unwrap();
     let a1 = generate::push_template(
         &m,
         &t,
         &flow::shape_code(&m, &opts.code, 0, 1).unwrap(),
-        false,
+        &Default::default(),
     )
     .unwrap();
     for ((s0, s1), st) in a0.structures.iter().zip(&a1.structures).zip(&t.structures) {
@@ -133,7 +133,7 @@ fn template_stage_flow_stage_and_records() {
         &m,
         &t,
         &flow::shape_code(&m, &opts.code, 0, 0).unwrap(),
-        false,
+        &Default::default(),
     )
     .unwrap();
     assert_eq!(

@@ -99,6 +99,9 @@ pub struct Outputs {
     pub raster_spacing_mm: f64,
     /// TetGen on each pushed surface instead of pushing the template's tets.
     pub retetrahedralize: bool,
+    /// A conforming volume's caps: `flat` (moved onto their planes after
+    /// the push) or `as-pushed`.
+    pub caps: crate::volume::conforming::caps::CapPlanes,
     /// A synthetic image of each subject's label map (`image.nii.gz`): `ct` or `random`.
     pub image: Option<crate::synth::ImageMode>,
 }
@@ -115,6 +118,7 @@ impl Default for Outputs {
             contact_sheet_columns: 10,
             raster_spacing_mm: 1.25,
             retetrahedralize: false,
+            caps: crate::volume::conforming::caps::CapPlanes::Flat,
             image: None,
         }
     }
@@ -299,6 +303,7 @@ impl SweepConfig {
                 fibres: self.outputs.fibres,
             },
             retetrahedralize: self.outputs.retetrahedralize,
+            cap_planes: self.outputs.caps,
             image: self.outputs.image,
             run_key: self.run_key(model_fingerprint, placement.as_ref()),
             ..GenerateOptions::default()
@@ -371,6 +376,7 @@ mod tests {
             "[outputs]\nfibres = true",
             "[outputs]\nraster_spacing_mm = 2.0",
             "[outputs]\nretetrahedralize = true",
+            "[outputs]\ncaps = \"as-pushed\"",
             "[outputs]\nimage = \"ct\"",
         ] {
             assert_ne!(config(changed).run_key("fp", None), base, "{changed}");

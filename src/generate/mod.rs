@@ -13,8 +13,10 @@
 //!    (from the atanh of its cube coordinates, as training evaluates the
 //!    template). The subject keeps the template's tets, so every subject of
 //!    T shares T's connectivity vertex for vertex. Tets the push inverted
-//!    are repaired by moving interior vertices ([`crate::mesh::untangle`]),
-//!    and the caps' planes are fitted again where the push put them.
+//!    are repaired by moving interior vertices ([`crate::mesh::untangle`]).
+//!    Each cap is first moved onto its plane (`cap_planes`, on by default),
+//!    so a solver's inlet and outlet are flat, and the caps' planes are then
+//!    fitted again where their facets are.
 //!    (Per structure, `retetrahedralize` meshes each pushed surface afresh
 //!    instead; surfaces still correspond, volumes do not.)
 //! 3. Jacobians: for each pushed tet, the ratio of its signed volume to the
@@ -55,6 +57,7 @@ use crate::mesh::quality::{self, QualityStats};
 use crate::mesh::untangle::{self, UntangleReport};
 use crate::mesh::{rasterize, TetMesh, TriMesh};
 use crate::model::checkpoint::LoadedModel;
+use crate::volume::conforming::caps::{self, CapFlattening, CapPlanes};
 use crate::volume::conforming::ConformingMesh;
 use crate::volume::per_structure::{StageTimes, StructureMesh};
 use crate::volume::validate::{self, PairReport, ValidateOptions};
@@ -104,6 +107,8 @@ pub struct GenerateOptions {
     pub reject_inverted: bool,
     /// TetGen on every pushed surface instead of pushing the template's tets.
     pub retetrahedralize: bool,
+    /// A conforming volume's caps made planes after the push, or left as pushed.
+    pub cap_planes: CapPlanes,
     pub validate: ValidateOptions,
     /// Also write a synthetic image of the rasterised label map
     /// (`image.nii.gz`, seeded by the run's seed and the subject's name).
@@ -127,6 +132,7 @@ impl Default for GenerateOptions {
             outputs: OutputOptions::default(),
             reject_inverted: false,
             retetrahedralize: false,
+            cap_planes: CapPlanes::Flat,
             validate: ValidateOptions::default(),
             image: None,
             run_key: String::new(),
@@ -230,9 +236,17 @@ pub struct VolumeRecord {
     pub jacobian: JacobianReport,
     /// Faces of the patch complex that cross (0 is a gate).
     pub complex_crossings: usize,
-    /// The template's caps as pushed: how far each is from a plane.
+    /// The caps as written: their area and how far each is from a plane.
     #[serde(default)]
     pub caps: Vec<crate::volume::conforming::caps::CapShape>,
+    /// How far each cap was from its plane after the push, before it was
+    /// flattened (in the model's frame; absent with caps left as pushed).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub cap_flattening: Vec<CapFlattening>,
+    /// Interior vertices near the flattened caps moved to give the cells
+    /// there back their shape (absent with caps left as pushed).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub cap_relax: Option<CapRelax>,
 }
 
 /// The per-subject JSON record (`record.json`).
@@ -313,7 +327,7 @@ impl Anatomy {
             let mut vertices = c.mesh.volume.vertices.clone();
             moved(&mut vertices);
             c.mesh = c.mesh.with_vertices(vertices);
-            c.mesh.caps = crate::volume::conforming::caps::refit(&c.mesh);
+            c.mesh.caps = caps::refit(&c.mesh);
         }
     }
 }
@@ -326,6 +340,12 @@ pub struct PushedConforming {
     /// freed ([`untangle_pushed`]); `None` when the first pass sufficed.
     pub untangle_released: Option<UntangleReport>,
     pub untangle_s: f64,
+    /// The caps moved onto their planes before the untangling (empty with
+    /// [`CapPlanes::AsPushed`]).
+    pub cap_flattening: Vec<CapFlattening>,
+    /// The cells around the flattened caps and walls relaxed towards their
+    /// template shape ([`untangle::relax_around`]).
+    pub cap_relax: Option<CapRelax>,
     pub quality_before: QualityStats,
     pub jacobian: JacobianReport,
 }
@@ -334,11 +354,13 @@ pub struct PushedConforming {
 /// only; where that cannot do it (a tet whose four corners all lie on
 /// patches), a second pass also frees the corners of the tets still
 /// inverted, which then leave their patch by the second report's
-/// `max_move_mm` (the mesh stays conforming: the vertices stay shared).
+/// `max_move_mm` (the mesh stays conforming: the vertices stay shared),
+/// except the vertices of flattened caps, which stay on their planes.
 fn untangle_pushed(
     rest: &[[f64; 3]],
     pushed: &mut [[f64; 3]],
     mesh: &ConformingMesh,
+    on_flat_cap: &[bool],
 ) -> (UntangleReport, Option<UntangleReport>) {
     let tets = &mesh.volume.tets;
     let opts = untangle::UntangleOptions::default();
@@ -350,33 +372,84 @@ fn untangle_pushed(
     for t in tets {
         let p = t.map(|v| pushed[v as usize]);
         if untangle::signed_volume(p) <= 0.0 {
-            t.iter().for_each(|&v| locked[v as usize] = false);
+            t.iter()
+                .filter(|&&v| !on_flat_cap.get(v as usize).copied().unwrap_or(false))
+                .for_each(|&v| locked[v as usize] = false);
         }
     }
     let second = untangle::untangle(rest, pushed, tets, &locked, &opts);
     (first, Some(second))
 }
 
-/// Pushes a conforming template: every vertex through the flow, then the
-/// tets that the push inverted repaired by moving interior vertices only
-/// (patch vertices keep their pushed positions, so the surfaces and their
-/// correspondence are the flow's); the caps' planes are fitted again to
-/// where the push put them ([`crate::volume::conforming::caps::refit`]).
+/// Relaxes the cells around flattened caps ([`untangle::relax_around`]):
+/// first moving interior vertices only; then, for cells still squeezed
+/// ([`caps::squeezed_corners`]), also their corners off the caps, which may
+/// leave their surface (by the report's `max_move_mm`).
+fn relax_flattened(
+    rest: &[[f64; 3]],
+    as_pushed: &[[f64; 3]],
+    pushed: &mut [[f64; 3]],
+    mesh: &ConformingMesh,
+    flat: &caps::Flattened,
+) -> CapRelax {
+    let opts = untangle::UntangleOptions::default();
+    let tets = &mesh.volume.tets;
+    let mut locked = mesh.on_patches();
+    let interior = untangle::relax_around(rest, pushed, tets, &locked, &flat.moved, &opts);
+    let squeezed = caps::squeezed_corners(tets, &flat.on_cap, as_pushed, pushed);
+    let released = squeezed.iter().any(|&x| x).then(|| {
+        locked
+            .iter_mut()
+            .zip(&squeezed)
+            .for_each(|(l, &s)| *l &= !s);
+        untangle::relax_around(rest, pushed, tets, &locked, &squeezed, &opts)
+    });
+    CapRelax { interior, released }
+}
+
+/// The relaxation around flattened caps ([`relax_flattened`]).
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct CapRelax {
+    /// Interior vertices moved.
+    pub interior: UntangleReport,
+    /// Where cells were still squeezed: their corners off the caps freed too.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub released: Option<UntangleReport>,
+}
+
+/// Pushes a conforming template: every vertex through the flow; with
+/// [`CapPlanes::Flat`] each cap moved onto its plane
+/// ([`caps::flatten_onto_planes`]); then the tets that this inverted
+/// repaired by moving interior vertices only (patch vertices keep their
+/// positions, so the surfaces and their correspondence are the flow's);
+/// the caps' planes are fitted again to where their facets now are
+/// ([`caps::refit`]).
 fn push_conforming(
     model: &LoadedModel,
     template: &TypeTemplate,
     mesh: &ConformingMesh,
     code: &tch::Tensor,
+    cap_planes: CapPlanes,
 ) -> Result<Anatomy> {
     let rest = &mesh.volume.vertices;
     let mut pushed = flow::push_points(&model.model, &model.config.mapping, code, rest)?;
     let quality_before = quality::quality_stats(&pushed, &mesh.volume.tets);
     let clock = Instant::now();
-    let (untangle, untangle_released) = untangle_pushed(rest, &mut pushed, mesh);
+    let as_pushed = pushed.clone();
+    let flat = match cap_planes {
+        CapPlanes::Flat => Some(caps::flatten_onto_planes(mesh, &mut pushed)),
+        CapPlanes::AsPushed => None,
+    };
+    let on_flat_cap = flat.as_ref().map_or(&[][..], |f| &f.on_cap[..]);
+    let (untangle, untangle_released) = untangle_pushed(rest, &mut pushed, mesh, on_flat_cap);
+    let cap_relax = flat
+        .as_ref()
+        .map(|f| relax_flattened(rest, &as_pushed, &mut pushed, mesh, f));
+    let cap_flattening = flat.map(|f| f.caps).unwrap_or_default();
     let untangle_s = clock.elapsed().as_secs_f64();
     let jacobian = jacobian_report(&mesh.volume, &pushed);
     let mut mesh = mesh.with_vertices(pushed);
-    mesh.caps = crate::volume::conforming::caps::refit(&mesh);
+    mesh.caps = caps::refit(&mesh);
     let structures = template
         .structures
         .iter()
@@ -397,10 +470,22 @@ fn push_conforming(
             untangle,
             untangle_released,
             untangle_s,
+            cap_flattening,
+            cap_relax,
             quality_before,
             jacobian,
         }),
     })
+}
+
+/// How a template is pushed.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct PushOptions {
+    /// TetGen on every pushed surface instead of pushing the template's
+    /// tets (per-structure templates).
+    pub retetrahedralize: bool,
+    /// Whether a conforming mesh's caps are made planes after the push.
+    pub cap_planes: CapPlanes,
 }
 
 /// Pushes a template through the flow of `code` (steps 2-3 of the module docs).
@@ -408,15 +493,16 @@ pub fn push_template(
     model: &LoadedModel,
     template: &TypeTemplate,
     code: &tch::Tensor,
-    retetrahedralize: bool,
+    opts: &PushOptions,
 ) -> Result<Anatomy> {
+    let retetrahedralize = opts.retetrahedralize;
     if let Some(mesh) = &template.conforming {
         if retetrahedralize {
             return Err(Error::Invalid(
                 "--retetrahedralize applies to per-structure templates (the conforming mesh is pushed whole)".into(),
             ));
         }
-        return push_conforming(model, template, mesh, code);
+        return push_conforming(model, template, mesh, code, opts.cap_planes);
     }
     let mut all = Vec::new();
     let mut offsets = Vec::new();
@@ -544,7 +630,11 @@ fn pushed_subject(
     subject: &Subject,
     opts: &GenerateOptions,
 ) -> Result<Anatomy> {
-    let mut anatomy = push_template(model, subject.template, subject.code, opts.retetrahedralize)?;
+    let push = PushOptions {
+        retetrahedralize: opts.retetrahedralize,
+        cap_planes: opts.cap_planes,
+    };
+    let mut anatomy = push_template(model, subject.template, subject.code, &push)?;
     if let Some(p) = &opts.placement {
         anatomy.move_by(|x| p.to_map(x));
     }
@@ -698,7 +788,9 @@ fn volume_record(c: &PushedConforming, report: &validate::ValidationReport) -> V
         quality_after: v.quality.clone(),
         jacobian: c.jacobian.clone(),
         complex_crossings: v.complex_crossings,
-        caps: crate::volume::conforming::caps::planarity(&c.mesh),
+        caps: caps::planarity(&c.mesh),
+        cap_flattening: c.cap_flattening.clone(),
+        cap_relax: c.cap_relax.clone(),
     }
 }
 

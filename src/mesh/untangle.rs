@@ -175,6 +175,59 @@ pub fn untangle(
     report
 }
 
+/// Improves the cells around the `moved` vertices after a deliberate move of
+/// the surface (caps made flat): the unlocked vertices within `opts.rings`
+/// rings of the cells at a moved vertex minimise the same energy as
+/// [`untangle`], against the rest shape, whether or not a cell is
+/// inverted, so cells the move squeezed flat get their shape back. The
+/// result is kept only if it leaves no more of those cells inverted.
+pub fn relax_around(
+    rest: &[[f64; 3]],
+    pos: &mut [[f64; 3]],
+    tets: &[[u32; 4]],
+    locked: &[bool],
+    moved: &[bool],
+    opts: &UntangleOptions,
+) -> UntangleReport {
+    assert_eq!(rest.len(), pos.len(), "rest and pos lengths differ");
+    assert_eq!(locked.len(), pos.len(), "locked and pos lengths differ");
+    let rest_vol = volumes(rest, tets);
+    let (inverted, min_ratio) = volume_stats(&volumes(pos, tets), &rest_vol);
+    let mut report = UntangleReport {
+        inverted_before: inverted,
+        inverted_after: inverted,
+        min_volume_ratio_before: min_ratio,
+        min_volume_ratio_after: min_ratio,
+        ..UntangleReport::default()
+    };
+    let seeds: Vec<u32> = (0..tets.len())
+        .filter(|&t| {
+            tets[t]
+                .iter()
+                .any(|&v| moved.get(v as usize) == Some(&true))
+        })
+        .map(|t| t as u32)
+        .collect();
+    if seeds.is_empty() {
+        return report;
+    }
+    let vt = VertexTets::new(pos.len(), tets);
+    let free = free_region(&seeds, opts.rings, &vt, tets, locked);
+    let original = pos.to_vec();
+    let (_, outer) = solve_region(rest, pos, tets, &vt, &free, opts);
+    report.outer_iterations = outer;
+    let (inverted, min_ratio) = volume_stats(&volumes(pos, tets), &rest_vol);
+    report.inverted_after = inverted;
+    report.min_volume_ratio_after = min_ratio;
+    for (p, q) in pos.iter().zip(&original) {
+        if p.map(f64::to_bits) != q.map(f64::to_bits) {
+            report.moved_vertices += 1;
+            report.max_move_mm = report.max_move_mm.max(norm(sub(*p, *q)));
+        }
+    }
+    report
+}
+
 /// Solves around `seeds` with growing rings while it helps: stops when the
 /// region is fixed, at `max_rings`, when the region no longer grows, or when
 /// a larger region left as many folds. Returns outer iterations run.

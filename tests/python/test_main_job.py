@@ -57,7 +57,8 @@ def check_caps_lie_where_the_push_put_them(info, surf):
     """Each cap's plane in info.json is the subject's, not the template's:
     its origin at the cap faces' area-weighted centroid, its normal their
     mean outward normal, every cap point within the recorded plane deviation
-    of the plane and the radius of the origin."""
+    of the plane and the radius of the origin; and the caps are flat (moved
+    onto their planes after the push): within 0.01 mm, read from the file."""
     face_id = np.asarray(surf.cell_data["ModelFaceID"])
     tri = surf.faces.reshape(-1, 4)[:, 1:]
     assert info["caps"], "the shipped model's templates have caps"
@@ -74,4 +75,5 @@ def check_caps_lie_where_the_push_put_them(info, surf):
         d = x.reshape(-1, 3) - origin
         t = d @ normal
         assert np.abs(t).max() <= 2 * cap["max_plane_deviation_mm"] + 1e-6, cap
+        assert np.abs(t).max() <= 0.01, cap
         assert np.linalg.norm(d - t[:, None] * normal, axis=1).max() <= cap["radius_mm"] + 1e-6, cap

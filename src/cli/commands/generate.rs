@@ -16,6 +16,7 @@ use crate::generate::{
 };
 use crate::mesh::io::OutputOptions;
 use crate::model::checkpoint::{self, LoadedModel};
+use crate::volume::conforming::caps::CapPlanes;
 use crate::volume::per_structure::MeshingOptions;
 
 /// Template-stage options shared by every command that meshes a type.
@@ -135,6 +136,10 @@ pub struct SubjectArgs {
     /// (surfaces still correspond; volumes then do not).
     #[arg(long)]
     pub retetrahedralize: bool,
+    /// Caps of a conforming volume: flat (every cap vertex moved onto its plane after the
+    /// push, the untangling repairing what that folds) or as-pushed.
+    #[arg(long, value_enum, default_value_t = CapPlanes::Flat, value_name = "HOW")]
+    pub caps: CapPlanes,
     /// Also write a synthetic image of each subject's label map (image.nii.gz, its grid
     /// and affine; seeded by --seed and the subject's name): ct or random.
     #[arg(long, value_name = "MODE")]
@@ -170,6 +175,7 @@ impl SubjectArgs {
             outputs: self.exports.outputs(),
             reject_inverted: self.reject_inverted,
             retetrahedralize: self.retetrahedralize,
+            cap_planes: self.caps,
             image: self.image,
             ..GenerateOptions::default()
         })
@@ -469,6 +475,7 @@ impl FitArgs {
                 exports: self.exports.clone(),
                 reject_inverted: false,
                 retetrahedralize: false,
+                caps: CapPlanes::Flat,
                 image: None,
                 model_frame: false,
             },

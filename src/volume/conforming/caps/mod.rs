@@ -35,8 +35,10 @@
 //!
 //! A subject generated from a template keeps the template's caps facet for
 //! facet (same connectivity), so every subject of a type has the same
-//! named caps; after the push a cap is no longer exactly planar and
-//! [`planarity`] reports how far.
+//! named caps. The push bends a cap by up to about 2 mm, so each is moved
+//! back onto its least-squares plane, its wall following
+//! ([`flatten_onto_planes`]; [`CapPlanes::AsPushed`] leaves it), and
+//! [`planarity`] reports how flat it is.
 
 mod ends;
 
@@ -538,6 +540,393 @@ pub fn refit(mesh: &ConformingMesh) -> Vec<Cap> {
         cap.radius_mm = radius;
     }
     out
+}
+
+/// Whether caps are made exact planes after a push ([`flatten_onto_planes`]).
+#[derive(
+    Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize, clap::ValueEnum,
+)]
+#[serde(rename_all = "kebab-case")]
+pub enum CapPlanes {
+    /// Every vertex of a cap moved onto the cap's least-squares plane.
+    #[default]
+    Flat,
+    /// Caps left where the push put them (up to about 2 mm off a plane).
+    AsPushed,
+}
+
+/// How far a cap was from its plane, and how far it and its wall moved.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct CapFlattening {
+    pub name: String,
+    /// Vertices of the cap's facets, rim included.
+    pub vertices: usize,
+    /// Largest distance of a cap vertex from the plane before (each moved
+    /// by its own distance, along the normal).
+    pub deviation_before_mm: f64,
+    /// Wall vertices moved with the rim ([`flatten_onto_planes`]).
+    pub wall_vertices_moved: usize,
+    pub max_wall_move_mm: f64,
+    /// Wall vertices put back where the push left them, because their move
+    /// squeezed a cell with every corner on the surface (of all caps of the
+    /// structure).
+    pub wall_vertices_kept: usize,
+    /// Cap vertices left [`CAP_LIFT_MM`] inside the plane so that a cell
+    /// lying wholly on the cap keeps a volume.
+    pub lifted_vertices: usize,
+}
+
+/// Shortest distance along the vessel's wall over which the rim's move is
+/// blended out (mm); it is at least four times the rim's largest move.
+const WALL_BLEND_MM: f64 = 6.0;
+
+/// Moves every vertex of each cap's facets in `positions` (the vertices of
+/// `mesh` after a push, same indices) onto the least-squares plane of the
+/// cap's corners there, along its normal. The rim ring is not planar after
+/// a push (a saddle of up to about 1 mm), so moving it alone would kink
+/// the wall; the vessel's wall behind it follows, its move blended out
+/// smoothly over [`WALL_BLEND_MM`] or more along the vessel. Every move is
+/// along the cap's normal, which runs along the vessel, so the wall slides
+/// along itself and the rim stays on it. Wall vertices on any other patch
+/// (shared with another structure) stay. Vertex indices are unchanged, so
+/// correspondence holds.
+pub fn flatten_onto_planes(mesh: &ConformingMesh, positions: &mut [[f64; 3]]) -> Flattened {
+    let n = positions.len();
+    let mut on_cap = vec![false; n];
+    let before = positions.to_vec();
+    // Vertices on anything but a vessel's wall against background, by structure.
+    let mut wall_of: Vec<Option<Structure>> = vec![None; n];
+    let mut not_wall = vec![false; n];
+    for ((f, p), c) in mesh.facets.iter().zip(&mesh.patches).zip(facet_caps(mesh)) {
+        for &v in f {
+            let v = v as usize;
+            if p.outside.is_some() || c.is_some() || wall_of[v].is_some_and(|s| s != p.inside) {
+                not_wall[v] = true;
+            }
+            wall_of[v] = Some(p.inside);
+        }
+    }
+    let mut out = Vec::new();
+    let mut planes = Vec::new();
+    for (k, cap) in mesh.caps.iter().enumerate() {
+        let cap_facets: Vec<[u32; 3]> = mesh
+            .facets
+            .iter()
+            .zip(facet_caps(mesh))
+            .filter(|(_, c)| *c == Some(k as u8))
+            .map(|(f, _)| *f)
+            .collect();
+        let Some(plane) = CapPlane::of(&cap_facets, positions) else {
+            out.push(CapFlattening {
+                name: cap.name.clone(),
+                vertices: 0,
+                deviation_before_mm: 0.0,
+                wall_vertices_moved: 0,
+                max_wall_move_mm: 0.0,
+                wall_vertices_kept: 0,
+                lifted_vertices: 0,
+            });
+            continue;
+        };
+        let wall: Vec<usize> = (0..n)
+            .filter(|&v| !not_wall[v] && wall_of[v] == Some(cap.structure()))
+            .collect();
+        let (mut record, walls) = plane.flatten(positions, &wall);
+        record.name = cap.name.clone();
+        plane.vertices.iter().for_each(|&v| on_cap[v] = true);
+        out.push(record);
+        planes.push((k, plane, walls));
+    }
+    let on_surface = mesh.on_patches();
+    let kept = keep_surface_cells(&mesh.volume.tets, &on_surface, &on_cap, &before, positions);
+    for (k, plane, walls) in &planes {
+        out[*k].lifted_vertices = lift_flattened_cells(&mesh.volume.tets, plane, positions);
+        out[*k].wall_vertices_kept = walls
+            .iter()
+            .filter(|v| kept.binary_search(v).is_ok())
+            .count();
+    }
+    let moved = (0..n).map(|v| positions[v] != before[v]).collect();
+    Flattened {
+        caps: out,
+        on_cap,
+        moved,
+    }
+}
+
+/// What [`flatten_onto_planes`] did.
+pub struct Flattened {
+    /// Per cap, in cap order.
+    pub caps: Vec<CapFlattening>,
+    /// The caps' vertices (to keep on their planes when the cells this
+    /// squeezed are repaired).
+    pub on_cap: Vec<bool>,
+    /// Every vertex moved: caps and walls.
+    pub moved: Vec<bool>,
+}
+
+/// A cell with every corner on the surface cannot be repaired by moving
+/// interior vertices, so a wall move that squeezes one (its smallest
+/// dihedral angle below [`SQUEEZED_DEG`] and below half what it was) is
+/// undone, for the cell's wall corners; repeated until no such cell is
+/// left. Cap vertices stay on their planes. Returns the wall vertices put
+/// back.
+fn keep_surface_cells(
+    tets: &[[u32; 4]],
+    on_surface: &[bool],
+    on_cap: &[bool],
+    before: &[[f64; 3]],
+    positions: &mut [[f64; 3]],
+) -> Vec<usize> {
+    let at = |p: &[[f64; 3]], t: &[u32; 4]| t.map(|i| p[i as usize]);
+    let mut kept = Vec::new();
+    loop {
+        let mut undone = false;
+        for t in tets {
+            let moved_wall: Vec<usize> = t
+                .iter()
+                .map(|&v| v as usize)
+                .filter(|&v| !on_cap[v] && positions[v] != before[v])
+                .collect();
+            if moved_wall.is_empty() || !t.iter().all(|&v| on_surface[v as usize]) {
+                continue;
+            }
+            if squeezed(&at(positions, t), &at(before, t)) {
+                for v in moved_wall {
+                    positions[v] = before[v];
+                    kept.push(v);
+                }
+                undone = true;
+            }
+        }
+        if !undone {
+            kept.sort_unstable();
+            kept.dedup();
+            return kept;
+        }
+    }
+}
+
+/// A cell's smallest dihedral angle (degrees) under which the flattening
+/// has squeezed it, when that is also below half what it was.
+const SQUEEZED_DEG: f64 = 5.0;
+
+/// Whether a cell at `now` is squeezed from what it was at `was`.
+fn squeezed(now: &[[f64; 3]; 4], was: &[[f64; 3]; 4]) -> bool {
+    use crate::mesh::quality::min_dihedral_deg;
+    let now = min_dihedral_deg(now);
+    now < SQUEEZED_DEG && now < 0.5 * min_dihedral_deg(was)
+}
+
+/// The corners, off the caps, of the cells squeezed between `before` (as
+/// pushed) and `after` (flattened, untangled and relaxed): the vertices a
+/// last relaxation may move, off their surface if need be.
+pub fn squeezed_corners(
+    tets: &[[u32; 4]],
+    on_cap: &[bool],
+    before: &[[f64; 3]],
+    after: &[[f64; 3]],
+) -> Vec<bool> {
+    let at = |p: &[[f64; 3]], t: &[u32; 4]| t.map(|i| p[i as usize]);
+    let mut out = vec![false; after.len()];
+    for t in tets
+        .iter()
+        .filter(|t| squeezed(&at(after, t), &at(before, t)))
+    {
+        t.iter()
+            .filter(|&&v| !on_cap[v as usize])
+            .for_each(|&v| out[v as usize] = true);
+    }
+    out
+}
+
+/// How far a cap vertex is lifted into its structure where a cell lies
+/// wholly on the cap (mm): half the 0.01 mm a flat cap may deviate.
+const CAP_LIFT_MM: f64 = 0.005;
+
+/// A cell whose four corners are all on one cap (a sliver Mesh_3 left on
+/// the template's cap) is flat once the cap is: one corner is lifted
+/// [`CAP_LIFT_MM`] into the structure, the one with the largest opposite
+/// face among those whose lift gives the cell a positive volume (not a
+/// corner of a ridge between two of its faces on the cap). Returns the
+/// corners lifted.
+fn lift_flattened_cells(tets: &[[u32; 4]], plane: &CapPlane, positions: &mut [[f64; 3]]) -> usize {
+    use crate::base::geom::{cross, norm, sub};
+    let on: std::collections::BTreeSet<u32> = plane.vertices.iter().map(|&v| v as u32).collect();
+    let mut lifted = 0;
+    for t in tets.iter().filter(|t| t.iter().all(|v| on.contains(v))) {
+        let face_area = |skip: usize| {
+            let f: Vec<[f64; 3]> = (0..4)
+                .filter(|&i| i != skip)
+                .map(|i| positions[t[i] as usize])
+                .collect();
+            norm(cross(sub(f[1], f[0]), sub(f[2], f[0])))
+        };
+        let mut corners = [0, 1, 2, 3];
+        corners.sort_by(|&a, &b| face_area(b).total_cmp(&face_area(a)));
+        for corner in corners {
+            let v = t[corner] as usize;
+            let old = positions[v];
+            positions[v] = std::array::from_fn(|a| old[a] - CAP_LIFT_MM * plane.normal[a]);
+            if crate::mesh::untangle::signed_volume(t.map(|i| positions[i as usize])) > 0.0 {
+                lifted += 1;
+                break;
+            }
+            positions[v] = old;
+        }
+    }
+    lifted
+}
+
+/// The cap of every facet, as long as the facets (none when untagged).
+fn facet_caps(mesh: &ConformingMesh) -> impl Iterator<Item = Option<u8>> + '_ {
+    (0..mesh.facets.len()).map(|i| mesh.facet_caps.get(i).copied().flatten())
+}
+
+/// A cap's least-squares plane after a push, with its rim's offsets.
+struct CapPlane {
+    centre: [f64; 3],
+    /// Unit normal, out of the structure (as the cap's facets face).
+    normal: [f64; 3],
+    /// Two unit vectors spanning the plane.
+    basis: [[f64; 3]; 2],
+    /// The cap's vertices and which are on its rim (shared with the wall).
+    vertices: Vec<usize>,
+    /// The rim's signed offsets from the plane by angle about the centre,
+    /// sorted by angle.
+    rim: Vec<(f64, f64)>,
+    /// Farthest cap vertex from the centre, within the plane.
+    radius: f64,
+}
+
+impl CapPlane {
+    fn of(facets: &[[u32; 3]], positions: &[[f64; 3]]) -> Option<CapPlane> {
+        use crate::base::geom::{add, cross, dot, normalize, sub};
+        use std::collections::BTreeMap;
+        let mut edges: BTreeMap<(u32, u32), usize> = BTreeMap::new();
+        let mut area_normal = [0.0; 3];
+        for f in facets {
+            for e in 0..3 {
+                let (a, b) = (f[e], f[(e + 1) % 3]);
+                *edges.entry((a.min(b), a.max(b))).or_default() += 1;
+            }
+            let [a, b, c] = f.map(|i| positions[i as usize]);
+            area_normal = add(area_normal, cross(sub(b, a), sub(c, a)));
+        }
+        let mut on_rim: BTreeMap<usize, bool> = BTreeMap::new();
+        for (&(a, b), &count) in &edges {
+            for v in [a, b] {
+                *on_rim.entry(v as usize).or_default() |= count == 1;
+            }
+        }
+        let corners: Vec<[f64; 3]> = on_rim.keys().map(|&v| positions[v]).collect();
+        let (centre, normal) = least_squares_plane(&corners)?;
+        let normal = if dot(normal, area_normal) < 0.0 {
+            normal.map(|x| -x)
+        } else {
+            normal
+        };
+        let seed = if normal[0].abs() < 0.9 {
+            [1.0, 0.0, 0.0]
+        } else {
+            [0.0, 1.0, 0.0]
+        };
+        let u = normalize(cross(normal, seed))?;
+        let basis = [u, cross(normal, u)];
+        let mut plane = CapPlane {
+            centre,
+            normal,
+            basis,
+            vertices: on_rim.keys().copied().collect(),
+            rim: Vec::new(),
+            radius: 0.0,
+        };
+        for (&v, &rim) in &on_rim {
+            let (t, angle, r) = plane.place(positions[v]);
+            plane.radius = plane.radius.max(r);
+            if rim {
+                plane.rim.push((angle, t));
+            }
+        }
+        plane.rim.sort_by(|a, b| a.0.total_cmp(&b.0));
+        (!plane.rim.is_empty()).then_some(plane)
+    }
+
+    /// Offset from the plane, angle about the centre and distance from the
+    /// axis of `p`.
+    fn place(&self, p: [f64; 3]) -> (f64, f64, f64) {
+        use crate::base::geom::{dot, sub};
+        let d = sub(p, self.centre);
+        let (x, y) = (dot(d, self.basis[0]), dot(d, self.basis[1]));
+        (dot(d, self.normal), y.atan2(x), x.hypot(y))
+    }
+
+    /// The rim's offset at `angle`, linear between its vertices (periodic).
+    fn rim_offset(&self, angle: f64) -> f64 {
+        let tau = std::f64::consts::TAU;
+        let i = self.rim.partition_point(|&(a, _)| a < angle);
+        let (a0, t0) = if i == 0 {
+            let (a, t) = self.rim[self.rim.len() - 1];
+            (a - tau, t)
+        } else {
+            self.rim[i - 1]
+        };
+        let (a1, t1) = if i == self.rim.len() {
+            let (a, t) = self.rim[0];
+            (a + tau, t)
+        } else {
+            self.rim[i]
+        };
+        if a1 - a0 <= 0.0 {
+            return t0;
+        }
+        t0 + (t1 - t0) * (angle - a0) / (a1 - a0)
+    }
+
+    /// Moves the cap's vertices onto the plane and the `wall` vertices
+    /// behind the rim (within 1.5 radii of the axis, up to the blend's
+    /// reach along it) by the rim's offset there, blended out smoothly.
+    fn flatten(&self, positions: &mut [[f64; 3]], wall: &[usize]) -> (CapFlattening, Vec<usize>) {
+        let largest = self.rim.iter().fold(0.0_f64, |m, r| m.max(r.1.abs()));
+        let reach = WALL_BLEND_MM.max(4.0 * largest);
+        let mut record = CapFlattening {
+            name: String::new(),
+            vertices: self.vertices.len(),
+            deviation_before_mm: 0.0,
+            wall_vertices_moved: 0,
+            max_wall_move_mm: 0.0,
+            wall_vertices_kept: 0,
+            lifted_vertices: 0,
+        };
+        let mut moves: Vec<(usize, f64)> = Vec::new();
+        for &v in &self.vertices {
+            let (t, _, _) = self.place(positions[v]);
+            record.deviation_before_mm = record.deviation_before_mm.max(t.abs());
+            moves.push((v, t));
+        }
+        for &v in wall {
+            let (t, angle, r) = self.place(positions[v]);
+            let rim = self.rim_offset(angle);
+            let behind = rim - t;
+            if r > 1.5 * self.radius || !(0.0..reach).contains(&behind) {
+                continue;
+            }
+            let x = 1.0 - behind / reach;
+            let w = x * x * (3.0 - 2.0 * x);
+            let t_move = w * rim;
+            if t_move != 0.0 {
+                record.wall_vertices_moved += 1;
+                record.max_wall_move_mm = record.max_wall_move_mm.max(t_move.abs());
+                moves.push((v, t_move));
+            }
+        }
+        let walls = moves[self.vertices.len()..].iter().map(|m| m.0).collect();
+        for (v, t) in moves {
+            let p = &mut positions[v];
+            *p = std::array::from_fn(|a| p[a] - t * self.normal[a]);
+        }
+        (record, walls)
+    }
 }
 
 /// Flattens each cap's rim onto its plane. Mesh_3 rounds the edge where a
