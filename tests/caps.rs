@@ -414,15 +414,9 @@ fn pushed_caps_are_moved_onto_their_planes_and_nothing_else_is() {
     use chdmesh::volume::conforming::caps::CapPlanes;
     let model =
         chdmesh::model::checkpoint::load(std::path::Path::new(crate::util::DEFAULT_MODEL)).unwrap();
-    let cache =
-        std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("target/conforming-cache");
-    let opts = chdmesh::generate::TemplateOptions {
-        conforming: Some(ConformingOptions::template(2.0)),
-        ..Default::default()
-    };
     for d in ["Normal", "VSD+ToF", "VSD+TGA"] {
         let d: Diagnosis = d.parse().unwrap();
-        let t = chdmesh::generate::type_template(&model, &d, &opts, &cache).unwrap();
+        let t = crate::util::conforming_template(&model, &d);
         let template = t.conforming.as_ref().unwrap();
         let source = chdmesh::generate::GenerateOptions::default().code;
         let code = flow::shape_code(&model, &source, 0, 0).unwrap();

@@ -279,14 +279,9 @@ fn write_fluid_laplace_reference(mesh: &ConformingMesh, out: &Path) {
 #[test]
 fn vsd_template_has_an_lv_rv_opening_and_normal_two_separate_sides() {
     let model = chdmesh::model::checkpoint::load(Path::new(util::DEFAULT_MODEL)).unwrap();
-    let cache = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("target/conforming-cache");
-    let opts = chdmesh::generate::TemplateOptions {
-        conforming: Some(ConformingOptions::template(2.0)),
-        ..Default::default()
-    };
     let lv_rv = |d: &str| {
         let d: Diagnosis = d.parse().unwrap();
-        let t = chdmesh::generate::type_template(&model, &d, &opts, &cache).unwrap();
+        let t = util::conforming_template(&model, &d);
         // Inside the part of the cube the flow was trained on (no warning).
         let reach = t.cube_reach(&model.config.mapping);
         assert!(
@@ -378,4 +373,46 @@ fn bad_input_gives_clear_errors_or_reported_losses() {
     };
     let e = mesh_label_map(map, &fine).unwrap_err().to_string();
     assert!(e.contains("time limit"), "{e}");
+}
+
+/// Every subject of a type has its template's base facets (decided on the
+/// template, not on each pushed shape), an epicardial base of some
+/// hundreds of mm^2 even where the myocardium does not touch the atria,
+/// and its solid's boundary split into exactly the four roles.
+#[test]
+fn subjects_of_a_type_share_the_templates_base() {
+    use chdmesh::generate::{flow, push_template};
+    use chdmesh::volume::conforming::domains::SolidFace;
+    let model = chdmesh::model::checkpoint::load(Path::new(util::DEFAULT_MODEL)).unwrap();
+    let t = util::conforming_template(&model, &"Normal".parse().unwrap());
+    let template = t.conforming.as_ref().unwrap();
+    let source = chdmesh::generate::GenerateOptions::default().code;
+    let subject = |i| {
+        let code = flow::shape_code(&model, &source, 0, i).unwrap();
+        push_template(&model, &t, &code, &Default::default())
+            .unwrap()
+            .conforming
+            .unwrap()
+            .mesh
+    };
+    let (a, b) = (subject(0), subject(1));
+    assert_ne!(a.volume.vertices, b.volume.vertices);
+    assert_eq!(a.base(), template.base());
+    assert_eq!(b.base(), template.base());
+    let mut area = std::collections::BTreeMap::new();
+    for (f, tri) in a.facets.iter().enumerate() {
+        let p = a.patches[f];
+        let on_solid = p.inside == Structure::Myo || p.outside == Some(Structure::Myo);
+        let role = SolidFace::of_facet(&a, f);
+        assert_eq!(role.is_some(), on_solid, "facet {f} of {p:?}");
+        if let Some(role) = role {
+            let [x, y, z] = tri.map(|i| a.volume.vertices[i as usize]);
+            *area.entry(role).or_insert(0.0) += chdmesh::base::geom::triangle_area(x, y, z);
+        }
+    }
+    assert_eq!(area.len(), 4, "{area:?}");
+    assert!(
+        (200.0..3000.0).contains(&area[&SolidFace::Base]),
+        "{area:?}"
+    );
 }

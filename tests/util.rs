@@ -478,3 +478,19 @@ pub fn two_spheres(subdivisions: u32, d: V) -> (Vec<V>, Vec<[u32; 3]>) {
 pub fn normalize(p: V) -> V {
     chdmesh::base::geom::normalize(p).expect("a non-zero vector")
 }
+
+/// The conforming type template of `d` at the default options for `model`,
+/// from the tests' shared template cache (target/conforming-cache).
+pub fn conforming_template(
+    model: &LoadedModel,
+    d: &chdmesh::base::anatomy::Diagnosis,
+) -> chdmesh::generate::TypeTemplate {
+    let cache = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("target/conforming-cache");
+    let opts = chdmesh::generate::TemplateOptions {
+        conforming: Some(chdmesh::volume::conforming::ConformingOptions::template(
+            2.0,
+        )),
+        ..Default::default()
+    };
+    chdmesh::generate::type_template(model, d, &opts, &cache).unwrap()
+}

@@ -73,3 +73,41 @@ pub fn dihedral_deg(a: [f64; 3], b: [f64; 3], c: [f64; 3], d: [f64; 3]) -> f64 {
 pub fn triangle_area(a: [f64; 3], b: [f64; 3], c: [f64; 3]) -> f64 {
     0.5 * norm(cross(sub(b, a), sub(c, a)))
 }
+
+/// Points bucketed on a uniform grid, for "is any point within r of p"
+/// queries with r up to the cell size.
+pub struct PointGrid {
+    cell: f64,
+    buckets: std::collections::HashMap<[i64; 3], Vec<[f64; 3]>>,
+}
+
+impl PointGrid {
+    /// `points` bucketed in cubes of side `cell` (mm, > 0).
+    pub fn new(points: Vec<[f64; 3]>, cell: f64) -> PointGrid {
+        let mut buckets: std::collections::HashMap<[i64; 3], Vec<[f64; 3]>> = Default::default();
+        for p in points {
+            buckets.entry(Self::key(p, cell)).or_default().push(p);
+        }
+        PointGrid { cell, buckets }
+    }
+
+    fn key(p: [f64; 3], cell: f64) -> [i64; 3] {
+        p.map(|x| (x / cell).floor() as i64)
+    }
+
+    /// Whether a point lies within `r` (at most the cell size) of `p`.
+    pub fn any_within(&self, p: [f64; 3], r: f64) -> bool {
+        debug_assert!(r <= self.cell);
+        let k = Self::key(p, self.cell);
+        let r2 = r * r;
+        (-1..=1).any(|dx| {
+            (-1..=1).any(|dy| {
+                (-1..=1).any(|dz| {
+                    self.buckets
+                        .get(&[k[0] + dx, k[1] + dy, k[2] + dz])
+                        .is_some_and(|b| b.iter().any(|q| norm2(sub(p, *q)) <= r2))
+                })
+            })
+        })
+    }
+}

@@ -11,7 +11,8 @@ use crate::volume::conforming::{compact, ConformingMesh};
 /// `surfaces.vtp` (the patch complex: every boundary and interface
 /// triangle once over the shared vertices, `StructureId` = inside
 /// structure, `ModelFaceID` = [`ConformingMesh::facet_tag`]: the cap's
-/// tag on caps, else the patch's), `<structure>.vtp` (each
+/// tag on caps, the base's on the epicardium's part of the solid's base,
+/// else the patch's), `<structure>.vtp` (each
 /// structure's closed surface, outward), `info.json` (units, tags,
 /// `provenance`: [`crate::export::info`]) and the optional files:
 /// `<structure>.stl`, `svmp/` ([`write_svmp`] and the fluid and solid

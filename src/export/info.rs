@@ -53,13 +53,61 @@ struct Info<'a> {
     /// Where each tag is stored.
     tag_arrays: BTreeMap<&'static str, &'static str>,
     /// Each patch: tag, kind, the structure it bounds, what lies across, area
-    /// (caps included: a cap's facets are also in its `S|background`).
+    /// (caps and the base included: a cap's facets are also in its
+    /// `S|background`, the base's epicardial facets in `Myo|background`).
     patches: Vec<PatchInfo>,
     /// Each vessel cap: tag, flow, plane, area and flatness.
     caps: Vec<CapInfo>,
     /// The pool pairs open to flow in the fluid (`LA|LV`, ...); every
     /// other pool|pool patch is a wall on both sides.
     fluid_passages: &'a crate::volume::conforming::domains::Passages,
+    /// The solid's boundary faces, which partition it (absent without a
+    /// myocardium).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    solid_faces: Vec<SolidFaceInfo>,
+}
+
+/// One face of the solid's boundary: its area and the facet tags it is
+/// made of in `surfaces.vtp` and `mesh.msh`.
+#[derive(Serialize)]
+struct SolidFaceInfo {
+    name: &'static str,
+    area_mm2: f64,
+    facets: usize,
+    tags: Vec<i32>,
+    /// How the face was found (the base).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    rule: Option<String>,
+}
+
+/// The solid's faces ([`SolidFace::of_facet`]), in role order.
+fn solid_faces(mesh: &ConformingMesh) -> Vec<SolidFaceInfo> {
+    use crate::volume::conforming::domains::{SolidFace, BASE_RING_MM};
+    let mut faces: BTreeMap<SolidFace, SolidFaceInfo> = BTreeMap::new();
+    for (f, tri) in mesh.facets.iter().enumerate() {
+        let Some(role) = SolidFace::of_facet(mesh, f) else {
+            continue;
+        };
+        let face = faces.entry(role).or_insert_with(|| SolidFaceInfo {
+            name: role.name(),
+            area_mm2: 0.0,
+            facets: 0,
+            tags: Vec::new(),
+            rule: (role == SolidFace::Base).then(|| {
+                format!(
+                    "the myocardium against an atrium or a great artery, and its epicardium within {BASE_RING_MM} mm of a valve plane"
+                )
+            }),
+        });
+        let [a, b, c] = tri.map(|i| mesh.volume.vertices[i as usize]);
+        face.area_mm2 += crate::base::geom::triangle_area(a, b, c);
+        face.facets += 1;
+        let tag = mesh.facet_tag(f);
+        if let Err(at) = face.tags.binary_search(&tag) {
+            face.tags.insert(at, tag);
+        }
+    }
+    faces.into_values().collect()
 }
 
 #[derive(Serialize)]
@@ -144,6 +192,13 @@ pub fn write_info(
     for c in &caps {
         markers.insert(c.name.clone(), [c.tag, 2]);
     }
+    let solid_faces = solid_faces(mesh);
+    if mesh.base().iter().any(|&b| b) {
+        markers.insert(
+            "base".into(),
+            [crate::volume::conforming::domains::BASE_TAG, 2],
+        );
+    }
     let info = Info {
         format: "chdmesh-info",
         version: INFO_VERSION,
@@ -157,13 +212,14 @@ pub fn write_info(
             ("volume.vtu", "cell StructureId (= ModelRegionID)"),
             (
                 "surfaces.vtp",
-                "cell ModelFaceID (cap tag on caps, else patch tag)",
+                "cell ModelFaceID (cap tag on caps, base tag on the epicardium's part of the base, else patch tag)",
             ),
             ("mesh.msh", "physical groups (dim 3: cells, dim 2: patches)"),
         ]),
         patches,
         caps,
         fluid_passages: &mesh.passages,
+        solid_faces,
     };
     let path = dir.join("info.json");
     crate::base::fsutil::write_atomic(&path, &serde_json::to_vec_pretty(&info)?)?;

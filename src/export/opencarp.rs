@@ -7,7 +7,11 @@
 //!   rule-based fibres on the myocardium; blood cells, which an EP model
 //!   treats as bath, get the x and y axes (any unit pair does);
 //! - `<patch>.surf`: triangle count, then `Tr n0 n1 n2`, per patch, named
-//!   by its key (`LV_Myo.surf`);
+//!   by its key (`LV_Myo.surf`); the epicardium's part of the solid's base
+//!   is `base.surf`, not in `Myo_background.surf`;
+//! - `base.vtx`: the nodes of the whole base (its epicardial facets and any
+//!   Myo|atrium or Myo|artery patch), `intra`, to fix or spring in
+//!   mechanics;
 //! - `apex.vtx`: one node, `intra`: the apex, a pacing site.
 
 use std::fmt::Write as _;
@@ -44,8 +48,21 @@ pub fn write_opencarp(dir: &Path, mesh: &ConformingMesh, fibres: &Fibres) -> Res
     files.push((dir.join("heart.elem"), s));
     files.push((dir.join("heart.lon"), lon_text(mesh, fibres)));
     let mut patches: std::collections::BTreeMap<String, Vec<[u32; 3]>> = Default::default();
-    for (f, p) in mesh.facets.iter().zip(&mesh.patches) {
-        patches.entry(p.key()).or_default().push(*f);
+    for (i, (f, p)) in mesh.facets.iter().zip(&mesh.patches).enumerate() {
+        let key = if mesh.is_epicardial_base(i) {
+            "base".into()
+        } else {
+            p.key()
+        };
+        patches.entry(key).or_default().push(*f);
+    }
+    let base = base_nodes(mesh);
+    if !base.is_empty() {
+        let mut s = format!("{}\nintra\n", base.len());
+        base.iter().for_each(|v| {
+            let _ = writeln!(s, "{v}");
+        });
+        files.push((dir.join("base.vtx"), s));
     }
     for (name, faces) in patches {
         let mut s = format!("{}\n", faces.len());
@@ -61,6 +78,18 @@ pub fn write_opencarp(dir: &Path, mesh: &ConformingMesh, fibres: &Fibres) -> Res
         written.push(path);
     }
     Ok(written)
+}
+
+/// The nodes of the solid's base (every facet whose role is the base), ascending.
+fn base_nodes(mesh: &ConformingMesh) -> Vec<u32> {
+    use crate::volume::conforming::domains::SolidFace;
+    let mut nodes: Vec<u32> = (0..mesh.facets.len())
+        .filter(|&f| SolidFace::of_facet(mesh, f) == Some(SolidFace::Base))
+        .flat_map(|f| mesh.facets[f])
+        .collect();
+    nodes.sort_unstable();
+    nodes.dedup();
+    nodes
 }
 
 fn lon_text(mesh: &ConformingMesh, fibres: &Fibres) -> String {

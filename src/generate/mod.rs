@@ -432,6 +432,9 @@ fn push_conforming(
     cap_planes: CapPlanes,
 ) -> Result<Anatomy> {
     let rest = &mesh.volume.vertices;
+    // The solid's base is decided on the template, so every subject of the
+    // type has the same base facets.
+    mesh.base();
     let mut pushed = flow::push_points(&model.model, &model.config.mapping, code, rest)?;
     let quality_before = quality::quality_stats(&pushed, &mesh.volume.tets);
     let clock = Instant::now();

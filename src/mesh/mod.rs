@@ -450,3 +450,8 @@ impl UnionFind {
         self.size[ra] += self.size[rb];
     }
 }
+
+/// `ModelFaceID` of the facets of the epicardium that are part of the
+/// solid's base (`volume::conforming::domains::base_facets`): between the
+/// patch tags (below 80) and the caps' (100 and up).
+pub const SOLID_BASE_TAG: i32 = 90;

@@ -108,6 +108,45 @@ def test_patch_tags_are_the_fixed_numbering():
     assert kinds["Ao_background"] == "wall"
 
 
+def test_the_solid_faces_partition_its_boundary_and_include_a_base():
+    """svMultiPhysics' solid faces, read as a user reads them: every boundary
+    triangle of the solid in exactly one of lv_endocardium, rv_endocardium,
+    epicardium and base; the base with the area info.json gives, and in
+    mesh.msh as the group `base` and in openCARP as base.surf and base.vtx."""
+    dir = case()
+    solid = meshio.read(dir / "svmp" / "solid" / "mesh-complete.mesh.vtu")
+    tets = solid.cells_dict["tetra"]
+    faces = np.sort(np.concatenate([tets[:, [0, 1, 2]], tets[:, [0, 1, 3]],
+                                    tets[:, [0, 2, 3]], tets[:, [1, 2, 3]]]), axis=1)
+    uniq, count = np.unique(faces, axis=0, return_counts=True)
+    boundary = {tuple(f) for f in uniq[count == 1]}
+    named, areas = {}, {}
+    for f in sorted((dir / "svmp" / "solid" / "mesh-surfaces").glob("*.vtp")):
+        s = pv.read(f)
+        ids = np.asarray(s.point_data["GlobalNodeID"]) - 1
+        tri = ids[s.faces.reshape(-1, 4)[:, 1:]]
+        named[f.stem] = [tuple(t) for t in np.sort(tri, axis=1)]
+        areas[f.stem] = s.area
+    assert set(named) == {"lv_endocardium", "rv_endocardium", "epicardium", "base"}
+    every = [t for ts in named.values() for t in ts]
+    assert len(every) == len(set(every)), "a triangle in two faces"
+    assert set(every) == boundary, "the faces do not cover the solid's boundary"
+    i = info(dir)
+    by_name = {f["name"]: f for f in i["solid_faces"]}
+    assert set(by_name) == set(named)
+    for name, f in by_name.items():
+        assert f["facets"] == len(named[name]), name
+        assert abs(f["area_mm2"] - areas[name]) < 1e-6 * areas[name], name
+    assert areas["base"] > 100.0, areas
+    assert i["markers"]["base"] == [90, 2]
+    msh = (dir / "mesh.msh").read_text()
+    assert '2 90 "base"' in msh
+    carp = dir / "opencarp"
+    surf = (carp / "base.surf").read_text().split("\n")
+    vtx = (carp / "base.vtx").read_text().split()
+    assert int(surf[0]) > 0 and vtx[1] == "intra" and int(vtx[0]) == len(vtx) - 2
+
+
 def face_nodes(dir, face):
     """0-based solid-mesh nodes of a svMultiPhysics face file."""
     f = pv.read(dir / "svmp" / "solid" / "mesh-surfaces" / f"{face}.vtp")

@@ -72,8 +72,8 @@ fn boundary(mesh: &ConformingMesh) -> Result<Boundary> {
         base: vec![false; n],
         apex: 0,
     };
-    for (f, p) in mesh.facets.iter().zip(&mesh.patches) {
-        let set = match SolidFace::of(p) {
+    for (i, f) in mesh.facets.iter().enumerate() {
+        let set = match SolidFace::of_facet(mesh, i) {
             Some(SolidFace::LvEndocardium) => &mut b.lv,
             Some(SolidFace::RvEndocardium) => &mut b.rv,
             Some(SolidFace::Epicardium) => &mut b.epi,
@@ -84,15 +84,12 @@ fn boundary(mesh: &ConformingMesh) -> Result<Boundary> {
             set[v as usize] = true;
         }
     }
-    if !b.base.iter().any(|&x| x) {
-        b.base = base_near_valves(mesh, &b);
-    }
     for (set, what) in [
         (&b.lv, "LV endocardium (Myo|LV)"),
         (&b.epi, "epicardium (Myo|background)"),
         (
             &b.base,
-            "base (Myo against an atrium or great artery, or within 6 mm of a valve plane)",
+            "base (Myo against an atrium or great artery, or its epicardium within 6 mm of a valve plane)",
         ),
     ] {
         if !set.iter().any(|&x| x) {
@@ -103,41 +100,6 @@ fn boundary(mesh: &ConformingMesh) -> Result<Boundary> {
     }
     b.apex = apex(&mesh.volume.vertices, &b.epi, &b.base);
     Ok(b)
-}
-
-/// How far from a valve plane the myocardium's boundary counts as its base
-/// where it touches no atrium or great artery (mm).
-const BASE_RING_MM: f64 = 6.0;
-
-/// Where the myocardium stops short of the atria and great arteries (the
-/// shipped model's Normal and ASD templates leave a gap), its base is its
-/// boundary within `BASE_RING_MM` of a valve plane: the LV|LA, LV|Ao,
-/// RV|RA and RV|PA patches.
-fn base_near_valves(mesh: &ConformingMesh, b: &Boundary) -> Vec<bool> {
-    use Structure::{Ao, LA, LV, PA, RA, RV};
-    let n = mesh.volume.vertices.len();
-    let mut valve = vec![false; n];
-    for (f, p) in mesh.facets.iter().zip(&mesh.patches) {
-        if matches!(
-            (p.inside, p.outside),
-            (LV, Some(LA | Ao)) | (RV, Some(RA | PA))
-        ) {
-            f.iter().for_each(|&v| valve[v as usize] = true);
-        }
-    }
-    let valve: Vec<[f64; 3]> = (0..n)
-        .filter(|&i| valve[i])
-        .map(|i| mesh.volume.vertices[i])
-        .collect();
-    let r2 = BASE_RING_MM * BASE_RING_MM;
-    (0..n)
-        .map(|i| {
-            (b.lv[i] || b.rv[i] || b.epi[i])
-                && valve
-                    .iter()
-                    .any(|q| crate::base::geom::norm2(sub(mesh.volume.vertices[i], *q)) <= r2)
-        })
-        .collect()
 }
 
 /// The epicardial node farthest from the base's centroid.

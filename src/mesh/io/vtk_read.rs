@@ -41,7 +41,9 @@ pub(super) fn read_vtk_surface(path: &Path, convention: LabelConvention) -> Resu
 /// (`surfaces.vtp`): every boundary and interface face once, labelled with
 /// the structure inside it (`StructureId`), and the label outside it (0:
 /// background) from `ModelFaceID`, which is 10 x inside + outside for a
-/// patch and 100 or more for a cap (background outside). `None` when the
+/// patch, 100 or more for a cap (background outside) and 90 for the
+/// epicardium's part of the solid's base (the myocardium inside,
+/// background outside). `None` when the
 /// file is no such complex (a face whose `ModelFaceID` follows neither
 /// rule, as in svMultiPhysics' face-numbered files).
 pub fn read_patch_complex(path: &Path) -> Result<Option<(TriMesh, Vec<u8>)>> {
@@ -68,6 +70,11 @@ pub fn read_patch_complex(path: &Path) -> Result<Option<(TriMesh, Vec<u8>)>> {
         .zip(&mesh.labels)
         .map(|(&id, &inside)| match id {
             100.. if inside != 0 => Some(0),
+            id if id == i64::from(crate::mesh::SOLID_BASE_TAG)
+                && inside == crate::base::anatomy::Structure::Myo.label() =>
+            {
+                Some(0)
+            }
             10..=79
                 if inside != 0
                     && id / 10 == i64::from(inside)

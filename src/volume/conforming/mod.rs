@@ -290,6 +290,12 @@ pub struct ConformingMesh {
     /// Which pool|pool interfaces are open in the fluid
     /// ([`domains::Passages`]; a volume read back has the by-kind default).
     pub passages: domains::Passages,
+    /// Which facets are epicardial facets of the solid's base
+    /// ([`domains::base_facets`]): decided on the mesh's geometry the
+    /// first time they are asked for ([`ConformingMesh::base`]) and kept
+    /// through later moves ([`ConformingMesh::with_vertices`]), so every
+    /// subject of a type has its template's base.
+    base_facets: std::sync::OnceLock<Vec<bool>>,
 }
 
 impl ConformingMesh {
@@ -354,6 +360,7 @@ impl ConformingMesh {
             caps: Vec::new(),
             facet_caps: Vec::new(),
             passages: domains::Passages::default(),
+            base_facets: Default::default(),
         })
     }
 
@@ -490,7 +497,14 @@ impl ConformingMesh {
             caps: self.caps.clone(),
             facet_caps: self.facet_caps.clone(),
             passages: self.passages.clone(),
+            base_facets: self.base_facets.clone(),
         }
+    }
+
+    /// Per facet, whether it is an epicardial facet of the solid's base
+    /// (field `base_facets`).
+    pub fn base(&self) -> &[bool] {
+        self.base_facets.get_or_init(|| domains::base_facets(self))
     }
 
     /// The same mesh with `caps` tagged on its facets ([`caps::tag_facets`]).
@@ -511,16 +525,35 @@ impl ConformingMesh {
     }
 
     /// Facet `f`'s number in exported files: its cap's tag
-    /// ([`caps::CapId::tag`]) on a cap, else its patch's ([`Patch::tag`]).
+    /// ([`caps::CapId::tag`]) on a cap, [`domains::BASE_TAG`] on the
+    /// epicardium's part of the base, else its patch's ([`Patch::tag`]).
     pub fn facet_tag(&self, f: usize) -> i32 {
-        self.cap_of(f).map_or(self.patches[f].tag(), |c| c.id.tag())
+        match self.cap_of(f) {
+            Some(c) => c.id.tag(),
+            None if self.is_epicardial_base(f) => domains::BASE_TAG,
+            None => self.patches[f].tag(),
+        }
     }
 
-    /// Facet `f`'s name in exported files: its cap's (`SVC`) or its
-    /// patch's key (`LV_Myo`).
+    /// Whether facet `f` is an epicardial (Myo|background) facet of the
+    /// solid's base ([`domains::solid_faces`]).
+    pub fn is_epicardial_base(&self, f: usize) -> bool {
+        let p = self.patches[f];
+        if p.inside != crate::base::anatomy::Structure::Myo || p.outside.is_some() {
+            return false;
+        }
+        self.base().get(f).copied().unwrap_or(false)
+    }
+
+    /// Facet `f`'s name in exported files: its cap's (`SVC`), `base` for
+    /// the epicardium's part of the solid's base, or its patch's key
+    /// (`LV_Myo`).
     pub fn facet_key(&self, f: usize) -> String {
-        self.cap_of(f)
-            .map_or_else(|| self.patches[f].key(), |c| c.name.clone())
+        match self.cap_of(f) {
+            Some(c) => c.name.clone(),
+            None if self.is_epicardial_base(f) => "base".into(),
+            None => self.patches[f].key(),
+        }
     }
 
     /// The cap facet `f` belongs to, if any.

@@ -18,8 +18,10 @@
 //!   one per side of each closed contact (`la_ra` out of the LA, `ra_la`
 //!   out of the RA);
 //! - solid: `lv_endocardium` (Myo|LV), `rv_endocardium` (Myo|RV),
-//!   `epicardium` (Myo|background) and `base` (Myo against an atrium or a
-//!   great artery), the names svMultiPhysics' fibre generator uses.
+//!   `base` (Myo against an atrium or a great artery, and the epicardium
+//!   within [`BASE_RING_MM`] of a valve plane: [`base_facets`]) and
+//!   `epicardium` (the rest of Myo|background), the names svMultiPhysics'
+//!   fibre generator uses; they partition the solid's boundary.
 
 use std::collections::{BTreeMap, HashMap, HashSet};
 
@@ -246,7 +248,7 @@ fn side_name(mesh: &ConformingMesh, f: usize, s: Structure, domain: Domain) -> S
 
 /// A cap's name, a solid face's role, else the patch's key, in lower case.
 fn face_name(mesh: &ConformingMesh, f: usize, domain: Domain) -> String {
-    match (domain, SolidFace::of(&mesh.patches[f])) {
+    match (domain, SolidFace::of_facet(mesh, f)) {
         (Domain::Solid, Some(role)) => role.name().to_string(),
         _ => mesh.facet_key(f).to_lowercase(),
     }
@@ -261,7 +263,65 @@ pub enum SolidFace {
     Base,
 }
 
+/// Tag of the epicardial facets that are the base ([`base_facets`]) in
+/// `surfaces.vtp`, Gmsh and `info.json` (patch tags are below 80, caps'
+/// from 100); they stay in the `Myo|background` patch, as caps stay in
+/// theirs.
+pub const BASE_TAG: i32 = crate::mesh::SOLID_BASE_TAG;
+
+/// How far from a valve plane the epicardium counts as the base (mm).
+pub const BASE_RING_MM: f64 = 6.0;
+
+/// The epicardial (Myo|background) facets that are part of the solid's
+/// base: those whose centroid lies within [`BASE_RING_MM`] of a valve
+/// plane (a ventricle against an atrium or a great artery,
+/// [`PatchKind::ValvePlane`]). The base is these and every facet of the
+/// myocardium against an atrium or a great artery ([`SolidFace::of_facet`]).
+/// A segmented or generated myocardium mostly stops short of the atria
+/// (the shipped model's templates touch them over 0-10 mm^2, against about
+/// 10,000 mm^2 of epicardium), so the ring is what makes the base; without
+/// a valve plane the base is the contacts alone.
+pub fn base_facets(mesh: &ConformingMesh) -> Vec<bool> {
+    use crate::base::geom::add;
+    let v = &mesh.volume.vertices;
+    let mut on_valve = vec![false; v.len()];
+    for (f, p) in mesh.facets.iter().zip(&mesh.patches) {
+        if PatchKind::of(p) == PatchKind::ValvePlane {
+            f.iter().for_each(|&i| on_valve[i as usize] = true);
+        }
+    }
+    let valve = crate::base::geom::PointGrid::new(
+        (0..v.len())
+            .filter(|&i| on_valve[i])
+            .map(|i| v[i])
+            .collect(),
+        BASE_RING_MM,
+    );
+    mesh.facets
+        .iter()
+        .zip(&mesh.patches)
+        .map(|(f, p)| {
+            if p.inside != Structure::Myo || p.outside.is_some() {
+                return false;
+            }
+            let [a, b, c] = f.map(|i| v[i as usize]);
+            let centre = add(add(a, b), c).map(|x| x / 3.0);
+            valve.any_within(centre, BASE_RING_MM)
+        })
+        .collect()
+}
+
 impl SolidFace {
+    /// The role of facet `f` on the myocardium's boundary: its patch's
+    /// role ([`SolidFace::of`]), except that epicardial facets of the base
+    /// ([`base_facets`]) are the base.
+    pub fn of_facet(mesh: &ConformingMesh, f: usize) -> Option<SolidFace> {
+        match SolidFace::of(&mesh.patches[f])? {
+            SolidFace::Epicardium if mesh.is_epicardial_base(f) => Some(SolidFace::Base),
+            role => Some(role),
+        }
+    }
+
     /// The role of patch `p` on the myocardium's boundary (None: not on it).
     pub fn of(p: &Patch) -> Option<SolidFace> {
         let other = match (p.inside, p.outside) {
