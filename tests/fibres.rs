@@ -68,13 +68,50 @@ fn helix_angles_follow_the_rule_on_an_ellipsoidal_shell() {
     .unwrap();
     let o = FibreOptions::default();
     let f = rule_based_fibres(&c.mesh, &o).unwrap();
-    let v = &c.mesh.volume;
     eprintln!(
         "{} myocardial cells, CG iterations {:?}",
         f.cells.len(),
         f.iterations
     );
-    // Depth bands: endocardial, mid-wall, epicardial third of the wall.
+    let linear = |e: f64| o.helix_endo_deg * (1.0 - e) + o.helix_epi_deg * e;
+    let (means, worst) = helix_error_by_band(&c.mesh, &f, linear);
+    for (name, mean) in ["endo", "mid", "epi"].iter().zip(means) {
+        eprintln!("{name}: mean helix - rule {mean:.2} deg");
+        assert!(mean.abs() < 5.0, "{name}: mean error {mean}");
+    }
+    eprintln!("largest difference {worst:.2} deg");
+    assert!(worst < 10.0, "largest error {worst} deg");
+    // Same mesh, same fibres, bit for bit.
+    let again = rule_based_fibres(&c.mesh, &o).unwrap();
+    assert_eq!(again.fibre, f.fibre);
+    // Bayer et al.'s algorithm as written (fenicsx-ldrb's reading) does not
+    // follow the linear rule: it gives 60 - 120 e^2 (the epicardial frame
+    // at the depth's angle, slerped by depth again), about 29 degrees more
+    // than the rule over the middle third of the wall; past e = 0.75 its
+    // bi-slerp takes the other member of the fibre's sign class, 180
+    // degrees on, so the epicardial third is neither curve.
+    let bayer = FibreOptions {
+        rule: chdmesh::mesh::io::FibreRule::Bayer,
+        ..o
+    };
+    let fb = rule_based_fibres(&c.mesh, &bayer).unwrap();
+    let (means, _) = helix_error_by_band(&c.mesh, &fb, linear);
+    eprintln!("bayer - linear rule by band: {means:?}");
+    assert!(means[1] > 15.0, "mid-wall: {means:?}");
+    let (means, _) = helix_error_by_band(&c.mesh, &fb, |e| 60.0 - 120.0 * e * e);
+    eprintln!("bayer - (60 - 120 e^2) by band: {means:?}");
+    assert!(means[..2].iter().all(|m| m.abs() < 5.0), "{means:?}");
+}
+
+/// Mean helix angle minus `rule(depth)` in the endocardial, mid-wall and
+/// epicardial thirds of the shell's wall, away from apex and base (each
+/// band holding over 50 cells), and the largest difference.
+fn helix_error_by_band(
+    mesh: &chdmesh::volume::conforming::ConformingMesh,
+    f: &chdmesh::export::fibres::Fibres,
+    rule: impl Fn(f64) -> f64,
+) -> ([f64; 3], f64) {
+    let v = &mesh.volume;
     let mut bands = [(0.0, 0usize); 3];
     let mut worst: f64 = 0.0;
     for (k, &t) in f.cells.iter().enumerate() {
@@ -92,31 +129,17 @@ fn helix_angles_follow_the_rule_on_an_ellipsoidal_shell() {
             continue;
         }
         let depth = corners.iter().map(|&i| f.phi_epi[i as usize]).sum::<f64>() / 4.0;
-        let rule = o.helix_endo_deg * (1.0 - depth) + o.helix_epi_deg * depth;
         // Fibres are axes: angles 180 degrees apart are the same.
-        let difference = fold(helix_deg(centre, f.fibre[k]) - rule);
+        let difference = fold(helix_deg(centre, f.fibre[k]) - rule(depth));
         worst = worst.max(difference.abs());
         let band = ((depth * 3.0) as usize).min(2);
         bands[band].0 += difference;
         bands[band].1 += 1;
     }
-    for (name, (sum, n)) in ["endo", "mid", "epi"].iter().zip(bands) {
-        eprintln!(
-            "{name}: {n} cells, mean helix - rule {:.2} deg",
-            sum / n as f64
-        );
-        assert!(n > 50, "{name}: {n} cells");
-        assert!(
-            (sum / n as f64).abs() < 5.0,
-            "{name}: mean error {}",
-            sum / n as f64
-        );
+    for (_, n) in bands {
+        assert!(n > 50, "{n} cells in a band");
     }
-    eprintln!("largest difference {worst:.2} deg");
-    assert!(worst < 10.0, "largest error {worst} deg");
-    // Same mesh, same fibres, bit for bit.
-    let again = rule_based_fibres(&c.mesh, &o).unwrap();
-    assert_eq!(again.fibre, f.fibre);
+    (bands.map(|(sum, n)| sum / n as f64), worst)
 }
 
 /// The helix angle of fibre `f` at `p`: from the circumferential direction

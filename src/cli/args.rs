@@ -43,6 +43,11 @@ pub struct ExportArgs {
     /// .surf per patch, apex.vtx; computes the fibres; conforming volumes).
     #[arg(long)]
     pub opencarp: bool,
+    /// How the fibres turn through the wall: linear (helix and sheet angles linear in
+    /// depth, as the rule states) or bayer (Bayer et al.'s algorithm as written, as
+    /// fenicsx-ldrb: 30 degrees mid-wall for +60/-60).
+    #[arg(long, value_enum, default_value_t = crate::mesh::io::FibreRule::Linear, value_name = "RULE")]
+    pub fibre_rule: crate::mesh::io::FibreRule,
 }
 
 impl ExportArgs {
@@ -53,6 +58,7 @@ impl ExportArgs {
             gmsh: self.gmsh,
             opencarp: self.opencarp,
             fibres: self.fibres,
+            fibre_rule: self.fibre_rule,
         }
     }
 }

@@ -91,6 +91,8 @@ pub struct Outputs {
     pub opencarp: bool,
     /// Rule-based fibres per subject (`fibres.vtu`; conforming volumes).
     pub fibres: bool,
+    /// How the fibres turn through the wall: `linear` or `bayer`.
+    pub fibre_rule: crate::mesh::io::FibreRule,
     /// `contact-sheet.png`: every subject rendered, a row per type.
     pub contact_sheet: bool,
     /// Columns of the contact sheet (subjects shown per type).
@@ -114,6 +116,7 @@ impl Default for Outputs {
             gmsh: false,
             opencarp: false,
             fibres: false,
+            fibre_rule: crate::mesh::io::FibreRule::Linear,
             contact_sheet: true,
             contact_sheet_columns: 10,
             raster_spacing_mm: 1.25,
@@ -301,6 +304,7 @@ impl SweepConfig {
                 gmsh: self.outputs.gmsh,
                 opencarp: self.outputs.opencarp,
                 fibres: self.outputs.fibres,
+                fibre_rule: self.outputs.fibre_rule,
             },
             retetrahedralize: self.outputs.retetrahedralize,
             cap_planes: self.outputs.caps,
@@ -374,6 +378,7 @@ mod tests {
             "[outputs]\ngmsh = true",
             "[outputs]\nopencarp = true",
             "[outputs]\nfibres = true",
+            "[outputs]\nfibre_rule = \"bayer\"",
             "[outputs]\nraster_spacing_mm = 2.0",
             "[outputs]\nretetrahedralize = true",
             "[outputs]\ncaps = \"as-pushed\"",

@@ -53,7 +53,11 @@ pub fn write_solver_exports(
         written.push(f);
     }
     let fibres = if outputs.fibres || outputs.opencarp {
-        let f = rule_based_fibres(mesh, &FibreOptions::default())
+        let o = FibreOptions {
+            rule: outputs.fibre_rule,
+            ..FibreOptions::default()
+        };
+        let f = rule_based_fibres(mesh, &o)
             .map_err(|e| Error::Invalid(format!("{}: {e}", dir.display())))?;
         written.push(write_fibres_vtu(dir, mesh, &f)?);
         Some(f)

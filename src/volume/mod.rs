@@ -57,6 +57,7 @@ mod tests {
                 gmsh: bits & 4 != 0,
                 fibres: bits & 8 != 0,
                 opencarp: bits & 16 != 0,
+                ..Default::default()
             };
             let needs_conforming = o.gmsh || o.fibres || o.opencarp;
             assert!(check_exports(&o, Some(VolumeKind::Conforming)).is_ok());

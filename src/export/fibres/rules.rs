@@ -6,6 +6,7 @@ use super::laplace::{basis_gradients, gradient_with, solve_dirichlet, Stiffness}
 use crate::base::anatomy::Structure;
 use crate::base::error::{Error, Result};
 use crate::base::geom::{cross, dot, normalize, sub};
+use crate::mesh::io::FibreRule;
 use crate::volume::conforming::domains::SolidFace;
 use crate::volume::conforming::ConformingMesh;
 
@@ -17,6 +18,8 @@ pub struct FibreOptions {
     pub sheet_endo_deg: f64,
     pub sheet_epi_deg: f64,
     pub tolerance: f64,
+    /// How the frame turns through the wall.
+    pub rule: FibreRule,
 }
 
 impl Default for FibreOptions {
@@ -28,6 +31,7 @@ impl Default for FibreOptions {
             sheet_endo_deg: -65.0,
             sheet_epi_deg: 25.0,
             tolerance: 1e-10,
+            rule: FibreRule::Linear,
         }
     }
 }
@@ -239,7 +243,8 @@ struct Depths {
 /// endocardial frame (the septum's LV and RV frames bi-slerped), then a
 /// change in the wall. The paper turns the epicardial frame by the
 /// depth-interpolated angle and bi-slerps by depth again, which makes the
-/// helix 60 - 120 e^2 (30 degrees mid-wall, not the rule it states). Here
+/// helix 60 - 120 e^2 (30 degrees mid-wall, not the rule it states);
+/// [`FibreRule::Bayer`] does that. [`FibreRule::Linear`], the default:
 /// the endocardial frame is first given the wall's axes' orientation (the
 /// member of its sign class nearest them) and slerped to the epicardial
 /// frame at the epicardial angles: frames turned about one axis slerp
@@ -261,12 +266,18 @@ fn cell_frame(d: &Depths, g: &[[f64; 3]; 4], o: &FibreOptions) -> [[f64; 3]; 3] 
         (Some(a), Some(b)) => bislerp(a, b, septum),
         (a, b) => a.or(b).unwrap_or(IDENTITY),
     };
-    let q = match axis(ab, epi) {
-        Some(wall) => {
+    let q = match (axis(ab, epi), o.rule) {
+        (Some(wall), FibreRule::Linear) => {
             let q_epi = orient(wall, o.helix_epi_deg, o.sheet_epi_deg);
             slerp(aligned(q_endo, &wall), q_epi, d.epi)
         }
-        None => q_endo,
+        (Some(wall), FibreRule::Bayer) => {
+            let at = |endo: f64, epi: f64| endo * (1.0 - d.epi) + epi * d.epi;
+            let alpha = at(o.helix_endo_deg, o.helix_epi_deg);
+            let beta = at(o.sheet_endo_deg, o.sheet_epi_deg);
+            bislerp(q_endo, orient(wall, alpha, beta), d.epi)
+        }
+        (None, _) => q_endo,
     };
     // Columns: fibre, sheet, sheet-normal.
     [

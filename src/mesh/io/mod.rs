@@ -62,6 +62,35 @@ pub struct OutputOptions {
     /// Rule-based fibres on the myocardium (`fibres.vtu`, and `FIB_DIR`
     /// files in `svmp/solid/`; conforming volumes only).
     pub fibres: bool,
+    /// How those fibres turn through the wall.
+    pub fibre_rule: FibreRule,
+}
+
+/// How rule-based fibres (`export::fibres`) go from the endocardial frame
+/// to the epicardial one through the wall.
+#[derive(
+    Clone,
+    Copy,
+    Debug,
+    Default,
+    PartialEq,
+    Eq,
+    serde::Serialize,
+    serde::Deserialize,
+    clap::ValueEnum,
+)]
+#[serde(rename_all = "kebab-case")]
+pub enum FibreRule {
+    /// The epicardial frame at the epicardial angles, slerped from the
+    /// endocardial one by depth: the helix and sheet angles are linear in
+    /// depth, as Bayer et al.'s rule states.
+    #[default]
+    Linear,
+    /// Bayer et al.'s algorithm as written (and fenicsx-ldrb): the
+    /// epicardial frame already turned by the depth-interpolated angle,
+    /// bi-slerped by depth again; the helix is then 60 - 120 e^2 for
+    /// +60/-60 (30 degrees mid-wall).
+    Bayer,
 }
 pub use vtk_read::{read_patch_complex, read_volume};
 pub use vtk_write::{write_vtp, write_vtu, write_vtu_with};
