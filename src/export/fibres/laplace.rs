@@ -136,6 +136,18 @@ pub fn solve_dirichlet(
     tolerance: f64,
     max_iterations: usize,
 ) -> Result<Solution> {
+    solve_with_load(k, fixed, None, tolerance, max_iterations)
+}
+
+/// [`solve_dirichlet`] of K u = f, `load` the nodal load vector f (a
+/// Poisson problem; `None`: 0).
+pub fn solve_with_load(
+    k: &Stiffness,
+    fixed: &[Option<f64>],
+    load: Option<&[f64]>,
+    tolerance: f64,
+    max_iterations: usize,
+) -> Result<Solution> {
     let n = k.len();
     if fixed.len() != n || !fixed.iter().any(Option::is_some) {
         return Err(Error::Invalid(
@@ -162,6 +174,11 @@ pub fn solve_dirichlet(
     let mut b = vec![0.0; n];
     apply(&u, &mut b, false);
     b.iter_mut().for_each(|x| *x = -*x);
+    if let Some(f) = load {
+        for i in (0..n).filter(|&i| free[i]) {
+            b[i] += f[i];
+        }
+    }
     let inverse_diagonal: Vec<f64> = (0..n)
         .map(|r| if free[r] { 1.0 / k.diagonal(r) } else { 0.0 })
         .collect();

@@ -5,7 +5,7 @@ use serde::Serialize;
 use super::laplace::{basis_gradients, gradient_with, solve_dirichlet, Stiffness};
 use crate::base::anatomy::Structure;
 use crate::base::error::{Error, Result};
-use crate::base::geom::{cross, dot, normalize, sub};
+use crate::base::geom::{cross, dot, normalize};
 use crate::mesh::io::FibreRule;
 use crate::volume::conforming::domains::SolidFace;
 use crate::volume::conforming::ConformingMesh;
@@ -102,24 +102,33 @@ fn boundary(mesh: &ConformingMesh) -> Result<Boundary> {
             )));
         }
     }
-    b.apex = apex(&mesh.volume.vertices, &b.epi, &b.base);
     Ok(b)
 }
 
-/// The epicardial node farthest from the base's centroid.
-fn apex(vertices: &[[f64; 3]], epi: &[bool], base: &[bool]) -> usize {
-    let members: Vec<usize> = (0..vertices.len()).filter(|&i| base[i]).collect();
-    let mut c = [0.0; 3];
-    for &i in &members {
-        for d in 0..3 {
-            c[d] += vertices[i][d] / members.len() as f64;
-        }
+/// The apex: the epicardial node (off the base) farthest from the base
+/// through the muscle, where the solution of -Laplace(u) = 1 with u = 0 on
+/// the base peaks (as fenicsx-ldrb finds it, there over every node). A
+/// straight-line distance from the base's centroid can pick the RV's tip or
+/// a point beside the LV apex on an irregular heart.
+fn apex(
+    k: &Stiffness,
+    vertices: &[[f64; 3]],
+    tets: &[[u32; 4]],
+    b: &Boundary,
+    tol: f64,
+) -> Result<usize> {
+    let n = k.len();
+    let mut load = vec![0.0; n];
+    for t in tets {
+        let (_, volume) = basis_gradients(t.map(|i| vertices[i as usize]));
+        t.iter().for_each(|&i| load[i as usize] += volume / 4.0);
     }
-    let far = |i: usize| crate::base::geom::norm2(sub(vertices[i], c));
-    (0..vertices.len())
-        .filter(|&i| epi[i] && !base[i])
-        .max_by(|&a, &b| far(a).total_cmp(&far(b)).then(b.cmp(&a)))
-        .unwrap_or(0)
+    let fixed: Vec<Option<f64>> = b.base.iter().map(|&x| x.then_some(0.0)).collect();
+    let u = super::laplace::solve_with_load(k, &fixed, Some(&load), tol, 20 * n.max(100))?.u;
+    Ok((0..n)
+        .filter(|&i| b.epi[i] && !b.base[i])
+        .max_by(|&a, &c| u[a].total_cmp(&u[c]).then(c.cmp(&a)))
+        .unwrap_or(0))
 }
 
 /// The four solves; a node in two sets takes the later set's value.
@@ -172,7 +181,8 @@ pub fn rule_based_fibres(mesh: &ConformingMesh, o: &FibreOptions) -> Result<Fibr
     }
     let myo: Vec<[u32; 4]> = cells.iter().map(|&t| v.tets[t as usize]).collect();
     let k = Stiffness::assemble(&v.vertices, &myo)?;
-    let b = boundary(mesh)?;
+    let mut b = boundary(mesh)?;
+    b.apex = apex(&k, &v.vertices, &myo, &b, o.tolerance)?;
     let ([phi_epi, phi_lv, phi_rv, psi_ab], iterations) = potentials(&k, &b, o.tolerance)?;
     let mut out = Fibres {
         cells,
@@ -193,13 +203,32 @@ pub fn rule_based_fibres(mesh: &ConformingMesh, o: &FibreOptions) -> Result<Fibr
         let grad = |g: &[[f64; 3]]| -> [f64; 3] {
             std::array::from_fn(|d| t.iter().map(|&i| g[i as usize][d]).sum::<f64>() / 4.0)
         };
+        // Bayer's algorithm (and fenicsx-ldrb, in DG0) takes each cell's own
+        // P1 gradient; the linear rule the mean of its corners' nodal
+        // gradients, defined where all four corners share a Dirichlet value.
+        let smoothed = nodal.each_ref().map(|g| grad(g));
+        let gradients = match o.rule {
+            FibreRule::Linear => smoothed,
+            FibreRule::Bayer => {
+                let (basis, _) = basis_gradients(t.map(|i| v.vertices[i as usize]));
+                let own =
+                    [&psi_ab, &phi_epi, &phi_lv, &phi_rv].map(|u| gradient_with(&basis, *t, u));
+                std::array::from_fn(|k| {
+                    if dot(own[k], own[k]) > 0.0 {
+                        own[k]
+                    } else {
+                        smoothed[k]
+                    }
+                })
+            }
+        };
         let q = cell_frame(
             &Depths {
                 epi: mean(&phi_epi),
                 lv: mean(&phi_lv),
                 rv: mean(&phi_rv),
             },
-            &nodal.each_ref().map(|g| grad(g)),
+            &gradients,
             o,
         );
         out.fibre.push(q[0]);
