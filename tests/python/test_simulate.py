@@ -56,4 +56,41 @@ def test_a_folder_it_cannot_use_is_a_clear_error(tmp_path):
     run = subprocess.run(["bash", str(SIMULATE), "ep", str(svmp_only)], capture_output=True, text=True)
     assert run.returncode == 2 and "mesh-complete" in run.stderr, run.stderr
     run = subprocess.run(["bash", str(SIMULATE), "cfd", str(bare)], capture_output=True, text=True)
+    assert run.returncode == 2 and "no svmp/ folder" in run.stderr, run.stderr
+    run = subprocess.run(["bash", str(SIMULATE), "flow", str(bare)], capture_output=True, text=True)
     assert run.returncode == 2 and "unknown demonstration" in run.stderr, run.stderr
+
+
+def test_cfd_keeps_a_normal_hearts_circulations_apart_and_a_vsd_exchanges_flow(tmp_path):
+    """Stokes on svmp/fluid as exported: every solve converges and conserves
+    mass; the Normal heart's fluid is two regions with no shunt and Qp/Qs 1;
+    the VSD's is one region whose defect carries flow."""
+    reports = {}
+    for kind in ["Normal", "VSD"]:
+        out = tmp_path / kind
+        run = subprocess.run([BIN, "generate", "--model", str(ROOT / "models" / "default-model"),
+                              "--type", kind, "--out", str(out), "--cache", str(CACHE), "--svmp"],
+                             capture_output=True, text=True)
+        assert run.returncode == 0, run.stderr
+        subject = next(out.glob("*_0000"))
+        run = subprocess.run(["bash", str(SIMULATE), "cfd", str(subject)], capture_output=True, text=True)
+        assert run.returncode == 0, run.stderr[-3000:]
+        r = json.loads((subject / "simulation" / "cfd" / "cfd.json").read_text())
+        assert r["converged"] and r["mass_imbalance"] < 1e-6, r
+        assert abs(r["wall_flow_ml_per_s"]) < 1e-6 * r["inflow_ml_per_s"], r
+        flow = meshio.read(subject / "simulation" / "cfd" / "flow.vtu")
+        assert np.isfinite(flow.point_data["velocity_mm_per_s"]).all()
+        reports[kind] = r
+    normal, vsd = reports["Normal"], reports["VSD"]
+    assert len(normal["regions"]) == 2 and abs(normal["shunt_fraction"]) < 1e-6, normal
+    assert abs(normal["qp_qs"] - 1.0) < 1e-6, normal
+    assert len(vsd["regions"]) == 1 and abs(vsd["shunt_fraction"]) > 0.01, vsd
+
+
+def test_cfd_refuses_a_cap_without_a_flow_direction(tmp_path):
+    subject = generate(tmp_path / "g", "--svmp")
+    info = json.loads((subject / "info.json").read_text())
+    del info["caps"][0]["flow"]
+    (subject / "info.json").write_text(json.dumps(info))
+    run = subprocess.run(["bash", str(SIMULATE), "cfd", str(subject)], capture_output=True, text=True)
+    assert run.returncode == 2 and "has no flow direction" in run.stderr, run.stderr
