@@ -181,6 +181,26 @@ fn one() -> f64 {
     1.0
 }
 
+/// `p` relative to `base` (unless absolute), without `.` components, so
+/// printed paths stay readable (`base/./x` -> `base/x`); `.` when nothing
+/// is left (a config in the current folder with `out = "."`).
+fn relative_to(base: &Path, p: &Path) -> PathBuf {
+    let joined = if p.is_absolute() {
+        p.to_path_buf()
+    } else {
+        base.join(p)
+    };
+    let path: PathBuf = joined
+        .components()
+        .filter(|c| !matches!(c, std::path::Component::CurDir))
+        .collect();
+    if path.as_os_str().is_empty() {
+        PathBuf::from(".")
+    } else {
+        path
+    }
+}
+
 impl SweepConfig {
     /// Reads and checks `path`; relative paths become relative to its folder.
     pub fn load(path: &Path) -> Result<SweepConfig> {
@@ -188,18 +208,7 @@ impl SweepConfig {
         let mut cfg: SweepConfig =
             toml::from_str(&text).map_err(|e| Error::format(path, e.to_string()))?;
         let base = path.parent().unwrap_or(Path::new("."));
-        // `base/./x` -> `base/x`, so printed paths stay readable.
-        let resolve = |p: &Path| -> PathBuf {
-            let joined = if p.is_absolute() {
-                p.to_path_buf()
-            } else {
-                base.join(p)
-            };
-            joined
-                .components()
-                .filter(|c| !matches!(c, std::path::Component::CurDir))
-                .collect()
-        };
+        let resolve = |p: &Path| relative_to(base, p);
         cfg.model = resolve(&cfg.model);
         cfg.out = resolve(&cfg.out);
         cfg.template.cache = cfg.template.cache.as_deref().map(resolve);
@@ -360,6 +369,19 @@ mod tests {
 
     /// Every setting that decides a subject's files changes the run key;
     /// the ones listed in NOT_IN_RUN_KEY do not.
+    #[test]
+    fn relative_paths_resolve_against_the_configs_folder() {
+        assert_eq!(relative_to(Path::new(""), Path::new(".")), Path::new("."));
+        assert_eq!(
+            relative_to(Path::new("a/b"), Path::new("./x")),
+            Path::new("a/b/x")
+        );
+        assert_eq!(
+            relative_to(Path::new("a"), Path::new("/abs/y")),
+            Path::new("/abs/y")
+        );
+    }
+
     #[test]
     fn the_run_key_holds_every_setting_that_makes_files() {
         let base = config("").run_key("fp", None);
