@@ -62,9 +62,10 @@ def test_a_folder_it_cannot_use_is_a_clear_error(tmp_path):
 
 
 def test_cfd_keeps_a_normal_hearts_circulations_apart_and_a_vsd_exchanges_flow(tmp_path):
-    """Stokes on svmp/fluid as exported: every solve converges and conserves
-    mass; the Normal heart's fluid is two regions with no shunt and Qp/Qs 1;
-    the VSD's is one region whose defect carries flow."""
+    """Stokes on svmp/fluid as exported, with outlet resistances: every solve
+    converges and conserves mass; the Normal heart's fluid is two regions
+    with no shunt and Qp/Qs 1; the VSD's is one region whose defect carries
+    flow from left to right."""
     reports = {}
     for kind in ["Normal", "VSD"]:
         out = tmp_path / kind
@@ -84,7 +85,10 @@ def test_cfd_keeps_a_normal_hearts_circulations_apart_and_a_vsd_exchanges_flow(t
     normal, vsd = reports["Normal"], reports["VSD"]
     assert len(normal["regions"]) == 2 and abs(normal["shunt_fraction"]) < 1e-6, normal
     assert abs(normal["qp_qs"] - 1.0) < 1e-6, normal
-    assert len(vsd["regions"]) == 1 and abs(vsd["shunt_fraction"]) > 0.01, vsd
+    # The outlets' resistances: 90 mmHg (12 kPa) in the aorta at 5 L/min.
+    assert abs(normal["outlet_pressures_pa"]["Ao_outlet"] - 12000.0) < 100.0, normal
+    # Pulmonary resistance a sixth of the systemic: the VSD shunts left to right.
+    assert len(vsd["regions"]) == 1 and vsd["shunt_fraction"] > 0.01 and vsd["qp_qs"] > 1.0, vsd
 
 
 def test_cfd_refuses_a_cap_without_a_flow_direction(tmp_path):
