@@ -104,6 +104,39 @@ pub struct UntangleReport {
     pub outer_iterations: usize,
 }
 
+impl UntangleReport {
+    /// The counts of `pos` before a repair, the same "after" until one runs.
+    fn before(pos: &[[f64; 3]], tets: &[[u32; 4]], rest_vol: &[f64]) -> UntangleReport {
+        let (inverted, min_ratio) = volume_stats(&volumes(pos, tets), rest_vol);
+        UntangleReport {
+            inverted_before: inverted,
+            inverted_after: inverted,
+            min_volume_ratio_before: min_ratio,
+            min_volume_ratio_after: min_ratio,
+            ..UntangleReport::default()
+        }
+    }
+
+    /// The counts after a repair, and the vertices it moved from `original`.
+    fn record_after(
+        &mut self,
+        pos: &[[f64; 3]],
+        original: &[[f64; 3]],
+        tets: &[[u32; 4]],
+        rest_vol: &[f64],
+    ) {
+        let (inverted, min_ratio) = volume_stats(&volumes(pos, tets), rest_vol);
+        self.inverted_after = inverted;
+        self.min_volume_ratio_after = min_ratio;
+        for (p, q) in pos.iter().zip(original) {
+            if p.map(f64::to_bits) != q.map(f64::to_bits) {
+                self.moved_vertices += 1;
+                self.max_move_mm = self.max_move_mm.max(norm(sub(*p, *q)));
+            }
+        }
+    }
+}
+
 /// Signed volume (b-a).((c-a)x(d-a))/6 of the tet [a, b, c, d]: positive when
 /// the corners are positively oriented (VTK order).
 pub fn signed_volume(p: [[f64; 3]; 4]) -> f64 {
@@ -163,15 +196,7 @@ pub fn untangle(
         .collect();
     let original = pos.to_vec();
     report.outer_iterations = grow_and_solve(rest, pos, tets, locked, &seeds, opts);
-    let (inverted, min_ratio) = volume_stats(&volumes(pos, tets), &rest_vol);
-    report.inverted_after = inverted;
-    report.min_volume_ratio_after = min_ratio;
-    for (p, q) in pos.iter().zip(&original) {
-        if p.map(f64::to_bits) != q.map(f64::to_bits) {
-            report.moved_vertices += 1;
-            report.max_move_mm = report.max_move_mm.max(norm(sub(*p, *q)));
-        }
-    }
+    report.record_after(pos, &original, tets, &rest_vol);
     report
 }
 
@@ -192,14 +217,7 @@ pub fn relax_around(
     assert_eq!(rest.len(), pos.len(), "rest and pos lengths differ");
     assert_eq!(locked.len(), pos.len(), "locked and pos lengths differ");
     let rest_vol = volumes(rest, tets);
-    let (inverted, min_ratio) = volume_stats(&volumes(pos, tets), &rest_vol);
-    let mut report = UntangleReport {
-        inverted_before: inverted,
-        inverted_after: inverted,
-        min_volume_ratio_before: min_ratio,
-        min_volume_ratio_after: min_ratio,
-        ..UntangleReport::default()
-    };
+    let mut report = UntangleReport::before(pos, tets, &rest_vol);
     let seeds: Vec<u32> = (0..tets.len())
         .filter(|&t| {
             tets[t]
@@ -216,15 +234,7 @@ pub fn relax_around(
     let original = pos.to_vec();
     let (_, outer) = solve_region(rest, pos, tets, &vt, &free, opts);
     report.outer_iterations = outer;
-    let (inverted, min_ratio) = volume_stats(&volumes(pos, tets), &rest_vol);
-    report.inverted_after = inverted;
-    report.min_volume_ratio_after = min_ratio;
-    for (p, q) in pos.iter().zip(&original) {
-        if p.map(f64::to_bits) != q.map(f64::to_bits) {
-            report.moved_vertices += 1;
-            report.max_move_mm = report.max_move_mm.max(norm(sub(*p, *q)));
-        }
-    }
+    report.record_after(pos, &original, tets, &rest_vol);
     report
 }
 
