@@ -387,7 +387,6 @@ fn untangle_pushed(
 /// leave their surface (by the report's `max_move_mm`).
 fn relax_flattened(
     rest: &[[f64; 3]],
-    as_pushed: &[[f64; 3]],
     pushed: &mut [[f64; 3]],
     mesh: &ConformingMesh,
     flat: &caps::Flattened,
@@ -396,7 +395,7 @@ fn relax_flattened(
     let tets = &mesh.volume.tets;
     let mut locked = mesh.on_patches();
     let interior = untangle::relax_around(rest, pushed, tets, &locked, &flat.moved, &opts);
-    let squeezed = caps::squeezed_corners(tets, &flat.on_cap, as_pushed, pushed);
+    let squeezed = caps::squeezed_corners(tets, &flat.on_cap, &flat.as_pushed, pushed);
     let released = squeezed.iter().any(|&x| x).then(|| {
         locked
             .iter_mut()
@@ -438,7 +437,6 @@ fn push_conforming(
     let mut pushed = flow::push_points(&model.model, &model.config.mapping, code, rest)?;
     let quality_before = quality::quality_stats(&pushed, &mesh.volume.tets);
     let clock = Instant::now();
-    let as_pushed = pushed.clone();
     let flat = match cap_planes {
         CapPlanes::Flat => Some(caps::flatten_onto_planes(mesh, &mut pushed)),
         CapPlanes::AsPushed => None,
@@ -447,7 +445,7 @@ fn push_conforming(
     let (untangle, untangle_released) = untangle_pushed(rest, &mut pushed, mesh, on_flat_cap);
     let cap_relax = flat
         .as_ref()
-        .map(|f| relax_flattened(rest, &as_pushed, &mut pushed, mesh, f));
+        .map(|f| relax_flattened(rest, &mut pushed, mesh, f));
     let cap_flattening = flat.map(|f| f.caps).unwrap_or_default();
     let untangle_s = clock.elapsed().as_secs_f64();
     let jacobian = jacobian_report(&mesh.volume, &pushed);

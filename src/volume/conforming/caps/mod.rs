@@ -651,6 +651,7 @@ pub fn flatten_onto_planes(mesh: &ConformingMesh, positions: &mut [[f64; 3]]) ->
         caps: out,
         on_cap,
         moved,
+        as_pushed: before,
     }
 }
 
@@ -663,6 +664,8 @@ pub struct Flattened {
     pub on_cap: Vec<bool>,
     /// Every vertex moved: caps and walls.
     pub moved: Vec<bool>,
+    /// Every vertex where the push put it, before the flattening.
+    pub as_pushed: Vec<[f64; 3]>,
 }
 
 /// A cell with every corner on the surface cannot be repaired by moving
