@@ -145,6 +145,7 @@ fn meshed_caps_are_flat_outward_and_exported() {
         input: "phantom".into(),
         labels: "imagechd".into(),
         missing: vec![],
+        passages: vec![],
     };
     chdmesh::export::write_conforming(dir.path(), mesh, &outputs, &provenance).unwrap();
     let faces = dir.path().join("svmp/fluid/mesh-surfaces");

@@ -152,6 +152,7 @@ fn messy_variants_of_the_real_map_mesh_into_valid_volumes() {
             input: format!("messy variant of wh.nii.gz ({})", defect.name()),
             labels: "imagechd".into(),
             missing: vec![],
+            passages: vec![],
         };
         chdmesh::export::write_conforming(&dir, &c.mesh, &Default::default(), &provenance).unwrap();
         let report = validate::validate_conforming("messy", &c.mesh, &Default::default()).unwrap();

@@ -69,6 +69,18 @@ pub enum Error {
         needs: &'static str,
         builds: &'static str,
     },
+    /// A passage asked to be open between two pools that do not touch in
+    /// the map, so there is no interface to open.
+    #[error(
+        "the passage {passage} cannot be opened: {a} and {b} do not touch in the map \
+         ({contact_mm2:.1} mm^2 of contact)"
+    )]
+    PassageWithoutContact {
+        passage: String,
+        a: &'static str,
+        b: &'static str,
+        contact_mm2: f64,
+    },
 }
 
 pub type Result<T, E = Error> = std::result::Result<T, E>;

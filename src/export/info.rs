@@ -26,6 +26,8 @@ pub enum Provenance {
         labels: String,
         #[serde(skip_serializing_if = "Vec::is_empty")]
         missing: Vec<String>,
+        /// Why each passage open in the fluid is open.
+        passages: Vec<crate::volume::conforming::domains::PassageEvidence>,
     },
     /// A type template of a model (`chdmesh template`).
     Template {
@@ -61,6 +63,10 @@ struct Info<'a> {
     /// The pool pairs open to flow in the fluid (`LA|LV`, ...); every
     /// other pool|pool patch is a wall on both sides.
     fluid_passages: &'a crate::volume::conforming::domains::Passages,
+    /// The fluid's connected regions (the closed contacts cut open), each
+    /// with its structures and its inflow and outflow caps: a CFD model
+    /// needs both in every region.
+    fluid_regions: Vec<crate::volume::conforming::domains::FluidRegion>,
     /// The solid's boundary faces, which partition it (absent without a
     /// myocardium).
     #[serde(skip_serializing_if = "Vec::is_empty")]
@@ -219,6 +225,7 @@ pub fn write_info(
         patches,
         caps,
         fluid_passages: &mesh.passages,
+        fluid_regions: crate::volume::conforming::domains::fluid_regions(mesh),
         solid_faces,
     };
     let path = dir.join("info.json");

@@ -670,7 +670,11 @@ pub fn generate_subject_with_code(
     times.flow_s = clock.elapsed().as_secs_f64() - times.untangle_s;
 
     let t = Instant::now();
-    let report = validate_anatomy(&name, &anatomy, &opts.validate)?;
+    let mut report = validate_anatomy(&name, &anatomy, &opts.validate)?;
+    if let Some(c) = anatomy.conforming.as_ref().filter(|_| opts.outputs.for_cfd()) {
+        report.gates.push(validate::flow_gate(&c.mesh));
+        report.passed = report.gates.iter().all(|g| g.passed);
+    }
     times.validate_s = t.elapsed().as_secs_f64();
 
     let t = Instant::now();

@@ -26,6 +26,8 @@ pub struct SegmentationMeshing<'a> {
     pub input: &'a std::path::Path,
     pub labels: crate::base::anatomy::LabelConvention,
     pub engine: VolumeEngine,
+    /// The passages the conforming mesh opens (the map's reading by default).
+    pub openings: crate::volume::conforming::Openings,
     pub outputs: OutputOptions,
     /// The structures the map lacks (absent or degenerate by `diagnose`),
     /// meshed anyway on request; recorded in `report.json` and `info.json`.
@@ -150,11 +152,12 @@ fn mesh_segmentation_conforming(
 ) -> Result<MeshedSegmentation> {
     let out = place.dir;
     use crate::volume::conforming;
-    let c = conforming::mesh_label_map(map, opts)?;
+    let c = conforming::mesh_label_map_with(map, opts, &req.openings)?;
     let provenance = crate::export::Provenance::Segmentation {
         input: req.input.display().to_string(),
         labels: req.labels.to_string(),
         missing: req.missing.iter().map(|s| s.name().to_string()).collect(),
+        passages: c.passage_evidence.clone(),
     };
     let written = crate::export::write_conforming(out, &c.mesh, &req.outputs, &provenance)?;
     let mut report = crate::volume::validate::validate_conforming(
@@ -164,8 +167,12 @@ fn mesh_segmentation_conforming(
     )?;
     let kept = c.kept();
     report.gates.push(kept_gate(&kept));
-    report.passed &= report.gates.last().is_some_and(|g| g.passed);
-    let warnings = kept_warnings(&kept, &c);
+    if req.outputs.for_cfd() {
+        report.gates.push(crate::volume::validate::flow_gate(&c.mesh));
+    }
+    report.passed = report.gates.iter().all(|g| g.passed);
+    let mut warnings = kept_warnings(&kept, &c);
+    warnings.extend(weak_passage_warnings(&c.passage_evidence));
     let mesh_ml = c.mesh.structure_volumes_ml();
     let structures = Structure::ALL
         .iter()
@@ -198,6 +205,7 @@ fn mesh_segmentation_conforming(
         slivers: &c.slivers,
         floating_islands: &c.islands,
         patches: conforming::patch_table(&c.mesh),
+        passages: &c.passage_evidence,
         caps: &c.caps,
         cap_shapes: &c.cap_shapes,
         mesh_3: &c.log,
@@ -255,6 +263,22 @@ fn kept_warnings(kept: &[Kept], c: &Conformed) -> Vec<String> {
                 c.cleaned_ml[l],
                 c.islands.ml[l],
                 100.0 * k.shortfall_share
+            )
+        })
+        .collect()
+}
+
+/// A warning for each passage opened on weak evidence.
+fn weak_passage_warnings(evidence: &[crate::volume::conforming::domains::PassageEvidence]) -> Vec<String> {
+    evidence
+        .iter()
+        .filter(|e| !e.weak.is_empty())
+        .map(|e| {
+            format!(
+                "the passage {} ({}) is open in the fluid on weak evidence: {}",
+                e.passage,
+                e.reading,
+                e.weak.join("; ")
             )
         })
         .collect()
@@ -360,6 +384,7 @@ struct ConformingDetail<'a> {
     slivers: &'a crate::volume::conforming::SliverRemoval,
     floating_islands: &'a crate::volume::conforming::Islands,
     patches: Vec<serde_json::Value>,
+    passages: &'a [crate::volume::conforming::domains::PassageEvidence],
     caps: &'a crate::volume::conforming::caps::CapReport,
     cap_shapes: &'a [crate::volume::conforming::caps::CapShape],
     mesh_3: &'a str,

@@ -346,6 +346,24 @@ fn pair_report(a: (u8, &TriMesh), b: (u8, &TriMesh)) -> Result<PairReport> {
     })
 }
 
+/// The flow gate of a conforming mesh meant for CFD (svMultiPhysics or
+/// Gmsh exports): every connected fluid region has an inflow and an
+/// outflow cap ([`crate::volume::conforming::domains::flow_gate_failures`]).
+pub fn flow_gate(mesh: &crate::volume::conforming::ConformingMesh) -> Gate {
+    use crate::volume::conforming::domains::{flow_gate_failures, fluid_regions};
+    let regions = fluid_regions(mesh);
+    let failures = flow_gate_failures(&regions);
+    Gate {
+        name: "every fluid region has an inflow and an outflow cap".into(),
+        passed: failures.is_empty(),
+        detail: if failures.is_empty() {
+            format!("{} region(s)", regions.len())
+        } else {
+            failures.join("; ")
+        },
+    }
+}
+
 fn gates(
     structures: &[StructureReport],
     between: &[PairReport],

@@ -6,7 +6,8 @@ use crate::cli::{in_flags, LabelsArg};
 use crate::generate::segmentation::{self, Place, VolumeEngine};
 use crate::labelmap::LabelMap;
 use crate::mesh;
-use crate::volume::conforming::{ConformingOptions, VolumeKind};
+use crate::volume::conforming::domains::PassageChoice;
+use crate::volume::conforming::{ConformingOptions, Openings, VolumeKind};
 use crate::volume::{per_structure, validate};
 use anyhow::{bail, Context, Result};
 use clap::Args;
@@ -44,6 +45,13 @@ pub(crate) struct MeshArgs {
     no_volume: bool,
     #[command(flatten)]
     exports: crate::cli::args::ExportArgs,
+    /// Which pool interfaces are open to flow in the fluid: auto (as `diagnose` reads
+    /// the map: its valves, and a VSD or ASD where it reads one), none (the valves only,
+    /// no shunt), or a list of pairs that must touch in the map, such as
+    /// LV|LA,RV|RA,LV|Ao,RV|PA. A passage open on weak evidence is a warning; each
+    /// passage's evidence is in info.json and report.json.
+    #[arg(long, default_value = "auto", value_parser = parse_passages)]
+    passages: PassageChoice,
     /// Mesh a map that `diagnose` calls "not a heart" (a structure absent or
     /// degenerate) anyway; report.json and info.json say what it lacks.
     #[arg(long)]
@@ -62,6 +70,9 @@ impl MeshArgs {
         } else {
             VolumeKind::Conforming
         });
+        if kind == VolumeKind::PerStructure && self.passages != PassageChoice::Auto {
+            bail!("--passages needs the conforming volume (per-structure volumes have no shared fluid)");
+        }
         let engine = match (kind, self.no_volume) {
             (VolumeKind::Conforming, true) => {
                 bail!("--no-volume needs --volume per-structure (the conforming mesher meshes volumes)")
@@ -159,6 +170,9 @@ pub(crate) fn run_mesh(a: MeshArgs) -> Result<ExitCode> {
         input: &a.file,
         labels: a.labels.labels,
         engine,
+        openings: Openings {
+            passages: a.passages.clone(),
+        },
         outputs,
         missing,
         started,
@@ -179,4 +193,8 @@ pub(crate) fn run_mesh(a: MeshArgs) -> Result<ExitCode> {
     } else {
         ExitCode::from(2)
     })
+}
+
+fn parse_passages(s: &str) -> std::result::Result<PassageChoice, String> {
+    s.parse().map_err(|e: crate::base::error::Error| e.to_string())
 }

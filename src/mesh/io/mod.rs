@@ -66,6 +66,15 @@ pub struct OutputOptions {
     pub fibre_rule: FibreRule,
 }
 
+impl OutputOptions {
+    /// Whether the exports are meant for a flow solver (svMultiPhysics'
+    /// fluid, Gmsh), so a conforming volume must pass the flow gate
+    /// ([`crate::volume::validate::flow_gate`]).
+    pub fn for_cfd(&self) -> bool {
+        self.svmp || self.gmsh
+    }
+}
+
 /// How rule-based fibres (`export::fibres`) go from the endocardial frame
 /// to the epicardial one through the wall.
 #[derive(

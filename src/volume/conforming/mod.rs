@@ -632,6 +632,8 @@ pub struct Conformed {
     pub caps: caps::CapReport,
     /// Each cap as meshed: facets, area, flatness.
     pub cap_shapes: Vec<caps::CapShape>,
+    /// Why each passage open in the fluid is open.
+    pub passage_evidence: Vec<domains::PassageEvidence>,
 }
 
 /// What a structure of the map lost on its way into the mesh, as shares
@@ -708,8 +710,25 @@ const MAX_CHANNEL_BYTES: usize = 3 << 30;
 /// The contact area that makes two pools' interface a passage: `diagnose`'s.
 const MIN_CONTACT: f64 = crate::diagnose::DEFAULT_MIN_CONTACT_MM2;
 
-/// Meshes every structure of `map` into one conforming mesh (module docs).
+/// What the mesh of a label map opens to flow where the map's own reading
+/// is not taken as it is: the passages between pools.
+#[derive(Clone, Debug, Default)]
+pub struct Openings {
+    pub passages: domains::PassageChoice,
+}
+
+/// Meshes every structure of `map` into one conforming mesh (module docs),
+/// with the passages as the map reads.
 pub fn mesh_label_map(map: &LabelMap, opts: &ConformingOptions) -> Result<Conformed> {
+    mesh_label_map_with(map, opts, &Openings::default())
+}
+
+/// [`mesh_label_map`] with the passages and caps `openings` asks for.
+pub fn mesh_label_map_with(
+    map: &LabelMap,
+    opts: &ConformingOptions,
+    openings: &Openings,
+) -> Result<Conformed> {
     opts.check()?;
     let clock = std::time::Instant::now();
     let counts = map.label_counts();
@@ -729,6 +748,9 @@ pub fn mesh_label_map(map: &LabelMap, opts: &ConformingOptions) -> Result<Confor
     let mut clean = map.clone();
     crate::diagnose::keep_largest_components(&mut clean);
     let map = &clean;
+    let reading = crate::diagnose::analyse(map, MIN_CONTACT);
+    let passages = domains::Passages::chosen(&openings.passages, &reading)?;
+    let passage_evidence = passages.evidence(&reading);
     let kept = map.label_counts();
     let margin = (3.0 * opts.smooth_voxels).ceil() as usize + 2;
     let crop = Window::around_foreground(map, margin);
@@ -751,7 +773,6 @@ pub fn mesh_label_map(map: &LabelMap, opts: &ConformingOptions) -> Result<Confor
     let (pinches, slivers, islands) = repair_cells(&mut volume, opts.sliver_target_deg);
     // The facets come from the cells alone, so that a mesh read back from
     // volume.vtu has the very same complex.
-    let passages = domains::Passages::of_heart(&crate::diagnose::analyse(map, MIN_CONTACT));
     let mut mesh = ConformingMesh::from_volume(volume)?
         .with_caps(cap_report.caps.clone())
         .with_passages(passages);
@@ -781,6 +802,7 @@ pub fn mesh_label_map(map: &LabelMap, opts: &ConformingOptions) -> Result<Confor
         log,
         caps: cap_report,
         cap_shapes,
+        passage_evidence,
     })
 }
 

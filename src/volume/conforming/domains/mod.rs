@@ -26,12 +26,14 @@
 use std::collections::{BTreeMap, HashMap, HashSet};
 
 use crate::base::anatomy::Structure;
-use crate::mesh::{face_neighbours, face_opposite, TetMesh, TriMesh, UnionFind, NO_CELL};
+use crate::mesh::{face_neighbours, face_opposite, TetMesh, TriMesh, NO_CELL};
 use crate::volume::conforming::{ConformingMesh, Patch};
 
 mod passages;
+mod regions;
 mod split;
-pub use passages::Passages;
+pub use passages::{OpenedBy, PassageChoice, PassageEvidence, Passages};
+pub use regions::{flow_gate_failures, fluid_regions, FluidRegion};
 pub use split::SPLIT_OFFSET_MM;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -90,28 +92,7 @@ impl DomainMesh {
     /// (a normal heart's fluid: 2, the left and right heart), each as the
     /// structures it holds and its cell count, largest first.
     pub fn pieces(&self) -> Vec<(Vec<Structure>, usize)> {
-        let tets = &self.volume.tets;
-        let mut sets = UnionFind::new(tets.len());
-        for (c, across) in face_neighbours(tets).iter().enumerate() {
-            for &o in across.iter().filter(|&&o| o != NO_CELL) {
-                sets.union(c, o as usize);
-            }
-        }
-        let mut pieces: BTreeMap<usize, (std::collections::BTreeSet<Structure>, usize)> =
-            BTreeMap::new();
-        for c in 0..tets.len() {
-            let piece = pieces.entry(sets.find(c)).or_default();
-            piece
-                .0
-                .extend(Structure::from_label(self.volume.regions[c]));
-            piece.1 += 1;
-        }
-        let mut pieces: Vec<_> = pieces
-            .into_values()
-            .map(|(s, n)| (s.into_iter().collect(), n))
-            .collect();
-        pieces.sort_by(|a: &(Vec<Structure>, usize), b| b.1.cmp(&a.1).then(a.0.cmp(&b.0)));
-        pieces
+        self.piece_of_cells().1
     }
 
     /// Each named face as its own surface (vertices: the nodes it uses, in

@@ -10,7 +10,68 @@ use serde::{Deserialize, Deserializer, Serialize, Serializer};
 
 use crate::base::anatomy::Structure;
 use crate::base::error::{Error, Result};
-use crate::diagnose::TopologyReport;
+use crate::diagnose::{PairWhy, TopologyReport};
+
+/// Which passages the mesh of a label map opens.
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub enum PassageChoice {
+    /// As `diagnose` reads the map ([`Passages::of_heart`]).
+    #[default]
+    Auto,
+    /// No shunt ([`Passages::without_shunts`]): only the heart's valves.
+    None,
+    /// Exactly these pairs; each must touch in the map.
+    List(Passages),
+}
+
+impl std::str::FromStr for PassageChoice {
+    type Err = Error;
+    /// `auto`, `none`, or pairs such as `LA|LV,RA|RV,LV|Ao,RV|PA`.
+    fn from_str(s: &str) -> Result<PassageChoice> {
+        match s.trim() {
+            "auto" => Ok(PassageChoice::Auto),
+            "none" => Ok(PassageChoice::None),
+            list => {
+                let names: Vec<String> = list.split(',').map(|n| n.trim().to_string()).collect();
+                Passages::from_names(&names).map(PassageChoice::List)
+            }
+        }
+    }
+}
+
+/// Who opened a passage.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum OpenedBy {
+    /// The reading of the map ([`PassageChoice::Auto`], or a valve kept by
+    /// [`PassageChoice::None`]).
+    Diagnosis,
+    /// The user's list, where the diagnosis reads no passage.
+    User,
+}
+
+/// Why a passage is open: the contact the diagnosis saw there, and what
+/// makes that evidence weak (a decision within a factor of two of one of
+/// its thresholds, or a passage the diagnosis does not read).
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct PassageEvidence {
+    pub passage: String,
+    /// What the passage is in the heart (`atrioventricular valve`, `VSD`).
+    pub reading: String,
+    pub opened_by: OpenedBy,
+    pub contact_mm2: f64,
+    /// The part of the contact in the bulk of both pools (for the pairs
+    /// whose rule uses it).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub core_mm2: Option<f64>,
+    /// For a great artery's valve: the ventricle's share of the artery's
+    /// ventricular contact.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub share: Option<f64>,
+    /// Why the evidence is weak; empty when it is not.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub weak: Vec<String>,
+}
 
 /// The pool pairs open in the fluid, each with the smaller label first
 /// (the order of [`crate::volume::conforming::Patch`]). In JSON: `["LA|LV", ...]`.
@@ -65,6 +126,56 @@ impl Passages {
         Passages { open }
     }
 
+    /// The heart's valves only, no shunt: the atrioventricular valves, and
+    /// each great artery's valve on the ventricle holding the larger share
+    /// of its ventricular contact (none for an artery the diagnosis
+    /// finds on no ventricle: an atretic PA).
+    pub fn without_shunts(r: &TopologyReport) -> Passages {
+        use Structure::{Ao, LA, LV, PA, RA, RV};
+        let mut open: BTreeSet<_> = [(LV, LA), (RV, RA)].into_iter().collect();
+        for (artery, why) in [(Ao, &r.why.aorta), (PA, &r.why.pulmonary)] {
+            if why.from.is_empty() {
+                continue;
+            }
+            let main = if why.lv_share >= why.rv_share { LV } else { RV };
+            open.insert(ordered(main, artery));
+        }
+        Passages { open }
+    }
+
+    /// The passages `choice` opens on the map `r` reads; a listed pair
+    /// that does not touch there is [`Error::PassageWithoutContact`].
+    pub fn chosen(choice: &PassageChoice, r: &TopologyReport) -> Result<Passages> {
+        match choice {
+            PassageChoice::Auto => Ok(Passages::of_heart(r)),
+            PassageChoice::None => Ok(Passages::without_shunts(r)),
+            PassageChoice::List(p) => {
+                for &(a, b) in &p.open {
+                    let contact_mm2 = r.contact(a, b);
+                    if contact_mm2 <= 0.0 {
+                        return Err(Error::PassageWithoutContact {
+                            passage: format!("{}|{}", a.name(), b.name()),
+                            a: a.name(),
+                            b: b.name(),
+                            contact_mm2,
+                        });
+                    }
+                }
+                Ok(p.clone())
+            }
+        }
+    }
+
+    /// The evidence for each open passage on the map `r` reads (label
+    /// order).
+    pub fn evidence(&self, r: &TopologyReport) -> Vec<PassageEvidence> {
+        let read = Passages::of_heart(r);
+        self.open
+            .iter()
+            .map(|&(a, b)| evidence_of(a, b, r, read.is_open(a, b)))
+            .collect()
+    }
+
     /// Whether flow passes between pools `a` and `b`.
     pub fn is_open(&self, a: Structure, b: Structure) -> bool {
         self.open.contains(&ordered(a, b))
@@ -99,6 +210,92 @@ impl Passages {
             open.insert(ordered(pair.0, pair.1));
         }
         Ok(Passages { open })
+    }
+}
+
+/// What the passage `a|b` is, and the contact and share its rule used.
+fn reading_of(a: Structure, b: Structure, r: &TopologyReport) -> (String, PairWhy, Option<f64>) {
+    use Structure::{Ao, LA, LV, PA, RA, RV};
+    let w = &r.why;
+    let valve = |artery: &crate::diagnose::ArteryWhy, v: Structure, name: &str| {
+        let (pair, share) = if v == LV {
+            (artery.lv, artery.lv_share)
+        } else {
+            (artery.rv, artery.rv_share)
+        };
+        let over = artery.from.len() == 2;
+        let reading = if over {
+            format!("{name} valve over both ventricles (overriding)")
+        } else {
+            format!("{name} valve")
+        };
+        (reading, pair, Some(share))
+    };
+    match ordered(a, b) {
+        (LV, RV) => ("ventricular septal defect (VSD)".into(), w.vsd, None),
+        (LA, RA) => ("atrial septal defect (ASD)".into(), w.asd, None),
+        (v @ (LV | RV), Ao) => valve(&w.aorta, v, "aortic"),
+        (v @ (LV | RV), PA) => valve(&w.pulmonary, v, "pulmonary"),
+        (x, y) => {
+            let contact_mm2 = r.contact(x, y);
+            let pair = PairWhy {
+                contact_mm2,
+                core_mm2: f64::NAN,
+                counts: contact_mm2 >= w.min_contact_mm2,
+            };
+            let av = matches!((x, y), (LV, LA) | (RV, RA));
+            let reading = if av {
+                "atrioventricular valve"
+            } else {
+                "a contact that is no passage in the heart's reading"
+            };
+            (reading.into(), pair, None)
+        }
+    }
+}
+
+/// [`PassageEvidence`] of the open passage `a|b`; `read`: whether the
+/// diagnosis opens it.
+fn evidence_of(a: Structure, b: Structure, r: &TopologyReport, read: bool) -> PassageEvidence {
+    let (reading, pair, share) = reading_of(a, b, r);
+    let min = r.why.min_contact_mm2;
+    let mut weak = Vec::new();
+    if !read {
+        weak.push("the diagnosis reads no passage here: opened by the user's list".to_string());
+    }
+    if pair.contact_mm2 < 2.0 * min {
+        weak.push(format!(
+            "the contact, {:.1} mm^2, is within a factor 2 of the {min} mm^2 that counts",
+            pair.contact_mm2
+        ));
+    }
+    if pair.core_mm2 < min {
+        weak.push(format!(
+            "only {:.1} mm^2 of it lies in the bulk of both pools (under {min} mm^2)",
+            pair.core_mm2
+        ));
+    }
+    let min_share = r.why.min_origin_share;
+    if let Some(sh) = share.filter(|&sh| sh < 2.0 * min_share) {
+        weak.push(format!(
+            "the ventricle holds {:.0} % of the artery's ventricular contact, within a factor 2 of the {:.0} % that makes an origin",
+            100.0 * sh,
+            100.0 * min_share
+        ));
+    }
+    let core = ordered(a, b);
+    PassageEvidence {
+        passage: format!("{}|{}", core.0.name(), core.1.name()),
+        reading,
+        opened_by: if read {
+            OpenedBy::Diagnosis
+        } else {
+            OpenedBy::User
+        },
+        contact_mm2: pair.contact_mm2,
+        core_mm2: pair.core_mm2.is_finite().then_some(pair.core_mm2),
+        share,
+        weak,
     }
 }
 
