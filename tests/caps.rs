@@ -61,7 +61,23 @@ fn real_style_phantoms_have_the_designed_caps() {
         let (_, map) = generate_subject(&plan, &CohortOptions::default()).unwrap();
         let report = find_caps(&map);
         let found = names(&report.caps);
-        assert_eq!(found, designed(), "{d}");
+        // An atretic PA takes its inflow through the arterial duct, cut on
+        // its wall.
+        let mut want = designed();
+        if d.contains("PuA") {
+            want.insert("PDA".into());
+        }
+        assert_eq!(found, want, "{d}");
+        let on_wall: Vec<&str> = report.on_wall.iter().map(|w| w.name.as_str()).collect();
+        assert_eq!(
+            on_wall,
+            if d.contains("PuA") {
+                vec!["PDA"]
+            } else {
+                vec![]
+            },
+            "{d}"
+        );
         if *d == "VSD+PuA" {
             assert!(
                 report
@@ -490,4 +506,252 @@ fn pushed_caps_are_moved_onto_their_planes_and_nothing_else_is() {
         let j = chdmesh::generate::jacobian_report(&template.volume, &flat.volume.vertices);
         assert!(j.min > 1e-3, "{d}: a cell left nearly flat, J {}", j.min);
     }
+}
+
+/// The shipped base with every pulmonary vein cut back into the atrium
+/// (the LA's voxels in each vein cap's cylinder removed to 12 mm inside its
+/// plane), as a segmentation that stops at the chamber: the wall caps
+/// asked for land on each side of the LA's back, near where the veins
+/// were, and face background only. Asked for where the map shows the
+/// vessel's end (the cavae), none is cut.
+#[test]
+fn veins_cut_back_to_the_atrium_get_wall_caps_where_they_entered() {
+    use chdmesh::base::geom::{dot, norm, sub};
+    use chdmesh::volume::conforming::caps::{find_caps_with, Vessel};
+    let mut map = shipped_base();
+    let veins: Vec<_> = find_caps(&map)
+        .caps
+        .into_iter()
+        .filter(|c| c.structure() == Structure::LA)
+        .collect();
+    assert_eq!(veins.len(), 4, "{veins:?}");
+    let la = Structure::LA.label();
+    for v in 0..map.data.len() {
+        if map.data[v] != la {
+            continue;
+        }
+        let p = map.voxel_world(v);
+        let cut = veins.iter().any(|c| {
+            let d = sub(p, c.origin);
+            let t = dot(d, c.normal);
+            let r = norm(sub(d, c.normal.map(|x| x * t)));
+            t > -12.0 && r <= c.zone_radius_mm + 2.0
+        });
+        if cut {
+            map.data[v] = 0;
+        }
+    }
+    let reading = chdmesh::diagnose::analyse(&map, 8.0);
+    let plain = find_caps_with(&map, &reading, &[]);
+    assert!(
+        !plain.caps.iter().any(|c| c.structure() == Structure::LA),
+        "the cut veins leave no free end: {:?}",
+        names(&plain.caps)
+    );
+    let asked = [Vessel::Lpv, Vessel::Rpv, Vessel::Ivc];
+    let report = find_caps_with(&map, &reading, &asked);
+    let on_wall: Vec<&str> = report.on_wall.iter().map(|w| w.name.as_str()).collect();
+    assert_eq!(on_wall, ["LPV", "RPV"], "{:#?}", report.notes);
+    assert!(
+        report
+            .notes
+            .iter()
+            .any(|n| n.starts_with("IVC: the map shows")),
+        "{:?}",
+        report.notes
+    );
+    let la_centre = {
+        let pts: Vec<[f64; 3]> = (0..map.data.len())
+            .filter(|&v| map.data[v] == la)
+            .map(|v| map.voxel_world(v))
+            .collect();
+        let n = pts.len() as f64;
+        [0, 1, 2].map(|a| pts.iter().map(|p| p[a]).sum::<f64>() / n)
+    };
+    for (name, left) in [("LPV", true), ("RPV", false)] {
+        let cap = report.caps.iter().find(|c| c.name == name).unwrap();
+        assert_eq!(cap.origin[0] < la_centre[0], left, "{name} on its side");
+        assert!(cap.origin[1] < la_centre[1], "{name} on the back");
+        // Within reach of the veins it stands for (their original caps).
+        let side: Vec<_> = veins
+            .iter()
+            .filter(|c| (c.origin[0] < la_centre[0]) == left)
+            .collect();
+        let nearest = side
+            .iter()
+            .map(|c| norm(sub(c.origin, cap.origin)))
+            .fold(f64::INFINITY, f64::min);
+        assert!(
+            nearest < 40.0,
+            "{name}: {nearest:.1} mm from the nearest vein"
+        );
+        assert!(cap.radius_mm > 5.0 && cap.radius_mm < 15.0, "{cap:?}");
+    }
+}
+
+/// `mesh --passages`: closing the arterial valves leaves regions without
+/// an outflow or an inflow, which the flow gate names (exit 2, the files
+/// written, the regions in info.json); a pair that does not touch is
+/// refused before any work.
+#[test]
+fn the_flow_gate_names_regions_that_cannot_carry_flow() {
+    let dir = tempfile::tempdir().unwrap();
+    let cohort = dir.path().join("c");
+    crate::util::chdmesh_ok(&[
+        "phantom",
+        "--out",
+        cohort.to_str().unwrap(),
+        "--n",
+        "1",
+        "--size",
+        "48",
+        "--spacing",
+        "3",
+        "--style",
+        "ellipsoid",
+    ]);
+    let map_path = cohort.join("labels/phantom_0001.nii.gz");
+    let map_arg = map_path.to_str().unwrap();
+    let out = dir.path().join("closed");
+    let args = |out: &std::path::Path, passages: &str| {
+        let o = out.to_str().unwrap().to_string();
+        vec![
+            "mesh".to_string(),
+            map_arg.to_string(),
+            "-o".into(),
+            o,
+            "--target-edge".into(),
+            "3".into(),
+            "--svmp".into(),
+            "--passages".into(),
+            passages.to_string(),
+        ]
+    };
+    let run = |a: Vec<String>| {
+        let a: Vec<&str> = a.iter().map(String::as_str).collect();
+        crate::util::chdmesh(&a)
+    };
+    let o = run(args(&out, "LV|LA,RV|RA"));
+    let text = format!(
+        "{}{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    );
+    assert_eq!(o.status.code(), Some(2), "{text}");
+    assert!(
+        text.contains("FAILED every fluid region has an inflow and an outflow cap"),
+        "{text}"
+    );
+    assert!(
+        text.contains("the fluid region of Ao has no inflow cap (it has Ao_outlet)"),
+        "{text}"
+    );
+    assert!(text.contains("has no outflow cap (it has"), "{text}");
+    let info: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("info.json")).unwrap()).unwrap();
+    let regions = info["fluid_regions"].as_array().unwrap();
+    assert_eq!(regions.len(), 4, "{regions:?}");
+    assert!(out.join("svmp/fluid/mesh-complete.mesh.vtu").is_file());
+    // The same map as diagnosed: one region with every cap, the gate passes.
+    let open = dir.path().join("open");
+    let o = run(args(&open, "auto"));
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    // A pool pair that does not touch in the map cannot be opened.
+    let map =
+        chdmesh::labelmap::nifti::read_label_map(&map_path, LabelConvention::ImageChd).unwrap();
+    let r = chdmesh::diagnose::analyse(&map, 8.0);
+    let pools = [
+        Structure::LV,
+        Structure::RV,
+        Structure::LA,
+        Structure::RA,
+        Structure::Ao,
+        Structure::PA,
+    ];
+    let (a, b) = pools
+        .iter()
+        .flat_map(|&a| pools.iter().map(move |&b| (a, b)))
+        .find(|&(a, b)| a != b && r.contact(a, b) == 0.0)
+        .expect("two pools apart");
+    let refused = dir.path().join("refused");
+    let o = run(args(&refused, &format!("LV|LA,{}|{}", a.name(), b.name())));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("do not touch in the map") && err.contains(map_arg),
+        "{err}"
+    );
+    assert!(!refused.exists());
+}
+
+/// The second patient's map (MM-WHS labels: pulmonary veins stopped at
+/// the LA, an IVC flush with the RA beside the RV, septum unlabelled) as
+/// a CFD model: with the valves only and its veins capped on the wall,
+/// the fluid is the left heart and the right, each with an inflow and an
+/// outflow; without the wall caps the flow gate says the left heart has
+/// no inflow.
+#[test]
+fn the_second_patient_meshes_into_a_fluid_that_can_carry_flow() {
+    let Some(map) = crate::util::real_arg("ct1002.nii.gz") else {
+        return;
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let run = |name: &str, extra: &[&str]| {
+        let out = dir.path().join(name);
+        let mut args = vec![
+            "mesh",
+            &map,
+            "--labels",
+            "mmwhs-raw",
+            "-o",
+            out.to_str().unwrap(),
+            "--target-edge",
+            "2.5",
+            "--svmp",
+            "--passages",
+            "none",
+        ];
+        args.extend_from_slice(extra);
+        let o = crate::util::chdmesh(&args);
+        let info: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(out.join("info.json")).unwrap()).unwrap();
+        (o, info)
+    };
+    let (o, info) = run("capped", &["--cap-at", "LPV,RPV,IVC"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let regions = info["fluid_regions"].as_array().unwrap();
+    let list = |r: &serde_json::Value, k: &str| -> Vec<String> {
+        r[k].as_array()
+            .unwrap()
+            .iter()
+            .map(|x| x.as_str().unwrap().to_string())
+            .collect()
+    };
+    let of = |s: &str| {
+        regions
+            .iter()
+            .find(|r| list(r, "structures").contains(&s.to_string()))
+            .unwrap()
+    };
+    assert_eq!(regions.len(), 2, "{regions:?}");
+    let (left, right) = (of("LA"), of("RA"));
+    assert_eq!(list(left, "structures"), ["LV", "LA", "Ao"]);
+    assert_eq!(list(left, "inflow"), ["LPV", "RPV"]);
+    assert_eq!(list(left, "outflow"), ["Ao_outlet"]);
+    assert_eq!(list(right, "inflow"), ["SVC", "IVC"]);
+    assert_eq!(list(right, "outflow"), ["PA_left", "PA_right"]);
+    for cap in info["caps"].as_array().unwrap() {
+        assert!(
+            cap["max_plane_deviation_mm"].as_f64().unwrap() < 0.02,
+            "{cap}"
+        );
+    }
+    let (o, info) = run("uncapped", &[]);
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert_eq!(o.status.code(), Some(2), "{text}");
+    assert!(
+        text.contains("the fluid region of LV, LA, Ao has no inflow cap (it has Ao_outlet)"),
+        "{text}"
+    );
+    assert_eq!(info["fluid_regions"].as_array().unwrap().len(), 2);
 }

@@ -135,6 +135,10 @@ impl ManifestRow {
                 .push("a surface is not a closed, consistently oriented 2-manifold".into());
         }
         row.apply_gates(gates);
+        let flow = record.fluid_regions.as_deref();
+        row.failures
+            .extend(flow.and_then(crate::volume::validate::flow_gate_failure));
+        row.passed = row.failures.is_empty();
         row
     }
 

@@ -289,6 +289,10 @@ pub struct SubjectRecord {
     /// volumes are those of the files written.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub placement: Option<crate::model::fit::PlacementRecord>,
+    /// The fluid's regions and their caps, when the exports are for a
+    /// flow solver (the flow gate: [`validate::flow_gate_of`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fluid_regions: Option<Vec<crate::volume::conforming::domains::FluidRegion>>,
 }
 
 /// A file-system friendly name of a diagnosis: `VSD+ToF` -> `VSD_ToF`.
@@ -670,11 +674,12 @@ pub fn generate_subject_with_code(
     times.flow_s = clock.elapsed().as_secs_f64() - times.untangle_s;
 
     let t = Instant::now();
-    let mut report = validate_anatomy(&name, &anatomy, &opts.validate)?;
-    if let Some(c) = anatomy.conforming.as_ref().filter(|_| opts.outputs.for_cfd()) {
-        report.gates.push(validate::flow_gate(&c.mesh));
-        report.passed = report.gates.iter().all(|g| g.passed);
-    }
+    let report = validate_anatomy(&name, &anatomy, &opts.validate)?;
+    let fluid_regions = anatomy
+        .conforming
+        .as_ref()
+        .filter(|_| opts.outputs.for_cfd())
+        .map(|c| crate::volume::conforming::domains::fluid_regions(&c.mesh));
     times.validate_s = t.elapsed().as_secs_f64();
 
     let t = Instant::now();
@@ -689,6 +694,11 @@ pub fn generate_subject_with_code(
     let diagnosis_matches = template.diagnosis.is_binary() && topo.is(&template.diagnosis);
 
     let mut failures = gate_failures(&report);
+    failures.extend(
+        fluid_regions
+            .as_deref()
+            .and_then(validate::flow_gate_failure),
+    );
     let (structures, mut inverted) = structure_records(&anatomy, &report);
     let volume = anatomy
         .conforming
@@ -721,6 +731,7 @@ pub fn generate_subject_with_code(
         volume,
         image: image.as_ref().map(|i| i.appearance.clone()),
         placement: opts.placement,
+        fluid_regions,
     };
     let written = Written {
         anatomy: &anatomy,

@@ -168,7 +168,9 @@ fn mesh_segmentation_conforming(
     let kept = c.kept();
     report.gates.push(kept_gate(&kept));
     if req.outputs.for_cfd() {
-        report.gates.push(crate::volume::validate::flow_gate(&c.mesh));
+        report
+            .gates
+            .push(crate::volume::validate::flow_gate(&c.mesh));
     }
     report.passed = report.gates.iter().all(|g| g.passed);
     let mut warnings = kept_warnings(&kept, &c);
@@ -269,7 +271,9 @@ fn kept_warnings(kept: &[Kept], c: &Conformed) -> Vec<String> {
 }
 
 /// A warning for each passage opened on weak evidence.
-fn weak_passage_warnings(evidence: &[crate::volume::conforming::domains::PassageEvidence]) -> Vec<String> {
+fn weak_passage_warnings(
+    evidence: &[crate::volume::conforming::domains::PassageEvidence],
+) -> Vec<String> {
     evidence
         .iter()
         .filter(|e| !e.weak.is_empty())

@@ -31,7 +31,7 @@ use crate::volume::conforming::{ConformingMesh, ConformingOptions};
 use crate::volume::per_structure::{mesh_label_map, MeshingOptions, StageTimes, StructureMesh};
 
 /// Bumped whenever what the cache holds, or how it is made, changes.
-const TEMPLATE_CACHE_VERSION: u32 = 9;
+const TEMPLATE_CACHE_VERSION: u32 = 10;
 
 #[derive(Clone, Debug)]
 pub struct TemplateOptions {

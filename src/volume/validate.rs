@@ -346,15 +346,21 @@ fn pair_report(a: (u8, &TriMesh), b: (u8, &TriMesh)) -> Result<PairReport> {
     })
 }
 
+/// The flow gate's name in reports.
+pub const FLOW_GATE: &str = "every fluid region has an inflow and an outflow cap";
+
 /// The flow gate of a conforming mesh meant for CFD (svMultiPhysics or
 /// Gmsh exports): every connected fluid region has an inflow and an
 /// outflow cap ([`crate::volume::conforming::domains::flow_gate_failures`]).
 pub fn flow_gate(mesh: &crate::volume::conforming::ConformingMesh) -> Gate {
-    use crate::volume::conforming::domains::{flow_gate_failures, fluid_regions};
-    let regions = fluid_regions(mesh);
-    let failures = flow_gate_failures(&regions);
+    flow_gate_of(&crate::volume::conforming::domains::fluid_regions(mesh))
+}
+
+/// The flow gate on the fluid's regions.
+pub fn flow_gate_of(regions: &[crate::volume::conforming::domains::FluidRegion]) -> Gate {
+    let failures = crate::volume::conforming::domains::flow_gate_failures(regions);
     Gate {
-        name: "every fluid region has an inflow and an outflow cap".into(),
+        name: FLOW_GATE.into(),
         passed: failures.is_empty(),
         detail: if failures.is_empty() {
             format!("{} region(s)", regions.len())
@@ -362,6 +368,14 @@ pub fn flow_gate(mesh: &crate::volume::conforming::ConformingMesh) -> Gate {
             failures.join("; ")
         },
     }
+}
+
+/// "gate: what fails" when the regions fail the flow gate.
+pub fn flow_gate_failure(
+    regions: &[crate::volume::conforming::domains::FluidRegion],
+) -> Option<String> {
+    let g = flow_gate_of(regions);
+    (!g.passed).then(|| format!("{}: {}", g.name, g.detail))
 }
 
 fn gates(

@@ -6,6 +6,7 @@ use crate::cli::{in_flags, LabelsArg};
 use crate::generate::segmentation::{self, Place, VolumeEngine};
 use crate::labelmap::LabelMap;
 use crate::mesh;
+use crate::volume::conforming::caps::{Vessel, WALL_VESSELS};
 use crate::volume::conforming::domains::PassageChoice;
 use crate::volume::conforming::{ConformingOptions, Openings, VolumeKind};
 use crate::volume::{per_structure, validate};
@@ -52,6 +53,12 @@ pub(crate) struct MeshArgs {
     /// passage's evidence is in info.json and report.json.
     #[arg(long, default_value = "auto", value_parser = parse_passages)]
     passages: PassageChoice,
+    /// Vessels to cap on the chamber wall where the map shows no free end of them (a
+    /// segmentation that stops its veins at the atrium): a disc of the vessel's expected
+    /// size where it enters. LPV and RPV (one cap for each side's pulmonary veins), SVC,
+    /// IVC; comma-separated. A vessel whose end the map does show is capped there.
+    #[arg(long, value_delimiter = ',', value_parser = parse_wall_vessel)]
+    cap_at: Vec<Vessel>,
     /// Mesh a map that `diagnose` calls "not a heart" (a structure absent or
     /// degenerate) anyway; report.json and info.json say what it lacks.
     #[arg(long)]
@@ -72,6 +79,9 @@ impl MeshArgs {
         });
         if kind == VolumeKind::PerStructure && self.passages != PassageChoice::Auto {
             bail!("--passages needs the conforming volume (per-structure volumes have no shared fluid)");
+        }
+        if kind == VolumeKind::PerStructure && !self.cap_at.is_empty() {
+            bail!("--cap-at needs the conforming volume (per-structure volumes have no caps)");
         }
         let engine = match (kind, self.no_volume) {
             (VolumeKind::Conforming, true) => {
@@ -172,6 +182,7 @@ pub(crate) fn run_mesh(a: MeshArgs) -> Result<ExitCode> {
         engine,
         openings: Openings {
             passages: a.passages.clone(),
+            wall_caps: a.cap_at.clone(),
         },
         outputs,
         missing,
@@ -182,6 +193,17 @@ pub(crate) fn run_mesh(a: MeshArgs) -> Result<ExitCode> {
         eprintln!("warning: {}: {w}", a.file.display());
     }
     out!("{}", validate::table(&meshed.report));
+    let flow_failed = meshed
+        .report
+        .gates
+        .iter()
+        .any(|g| g.name == validate::FLOW_GATE && !g.passed);
+    if flow_failed {
+        eprintln!(
+            "the fluid cannot carry flow as it is (info.json fluid_regions): --cap-at LPV,RPV,SVC,IVC caps \
+             veins that end at the chamber wall, and --passages opens or closes passages between pools"
+        );
+    }
     outln!(
         "wrote {} files to {} in {:.1} s (report.json)",
         meshed.files,
@@ -196,5 +218,12 @@ pub(crate) fn run_mesh(a: MeshArgs) -> Result<ExitCode> {
 }
 
 fn parse_passages(s: &str) -> std::result::Result<PassageChoice, String> {
-    s.parse().map_err(|e: crate::base::error::Error| e.to_string())
+    s.parse()
+        .map_err(|e: crate::base::error::Error| e.to_string())
+}
+
+fn parse_wall_vessel(s: &str) -> std::result::Result<Vessel, String> {
+    Vessel::of_name(s.trim())
+        .filter(|v| WALL_VESSELS.contains(v))
+        .ok_or_else(|| format!("'{s}' is not a vessel capped on the wall (LPV, RPV, SVC or IVC)"))
 }

@@ -711,10 +711,13 @@ const MAX_CHANNEL_BYTES: usize = 3 << 30;
 const MIN_CONTACT: f64 = crate::diagnose::DEFAULT_MIN_CONTACT_MM2;
 
 /// What the mesh of a label map opens to flow where the map's own reading
-/// is not taken as it is: the passages between pools.
+/// is not taken as it is: the passages between pools, and vessels to cap
+/// on the wall where the map shows no free end of them
+/// ([`caps::WALL_VESSELS`]).
 #[derive(Clone, Debug, Default)]
 pub struct Openings {
     pub passages: domains::PassageChoice,
+    pub wall_caps: Vec<caps::Vessel>,
 }
 
 /// Meshes every structure of `map` into one conforming mesh (module docs),
@@ -759,7 +762,8 @@ pub fn mesh_label_map_with(
         .collect();
     check_channel_bytes(&crop, labels.len())?;
     let spacing = map.spacing();
-    let (channels, mut cap_report) = capped_channels(map, &crop, &labels, opts);
+    let (channels, mut cap_report) =
+        capped_channels(map, &crop, &labels, opts, &reading, &openings.wall_caps);
     let field = cgal_mesh3::Field {
         dims: crop.dims,
         spacing,
@@ -829,12 +833,14 @@ fn capped_channels(
     crop: &Window,
     labels: &[u8],
     opts: &ConformingOptions,
+    reading: &crate::diagnose::TopologyReport,
+    wall_caps: &[caps::Vessel],
 ) -> (Vec<u8>, caps::CapReport) {
     let mut channels = label_channels(map, crop, labels, opts.smooth_voxels);
     if !opts.caps {
         return (channels, caps::CapReport::default());
     }
-    let report = caps::find_caps(map);
+    let report = caps::find_caps_with(map, reading, wall_caps);
     let ramp_mm = map.spacing().iter().cloned().fold(0.0, f64::max);
     caps::cut_channels(
         &report.caps,

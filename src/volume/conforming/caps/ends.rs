@@ -122,17 +122,17 @@ pub(super) fn find_ends(map: &LabelMap) -> (Vec<End>, Vec<SkippedEnd>) {
 
 /// Voxel geometry of a map: sizes, steps to the 26 neighbours and their
 /// lengths (mm).
-struct Grid<'a> {
+pub(super) struct Grid<'a> {
     map: &'a LabelMap,
-    dims: [usize; 3],
+    pub dims: [usize; 3],
     /// Largest voxel side (mm).
-    h: f64,
-    voxel_mm3: f64,
+    pub h: f64,
+    pub voxel_mm3: f64,
     steps: Vec<([isize; 3], f32)>,
 }
 
 impl<'a> Grid<'a> {
-    fn of(map: &'a LabelMap) -> Grid<'a> {
+    pub(super) fn of(map: &'a LabelMap) -> Grid<'a> {
         let s = map.spacing();
         let mut steps = Vec::with_capacity(26);
         for dk in -1..=1isize {
@@ -155,23 +155,27 @@ impl<'a> Grid<'a> {
         }
     }
 
-    fn ijk(&self, v: usize) -> [usize; 3] {
+    pub(super) fn spacing(&self) -> [f64; 3] {
+        self.map.spacing()
+    }
+
+    pub(super) fn ijk(&self, v: usize) -> [usize; 3] {
         let [nx, ny, _] = self.dims;
         [v % nx, (v / nx) % ny, v / (nx * ny)]
     }
 
-    fn world(&self, v: usize) -> [f64; 3] {
+    pub(super) fn world(&self, v: usize) -> [f64; 3] {
         self.map.voxel_world(v)
     }
 
     /// The 6 face neighbours of `v` inside the grid.
-    fn face_neighbours(&self, v: usize) -> impl Iterator<Item = usize> + '_ {
+    pub(super) fn face_neighbours(&self, v: usize) -> impl Iterator<Item = usize> + '_ {
         self.neighbours_where(v, |d| d.iter().map(|x| x.abs()).sum::<isize>() == 1)
             .map(|(w, _)| w)
     }
 
     /// The 26 neighbours of `v` inside the grid, with the step length.
-    fn neighbours(&self, v: usize) -> impl Iterator<Item = (usize, f32)> + '_ {
+    pub(super) fn neighbours(&self, v: usize) -> impl Iterator<Item = (usize, f32)> + '_ {
         self.neighbours_where(v, |_| true)
     }
 
@@ -514,7 +518,7 @@ fn anatomy_check(map: &LabelMap, grid: &Grid, e: End) -> Result<End, EndSkip> {
 }
 
 /// Radius (mm) of the sphere with the structure's voxel volume.
-fn equivalent_radius(map: &LabelMap, s: Structure) -> f64 {
+pub(super) fn equivalent_radius(map: &LabelMap, s: Structure) -> f64 {
     let volume = map.count(s) as f64 * map.voxel_volume();
     (3.0 * volume / (4.0 * std::f64::consts::PI)).cbrt()
 }

@@ -41,6 +41,7 @@
 //! [`planarity`] reports how flat it is.
 
 mod ends;
+mod wall;
 
 use serde::{Deserialize, Serialize};
 
@@ -49,6 +50,7 @@ use crate::labelmap::LabelMap;
 use crate::volume::conforming::ConformingMesh;
 
 pub use ends::{EndSkip, SkippedEnd};
+pub use wall::WALL_VESSELS;
 
 /// What a cap is an opening of. The numbering is part of the tags
 /// ([`CapId::tag`]), so new vessels go at the end.
@@ -68,6 +70,9 @@ pub enum Vessel {
     Rspv,
     Ripv,
     Rpv,
+    /// The arterial duct feeding an atretic PA from the aorta (an inflow of
+    /// the PA, cut on its wall: [`wall`]).
+    Duct,
 }
 
 /// Which way blood crosses a cap.
@@ -97,6 +102,7 @@ impl Vessel {
             Vessel::Rspv => "RSPV",
             Vessel::Ripv => "RIPV",
             Vessel::Rpv => "RPV",
+            Vessel::Duct => "PDA",
         }
     }
 
@@ -104,16 +110,47 @@ impl Vessel {
     pub fn structure(self) -> Structure {
         match self {
             Vessel::AoOutlet | Vessel::AoBranch => Structure::Ao,
-            Vessel::PaLeft | Vessel::PaRight | Vessel::PaOutlet | Vessel::PaBranch => Structure::PA,
+            Vessel::PaLeft
+            | Vessel::PaRight
+            | Vessel::PaOutlet
+            | Vessel::PaBranch
+            | Vessel::Duct => Structure::PA,
             Vessel::Svc | Vessel::Ivc => Structure::RA,
             _ => Structure::LA,
         }
     }
 
     pub fn flow(self) -> Flow {
+        if self == Vessel::Duct {
+            return Flow::Inflow;
+        }
         match self.structure() {
             Structure::Ao | Structure::PA => Flow::Outflow,
             _ => Flow::Inflow,
+        }
+    }
+
+    /// The vessel of a name as [`CapId::name`] gives it for a first cap
+    /// (`LPV`, `IVC`).
+    pub fn of_name(name: &str) -> Option<Vessel> {
+        use Vessel::*;
+        [
+            AoOutlet, AoBranch, PaLeft, PaRight, PaOutlet, PaBranch, Svc, Ivc, Lspv, Lipv, Lpv,
+            Rspv, Ripv, Rpv, Duct,
+        ]
+        .into_iter()
+        .find(|v| v.base_name().eq_ignore_ascii_case(name))
+    }
+
+    /// The vessels that make this one's cap on the wall needless: a free
+    /// end of the same vessel, or of either vein of its side.
+    fn found_as(self) -> &'static [Vessel] {
+        match self {
+            Vessel::Lpv => &[Vessel::Lpv, Vessel::Lspv, Vessel::Lipv],
+            Vessel::Rpv => &[Vessel::Rpv, Vessel::Rspv, Vessel::Ripv],
+            Vessel::Svc => &[Vessel::Svc],
+            Vessel::Ivc => &[Vessel::Ivc],
+            _ => &[Vessel::Duct],
         }
     }
 
@@ -198,12 +235,60 @@ pub struct CapReport {
     pub notes: Vec<String>,
     /// Voxel volume (mL) the caps cut away, per label 0..=7.
     pub cut_ml: [f64; 8],
+    /// The caps cut on a wall ([`wall`]), not at a free end.
+    pub on_wall: Vec<WallCap>,
 }
 
-/// Finds and names the vessel ends of `map` (module docs).
+/// Finds and names the vessel ends of `map` (module docs), and cuts the
+/// duct of an atretic PA on its wall.
 pub fn find_caps(map: &LabelMap) -> CapReport {
+    let reading = crate::diagnose::analyse(map, crate::diagnose::DEFAULT_MIN_CONTACT_MM2);
+    find_caps_with(map, &reading, &[])
+}
+
+/// [`find_caps`] on a map read as `reading`, with caps cut on the wall
+/// ([`wall`]) for the vessels of `on_wall` that have no free end.
+pub fn find_caps_with(
+    map: &LabelMap,
+    reading: &crate::diagnose::TopologyReport,
+    on_wall: &[Vessel],
+) -> CapReport {
     let (ends, skipped) = ends::find_ends(map);
-    let (caps, mut notes) = name_ends(map, ends);
+    let (mut caps, mut notes) = name_ends(map, ends);
+    let atretic = map.count(Structure::PA) > 0 && reading.why.pulmonary.from.is_empty();
+    let mut wall: Vec<Vessel> = on_wall.to_vec();
+    if atretic {
+        wall.push(Vessel::Duct);
+    }
+    let mut wall_caps = Vec::new();
+    for v in wall {
+        if caps.iter().any(|c| v.found_as().contains(&c.id.vessel)) {
+            notes.push(format!(
+                "{}: the map shows the vessel's free end, capped there, so no cap on the wall",
+                v.base_name()
+            ));
+            continue;
+        }
+        match wall::wall_end(map, v, wall_radius(v, &caps)) {
+            Ok(e) => {
+                let cap = e.into_cap(CapId {
+                    vessel: v,
+                    index: 1,
+                });
+                wall_caps.push(WallCap {
+                    name: cap.name.clone(),
+                    why: wall_reason(v, atretic),
+                });
+                caps.push(cap);
+            }
+            Err(reason) => notes.push(format!(
+                "{}: no place on the {} wall for its cap ({reason:?}), so no cap",
+                v.base_name(),
+                v.structure().name()
+            )),
+        }
+    }
+    caps.sort_by_key(|c| c.id);
     for s in [Structure::Ao, Structure::PA, Structure::LA, Structure::RA] {
         if map.count(s) > 0 && !caps.iter().any(|c| c.structure() == s) {
             notes.push(format!("{}: no free vessel end found, so no cap", s.name()));
@@ -222,7 +307,42 @@ pub fn find_caps(map: &LabelMap) -> CapReport {
         skipped,
         notes,
         cut_ml,
+        on_wall: wall_caps,
     }
+}
+
+/// The radius of `v`'s wall cap when the caps found set it: the duct's
+/// from the PA branches it feeds ([`wall::DUCT_TO_BRANCH`]).
+fn wall_radius(v: Vessel, caps: &[Cap]) -> Option<f64> {
+    (v == Vessel::Duct)
+        .then(|| {
+            caps.iter()
+                .filter(|c| c.structure() == Structure::PA && c.id.vessel.flow() == Flow::Outflow)
+                .map(|c| c.radius_mm)
+                .reduce(f64::min)
+        })
+        .flatten()
+        .map(|r| wall::DUCT_TO_BRANCH * r)
+}
+
+/// Why a cap was cut on the wall.
+fn wall_reason(v: Vessel, atretic: bool) -> String {
+    if v == Vessel::Duct && atretic {
+        "the PA touches no ventricle (pulmonary atresia): the arterial duct from the aorta, which the anatomy leaves out, is its inflow".into()
+    } else {
+        format!(
+            "asked for: the map shows no free end of the {} where it enters the {}",
+            v.base_name(),
+            v.structure().name()
+        )
+    }
+}
+
+/// A cap cut on a wall rather than at a vessel's free end, and why.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct WallCap {
+    pub name: String,
+    pub why: String,
 }
 
 /// Drops the caps of `mesh` that no facet lies on (their end was on a

@@ -332,4 +332,92 @@ mod tests {
             assert!(Passages::from_names(&[bad.to_string()]).is_err(), "{bad}");
         }
     }
+
+    /// An overriding aorta (LV 76 %, RV 24 % of its ventricular contact),
+    /// a VSD and an LA|RA contact the diagnosis does not count.
+    fn tof_reading() -> TopologyReport {
+        use Structure::{LA, LV, RA, RV};
+        let map = crate::labelmap::LabelMap::new([2, 2, 2], nalgebra::Matrix4::identity());
+        let mut r = crate::diagnose::analyse(&map, 8.0);
+        let mut touch = |a: Structure, b: Structure, mm2: f64| {
+            r.contact_mm2
+                .get_mut(a.name())
+                .unwrap()
+                .insert(b.name().into(), mm2);
+            r.contact_mm2
+                .get_mut(b.name())
+                .unwrap()
+                .insert(a.name().into(), mm2);
+        };
+        for (a, b, mm2) in [
+            (LV, LA, 900.0),
+            (RV, RA, 1500.0),
+            (LV, RV, 60.0),
+            (LA, RA, 5.0),
+        ] {
+            touch(a, b, mm2);
+        }
+        let pair = |contact_mm2: f64, core_mm2: f64| PairWhy {
+            contact_mm2,
+            core_mm2,
+            counts: true,
+        };
+        r.why.vsd = pair(60.0, 30.0);
+        r.why.asd = PairWhy {
+            counts: false,
+            ..pair(5.0, 0.0)
+        };
+        r.why.aorta.lv = pair(270.0, 110.0);
+        r.why.aorta.rv = pair(86.0, 12.0);
+        (r.why.aorta.lv_share, r.why.aorta.rv_share) = (0.76, 0.24);
+        r.why.aorta.from = vec![LV, RV];
+        r.why.pulmonary.rv = pair(500.0, 400.0);
+        (r.why.pulmonary.lv_share, r.why.pulmonary.rv_share) = (0.0, 1.0);
+        r.why.pulmonary.from = vec![RV];
+        r.aorta_from = r.why.aorta.from.clone();
+        r.pulmonary_from = r.why.pulmonary.from.clone();
+        r
+    }
+
+    #[test]
+    fn each_choice_opens_what_it_says_and_weak_evidence_is_named() {
+        let r = tof_reading();
+        let auto = Passages::chosen(&PassageChoice::Auto, &r).unwrap();
+        assert_eq!(
+            auto.names(),
+            ["LV|RV", "LV|LA", "LV|Ao", "RV|RA", "RV|Ao", "RV|PA"]
+        );
+        let none = Passages::chosen(&PassageChoice::None, &r).unwrap();
+        assert_eq!(none.names(), ["LV|LA", "LV|Ao", "RV|RA", "RV|PA"]);
+        let weak: Vec<(String, usize)> = auto
+            .evidence(&r)
+            .into_iter()
+            .map(|e| (e.passage, e.weak.len()))
+            .collect();
+        // The RV's 24 % share is within a factor 2 of 15 %; everything else is clear.
+        let weak_ones: Vec<&str> = weak
+            .iter()
+            .filter(|w| w.1 > 0)
+            .map(|w| w.0.as_str())
+            .collect();
+        assert_eq!(weak_ones, ["RV|Ao"]);
+        // A listed pair the diagnosis does not read: opened by the user, weak.
+        let list: PassageChoice = "LV|LA,RV|RA,LA|RA".parse().unwrap();
+        let chosen = Passages::chosen(&list, &r).unwrap();
+        let asd = chosen
+            .evidence(&r)
+            .into_iter()
+            .find(|e| e.passage == "LA|RA")
+            .unwrap();
+        assert_eq!(asd.opened_by, OpenedBy::User);
+        // Not read, a contact under twice the threshold, no core.
+        assert_eq!(asd.weak.len(), 3, "{:?}", asd.weak);
+        // A pair that does not touch is refused.
+        let apart: PassageChoice = "LV|LA,LA|PA".parse().unwrap();
+        match Passages::chosen(&apart, &r) {
+            Err(Error::PassageWithoutContact { passage, .. }) => assert_eq!(passage, "LA|PA"),
+            other => panic!("{other:?}"),
+        }
+        assert!("LV|Myo".parse::<PassageChoice>().is_err());
+    }
 }

@@ -6,7 +6,7 @@
 
 use std::collections::HashMap;
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use super::{domain_mesh, Domain, DomainMesh};
 use crate::base::anatomy::Structure;
@@ -16,7 +16,7 @@ use crate::volume::conforming::ConformingMesh;
 
 /// One connected piece of the fluid (cells joined through faces, after the
 /// closed contacts are cut open), largest first.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct FluidRegion {
     pub structures: Vec<Structure>,
     pub cells: usize,
@@ -86,7 +86,10 @@ pub fn fluid_regions(mesh: &ConformingMesh) -> Vec<FluidRegion> {
         let Some((_, triangles)) = fluid.faces.iter().find(|(n, _)| *n == face) else {
             continue;
         };
-        let Some(&cell) = triangles.first().and_then(|t| cell_of_face.get(&sorted(*t))) else {
+        let Some(&cell) = triangles
+            .first()
+            .and_then(|t| cell_of_face.get(&sorted(*t)))
+        else {
             continue;
         };
         let region = &mut regions[piece[cell as usize]];
@@ -131,7 +134,12 @@ pub fn flow_gate_failures(regions: &[FluidRegion]) -> Vec<String> {
                 (true, false) => "no inflow cap",
                 (false, true) => "no outflow cap",
             };
-            let caps: Vec<&str> = r.inflow.iter().chain(&r.outflow).map(String::as_str).collect();
+            let caps: Vec<&str> = r
+                .inflow
+                .iter()
+                .chain(&r.outflow)
+                .map(String::as_str)
+                .collect();
             let has = if caps.is_empty() {
                 String::new()
             } else {
@@ -143,4 +151,40 @@ pub fn flow_gate_failures(regions: &[FluidRegion]) -> Vec<String> {
             ))
         })
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn region(structures: &[Structure], inflow: &[&str], outflow: &[&str]) -> FluidRegion {
+        FluidRegion {
+            structures: structures.to_vec(),
+            cells: 10,
+            inflow: inflow.iter().map(|s| s.to_string()).collect(),
+            outflow: outflow.iter().map(|s| s.to_string()).collect(),
+        }
+    }
+
+    #[test]
+    fn the_flow_gate_names_each_region_and_what_it_lacks() {
+        use Structure::{Ao, LA, LV, PA, RA, RV};
+        let both = region(&[RV, RA, PA], &["SVC"], &["PA_left"]);
+        assert!(flow_gate_failures(std::slice::from_ref(&both)).is_empty());
+        let lacks = flow_gate_failures(&[
+            both,
+            region(&[LV, LA, Ao], &[], &["Ao_outlet"]),
+            region(&[PA], &["PDA"], &[]),
+            region(&[RA], &[], &[]),
+        ]);
+        assert_eq!(
+            lacks,
+            [
+                "the fluid region of LV, LA, Ao has no inflow cap (it has Ao_outlet)",
+                "the fluid region of PA has no outflow cap (it has PDA)",
+                "the fluid region of RA has no inflow and no outflow cap",
+            ]
+        );
+        assert_eq!(flow_gate_failures(&[]), ["the mesh has no fluid"]);
+    }
 }
