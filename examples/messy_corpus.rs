@@ -1,8 +1,9 @@
-//! Dev tool: a corpus of messy variants of a label map (MMWHS labels) for
-//! `scripts/checks/check-messy`: `N` variants, the defects in turn
-//! (`chdmesh::labelmap::messy`), variant `i` drawn from seed `i`, resampled
-//! to SPACING_MM first, written as ImageCHD-labelled `.nii.gz`.
-//! Usage: messy_corpus MAP SPACING_MM N OUT_DIR
+//! Dev tool: a corpus of messy variants of a label map for
+//! `scripts/checks/check-messy` and `caps-report`: `N` variants, the
+//! defects in turn (`chdmesh::labelmap::messy`), variant `i` drawn from
+//! seed `i`, resampled to SPACING_MM first, written as ImageCHD-labelled
+//! `.nii.gz`. LABELS is the map's convention (default mmwhs).
+//! Usage: messy_corpus MAP SPACING_MM N OUT_DIR [LABELS]
 use chdmesh::base::anatomy::LabelConvention;
 use chdmesh::labelmap::messy::{messy_variant, Defect};
 use chdmesh::labelmap::{nifti, resample};
@@ -10,11 +11,15 @@ use rand::SeedableRng;
 
 fn main() {
     let args: Vec<String> = std::env::args().collect();
-    if args.len() != 5 {
-        eprintln!("usage: messy_corpus MAP SPACING_MM N OUT_DIR");
+    if args.len() != 5 && args.len() != 6 {
+        eprintln!("usage: messy_corpus MAP SPACING_MM N OUT_DIR [LABELS]");
         std::process::exit(1);
     }
-    let map = nifti::read_label_map(std::path::Path::new(&args[1]), LabelConvention::Mmwhs)
+    let labels: LabelConvention = args
+        .get(5)
+        .map_or(Ok(LabelConvention::Mmwhs), |l| l.parse())
+        .unwrap_or_else(|e| panic!("LABELS: {e}"));
+    let map = nifti::read_label_map(std::path::Path::new(&args[1]), labels)
         .unwrap_or_else(|e| panic!("{}: {e}", args[1]));
     let map = resample::resample_isotropic(&map, args[2].parse().expect("SPACING_MM"));
     let n: usize = args[3].parse().expect("N");

@@ -101,11 +101,20 @@ pub(super) fn find_ends(map: &LabelMap) -> (Vec<End>, Vec<SkippedEnd>) {
             // branch alone.
             let length = (0.9 * free_length).min(END_LENGTH_MM);
             let piece = end_piece(map, &grid, s.label(), &g, tip, length);
-            let geometry = end_geometry(&grid, &g, &piece, tip, length, s);
+            let axis = end_axis(&grid, &g, &piece, tip, length);
+            let geometry =
+                axis.and_then(|(base, axis)| section_plane(&grid, &piece, base, axis, s));
             let plane = geometry.as_ref().ok().map(|e| (e.origin, e.axis));
-            let end = geometry
-                .and_then(|e| check_cut(map, &grid, &piece, e))
-                .and_then(|e| anatomy_check(map, &grid, e));
+            let checked =
+                |e| check_cut(map, &grid, &piece, e).and_then(|e| anatomy_check(map, &grid, e));
+            let end = geometry.and_then(|e| match checked(e) {
+                Err(EndSkip::WouldCut { structure }) => {
+                    let (base, axis) = axis.expect("a plane has its axis");
+                    tilted(&grid, &piece, base, axis, s, &checked)
+                        .ok_or(EndSkip::WouldCut { structure })
+                }
+                done => done,
+            });
             match end {
                 Ok(e) => ends.push(e),
                 Err(reason) => skipped.push(SkippedEnd {
@@ -356,16 +365,49 @@ pub(super) fn centroid(map: &LabelMap, s: Structure) -> [f64; 3] {
     centroid_of(&grid, (0..map.data.len()).filter(|&v| map.data[v] == label)).unwrap_or([0.0; 3])
 }
 
-/// The end's axis (from the centroid of the piece's base to that of its
-/// outer half) and the cut plane where its cross-section is last full.
-fn end_geometry(
+/// Tilts of a cut plane tried, smallest first, when the plane normal to
+/// the end's axis would cut a neighbour (an IVC flush with the RA beside
+/// the RV): degrees from the axis, each at 8 turns around it.
+const TILTS_DEG: [f64; 3] = [10.0, 20.0, 30.0];
+
+/// The first plane tilted from `axis` by [`TILTS_DEG`] that passes
+/// `checked` (the cut's and the anatomy's checks), or None.
+fn tilted(
+    grid: &Grid,
+    piece: &[usize],
+    base: [f64; 3],
+    axis: [f64; 3],
+    structure: Structure,
+    checked: &dyn Fn(End) -> Result<End, EndSkip>,
+) -> Option<End> {
+    let helper = if axis[0].abs() < 0.9 {
+        [1.0, 0.0, 0.0]
+    } else {
+        [0.0, 1.0, 0.0]
+    };
+    let u = normalize(crate::base::geom::cross(axis, helper))?;
+    let v = crate::base::geom::cross(axis, u);
+    TILTS_DEG.iter().find_map(|&deg| {
+        let (c, s) = (deg.to_radians().cos(), deg.to_radians().sin());
+        (0..8).find_map(|k| {
+            let turn = f64::from(k) * std::f64::consts::FRAC_PI_4;
+            let d: [f64; 3] =
+                std::array::from_fn(|a| c * axis[a] + s * (turn.cos() * u[a] + turn.sin() * v[a]));
+            let e = section_plane(grid, piece, base, d, structure).ok()?;
+            checked(e).ok()
+        })
+    })
+}
+
+/// The end's base (the centroid of the piece's voxels nearest the root)
+/// and axis (from there to the centroid of its outer half).
+fn end_axis(
     grid: &Grid,
     g: &[f32],
     piece: &[usize],
     tip: usize,
     length: f64,
-    structure: Structure,
-) -> Result<End, EndSkip> {
+) -> Result<([f64; 3], [f64; 3]), EndSkip> {
     let (h, g_tip) = (grid.h, f64::from(g[tip]));
     let base = centroid_of(
         grid,
@@ -385,6 +427,19 @@ fn end_geometry(
         return Err(EndSkip::TooShort);
     };
     let axis = normalize(sub(outer, base)).ok_or(EndSkip::TooShort)?;
+    Ok((base, axis))
+}
+
+/// The cut plane normal to `axis` where the piece's cross-section along it
+/// is last full.
+fn section_plane(
+    grid: &Grid,
+    piece: &[usize],
+    base: [f64; 3],
+    axis: [f64; 3],
+    structure: Structure,
+) -> Result<End, EndSkip> {
+    let h = grid.h;
     let placed: Vec<(f64, f64)> = piece
         .iter()
         .map(|&v| {

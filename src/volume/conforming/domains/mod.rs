@@ -145,7 +145,8 @@ pub fn domain_mesh(mesh: &ConformingMesh, domain: Domain) -> Option<DomainMesh> 
             key
         })
         .collect();
-    let split_nodes = split::split_along(&mut vertices, &mut nodes, &mut tets, &closed);
+    let split_nodes = split::split_along(&mut vertices, &mut nodes, &mut tets, &closed)
+        + split::split_pieces_apart(&mut vertices, &mut nodes, &mut tets);
     let faces = named_boundary(mesh, domain, &cells, &nodes, &tets);
     let regions = cells.iter().map(|&t| v.regions[t as usize]).collect();
     Some(DomainMesh {
@@ -470,6 +471,27 @@ mod tests {
             assert_eq!(faces.contains_key("lv_rv"), !vsd);
             assert_eq!(fluid.pieces().len(), pieces);
         }
+    }
+
+    /// Two pools meeting only along an edge (the other quadrants
+    /// myocardium): two pieces of the fluid, each with its own copy of the
+    /// edge's two nodes, so that no nodal unknown joins them.
+    #[test]
+    fn pools_meeting_at_an_edge_share_no_node_in_the_fluid() {
+        use Structure::{Myo, LA, RV};
+        let quadrant = |x: usize, y: usize| [[LA, Myo], [Myo, RV]][y][x];
+        let mesh = cube_grid(quadrant);
+        let fluid = domain_mesh(&mesh, Domain::Fluid).unwrap();
+        assert_eq!(fluid.pieces().len(), 2);
+        assert_eq!((fluid.closed_facets, fluid.split_nodes), (0, 2));
+        let (piece, _) = fluid.piece_of_cells();
+        let mut owner: HashMap<u32, usize> = HashMap::new();
+        for (c, tet) in fluid.volume.tets.iter().enumerate() {
+            for n in tet {
+                assert_eq!(*owner.entry(*n).or_insert(piece[c]), piece[c], "node {n}");
+            }
+        }
+        assert!(fluid.volume.signed_volumes().iter().all(|&x| x > 0.1));
     }
 
     #[test]

@@ -60,6 +60,51 @@ pub(super) fn split_along(
     moves.len()
 }
 
+/// Gives each piece of `tets` (cells joined through shared faces) its own
+/// copy of every node it shares with another piece only at an edge or a
+/// corner (two pools whose closed contact ends in a line, a pool touching
+/// another at a point). A solver's nodal unknowns there would join regions
+/// that no face joins: on the second patient's map, 7 such nodes carried a
+/// third of the inflow from the left heart to the right in a P1 Stokes
+/// solve. The first piece to use a node (by cell order) keeps it. Returns
+/// the number of copies made.
+pub(super) fn split_pieces_apart(
+    vertices: &mut Vec<[f64; 3]>,
+    nodes: &mut Vec<u32>,
+    tets: &mut [[u32; 4]],
+) -> usize {
+    let mut sets = UnionFind::new(tets.len());
+    for (c, across) in face_neighbours(tets).iter().enumerate() {
+        for &o in across.iter().filter(|&&o| o != NO_CELL) {
+            sets.union(c, o as usize);
+        }
+    }
+    let piece: Vec<usize> = (0..tets.len()).map(|c| sets.find(c)).collect();
+    let mut keeper = vec![usize::MAX; vertices.len()];
+    let mut moves: std::collections::BTreeMap<(u32, usize), Vec<u32>> = Default::default();
+    for (c, tet) in tets.iter().enumerate() {
+        for &n in tet {
+            let k = &mut keeper[n as usize];
+            if *k == usize::MAX {
+                *k = piece[c];
+            } else if *k != piece[c] {
+                moves.entry((n, piece[c])).or_default().push(c as u32);
+            }
+        }
+    }
+    for ((n, _), group) in &moves {
+        let copy = vertices.len() as u32;
+        vertices.push(offset_towards(vertices, tets, *n, group));
+        nodes.push(nodes[*n as usize]);
+        for &c in group {
+            for i in tets[c as usize].iter_mut().filter(|i| **i == *n) {
+                *i = copy;
+            }
+        }
+    }
+    moves.len()
+}
+
 /// The cells around node `n` (`cells`, ascending) grouped by shared faces
 /// through `n` that are not closed; groups ordered by their first cell.
 fn side_groups(
