@@ -682,6 +682,69 @@ fn the_flow_gate_names_regions_that_cannot_carry_flow() {
         "{err}"
     );
     assert!(!refused.exists());
+    every_end_flush_fails_the_flow_gate(dir.path(), &map);
+}
+
+/// Every vessel end flush with a neighbour: the heart wrapped in a voxel
+/// of myocardium, so no end is free and the flow gate names each region.
+fn every_end_flush_fails_the_flow_gate(dir: &std::path::Path, map: &LabelMap) {
+    let mut wrapped = map.clone();
+    let [nx, ny, nz] = map.dims;
+    let pool = |l: u8| l != 0 && l != Structure::Myo.label();
+    for k in 1..nz - 1 {
+        for j in 1..ny - 1 {
+            for i in 1..nx - 1 {
+                let near = (0..27).any(|d| {
+                    let (di, dj, dk) = (d % 3, d / 3 % 3, d / 9);
+                    pool(map.get(i + di - 1, j + dj - 1, k + dk - 1))
+                });
+                if map.get(i, j, k) == 0 && near {
+                    let v = map.index(i, j, k);
+                    wrapped.data[v] = Structure::Myo.label();
+                }
+            }
+        }
+    }
+    let path = dir.join("wrapped.nii.gz");
+    chdmesh::labelmap::nifti::write_label_map(&path, &wrapped, LabelConvention::ImageChd).unwrap();
+    let flush = dir.join("flush");
+    let o = crate::util::chdmesh(&[
+        "mesh",
+        path.to_str().unwrap(),
+        "-o",
+        flush.to_str().unwrap(),
+        "--target-edge",
+        "3",
+        "--svmp",
+    ]);
+    let text = format!(
+        "{}{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    );
+    assert_eq!(o.status.code(), Some(2), "{text}");
+    assert!(text.contains("has no inflow and no outflow cap"), "{text}");
+    assert!(
+        text.contains("--cap-at LPV,RPV,SVC,IVC cuts them"),
+        "{text}"
+    );
+    let report: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(flush.join("report.json")).unwrap()).unwrap();
+    let caps = &report["caps"];
+    let skipped = caps["skipped"].as_array().unwrap();
+    assert!(
+        !skipped.is_empty() && caps["caps"].as_array().unwrap().is_empty(),
+        "{caps}"
+    );
+    // The ends touch the wrap (those long enough to have a plane at all).
+    assert!(
+        skipped.iter().any(|s| s["reason"]["kind"] == "touches"),
+        "{caps}"
+    );
+    for s in skipped {
+        let kind = s["reason"]["kind"].as_str().unwrap();
+        assert!(["touches", "too-short", "would-cut"].contains(&kind), "{s}");
+    }
 }
 
 /// The second patient's map (MM-WHS labels: pulmonary veins stopped at

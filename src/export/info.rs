@@ -150,6 +150,25 @@ struct PatchInfo {
     open_in_fluid: Option<bool>,
 }
 
+/// Each cap of `mesh` with its shape as meshed.
+fn cap_infos(mesh: &ConformingMesh) -> Vec<CapInfo> {
+    mesh.caps
+        .iter()
+        .zip(crate::volume::conforming::caps::planarity(mesh))
+        .map(|(c, shape)| CapInfo {
+            name: c.name.clone(),
+            tag: c.id.tag(),
+            structure: c.structure().name(),
+            flow: c.id.vessel.flow(),
+            origin_mm: c.origin,
+            normal: c.normal,
+            radius_mm: c.radius_mm,
+            area_mm2: shape.area_mm2,
+            max_plane_deviation_mm: shape.max_plane_deviation_mm,
+        })
+        .collect()
+}
+
 /// Writes `dir/info.json` for `mesh`; returns its path.
 pub fn write_info(
     dir: &Path,
@@ -179,22 +198,7 @@ pub fn write_info(
     for p in &patches {
         markers.insert(p.name.clone(), [p.tag, 2]);
     }
-    let caps: Vec<CapInfo> = mesh
-        .caps
-        .iter()
-        .zip(crate::volume::conforming::caps::planarity(mesh))
-        .map(|(c, shape)| CapInfo {
-            name: c.name.clone(),
-            tag: c.id.tag(),
-            structure: c.structure().name(),
-            flow: c.id.vessel.flow(),
-            origin_mm: c.origin,
-            normal: c.normal,
-            radius_mm: c.radius_mm,
-            area_mm2: shape.area_mm2,
-            max_plane_deviation_mm: shape.max_plane_deviation_mm,
-        })
-        .collect();
+    let caps = cap_infos(mesh);
     for c in &caps {
         markers.insert(c.name.clone(), [c.tag, 2]);
     }

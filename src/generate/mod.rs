@@ -58,6 +58,7 @@ use crate::mesh::untangle::{self, UntangleReport};
 use crate::mesh::{rasterize, TetMesh, TriMesh};
 use crate::model::checkpoint::LoadedModel;
 use crate::volume::conforming::caps::{self, CapFlattening, CapPlanes};
+use crate::volume::conforming::domains::FluidRegion;
 use crate::volume::conforming::ConformingMesh;
 use crate::volume::per_structure::{StageTimes, StructureMesh};
 use crate::volume::validate::{self, PairReport, ValidateOptions};
@@ -292,7 +293,7 @@ pub struct SubjectRecord {
     /// The fluid's regions and their caps, when the exports are for a
     /// flow solver (the flow gate: [`validate::flow_gate_of`]).
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub fluid_regions: Option<Vec<crate::volume::conforming::domains::FluidRegion>>,
+    pub fluid_regions: Option<Vec<FluidRegion>>,
 }
 
 /// A file-system friendly name of a diagnosis: `VSD+ToF` -> `VSD_ToF`.
@@ -675,11 +676,7 @@ pub fn generate_subject_with_code(
 
     let t = Instant::now();
     let report = validate_anatomy(&name, &anatomy, &opts.validate)?;
-    let fluid_regions = anatomy
-        .conforming
-        .as_ref()
-        .filter(|_| opts.outputs.for_cfd())
-        .map(|c| crate::volume::conforming::domains::fluid_regions(&c.mesh));
+    let fluid_regions = cfd_regions(&anatomy, &opts.outputs);
     times.validate_s = t.elapsed().as_secs_f64();
 
     let t = Instant::now();
@@ -693,23 +690,12 @@ pub fn generate_subject_with_code(
     times.image_s = t.elapsed().as_secs_f64();
     let diagnosis_matches = template.diagnosis.is_binary() && topo.is(&template.diagnosis);
 
-    let mut failures = gate_failures(&report);
-    failures.extend(
-        fluid_regions
-            .as_deref()
-            .and_then(validate::flow_gate_failure),
-    );
-    let (structures, mut inverted) = structure_records(&anatomy, &report);
-    let volume = anatomy
-        .conforming
-        .as_ref()
-        .map(|c| volume_record(c, &report));
-    if let Some(v) = &volume {
-        inverted = v.quality_after.non_positive_volumes;
-    }
-    if opts.reject_inverted && inverted > 0 {
-        failures.push(format!("{inverted} inverted tets (--reject-inverted)"));
-    }
+    let Judged {
+        failures,
+        structures,
+        inverted,
+        volume,
+    } = judge(&anatomy, &report, fluid_regions.as_deref(), opts);
     let mut record = SubjectRecord {
         subject: name.clone(),
         requested: template.diagnosis,
@@ -746,6 +732,49 @@ pub fn generate_subject_with_code(
         clock,
     )?;
     Ok(record)
+}
+
+/// The fluid's regions of a conforming subject whose exports are for a
+/// flow solver (the flow gate's input), else None.
+fn cfd_regions(anatomy: &Anatomy, outputs: &OutputOptions) -> Option<Vec<FluidRegion>> {
+    let c = anatomy.conforming.as_ref().filter(|_| outputs.for_cfd())?;
+    Some(crate::volume::conforming::domains::fluid_regions(&c.mesh))
+}
+
+/// A validated subject's verdict: the gates it fails, its structures'
+/// records, its inverted tets and its volume's record.
+struct Judged {
+    failures: Vec<String>,
+    structures: Vec<StructureRecord>,
+    inverted: usize,
+    volume: Option<VolumeRecord>,
+}
+
+fn judge(
+    anatomy: &Anatomy,
+    report: &validate::ValidationReport,
+    fluid_regions: Option<&[FluidRegion]>,
+    opts: &GenerateOptions,
+) -> Judged {
+    let mut failures = gate_failures(report);
+    failures.extend(fluid_regions.and_then(validate::flow_gate_failure));
+    let (structures, mut inverted) = structure_records(anatomy, report);
+    let volume = anatomy
+        .conforming
+        .as_ref()
+        .map(|c| volume_record(c, report));
+    if let Some(v) = &volume {
+        inverted = v.quality_after.non_positive_volumes;
+    }
+    if opts.reject_inverted && inverted > 0 {
+        failures.push(format!("{inverted} inverted tets (--reject-inverted)"));
+    }
+    Judged {
+        failures,
+        structures,
+        inverted,
+        volume,
+    }
 }
 
 /// "gate: detail" of every gate the report fails.

@@ -41,6 +41,9 @@ pub struct SegmentationMeshing<'a> {
 /// warnings the command says on stderr.
 pub struct MeshedSegmentation {
     pub report: crate::volume::validate::ValidationReport,
+    /// Vessels with no cap that a wall cap could give
+    /// ([`crate::volume::conforming::caps::CapReport::missing`]).
+    pub uncapped: Vec<crate::volume::conforming::caps::Vessel>,
     pub files: usize,
     pub warnings: Vec<String>,
 }
@@ -136,6 +139,7 @@ pub fn mesh_segmentation(
         report,
         warnings,
         written,
+        uncapped: Vec::new(),
     };
     finish(req, place, "per-structure", structures, detail, made)
 }
@@ -175,6 +179,14 @@ fn mesh_segmentation_conforming(
     report.passed = report.gates.iter().all(|g| g.passed);
     let mut warnings = kept_warnings(&kept, &c);
     warnings.extend(weak_passage_warnings(&c.passage_evidence));
+    warnings.extend(c.caps.missing.iter().map(|v| {
+        format!(
+            "{}: the map shows no free end of it, so the {} has no cap for it (a segmentation \
+             that stops the vessel at the chamber wall; it can be capped on the wall)",
+            v.base_name(),
+            v.structure().name()
+        )
+    }));
     let mesh_ml = c.mesh.structure_volumes_ml();
     let structures = Structure::ALL
         .iter()
@@ -216,6 +228,7 @@ fn mesh_segmentation_conforming(
         report,
         warnings,
         written,
+        uncapped: c.caps.missing.clone(),
     };
     finish(req, place, "conforming", structures, detail, made)
 }
@@ -293,6 +306,7 @@ struct Made {
     report: crate::volume::validate::ValidationReport,
     warnings: Vec<String>,
     written: Vec<std::path::PathBuf>,
+    uncapped: Vec<crate::volume::conforming::caps::Vessel>,
 }
 
 /// Writes `report.json` beside the files made and says what was made.
@@ -322,6 +336,7 @@ fn finish<S: serde::Serialize, D: serde::Serialize>(
         files: made.written.len() + 1,
         report: made.report,
         warnings: made.warnings,
+        uncapped: made.uncapped,
     })
 }
 

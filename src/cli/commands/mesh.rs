@@ -193,6 +193,18 @@ pub(crate) fn run_mesh(a: MeshArgs) -> Result<ExitCode> {
         eprintln!("warning: {}: {w}", a.file.display());
     }
     out!("{}", validate::table(&meshed.report));
+    let uncapped: Vec<&str> = meshed
+        .uncapped
+        .iter()
+        .filter(|v| !a.cap_at.contains(v))
+        .map(|v| v.base_name())
+        .collect();
+    if !uncapped.is_empty() {
+        eprintln!(
+            "--cap-at {} cuts them on the chamber wall",
+            uncapped.join(",")
+        );
+    }
     let flow_failed = meshed
         .report
         .gates
@@ -200,8 +212,8 @@ pub(crate) fn run_mesh(a: MeshArgs) -> Result<ExitCode> {
         .any(|g| g.name == validate::FLOW_GATE && !g.passed);
     if flow_failed {
         eprintln!(
-            "the fluid cannot carry flow as it is (info.json fluid_regions): --cap-at LPV,RPV,SVC,IVC caps \
-             veins that end at the chamber wall, and --passages opens or closes passages between pools"
+            "the fluid cannot carry flow as it is (info.json fluid_regions): --cap-at caps vessels that \
+             end at the chamber wall, and --passages opens or closes passages between pools"
         );
     }
     outln!(

@@ -69,7 +69,7 @@ pub struct OutputOptions {
 impl OutputOptions {
     /// Whether the exports are meant for a flow solver (svMultiPhysics'
     /// fluid, Gmsh), so a conforming volume must pass the flow gate
-    /// ([`crate::volume::validate::flow_gate`]).
+    /// (`volume::validate::flow_gate`).
     pub fn for_cfd(&self) -> bool {
         self.svmp || self.gmsh
     }

@@ -735,15 +735,7 @@ pub fn mesh_label_map_with(
     opts.check()?;
     let clock = std::time::Instant::now();
     let counts = map.label_counts();
-    let present: Vec<Structure> = Structure::ALL
-        .into_iter()
-        .filter(|s| counts[s.label() as usize] > 0)
-        .collect();
-    if present.is_empty() {
-        return Err(Error::Invalid(
-            "the label map holds no structure (all background)".into(),
-        ));
-    }
+    let present = present_structures(&counts)?;
     // Islands, and parts joined only through voxel edges or corners, go
     // (each structure keeps its largest 6-connected component), as in the
     // per-structure path: a stray voxel of one structure inside another is
@@ -808,6 +800,20 @@ pub fn mesh_label_map_with(
         cap_shapes,
         passage_evidence,
     })
+}
+
+/// The structures with voxels (`counts` per label); none is an error.
+fn present_structures(counts: &[usize; 8]) -> Result<Vec<Structure>> {
+    let present: Vec<Structure> = Structure::ALL
+        .into_iter()
+        .filter(|s| counts[s.label() as usize] > 0)
+        .collect();
+    if present.is_empty() {
+        return Err(Error::Invalid(
+            "the label map holds no structure (all background)".into(),
+        ));
+    }
+    Ok(present)
 }
 
 /// The mesher's `channels` label channels over `crop` fit

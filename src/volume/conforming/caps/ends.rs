@@ -394,8 +394,28 @@ fn tilted(
             let d: [f64; 3] =
                 std::array::from_fn(|a| c * axis[a] + s * (turn.cos() * u[a] + turn.sin() * v[a]));
             let e = section_plane(grid, piece, base, d, structure).ok()?;
-            checked(e).ok()
+            checked(e).ok().filter(|e| clear_beyond(grid, e))
         })
+    })
+}
+
+/// Nothing of another structure in a tilted cut's cylinder, from half a
+/// voxel below its plane to its far end: a tilted plane may pass beside a
+/// neighbour that the axis-normal one cut, but must not leave it inside
+/// the part cut away.
+fn clear_beyond(grid: &Grid, e: &End) -> bool {
+    let map = grid.map;
+    let label = e.structure.label();
+    (0..map.data.len()).all(|v| {
+        let l = map.data[v];
+        if l == 0 || l == label {
+            return true;
+        }
+        let d = sub(grid.world(v), e.origin);
+        let t = dot(d, e.axis);
+        t < -0.5 * grid.h
+            || t > e.cut_depth_mm
+            || norm(sub(d, e.axis.map(|x| x * t))) > e.zone_radius_mm
     })
 }
 

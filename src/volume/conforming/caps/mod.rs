@@ -86,7 +86,7 @@ pub enum Flow {
 }
 
 impl Vessel {
-    fn base_name(self) -> &'static str {
+    pub fn base_name(self) -> &'static str {
         match self {
             Vessel::AoOutlet => "Ao_outlet",
             Vessel::AoBranch => "Ao_branch",
@@ -237,6 +237,9 @@ pub struct CapReport {
     pub cut_ml: [f64; 8],
     /// The caps cut on a wall ([`wall`]), not at a free end.
     pub on_wall: Vec<WallCap>,
+    /// The vessels of [`WALL_VESSELS`] with no cap, on a map that has
+    /// their structure (a segmentation that stops them at the chamber).
+    pub missing: Vec<Vessel>,
 }
 
 /// Finds and names the vessel ends of `map` (module docs), and cuts the
@@ -302,12 +305,18 @@ pub fn find_caps_with(
             .count();
         cut_ml[label as usize] += cut as f64 * map.voxel_volume() / 1000.0;
     }
+    let missing = WALL_VESSELS
+        .into_iter()
+        .filter(|v| map.count(v.structure()) > 0)
+        .filter(|v| !caps.iter().any(|c| v.found_as().contains(&c.id.vessel)))
+        .collect();
     CapReport {
         caps,
         skipped,
         notes,
         cut_ml,
         on_wall: wall_caps,
+        missing,
     }
 }
 
