@@ -179,14 +179,7 @@ fn mesh_segmentation_conforming(
     report.passed = report.gates.iter().all(|g| g.passed);
     let mut warnings = kept_warnings(&kept, &c);
     warnings.extend(weak_passage_warnings(&c.passage_evidence));
-    warnings.extend(c.caps.missing.iter().map(|v| {
-        format!(
-            "{}: the map shows no free end of it, so the {} has no cap for it (a segmentation \
-             that stops the vessel at the chamber wall; it can be capped on the wall)",
-            v.base_name(),
-            v.structure().name()
-        )
-    }));
+    warnings.extend(missing_vessel_warnings(&c.caps));
     let mesh_ml = c.mesh.structure_volumes_ml();
     let structures = Structure::ALL
         .iter()
@@ -278,6 +271,21 @@ fn kept_warnings(kept: &[Kept], c: &Conformed) -> Vec<String> {
                 c.cleaned_ml[l],
                 c.islands.ml[l],
                 100.0 * k.shortfall_share
+            )
+        })
+        .collect()
+}
+
+/// A warning for each vessel a wall cap could give that has no cap.
+fn missing_vessel_warnings(caps: &crate::volume::conforming::caps::CapReport) -> Vec<String> {
+    caps.missing
+        .iter()
+        .map(|v| {
+            format!(
+                "{}: the map shows no free end of it, so the {} has no cap for it (a segmentation \
+                 that stops the vessel at the chamber wall; it can be capped on the wall)",
+                v.base_name(),
+                v.structure().name()
             )
         })
         .collect()
