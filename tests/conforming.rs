@@ -91,6 +91,14 @@ fn the_real_map_meshes_into_one_conforming_volume() {
     assert!(c.lost.is_empty(), "{:?}", c.lost);
     assert_eq!(c.mesh.structures(), Structure::ALL.to_vec());
     assert_simulation_ready("wh.nii.gz at 1.25 mm", &c.voxel_ml, &c.mesh, 0.02);
+    // Its nine openings, each flat to 0.02 mm, and a fluid that can carry
+    // flow in each of its regions.
+    assert_eq!(c.mesh.caps.len(), 9, "{:#?}", c.caps);
+    for shape in chdmesh::volume::conforming::caps::planarity(&c.mesh) {
+        assert!(shape.max_plane_deviation_mm <= 0.02, "{shape:?}");
+    }
+    let flow = validate::flow_gate(&c.mesh);
+    assert!(flow.passed, "{flow:?}");
     // The sliver pass leaves no cell under its 10 degrees here (Mesh_3
     // alone leaves hundreds, the worst near 6 degrees at this edge length).
     let s = c.slivers;
