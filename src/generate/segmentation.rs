@@ -410,7 +410,7 @@ struct ConformingDetail<'a> {
     pinches_repaired: &'a crate::volume::conforming::PinchRepair,
     slivers: &'a crate::volume::conforming::SliverRemoval,
     floating_islands: &'a crate::volume::conforming::Islands,
-    patches: Vec<serde_json::Value>,
+    patches: Vec<crate::volume::conforming::PatchRow>,
     passages: &'a [crate::volume::conforming::domains::PassageEvidence],
     caps: &'a crate::volume::conforming::caps::CapReport,
     cap_shapes: &'a [crate::volume::conforming::caps::CapShape],

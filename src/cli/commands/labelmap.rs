@@ -39,31 +39,43 @@ pub(crate) struct ResampleArgs {
     spacing: f64,
 }
 
+/// `chdmesh info --json` (fields in name order, as the report has had them).
+#[derive(serde::Serialize)]
+struct InfoReport {
+    affine: Vec<Vec<f64>>,
+    /// Voxels per label name (`background` too).
+    counts: std::collections::BTreeMap<String, usize>,
+    dims: [usize; 3],
+    file: String,
+    labels: String,
+    spacing: [f64; 3],
+}
+
 pub(crate) fn run_info(a: InfoArgs) -> Result<ExitCode> {
     let map = a.labels.read(&a.file)?;
     let counts = map.label_counts();
-    let mut count_map = serde_json::Map::new();
-    count_map.insert("background".into(), counts[0].into());
+    let mut count_map = std::collections::BTreeMap::new();
+    count_map.insert("background".to_string(), counts[0]);
     for s in crate::base::anatomy::Structure::ALL {
-        count_map.insert(s.name().into(), counts[s.label() as usize].into());
+        count_map.insert(s.name().to_string(), counts[s.label() as usize]);
     }
     let affine: Vec<Vec<f64>> = (0..4)
         .map(|r| (0..4).map(|c| map.affine[(r, c)]).collect())
         .collect();
-    let v = serde_json::json!({
-        "file": a.file.display().to_string(),
-        "labels": a.labels.labels.to_string(),
-        "dims": map.dims,
-        "spacing": map.spacing(),
-        "affine": affine,
-        "counts": count_map,
-    });
+    let v = InfoReport {
+        affine,
+        counts: count_map,
+        dims: map.dims,
+        file: a.file.display().to_string(),
+        labels: a.labels.labels.to_string(),
+        spacing: map.spacing(),
+    };
     if a.json {
         outln!("{}", serde_json::to_string_pretty(&v)?);
     } else {
         outln!("{}", a.file.display());
         outln!("  dims {:?}, spacing {:.4?} mm", map.dims, map.spacing());
-        for r in &affine {
+        for r in &v.affine {
             outln!(
                 "  [{:>10.4} {:>10.4} {:>10.4} {:>10.4}]",
                 r[0],
@@ -72,7 +84,7 @@ pub(crate) fn run_info(a: InfoArgs) -> Result<ExitCode> {
                 r[3]
             );
         }
-        for (k, n) in count_map {
+        for (k, n) in &v.counts {
             outln!("  {k:<10} {n}");
         }
     }

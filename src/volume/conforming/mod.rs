@@ -1048,10 +1048,24 @@ fn to_world(c: cgal_mesh3::Complex, map: &LabelMap, crop: &Window) -> TetMesh {
     }
 }
 
+/// One patch in a report (fields in name order, as the reports have had
+/// them).
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct PatchRow {
+    pub area_mm2: f64,
+    /// `LV|background`.
+    pub patch: String,
+    pub tag: i32,
+}
+
 /// One line per patch for reports: tag, name, area.
-pub fn patch_table(mesh: &ConformingMesh) -> Vec<serde_json::Value> {
+pub fn patch_table(mesh: &ConformingMesh) -> Vec<PatchRow> {
     mesh.patch_areas()
         .into_iter()
-        .map(|(p, a)| serde_json::json!({"tag": p.tag(), "patch": p.name(), "area_mm2": a}))
+        .map(|(p, area_mm2)| PatchRow {
+            area_mm2,
+            patch: p.name(),
+            tag: p.tag(),
+        })
         .collect()
 }
