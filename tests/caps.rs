@@ -818,3 +818,57 @@ fn the_second_patient_meshes_into_a_fluid_that_can_carry_flow() {
     );
     assert_eq!(info["fluid_regions"].as_array().unwrap().len(), 2);
 }
+
+/// A generated VSD+PuA subject exported for CFD (the shipped model): its PA
+/// touches no ventricle, so its fluid is two regions, and the PA's takes
+/// its inflow through the duct cut on its wall; the flow gate passes, and
+/// record.json, the manifest and info.json say so.
+#[test]
+fn a_pulmonary_atresia_subject_takes_its_pa_inflow_through_the_duct() {
+    let dir = tempfile::tempdir().unwrap();
+    let cache = concat!(env!("CARGO_MANIFEST_DIR"), "/target/conforming-cache");
+    let out = dir.path().join("g");
+    crate::util::chdmesh_ok(&[
+        "generate",
+        "--model",
+        crate::util::DEFAULT_MODEL,
+        "--type",
+        "VSD+PuA",
+        "--n",
+        "1",
+        "--cache",
+        cache,
+        "-o",
+        out.to_str().unwrap(),
+        "--svmp",
+    ]);
+    let subject = out.join("VSD_PuA_0000");
+    let record: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(subject.join("record.json")).unwrap()).unwrap();
+    assert_eq!(record["passed"], true, "{}", record["failures"]);
+    let regions = record["fluid_regions"].as_array().unwrap();
+    assert_eq!(regions.len(), 2, "{regions:?}");
+    let pa = regions
+        .iter()
+        .find(|r| r["structures"] == serde_json::json!(["PA"]))
+        .expect("the PA on its own");
+    assert_eq!(pa["inflow"], serde_json::json!(["PDA"]));
+    assert_eq!(pa["outflow"], serde_json::json!(["PA_left", "PA_right"]));
+    let info: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(subject.join("info.json")).unwrap()).unwrap();
+    let pda = info["caps"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|c| c["name"] == "PDA")
+        .unwrap();
+    assert_eq!(
+        (pda["flow"].as_str(), pda["tag"].as_i64()),
+        (Some("inflow"), Some(241))
+    );
+    assert!(
+        pda["max_plane_deviation_mm"].as_f64().unwrap() < 0.01,
+        "{pda}"
+    );
+    assert!(subject.join("svmp/fluid/mesh-surfaces/pda.vtp").is_file());
+}
