@@ -359,18 +359,21 @@ fn write_cache(
             let v = s.volume.as_ref().expect("tetrahedralised");
             io::write_vtu(&tmp.join(format!("{name}.vtu")), v)?;
         }
-        let meta = serde_json::json!({
-            "diagnosis": d.to_string(),
-            "diagnosis_vector": d.vector(),
-            "options": opts.key_text(),
-            "structures": structures.iter().map(|s| serde_json::json!({
-                "name": s.structure.name(),
-                "surface_vertices": s.surface.vertices.len(),
-                "surface_faces": s.surface.triangles.len(),
-                "tets": s.volume.as_ref().map_or(0, |v| v.tets.len()),
-                "timings": s.timings,
-            })).collect::<Vec<_>>(),
-        });
+        let meta = PerStructureCacheMeta {
+            diagnosis: d.to_string(),
+            diagnosis_vector: d.vector(),
+            options: opts.key_text(),
+            structures: structures
+                .iter()
+                .map(|s| CachedStructure {
+                    name: s.structure.name(),
+                    surface_faces: s.surface.triangles.len(),
+                    surface_vertices: s.surface.vertices.len(),
+                    tets: s.volume.as_ref().map_or(0, |v| v.tets.len()),
+                    timings: s.timings,
+                })
+                .collect(),
+        };
         let json = serde_json::to_string_pretty(&meta)?;
         crate::base::fsutil::write_atomic(&tmp.join("template.json"), json.as_bytes())
     })
@@ -419,25 +422,59 @@ fn write_conforming_cache(
     write_dir_atomically(dir, ExistingDir::KeepIfComplete(&complete), |tmp| {
         nifti::write_label_map(&tmp.join("template.nii.gz"), map, LabelConvention::ImageChd)?;
         io::write_vtu(&tmp.join("volume.vtu"), &mesh.volume)?;
-        let meta = serde_json::json!({
-            "diagnosis": d.to_string(),
-            "diagnosis_vector": d.vector(),
-            "options": opts.key_text(),
-            "volume": "conforming",
-            "vertices": mesh.volume.vertices.len(),
-            "tets": mesh.volume.tets.len(),
-            "patches": crate::volume::conforming::patch_table(mesh),
-            "caps": mesh.caps,
-            "passages": mesh.passages,
-        });
+        let meta = ConformingCacheMeta {
+            caps: mesh.caps.clone(),
+            diagnosis: d.to_string(),
+            diagnosis_vector: d.vector(),
+            options: opts.key_text(),
+            passages: mesh.passages.clone(),
+            patches: crate::volume::conforming::patch_table(mesh),
+            tets: mesh.volume.tets.len(),
+            vertices: mesh.volume.vertices.len(),
+            volume: "conforming".into(),
+        };
         let json = serde_json::to_string_pretty(&meta)?;
         crate::base::fsutil::write_atomic(&tmp.join("template.json"), json.as_bytes())
     })
 }
 
-/// What a cached template's `template.json` records about its conforming
-/// volume: the caps (tagged again on the cached volume, which gives the same
-/// facets) and the fluid passages.
+/// `template.json` of a per-structure template's cache entry (fields in
+/// name order, as the files have had them).
+#[derive(serde::Serialize)]
+struct PerStructureCacheMeta {
+    diagnosis: String,
+    diagnosis_vector: [f32; 6],
+    options: String,
+    structures: Vec<CachedStructure>,
+}
+
+#[derive(serde::Serialize)]
+struct CachedStructure {
+    name: &'static str,
+    surface_faces: usize,
+    surface_vertices: usize,
+    tets: usize,
+    timings: StageTimes,
+}
+
+/// `template.json` of a conforming template's cache entry: what the
+/// cached volume does not hold (the caps, tagged again on it, which gives
+/// the same facets, and the fluid passages) and counts for a reader.
+#[derive(serde::Serialize, serde::Deserialize)]
+struct ConformingCacheMeta {
+    caps: Vec<crate::volume::conforming::caps::Cap>,
+    diagnosis: String,
+    diagnosis_vector: [f32; 6],
+    options: String,
+    passages: crate::volume::conforming::domains::Passages,
+    patches: Vec<crate::volume::conforming::PatchRow>,
+    tets: usize,
+    vertices: usize,
+    volume: String,
+}
+
+/// The caps and passages a cached conforming template's `template.json`
+/// records.
 fn cached_caps_and_passages(
     path: &Path,
 ) -> Result<(
@@ -445,23 +482,9 @@ fn cached_caps_and_passages(
     crate::volume::conforming::domains::Passages,
 )> {
     let text = std::fs::read(path).map_err(|e| Error::io(path, e))?;
-    let meta: serde_json::Value =
+    let meta: ConformingCacheMeta =
         serde_json::from_slice(&text).map_err(|e| Error::format(path, e.to_string()))?;
-    let caps = cached_field(&meta, path, "caps")?.unwrap_or_default();
-    let passages = cached_field(&meta, path, "passages")?
-        .ok_or_else(|| Error::format(path, "no \"passages\" (a cache from an older version)"))?;
-    Ok((caps, passages))
-}
-
-/// Field `name` of `meta` (read from `path`), None when absent.
-fn cached_field<T: serde::de::DeserializeOwned>(
-    meta: &serde_json::Value,
-    path: &Path,
-    name: &str,
-) -> Result<Option<T>> {
-    meta.get(name)
-        .map(|c| serde_json::from_value(c.clone()).map_err(|e| Error::format(path, e.to_string())))
-        .transpose()
+    Ok((meta.caps, meta.passages))
 }
 
 fn read_cached(dir: &Path, diagnosis: &Diagnosis) -> Result<TypeTemplate> {

@@ -1050,7 +1050,7 @@ fn to_world(c: cgal_mesh3::Complex, map: &LabelMap, crop: &Window) -> TetMesh {
 
 /// One patch in a report (fields in name order, as the reports have had
 /// them).
-#[derive(Clone, Debug, serde::Serialize)]
+#[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
 pub struct PatchRow {
     pub area_mm2: f64,
     /// `LV|background`.
