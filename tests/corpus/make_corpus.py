@@ -422,6 +422,13 @@ def option_cases():
                                  "--svmp"], ["--svmp", "a volume"]),
         ("mesh-gmsh-per-structure", ["mesh", g, "-o", "{dir}/out/m", "--volume", "per-structure", "--gmsh",
                                      "--fibres"], ["--gmsh", "per-structure volumes"]),
+        # Passages and wall caps: names checked as given, conforming volumes only.
+        ("mesh-passages-not-pools", ["mesh", g, "-o", "{dir}/out/m", "--passages", "LA|Myo"],
+         ["--passages", "LA|Myo", "blood pools"]),
+        ("mesh-cap-at-unknown", ["mesh", g, "-o", "{dir}/out/m", "--cap-at", "LPV,Aorta"],
+         ["--cap-at", "Aorta", "LPV, RPV, SVC or IVC"]),
+        ("mesh-passages-per-structure", ["mesh", g, "-o", "{dir}/out/m", "--volume", "per-structure",
+                                         "--passages", "none"], ["--passages", "conforming volume"]),
         ("generate-gmsh-per-structure", ["generate", "--model", "{model}", "--type", "Normal", "--volume",
                                          "per-structure", "--gmsh", "-o", "{dir}/out/g5"], ["--gmsh", "per-structure"]),
         # The template stage's edge has mesh's one range.
