@@ -204,12 +204,7 @@ pub fn export(out: &Path, cases: &[Case], opts: &ExportOptions) -> Result<Export
     if cases.is_empty() {
         return Err(Error::Invalid("no cases to export".into()));
     }
-    if !(opts.fov_mm.is_finite() && opts.fov_mm >= 0.0 && opts.fov_mm <= 2000.0) {
-        return Err(Error::Invalid(format!(
-            "--fov-mm must be between 0 and 2000 (got {})",
-            opts.fov_mm
-        )));
-    }
+    Error::check_range("fov_mm", opts.fov_mm, (0.0, 2000.0), "mm")?;
     let clock = std::time::Instant::now();
     let appearances = write_dir_atomically(out, ExistingDir::RefuseNonEmpty, |tmp| {
         for sub in ["imagesTr", "labelsTr"] {

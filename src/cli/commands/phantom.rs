@@ -87,7 +87,8 @@ pub(crate) fn run_phantom(a: PhantomArgs) -> Result<ExitCode> {
         }),
     };
     let t = Instant::now();
-    let written = phantom::write_cohort(&a.out, &opts, &progress_printer("phantom"))?;
+    let written = phantom::write_cohort(&a.out, &opts, &progress_printer("phantom"))
+        .map_err(crate::cli::in_flags)?;
     let plans = &written.plans;
     let secs = t.elapsed().as_secs_f64();
     outln!(

@@ -154,7 +154,7 @@ pub fn run_nnunet_export(a: NnunetExportArgs) -> Result<ExitCode> {
     if let Some(n) = a.limit {
         cases.truncate(n);
     }
-    let s = nnunet::export(&a.out, &cases, &opts)?;
+    let s = nnunet::export(&a.out, &cases, &opts).map_err(crate::cli::in_flags)?;
     outln!(
         "wrote {} cases to {} ({} images, {:.2} s per case): dataset.json, imagesTr, labelsTr, cases.csv, appearance.json",
         s.cases,

@@ -183,13 +183,12 @@ impl Default for ShapeOptions {
 
 impl ShapeOptions {
     pub fn check(&self) -> Result<()> {
-        if !(0.0..=MAX_DEFORMATION).contains(&self.deformation) {
-            return Err(Error::Invalid(format!(
-                "--deformation must be between 0 and {MAX_DEFORMATION} (got {})",
-                self.deformation
-            )));
-        }
-        Ok(())
+        Error::check_range(
+            "deformation",
+            self.deformation,
+            (0.0, MAX_DEFORMATION),
+            "times the training cohort's strength",
+        )
     }
 }
 
