@@ -596,21 +596,7 @@ fn veins_cut_back_to_the_atrium_get_wall_caps_where_they_entered() {
 #[test]
 fn the_flow_gate_names_regions_that_cannot_carry_flow() {
     let dir = tempfile::tempdir().unwrap();
-    let cohort = dir.path().join("c");
-    crate::util::chdmesh_ok(&[
-        "phantom",
-        "--out",
-        cohort.to_str().unwrap(),
-        "--n",
-        "1",
-        "--size",
-        "48",
-        "--spacing",
-        "3",
-        "--style",
-        "ellipsoid",
-    ]);
-    let map_path = cohort.join("labels/phantom_0001.nii.gz");
+    let map_path = crate::util::ellipsoid_phantom(dir.path());
     let map_arg = map_path.to_str().unwrap();
     let out = dir.path().join("closed");
     let args = |out: &std::path::Path, passages: &str| {

@@ -298,21 +298,7 @@ fn a_closed_stdout_ends_quietly_after_the_whole_run() {
 fn mesh_never_overwrites_files_it_did_not_write() {
     let dir = tempfile::tempdir().unwrap();
     let map = dir.path().join("p.nii.gz");
-    let cohort = dir.path().join("c");
-    crate::util::chdmesh_ok(&[
-        "phantom",
-        "--out",
-        cohort.to_str().unwrap(),
-        "--n",
-        "1",
-        "--size",
-        "48",
-        "--spacing",
-        "3",
-        "--style",
-        "ellipsoid",
-    ]);
-    std::fs::copy(cohort.join("labels/phantom_0001.nii.gz"), &map).unwrap();
+    std::fs::copy(crate::util::ellipsoid_phantom(dir.path()), &map).unwrap();
     let out = dir.path().join("m");
     std::fs::create_dir(&out).unwrap();
     std::fs::write(out.join("notes.txt"), b"mine").unwrap();
@@ -541,21 +527,7 @@ fn assert_exports_written(has: &dyn Fn(&str) -> bool, asked: &[&str], what: &str
 #[test]
 fn mesh_writes_every_export_asked_for_or_refuses_before_work() {
     let dir = tempfile::tempdir().unwrap();
-    let cohort = dir.path().join("c");
-    crate::util::chdmesh_ok(&[
-        "phantom",
-        "--out",
-        cohort.to_str().unwrap(),
-        "--n",
-        "1",
-        "--size",
-        "48",
-        "--spacing",
-        "3",
-        "--style",
-        "ellipsoid",
-    ]);
-    let map = cohort.join("labels/phantom_0001.nii.gz");
+    let map = crate::util::ellipsoid_phantom(dir.path());
     let volumes: [(&str, &[&str]); 3] = [
         ("conforming", &[]),
         ("per-structure", &["--volume", "per-structure"]),

@@ -132,6 +132,26 @@ pub fn tiny_cohort(dir: &Path) {
     .unwrap();
 }
 
+/// One ellipsoid phantom (48^3 voxels of 3 mm) written by `chdmesh
+/// phantom` into `dir/c`; returns its label map's path.
+pub fn ellipsoid_phantom(dir: &Path) -> PathBuf {
+    let cohort = dir.join("c");
+    chdmesh_ok(&[
+        "phantom",
+        "--out",
+        cohort.to_str().unwrap(),
+        "--n",
+        "1",
+        "--size",
+        "48",
+        "--spacing",
+        "3",
+        "--style",
+        "ellipsoid",
+    ]);
+    cohort.join("labels/phantom_0001.nii.gz")
+}
+
 /// A tiny model and the cohort it was trained on.
 pub struct TinyModel {
     /// The model directory (read it, do not write into it).

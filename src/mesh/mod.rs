@@ -401,6 +401,18 @@ pub fn face_neighbours(tets: &[[u32; 4]]) -> Vec<[u32; 4]> {
     across
 }
 
+/// Each cell's piece of `tets` (cells joined through shared faces), as a
+/// representative cell index: equal for cells of one piece.
+pub(crate) fn face_components(tets: &[[u32; 4]]) -> Vec<usize> {
+    let mut sets = UnionFind::new(tets.len());
+    for (c, across) in face_neighbours(tets).iter().enumerate() {
+        for &o in across.iter().filter(|&&o| o != NO_CELL) {
+            sets.union(c, o as usize);
+        }
+    }
+    (0..tets.len()).map(|c| sets.find(c)).collect()
+}
+
 impl TetMesh {
     /// Signed volume of each tet (mm^3): positive when
     /// (p1-p0) x (p2-p0) . (p3-p0) > 0, VTK's corner order.

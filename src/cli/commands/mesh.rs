@@ -235,7 +235,8 @@ fn parse_passages(s: &str) -> std::result::Result<PassageChoice, String> {
 }
 
 fn parse_wall_vessel(s: &str) -> std::result::Result<Vessel, String> {
-    Vessel::of_name(s.trim())
-        .filter(|v| WALL_VESSELS.contains(v))
+    WALL_VESSELS
+        .into_iter()
+        .find(|v| v.base_name().eq_ignore_ascii_case(s.trim()))
         .ok_or_else(|| format!("'{s}' is not a vessel capped on the wall (LPV, RPV, SVC or IVC)"))
 }

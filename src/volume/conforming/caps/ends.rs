@@ -404,18 +404,34 @@ fn tilted(
 /// neighbour that the axis-normal one cut, but must not leave it inside
 /// the part cut away.
 fn clear_beyond(grid: &Grid, e: &End) -> bool {
-    let map = grid.map;
+    other_in_cut(grid, 0..grid.map.data.len(), e, 0.5 * grid.h, 0.0).is_none()
+}
+
+/// The first of `voxels` that holds another structure than `e`'s inside
+/// `e`'s cut: from `below` mm under its plane to its far end, within its
+/// zone widened by `wider` mm. Returns that structure and the voxel's
+/// height above the plane.
+pub(super) fn other_in_cut(
+    grid: &Grid,
+    voxels: impl IntoIterator<Item = usize>,
+    e: &End,
+    below: f64,
+    wider: f64,
+) -> Option<(Structure, f64)> {
     let label = e.structure.label();
-    (0..map.data.len()).all(|v| {
-        let l = map.data[v];
+    voxels.into_iter().find_map(|v| {
+        let l = grid.map.data[v];
         if l == 0 || l == label {
-            return true;
+            return None;
         }
-        let d = sub(grid.world(v), e.origin);
-        let t = dot(d, e.axis);
-        t < -0.5 * grid.h
-            || t > e.cut_depth_mm
-            || norm(sub(d, e.axis.map(|x| x * t))) > e.zone_radius_mm
+        let (t, r) = super::axial(grid.world(v), e.origin, e.axis);
+        let inside = t >= -below && t <= e.cut_depth_mm && r <= e.zone_radius_mm + wider;
+        inside.then(|| {
+            (
+                Structure::from_label(l).expect("map labels are structures"),
+                t,
+            )
+        })
     })
 }
 

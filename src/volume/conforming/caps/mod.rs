@@ -130,20 +130,12 @@ impl Vessel {
         }
     }
 
-    /// The vessel of a name as [`CapId::name`] gives it for a first cap
-    /// (`LPV`, `IVC`).
-    pub fn of_name(name: &str) -> Option<Vessel> {
-        use Vessel::*;
-        [
-            AoOutlet, AoBranch, PaLeft, PaRight, PaOutlet, PaBranch, Svc, Ivc, Lspv, Lipv, Lpv,
-            Rspv, Ripv, Rpv, Duct,
-        ]
-        .into_iter()
-        .find(|v| v.base_name().eq_ignore_ascii_case(name))
+    /// Whether `caps` already open this vessel: a cap of it, or of either
+    /// vein of its side (so no cap on the wall is needed).
+    fn has_cap(self, caps: &[Cap]) -> bool {
+        caps.iter().any(|c| self.found_as().contains(&c.id.vessel))
     }
 
-    /// The vessels that make this one's cap on the wall needless: a free
-    /// end of the same vessel, or of either vein of its side.
     fn found_as(self) -> &'static [Vessel] {
         match self {
             Vessel::Lpv => &[Vessel::Lpv, Vessel::Lspv, Vessel::Lipv],
@@ -218,11 +210,17 @@ impl Cap {
     /// Signed distance of `p` from the plane (positive: cut away), and its
     /// distance from the axis.
     fn place(&self, p: [f64; 3]) -> (f64, f64) {
-        let d: [f64; 3] = std::array::from_fn(|a| p[a] - self.origin[a]);
-        let t: f64 = (0..3).map(|a| d[a] * self.normal[a]).sum();
-        let r2: f64 = (0..3).map(|a| (d[a] - t * self.normal[a]).powi(2)).sum();
-        (t, r2.sqrt())
+        axial(p, self.origin, self.normal)
     }
+}
+
+/// `(t, r)` of `q` against the plane through `o` with unit normal `n`: its
+/// height above the plane and its distance from the axis through `o`.
+fn axial(q: [f64; 3], o: [f64; 3], n: [f64; 3]) -> (f64, f64) {
+    use crate::base::geom::{dot, norm, sub};
+    let d = sub(q, o);
+    let t = dot(d, n);
+    (t, norm(sub(d, n.map(|x| x * t))))
 }
 
 /// What the cap search found on one label map.
@@ -265,7 +263,7 @@ pub fn find_caps_with(
     }
     let mut wall_caps = Vec::new();
     for v in wall {
-        if caps.iter().any(|c| v.found_as().contains(&c.id.vessel)) {
+        if v.has_cap(&caps) {
             notes.push(format!(
                 "{}: the map shows the vessel's free end, capped there, so no cap on the wall",
                 v.base_name()
@@ -280,7 +278,7 @@ pub fn find_caps_with(
                 });
                 wall_caps.push(WallCap {
                     name: cap.name.clone(),
-                    why: wall_reason(v, atretic),
+                    why: wall_reason(v),
                 });
                 caps.push(cap);
             }
@@ -308,7 +306,7 @@ pub fn find_caps_with(
     let missing = WALL_VESSELS
         .into_iter()
         .filter(|v| map.count(v.structure()) > 0)
-        .filter(|v| !caps.iter().any(|c| v.found_as().contains(&c.id.vessel)))
+        .filter(|v| !v.has_cap(&caps))
         .collect();
     CapReport {
         caps,
@@ -335,8 +333,8 @@ fn wall_radius(v: Vessel, caps: &[Cap]) -> Option<f64> {
 }
 
 /// Why a cap was cut on the wall.
-fn wall_reason(v: Vessel, atretic: bool) -> String {
-    if v == Vessel::Duct && atretic {
+fn wall_reason(v: Vessel) -> String {
+    if v == Vessel::Duct {
         "the PA touches no ventricle (pulmonary atresia): the arterial duct from the aorta, which the anatomy leaves out, is its inflow".into()
     } else {
         format!(

@@ -95,14 +95,15 @@ pub(super) fn wall_end(
     let expected = || radius_fraction(vessel) * equivalent_radius(map, s);
     let radius = radius_mm.unwrap_or_else(expected).max(2.0 * grid.h);
     let centre = super::ends::centroid(map, s);
-    let toward = match aim_of(vessel) {
-        Aim::Toward(other) => Some(crate::labelmap::distance::signed_distance(map, other)),
-        Aim::Outward(_) => None,
-    };
-    let score = |v: usize| match (aim_of(vessel), &toward) {
-        (Aim::Outward(d), _) => dot(sub(grid.world(v), centre), d),
-        (_, Some(sdf)) => -f64::from(sdf[v]),
-        _ => unreachable!("an aim toward a structure has its distance"),
+    // How well a wall voxel fits the aim: farther along the direction, or
+    // nearer the other structure.
+    let g = &grid;
+    let score: Box<dyn Fn(usize) -> f64 + '_> = match aim_of(vessel) {
+        Aim::Outward(d) => Box::new(move |v| dot(sub(g.world(v), centre), d)),
+        Aim::Toward(other) => {
+            let sdf = crate::labelmap::distance::signed_distance(map, other);
+            Box::new(move |v| -f64::from(sdf[v]))
+        }
     };
     let mut wall: Vec<(f64, usize)> = (0..map.data.len())
         .filter(|&v| map.data[v] == label && grid.face_neighbours(v).any(|w| map.data[w] == 0))
@@ -184,7 +185,7 @@ fn disc_at(
     let placed: Vec<(f64, f64)> = near
         .iter()
         .filter(|&&w| map.data[w] == label)
-        .map(|&w| place(grid.world(w), p, n))
+        .map(|&w| super::axial(grid.world(w), p, n))
         .collect();
     let step = 0.5 * h;
     let depth = (2..=((2.0 * radius / step) as usize))
@@ -205,40 +206,21 @@ fn disc_at(
         zone_radius_mm: zone,
         cut_depth_mm: depth + 3.0 * h,
     };
-    clear_of_others(map, grid, &near, &e)?;
+    clear_of_others(grid, &near, &e)?;
     own_piece_only(map, grid, &near, &e, v)?;
     Ok(e)
-}
-
-/// `(t, r)`: the height of `q` above the plane through `o` with normal
-/// `n`, and its distance from the axis.
-fn place(q: [f64; 3], o: [f64; 3], n: [f64; 3]) -> (f64, f64) {
-    let d = sub(q, o);
-    let t = dot(d, n);
-    (t, norm(sub(d, n.map(|x| x * t))))
 }
 
 /// Nothing of another structure in the cut's cylinder, from a voxel below
 /// the plane to its far end, a voxel wider than the zone: the cap must
 /// face background only.
-fn clear_of_others(map: &LabelMap, grid: &Grid, near: &[usize], e: &End) -> Result<(), EndSkip> {
+fn clear_of_others(grid: &Grid, near: &[usize], e: &End) -> Result<(), EndSkip> {
     let h = grid.h;
-    for &w in near {
-        let l = map.data[w];
-        if l == 0 || l == e.structure.label() {
-            continue;
-        }
-        let (t, r) = place(grid.world(w), e.origin, e.axis);
-        if t >= -h && t <= e.cut_depth_mm && r <= e.zone_radius_mm + h {
-            let structure = Structure::from_label(l).expect("map labels are structures");
-            return Err(if t <= 0.5 * h {
-                EndSkip::WouldCut { structure }
-            } else {
-                EndSkip::Touches { structure }
-            });
-        }
+    match super::ends::other_in_cut(grid, near.iter().copied(), e, h, h) {
+        Some((structure, t)) if t <= 0.5 * h => Err(EndSkip::WouldCut { structure }),
+        Some((structure, _)) => Err(EndSkip::Touches { structure }),
+        None => Ok(()),
     }
-    Ok(())
 }
 
 /// The cut takes one piece of the wall: every voxel of the structure
@@ -252,7 +234,7 @@ fn own_piece_only(
 ) -> Result<(), EndSkip> {
     let label = e.structure.label();
     let cut = |w: usize| {
-        let (t, r) = place(grid.world(w), e.origin, e.axis);
+        let (t, r) = super::axial(grid.world(w), e.origin, e.axis);
         map.data[w] == label && t > 0.0 && t <= e.cut_depth_mm && r <= e.zone_radius_mm
     };
     let inside: Vec<usize> = near.iter().copied().filter(|&w| cut(w)).collect();

@@ -10,7 +10,7 @@ use serde::{Deserialize, Serialize};
 
 use super::{domain_mesh, Domain, DomainMesh};
 use crate::base::anatomy::Structure;
-use crate::mesh::{face_neighbours, face_opposite, UnionFind, NO_CELL};
+use crate::mesh::{face_components, face_neighbours, face_opposite, NO_CELL};
 use crate::volume::conforming::caps::Flow;
 use crate::volume::conforming::ConformingMesh;
 
@@ -38,14 +38,7 @@ impl DomainMesh {
     /// largest first (ties: by the cells' structures), and each piece's
     /// structures and cell count.
     pub(super) fn piece_of_cells(&self) -> (Vec<usize>, Vec<(Vec<Structure>, usize)>) {
-        let tets = &self.volume.tets;
-        let mut sets = UnionFind::new(tets.len());
-        for (c, across) in face_neighbours(tets).iter().enumerate() {
-            for &o in across.iter().filter(|&&o| o != NO_CELL) {
-                sets.union(c, o as usize);
-            }
-        }
-        let roots: Vec<usize> = (0..tets.len()).map(|c| sets.find(c)).collect();
+        let roots = face_components(&self.volume.tets);
         let mut members: HashMap<usize, (Vec<Structure>, usize)> = HashMap::new();
         for (c, &r) in roots.iter().enumerate() {
             let m = members.entry(r).or_default();

@@ -73,13 +73,7 @@ pub(super) fn split_pieces_apart(
     nodes: &mut Vec<u32>,
     tets: &mut [[u32; 4]],
 ) -> usize {
-    let mut sets = UnionFind::new(tets.len());
-    for (c, across) in face_neighbours(tets).iter().enumerate() {
-        for &o in across.iter().filter(|&&o| o != NO_CELL) {
-            sets.union(c, o as usize);
-        }
-    }
-    let piece: Vec<usize> = (0..tets.len()).map(|c| sets.find(c)).collect();
+    let piece = crate::mesh::face_components(tets);
     let mut keeper = vec![usize::MAX; vertices.len()];
     let mut moves: std::collections::BTreeMap<(u32, usize), Vec<u32>> = Default::default();
     for (c, tet) in tets.iter().enumerate() {
