@@ -21,6 +21,7 @@ mod default_model;
 mod fibres;
 mod generate;
 mod geometry;
+mod label_styles;
 mod mesh;
 mod network;
 mod nifti;

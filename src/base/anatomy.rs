@@ -517,6 +517,10 @@ mod tests {
         assert_eq!(r, Reading::NotAHeart(vec![Structure::PA]));
         assert!(!r.is(&Diagnosis::NORMAL));
         assert!(Reading::Heart(Diagnosis::NORMAL).is(&Diagnosis::NORMAL));
+        let open = Reading::Uncertain(Diagnosis::NORMAL, vec![Defect::ASD]);
+        assert!(!open.is(&Diagnosis::NORMAL));
+        assert_eq!(open.to_string(), "Normal (ASD uncertain)");
+        assert_eq!(open.to_string().parse::<Reading>().unwrap(), open);
     }
 
     #[test]
@@ -624,37 +628,45 @@ pub mod diagnosis_text {
     }
 }
 
-/// What `diagnose` reads a label map as: a heart of some type, or not a
-/// heart (a structure absent: no type, and it is no type's match). In files
-/// as text: the type, or `not a heart (PA absent)`.
+/// What `diagnose` reads a label map as: a heart of some type, a heart
+/// whose evidence cannot decide some defects, or not a heart (a structure
+/// absent: no type, and it is no type's match). In files as text: the type,
+/// `Normal (ASD uncertain)`, or `not a heart (PA absent)`.
 #[derive(Clone, Debug, PartialEq)]
 pub enum Reading {
     Heart(Diagnosis),
+    /// The defects the evidence holds, and those it cannot decide on.
+    Uncertain(Diagnosis, Vec<Defect>),
     /// The structures absent, in [`Structure::ALL`] order.
     NotAHeart(Vec<Structure>),
 }
 
 impl Reading {
-    /// Whether this is a heart of type `d`.
+    /// Whether this is a heart of type `d`, with no defect left undecided.
     pub fn is(&self, d: &Diagnosis) -> bool {
         matches!(self, Reading::Heart(x) if x == d)
     }
 
-    /// The type, for a heart.
+    /// The type the evidence holds, for a heart.
     pub fn heart(&self) -> Option<&Diagnosis> {
         match self {
-            Reading::Heart(d) => Some(d),
+            Reading::Heart(d) | Reading::Uncertain(d, _) => Some(d),
             Reading::NotAHeart(_) => None,
         }
     }
 }
 
 const NOT_A_HEART: (&str, &str) = ("not a heart (", " absent)");
+const UNCERTAIN: (&str, &str) = (" (", " uncertain)");
 
 impl fmt::Display for Reading {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
             Reading::Heart(d) => d.fmt(f),
+            Reading::Uncertain(d, open) => {
+                let names: Vec<&str> = open.iter().map(|x| x.name()).collect();
+                write!(f, "{d}{}{}{}", UNCERTAIN.0, names.join(", "), UNCERTAIN.1)
+            }
             Reading::NotAHeart(missing) => {
                 let names: Vec<&str> = missing.iter().map(|s| s.name()).collect();
                 write!(f, "{}{}{}", NOT_A_HEART.0, names.join(", "), NOT_A_HEART.1)
@@ -666,16 +678,31 @@ impl fmt::Display for Reading {
 impl FromStr for Reading {
     type Err = Error;
     fn from_str(s: &str) -> Result<Self> {
-        match s
-            .trim()
+        let s = s.trim();
+        if let Some(names) = s
             .strip_prefix(NOT_A_HEART.0)
             .and_then(|r| r.strip_suffix(NOT_A_HEART.1))
         {
-            Some(names) => Ok(Reading::NotAHeart(
+            return Ok(Reading::NotAHeart(
                 names.split(',').map(str::parse).collect::<Result<_>>()?,
-            )),
-            None => Ok(Reading::Heart(s.parse()?)),
+            ));
         }
+        if let Some((d, open)) = s
+            .strip_suffix(UNCERTAIN.1)
+            .and_then(|r| r.split_once(UNCERTAIN.0))
+        {
+            let open = open
+                .split(", ")
+                .map(|n| {
+                    Defect::ALL
+                        .into_iter()
+                        .find(|x| x.name() == n)
+                        .ok_or_else(|| Error::Invalid(format!("unknown defect '{n}' in '{s}'")))
+                })
+                .collect::<Result<_>>()?;
+            return Ok(Reading::Uncertain(d.parse()?, open));
+        }
+        Ok(Reading::Heart(s.parse()?))
     }
 }
 

@@ -30,6 +30,7 @@
 
 pub mod cohort;
 mod core;
+pub mod septum;
 
 use serde::Serialize;
 use std::collections::BTreeMap;
@@ -37,6 +38,7 @@ use std::collections::BTreeMap;
 use crate::base::anatomy::{Defect, Diagnosis, Reading, Structure};
 use crate::labelmap::LabelMap;
 pub use core::{core_contact_areas, MIN_CONTACT_DEPTH_MM};
+pub use septum::{RimWhy, SeptalContact};
 
 /// Smallest contact area (mm^2) that counts as a connection. Segmentation
 /// noise between structures stays well below it (the real map's stray
@@ -226,6 +228,10 @@ pub struct TopologyReport {
     pub aorta_from: Vec<Structure>,
     pub pulmonary_from: Vec<Structure>,
     pub overriding_aorta: bool,
+    /// Defects whose evidence cannot decide (a septal contact neither an
+    /// opening nor an unresolved septum): not in `diagnosis`, and
+    /// [`Self::is`] is false for every type while any is here.
+    pub uncertain: Vec<Defect>,
     /// All seven structures are present; otherwise the map is not a heart
     /// and [`TopologyReport::is`] is false for every type.
     pub heart: bool,
@@ -245,6 +251,10 @@ pub struct PairWhy {
     /// Area of the faces in the bulk of both pools.
     pub core_mm2: f64,
     pub counts: bool,
+    /// For a septal contact (LV|RV, LA|RA) large enough to count: whether
+    /// it is an opening or a septum the map does not resolve.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub rim: Option<RimWhy>,
 }
 
 /// A great artery's contacts with the ventricles and its origins.
@@ -256,6 +266,12 @@ pub struct ArteryWhy {
     pub lv_share: f64,
     pub rv_share: f64,
     pub from: Vec<Structure>,
+    /// Both ventricles held a share, but the ventricles do not connect (no
+    /// VSD): an artery cannot override a closed septum, so the origin is
+    /// the ventricle with the larger share (the other contact is an
+    /// unlabelled ventricular wall beside the root).
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub override_without_vsd: bool,
 }
 
 /// The thresholds and every decision's inputs.
@@ -274,7 +290,7 @@ impl TopologyReport {
     /// Whether the map is a heart of type `d` (never for a map missing a
     /// structure, whatever its contacts say).
     pub fn is(&self, d: &Diagnosis) -> bool {
-        self.heart && self.diagnosis == *d
+        self.heart && self.uncertain.is_empty() && self.diagnosis == *d
     }
 
     /// The diagnosis as text: the type, or "not a heart (X absent)".
@@ -284,7 +300,7 @@ impl TopologyReport {
 
     /// A heart of its type, or not a heart.
     pub fn reading(&self) -> Reading {
-        reading_of(self.diagnosis, &self.missing)
+        reading_of(self.diagnosis, &self.missing, &self.uncertain)
     }
 
     /// The contact area (mm^2) between two structures.
@@ -350,11 +366,17 @@ pub fn analyse(map: &LabelMap, min_contact_mm2: f64) -> TopologyReport {
     let cc = components(map);
     let pair = |a: Structure, b: Structure| {
         let (x, y) = (a.label() as usize, b.label() as usize);
-        PairWhy {
+        let mut p = PairWhy {
             contact_mm2: area[x][y],
             core_mm2: core[x][y],
             counts: area[x][y] >= min_contact_mm2 && core[x][y] > 0.0,
+            rim: None,
+        };
+        if p.counts && is_septal(a, b) {
+            p.rim = septum::rim(map, a, b);
+            p.counts = p.rim.is_none_or(|r| r.reading == SeptalContact::Opening);
         }
+        p
     };
     let present = |s: Structure| map.data.contains(&s.label());
     let extents = label_extents(map);
@@ -362,7 +384,12 @@ pub fn analyse(map: &LabelMap, min_contact_mm2: f64) -> TopologyReport {
         .into_iter()
         .filter(|&s| extents[s.label() as usize].is_none_or(|e| e.degenerate()))
         .collect();
-    let (diagnosis, mut why, mut notes) = diagnose_from_contacts(&pair, &present);
+    let Findings {
+        diagnosis,
+        mut why,
+        mut notes,
+        uncertain,
+    } = diagnose_from_contacts(&pair, &present);
     notes.extend(Structure::ALL.into_iter().filter_map(|s| {
         let e = extents[s.label() as usize]?;
         e.degenerate().then(|| {
@@ -402,13 +429,14 @@ pub fn analyse(map: &LabelMap, min_contact_mm2: f64) -> TopologyReport {
             )
         })
         .collect();
-    let diagnosis_label = reading_of(diagnosis, &missing).to_string();
+    let diagnosis_label = reading_of(diagnosis, &missing, &uncertain).to_string();
     TopologyReport {
         diagnosis,
         diagnosis_label,
         diagnosis_vector: diagnosis.vector(),
         min_contact_mm2,
         overriding_aorta: why.aorta.from.len() == 2,
+        uncertain,
         aorta_from: why.aorta.from.clone(),
         pulmonary_from: why.pulmonary.from.clone(),
         heart: missing.is_empty(),
@@ -420,14 +448,30 @@ pub fn analyse(map: &LabelMap, min_contact_mm2: f64) -> TopologyReport {
     }
 }
 
-type Findings = (Diagnosis, Why, Vec<String>);
+/// What the contact rules conclude.
+struct Findings {
+    diagnosis: Diagnosis,
+    why: Why,
+    notes: Vec<String>,
+    uncertain: Vec<Defect>,
+}
 
-/// A heart of type `diagnosis` when nothing is missing, else not a heart.
-fn reading_of(diagnosis: Diagnosis, missing: &[Structure]) -> Reading {
-    if missing.is_empty() {
-        Reading::Heart(diagnosis)
-    } else {
+/// The pools a septum parts: their contact is a defect only through an
+/// opening ([`septum`]).
+fn is_septal(a: Structure, b: Structure) -> bool {
+    use Structure::*;
+    matches!((a, b), (LV, RV) | (RV, LV) | (LA, RA) | (RA, LA))
+}
+
+/// A heart of type `diagnosis` when nothing is missing and nothing is left
+/// undecided, else uncertain or not a heart.
+fn reading_of(diagnosis: Diagnosis, missing: &[Structure], uncertain: &[Defect]) -> Reading {
+    if !missing.is_empty() {
         Reading::NotAHeart(missing.to_vec())
+    } else if !uncertain.is_empty() {
+        Reading::Uncertain(diagnosis, uncertain.to_vec())
+    } else {
+        Reading::Heart(diagnosis)
     }
 }
 
@@ -460,6 +504,34 @@ fn artery_origins(artery: Structure, pair: &dyn Fn(Structure, Structure) -> Pair
         lv_share,
         rv_share,
         from,
+        override_without_vsd: false,
+    }
+}
+
+/// With the ventricles closed to each other (no VSD) no artery overrides
+/// the septum, and each ventricle needs an outlet of its own: an artery on
+/// both keeps the ventricle the other artery does not leave (its larger
+/// share when that does not decide).
+fn no_override_without_vsd(aorta: &mut ArteryWhy, pulmonary: &mut ArteryWhy) {
+    let single = |a: &ArteryWhy| (a.from.len() == 1).then(|| a.from[0]);
+    let other = |v: Structure| {
+        if v == Structure::LV {
+            Structure::RV
+        } else {
+            Structure::LV
+        }
+    };
+    let (ao_single, pa_single) = (single(aorta), single(pulmonary));
+    for (a, partner) in [(&mut *aorta, pa_single), (&mut *pulmonary, ao_single)] {
+        if a.from.len() == 2 {
+            let larger = if a.lv_share >= a.rv_share {
+                Structure::LV
+            } else {
+                Structure::RV
+            };
+            a.from = vec![partner.map_or(larger, other)];
+            a.override_without_vsd = true;
+        }
     }
 }
 
@@ -476,7 +548,7 @@ fn diagnose_from_contacts(
             notes.push(format!("{} ({}) is absent", s.name(), s.long_name()));
         }
     }
-    let why = Why {
+    let mut why = Why {
         min_contact_depth_mm: MIN_CONTACT_DEPTH_MM,
         min_origin_share: MIN_ORIGIN_SHARE,
         vsd: pair(LV, RV),
@@ -485,6 +557,43 @@ fn diagnose_from_contacts(
         pulmonary: artery_origins(PA, pair),
         ..Why::default()
     };
+    if !why.vsd.counts {
+        no_override_without_vsd(&mut why.aorta, &mut why.pulmonary);
+    }
+    let mut uncertain = Vec::new();
+    for (defect, p, name) in [
+        (Defect::VSD, &why.vsd, "LV-RV"),
+        (Defect::ASD, &why.asd, "LA-RA"),
+    ] {
+        let Some(rim) = p.rim else { continue };
+        match rim.reading {
+            SeptalContact::Opening => {}
+            SeptalContact::Unresolved => notes.push(format!(
+                "the {name} contact ({:.1} mm^2) lies in a septum the map keeps one voxel thick around it \
+                 (thin share {:.2} of {} rim voxels): an unlabelled septum, not a {defect}",
+                p.contact_mm2, rim.thin_share, rim.rim_voxels
+            )),
+            SeptalContact::Uncertain => {
+                uncertain.push(defect);
+                notes.push(format!(
+                    "the {name} contact ({:.1} mm^2) is neither an opening with a rim nor an unresolved \
+                     septum (thin share {:.2} of {} rim voxels): {defect} uncertain",
+                    p.contact_mm2, rim.thin_share, rim.rim_voxels
+                ));
+            }
+        }
+    }
+    for (artery, a) in [("aorta", &why.aorta), ("pulmonary artery", &why.pulmonary)] {
+        if a.override_without_vsd {
+            notes.push(format!(
+                "the {artery} touches both ventricles (LV {:.1} mm^2, RV {:.1} mm^2) but they do not connect: \
+                 no override without a VSD, its origin is the {}",
+                a.lv.contact_mm2,
+                a.rv.contact_mm2,
+                a.from[0].name()
+            ));
+        }
+    }
     if why.vsd.counts {
         defects.push(Defect::VSD);
     }
@@ -515,7 +624,12 @@ fn diagnose_from_contacts(
             }
         }
     }
-    (Diagnosis::from_defects(&defects), why, notes)
+    Findings {
+        diagnosis: Diagnosis::from_defects(&defects),
+        why,
+        notes,
+        uncertain,
+    }
 }
 
 /// A short human summary of a report.
@@ -580,9 +694,10 @@ mod tests {
                 contact_mm2: area,
                 core_mm2: area,
                 counts: on,
+                rim: None,
             }
         };
-        diagnose_from_contacts(&t, &|_| true).0.to_string()
+        diagnose_from_contacts(&t, &|_| true).diagnosis.to_string()
     }
 
     #[test]

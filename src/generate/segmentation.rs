@@ -179,6 +179,13 @@ fn mesh_segmentation_conforming(
     report.passed = report.gates.iter().all(|g| g.passed);
     let mut warnings = kept_warnings(&kept, &c);
     warnings.extend(weak_passage_warnings(&c.passage_evidence));
+    warnings.extend(c.uncertain.iter().map(|d| {
+        let pair = if *d == crate::base::anatomy::Defect::ASD { "LA|RA" } else { "LV|RV" };
+        format!(
+            "diagnose cannot decide whether the map has an {d} (see its notes): the passage {pair} is \
+             closed in the fluid; list it among the passages to open it"
+        )
+    }));
     warnings.extend(missing_vessel_warnings(&c.caps));
     let mesh_ml = c.mesh.structure_volumes_ml();
     let structures = Structure::ALL

@@ -338,7 +338,11 @@ pub fn signed_distance(map: &LabelMap, s: Structure) -> Vec<f32> {
 /// fraction of a whole-grid transform's cost; infinite everywhere if `s`
 /// is absent.
 pub fn distance_within(map: &LabelMap, s: Structure, max_mm: f64) -> Vec<f32> {
-    let label = s.label();
+    distance_to_label(map, s.label(), max_mm)
+}
+
+/// [`distance_within`] for any label value, a marker as well as a structure.
+pub fn distance_to_label(map: &LabelMap, label: u8, max_mm: f64) -> Vec<f32> {
     let dims = map.dims;
     let spacing = map.spacing();
     let [nx, ny, _] = dims;

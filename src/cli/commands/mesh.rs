@@ -112,7 +112,7 @@ impl MeshArgs {
     /// when it is not a heart and meshing it was not asked for (said here).
     fn heart_gate(&self, map: &LabelMap) -> Option<Vec<Structure>> {
         match crate::diagnose::read_heart(map) {
-            Reading::Heart(_) => Some(Vec::new()),
+            Reading::Heart(_) | Reading::Uncertain(..) => Some(Vec::new()),
             not_a_heart @ Reading::NotAHeart(_) if !self.allow_partial => {
                 eprintln!(
                     "gate failed: {} is {not_a_heart} by `chdmesh diagnose` (see its notes): nothing meshed; \

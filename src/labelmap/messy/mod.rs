@@ -16,7 +16,9 @@ use rand_chacha::ChaCha8Rng;
 
 use super::LabelMap;
 
+mod septum;
 mod sheets;
+pub use septum::{cut_septal_opening, unlabel_septum};
 pub use sheets::add_contact_sheets;
 
 /// Largest internal label (PA).

@@ -634,6 +634,9 @@ pub struct Conformed {
     pub cap_shapes: Vec<caps::CapShape>,
     /// Why each passage open in the fluid is open.
     pub passage_evidence: Vec<domains::PassageEvidence>,
+    /// Septal defects `diagnose` could not decide on: their passages stay
+    /// closed unless listed.
+    pub uncertain: Vec<crate::base::anatomy::Defect>,
 }
 
 /// What a structure of the map lost on its way into the mesh, as shares
@@ -799,6 +802,7 @@ pub fn mesh_label_map_with(
         caps: cap_report,
         cap_shapes,
         passage_evidence,
+        uncertain: reading.uncertain.clone(),
     })
 }
 

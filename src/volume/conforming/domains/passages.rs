@@ -242,6 +242,7 @@ fn reading_of(a: Structure, b: Structure, r: &TopologyReport) -> (String, PairWh
                 contact_mm2,
                 core_mm2: f64::NAN,
                 counts: contact_mm2 >= w.min_contact_mm2,
+                rim: None,
             };
             let av = matches!((x, y), (LV, LA) | (RV, RA));
             let reading = if av {
@@ -361,6 +362,7 @@ mod tests {
             contact_mm2,
             core_mm2,
             counts: true,
+            rim: None,
         };
         r.why.vsd = pair(60.0, 30.0);
         r.why.asd = PairWhy {

@@ -1,0 +1,136 @@
+//! `diagnose` on the label styles of clinical segmentations. Clinical label
+//! sets (MM-WHS and most others) label no atrial septum and no RV wall
+//! beside the aortic root, so the pools touch where a normal heart has
+//! tissue. The corpus is built on the phantom base `wh.nii.gz` (its own
+//! 0.49 x 0.49 x 0.625 mm grid) and on normal phantoms at 1.25 mm: those
+//! walls painted through as such labellers do (`unlabel_septum`) must read
+//! Normal; openings of 3-20 mm cut through the septa (`cut_septal_opening`)
+//! must read as the defect. The second patient `ct1002.nii.gz` (MM-WHS
+//! labels, never used to set a threshold) is the test heart: never a
+//! confident CHD, and openings cut into it found.
+
+use chdmesh::base::anatomy::{Defect, Diagnosis, LabelConvention, Reading, Structure};
+use chdmesh::diagnose::{analyse, TopologyReport, DEFAULT_MIN_CONTACT_MM2};
+use chdmesh::labelmap::dataset::Split;
+use chdmesh::labelmap::messy::{cut_septal_opening, unlabel_septum};
+use chdmesh::labelmap::{nifti, Crop, LabelMap};
+use chdmesh::phantom::{generate_subject, CohortOptions, SubjectPlan};
+
+use crate::util::{real_arg, real_map};
+
+fn cropped(map: &LabelMap) -> LabelMap {
+    Crop::around(map, |l| l != 0, [8; 3]).unwrap().extract(map)
+}
+
+fn read(m: &LabelMap) -> TopologyReport {
+    analyse(m, DEFAULT_MIN_CONTACT_MM2)
+}
+
+/// Both walls painted through: pools at most `gap` mm apart (the RV wall
+/// at most 6 mm: it is no thicker, and beyond that the paint would reach
+/// the LV) joined but for a one-voxel line, broken over `brk` mm where the
+/// gap was thinnest.
+fn unlabelled(map: &LabelMap, gap: f64, brk: f64) -> LabelMap {
+    use Structure::*;
+    let m = unlabel_septum(map, LA, RA, gap, brk);
+    unlabel_septum(&m, Ao, RV, gap.min(6.0), brk)
+}
+
+/// A CHD the report holds for certain (an uncertain defect is not one).
+fn confident_chd(r: &TopologyReport) -> bool {
+    matches!(r.reading(), Reading::Heart(d) if d != Diagnosis::NORMAL)
+}
+
+#[test]
+fn the_phantom_base_with_its_septa_unlabelled_reads_normal() {
+    let Some(map) = real_map() else { return };
+    let map = cropped(map);
+    for gap in [4.0, 6.0, 10.0] {
+        for brk in [0.0, 2.0, 4.0, 8.0] {
+            let r = read(&unlabelled(&map, gap, brk));
+            let what = format!("gap {gap} mm, break {brk} mm: {}", r.diagnosis_text());
+            assert!(!confident_chd(&r), "{what}");
+            if brk > 0.0 {
+                assert!(
+                    r.contact(Structure::LA, Structure::RA) > DEFAULT_MIN_CONTACT_MM2,
+                    "{what}"
+                );
+            }
+            if brk <= 4.0 {
+                assert!(r.is(&Diagnosis::NORMAL), "{what}");
+            }
+        }
+    }
+}
+
+#[test]
+fn openings_cut_through_the_phantom_bases_septa_read_as_the_defect() {
+    let Some(map) = real_map() else { return };
+    let map = cropped(map);
+    for d in [3.0, 5.0, 8.0, 12.0, 20.0] {
+        for (a, b, defect) in [
+            (Structure::LA, Structure::RA, "ASD"),
+            (Structure::LV, Structure::RV, "VSD"),
+        ] {
+            let m = cut_septal_opening(&map, a, b, d / 2.0, 12.0).unwrap();
+            let r = read(&m);
+            assert!(
+                r.is(&defect.parse().unwrap()),
+                "{defect} of {d} mm reads {}",
+                r.diagnosis_text()
+            );
+        }
+    }
+}
+
+#[test]
+fn normal_phantoms_with_unlabelled_septa_read_normal() {
+    for index in 0..3 {
+        let plan = SubjectPlan {
+            name: format!("s{index}"),
+            index,
+            diagnosis: Diagnosis::NORMAL,
+            split: Split::Train,
+        };
+        let (_, map) = generate_subject(&plan, &CohortOptions::default()).unwrap();
+        for brk in [2.5, 5.0] {
+            let r = read(&unlabelled(&map, 10.0, brk));
+            assert!(
+                r.is(&Diagnosis::NORMAL),
+                "phantom {index}, break {brk} mm: {}",
+                r.diagnosis_text()
+            );
+            assert!(
+                r.contact(Structure::LA, Structure::RA) > 0.0,
+                "phantom {index}: no contact made"
+            );
+        }
+    }
+}
+
+#[test]
+fn the_second_patient_is_no_confident_chd_and_openings_cut_into_it_are_found() {
+    let Some(path) = real_arg("ct1002.nii.gz") else {
+        return;
+    };
+    let map =
+        nifti::read_label_map(std::path::Path::new(&path), LabelConvention::MmwhsRaw).unwrap();
+    let map = cropped(&map);
+    let r = read(&map);
+    eprintln!("ct1002: {} ({:?})", r.diagnosis_text(), r.notes);
+    assert!(!confident_chd(&r), "{}", r.diagnosis_text());
+    assert_eq!(r.reading().heart(), Some(&Diagnosis::NORMAL));
+    for d in [5.0, 8.0, 12.0, 20.0] {
+        let asd =
+            read(&cut_septal_opening(&map, Structure::LA, Structure::RA, d / 2.0, 12.0).unwrap());
+        assert!(
+            asd.is(&"ASD".parse().unwrap()),
+            "ASD of {d} mm reads {}",
+            asd.diagnosis_text()
+        );
+        let vsd =
+            read(&cut_septal_opening(&map, Structure::LV, Structure::RV, d / 2.0, 12.0).unwrap());
+        let found = vsd.reading().heart().is_some_and(|x| x.has(Defect::VSD));
+        assert!(found, "VSD of {d} mm reads {}", vsd.diagnosis_text());
+    }
+}
