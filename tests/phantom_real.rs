@@ -6,7 +6,7 @@ use chdmesh::base::anatomy::{Diagnosis, LabelConvention, Structure};
 use chdmesh::diagnose::{analyse, DEFAULT_MIN_CONTACT_MM2};
 use chdmesh::labelmap::dataset::Split;
 use chdmesh::labelmap::nifti;
-use chdmesh::phantom::real::{BaseChoice, ShapeOptions, VsdSite};
+use chdmesh::phantom::real::{BaseChoice, ShapeOptions, Variation, VsdSite};
 use chdmesh::phantom::{self, generate_subject, CohortOptions, PhantomParams, SubjectPlan};
 
 fn plan(d: &str, index: usize) -> SubjectPlan {
@@ -48,6 +48,77 @@ fn normal_subjects_keep_every_volume_within_ten_percent_of_the_real_heart() {
     }
     // The subjects do vary: not every structure stays within 1 %.
     assert!(worst.iter().any(|w| *w > 0.03), "{worst:?}");
+}
+
+/// The population variation spreads every chamber's volume as adults'
+/// do (a coefficient of variation of 15 % or more over 24 normal
+/// subjects; the narrow cohort's stays within 10 % of the base), and each
+/// subject reads Normal.
+#[test]
+fn population_variation_spreads_the_chambers_as_adults_vary() {
+    let opts = CohortOptions {
+        shape: ShapeOptions {
+            variation: Variation::Population,
+            ..ShapeOptions::default()
+        },
+        ..CohortOptions::default()
+    };
+    let n = 24;
+    let volumes: Vec<[f64; 7]> = (0..n)
+        .map(|i| {
+            let (_, map) = generate_subject(&plan("Normal", i), &opts).unwrap();
+            let r = analyse(&map, DEFAULT_MIN_CONTACT_MM2);
+            assert!(
+                r.is(&Diagnosis::NORMAL),
+                "subject {i}: {}",
+                r.diagnosis_text()
+            );
+            let ml = map.voxel_volume() / 1000.0;
+            Structure::ALL.map(|s| map.count(s) as f64 * ml)
+        })
+        .collect();
+    for (k, s) in Structure::ALL.iter().enumerate() {
+        let x: Vec<f64> = volumes.iter().map(|v| v[k]).collect();
+        let mean = x.iter().sum::<f64>() / n as f64;
+        let sd = (x.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1) as f64).sqrt();
+        eprintln!("{s}: mean {mean:.1} mL, CV {:.1} %", 100.0 * sd / mean);
+        if s.is_blood_pool() {
+            assert!(sd / mean >= 0.15, "{s}: CV {:.1} %", 100.0 * sd / mean);
+        }
+    }
+}
+
+/// With every subject labelled as clinical label sets do, normal hearts
+/// have their atria in contact through the unlabelled septum and still
+/// read Normal; the record says which walls were left unlabelled.
+#[test]
+fn clinically_labelled_normal_subjects_touch_through_the_septum_and_read_normal() {
+    let opts = CohortOptions {
+        shape: ShapeOptions {
+            clinical_labels: 1.0,
+            ..ShapeOptions::default()
+        },
+        ..CohortOptions::default()
+    };
+    let mut styled = 0;
+    for i in 0..6 {
+        let (params, map) = generate_subject(&plan("Normal", i), &opts).unwrap();
+        let r = analyse(&map, DEFAULT_MIN_CONTACT_MM2);
+        assert!(
+            r.is(&Diagnosis::NORMAL),
+            "subject {i}: {}",
+            r.diagnosis_text()
+        );
+        if let Some(c) = &real_params(&params).clinical_labels {
+            assert!(c.walls.iter().any(|w| w.0 == "LA|RA"), "{c:?}");
+            assert!(
+                r.contact(Structure::LA, Structure::RA) > 0.0,
+                "subject {i}: no atrial contact"
+            );
+            styled += 1;
+        }
+    }
+    assert!(styled >= 5, "only {styled} of 6 subjects kept their style");
 }
 
 /// TGA and DORV re-route the great arteries along new roots that join the

@@ -503,9 +503,8 @@ impl WrittenCohort {
         let n = r.merged + r.volume + r.defect;
         (n > 0).then(|| {
             format!(
-                "{n} draws redrawn (structures merged {}, a volume off by more than {:.0} % {}, a defect that could not be cut {})",
+                "{n} draws redrawn (structures merged {}, a volume out of its range {}, a defect that could not be cut {})",
                 r.merged,
-                real::MAX_VOLUME_CHANGE * 100.0,
                 r.volume,
                 r.defect
             )

@@ -48,6 +48,16 @@ pub(crate) struct PhantomArgs {
     /// Where the real style cuts a VSD.
     #[arg(long, value_enum, default_value_t = phantom::real::VsdSite::default())]
     vsd_site: phantom::real::VsdSite,
+    /// How widely the real style varies the heart: narrow (every volume within 10 %
+    /// of the base's, the shipped model's cohort) or population (size and
+    /// proportions spread as in adults; references in src/phantom/real/population.rs).
+    #[arg(long, value_enum, default_value_t = phantom::real::Variation::default())]
+    variation: phantom::real::Variation,
+    /// Share of the real style's subjects labelled as clinical label sets (MM-WHS) do:
+    /// no atrial septum (unless the type has an ASD) and no RV wall beside the aortic
+    /// root, the pools painted into contact.
+    #[arg(long, default_value_t = 0.0)]
+    clinical_labels: f64,
     /// Strength of the real style's random deformations (1: the training cohort's
     /// range; 2 or more: strong deformations, for judging how a model generalises).
     #[arg(long, default_value_t = 1.0)]
@@ -73,6 +83,8 @@ pub(crate) fn run_phantom(a: PhantomArgs) -> Result<ExitCode> {
         }),
         shape: phantom::real::ShapeOptions {
             vsd_site: a.vsd_site,
+            variation: a.variation,
+            clinical_labels: a.clinical_labels,
             deformation: a.deformation,
         },
         n: a.n,

@@ -58,6 +58,11 @@ pub struct Base {
     /// Volume (mL) of each structure of the map as given (resampled, before
     /// cleaning), [`Structure::ALL`] order: the real heart's volumes.
     pub volumes_ml: [f64; Structure::COUNT],
+    /// Centre (world mm) of each structure's voxels, and the radius (mm)
+    /// of a ball of its volume, [`Structure::ALL`] order: where and how far
+    /// the population's size changes act.
+    pub centroids: [V3; Structure::COUNT],
+    pub radii_mm: [f64; Structure::COUNT],
     /// Where the base came from (file name), for the record.
     pub source: String,
 }
@@ -120,12 +125,15 @@ impl Base {
         let sdf = crate::labelmap::distance::signed_distances(&map);
         let union = super::voxels::signed_distance_of(&map, |l| l != 0);
         let centre = foreground_centre(&map);
+        let (centroids, radii_mm) = structure_balls(&map);
         Ok(Base {
             map,
             sdf,
             union,
             centre,
             volumes_ml,
+            centroids,
+            radii_mm,
             source: path.display().to_string(),
         })
     }
@@ -196,6 +204,26 @@ fn is_base_grid(map: &LabelMap) -> bool {
             (a[(r, c)] - want).abs() < 1e-6
         })
     })
+}
+
+/// Each structure's centroid (world mm) and the radius (mm) of a ball of
+/// its volume.
+fn structure_balls(map: &LabelMap) -> ([V3; Structure::COUNT], [f64; Structure::COUNT]) {
+    let mut sum = [V3::zeros(); Structure::COUNT];
+    let mut count = [0usize; Structure::COUNT];
+    for (v, &l) in map.data.iter().enumerate() {
+        if let Some(s) = Structure::from_label(l) {
+            sum[s.index()] += V3::from(map.voxel_world(v));
+            count[s.index()] += 1;
+        }
+    }
+    let voxel = map.voxel_volume();
+    (
+        std::array::from_fn(|i| sum[i] / count[i].max(1) as f64),
+        std::array::from_fn(|i| {
+            (3.0 * count[i] as f64 * voxel / (4.0 * std::f64::consts::PI)).cbrt()
+        }),
+    )
 }
 
 /// Centre (world mm) of the bounding box of the labelled voxels.

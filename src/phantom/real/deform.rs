@@ -37,6 +37,33 @@ pub struct DeformParams {
     pub field_seed: u64,
     /// Half edge (mm) of the cube the field covers, centred on the grid.
     pub half_extent_mm: f64,
+    /// Structures grown or shrunk about their centres (the population's
+    /// variation; none in the narrow one).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub local_scales: Vec<LocalScale>,
+}
+
+/// A size change about a point: the velocity `ln(factor) (x - c)` weighted
+/// by a Gaussian of `radius_mm`, whose flow scales by `factor` at `c` and
+/// fades out beyond the radius, so that neighbours move aside instead of
+/// overlapping.
+#[derive(Clone, Debug, Serialize)]
+pub struct LocalScale {
+    pub structure: String,
+    /// Centre (mm, in the frame the velocity field lives in: the base's
+    /// centre at the origin, after size and rotation).
+    pub centre_mm: [f64; 3],
+    pub radius_mm: f64,
+    /// Linear size factor at the centre.
+    pub factor: f64,
+}
+
+impl LocalScale {
+    fn velocity(&self, x: V3) -> V3 {
+        let d = x - V3::from(self.centre_mm);
+        let w = (-d.norm_squared() / (2.0 * self.radius_mm * self.radius_mm)).exp();
+        d * (self.factor.ln() * w)
+    }
 }
 
 /// A displacement field on a regular grid, trilinearly interpolated
@@ -99,7 +126,7 @@ impl Deformation {
     }
 }
 
-fn rotation(deg: [f64; 3]) -> Matrix3<f64> {
+pub(super) fn rotation(deg: [f64; 3]) -> Matrix3<f64> {
     let [x, y, z] = deg.map(f64::to_radians);
     *(Rotation3::from_axis_angle(&V3::z_axis(), z)
         * Rotation3::from_axis_angle(&V3::y_axis(), y)
@@ -130,11 +157,20 @@ fn random_velocity(p: &DeformParams) -> Field {
     if largest > 0.0 {
         u.iter_mut().for_each(|x| *x *= p.amplitude_mm / largest);
     }
-    Field {
+    let mut field = Field {
         origin: -p.half_extent_mm,
         n,
         u,
+    };
+    for k in 0..n {
+        for j in 0..n {
+            for i in 0..n {
+                let (idx, x) = (field.index(i, j, k), field.node(i, j, k));
+                field.u[idx] += p.local_scales.iter().map(|l| l.velocity(x)).sum::<V3>();
+            }
+        }
     }
+    field
 }
 
 /// The displacement of `exp(sign * v)` by scaling and squaring:
@@ -171,6 +207,7 @@ mod tests {
             correlation_mm: 20.0,
             field_seed: 7,
             half_extent_mm: 40.0,
+            local_scales: Vec::new(),
         }
     }
 
@@ -196,6 +233,23 @@ mod tests {
             moved > 0.1 && moved <= 6.0 + 1e-9,
             "displacement {moved} mm"
         );
+    }
+
+    /// A local scale of 1.2 maps a point 1 mm from its centre 1.2 mm out
+    /// (the flow of a linear field is exact near the centre).
+    #[test]
+    fn a_local_scale_scales_about_its_centre() {
+        let mut p = params(0.0);
+        p.local_scales = vec![LocalScale {
+            structure: "LV".into(),
+            centre_mm: [5.0, 0.0, 0.0],
+            radius_mm: 20.0,
+            factor: 1.2,
+        }];
+        let fwd = exponential(random_velocity(&p), 1.0);
+        let q = V3::new(6.0, 0.0, 0.0);
+        let moved = q + fwd.at(q) - V3::new(5.0, 0.0, 0.0);
+        assert!((moved.x - 1.2).abs() < 0.02, "{moved}");
     }
 
     #[test]

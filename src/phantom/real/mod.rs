@@ -11,6 +11,7 @@
 pub mod arteries;
 pub mod base;
 pub mod deform;
+pub mod population;
 pub mod surgery;
 pub mod voxels;
 
@@ -28,6 +29,7 @@ use crate::labelmap::LabelMap;
 pub use base::Base;
 use deform::{DeformParams, Deformation};
 pub use surgery::VsdSite;
+
 use surgery::{DefectParams, Refusal};
 
 /// Largest relative difference of a structure's volume from the real
@@ -123,7 +125,54 @@ pub struct RealParams {
     /// Growth (mm, negative: shrinkage) of each structure's surface.
     pub dilation_mm: BTreeMap<String, f64>,
     pub defects: DefectParams,
+    /// The septa left unlabelled, when the subject is labelled as clinical
+    /// label sets do.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub clinical_labels: Option<ClinicalLabels>,
     pub redrawn: Redraws,
+}
+
+/// How a subject's walls were left unlabelled (`messy::unlabel_septum`):
+/// the gaps between the pools up to `gap_mm` painted into them but for a
+/// one-voxel line, broken over `break_mm` where the gap was thinnest. The
+/// atrial septum's gap reaches past the phantoms' 4 mm septum (8-12 mm),
+/// so that the line runs on around the break, as labellers draw it; the
+/// RV wall's stops at 4-6 mm (further, the paint would reach the LV).
+#[derive(Clone, Debug, Serialize)]
+pub struct ClinicalLabels {
+    /// The pool pairs whose wall was unlabelled (`LA|RA`, `Ao|RV`), each
+    /// with its gap (mm).
+    pub walls: Vec<(String, f64)>,
+    pub break_mm: f64,
+}
+
+impl ClinicalLabels {
+    /// Drawn for a subject of type `d`: the atrial septum only without an ASD.
+    fn draw(d: &Diagnosis, rng: &mut ChaCha8Rng) -> ClinicalLabels {
+        let atrial = rng.gen_range(8.0..12.0);
+        let mut walls = vec![("Ao|RV".to_string(), rng.gen_range(4.0..6.0))];
+        if !d.has(crate::base::anatomy::Defect::ASD) {
+            walls.insert(0, ("LA|RA".to_string(), atrial));
+        }
+        ClinicalLabels {
+            walls,
+            break_mm: rng.gen_range(1.5..4.0),
+        }
+    }
+
+    /// The map with those walls unlabelled.
+    fn apply(&self, map: &LabelMap) -> LabelMap {
+        let mut out = map.clone();
+        for (w, gap_mm) in &self.walls {
+            let (a, b) = if w == "LA|RA" {
+                (Structure::LA, Structure::RA)
+            } else {
+                (Structure::Ao, Structure::RV)
+            };
+            out = crate::labelmap::messy::unlabel_septum(&out, a, b, *gap_mm, self.break_mm);
+        }
+        out
+    }
 }
 
 /// One draw: the deformation and the defect sizes.
@@ -138,18 +187,31 @@ impl Draw {
         d: &Diagnosis,
         shape: &ShapeOptions,
         half_extent_mm: f64,
+        base: &Base,
         rng: &mut ChaCha8Rng,
     ) -> Draw {
         let strength = shape.deformation;
-        let deformation = DeformParams {
-            scale: rng.gen_range(0.97..1.03),
+        let mut deformation = DeformParams {
+            scale: match shape.variation {
+                Variation::Narrow => rng.gen_range(0.97..1.03),
+                Variation::Population => population::draw_scale(rng),
+            },
             rotation_deg: std::array::from_fn(|_| rng.gen_range(-8.0..8.0) * strength),
             amplitude_mm: rng.gen_range(2.0..7.0) * strength,
             correlation_mm: rng.gen_range(20.0..32.0),
             field_seed: rng.gen(),
             half_extent_mm,
+            local_scales: Vec::new(),
         };
-        let dilation = std::array::from_fn(|_| rng.gen_range(-0.5..0.5));
+        let mut dilation: [f64; Structure::COUNT] =
+            std::array::from_fn(|_| rng.gen_range(-0.5..0.5));
+        if shape.variation == Variation::Population {
+            let r = deform::rotation(deformation.rotation_deg);
+            deformation.local_scales =
+                population::draw_local_scales(base, deformation.scale, &r, rng);
+            dilation[Structure::Myo.index()] =
+                rng.gen_range(-population::MYO_OFFSET_MM..population::MYO_OFFSET_MM);
+        }
         let defects = DefectParams::draw(d, shape.vsd_site, rng);
         Draw {
             deformation,
@@ -162,10 +224,28 @@ impl Draw {
 /// Largest [`ShapeOptions::deformation`].
 pub const MAX_DEFORMATION: f64 = 5.0;
 
+/// How widely the real style varies the base heart.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum Variation {
+    /// Every structure's volume within 10 % of the base's (the shipped
+    /// model's training cohort).
+    #[default]
+    Narrow,
+    /// Size and proportions spread as in a population of adults
+    /// ([`population`], with its references).
+    Population,
+}
+
 /// The real style's choices besides the grid.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct ShapeOptions {
     pub vsd_site: VsdSite,
+    pub variation: Variation,
+    /// Share of subjects labelled as clinical label sets do (MM-WHS): no
+    /// atrial septum (unless the type has an ASD) and no RV wall beside the
+    /// aortic root, the pools painted into contact ([`ClinicalLabels`]).
+    pub clinical_labels: f64,
     /// Multiplies the random rotation and the velocity field's amplitude
     /// (1: the cohort's own range, 2 and more: strong deformations, to judge
     /// how well a model generalises).
@@ -176,6 +256,8 @@ impl Default for ShapeOptions {
     fn default() -> Self {
         ShapeOptions {
             vsd_site: VsdSite::default(),
+            variation: Variation::default(),
+            clinical_labels: 0.0,
             deformation: 1.0,
         }
     }
@@ -183,6 +265,12 @@ impl Default for ShapeOptions {
 
 impl ShapeOptions {
     pub fn check(&self) -> Result<()> {
+        Error::check_range(
+            "clinical_labels",
+            self.clinical_labels,
+            (0.0, 1.0),
+            "a share of subjects",
+        )?;
         Error::check_range(
             "deformation",
             self.deformation,
@@ -213,9 +301,11 @@ pub fn build_subject(
     let half_extent = grid.0[0].max(grid.0[1]).max(grid.0[2]) as f64 * grid.1 / 2.0 + 10.0;
     let mut redrawn = Redraws::default();
     for _ in 0..MAX_DRAWS {
-        let mut draw = Draw::sample(d, shape, half_extent, &mut rng);
-        match try_build(d, &mut draw, grid, base) {
+        let mut draw = Draw::sample(d, shape, half_extent, base, &mut rng);
+        match try_build(d, &mut draw, grid, base, shape.variation) {
             Ok(map) => {
+                let (map, clinical_labels) =
+                    clinical_style(d, map, shape.clinical_labels, &mut rng);
                 let params = RealParams {
                     diagnosis: d.to_string(),
                     base: base.source.clone(),
@@ -225,6 +315,7 @@ pub fn build_subject(
                         .map(|s| (s.name().to_string(), draw.dilation[s.index()]))
                         .collect(),
                     defects: draw.defects,
+                    clinical_labels,
                     redrawn,
                 };
                 return Ok((params, map));
@@ -245,6 +336,7 @@ fn try_build(
     draw: &mut Draw,
     (dims, spacing): ([usize; 3], f64),
     base: &Base,
+    variation: Variation,
 ) -> std::result::Result<LabelMap, Rejection> {
     let mut map = deformed(base, draw, dims, spacing);
     let reading = diagnose::read_heart(&map);
@@ -254,7 +346,7 @@ fn try_build(
         )));
     }
     super::clean_contacts(&mut map, &surgery::normal_contacts());
-    check_volumes(&map, base).map_err(Rejection::Volume)?;
+    check_volumes(&map, base, variation).map_err(Rejection::Volume)?;
     surgery::operate(&mut map, &mut draw.defects).map_err(Rejection::Defect)?;
     super::clean_contacts(&mut map, &surgery::designed_contacts(d));
     let report = diagnose::analyse(&map, diagnose::DEFAULT_MIN_CONTACT_MM2);
@@ -262,6 +354,32 @@ fn try_build(
         return Err(Rejection::Defect(misread(d, &report)));
     }
     Ok(map)
+}
+
+/// With probability `share`, the map labelled as clinical label sets do,
+/// kept when it still reads as its type (said on stderr otherwise). No
+/// draw is taken at a share of 0, so such cohorts stay as they were.
+fn clinical_style(
+    d: &Diagnosis,
+    map: LabelMap,
+    share: f64,
+    rng: &mut ChaCha8Rng,
+) -> (LabelMap, Option<ClinicalLabels>) {
+    if share <= 0.0 || !rng.gen_bool(share.min(1.0)) {
+        return (map, None);
+    }
+    let style = ClinicalLabels::draw(d, rng);
+    let styled = style.apply(&map);
+    let reading = diagnose::read_heart(&styled);
+    if reading.is(d) {
+        (styled, Some(style))
+    } else {
+        eprintln!(
+            "warning: a {d} subject with its walls unlabelled ({}) reads as {reading}: kept with its walls labelled",
+            style.walls.iter().map(|w| w.0.as_str()).collect::<Vec<_>>().join(", ")
+        );
+        (map, None)
+    }
 }
 
 /// Why a built subject does not read as its type, with the contacts
@@ -289,13 +407,25 @@ fn deformed(base: &Base, draw: &Draw, dims: [usize; 3], spacing: f64) -> LabelMa
     })
 }
 
-/// Every structure's volume within [`MAX_VOLUME_CHANGE`] of the real heart's.
-fn check_volumes(map: &LabelMap, base: &Base) -> std::result::Result<(), String> {
+/// Every structure's volume within [`MAX_VOLUME_CHANGE`] of the real
+/// heart's (narrow), or within [`population::MAX_LOG_SDS`] of the
+/// population's spread of it.
+fn check_volumes(
+    map: &LabelMap,
+    base: &Base,
+    variation: Variation,
+) -> std::result::Result<(), String> {
     let voxel_ml = map.voxel_volume() / 1000.0;
     for s in Structure::ALL {
         let v = map.count(s) as f64 * voxel_ml;
         let b = base.volumes_ml[s.index()];
-        if (v / b - 1.0).abs() > MAX_VOLUME_CHANGE {
+        let off = match variation {
+            Variation::Narrow => (v / b - 1.0).abs() > MAX_VOLUME_CHANGE,
+            Variation::Population => {
+                (v / b).ln().abs() > population::MAX_LOG_SDS * population::log_sd()
+            }
+        };
+        if off {
             return Err(format!(
                 "{s} volume {v:.1} mL against the real heart's {b:.1} mL"
             ));
@@ -316,10 +446,11 @@ mod tests {
         let base = base::shipped().unwrap();
         let mut rng = ChaCha8Rng::seed_from_u64(1);
         let normal = Diagnosis::NORMAL;
-        let mut draw = Draw::sample(&normal, &ShapeOptions::default(), 90.0, &mut rng);
-        assert!(try_build(&normal, &mut draw, ([128; 3], 1.25), base).is_ok());
+        let mut draw = Draw::sample(&normal, &ShapeOptions::default(), 90.0, base, &mut rng);
+        let narrow = Variation::Narrow;
+        assert!(try_build(&normal, &mut draw, ([128; 3], 1.25), base, narrow).is_ok());
         draw.dilation = [6.0; Structure::COUNT];
-        match try_build(&normal, &mut draw, ([128; 3], 1.25), base) {
+        match try_build(&normal, &mut draw, ([128; 3], 1.25), base, narrow) {
             Err(Rejection::Merged(why)) => assert!(why.contains("reads as"), "{why}"),
             Err(_) => panic!("rejected for another reason"),
             Ok(_) => panic!("a merged heart was accepted"),
