@@ -298,7 +298,7 @@ fn a_base_that_is_not_a_normal_heart_is_refused_with_the_file_and_the_cause() {
     let file = dir.path().join("vsd_base.nii.gz");
     nifti::write_label_map(&file, &vsd, LabelConvention::ImageChd).unwrap();
     let opts = CohortOptions {
-        base: BaseChoice::File(file, LabelConvention::ImageChd),
+        bases: vec![BaseChoice::File(file, LabelConvention::ImageChd)],
         ..CohortOptions::default()
     };
     let e = refusal(&opts);
@@ -315,7 +315,7 @@ fn a_base_that_is_not_a_normal_heart_is_refused_with_the_file_and_the_cause() {
     let file = dir.path().join("no_pa.nii.gz");
     nifti::write_label_map(&file, &no_pa, LabelConvention::ImageChd).unwrap();
     let opts = CohortOptions {
-        base: BaseChoice::File(file, LabelConvention::ImageChd),
+        bases: vec![BaseChoice::File(file, LabelConvention::ImageChd)],
         ..CohortOptions::default()
     };
     let e = refusal(&opts);
@@ -334,10 +334,50 @@ fn the_real_ct_map_itself_serves_as_a_base() {
         return;
     };
     let opts = CohortOptions {
-        base: BaseChoice::File(real, LabelConvention::Mmwhs),
+        bases: vec![BaseChoice::File(real, LabelConvention::Mmwhs)],
         ..CohortOptions::default()
     };
     let (params, map) = generate_subject(&plan("ASD+VSD", 1), &opts).unwrap();
     assert!(analyse(&map, DEFAULT_MIN_CONTACT_MM2).is(&"ASD+VSD".parse::<Diagnosis>().unwrap()));
     assert!(real_params(&params).base.ends_with("wh.nii.gz"));
+}
+
+/// A cohort over two bases (the shipped heart and a strongly deformed
+/// copy of it, written as a user's map): subjects alternate between them,
+/// each records its base, and every one reads as its type.
+#[test]
+fn a_cohort_spans_several_bases_in_turn() {
+    let dir = tempfile::tempdir().unwrap();
+    let strong = CohortOptions {
+        shape: ShapeOptions {
+            deformation: 3.0,
+            ..ShapeOptions::default()
+        },
+        ..CohortOptions::default()
+    };
+    let (_, other) = generate_subject(&plan("Normal", 7), &strong).unwrap();
+    let file = dir.path().join("second_heart.nii.gz");
+    nifti::write_label_map(&file, &other, LabelConvention::ImageChd).unwrap();
+    let opts = CohortOptions {
+        bases: vec![
+            BaseChoice::Shipped,
+            BaseChoice::File(file, LabelConvention::ImageChd),
+        ],
+        ..CohortOptions::default()
+    };
+    for (i, t) in ["Normal", "VSD", "ASD", "VSD+ToF"].iter().enumerate() {
+        let (params, map) = generate_subject(&plan(t, i), &opts).unwrap();
+        let base = &real_params(&params).base;
+        assert_eq!(
+            base.ends_with("second_heart.nii.gz"),
+            i % 2 == 1,
+            "subject {i}: {base}"
+        );
+        let r = analyse(&map, DEFAULT_MIN_CONTACT_MM2);
+        assert!(
+            r.is(&t.parse().unwrap()),
+            "subject {i} ({t}): {}",
+            r.diagnosis_text()
+        );
+    }
 }

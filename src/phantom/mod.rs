@@ -60,8 +60,9 @@ pub enum PhantomStyle {
 #[derive(Clone, Debug)]
 pub struct CohortOptions {
     pub style: PhantomStyle,
-    /// The real style's base anatomy.
-    pub base: real::BaseChoice,
+    /// The real style's base anatomies: subject `i` deforms base
+    /// `i mod n` (one base: every subject deforms it).
+    pub bases: Vec<real::BaseChoice>,
     /// The real style's VSD site and deformation strength.
     pub shape: real::ShapeOptions,
     pub n: usize,
@@ -79,7 +80,7 @@ impl Default for CohortOptions {
     fn default() -> Self {
         CohortOptions {
             style: PhantomStyle::default(),
-            base: real::BaseChoice::default(),
+            bases: vec![real::BaseChoice::default()],
             shape: real::ShapeOptions::default(),
             n: 111,
             types: Vec::new(),
@@ -103,6 +104,11 @@ impl CohortOptions {
     /// Checks that the grid can hold the style's hearts.
     pub fn check(&self) -> Result<()> {
         if self.style == PhantomStyle::Real {
+            if self.bases.is_empty() {
+                return Err(Error::Invalid(
+                    "a real-style cohort needs a base anatomy".into(),
+                ));
+            }
             real::check_grid([self.size; 3], self.spacing_mm)?;
             self.shape.check()?;
         }
@@ -390,25 +396,27 @@ pub fn generate_subject(
     opts: &CohortOptions,
 ) -> Result<(PhantomParams, LabelMap)> {
     opts.check()?;
-    let base = load_base(opts)?;
-    build_subject(plan, opts, base.as_deref())
+    let bases = load_bases(opts)?;
+    build_subject(plan, opts, &bases)
 }
 
-/// The real style's base, loaded; `None` for the ellipsoid style.
-fn load_base(opts: &CohortOptions) -> Result<Option<real::BaseRef>> {
+/// The real style's bases, loaded (each refused with its file and the
+/// cause); none for the ellipsoid style.
+fn load_bases(opts: &CohortOptions) -> Result<Vec<real::BaseRef>> {
     match opts.style {
-        PhantomStyle::Real => Ok(Some(opts.base.load()?)),
-        PhantomStyle::Ellipsoid => Ok(None),
+        PhantomStyle::Real => opts.bases.iter().map(real::BaseChoice::load).collect(),
+        PhantomStyle::Ellipsoid => Ok(Vec::new()),
     }
 }
 
-/// [`generate_subject`] with the real style's base already loaded.
+/// [`generate_subject`] with the real style's bases already loaded.
 fn build_subject(
     plan: &SubjectPlan,
     opts: &CohortOptions,
-    base: Option<&real::Base>,
+    bases: &[real::BaseRef],
 ) -> Result<(PhantomParams, LabelMap)> {
-    if let Some(base) = base {
+    if !bases.is_empty() {
+        let base = &bases[plan.index % bases.len()];
         let grid = ([opts.size; 3], opts.spacing_mm);
         let (params, map) = real::build_subject(
             &plan.diagnosis,
@@ -537,12 +545,12 @@ pub fn write_cohort(
         let dir = folder.images_dir();
         std::fs::create_dir_all(&dir).map_err(|e| Error::io(&dir, e))?;
     }
-    let base = load_base(opts)?;
+    let bases = load_bases(opts)?;
     let done = std::sync::atomic::AtomicUsize::new(0);
     let written: Vec<(PhantomParams, Option<crate::synth::Appearance>)> = plans
         .par_iter()
         .map(|plan| {
-            let (params, map) = build_subject(plan, opts, base.as_deref())?;
+            let (params, map) = build_subject(plan, opts, &bases)?;
             let file = folder.label_path(&plan.name);
             nifti::write_label_map(&file, &map, LabelConvention::ImageChd)?;
             let appearance = match &opts.image {

@@ -39,12 +39,13 @@ pub(crate) struct PhantomArgs {
     #[arg(long, value_enum, default_value_t = phantom::PhantomStyle::default())]
     style: phantom::PhantomStyle,
     /// The real style's base anatomy: a normal whole-heart label map (default: the
-    /// shipped real CT heart, assets/anatomy/wh-1.25mm.nii.gz).
+    /// shipped real CT heart, assets/anatomy/wh-1.25mm.nii.gz). Repeatable: subject i
+    /// deforms the (i mod n)-th base, so a cohort spans several real hearts.
     #[arg(long, value_name = "MAP")]
-    base: Option<PathBuf>,
-    /// Label convention of --base.
+    base: Vec<PathBuf>,
+    /// Label convention of the bases: one for every --base, or one per --base in order.
     #[arg(long, default_value = "imagechd")]
-    base_labels: LabelConvention,
+    base_labels: Vec<LabelConvention>,
     /// Where the real style cuts a VSD.
     #[arg(long, value_enum, default_value_t = phantom::real::VsdSite::default())]
     vsd_site: phantom::real::VsdSite,
@@ -64,6 +65,28 @@ pub(crate) struct PhantomArgs {
     deformation: f64,
 }
 
+/// The bases given (the shipped heart when none), each with its convention.
+fn bases(
+    files: Vec<PathBuf>,
+    labels: &[LabelConvention],
+) -> Result<Vec<phantom::real::BaseChoice>> {
+    if files.is_empty() {
+        return Ok(vec![phantom::real::BaseChoice::Shipped]);
+    }
+    if labels.len() != 1 && labels.len() != files.len() {
+        bail!(
+            "--base-labels is given {} times for {} --base maps: give it once for all, or once per map",
+            labels.len(),
+            files.len()
+        );
+    }
+    Ok(files
+        .into_iter()
+        .enumerate()
+        .map(|(i, p)| phantom::real::BaseChoice::File(p, labels[i.min(labels.len() - 1)]))
+        .collect())
+}
+
 pub(crate) fn run_phantom(a: PhantomArgs) -> Result<ExitCode> {
     if a.size < 16 || a.spacing.is_nan() || a.spacing <= 0.0 {
         bail!(
@@ -73,14 +96,12 @@ pub(crate) fn run_phantom(a: PhantomArgs) -> Result<ExitCode> {
         );
     }
     crate::labelmap::check_grid([a.size; 3], "the phantom grid", "--size")?;
-    if a.base.is_some() && a.style != phantom::PhantomStyle::Real {
+    if !a.base.is_empty() && a.style != phantom::PhantomStyle::Real {
         bail!("--base is a base anatomy for --style real");
     }
     let opts = CohortOptions {
         style: a.style,
-        base: a.base.map_or(phantom::real::BaseChoice::Shipped, |p| {
-            phantom::real::BaseChoice::File(p, a.base_labels)
-        }),
+        bases: bases(a.base, &a.base_labels)?,
         shape: phantom::real::ShapeOptions {
             vsd_site: a.vsd_site,
             variation: a.variation,
