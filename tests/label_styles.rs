@@ -9,7 +9,7 @@
 //! labels, never used to set a threshold) is the test heart: never a
 //! confident CHD, and openings cut into it found.
 
-use chdmesh::base::anatomy::{Defect, Diagnosis, LabelConvention, Reading, Structure};
+use chdmesh::base::anatomy::{Diagnosis, LabelConvention, Reading, Structure};
 use chdmesh::diagnose::{analyse, TopologyReport, DEFAULT_MIN_CONTACT_MM2};
 use chdmesh::labelmap::dataset::Split;
 use chdmesh::labelmap::messy::{cut_septal_opening, unlabel_septum};
@@ -130,7 +130,18 @@ fn the_second_patient_is_no_confident_chd_and_openings_cut_into_it_are_found() {
         );
         let vsd =
             read(&cut_septal_opening(&map, Structure::LV, Structure::RV, d / 2.0, 12.0).unwrap());
-        let found = vsd.reading().heart().is_some_and(|x| x.has(Defect::VSD));
-        assert!(found, "VSD of {d} mm reads {}", vsd.diagnosis_text());
+        // Its unlabelled RV wall beside the root lies far from the VSD: no override.
+        let vsd_only: Diagnosis = "VSD".parse().unwrap();
+        assert_eq!(
+            vsd.reading().heart(),
+            Some(&vsd_only),
+            "VSD of {d} mm reads {}",
+            vsd.diagnosis_text()
+        );
+        assert!(
+            vsd.why.aorta.override_gap_mm.is_some_and(|g| g > 12.0),
+            "{:?}",
+            vsd.why.aorta
+        );
     }
 }

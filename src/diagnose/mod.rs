@@ -51,6 +51,14 @@ pub const DEFAULT_MIN_CONTACT_MM2: f64 = 8.0;
 /// spurious contact through noise a few per cent.
 pub const MIN_ORIGIN_SHARE: f64 = 0.15;
 
+/// An artery overrides the septum only over the VSD it needs: its contact
+/// with the second ventricle must come within this distance (mm) of the
+/// LV-RV contact. In the phantoms' overriding roots (ToF, Taussig-Bing,
+/// narrow and population variation) it comes within 1.2-8.8 mm, in the
+/// shipped model's generated VSD+ToF subjects 3.5-4.7 mm; a contact with
+/// an unlabelled RV wall beside a normal root lies elsewhere along it.
+pub const MAX_OVERRIDE_GAP_MM: f64 = 12.0;
+
 /// Number of label values handled (background + 7 structures).
 const NL: usize = 8;
 
@@ -272,6 +280,11 @@ pub struct ArteryWhy {
     /// unlabelled ventricular wall beside the root).
     #[serde(skip_serializing_if = "std::ops::Not::not")]
     pub override_without_vsd: bool,
+    /// For an artery on both ventricles with a VSD: the least distance
+    /// (mm) from its contact with the ventricle of the smaller share to the
+    /// LV-RV contact ([`MAX_OVERRIDE_GAP_MM`]).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub override_gap_mm: Option<f64>,
 }
 
 /// The thresholds and every decision's inputs.
@@ -389,7 +402,10 @@ pub fn analyse(map: &LabelMap, min_contact_mm2: f64) -> TopologyReport {
         mut why,
         mut notes,
         uncertain,
-    } = diagnose_from_contacts(&pair, &present);
+    } = diagnose_from_contacts(&pair, &present, &|artery, ventricle| {
+        let vsd = septum::contact_points(map, Structure::LV, Structure::RV);
+        septum::least_distance(&septum::contact_points(map, artery, ventricle), &vsd)
+    });
     notes.extend(Structure::ALL.into_iter().filter_map(|s| {
         let e = extents[s.label() as usize]?;
         e.degenerate().then(|| {
@@ -505,6 +521,30 @@ fn artery_origins(artery: Structure, pair: &dyn Fn(Structure, Structure) -> Pair
         rv_share,
         from,
         override_without_vsd: false,
+        override_gap_mm: None,
+    }
+}
+
+/// With a VSD, an artery on both ventricles overrides only when its
+/// contact with the ventricle of the smaller share lies by the VSD
+/// (`gap(artery, ventricle)`: the least distance to the LV-RV contact);
+/// otherwise its origin is the ventricle of the larger share.
+fn override_over_the_vsd(
+    artery: Structure,
+    a: &mut ArteryWhy,
+    gap: &dyn Fn(Structure, Structure) -> Option<f64>,
+) {
+    if a.from.len() != 2 {
+        return;
+    }
+    let (larger, smaller) = if a.lv_share >= a.rv_share {
+        (Structure::LV, Structure::RV)
+    } else {
+        (Structure::RV, Structure::LV)
+    };
+    a.override_gap_mm = gap(artery, smaller);
+    if a.override_gap_mm.is_none_or(|g| g > MAX_OVERRIDE_GAP_MM) {
+        a.from = vec![larger];
     }
 }
 
@@ -539,6 +579,7 @@ fn no_override_without_vsd(aorta: &mut ArteryWhy, pulmonary: &mut ArteryWhy) {
 fn diagnose_from_contacts(
     pair: &dyn Fn(Structure, Structure) -> PairWhy,
     present: &dyn Fn(Structure) -> bool,
+    override_gap: &dyn Fn(Structure, Structure) -> Option<f64>,
 ) -> Findings {
     use Structure::*;
     let mut defects = Vec::new();
@@ -559,6 +600,9 @@ fn diagnose_from_contacts(
     };
     if !why.vsd.counts {
         no_override_without_vsd(&mut why.aorta, &mut why.pulmonary);
+    } else {
+        override_over_the_vsd(Ao, &mut why.aorta, override_gap);
+        override_over_the_vsd(PA, &mut why.pulmonary, override_gap);
     }
     let mut uncertain = Vec::new();
     for (defect, p, name) in [
@@ -584,6 +628,13 @@ fn diagnose_from_contacts(
         }
     }
     for (artery, a) in [("aorta", &why.aorta), ("pulmonary artery", &why.pulmonary)] {
+        if let (Some(g), [v]) = (a.override_gap_mm, a.from.as_slice()) {
+            notes.push(format!(
+                "the {artery} touches both ventricles, but its contact with the other lies {g:.1} mm from the VSD \
+                 (an override sits over it, within {MAX_OVERRIDE_GAP_MM} mm): its origin is the {}",
+                v.name()
+            ));
+        }
         if a.override_without_vsd {
             notes.push(format!(
                 "the {artery} touches both ventricles (LV {:.1} mm^2, RV {:.1} mm^2) but they do not connect: \
@@ -697,7 +748,9 @@ mod tests {
                 rim: None,
             }
         };
-        diagnose_from_contacts(&t, &|_| true).diagnosis.to_string()
+        diagnose_from_contacts(&t, &|_| true, &|_, _| Some(0.0))
+            .diagnosis
+            .to_string()
     }
 
     #[test]
@@ -721,6 +774,31 @@ mod tests {
             "VSD+DORV+TGA"
         );
         assert_eq!(rules(&with(&[(Ao, LV), (LV, RV)])), "VSD+PuA");
+    }
+
+    #[test]
+    fn an_artery_overrides_only_over_the_vsd() {
+        let t = |a: Structure, b: Structure| {
+            use Structure::*;
+            let area = match (a, b) {
+                (Ao, LV) => 300.0,
+                (Ao, RV) => 100.0,
+                (PA, RV) | (LV, RV) | (LV, LA) | (RV, RA) => 200.0,
+                _ => 0.0,
+            };
+            PairWhy {
+                contact_mm2: area,
+                core_mm2: area,
+                counts: area > 0.0,
+                rim: None,
+            }
+        };
+        let near = diagnose_from_contacts(&t, &|_| true, &|_, _| Some(5.0));
+        assert_eq!(near.diagnosis.to_string(), "VSD+ToF");
+        let far = diagnose_from_contacts(&t, &|_| true, &|_, _| Some(20.0));
+        assert_eq!(far.diagnosis.to_string(), "VSD");
+        assert_eq!(far.why.aorta.from, vec![Structure::LV]);
+        assert_eq!(far.why.aorta.override_gap_mm, Some(20.0));
     }
 
     #[test]

@@ -124,6 +124,23 @@ fn reading_of(rim_voxels: usize, thin_share: f64, voxel_mm: f64) -> SeptalContac
     }
 }
 
+/// World positions (mm) of the voxels of either pool touching the other.
+pub fn contact_points(map: &LabelMap, a: Structure, b: Structure) -> Vec<[f64; 3]> {
+    touching_voxels(map, a.label(), b.label())
+        .into_iter()
+        .map(|v| map.voxel_world(v))
+        .collect()
+}
+
+/// The least distance (mm) between two point sets; `None` if one is empty.
+pub fn least_distance(p: &[[f64; 3]], q: &[[f64; 3]]) -> Option<f64> {
+    let d2 = |x: &[f64; 3], y: &[f64; 3]| (0..3).map(|a| (x[a] - y[a]).powi(2)).sum::<f64>();
+    p.iter()
+        .flat_map(|x| q.iter().map(move |y| d2(x, y)))
+        .min_by(f64::total_cmp)
+        .map(f64::sqrt)
+}
+
 /// Voxels of `a` with a face neighbour in `b` and of `b` with one in `a`.
 fn touching_voxels(map: &LabelMap, a: u8, b: u8) -> Vec<usize> {
     let [nx, ny, nz] = map.dims;

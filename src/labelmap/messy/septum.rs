@@ -121,7 +121,7 @@ pub fn cut_septal_opening(
     );
     let septal = |l: u8| l == 0 || l == Structure::Myo.label();
     let s = map.spacing().iter().cloned().fold(f64::INFINITY, f64::min);
-    let touching = touching_points(map, a, b);
+    let touching = crate::diagnose::septum::contact_points(map, a, b);
     let clear = radius_mm + 5.0;
     let middle: Vec<usize> = (0..map.len())
         .filter(|&v| {
@@ -173,23 +173,6 @@ fn dist2(p: [f64; 3], q: [f64; 3]) -> f64 {
 fn unit(p: [f64; 3]) -> Option<[f64; 3]> {
     let n = dist2(p, [0.0; 3]).sqrt();
     (n > 0.0).then(|| p.map(|x| x / n))
-}
-
-/// World positions of the voxels of `a` with a face neighbour in `b`.
-fn touching_points(map: &LabelMap, a: Structure, b: Structure) -> Vec<[f64; 3]> {
-    let [nx, ny, _] = map.dims;
-    let strides = [1, nx, nx * ny];
-    (0..map.len())
-        .filter(|&v| {
-            map.data[v] == a.label()
-                && (0..3).any(|ax| {
-                    let i = (v / strides[ax]) % map.dims[ax];
-                    (i > 0 && map.data[v - strides[ax]] == b.label())
-                        || (i + 1 < map.dims[ax] && map.data[v + strides[ax]] == b.label())
-                })
-        })
-        .map(|v| map.voxel_world(v))
-        .collect()
 }
 
 fn far_from(points: &[[f64; 3]], p: [f64; 3], d: f64) -> bool {
