@@ -421,30 +421,6 @@ pub fn analyse(map: &LabelMap, min_contact_mm2: f64) -> TopologyReport {
         })
     }));
     why.min_contact_mm2 = min_contact_mm2;
-    let mut contact_mm2 = BTreeMap::new();
-    for (a, areas) in area.iter().enumerate() {
-        let row = (0..NL)
-            .filter(|&b| b != a)
-            .map(|b| (label_name(b), areas[b]))
-            .collect();
-        contact_mm2.insert(label_name(a), row);
-    }
-    let voxel_ml = map.voxel_volume() / 1000.0;
-    let components = Structure::ALL
-        .iter()
-        .map(|s| {
-            let sizes = cc.sizes(s.label());
-            let total: usize = sizes.iter().sum();
-            (
-                s.name().to_string(),
-                StructureComponents {
-                    count: sizes.len(),
-                    sizes,
-                    volume_ml: total as f64 * voxel_ml,
-                },
-            )
-        })
-        .collect();
     let diagnosis_label = reading_of(diagnosis, &missing, &uncertain).to_string();
     TopologyReport {
         diagnosis,
@@ -459,9 +435,42 @@ pub fn analyse(map: &LabelMap, min_contact_mm2: f64) -> TopologyReport {
         missing,
         notes,
         why,
-        contact_mm2,
-        components,
+        contact_mm2: contact_table(&area),
+        components: structure_components(&cc, map.voxel_volume() / 1000.0),
     }
+}
+
+/// The contact areas by name, every label against every other.
+fn contact_table(area: &[[f64; NL]; NL]) -> BTreeMap<String, BTreeMap<String, f64>> {
+    area.iter()
+        .enumerate()
+        .map(|(a, areas)| {
+            let row = (0..NL)
+                .filter(|&b| b != a)
+                .map(|b| (label_name(b), areas[b]))
+                .collect();
+            (label_name(a), row)
+        })
+        .collect()
+}
+
+/// Each structure's components and volume.
+fn structure_components(cc: &Components, voxel_ml: f64) -> BTreeMap<String, StructureComponents> {
+    Structure::ALL
+        .iter()
+        .map(|s| {
+            let sizes = cc.sizes(s.label());
+            let total: usize = sizes.iter().sum();
+            (
+                s.name().to_string(),
+                StructureComponents {
+                    count: sizes.len(),
+                    sizes,
+                    volume_ml: total as f64 * voxel_ml,
+                },
+            )
+        })
+        .collect()
 }
 
 /// What the contact rules conclude.
@@ -575,35 +584,9 @@ fn no_override_without_vsd(aorta: &mut ArteryWhy, pulmonary: &mut ArteryWhy) {
     }
 }
 
-/// The diagnosis rules of the module header, on the pairs' contacts.
-fn diagnose_from_contacts(
-    pair: &dyn Fn(Structure, Structure) -> PairWhy,
-    present: &dyn Fn(Structure) -> bool,
-    override_gap: &dyn Fn(Structure, Structure) -> Option<f64>,
-) -> Findings {
-    use Structure::*;
-    let mut defects = Vec::new();
-    let mut notes = Vec::new();
-    for s in Structure::ALL {
-        if !present(s) {
-            notes.push(format!("{} ({}) is absent", s.name(), s.long_name()));
-        }
-    }
-    let mut why = Why {
-        min_contact_depth_mm: MIN_CONTACT_DEPTH_MM,
-        min_origin_share: MIN_ORIGIN_SHARE,
-        vsd: pair(LV, RV),
-        asd: pair(LA, RA),
-        aorta: artery_origins(Ao, pair),
-        pulmonary: artery_origins(PA, pair),
-        ..Why::default()
-    };
-    if !why.vsd.counts {
-        no_override_without_vsd(&mut why.aorta, &mut why.pulmonary);
-    } else {
-        override_over_the_vsd(Ao, &mut why.aorta, override_gap);
-        override_over_the_vsd(PA, &mut why.pulmonary, override_gap);
-    }
+/// The notes on septal rims and on overrides the rules undid; the septal
+/// defects left uncertain.
+fn septal_and_override_notes(why: &Why, notes: &mut Vec<String>) -> Vec<Defect> {
     let mut uncertain = Vec::new();
     for (defect, p, name) in [
         (Defect::VSD, &why.vsd, "LV-RV"),
@@ -645,6 +628,39 @@ fn diagnose_from_contacts(
             ));
         }
     }
+    uncertain
+}
+
+/// The diagnosis rules of the module header, on the pairs' contacts.
+fn diagnose_from_contacts(
+    pair: &dyn Fn(Structure, Structure) -> PairWhy,
+    present: &dyn Fn(Structure) -> bool,
+    override_gap: &dyn Fn(Structure, Structure) -> Option<f64>,
+) -> Findings {
+    use Structure::*;
+    let mut defects = Vec::new();
+    let mut notes = Vec::new();
+    for s in Structure::ALL {
+        if !present(s) {
+            notes.push(format!("{} ({}) is absent", s.name(), s.long_name()));
+        }
+    }
+    let mut why = Why {
+        min_contact_depth_mm: MIN_CONTACT_DEPTH_MM,
+        min_origin_share: MIN_ORIGIN_SHARE,
+        vsd: pair(LV, RV),
+        asd: pair(LA, RA),
+        aorta: artery_origins(Ao, pair),
+        pulmonary: artery_origins(PA, pair),
+        ..Why::default()
+    };
+    if !why.vsd.counts {
+        no_override_without_vsd(&mut why.aorta, &mut why.pulmonary);
+    } else {
+        override_over_the_vsd(Ao, &mut why.aorta, override_gap);
+        override_over_the_vsd(PA, &mut why.pulmonary, override_gap);
+    }
+    let uncertain = septal_and_override_notes(&why, &mut notes);
     if why.vsd.counts {
         defects.push(Defect::VSD);
     }

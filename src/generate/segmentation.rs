@@ -179,13 +179,7 @@ fn mesh_segmentation_conforming(
     report.passed = report.gates.iter().all(|g| g.passed);
     let mut warnings = kept_warnings(&kept, &c);
     warnings.extend(weak_passage_warnings(&c.passage_evidence));
-    warnings.extend(c.uncertain.iter().map(|d| {
-        let pair = if *d == crate::base::anatomy::Defect::ASD { "LA|RA" } else { "LV|RV" };
-        format!(
-            "diagnose cannot decide whether the map has an {d} (see its notes): the passage {pair} is \
-             closed in the fluid; list it among the passages to open it"
-        )
-    }));
+    warnings.extend(uncertain_passage_warnings(&c.uncertain));
     warnings.extend(missing_vessel_warnings(&c.caps));
     let mesh_ml = c.mesh.structure_volumes_ml();
     let structures = Structure::ALL
@@ -293,6 +287,25 @@ fn missing_vessel_warnings(caps: &crate::volume::conforming::caps::CapReport) ->
                  that stops the vessel at the chamber wall; it can be capped on the wall)",
                 v.base_name(),
                 v.structure().name()
+            )
+        })
+        .collect()
+}
+
+/// A warning for each septal defect `diagnose` could not decide on: its
+/// passage is closed.
+fn uncertain_passage_warnings(uncertain: &[crate::base::anatomy::Defect]) -> Vec<String> {
+    uncertain
+        .iter()
+        .map(|d| {
+            let pair = if *d == crate::base::anatomy::Defect::ASD {
+                "LA|RA"
+            } else {
+                "LV|RV"
+            };
+            format!(
+                "diagnose cannot decide whether the map has an {d} (see its notes): the passage {pair} is \
+                 closed in the fluid; list it among the passages to open it"
             )
         })
         .collect()
