@@ -4,13 +4,19 @@
 //! 4-10 mm, breaks of 0-8 mm) and openings of 3-20 mm cut through its
 //! atrial and ventricular septa (`cut_septal_opening`). One line per case:
 //! the reading and the septal rims' evidence.
-//! Usage: septum_corpus MAP [LABELS]
+//! With SPACING_MM, every case is resampled to that grid before it is read.
+//! Usage: septum_corpus MAP [LABELS [SPACING_MM]]
 use chdmesh::base::anatomy::{LabelConvention, Structure};
 use chdmesh::diagnose::{analyse, DEFAULT_MIN_CONTACT_MM2};
 use chdmesh::labelmap::messy::{cut_septal_opening, unlabel_septum};
-use chdmesh::labelmap::{nifti, Crop, LabelMap};
+use chdmesh::labelmap::{nifti, resample, Crop, LabelMap};
 
 fn line(name: &str, m: &LabelMap) {
+    let spacing: Option<f64> = std::env::args()
+        .nth(3)
+        .map(|s| s.parse().expect("SPACING_MM"));
+    let resampled = spacing.map(|s| resample::resample_isotropic(m, s));
+    let m = resampled.as_ref().unwrap_or(m);
     let r = analyse(m, DEFAULT_MIN_CONTACT_MM2);
     let rim = |p: &chdmesh::diagnose::PairWhy| match p.rim {
         Some(x) => format!(
