@@ -54,6 +54,40 @@ fn real_style_diagnose_recovers_the_ground_truth_for_300_seeds_of_every_type() {
     check_300_seeds(CohortOptions::default());
 }
 
+/// The population variation with half the subjects in a clinical label
+/// style: every buildable type, two seeds each, reads exactly.
+#[test]
+fn population_variation_and_clinical_labels_keep_every_buildable_type_exact() {
+    use chdmesh::phantom::real::{ShapeOptions, Variation};
+    use rayon::prelude::*;
+    let types = buildable_types();
+    let failures: Vec<String> = (0..2 * types.len() as u64)
+        .into_par_iter()
+        .filter_map(|seed| {
+            let d = types[seed as usize % types.len()];
+            let plan = SubjectPlan {
+                name: format!("s{seed}"),
+                index: 0,
+                diagnosis: d,
+                split: Split::Train,
+            };
+            let opts = CohortOptions {
+                seed,
+                shape: ShapeOptions {
+                    variation: Variation::Population,
+                    clinical_labels: 0.5,
+                    ..ShapeOptions::default()
+                },
+                ..CohortOptions::default()
+            };
+            let (_, map) = generate_subject(&plan, &opts).unwrap();
+            let r = analyse(&map, DEFAULT_MIN_CONTACT_MM2);
+            (!r.is(&d)).then(|| format!("seed {seed} {d}: diagnosed {}", r.diagnosis_text()))
+        })
+        .collect();
+    assert!(failures.is_empty(), "{}", failures.join("\n"));
+}
+
 fn check_300_seeds(grid: CohortOptions) {
     use rayon::prelude::*;
     use std::sync::Mutex;
