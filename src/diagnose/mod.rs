@@ -597,7 +597,7 @@ fn septal_and_override_notes(why: &Why, notes: &mut Vec<String>) -> Vec<Defect> 
             SeptalContact::Opening => {}
             SeptalContact::Unresolved => notes.push(format!(
                 "the {name} contact ({:.1} mm^2) lies in a septum the map keeps one voxel thick around it \
-                 (thin share {:.2} of {} rim voxels): an unlabelled septum, not a {defect}",
+                 (thin share {:.2} of {} rim voxels): an unlabelled septum, no {defect}",
                 p.contact_mm2, rim.thin_share, rim.rim_voxels
             )),
             SeptalContact::Uncertain => {
