@@ -61,31 +61,43 @@ fn population_variation_and_clinical_labels_keep_every_buildable_type_exact() {
     use chdmesh::phantom::real::{ShapeOptions, Variation};
     use rayon::prelude::*;
     let types = buildable_types();
+    let grid = CohortOptions {
+        shape: ShapeOptions {
+            variation: Variation::Population,
+            clinical_labels: 0.5,
+            ..ShapeOptions::default()
+        },
+        ..CohortOptions::default()
+    };
     let failures: Vec<String> = (0..2 * types.len() as u64)
         .into_par_iter()
         .filter_map(|seed| {
-            let d = types[seed as usize % types.len()];
-            let plan = SubjectPlan {
-                name: format!("s{seed}"),
-                index: 0,
-                diagnosis: d,
-                split: Split::Train,
-            };
-            let opts = CohortOptions {
-                seed,
-                shape: ShapeOptions {
-                    variation: Variation::Population,
-                    clinical_labels: 0.5,
-                    ..ShapeOptions::default()
-                },
-                ..CohortOptions::default()
-            };
-            let (_, map) = generate_subject(&plan, &opts).unwrap();
+            let (d, map) = subject_of_seed(&types, seed, &grid);
             let r = analyse(&map, DEFAULT_MIN_CONTACT_MM2);
             (!r.is(&d)).then(|| format!("seed {seed} {d}: diagnosed {}", r.diagnosis_text()))
         })
         .collect();
     assert!(failures.is_empty(), "{}", failures.join("\n"));
+}
+
+/// The subject of seed `seed` on `grid`: a type of `types` in turn.
+fn subject_of_seed(
+    types: &[Diagnosis],
+    seed: u64,
+    grid: &CohortOptions,
+) -> (Diagnosis, chdmesh::labelmap::LabelMap) {
+    let d = types[seed as usize % types.len()];
+    let plan = SubjectPlan {
+        name: format!("s{seed}"),
+        index: 0,
+        diagnosis: d,
+        split: Split::Train,
+    };
+    let opts = CohortOptions {
+        seed,
+        ..grid.clone()
+    };
+    (d, generate_subject(&plan, &opts).unwrap().1)
 }
 
 fn check_300_seeds(grid: CohortOptions) {
@@ -100,18 +112,7 @@ fn check_300_seeds(grid: CohortOptions) {
     let failures: Vec<String> = (0..300u64)
         .into_par_iter()
         .filter_map(|seed| {
-            let d = types[seed as usize % types.len()];
-            let plan = SubjectPlan {
-                name: format!("s{seed}"),
-                index: 0,
-                diagnosis: d,
-                split: Split::Train,
-            };
-            let opts = CohortOptions {
-                seed,
-                ..grid.clone()
-            };
-            let (_, map) = generate_subject(&plan, &opts).unwrap();
+            let (d, map) = subject_of_seed(&types, seed, &grid);
             let r = analyse(&map, DEFAULT_MIN_CONTACT_MM2);
             margins.lock().unwrap().add(&r);
             let mut bad = Vec::new();

@@ -53,8 +53,10 @@ pub const MIN_ORIGIN_SHARE: f64 = 0.15;
 
 /// An artery overrides the septum only over the VSD it needs: its contact
 /// with the second ventricle must come within this distance (mm) of the
-/// LV-RV contact. In the phantoms' overriding roots (ToF, Taussig-Bing,
-/// narrow and population variation) it comes within 1.2-8.8 mm, in the
+/// LV-RV contact: about the radius of an adult aortic annulus, so that the
+/// second ventricle's part of the orifice borders the VSD. Over the 30
+/// overriding arteries of the default and the population cohorts (seed 0)
+/// it comes within 0.0-11.3 mm (a thin margin on the largest), in the
 /// shipped model's generated VSD+ToF subjects 3.5-4.7 mm; a contact with
 /// an unlabelled RV wall beside a normal root lies elsewhere along it.
 pub const MAX_OVERRIDE_GAP_MM: f64 = 12.0;
@@ -397,14 +399,16 @@ pub fn analyse(map: &LabelMap, min_contact_mm2: f64) -> TopologyReport {
         .into_iter()
         .filter(|&s| extents[s.label() as usize].is_none_or(|e| e.degenerate()))
         .collect();
+    let vsd_points = std::cell::OnceCell::new();
     let Findings {
         diagnosis,
         mut why,
         mut notes,
         uncertain,
     } = diagnose_from_contacts(&pair, &present, &|artery, ventricle| {
-        let vsd = septum::contact_points(map, Structure::LV, Structure::RV);
-        septum::least_distance(&septum::contact_points(map, artery, ventricle), &vsd)
+        let vsd =
+            vsd_points.get_or_init(|| septum::contact_points(map, Structure::LV, Structure::RV));
+        septum::least_distance(&septum::contact_points(map, artery, ventricle), vsd)
     });
     notes.extend(Structure::ALL.into_iter().filter_map(|s| {
         let e = extents[s.label() as usize]?;

@@ -134,9 +134,9 @@ pub fn contact_points(map: &LabelMap, a: Structure, b: Structure) -> Vec<[f64; 3
 
 /// The least distance (mm) between two point sets; `None` if one is empty.
 pub fn least_distance(p: &[[f64; 3]], q: &[[f64; 3]]) -> Option<f64> {
-    let d2 = |x: &[f64; 3], y: &[f64; 3]| (0..3).map(|a| (x[a] - y[a]).powi(2)).sum::<f64>();
+    use crate::base::geom::{norm2, sub};
     p.iter()
-        .flat_map(|x| q.iter().map(move |y| d2(x, y)))
+        .flat_map(|x| q.iter().map(move |y| norm2(sub(*x, *y))))
         .min_by(f64::total_cmp)
         .map(f64::sqrt)
 }

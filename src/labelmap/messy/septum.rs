@@ -11,6 +11,7 @@
 //! and the line is broken within `break_mm` of where the gap was thinnest.
 
 use crate::base::anatomy::Structure;
+use crate::base::geom::{dot, norm, norm2, normalize, sub, PointGrid};
 use crate::labelmap::distance::distance_within;
 use crate::labelmap::LabelMap;
 
@@ -121,14 +122,14 @@ pub fn cut_septal_opening(
     );
     let septal = |l: u8| l == 0 || l == Structure::Myo.label();
     let s = map.spacing().iter().cloned().fold(f64::INFINITY, f64::min);
-    let touching = crate::diagnose::septum::contact_points(map, a, b);
     let clear = radius_mm + 5.0;
+    let touching = PointGrid::new(crate::diagnose::septum::contact_points(map, a, b), clear);
     let middle: Vec<usize> = (0..map.len())
         .filter(|&v| {
             septal(map.data[v])
                 && f64::from(da[v] + db[v]) <= max_gap_mm
                 && f64::from((da[v] - db[v]).abs()) <= s
-                && far_from(&touching, map.voxel_world(v), clear)
+                && !touching.any_within(map.voxel_world(v), clear)
         })
         .collect();
     if middle.is_empty() {
@@ -139,10 +140,10 @@ pub fn cut_septal_opening(
         std::array::from_fn(|ax| m[ax] + p[ax] / middle.len() as f64)
     });
     let site = *middle.iter().min_by(|&&u, &&v| {
-        dist2(map.voxel_world(u), mean).total_cmp(&dist2(map.voxel_world(v), mean))
+        norm2(sub(map.voxel_world(u), mean)).total_cmp(&norm2(sub(map.voxel_world(v), mean)))
     })?;
     let c = map.voxel_world(site);
-    let axis = unit(sub(
+    let axis = normalize(sub(
         nearest(map, b, site, reach)?,
         nearest(map, a, site, reach)?,
     ))?;
@@ -153,30 +154,13 @@ pub fn cut_septal_opening(
             continue;
         }
         let r = sub(map.voxel_world(v), c);
-        let t: f64 = (0..3).map(|ax| r[ax] * axis[ax]).sum();
-        let radial = dist2(r, std::array::from_fn(|ax| t * axis[ax])).sqrt();
+        let t = dot(r, axis);
+        let radial = norm(sub(r, axis.map(|x| t * x)));
         if t.abs() <= half && radial <= radius_mm {
             out.data[v] = if da[v] <= db[v] { a.label() } else { b.label() };
         }
     }
     Some(out)
-}
-
-fn sub(p: [f64; 3], q: [f64; 3]) -> [f64; 3] {
-    std::array::from_fn(|ax| p[ax] - q[ax])
-}
-
-fn dist2(p: [f64; 3], q: [f64; 3]) -> f64 {
-    (0..3).map(|ax| (p[ax] - q[ax]).powi(2)).sum()
-}
-
-fn unit(p: [f64; 3]) -> Option<[f64; 3]> {
-    let n = dist2(p, [0.0; 3]).sqrt();
-    (n > 0.0).then(|| p.map(|x| x / n))
-}
-
-fn far_from(points: &[[f64; 3]], p: [f64; 3], d: f64) -> bool {
-    points.iter().all(|&q| dist2(p, q) > d * d)
 }
 
 /// The voxel centre of `s` nearest to voxel `at`'s within `reach` mm.
@@ -201,7 +185,7 @@ fn nearest(map: &LabelMap, s: Structure, at: usize, reach: f64) -> Option<[f64; 
                 let v = map.index(q[0] as usize, q[1] as usize, q[2] as usize);
                 if map.data[v] == s.label() {
                     let w = map.voxel_world(v);
-                    let d = dist2(w, p);
+                    let d = norm2(sub(w, p));
                     if best.is_none_or(|(b, _)| d < b) {
                         best = Some((d, w));
                     }
