@@ -14,6 +14,7 @@ use chdmesh::diagnose::{analyse, TopologyReport, DEFAULT_MIN_CONTACT_MM2};
 use chdmesh::labelmap::dataset::Split;
 use chdmesh::labelmap::messy::{cut_septal_opening, unlabel_septum};
 use chdmesh::labelmap::{nifti, Crop, LabelMap};
+use chdmesh::model::contacts::subject_contacts;
 use chdmesh::phantom::{generate_subject, CohortOptions, SubjectPlan};
 
 use crate::util::{real_arg, real_map};
@@ -106,6 +107,62 @@ fn normal_phantoms_with_unlabelled_septa_read_normal() {
             );
         }
     }
+}
+
+/// The training's contact classes: an unlabelled septum and an artery's
+/// contact with a ventricle it does not leave are in neither class (a
+/// Normal template must not learn an ASD or an override from them), while
+/// an opening cut through the septum is a contact the type has.
+#[test]
+fn the_training_contact_classes_leave_unlabelled_septa_out() {
+    use Structure::*;
+    let plan = SubjectPlan {
+        name: "s0".into(),
+        index: 0,
+        diagnosis: Diagnosis::NORMAL,
+        split: Split::Train,
+    };
+    let (_, map) = generate_subject(&plan, &CohortOptions::default()).unwrap();
+    let class = |m: &LabelMap, a: Structure, b: Structure| {
+        let c = subject_contacts(m);
+        let (i, j) = (a.index(), b.index());
+        (
+            c.separated[i][j],
+            c.touching[i][j],
+            c.separated[j][i],
+            c.touching[j][i],
+        )
+    };
+    assert_eq!(
+        class(&map, LA, RA),
+        (1.0, 0.0, 1.0, 0.0),
+        "walls labelled: separated"
+    );
+    let styled = unlabelled(&map, 10.0, 2.5);
+    assert!(read(&styled).contact(LA, RA) >= DEFAULT_MIN_CONTACT_MM2);
+    assert!(read(&styled).contact(Ao, RV) >= DEFAULT_MIN_CONTACT_MM2);
+    assert_eq!(
+        class(&styled, LA, RA),
+        (0.0, 0.0, 0.0, 0.0),
+        "unlabelled atrial septum"
+    );
+    assert_eq!(
+        class(&styled, Ao, RV),
+        (0.0, 0.0, 0.0, 0.0),
+        "RV wall at the aortic root"
+    );
+    assert_eq!(
+        class(&styled, LA, LV).1,
+        1.0,
+        "an atrium still touches its ventricle"
+    );
+    let cut = cut_septal_opening(&map, LA, RA, 4.0, 12.0).unwrap();
+    assert!(
+        read(&cut).is(&"ASD".parse().unwrap()),
+        "{}",
+        read(&cut).diagnosis_text()
+    );
+    assert_eq!(class(&cut, LA, RA), (0.0, 1.0, 0.0, 1.0), "an ASD touches");
 }
 
 #[test]

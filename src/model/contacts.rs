@@ -28,6 +28,13 @@
 //!   `(1 - mean of the CONTACT_TOP_K largest P_ab)^2` (both orders
 //!   averaged): somewhere the two pools do meet.
 //!
+//! A contact the diagnosis does not read as part of the type is in
+//! neither class ([`labelling_contacts`]): a septum the map leaves
+//! unlabelled (clinical label sets paint the atrial septum and the RV wall
+//! at the aortic root into the pools) and an artery's contact with a
+//! ventricle it does not leave. Otherwise a normal heart in a clinical
+//! label style would teach the Normal template an ASD or an override.
+//!
 //! With `TouchingPairs::Varying` (the small presets' default) the touching
 //! mean is only over [`varying_pairs`]: spread over every touching pair, the
 //! ASD's LA-RA was a seventh of a small term and the ASD types' templates
@@ -40,7 +47,9 @@
 use tch::{Kind, Tensor};
 
 use crate::base::anatomy::Structure;
-use crate::diagnose::{contact_areas, DEFAULT_MIN_CONTACT_MM2};
+use crate::diagnose::{
+    analyse, contact_areas, SeptalContact, TopologyReport, DEFAULT_MIN_CONTACT_MM2,
+};
 use crate::labelmap::LabelMap;
 use crate::model::network::Sdf4chd;
 
@@ -84,7 +93,37 @@ pub fn subject_contacts(map: &LabelMap) -> ContactMasks {
             };
         }
     }
+    for (a, b) in labelling_contacts(&analyse(map, DEFAULT_MIN_CONTACT_MM2)) {
+        let (i, j) = (a.index(), b.index());
+        for (x, y) in [(i, j), (j, i)] {
+            m.separated[x][y] = 0.0;
+            m.touching[x][y] = 0.0;
+        }
+    }
     m
+}
+
+/// The pools that touch by the labelling rather than by the anatomy: a
+/// septal contact `diagnose` reads as an unresolved or uncertain septum,
+/// and a great artery's contact with a ventricle that is not its origin.
+pub fn labelling_contacts(r: &TopologyReport) -> Vec<(Structure, Structure)> {
+    use Structure::*;
+    let septal = [(LV, RV, &r.why.vsd), (LA, RA, &r.why.asd)]
+        .into_iter()
+        .filter(|(_, _, p)| {
+            p.rim
+                .is_some_and(|rim| rim.reading != SeptalContact::Opening)
+        })
+        .map(|(a, b, _)| (a, b));
+    let arterial = [(Ao, &r.why.aorta), (PA, &r.why.pulmonary)]
+        .into_iter()
+        .flat_map(|(artery, w)| {
+            [(LV, w.lv), (RV, w.rv)]
+                .into_iter()
+                .filter(|(v, p)| p.contact_mm2 > 0.0 && !w.from.contains(v))
+                .map(move |(v, _)| (artery, v))
+        });
+    septal.chain(arterial).collect()
 }
 
 /// The pairs that touch in some subject and are separated in another: the
