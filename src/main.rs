@@ -6,7 +6,10 @@ fn main() -> ExitCode {
     match chdmesh::cli::run() {
         Ok(code) => code,
         Err(e) => {
-            eprintln!("chdmesh: error: {e:#}");
+            eprintln!(
+                "chdmesh: error: {}",
+                chdmesh::cli::with_flags(&format!("{e:#}"))
+            );
             ExitCode::from(1)
         }
     }

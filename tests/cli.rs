@@ -415,7 +415,7 @@ fn out_of_range_options_are_usage_errors_before_any_work() {
         ..Default::default()
     };
     let e = chdmesh::mesh::rasterize::grid_around(&mesh, 0.01, 0.0).unwrap_err();
-    assert!(e.to_string().contains("--raster-spacing"), "{e}");
+    assert!(e.to_string().contains("`raster_spacing_mm`"), "{e}");
     assert!(chdmesh::mesh::rasterize::grid_around(&mesh, 1.25, 3.0).is_ok());
 }
 

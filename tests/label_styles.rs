@@ -13,8 +13,9 @@ use chdmesh::base::anatomy::{Diagnosis, LabelConvention, Reading, Structure};
 use chdmesh::diagnose::{analyse, TopologyReport, DEFAULT_MIN_CONTACT_MM2};
 use chdmesh::labelmap::dataset::Split;
 use chdmesh::labelmap::messy::{cut_septal_opening, unlabel_septum};
-use chdmesh::labelmap::{nifti, Crop, LabelMap};
+use chdmesh::labelmap::{nifti, resample, Crop, LabelMap};
 use chdmesh::model::contacts::subject_contacts;
+use chdmesh::phantom::real::BaseChoice;
 use chdmesh::phantom::{generate_subject, CohortOptions, SubjectPlan};
 
 use crate::util::{real_arg, real_map};
@@ -163,6 +164,46 @@ fn the_training_contact_classes_leave_unlabelled_septa_out() {
         read(&cut).diagnosis_text()
     );
     assert_eq!(class(&cut, LA, RA), (0.0, 1.0, 0.0, 1.0), "an ASD touches");
+}
+
+/// A user's own normal segmentation in a clinical label style serves as a
+/// phantom base: read on its own grid (where the unlabelled septum shows as
+/// such; at the base's 1.25 mm it would read as an ASD) it is Normal, its
+/// septa are restored, and the subjects built on it read as their types.
+#[test]
+fn a_base_in_a_clinical_label_style_builds_subjects_of_their_type() {
+    let Some(map) = real_map() else { return };
+    let styled = unlabelled(&cropped(map), 10.0, 2.5);
+    assert!(read(&styled).contact(Structure::LA, Structure::RA) >= DEFAULT_MIN_CONTACT_MM2);
+    let coarse = read(&resample::resample_isotropic(&styled, 1.25));
+    assert!(
+        !coarse.is(&Diagnosis::NORMAL),
+        "{}",
+        coarse.diagnosis_text()
+    );
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("clinical_base.nii.gz");
+    nifti::write_label_map(&file, &styled, LabelConvention::ImageChd).unwrap();
+    let opts = CohortOptions {
+        bases: vec![BaseChoice::File(file, LabelConvention::ImageChd)],
+        ..CohortOptions::default()
+    };
+    for (index, name) in ["Normal", "ASD"].into_iter().enumerate() {
+        let d: Diagnosis = name.parse().unwrap();
+        let plan = SubjectPlan {
+            name: format!("s{index}"),
+            index,
+            diagnosis: d,
+            split: Split::Train,
+        };
+        let (_, subject) = generate_subject(&plan, &opts).unwrap();
+        let r = read(&subject);
+        assert!(
+            r.is(&d),
+            "{name} built on the clinical base reads {}",
+            r.diagnosis_text()
+        );
+    }
 }
 
 #[test]

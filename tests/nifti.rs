@@ -479,7 +479,7 @@ fn values_outside_the_convention_are_listed_once() {
             "imagechd",
             "9 (2 voxels)",
             "12 (1 voxel)",
-            "--labels",
+            "`labels`",
         ],
     );
     assert!(
@@ -498,7 +498,7 @@ fn values_outside_the_convention_are_listed_once() {
             "205 Myo",
             "3 (1 voxel)",
             "1 (1 voxel)",
-            "--labels imagechd or --labels mmwhs",
+            "`labels` imagechd or `labels` mmwhs",
         ],
     );
 
@@ -1011,7 +1011,7 @@ fn real_map_round_trips_through_another_convention() {
         .unwrap_err()
         .to_string();
     assert!(
-        err.contains("wh.nii.gz") && err.contains("--labels imagechd or --labels mmwhs"),
+        err.contains("wh.nii.gz") && err.contains("`labels` imagechd or `labels` mmwhs"),
         "{err}"
     );
 }

@@ -75,6 +75,7 @@ const FLAGS: &[(&str, &str)] = &[
     ("gmsh", "--gmsh"),
     ("fibres", "--fibres"),
     ("opencarp", "--opencarp"),
+    ("raster_spacing_mm", "--raster-spacing"),
 ];
 
 fn flag(option: &str) -> String {
@@ -82,6 +83,38 @@ fn flag(option: &str) -> String {
         || format!("--{}", option.replace('_', "-")),
         |f| f.1.to_string(),
     )
+}
+
+/// A library message as the command line says it: the library names an
+/// option as `name` (its options field or sweep key), the command line by
+/// its flag.
+pub fn with_flags(message: &str) -> String {
+    let mut out = String::with_capacity(message.len());
+    let mut rest = message;
+    while let Some(start) = rest.find('`') {
+        let (before, tail) = rest.split_at(start);
+        out.push_str(before);
+        let name_end = tail[1..].find('`').map(|e| e + 1);
+        match name_end.filter(|&e| is_option_name(&tail[1..e])) {
+            Some(e) => {
+                out.push_str(&flag(&tail[1..e]));
+                rest = &tail[e + 1..];
+            }
+            None => {
+                out.push('`');
+                rest = &tail[1..];
+            }
+        }
+    }
+    out.push_str(rest);
+    out
+}
+
+/// A snake_case identifier, as option fields and sweep keys are.
+fn is_option_name(s: &str) -> bool {
+    s.starts_with(|c: char| c.is_ascii_lowercase())
+        && s.chars()
+            .all(|c| c.is_ascii_lowercase() || c.is_ascii_digit() || c == '_')
 }
 
 /// A library error as the command line says it: an option's or export's
@@ -109,5 +142,23 @@ pub fn in_flags(e: crate::Error) -> anyhow::Error {
             flag(export)
         ),
         e => e.into(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::with_flags;
+
+    #[test]
+    fn option_names_become_flags_and_other_quotes_stay() {
+        assert_eq!(
+            with_flags("lower `smooth_mm` or `raster_spacing_mm`; `n` and `fov_mm`"),
+            "lower --smooth-mm or --raster-spacing; --n and --fov-mm"
+        );
+        assert_eq!(
+            with_flags("`a.nii.gz` and `Foo`, `open"),
+            "`a.nii.gz` and `Foo`, `open"
+        );
+        assert_eq!(with_flags("`labels` imagechd"), "--labels imagechd");
     }
 }

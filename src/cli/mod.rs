@@ -46,7 +46,7 @@ const PIPE_CLOSED_STATUS: u8 = 141;
 mod args;
 mod commands;
 
-pub use args::{in_flags, LabelsArg};
+pub use args::{in_flags, with_flags, LabelsArg};
 use commands::{
     cohort, diagnose, eval, generate, labelmap, mesh, phantom, preview, sample, synth, train,
     validate,

@@ -505,7 +505,7 @@ pub fn push_template(
     if let Some(mesh) = &template.conforming {
         if retetrahedralize {
             return Err(Error::Invalid(
-                "--retetrahedralize applies to per-structure templates (the conforming mesh is pushed whole)".into(),
+                "`retetrahedralize` applies to per-structure templates (the conforming mesh is pushed whole)".into(),
             ));
         }
         return push_conforming(model, template, mesh, code, opts.cap_planes);
@@ -767,7 +767,7 @@ fn judge(
         inverted = v.quality_after.non_positive_volumes;
     }
     if opts.reject_inverted && inverted > 0 {
-        failures.push(format!("{inverted} inverted tets (--reject-inverted)"));
+        failures.push(format!("{inverted} inverted tets (`reject_inverted`)"));
     }
     Judged {
         failures,

@@ -1035,11 +1035,11 @@ fn convention_hint(current: LabelConvention, present: &[i64]) -> String {
         .map(|c| c.name())
         .collect();
     if fits.is_empty() {
-        "no known convention (--labels imagechd, mmwhs or mmwhs-raw) holds all of the file's values: \
+        "no known convention (`labels` imagechd, mmwhs or mmwhs-raw) holds all of the file's values: \
          is this a label map of the seven whole-heart structures?"
             .into()
     } else {
-        let opts: Vec<String> = fits.iter().map(|c| format!("--labels {c}")).collect();
+        let opts: Vec<String> = fits.iter().map(|c| format!("`labels` {c}")).collect();
         format!(
             "the file's values fit {}; pass that option if it is the file's convention",
             opts.join(" or ")

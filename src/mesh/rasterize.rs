@@ -169,10 +169,6 @@ pub fn grid_around(
         affine[(a, a)] = spacing_mm;
         affine[(a, 3)] = start;
     }
-    crate::labelmap::check_grid(
-        dims,
-        "the rasterised label map",
-        "--raster-spacing (raster_spacing_mm)",
-    )?;
+    crate::labelmap::check_grid(dims, "the rasterised label map", "`raster_spacing_mm`")?;
     Ok((dims, affine))
 }

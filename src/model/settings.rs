@@ -212,7 +212,7 @@ impl TrainSettings {
             .is_none_or(|n| n > MAX_POINTS_PER_STEP)
         {
             return Err(Error::Invalid(format!(
-                "batch x points must be at most {MAX_POINTS_PER_STEP} (got {} x {}): lower --batch or --points",
+                "batch x points must be at most {MAX_POINTS_PER_STEP} (got {} x {}): lower `batch` or `points`",
                 self.batch, self.points
             )));
         }

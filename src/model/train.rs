@@ -584,7 +584,7 @@ fn check_output(opts: &TrainOptions) -> Result<bool> {
     let has_model = opts.out.join(checkpoint::CONFIG_FILE).is_file();
     if has_model && !opts.resume {
         return Err(Error::Invalid(format!(
-            "{} already holds a model: pass resume (--resume) to continue it, or choose another output",
+            "{} already holds a model: pass `resume` to continue it, or choose another output",
             opts.out.display()
         )));
     }
@@ -723,7 +723,7 @@ fn resume_state(opts: &TrainOptions, config: &ModelConfig) -> Result<State> {
     if c.init_from != config.init_from {
         return Err(Error::format(
             &at,
-            "the checkpoint was initialised from another model than --init-from names",
+            "the checkpoint was initialised from another model than `init_from` names",
         ));
     }
     if c.train != opts.train {

@@ -181,7 +181,7 @@ pub fn plan_cohort(n: usize) -> Result<Vec<SubjectPlan>> {
 pub fn plan_mix(mix: &[(Diagnosis, usize)], n: usize) -> Result<Vec<SubjectPlan>> {
     if n == 0 {
         return Err(Error::Invalid(
-            "a cohort needs at least one subject (--n)".into(),
+            "a cohort needs at least one subject (`n`)".into(),
         ));
     }
     for (d, _) in mix {

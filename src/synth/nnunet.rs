@@ -130,7 +130,7 @@ pub fn pad_to_fov(map: &LabelMap, fov_mm: f64) -> Result<LabelMap> {
     let n: usize = dims.iter().product();
     if n > super::MAX_VOXELS {
         return Err(Error::Invalid(format!(
-            "a field of view of {fov_mm} mm at {spacing:?} mm needs the grid {dims:?} ({n} voxels, at most {}): lower --fov-mm",
+            "a field of view of {fov_mm} mm at {spacing:?} mm needs the grid {dims:?} ({n} voxels, at most {}): lower `fov_mm`",
             super::MAX_VOXELS
         )));
     }

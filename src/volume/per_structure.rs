@@ -172,8 +172,8 @@ pub fn check_mesh_budget(map: &LabelMap, edge_mm: f64, smooth_mm: f64) -> Result
     let widest = h.iter().map(|&h| smooth_mm / h).fold(0.0, f64::max);
     if widest > MAX_BLUR_SIGMA_VOXELS {
         return Err(Error::Invalid(format!(
-            "--smooth-mm {smooth_mm} is {widest:.0} voxels of {:?} mm, more than \
-             {MAX_BLUR_SIGMA_VOXELS}: check the voxel spacing (pixdim) or lower --smooth-mm",
+            "`smooth_mm` {smooth_mm} is {widest:.0} voxels of {:?} mm, more than \
+             {MAX_BLUR_SIGMA_VOXELS}: check the voxel spacing (pixdim) or lower `smooth_mm`",
             h
         )));
     }

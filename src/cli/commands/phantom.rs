@@ -49,15 +49,15 @@ pub(crate) struct PhantomArgs {
     /// Where the real style cuts a VSD.
     #[arg(long, value_enum, default_value_t = phantom::real::VsdSite::default())]
     vsd_site: phantom::real::VsdSite,
-    /// How widely the real style varies the heart: narrow (every volume within 10 %
-    /// of the base's, the shipped model's cohort) or population (size and
-    /// proportions spread as in adults; references in src/phantom/real/population.rs).
-    #[arg(long, value_enum, default_value_t = phantom::real::Variation::default())]
+    /// How widely the real style varies the heart: population (size and proportions
+    /// spread as in adults; references in src/phantom/real/population.rs; the shipped
+    /// model's cohort) or narrow (every volume within 10 % of the base's).
+    #[arg(long, value_enum, default_value_t = phantom::real::COHORT_VARIATION)]
     variation: phantom::real::Variation,
     /// Share of the real style's subjects labelled as clinical label sets (MM-WHS) do:
     /// no atrial septum (unless the type has an ASD) and no RV wall beside the aortic
-    /// root, the pools painted into contact.
-    #[arg(long, default_value_t = 0.0)]
+    /// root, the pools painted into contact (0 for none).
+    #[arg(long, default_value_t = phantom::real::COHORT_CLINICAL_LABELS)]
     clinical_labels: f64,
     /// Strength of the real style's random deformations (1: the training cohort's
     /// range; 2 or more: strong deformations, for judging how a model generalises).

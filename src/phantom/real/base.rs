@@ -7,7 +7,7 @@ use std::sync::OnceLock;
 
 use nalgebra::Vector3;
 
-use crate::base::anatomy::{Diagnosis, LabelConvention, Structure};
+use crate::base::anatomy::{Diagnosis, LabelConvention, Reading, Structure};
 use crate::base::error::{Error, Result};
 use crate::diagnose;
 use crate::labelmap::{nifti, resample, Crop, LabelMap};
@@ -89,9 +89,16 @@ pub fn from_file(path: &Path, convention: LabelConvention) -> Result<Base> {
 pub const BASE_SPACING_MM: f64 = 1.25;
 
 impl Base {
-    /// Resamples to [`BASE_SPACING_MM`], checks that the map is a normal
-    /// heart with all seven structures, crops it, separates the blood pools
-    /// the normal design keeps apart and computes the distance fields.
+    /// Checks that the map is a normal heart with all seven structures,
+    /// resamples it to [`BASE_SPACING_MM`], crops it, separates the blood
+    /// pools the normal design keeps apart and computes the distance fields.
+    ///
+    /// The map is diagnosed on its own grid: a clinical label set's
+    /// unlabelled septum shows as such only there (resampling erases the
+    /// one-voxel line between the pools, and the contact then reads as a
+    /// defect). A septal defect that reading leaves uncertain is closed
+    /// with the other contacts a normal heart does not have, with a
+    /// warning.
     pub fn prepare(map: LabelMap, path: &Path) -> Result<Base> {
         let fail = |why: String| Err(Error::format(path, why));
         let missing: Vec<&str> = Structure::ALL
@@ -105,6 +112,15 @@ impl Base {
                 missing.join(", ")
             ));
         }
+        let reading = diagnose::read_heart(&map);
+        match &reading {
+            Reading::Heart(d) if *d == Diagnosis::NORMAL => {}
+            Reading::Uncertain(d, _) if *d == Diagnosis::NORMAL => eprintln!(
+                "warning: {}: the base reads as {reading}; its septa are closed as a normal heart's",
+                path.display()
+            ),
+            _ => return fail(format!("a base anatomy must be a normal heart; it reads as {reading}")),
+        }
         let map = if is_base_grid(&map) {
             map
         } else {
@@ -115,13 +131,14 @@ impl Base {
         let mut map = crop.extract(&map);
         let voxel_ml = map.voxel_volume() / 1000.0;
         let volumes_ml = Structure::ALL.map(|s| map.count(s) as f64 * voxel_ml);
+        super::super::clean_contacts(&mut map, &super::surgery::normal_contacts());
         let reading = diagnose::read_heart(&map);
         if !reading.is(&Diagnosis::NORMAL) {
             return fail(format!(
-                "a base anatomy must be a normal heart; at {BASE_SPACING_MM} mm it reads as {reading}"
+                "a base anatomy must be a normal heart; at {BASE_SPACING_MM} mm, with the contacts a \
+                 normal heart does not have separated, it reads as {reading}"
             ));
         }
-        super::super::clean_contacts(&mut map, &super::surgery::normal_contacts());
         let sdf = crate::labelmap::distance::signed_distances(&map);
         let union = super::voxels::signed_distance_of(&map, |l| l != 0);
         let centre = foreground_centre(&map);

@@ -52,12 +52,12 @@ pub fn check_grid(dims: [usize; 3], spacing: f64) -> Result<()> {
     let edge = dims.iter().min().copied().unwrap_or(0) as f64 * spacing;
     if edge < MIN_GRID_MM {
         return Err(Error::Invalid(format!(
-            "a real-style phantom needs a grid at least {MIN_GRID_MM} mm across (--size x --spacing); {dims:?} voxels of {spacing} mm are {edge} mm (use --style ellipsoid for small grids)"
+            "a real-style phantom needs a grid at least {MIN_GRID_MM} mm across (`size` x `spacing`); {dims:?} voxels of {spacing} mm are {edge} mm (use `style` ellipsoid for small grids)"
         )));
     }
     if spacing > MAX_SPACING_MM {
         return Err(Error::Invalid(format!(
-            "a real-style phantom needs voxels of at most {MAX_SPACING_MM} mm (--spacing {spacing}); its septal defects would not show"
+            "a real-style phantom needs voxels of at most {MAX_SPACING_MM} mm (`spacing` {spacing}); its septal defects would not show"
         )));
     }
     Ok(())
@@ -224,12 +224,18 @@ impl Draw {
 /// Largest [`ShapeOptions::deformation`].
 pub const MAX_DEFORMATION: f64 = 5.0;
 
+/// The shipped model's training cohort (`chdmesh phantom`'s defaults): the
+/// population's spread, a quarter of the subjects in a clinical label style.
+pub const COHORT_VARIATION: Variation = Variation::Population;
+/// See [`COHORT_VARIATION`].
+pub const COHORT_CLINICAL_LABELS: f64 = 0.25;
+
 /// How widely the real style varies the base heart.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, clap::ValueEnum)]
 #[serde(rename_all = "lowercase")]
 pub enum Variation {
-    /// Every structure's volume within 10 % of the base's (the shipped
-    /// model's training cohort).
+    /// Every structure's volume within 10 % of the base's (the library's
+    /// default, which the tests' small cohorts use).
     #[default]
     Narrow,
     /// Size and proportions spread as in a population of adults
