@@ -115,6 +115,22 @@ fn unknown_type_names_are_rejected_with_the_cause() {
     assert_clean_failure(&out, &["ToF+XYZ", "unknown defect 'XYZ'"]);
     let out = chdmesh(&["diagnose", f.to_str().unwrap(), "--labels", "mmwhz"]);
     assert_clean_failure(&out, &["mmwhz", "unknown label convention"]);
+    // The library names the option `labels`; the command line its flag.
+    let raw = RawNifti::new(
+        [3, 1, 1],
+        4,
+        [0i16, 205, 850]
+            .iter()
+            .flat_map(|v| v.to_le_bytes())
+            .collect(),
+        false,
+    )
+    .write(dir.path(), "raw.nii");
+    let out = chdmesh(&["diagnose", raw.to_str().unwrap()]);
+    assert_clean_failure(
+        &out,
+        &["raw.nii", "the file's values fit --labels mmwhs-raw"],
+    );
 }
 
 #[test]

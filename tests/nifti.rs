@@ -508,7 +508,7 @@ fn values_outside_the_convention_are_listed_once() {
     assert_fails(
         nifti::read_label_map(&path, LabelConvention::ImageChd),
         &path,
-        &["--labels mmwhs-raw"],
+        &["`labels` mmwhs-raw"],
     );
 
     // An intensity image: many values, no convention fits.
