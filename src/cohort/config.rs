@@ -171,6 +171,10 @@ pub struct Gates {
     pub max_complex_crossings: usize,
     /// The rasterised label map must be diagnosed as the requested type.
     pub require_diagnosis: bool,
+    /// Largest genus of the myocardium's surface (0: a wall without holes;
+    /// unset: reported only). A perforated wall leaks in a solid or EP
+    /// model and is no anatomy.
+    pub max_myocardium_genus: Option<u32>,
 }
 
 fn default_code() -> String {

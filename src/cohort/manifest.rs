@@ -166,7 +166,14 @@ impl ManifestRow {
         }
     }
 
+    /// The genus of the myocardium's surface, when measured.
+    fn myocardium_genus(&self) -> Option<u32> {
+        let myo = crate::base::anatomy::Structure::Myo.name();
+        self.structures.iter().find(|s| s.name == myo)?.genus
+    }
+
     fn apply_gates(&mut self, g: &Gates) {
+        let myocardium_genus = self.myocardium_genus();
         let mut fail = |why: String| self.failures.push(why);
         if self.max_pairs_within > g.max_intersecting_pairs_within {
             fail(format!(
@@ -208,6 +215,15 @@ impl ManifestRow {
                 "{} inverted pushed tets (gate {max})",
                 self.inverted_tets
             ));
+        }
+        if let Some(max) = g.max_myocardium_genus {
+            match myocardium_genus {
+                Some(genus) if genus <= max => {}
+                Some(genus) => fail(format!(
+                    "myocardium of genus {genus}: a wall with holes (gate {max})"
+                )),
+                None => fail(format!("no myocardium genus measured (gate {max})")),
+            }
         }
         if g.require_diagnosis && !self.diagnosis_matches {
             fail(format!(
@@ -412,4 +428,43 @@ pub fn report_markdown(m: &Manifest) -> String {
         type_table(&m.rows),
         intersected_faces_table(&m.rows)
     )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn row_with_myocardium_genus(genus: Option<u32>) -> ManifestRow {
+        let mut row = ManifestRow::failed("s", &Diagnosis::NORMAL, 0, "");
+        row.failures.clear();
+        row.diagnosis_matches = true;
+        row.structures = vec![StructureFaces {
+            name: "Myo".into(),
+            faces: 10,
+            intersected_faces: 0,
+            genus,
+        }];
+        row
+    }
+
+    #[test]
+    fn the_genus_gate_fails_a_wall_with_holes_and_only_when_set() {
+        let gate = Gates {
+            max_myocardium_genus: Some(0),
+            ..Gates::default()
+        };
+        for (genus, gates, passes) in [
+            (Some(0), &gate, true),
+            (Some(19), &gate, false),
+            (None, &gate, false),
+            (Some(19), &Gates::default(), true),
+        ] {
+            let mut row = row_with_myocardium_genus(genus);
+            row.apply_gates(gates);
+            assert_eq!(row.passed, passes, "{genus:?}: {:?}", row.failures);
+        }
+        let mut row = row_with_myocardium_genus(Some(19));
+        row.apply_gates(&gate);
+        assert!(row.failures[0].contains("genus 19"), "{:?}", row.failures);
+    }
 }
