@@ -365,3 +365,37 @@ fn fit_with_mesh_writes_the_patients_mesh_in_its_frame() {
         record["placement"]
     );
 }
+
+/// `training-span` codes keep the training codes' correlations: each lies
+/// in the affine span of the training codes (the mean plus a combination
+/// of their deviations), is reproducible by seed and index, and varies
+/// with the index; `training-stats` codes leave that span.
+#[test]
+fn training_span_codes_lie_in_the_training_codes_span() {
+    use chdmesh::generate::{flow, CodeSource};
+    use tch::Kind;
+    let m = chdmesh::model::checkpoint::load(Path::new(MODEL)).unwrap();
+    let n = m.z_s.size()[0];
+    let flat = m.z_s.detach().view([n, -1]);
+    let mean = flat.mean_dim(0, true, Kind::Float);
+    let dev = (&flat - &mean).transpose(0, 1).to_kind(Kind::Double); // [numel, n]
+                                                                     // The part of `code - mean` outside the deviations' span, relative.
+    let off_span = |source: &CodeSource, index: usize| {
+        let c = flow::shape_code(&m, source, 7, index)
+            .unwrap()
+            .view([1, -1]);
+        let d = (&c - &mean).transpose(0, 1).to_kind(Kind::Double);
+        let coef = dev.linalg_lstsq(&d, None::<f64>, "gelsd").0;
+        let residual = &d - dev.matmul(&coef);
+        residual.norm().double_value(&[]) / d.norm().double_value(&[])
+    };
+    let span = CodeSource::TrainingSpan { sigma: 1.0 };
+    for i in 0..3 {
+        let r = off_span(&span, i);
+        assert!(r < 1e-4, "code {i}: {r} of it outside the span");
+    }
+    assert!(off_span(&CodeSource::TrainingStats { sigma: 1.0 }, 0) > 0.1);
+    let code = |i| flow::shape_code(&m, &span, 7, i).unwrap();
+    assert!(code(0).equal(&code(0)));
+    assert!(!code(0).equal(&code(1)));
+}

@@ -46,7 +46,7 @@ pub struct SweepConfig {
     /// (whatever its type, shard or thread).
     #[serde(default)]
     pub seed: u64,
-    /// `training-stats`, `prior`, `subject:NAME` or `file:CODES.safetensors`.
+    /// `training-stats`, `training-span`, `prior`, `subject:NAME` or `file:CODES.safetensors`.
     #[serde(default = "default_code")]
     pub code: String,
     #[serde(default = "one")]
@@ -288,11 +288,10 @@ impl SweepConfig {
     }
 
     pub fn code_source(&self) -> CodeSource {
-        match self.code.parse::<CodeSource>().expect("checked at load") {
-            CodeSource::TrainingStats { .. } => CodeSource::TrainingStats { sigma: self.sigma },
-            CodeSource::Prior { .. } => CodeSource::Prior { sigma: self.sigma },
-            c => c,
-        }
+        self.code
+            .parse::<CodeSource>()
+            .expect("checked at load")
+            .with_sigma(self.sigma)
     }
 
     /// The generation options of every subject, with `run_key` set to

@@ -17,6 +17,13 @@
 //! - `training-stats` (default, as the reference samples): each of the
 //!   27 x 4^3 code elements drawn from N(mean, std^2) of that element over
 //!   the training subjects' codes, times `sigma` around the mean.
+//! - `training-span`: a Gaussian with the training codes' sample
+//!   covariance, in their span: the mean plus `sigma` times a random
+//!   combination `sum_k a_k (z_k - mean) / sqrt(n - 1)`, `a_k ~ N(0, 1)`.
+//!   The elements keep their correlations, so a code varies the heart the
+//!   way the training subjects do (its size and proportions); independent
+//!   elements (`training-stats`) average those out after the grid's
+//!   instance normalisation, and give hearts about as alike as the mean's.
 //! - `prior`: N(0, sigma^2) per element. Every grid is instance-normalised
 //!   before use, so the scale sigma does not change the shape: all prior
 //!   draws are equally "typical", whatever sigma.
@@ -55,6 +62,8 @@ pub fn check_sigma(sigma: f64) -> Result<()> {
 pub enum CodeSource {
     /// Per-element mean and standard deviation of the training codes.
     TrainingStats { sigma: f64 },
+    /// The training codes' mean and sample covariance (in their span).
+    TrainingSpan { sigma: f64 },
     /// N(0, sigma^2) per element.
     Prior { sigma: f64 },
     /// The code of a training subject (by name).
@@ -67,10 +76,27 @@ impl CodeSource {
     pub fn describe(&self) -> String {
         match self {
             CodeSource::TrainingStats { sigma } => format!("training-stats (sigma {sigma})"),
+            CodeSource::TrainingSpan { sigma } => format!("training-span (sigma {sigma})"),
             CodeSource::Prior { sigma } => format!("prior N(0, {sigma}^2)"),
             CodeSource::Subject(s) => format!("subject:{s}"),
             CodeSource::File(p) => format!("file:{}", p.display()),
         }
+    }
+
+    /// The sampled sources with their spread set to `sigma`; a training
+    /// subject's or a file's code as it is.
+    pub fn with_sigma(self, sigma: f64) -> CodeSource {
+        match self {
+            CodeSource::TrainingStats { .. } => CodeSource::TrainingStats { sigma },
+            CodeSource::TrainingSpan { .. } => CodeSource::TrainingSpan { sigma },
+            CodeSource::Prior { .. } => CodeSource::Prior { sigma },
+            c => c,
+        }
+    }
+
+    /// Whether codes are drawn at random (not a subject's or a file's).
+    pub fn is_sampled(&self) -> bool {
+        !matches!(self, CodeSource::Subject(_) | CodeSource::File(_))
     }
 }
 
@@ -80,6 +106,7 @@ impl std::str::FromStr for CodeSource {
     fn from_str(s: &str) -> Result<CodeSource> {
         match s {
             "training-stats" => Ok(CodeSource::TrainingStats { sigma: 1.0 }),
+            "training-span" => Ok(CodeSource::TrainingSpan { sigma: 1.0 }),
             "prior" => Ok(CodeSource::Prior { sigma: 1.0 }),
             _ => {
                 if let Some(name) = s.strip_prefix("subject:").filter(|n| !n.is_empty()) {
@@ -88,7 +115,7 @@ impl std::str::FromStr for CodeSource {
                     Ok(CodeSource::File(path.into()))
                 } else {
                     Err(Error::Parse(format!(
-                        "unknown code source '{s}' (expected training-stats, prior, subject:NAME or file:PATH)"
+                        "unknown code source '{s}' (expected training-stats, training-span, prior, subject:NAME or file:PATH)"
                     )))
                 }
             }
@@ -147,8 +174,8 @@ pub fn shape_code(
         .chain(shape[1..].iter().copied())
         .collect();
     let numel: usize = shape[1..].iter().product::<i64>() as usize;
-    let normal = |rng: &mut ChaCha8Rng| -> Vec<f32> {
-        (0..numel)
+    let normal = |rng: &mut ChaCha8Rng, count: usize| -> Vec<f32> {
+        (0..count)
             .map(|_| <StandardNormal as Distribution<f64>>::sample(&StandardNormal, rng) as f32)
             .collect()
     };
@@ -169,7 +196,7 @@ pub fn shape_code(
         }
         CodeSource::File(path) => Ok(crate::model::fit::load_codes(path, shape[1])?.0),
         CodeSource::Prior { sigma } => {
-            let e = normal(&mut crate::base::rng::code_rng(seed, index));
+            let e = normal(&mut crate::base::rng::code_rng(seed, index), numel);
             Ok(Tensor::from_slice(&e).view(per.as_slice()) * *sigma)
         }
         CodeSource::TrainingStats { sigma } => {
@@ -185,8 +212,25 @@ pub fn shape_code(
                     flat.std_dim(0, false, false),
                 )
             });
-            let e = Tensor::from_slice(&normal(&mut crate::base::rng::code_rng(seed, index)));
+            let e =
+                Tensor::from_slice(&normal(&mut crate::base::rng::code_rng(seed, index), numel));
             Ok((mean + std * e * *sigma).view(per.as_slice()))
+        }
+        CodeSource::TrainingSpan { sigma } => {
+            let n = shape[0];
+            if n < 2 {
+                return Err(Error::Invalid(
+                    "training-span codes need a model trained on at least 2 subjects".into(),
+                ));
+            }
+            let a = normal(&mut crate::base::rng::code_rng(seed, index), n as usize);
+            let code = tch::no_grad(|| {
+                let flat = z.detach().view([n, -1]);
+                let mean = flat.mean_dim(0, true, Kind::Float);
+                let weights = Tensor::from_slice(&a).view([1, n]) / ((n - 1) as f64).sqrt();
+                &mean + weights.matmul(&(&flat - &mean)) * *sigma
+            });
+            Ok(code.view(per.as_slice()))
         }
     }
 }

@@ -52,7 +52,7 @@ pub struct SampleRun {
     pub types: Vec<Diagnosis>,
     pub n: usize,
     pub seed: u64,
-    /// `TrainingStats` or `Prior`.
+    /// `TrainingStats`, `TrainingSpan` or `Prior`.
     pub code: CodeSource,
     pub size: usize,
     /// Keep each structure's largest connected component before `diagnose`.

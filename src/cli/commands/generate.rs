@@ -117,11 +117,12 @@ pub struct TemplateCmdArgs {
 #[derive(Args, Clone)]
 pub struct SubjectArgs {
     /// Shape codes: training-stats (per-element mean and std of the training codes),
+    /// training-span (the training codes' mean and covariance: their variation kept),
     /// prior (N(0, sigma^2)), subject:NAME (a training subject's code) or
     /// file:CODES.safetensors (written by `chdmesh fit`).
     #[arg(long, default_value = "training-stats")]
     pub code: CodeSource,
-    /// Spread of sampled codes (training-stats: around the mean; prior: the std).
+    /// Spread of sampled codes (training-stats, training-span: around the mean; prior: the std).
     #[arg(long, default_value_t = 1.0, allow_negative_numbers = true)]
     pub sigma: f64,
     /// Voxel size of each subject's rasterised label map (mm).
@@ -154,11 +155,7 @@ impl SubjectArgs {
     pub fn options(&self, seed: u64) -> Result<GenerateOptions> {
         flow::check_sigma(self.sigma).map_err(|e| anyhow::anyhow!("--{e}"))?;
         generate::check_raster_spacing(self.raster_spacing, "--raster-spacing")?;
-        let code = match self.code.clone() {
-            CodeSource::TrainingStats { .. } => CodeSource::TrainingStats { sigma: self.sigma },
-            CodeSource::Prior { .. } => CodeSource::Prior { sigma: self.sigma },
-            c => c,
-        };
+        let code = self.code.clone().with_sigma(self.sigma);
         if self.model_frame && !matches!(code, CodeSource::File(_)) {
             anyhow::bail!(
                 "--model-frame applies to --code file: only (other codes have no patient frame)"

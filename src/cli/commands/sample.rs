@@ -27,7 +27,7 @@ pub struct SampleArgs {
     pub n: usize,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// Shape codes: training-stats or prior (as `generate`).
+    /// Shape codes: training-stats, training-span or prior (as `generate`).
     #[arg(long, default_value = "training-stats")]
     pub code: CodeSource,
     #[arg(long, default_value_t = 1.0)]
@@ -52,14 +52,13 @@ pub fn run_sample(a: SampleArgs) -> Result<ExitCode> {
     if !(16..=256).contains(&a.size) {
         bail!("--size must be between 16 and 256 (got {})", a.size);
     }
-    let code = match &a.code {
-        CodeSource::TrainingStats { .. } => CodeSource::TrainingStats { sigma: a.sigma },
-        CodeSource::Prior { .. } => CodeSource::Prior { sigma: a.sigma },
-        _ => bail!(
-            "--code must be training-stats or prior for sampling (got {})",
+    if !a.code.is_sampled() {
+        bail!(
+            "--code must be training-stats, training-span or prior for sampling (got {})",
             a.code.describe()
-        ),
-    };
+        );
+    }
+    let code = a.code.clone().with_sigma(a.sigma);
     let m = checkpoint::load(&a.model)?;
     let clock = Instant::now();
     let run = implicit::SampleRun {
