@@ -140,8 +140,9 @@ fn the_training_contact_classes_leave_unlabelled_septa_out() {
         "walls labelled: separated"
     );
     let styled = unlabelled(&map, 10.0, 2.5);
-    assert!(read(&styled).contact(LA, RA) >= DEFAULT_MIN_CONTACT_MM2);
-    assert!(read(&styled).contact(Ao, RV) >= DEFAULT_MIN_CONTACT_MM2);
+    let r = read(&styled);
+    assert!(r.contact(LA, RA) >= DEFAULT_MIN_CONTACT_MM2);
+    assert!(r.contact(Ao, RV) >= DEFAULT_MIN_CONTACT_MM2);
     assert_eq!(
         class(&styled, LA, RA),
         (0.0, 0.0, 0.0, 0.0),

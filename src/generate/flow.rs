@@ -200,13 +200,8 @@ pub fn shape_code(
             Ok(Tensor::from_slice(&e).view(per.as_slice()) * *sigma)
         }
         CodeSource::TrainingStats { sigma } => {
-            if shape[0] < 2 {
-                return Err(Error::Invalid(
-                    "training-stats codes need a model trained on at least 2 subjects".into(),
-                ));
-            }
+            let flat = training_codes(z, "training-stats")?;
             let (mean, std) = tch::no_grad(|| {
-                let flat = z.detach().view([shape[0], -1]);
                 (
                     flat.mean_dim(0, false, Kind::Float),
                     flat.std_dim(0, false, false),
@@ -217,22 +212,27 @@ pub fn shape_code(
             Ok((mean + std * e * *sigma).view(per.as_slice()))
         }
         CodeSource::TrainingSpan { sigma } => {
+            let flat = training_codes(z, "training-span")?;
+            let mean = tch::no_grad(|| flat.mean_dim(0, true, Kind::Float));
             let n = shape[0];
-            if n < 2 {
-                return Err(Error::Invalid(
-                    "training-span codes need a model trained on at least 2 subjects".into(),
-                ));
-            }
             let a = normal(&mut crate::base::rng::code_rng(seed, index), n as usize);
-            let code = tch::no_grad(|| {
-                let flat = z.detach().view([n, -1]);
-                let mean = flat.mean_dim(0, true, Kind::Float);
-                let weights = Tensor::from_slice(&a).view([1, n]) / ((n - 1) as f64).sqrt();
-                &mean + weights.matmul(&(&flat - &mean)) * *sigma
-            });
+            let weights = Tensor::from_slice(&a).view([1, n]) / ((n - 1) as f64).sqrt();
+            let code = tch::no_grad(|| &mean + weights.matmul(&(&flat - &mean)) * *sigma);
             Ok(code.view(per.as_slice()))
         }
     }
+}
+
+/// The training codes `z` as rows `[n, numel]` (detached); the `source`
+/// needs at least two subjects.
+fn training_codes(z: &Tensor, source: &str) -> Result<Tensor> {
+    let n = z.size()[0];
+    if n < 2 {
+        return Err(Error::Invalid(format!(
+            "{source} codes need a model trained on at least 2 subjects"
+        )));
+    }
+    Ok(z.detach().view([n, -1]))
 }
 
 /// The largest |coordinate| that [`to_flow_space`] takes to atanh: a

@@ -12,7 +12,7 @@
 //! diagnosed as another type.
 //!
 //! What: every training subject's blood-pool contacts are read from its
-//! label map ([`crate::diagnose::contact_areas`]): a pair is **touching**
+//! label map (`diagnose`'s report, [`crate::diagnose::analyse`]): a pair is **touching**
 //! when it shares at least [`DEFAULT_MIN_CONTACT_MM2`] of voxel faces (the
 //! checker's threshold) and **separated** when it shares none. The batch's
 //! points, flowed into type space and *detached* (only the type network
@@ -47,9 +47,7 @@
 use tch::{Kind, Tensor};
 
 use crate::base::anatomy::Structure;
-use crate::diagnose::{
-    analyse, contact_areas, SeptalContact, TopologyReport, DEFAULT_MIN_CONTACT_MM2,
-};
+use crate::diagnose::{analyse, SeptalContact, TopologyReport, DEFAULT_MIN_CONTACT_MM2};
 use crate::labelmap::LabelMap;
 use crate::model::network::Sdf4chd;
 
@@ -73,7 +71,7 @@ pub struct ContactMasks {
 
 /// The contact classes of a label map (see the module docs).
 pub fn subject_contacts(map: &LabelMap) -> ContactMasks {
-    let area = contact_areas(map);
+    let report = analyse(map, DEFAULT_MIN_CONTACT_MM2);
     let mut m = ContactMasks {
         separated: [[0.0; C]; C],
         touching: [[0.0; C]; C],
@@ -83,7 +81,7 @@ pub fn subject_contacts(map: &LabelMap) -> ContactMasks {
             .into_iter()
             .filter(|s| s.is_blood_pool() && *s != a)
         {
-            let mm2 = area[a.label() as usize][b.label() as usize];
+            let mm2 = report.contact(a, b);
             let (i, j) = (a.index(), b.index());
             m.separated[i][j] = if mm2 == 0.0 { 1.0 } else { 0.0 };
             m.touching[i][j] = if mm2 >= DEFAULT_MIN_CONTACT_MM2 {
@@ -93,7 +91,7 @@ pub fn subject_contacts(map: &LabelMap) -> ContactMasks {
             };
         }
     }
-    for (a, b) in labelling_contacts(&analyse(map, DEFAULT_MIN_CONTACT_MM2)) {
+    for (a, b) in labelling_contacts(&report) {
         let (i, j) = (a.index(), b.index());
         for (x, y) in [(i, j), (j, i)] {
             m.separated[x][y] = 0.0;

@@ -50,8 +50,9 @@ pub(crate) struct PhantomArgs {
     #[arg(long, value_enum, default_value_t = phantom::real::VsdSite::default())]
     vsd_site: phantom::real::VsdSite,
     /// How widely the real style varies the heart: population (size and proportions
-    /// spread as in adults; references in src/phantom/real/population.rs; the shipped
-    /// model's cohort) or narrow (every volume within 10 % of the base's).
+    /// spread as in adults; references in src/phantom/real/population.rs) or narrow
+    /// (every volume within 10 % of the base's; the shipped model's cohort, with
+    /// --clinical-labels 0).
     #[arg(long, value_enum, default_value_t = phantom::real::COHORT_VARIATION)]
     variation: phantom::real::Variation,
     /// Share of the real style's subjects labelled as clinical label sets (MM-WHS) do:

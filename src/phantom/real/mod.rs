@@ -224,8 +224,10 @@ impl Draw {
 /// Largest [`ShapeOptions::deformation`].
 pub const MAX_DEFORMATION: f64 = 5.0;
 
-/// The shipped model's training cohort (`chdmesh phantom`'s defaults): the
-/// population's spread, a quarter of the subjects in a clinical label style.
+/// `chdmesh phantom`'s defaults and `scripts/train-default`'s cohort: the
+/// population's spread, a quarter of the subjects in a clinical label style
+/// (the population candidate model's; the shipped model was trained on
+/// [`Variation::Narrow`] without clinical labels).
 pub const COHORT_VARIATION: Variation = Variation::Population;
 /// See [`COHORT_VARIATION`].
 pub const COHORT_CLINICAL_LABELS: f64 = 0.25;
