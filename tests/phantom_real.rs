@@ -88,6 +88,45 @@ fn population_variation_spreads_the_chambers_as_adults_vary() {
     }
 }
 
+/// Every subject's myocardium keeps the base's genus (0: no wall
+/// perforated) but for the VSD, a hole through the septum when muscle rims
+/// it; ToF's hypertrophied RV wall above all. The ToF subjects' myocardium
+/// is larger than the other types' (the hypertrophy).
+#[test]
+fn population_subjects_have_walls_without_holes() {
+    use chdmesh::labelmap::topology::genus;
+    use chdmesh::phantom::real::wall_genus;
+    let opts = CohortOptions {
+        shape: ShapeOptions {
+            variation: Variation::Population,
+            ..ShapeOptions::default()
+        },
+        ..CohortOptions::default()
+    };
+    let myo_ml = |d: &str, i: usize| {
+        let (p, map) = generate_subject(&plan(d, i), &opts).unwrap();
+        let r = real_params(&p);
+        let g = genus(&map, Structure::Myo.label());
+        assert!(g <= 1, "{d} subject {i}: myocardium of genus {g}");
+        assert_eq!(
+            wall_genus(&map, &r.defects),
+            0,
+            "{d} subject {i}, VSD closed"
+        );
+        if d.contains("ToF") {
+            assert!(r.defects.rv_wall_mm.is_some());
+        }
+        map.count(Structure::Myo) as f64 * map.voxel_volume() / 1000.0
+    };
+    let tof: Vec<f64> = (0..4).map(|i| myo_ml("VSD+ToF", i)).collect();
+    let vsd: Vec<f64> = (0..4).map(|i| myo_ml("VSD", i)).collect();
+    let mean = |x: &[f64]| x.iter().sum::<f64>() / x.len() as f64;
+    assert!(
+        mean(&tof) > 1.1 * mean(&vsd),
+        "ToF {tof:?} against VSD {vsd:?} mL"
+    );
+}
+
 /// With every subject labelled as clinical label sets do, normal hearts
 /// have their atria in contact through the unlabelled septum and still
 /// read Normal; the record says which walls were left unlabelled.
@@ -225,7 +264,10 @@ fn strongly_deformed_subjects_still_read_as_their_type() {
             p.deformation.amplitude_mm
         );
         let rd = &p.redrawn;
-        assert_eq!(rd.reasons.len(), rd.merged + rd.volume + rd.defect);
+        assert_eq!(
+            rd.reasons.len(),
+            rd.merged + rd.volume + rd.defect + rd.wall
+        );
         redrawn += rd.reasons.len();
     }
     eprintln!("{redrawn} draws redrawn for {} subjects", types.len());

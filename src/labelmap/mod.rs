@@ -9,6 +9,7 @@ pub mod distance;
 pub mod messy;
 pub mod nifti;
 pub mod resample;
+pub mod topology;
 
 use nalgebra::{Matrix4, Vector4};
 

@@ -505,16 +505,18 @@ pub struct WrittenCohort {
 }
 
 impl WrittenCohort {
-    /// "N draws redrawn (merged a, volume b, defect c)", or `None` when none was.
+    /// "N draws redrawn (merged a, volume b, defect c, wall d)", or `None`
+    /// when none was.
     pub fn redraw_summary(&self) -> Option<String> {
         let r = &self.redrawn;
-        let n = r.merged + r.volume + r.defect;
+        let n = r.merged + r.volume + r.defect + r.wall;
         (n > 0).then(|| {
             format!(
-                "{n} draws redrawn (structures merged {}, a volume out of its range {}, a defect that could not be cut {})",
+                "{n} draws redrawn (structures merged {}, a volume out of its range {}, a defect that could not be cut {}, a perforated wall {})",
                 r.merged,
                 r.volume,
-                r.defect
+                r.defect,
+                r.wall
             )
         })
     }
@@ -611,6 +613,7 @@ fn total_redraws(params: &[PhantomParams]) -> real::Redraws {
             total.merged += r.redrawn.merged;
             total.volume += r.redrawn.volume;
             total.defect += r.redrawn.defect;
+            total.wall += r.redrawn.wall;
         }
     }
     total

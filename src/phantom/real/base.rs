@@ -65,6 +65,10 @@ pub struct Base {
     pub radii_mm: [f64; Structure::COUNT],
     /// Where the base came from (file name), for the record.
     pub source: String,
+    /// The genus of the cleaned base's myocardium: a subject whose
+    /// myocardium has more handles has a perforated wall
+    /// ([`crate::labelmap::topology`]), and is drawn again.
+    pub myo_genus: u32,
 }
 
 /// The shipped base, prepared once per process.
@@ -143,7 +147,9 @@ impl Base {
         let union = super::voxels::signed_distance_of(&map, |l| l != 0);
         let centre = foreground_centre(&map);
         let (centroids, radii_mm) = structure_balls(&map);
+        let myo_genus = crate::labelmap::topology::genus(&map, Structure::Myo.label());
         Ok(Base {
+            myo_genus,
             map,
             sdf,
             union,

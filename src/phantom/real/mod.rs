@@ -111,6 +111,9 @@ pub struct Redraws {
     pub volume: usize,
     /// A defect could not be cut, or the result did not read as its type.
     pub defect: usize,
+    /// The myocardium came out with more handles (holes through a wall)
+    /// than the base's.
+    pub wall: usize,
     /// The reason of each rejected draw, in order.
     pub reasons: Vec<String>,
 }
@@ -293,6 +296,7 @@ enum Rejection {
     Merged(String),
     Volume(String),
     Defect(Refusal),
+    Wall(String),
 }
 
 /// Builds subject `index` of type `d`: draws until one passes (at most
@@ -331,6 +335,7 @@ pub fn build_subject(
             Err(Rejection::Merged(why)) => (redrawn.merged += 1, redrawn.reasons.push(why)).1,
             Err(Rejection::Volume(why)) => (redrawn.volume += 1, redrawn.reasons.push(why)).1,
             Err(Rejection::Defect(why)) => (redrawn.defect += 1, redrawn.reasons.push(why)).1,
+            Err(Rejection::Wall(why)) => (redrawn.wall += 1, redrawn.reasons.push(why)).1,
         }
     }
     Err(Error::Invalid(format!(
@@ -361,7 +366,40 @@ fn try_build(
     if !report.is(d) {
         return Err(Rejection::Defect(misread(d, &report)));
     }
+    let genus = wall_genus(&map, &draw.defects);
+    if genus > base.myo_genus {
+        return Err(Rejection::Wall(format!(
+            "the myocardium has genus {genus} with the VSD closed (the base's: {}): a wall is perforated",
+            base.myo_genus
+        )));
+    }
     Ok(map)
+}
+
+/// How far (mm) beyond a VSD's radius [`wall_genus`] closes it.
+const VSD_CLOSE_MARGIN_MM: f64 = 1.5;
+
+/// The myocardium's genus with the VSD closed (the LV and RV voxels within
+/// its radius and [`VSD_CLOSE_MARGIN_MM`] of its centre made myocardium):
+/// a VSD rimmed by muscle is a hole through the septum, one handle (a
+/// muscular VSD always is one); any other handle is a perforated wall.
+pub fn wall_genus(map: &LabelMap, defects: &DefectParams) -> u32 {
+    use crate::labelmap::topology::genus;
+    let myo = Structure::Myo.label();
+    let vsd = defects.vsd.as_ref();
+    let Some((c, r)) = vsd.and_then(|v| Some((v.centre_mm?, v.radius_mm + VSD_CLOSE_MARGIN_MM)))
+    else {
+        return genus(map, myo);
+    };
+    let c = voxels::V3::from(c);
+    let pools = [Structure::LV.label(), Structure::RV.label()];
+    let mut closed = map.clone();
+    for v in 0..closed.data.len() {
+        if pools.contains(&closed.data[v]) && (voxels::centre(map, v) - c).norm() <= r {
+            closed.data[v] = myo;
+        }
+    }
+    genus(&closed, myo)
 }
 
 /// With probability `share`, the map labelled as clinical label sets do,

@@ -61,7 +61,8 @@ pub struct DefectParams {
     pub reroute: Option<Reroute>,
     /// Pulmonary outflow narrowed by this much per side (mm), ToF.
     pub pulmonary_stenosis_mm: Option<f64>,
-    /// RV free wall thickened into myocardium this deep (mm), ToF.
+    /// RV hypertrophy, ToF: the myocardium grown this far (mm) into the
+    /// RV from its septal face (see `thicken_rv_wall`).
     pub rv_wall_mm: Option<f64>,
     /// Length of pulmonary trunk removed above the valve (mm), PuA.
     pub pua_gap_mm: Option<f64>,
@@ -176,7 +177,7 @@ pub fn operate(map: &mut LabelMap, p: &mut DefectParams) -> Result<(), Refusal> 
         narrow_pulmonary_outflow(map, s);
     }
     if let Some(t) = p.rv_wall_mm {
-        thicken_rv_free_wall(map, t);
+        thicken_rv_wall(map, t);
     }
     if let Some(gap) = p.pua_gap_mm {
         cut_pulmonary_trunk(map, gap);
@@ -387,17 +388,28 @@ fn narrow_pulmonary_outflow(map: &mut LabelMap, depth: f64) {
     }
 }
 
-/// RV hypertrophy: the RV's free wall (its face with the background, away
-/// from the tricuspid and pulmonary valves) becomes myocardium `depth` mm deep.
-fn thicken_rv_free_wall(map: &mut LabelMap, depth: f64) {
-    let d_bg = voxels::distance_to(map, |l| l == 0);
-    let d_ra = voxels::distance_to(map, |l| l == RA.label());
-    let d_pa = voxels::distance_to(map, |l| l == PA.label());
-    for v in 0..map.data.len() {
-        if map.data[v] == RV.label() && d_bg[v] as f64 <= depth && d_ra[v] > 8.0 && d_pa[v] > 8.0 {
-            map.data[v] = Myo.label();
-        }
-    }
+/// RV hypertrophy: the myocardium grows into the RV's voxels within
+/// `depth` mm of it, nearest first, away from the tricuspid, pulmonary and
+/// aortic valves (8 mm) and the VSD (3 mm from the LV). The base's
+/// myocardium, like the MM-WHS and ImageCHD labels', is the LV wall and the
+/// septum, so the hypertrophy thickens the septum on its RV side. The
+/// growth keeps the myocardium's topology (a voxel joins only as a simple
+/// point): a thresholded layer, like the free-wall sheet before it, was
+/// perforated in most ToF subjects (genus 1-16) and the model learned the
+/// holes.
+fn thicken_rv_wall(map: &mut LabelMap, depth: f64) {
+    let d_myo = voxels::distance_to(map, |l| l == Myo.label());
+    let far = |s: Structure, mm: f32| {
+        let d = voxels::distance_to(map, |l| l == s.label());
+        move |v: usize| d[v] > mm
+    };
+    let (ra, pa, ao, lv) = (far(RA, 8.0), far(PA, 8.0), far(Ao, 8.0), far(LV, 3.0));
+    let mut candidates: Vec<usize> = (0..map.data.len())
+        .filter(|&v| map.data[v] == RV.label() && d_myo[v] as f64 <= depth)
+        .filter(|&v| ra(v) && pa(v) && ao(v) && lv(v))
+        .collect();
+    candidates.sort_by(|&a, &b| d_myo[a].total_cmp(&d_myo[b]).then(a.cmp(&b)));
+    crate::labelmap::topology::grow_preserving_topology(map, Myo.label(), &candidates);
 }
 
 /// Pulmonary atresia: the trunk is removed for `gap` mm above the valve;
