@@ -89,8 +89,9 @@ fn population_variation_spreads_the_chambers_as_adults_vary() {
 }
 
 /// Every subject's myocardium keeps the base's genus (0: no wall
-/// perforated) but for the VSD, a hole through the septum when muscle rims
-/// it; ToF's hypertrophied RV wall above all. The ToF subjects' myocardium
+/// perforated, a subaortic VSD a notch under the aortic valve), ToF's
+/// hypertrophied RV wall above all; a muscular VSD is one hole through the
+/// septum. The ToF subjects' myocardium
 /// is larger than the other types' (the hypertrophy).
 #[test]
 fn population_subjects_have_walls_without_holes() {
@@ -285,6 +286,10 @@ fn a_muscular_vsd_sits_farther_from_the_aortic_valve_than_a_subaortic_one() {
         };
         let (params, map) = generate_subject(&plan("VSD", 2), &opts).unwrap();
         assert!(analyse(&map, DEFAULT_MIN_CONTACT_MM2).is(&"VSD".parse().unwrap()));
+        // A muscular VSD is a hole through the septum, a subaortic one a
+        // notch under the aortic valve.
+        let holes = chdmesh::labelmap::topology::genus(&map, Structure::Myo.label());
+        assert_eq!(holes, (site == VsdSite::Muscular) as u32, "{site:?}");
         let c = real_params(&params)
             .defects
             .vsd

@@ -366,14 +366,38 @@ fn try_build(
     if !report.is(d) {
         return Err(Rejection::Defect(misread(d, &report)));
     }
-    let genus = wall_genus(&map, &draw.defects);
-    if genus > base.myo_genus {
-        return Err(Rejection::Wall(format!(
-            "the myocardium has genus {genus} with the VSD closed (the base's: {}): a wall is perforated",
-            base.myo_genus
-        )));
-    }
+    check_walls(&map, &draw.defects, base.myo_genus).map_err(Rejection::Wall)?;
     Ok(map)
+}
+
+/// The myocardium has no handle the base's lacks but a muscular VSD's:
+/// with the VSD closed ([`wall_genus`]) none, and as built one more only
+/// for a muscular VSD, which muscle rims all round. A subaortic
+/// (perimembranous) VSD lies under the aortic valve, which is its roof, so
+/// it is a notch in the septal crest, not a hole.
+fn check_walls(
+    map: &LabelMap,
+    defects: &DefectParams,
+    base_genus: u32,
+) -> std::result::Result<(), String> {
+    let closed = wall_genus(map, defects);
+    if closed > base_genus {
+        return Err(format!(
+            "the myocardium has genus {closed} with the VSD closed (the base's: {base_genus}): a wall is perforated"
+        ));
+    }
+    let muscular = defects.overriding.is_none()
+        && defects
+            .vsd
+            .as_ref()
+            .is_some_and(|v| v.site == Some(VsdSite::Muscular));
+    let genus = crate::labelmap::topology::genus(map, Structure::Myo.label());
+    if genus > base_genus + muscular as u32 {
+        return Err(format!(
+            "the myocardium has genus {genus} (the base's: {base_genus}): the subaortic VSD is rimmed by muscle, not roofed by the aortic valve"
+        ));
+    }
+    Ok(())
 }
 
 /// How far (mm) beyond a VSD's radius [`wall_genus`] closes it.
