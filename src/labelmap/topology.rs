@@ -130,96 +130,136 @@ fn offsets() -> impl Iterator<Item = (i64, i64, i64)> {
 /// [`genus`]): Bertrand's topological numbers, T6 of the set and T26 of
 /// the rest 1, and T26 of the set and T6 of the rest 1.
 pub fn is_simple_addition(n: &[bool; 27]) -> bool {
-    let rest = n.map(|x| !x);
-    t6(n) == 1 && t26(&rest) == 1 && t26(n) == 1 && t6(&rest) == 1
+    let set = n.iter().enumerate().fold(
+        0u32,
+        |m, (i, &x)| if x && i != CENTRE { m | 1 << i } else { m },
+    );
+    let rest = !set & ALL_BUT_CENTRE;
+    let t = tables();
+    t6(set, t) == 1 && t26(rest, t) == 1 && t26(set, t) == 1 && t6(rest, t) == 1
 }
 
-/// The 26-components of `n`'s set around its centre.
-fn t26(n: &[bool; 27]) -> usize {
-    let off: Vec<(i64, i64, i64)> = offsets().collect();
-    let touching = |a: usize, b: usize| {
-        let (p, q) = (off[a], off[b]);
-        a != b && (p.0 - q.0).abs() <= 1 && (p.1 - q.1).abs() <= 1 && (p.2 - q.2).abs() <= 1
-    };
-    let set: Vec<usize> = (0..27).filter(|&i| i != 13 && n[i]).collect();
-    local_components(&set, touching).len()
+/// The centre of a 27-neighbourhood, and every other bit.
+const CENTRE: usize = 13;
+const ALL_BUT_CENTRE: u32 = ((1 << 27) - 1) & !(1 << CENTRE);
+
+/// Per neighbourhood index, the bits of its face and 26 neighbours within
+/// the 27 (centre excluded), and the 18-neighbourhood and face-neighbour
+/// masks of the centre.
+struct Tables {
+    face: [u32; 27],
+    full: [u32; 27],
+    n18: u32,
+    n6: u32,
 }
 
-/// The 6-components of `n`'s set in the centre's 18-neighbourhood that are
+fn tables() -> &'static Tables {
+    static TABLES: std::sync::OnceLock<Tables> = std::sync::OnceLock::new();
+    TABLES.get_or_init(|| {
+        let off: Vec<(i64, i64, i64)> = offsets().collect();
+        let l1 = |a: usize, b: usize| {
+            (off[a].0 - off[b].0).abs() + (off[a].1 - off[b].1).abs() + (off[a].2 - off[b].2).abs()
+        };
+        let linf = |a: usize, b: usize| {
+            let (p, q) = (off[a], off[b]);
+            (p.0 - q.0)
+                .abs()
+                .max((p.1 - q.1).abs())
+                .max((p.2 - q.2).abs())
+        };
+        let mask = |f: &dyn Fn(usize) -> bool| {
+            (0..27)
+                .filter(|&b| b != CENTRE && f(b))
+                .fold(0u32, |m, b| m | 1 << b)
+        };
+        Tables {
+            face: std::array::from_fn(|a| mask(&|b| l1(a, b) == 1)),
+            full: std::array::from_fn(|a| mask(&|b| a != b && linf(a, b) == 1)),
+            n18: mask(&|b| l1(CENTRE, b) <= 2),
+            n6: mask(&|b| l1(CENTRE, b) == 1),
+        }
+    })
+}
+
+/// The components of `set` (bits) under `adjacent`, each as its bits.
+fn local_components(mut set: u32, adjacent: &[u32; 27]) -> impl Iterator<Item = u32> + '_ {
+    std::iter::from_fn(move || {
+        if set == 0 {
+            return None;
+        }
+        let mut comp = set & set.wrapping_neg();
+        loop {
+            let mut grown = comp;
+            let mut bits = comp;
+            while bits != 0 {
+                let b = bits.trailing_zeros() as usize;
+                grown |= adjacent[b] & set;
+                bits &= bits - 1;
+            }
+            if grown == comp {
+                break;
+            }
+            comp = grown;
+        }
+        set &= !comp;
+        Some(comp)
+    })
+}
+
+/// The 26-components of `set` around the centre.
+fn t26(set: u32, t: &Tables) -> usize {
+    local_components(set, &t.full).count()
+}
+
+/// The 6-components of `set` in the centre's 18-neighbourhood that are
 /// 6-adjacent to the centre.
-fn t6(n: &[bool; 27]) -> usize {
-    let off: Vec<(i64, i64, i64)> = offsets().collect();
-    let manhattan = |o: (i64, i64, i64)| o.0.abs() + o.1.abs() + o.2.abs();
-    let in_18 = |i: usize| (1..=2).contains(&manhattan(off[i]));
-    let face_adjacent = |a: usize, b: usize| {
-        let (p, q) = (off[a], off[b]);
-        manhattan((p.0 - q.0, p.1 - q.1, p.2 - q.2)) == 1
-    };
-    let set: Vec<usize> = (0..27).filter(|&i| i != 13 && n[i] && in_18(i)).collect();
-    local_components(&set, face_adjacent)
-        .iter()
-        .filter(|c| c.iter().any(|&i| manhattan(off[i]) == 1))
+fn t6(set: u32, t: &Tables) -> usize {
+    local_components(set & t.n18, &t.face)
+        .filter(|c| c & t.n6 != 0)
         .count()
 }
 
-/// Components of `members` (neighbourhood indices) under `adjacent`.
-fn local_components(members: &[usize], adjacent: impl Fn(usize, usize) -> bool) -> Vec<Vec<usize>> {
-    let mut left: Vec<usize> = members.to_vec();
-    let mut out = Vec::new();
-    while let Some(seed) = left.pop() {
-        let mut comp = vec![seed];
-        let mut k = 0;
-        while k < comp.len() {
-            let a = comp[k];
-            let (near, far): (Vec<usize>, Vec<usize>) = left.iter().partition(|&&b| adjacent(a, b));
-            comp.extend(near);
-            left = far;
-            k += 1;
-        }
-        out.push(comp);
-    }
-    out
-}
-
 /// `chi` of the voxel set under 26-connectivity: the union of its closed
-/// unit cubes, `vertices - edges + faces - cubes` of that complex.
+/// unit cubes, `vertices - edges + faces - cubes` of that complex. A cell
+/// of the grid's complex is in the union when a voxel it bounds is; along
+/// an axis the cell spans it bounds one voxel, along the others the two on
+/// either side of its grid point.
 fn closed_cubes_euler_characteristic(inside: &[bool], dims: [usize; 3]) -> i64 {
-    let n = dims.map(|x| x as i64);
-    let at = |i: i64, j: i64, k: i64| {
-        (0..n[0]).contains(&i)
-            && (0..n[1]).contains(&j)
-            && (0..n[2]).contains(&k)
-            && inside[flat([i as usize, j as usize, k as usize], dims)]
-    };
-    // A cell of the grid's complex is in the union when a voxel it bounds
-    // is: `span[a]` is 1 where the cell has extent along axis a (the
-    // voxels it bounds differ only across the other axes).
+    // Padded by one voxel so that every bounded voxel has an index.
+    let p = dims.map(|n| n + 2);
+    let mut padded = vec![false; p.iter().product()];
+    for (v, &x) in inside.iter().enumerate() {
+        let [i, j, k] = unflat(v, dims);
+        padded[flat([i + 1, j + 1, k + 1], p)] = x;
+    }
+    let stride = [1, p[0], p[0] * p[1]];
     let mut chi = 0i64;
-    for span in (0..8).map(|b| [b & 1, (b >> 1) & 1, (b >> 2) & 1]) {
-        let dim: i64 = span.iter().sum::<i64>();
-        let sign = if dim % 2 == 0 { 1 } else { -1 };
-        let count = |i: i64, j: i64, k: i64| {
-            let mut any = false;
-            for d in 0..8 {
-                let o = [d & 1, (d >> 1) & 1, (d >> 2) & 1];
-                // Along a spanned axis the cell has one voxel index; along
-                // the others, the two voxels on either side of the point.
-                if (0..3).any(|a| span[a] == 1 && o[a] == 1) {
-                    continue;
-                }
-                let p = [0, 1, 2].map(|a| [i, j, k][a] - if span[a] == 1 { 0 } else { o[a] });
-                any |= at(p[0], p[1], p[2]);
-            }
-            any as i64
+    for span in (0..8usize).map(|b| [b & 1, (b >> 1) & 1, (b >> 2) & 1]) {
+        let sign = if span.iter().sum::<usize>() % 2 == 0 {
+            1
+        } else {
+            -1
         };
-        let ends = span.map(|s| if s == 1 { 0 } else { 1 });
-        for k in 0..n[2] + ends[2] {
-            for j in 0..n[1] + ends[1] {
-                for i in 0..n[0] + ends[0] {
-                    chi += sign * count(i, j, k);
+        // The bounded voxels' index offsets from the cell's own index.
+        let mut bounded = vec![0usize];
+        for a in (0..3).filter(|&a| span[a] == 0) {
+            let shifted: Vec<usize> = bounded.iter().map(|o| o + stride[a]).collect();
+            bounded.extend(shifted);
+        }
+        // Cell (i, j, k) bounds unpadded voxel i on a spanned axis and
+        // voxels i - 1 and i on the others: its lowest padded voxel is
+        // i + span[a] per axis.
+        let ends = span.map(|s| 1 - s);
+        let mut count = 0i64;
+        for k in 0..dims[2] + ends[2] {
+            for j in 0..dims[1] + ends[1] {
+                for i in 0..dims[0] + ends[0] {
+                    let low = flat([i + span[0], j + span[1], k + span[2]], p);
+                    count += bounded.iter().any(|&o| padded[low + o]) as i64;
                 }
             }
         }
+        chi += sign * count;
     }
     chi
 }
@@ -248,6 +288,7 @@ fn count_components(mask: &[bool], dims: [usize; 3], conn: Connectivity, value: 
     let mut seen = vec![false; mask.len()];
     let mut stack = Vec::new();
     let mut count = 0;
+    let steps: Vec<(i64, i64, i64)> = neighbours(conn).collect();
     for seed in 0..mask.len() {
         if mask[seed] != value || seen[seed] {
             continue;
@@ -257,7 +298,7 @@ fn count_components(mask: &[bool], dims: [usize; 3], conn: Connectivity, value: 
         stack.push(seed);
         while let Some(v) = stack.pop() {
             let [i, j, k] = unflat(v, dims).map(|x| x as i64);
-            for (di, dj, dk) in neighbours(conn) {
+            for &(di, dj, dk) in &steps {
                 let (a, b, c) = (i + di, j + dj, k + dk);
                 if a < 0 || b < 0 || c < 0 {
                     continue;

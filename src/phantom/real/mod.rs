@@ -370,34 +370,41 @@ fn try_build(
     Ok(map)
 }
 
-/// The myocardium has no handle the base's lacks but a muscular VSD's:
-/// with the VSD closed ([`wall_genus`]) none, and as built one more only
-/// for a muscular VSD, which muscle rims all round. A subaortic
-/// (perimembranous) VSD lies under the aortic valve, which is its roof, so
-/// it is a notch in the septal crest, not a hole.
+/// The myocardium has no handle the base's lacks but a muscular VSD's,
+/// which muscle rims all round: one more, which closing the VSD
+/// ([`wall_genus`]) must undo. A subaortic (perimembranous) VSD lies under
+/// the aortic valve, which is its roof, so it is a notch in the septal
+/// crest, not a hole.
 fn check_walls(
     map: &LabelMap,
     defects: &DefectParams,
     base_genus: u32,
 ) -> std::result::Result<(), String> {
-    let closed = wall_genus(map, defects);
-    if closed > base_genus {
-        return Err(format!(
-            "the myocardium has genus {closed} with the VSD closed (the base's: {base_genus}): a wall is perforated"
-        ));
+    let genus = crate::labelmap::topology::genus(map, Structure::Myo.label());
+    if genus <= base_genus {
+        return Ok(());
     }
     let muscular = defects.overriding.is_none()
         && defects
             .vsd
             .as_ref()
             .is_some_and(|v| v.site == Some(VsdSite::Muscular));
-    let genus = crate::labelmap::topology::genus(map, Structure::Myo.label());
-    if genus > base_genus + muscular as u32 {
-        return Err(format!(
-            "the myocardium has genus {genus} (the base's: {base_genus}): the subaortic VSD is rimmed by muscle, not roofed by the aortic valve"
-        ));
+    if muscular && genus == base_genus + 1 && wall_genus(map, defects) <= base_genus {
+        return Ok(());
     }
-    Ok(())
+    Err(format!(
+        "the myocardium has genus {genus} (the base's: {base_genus}{}): a wall is perforated{}",
+        if muscular {
+            ", one more for the muscular VSD"
+        } else {
+            ""
+        },
+        if defects.vsd.is_some() && !muscular {
+            " or the subaortic VSD rimmed by muscle"
+        } else {
+            ""
+        }
+    ))
 }
 
 /// How far (mm) beyond a VSD's radius [`wall_genus`] closes it.
