@@ -96,7 +96,6 @@ fn population_variation_spreads_the_chambers_as_adults_vary() {
 #[test]
 fn population_subjects_have_walls_without_holes() {
     use chdmesh::labelmap::topology::genus;
-    use chdmesh::phantom::real::wall_genus;
     let opts = CohortOptions {
         shape: ShapeOptions {
             variation: Variation::Population,
@@ -108,12 +107,7 @@ fn population_subjects_have_walls_without_holes() {
         let (p, map) = generate_subject(&plan(d, i), &opts).unwrap();
         let r = real_params(&p);
         let g = genus(&map, Structure::Myo.label());
-        assert!(g <= 1, "{d} subject {i}: myocardium of genus {g}");
-        assert_eq!(
-            wall_genus(&map, &r.defects),
-            0,
-            "{d} subject {i}, VSD closed"
-        );
+        assert_eq!(g, 0, "{d} subject {i}: myocardium of genus {g}");
         if d.contains("ToF") {
             assert!(r.defects.rv_wall_mm.is_some());
         }
@@ -290,6 +284,11 @@ fn a_muscular_vsd_sits_farther_from_the_aortic_valve_than_a_subaortic_one() {
         // notch under the aortic valve.
         let holes = chdmesh::labelmap::topology::genus(&map, Structure::Myo.label());
         assert_eq!(holes, (site == VsdSite::Muscular) as u32, "{site:?}");
+        if site == VsdSite::Muscular {
+            let defects = &real_params(&params).defects;
+            let closed = chdmesh::phantom::real::wall_genus(&map, defects);
+            assert_eq!(closed, 0, "the muscular VSD closed leaves a hole");
+        }
         let c = real_params(&params)
             .defects
             .vsd
