@@ -25,6 +25,17 @@ fn real_params(p: &PhantomParams) -> &phantom::real::RealParams {
     }
 }
 
+/// The default cohort options with the population's variation.
+fn population() -> CohortOptions {
+    CohortOptions {
+        shape: ShapeOptions {
+            variation: Variation::Population,
+            ..ShapeOptions::default()
+        },
+        ..CohortOptions::default()
+    }
+}
+
 /// The real heart's volumes (mL) in FACTS.md, measured with skimage on the
 /// full-resolution map: LV, RV, LA, RA, Myo, Ao, PA.
 const REAL_HEART_ML: [f64; 7] = [48.976, 66.879, 97.494, 113.879, 87.584, 47.909, 67.365];
@@ -56,13 +67,7 @@ fn normal_subjects_keep_every_volume_within_ten_percent_of_the_real_heart() {
 /// subject reads Normal.
 #[test]
 fn population_variation_spreads_the_chambers_as_adults_vary() {
-    let opts = CohortOptions {
-        shape: ShapeOptions {
-            variation: Variation::Population,
-            ..ShapeOptions::default()
-        },
-        ..CohortOptions::default()
-    };
+    let opts = population();
     let n = 24;
     let volumes: Vec<[f64; 7]> = (0..n)
         .map(|i| {
@@ -96,13 +101,7 @@ fn population_variation_spreads_the_chambers_as_adults_vary() {
 #[test]
 fn population_subjects_have_walls_without_holes() {
     use chdmesh::labelmap::topology::genus;
-    let opts = CohortOptions {
-        shape: ShapeOptions {
-            variation: Variation::Population,
-            ..ShapeOptions::default()
-        },
-        ..CohortOptions::default()
-    };
+    let opts = population();
     let myo_ml = |d: &str, i: usize| {
         let (p, map) = generate_subject(&plan(d, i), &opts).unwrap();
         let r = real_params(&p);

@@ -120,6 +120,8 @@ fn neighbourhood(map: &LabelMap, label: u8, v: usize, dims: [usize; 3]) -> [bool
     n
 }
 
+/// The 27 offsets of a voxel's 3 x 3 x 3 neighbourhood, x fastest (its
+/// centre, index [`CENTRE`], included).
 fn offsets() -> impl Iterator<Item = (i64, i64, i64)> {
     (-1i64..=1)
         .flat_map(|dk| (-1i64..=1).flat_map(move |dj| (-1i64..=1).map(move |di| (di, dj, dk))))
@@ -318,13 +320,12 @@ fn count_components(mask: &[bool], dims: [usize; 3], conn: Connectivity, value: 
     count
 }
 
+/// The steps to a voxel's neighbours under `conn`.
 fn neighbours(conn: Connectivity) -> impl Iterator<Item = (i64, i64, i64)> {
-    (-1i64..=1)
-        .flat_map(|a| (-1i64..=1).flat_map(move |b| (-1i64..=1).map(move |c| (a, b, c))))
-        .filter(move |&(a, b, c)| {
-            let n = a.abs() + b.abs() + c.abs();
-            n > 0 && (matches!(conn, Connectivity::Full) || n == 1)
-        })
+    offsets().filter(move |&(a, b, c)| {
+        let n = a.abs() + b.abs() + c.abs();
+        n > 0 && (matches!(conn, Connectivity::Full) || n == 1)
+    })
 }
 
 fn flat([i, j, k]: [usize; 3], dims: [usize; 3]) -> usize {
