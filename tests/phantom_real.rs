@@ -426,3 +426,62 @@ fn a_cohort_spans_several_bases_in_turn() {
         );
     }
 }
+
+/// A population subject's labels stop its vessels where a labeller might:
+/// on the shipped base, the trimmed vessels lose about their
+/// cross-section times the trim, every trimmed end's cap comes back about
+/// its trim nearer the heart, and the heart still reads Normal.
+/// Subjects drawn with trimmed vessels record their trims.
+#[test]
+fn trimmed_vessel_ends_move_their_caps_towards_the_heart() {
+    use chdmesh::phantom::real::vessels::{trim_vessel_ends, CAP_WINDOW_MM, MAX_TRIM_MM};
+    use chdmesh::volume::conforming::caps::find_caps;
+    use rand::SeedableRng;
+    let base = &chdmesh::phantom::real::base::shipped().unwrap().map;
+    let before = find_caps(base).caps;
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+    let (trimmed, trims) = trim_vessel_ends(base, &mut rng);
+    assert!(trims.len() >= 3, "{trims:?}");
+    assert!(analyse(&trimmed, DEFAULT_MIN_CONTACT_MM2).is(&Diagnosis::NORMAL));
+    let after = find_caps(&trimmed).caps;
+    let ml = base.voxel_volume() / 1000.0;
+    let mut expected = [0.0f64; 8];
+    for t in &trims {
+        assert!((1.0..=MAX_TRIM_MM).contains(&t.trim_mm), "{t:?}");
+        let old = before.iter().find(|c| c.name == t.vessel).unwrap();
+        let new = after.iter().find(|c| c.name == t.vessel);
+        let new = new.unwrap_or_else(|| panic!("{} lost its cap: {after:?}", t.vessel));
+        let inwards: f64 = -(0..3)
+            .map(|k| (new.origin[k] - old.origin[k]) * old.normal[k])
+            .sum::<f64>();
+        assert!(
+            inwards >= t.trim_mm - CAP_WINDOW_MM.0 && inwards <= t.trim_mm + CAP_WINDOW_MM.1,
+            "{}: the cap moved {inwards:.1} mm inwards for a trim of {:.1}",
+            t.vessel,
+            t.trim_mm
+        );
+        let s = old.structure().label() as usize;
+        expected[s] += std::f64::consts::PI * old.radius_mm.powi(2) * t.trim_mm / 1000.0;
+    }
+    for s in Structure::ALL {
+        let lost = (base.count(s) - trimmed.count(s)) as f64 * ml;
+        let e = expected[s.label() as usize];
+        // The trim also takes the rounded end beyond the old plane.
+        assert!(
+            (e == 0.0 && lost == 0.0) || (lost > 0.5 * e && lost < 3.0 * e + 2.0),
+            "{s}: {lost:.2} mL removed for an expected {e:.2}"
+        );
+    }
+    let mut opts = population();
+    opts.shape.trimmed_vessels = 1.0;
+    let (p, _) = generate_subject(&plan("Normal", 0), &opts).unwrap();
+    assert!(real_params(&p)
+        .vessel_ends
+        .as_ref()
+        .is_some_and(|v| !v.is_empty()));
+    let (p, _) = generate_subject(&plan("Normal", 0), &population()).unwrap();
+    assert!(
+        real_params(&p).vessel_ends.is_none(),
+        "no share: the base's ends"
+    );
+}

@@ -418,15 +418,19 @@ pub struct FitArgs {
     /// Output folder: codes.safetensors, fit_log.csv, reconstruction.nii.gz (+ s0 without correction).
     #[arg(long, short)]
     pub out: PathBuf,
+    /// Adam steps on the codes (the networks stay frozen).
     #[arg(long, default_value_t = 260)]
     pub iterations: usize,
+    /// Points drawn from the map for each step (fresh every step).
     #[arg(long, default_value_t = 32768)]
     pub points: usize,
+    /// Adam's learning rate on the codes.
     #[arg(long, default_value_t = 0.01)]
     pub lr: f64,
     /// Nodes per axis of the fitted codes (4 as in training; 8 as the paper's Table 3).
     #[arg(long, default_value_t = 4)]
     pub code_res: i64,
+    /// Seed of the point sampling and of the codes' start.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
     /// translate: the map's heart centred on the model's cube; similarity: also scaled

@@ -60,6 +60,11 @@ pub(crate) struct PhantomArgs {
     /// root, the pools painted into contact (0 for none).
     #[arg(long, default_value_t = phantom::real::COHORT_CLINICAL_LABELS)]
     clinical_labels: f64,
+    /// Share of the real style's subjects whose vessels stop short of the base's ends,
+    /// each end by its own draw, as label protocols stop the caval veins and the aorta
+    /// at different heights (0 for none; src/phantom/real/vessels.rs).
+    #[arg(long, default_value_t = phantom::real::COHORT_TRIMMED_VESSELS)]
+    trimmed_vessels: f64,
     /// Strength of the real style's random deformations (1: the training cohort's
     /// range; 2 or more: strong deformations, for judging how a model generalises).
     #[arg(long, default_value_t = 1.0)]
@@ -107,6 +112,7 @@ pub(crate) fn run_phantom(a: PhantomArgs) -> Result<ExitCode> {
             vsd_site: a.vsd_site,
             variation: a.variation,
             clinical_labels: a.clinical_labels,
+            trimmed_vessels: a.trimmed_vessels,
             deformation: a.deformation,
         },
         n: a.n,

@@ -13,6 +13,7 @@ pub mod base;
 pub mod deform;
 pub mod population;
 pub mod surgery;
+pub mod vessels;
 pub mod voxels;
 
 use std::collections::BTreeMap;
@@ -132,6 +133,10 @@ pub struct RealParams {
     /// label sets do.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub clinical_labels: Option<ClinicalLabels>,
+    /// The vessel ends the labels stop short of the base's, when the
+    /// subject is drawn with trimmed vessels ([`vessels`]).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub vessel_ends: Option<Vec<vessels::Trim>>,
     pub redrawn: Redraws,
 }
 
@@ -234,6 +239,10 @@ pub const MAX_DEFORMATION: f64 = 5.0;
 pub const COHORT_VARIATION: Variation = Variation::Population;
 /// See [`COHORT_VARIATION`].
 pub const COHORT_CLINICAL_LABELS: f64 = 0.25;
+/// Share of the default cohort's subjects with their vessel ends trimmed
+/// ([`vessels`]): none yet, so that the population candidate's cohort is
+/// rebuilt bit for bit; the next retrain turns it on.
+pub const COHORT_TRIMMED_VESSELS: f64 = 0.0;
 
 /// How widely the real style varies the base heart.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, clap::ValueEnum)]
@@ -257,6 +266,8 @@ pub struct ShapeOptions {
     /// atrial septum (unless the type has an ASD) and no RV wall beside the
     /// aortic root, the pools painted into contact ([`ClinicalLabels`]).
     pub clinical_labels: f64,
+    /// Share of subjects whose vessel ends are trimmed ([`vessels`]).
+    pub trimmed_vessels: f64,
     /// Multiplies the random rotation and the velocity field's amplitude
     /// (1: the cohort's own range, 2 and more: strong deformations, to judge
     /// how well a model generalises).
@@ -269,6 +280,7 @@ impl Default for ShapeOptions {
             vsd_site: VsdSite::default(),
             variation: Variation::default(),
             clinical_labels: 0.0,
+            trimmed_vessels: 0.0,
             deformation: 1.0,
         }
     }
@@ -279,6 +291,12 @@ impl ShapeOptions {
         Error::check_range(
             "clinical_labels",
             self.clinical_labels,
+            (0.0, 1.0),
+            "a share of subjects",
+        )?;
+        Error::check_range(
+            "trimmed_vessels",
+            self.trimmed_vessels,
             (0.0, 1.0),
             "a share of subjects",
         )?;
@@ -318,6 +336,7 @@ pub fn build_subject(
             Ok(map) => {
                 let (map, clinical_labels) =
                     clinical_style(d, map, shape.clinical_labels, &mut rng);
+                let (map, vessel_ends) = vessel_style(d, map, shape.trimmed_vessels, seed, index);
                 let params = RealParams {
                     diagnosis: d.to_string(),
                     base: base.source.clone(),
@@ -328,6 +347,7 @@ pub fn build_subject(
                         .collect(),
                     defects: draw.defects,
                     clinical_labels,
+                    vessel_ends,
                     redrawn,
                 };
                 return Ok((params, map));
@@ -455,6 +475,32 @@ fn clinical_style(
             "warning: a {d} subject with its walls unlabelled ({}) reads as {reading}: kept with its walls labelled",
             style.walls.iter().map(|w| w.0.as_str()).collect::<Vec<_>>().join(", ")
         );
+        (map, None)
+    }
+}
+
+/// With probability `share`, the map with its vessel ends where a
+/// labeller might have stopped them ([`vessels::trim_vessel_ends`]),
+/// drawn from their own stream so that the subject's other draws are
+/// unchanged. A trimmed heart that no longer reads as its type keeps its
+/// ends, with a warning.
+fn vessel_style(
+    d: &Diagnosis,
+    map: LabelMap,
+    share: f64,
+    seed: u64,
+    index: usize,
+) -> (LabelMap, Option<Vec<vessels::Trim>>) {
+    let mut rng = crate::base::rng::step_rng(seed, "vessel-ends", index, 0);
+    if share <= 0.0 || !rng.gen_bool(share.min(1.0)) {
+        return (map, None);
+    }
+    let (trimmed, trims) = vessels::trim_vessel_ends(&map, &mut rng);
+    let reading = diagnose::read_heart(&trimmed);
+    if reading.is(d) {
+        (trimmed, Some(trims))
+    } else {
+        eprintln!("warning: a {d} subject with its vessel ends trimmed reads as {reading}: kept with the base's ends");
         (map, None)
     }
 }
