@@ -141,7 +141,7 @@ pub fn mesh_segmentation(
         written,
         uncapped: Vec::new(),
     };
-    finish(req, place, "per-structure", structures, detail, made)
+    finish(map, req, place, "per-structure", structures, detail, made)
 }
 
 /// [`mesh_segmentation`] with the conforming mesher: the files of
@@ -224,7 +224,7 @@ fn mesh_segmentation_conforming(
         written,
         uncapped: c.caps.missing.clone(),
     };
-    finish(req, place, "conforming", structures, detail, made)
+    finish(map, req, place, "conforming", structures, detail, made)
 }
 
 /// The gate of what the mesh kept: no structure loses more than
@@ -329,6 +329,31 @@ fn weak_passage_warnings(
         .collect()
 }
 
+/// A warning per structure whose meshed surface has a larger genus than
+/// its voxels ([`crate::labelmap::topology::genus`]): a handle the labels
+/// do not have, where a wall or a gap thinner than the mesher's blur was
+/// perforated or bridged (a wall without holes in the map, with one in the
+/// mesh).
+fn handle_warnings(
+    map: &LabelMap,
+    structures: &[crate::volume::validate::StructureReport],
+) -> Vec<String> {
+    structures
+        .iter()
+        .filter_map(|s| {
+            let meshed = s.genus()?;
+            let labelled = crate::labelmap::topology::genus(map, s.label);
+            (meshed > labelled).then(|| {
+                format!(
+                    "{}: the mesh's surface has genus {meshed}, its voxels {labelled}: the mesher \
+                     perforated a wall or bridged a gap thinner than its blur (a hole the labels do not have)",
+                    s.name
+                )
+            })
+        })
+        .collect()
+}
+
 /// What a mesher made: the validation, the warnings and the files written.
 struct Made {
     report: crate::volume::validate::ValidationReport,
@@ -337,15 +362,19 @@ struct Made {
     uncapped: Vec<crate::volume::conforming::caps::Vessel>,
 }
 
-/// Writes `report.json` beside the files made and says what was made.
+/// Writes `report.json` beside the files made and says what was made,
+/// with a warning for every surface with more handles than its labels.
 fn finish<S: serde::Serialize, D: serde::Serialize>(
+    map: &LabelMap,
     req: &SegmentationMeshing,
     place: &Place,
     engine: &'static str,
     structures: Vec<S>,
     detail: D,
-    made: Made,
+    mut made: Made,
 ) -> Result<MeshedSegmentation> {
+    made.warnings
+        .extend(handle_warnings(map, &made.report.structures));
     let report = MeshReport {
         input: req.input.display().to_string(),
         labels: req.labels.to_string(),
@@ -452,4 +481,57 @@ pub fn own_mesh_dir(out: &Path) -> Result<()> {
     let known =
         |rel: &Path| rel == Path::new("report.json") || listed.iter().any(|f| f.ends_with(rel));
     crate::base::fsutil::refuse_unknown_files(out, &known, "chdmesh mesh")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A closed manifold surface report of `label` with `chi` = V - E + F
+    /// over one component.
+    fn surface(label: u8, chi: i64) -> crate::volume::validate::StructureReport {
+        crate::volume::validate::StructureReport {
+            label,
+            name: "Myo".into(),
+            vertices: 8,
+            faces: 12,
+            closed: true,
+            edge_manifold: true,
+            consistently_oriented: true,
+            outward: true,
+            euler_characteristic: chi,
+            components: 1,
+            volume_ml: 1.0,
+            intersecting_pairs: 0,
+            faces_involved: 0,
+            tetrahedralization: None,
+            errors: Vec::new(),
+        }
+    }
+
+    /// A ring of voxels (genus 1) meshed as a sphere or a torus: no
+    /// warning; a ball meshed as a torus: the warning names the structure
+    /// and both genera.
+    #[test]
+    fn a_mesh_with_a_handle_its_voxels_lack_is_warned() {
+        let myo = Structure::Myo.label();
+        let mut ring = LabelMap::isotropic([12, 12, 5], 1.0, [0.0; 3]);
+        let mut ball = ring.clone();
+        for j in 2..10 {
+            for i in 2..10 {
+                let edge = !(4..8).contains(&i) || !(4..8).contains(&j);
+                let v = ring.index(i, j, 2);
+                ring.data[v] = if edge { myo } else { 0 };
+                ball.data[v] = myo;
+            }
+        }
+        assert!(handle_warnings(&ring, &[surface(myo, 2)]).is_empty());
+        assert!(handle_warnings(&ring, &[surface(myo, 0)]).is_empty());
+        let w = handle_warnings(&ball, &[surface(myo, 0)]);
+        assert_eq!(w.len(), 1, "{w:?}");
+        assert!(
+            w[0].starts_with("Myo: the mesh's surface has genus 1, its voxels 0"),
+            "{w:?}"
+        );
+    }
 }
