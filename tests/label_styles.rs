@@ -65,6 +65,64 @@ fn the_phantom_base_with_its_septa_unlabelled_reads_normal() {
     }
 }
 
+/// A normal phantom with its atrial septum left out whole and smoothed (a
+/// labeller's soft brush, or a reconstruction, keeps no one-voxel line):
+/// the contact is wider than any opening the rim rule reads, and the heart
+/// is Normal with the ASD uncertain, never a confident ASD.
+#[test]
+fn a_septum_left_out_whole_is_no_confident_asd() {
+    use chdmesh::diagnose::septum::MAX_ATRIAL_OPENING_MM2;
+    let opts = CohortOptions {
+        shape: chdmesh::phantom::real::ShapeOptions {
+            clinical_labels: 1.0,
+            ..Default::default()
+        },
+        ..CohortOptions::default()
+    };
+    let plan = SubjectPlan {
+        name: "s".into(),
+        index: 0,
+        diagnosis: Diagnosis::NORMAL,
+        split: Split::Train,
+    };
+    let (_, map) = generate_subject(&plan, &opts).unwrap();
+    let smoothed = smoothed_labels(&map, 1.0);
+    let r = read(&smoothed);
+    assert!(
+        r.contact(Structure::LA, Structure::RA) > MAX_ATRIAL_OPENING_MM2,
+        "{}",
+        r.diagnosis_text()
+    );
+    assert!(!confident_chd(&r), "{}", r.diagnosis_text());
+    assert!(
+        r.diagnosis_text().contains("ASD uncertain"),
+        "{}",
+        r.diagnosis_text()
+    );
+}
+
+/// Each label's indicator blurred (Gaussian, `sigma` voxels), the largest
+/// at each voxel: a label map smoothed without a label's own shape rules.
+fn smoothed_labels(map: &LabelMap, sigma: f64) -> LabelMap {
+    let mut best = vec![(0.0f32, 0u8); map.len()];
+    for label in 0..=7u8 {
+        let mut f: Vec<f32> = map
+            .data
+            .iter()
+            .map(|&l| f32::from(u8::from(l == label)))
+            .collect();
+        chdmesh::labelmap::blur::gaussian_blur(&mut f, map.dims, [sigma; 3]);
+        for (b, &v) in best.iter_mut().zip(&f) {
+            if v > b.0 {
+                *b = (v, label);
+            }
+        }
+    }
+    let mut out = map.clone();
+    out.data = best.into_iter().map(|b| b.1).collect();
+    out
+}
+
 #[test]
 fn openings_cut_through_the_phantom_bases_septa_read_as_the_defect() {
     let Some(map) = real_map() else { return };

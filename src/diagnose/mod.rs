@@ -388,7 +388,16 @@ pub fn analyse(map: &LabelMap, min_contact_mm2: f64) -> TopologyReport {
             rim: None,
         };
         if p.counts && is_septal(a, b) {
-            p.rim = septum::rim(map, a, b);
+            p.rim = septum::rim(map, a, b).map(|mut r| {
+                let atrial = matches!(a, Structure::LA | Structure::RA);
+                if atrial
+                    && r.reading == SeptalContact::Opening
+                    && p.contact_mm2 > septum::MAX_ATRIAL_OPENING_MM2
+                {
+                    r.reading = SeptalContact::Wide;
+                }
+                r
+            });
             p.counts = p.rim.is_none_or(|r| r.reading == SeptalContact::Opening);
         }
         p
@@ -604,6 +613,15 @@ fn septal_and_override_notes(why: &Why, notes: &mut Vec<String>) -> Vec<Defect> 
                  (thin share {:.2} of {} rim voxels): an unlabelled septum, no {defect}",
                 p.contact_mm2, rim.thin_share, rim.rim_voxels
             )),
+            SeptalContact::Wide => {
+                uncertain.push(defect);
+                notes.push(format!(
+                    "the {name} contact ({:.1} mm^2) is wider than any opening the septum rule reads ({} mm^2): \
+                     a large {defect}, or a septum left out of the labels altogether; {defect} uncertain",
+                    p.contact_mm2,
+                    septum::MAX_ATRIAL_OPENING_MM2
+                ));
+            }
             SeptalContact::Uncertain => {
                 uncertain.push(defect);
                 notes.push(format!(

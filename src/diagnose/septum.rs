@@ -47,6 +47,13 @@ const MIN_RIM_VOXELS: usize = 8;
 /// About the thinnest an atrial septum is (the fossa ovalis, 1-2 mm): a
 /// grid this coarse or coarser resolves every septum.
 pub const SEPTUM_MM: f64 = 1.5;
+/// An atrial contact larger than this (mm^2, an opening 30 mm across) is
+/// wider than the openings the rim rule was calibrated on (3-20 mm, contacts
+/// of 67-272 mm^2 in the default cohort's ASDs): a septum left out of the
+/// labels altogether reads so too, once smoothed (a reconstruction, or a
+/// labeller's soft brush) loses the one-voxel line the rim rule looks
+/// for. From labels alone it is uncertain ([`SeptalContact::Wide`]).
+pub const MAX_ATRIAL_OPENING_MM2: f64 = 700.0;
 /// Label value marking contact voxels in the scratch copy.
 const MARK: u8 = u8::MAX;
 
@@ -60,6 +67,10 @@ pub enum SeptalContact {
     Unresolved,
     /// Neither clearly.
     Uncertain,
+    /// An atrial contact wider than [`MAX_ATRIAL_OPENING_MM2`] with the
+    /// septum's own thickness around it: a large defect, or a septum not
+    /// labelled at all; uncertain.
+    Wide,
 }
 
 /// The rim evidence of one septal contact.
