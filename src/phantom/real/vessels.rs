@@ -93,7 +93,7 @@ fn apply(map: &LabelMap, trims: &[(Trim, &Cap)]) -> LabelMap {
         let label = cap.structure().label();
         for v in 0..map.len() {
             if map.data[v] == label {
-                let (h, r) = cap_frame(cap, map.voxel_world(v));
+                let (h, r) = cap.place(map.voxel_world(v));
                 if h > -t.trim_mm && h <= cap.cut_depth_mm && r <= cap.zone_radius_mm {
                     out.data[v] = 0;
                 }
@@ -106,10 +106,9 @@ fn apply(map: &LabelMap, trims: &[(Trim, &Cap)]) -> LabelMap {
 /// Whether `found` caps `old`'s vessel (by name) nearer the heart by
 /// about `trim_mm` along `old`'s axis ([`CAP_WINDOW_MM`]).
 fn capped_where_trimmed(old: &Cap, trim_mm: f64, found: &[Cap]) -> bool {
-    use crate::base::geom::{dot, sub};
     let (below, above) = CAP_WINDOW_MM;
     found.iter().any(|c| {
-        let inwards = -dot(sub(c.origin, old.origin), old.normal);
+        let inwards = -old.place(c.origin).0;
         c.name == old.name && inwards >= trim_mm - below && inwards <= trim_mm + above
     })
 }
@@ -122,15 +121,6 @@ fn structure_voxels(map: &LabelMap, s: Structure) -> Vec<(usize, [f64; 3])> {
         .collect()
 }
 
-/// `(t, r)` of `p` in the cap's frame: height above its plane (positive
-/// beyond the end) and distance from its axis.
-fn cap_frame(cap: &Cap, p: [f64; 3]) -> (f64, f64) {
-    use crate::base::geom::{dot, norm, sub};
-    let d = sub(p, cap.origin);
-    let t = dot(d, cap.normal);
-    (t, norm(sub(d, cap.normal.map(|x| x * t))))
-}
-
 /// How far (mm) the vessel runs inwards from its end as a tube: 1 mm slabs
 /// of its voxels inside the cap's cylinder, until one holds [`WIDENING`]
 /// times the first 2 mm's mean, or none.
@@ -138,7 +128,7 @@ fn tube_length(voxels: &[(usize, [f64; 3])], cap: &Cap) -> f64 {
     let depth = (MAX_TRIM_MM + KEEP_MM) as usize + 2;
     let mut slabs = vec![0usize; depth];
     for &(_, p) in voxels {
-        let (t, r) = cap_frame(cap, p);
+        let (t, r) = cap.place(p);
         if t <= 0.0 && r <= cap.zone_radius_mm {
             let k = (-t).floor() as usize;
             if k < depth {

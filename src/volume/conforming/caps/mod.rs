@@ -209,7 +209,7 @@ impl Cap {
 
     /// Signed distance of `p` from the plane (positive: cut away), and its
     /// distance from the axis.
-    fn place(&self, p: [f64; 3]) -> (f64, f64) {
+    pub fn place(&self, p: [f64; 3]) -> (f64, f64) {
         axial(p, self.origin, self.normal)
     }
 }
